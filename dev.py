@@ -1,0 +1,97 @@
+#!/usr/bin/env python3
+"""The project's two commands, needing nothing but Python >= 3.11 and git.
+
+    python3 dev.py demo   # set up .venv (torch CPU wheel first) and run the package's main job
+    python3 dev.py test   # set up .venv with the dev extra and run every check; nonzero exit on failure
+
+Other sub-commands used while developing: `sync` (py:percent twins -> notebooks, keep outputs),
+`execute NB...` (run notebooks in place so their outputs are saved), `docs` (build the site into docs/).
+"""
+import hashlib, os, shutil, subprocess, sys, tempfile, time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
+PY = BIN / "python"
+TORCH = "torch==2.13.0"  # the CPU wheel on these machines; a bare `torch` pulls a multi-GB CUDA build
+
+def sh(*cmd, cwd=ROOT, env=None, check=True):
+    "Run `cmd`, echoing it; raise SystemExit with its code on failure when `check`."
+    print("+", " ".join(map(str, cmd)), flush=True)
+    r = subprocess.run([str(c) for c in cmd], cwd=cwd, env=env)
+    if check and r.returncode: raise SystemExit(r.returncode)
+    return r.returncode
+
+def setup(dev: bool):
+    "Create .venv and install torch first, then the package (with the dev extra when `dev`)."
+    if sys.version_info < (3, 11): raise SystemExit(f"Python >= 3.11 needed, this is {sys.version.split()[0]}")
+    if not PY.exists(): sh(sys.executable, "-m", "venv", VENV)
+    stamp = VENV / f".dev-stamp-{'dev' if dev else 'run'}"
+    key = hashlib.sha256((ROOT / "pyproject.toml").read_bytes() + TORCH.encode()).hexdigest()
+    if stamp.exists() and stamp.read_text() == key: return
+    sh(PY, "-m", "pip", "install", "-q", "--upgrade", "pip")
+    sh(PY, "-m", "pip", "install", "-q", TORCH)
+    sh(PY, "-m", "pip", "install", "-q", "-e", f".[dev]" if dev else ".")
+    stamp.write_text(key)
+
+def tool(name): return BIN / name
+
+def check_export_clean():
+    "nbdev-export + nbdev-clean on a copy of the tree must change nothing (no hand edits, no drift)."
+    with tempfile.TemporaryDirectory() as tmp:
+        dst = Path(tmp) / "repo"
+        shutil.copytree(ROOT, dst, ignore=shutil.ignore_patterns(".venv", ".git", "docs", "_docs", "_proc",
+                                                                  "results", "artifacts", "__pycache__"))
+        def snap(): return {p.relative_to(dst): p.read_bytes() for d in ("ksrl", "nbs") for p in (dst / d).rglob("*")
+                            if p.is_file() and "__pycache__" not in p.parts}
+        before = snap()
+        sh(tool("nbdev-export"), cwd=dst)
+        sh(tool("nbdev-clean"), cwd=dst)
+        after = snap()
+    changed = sorted(str(k) for k in before.keys() | after.keys() if before.get(k) != after.get(k))
+    if changed:
+        print("FAIL: nbdev-export / nbdev-clean change these files; edit the notebook (never ksrl/*.py), "
+              "then run both and commit:\n  " + "\n  ".join(changed))
+        raise SystemExit(1)
+    print("ok: nbdev-export and nbdev-clean leave ksrl/ and nbs/ unchanged")
+
+def cmd_demo(args):
+    setup(dev=False)
+    sh(PY, "-m", "ksrl.cli", "demo", *args)
+
+def cmd_test(args):
+    t0 = time.time()
+    setup(dev=True)
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "KSRL_FAST": "1"}
+    check_export_clean()
+    sh(tool("nbdev-test"), "--n_workers", "2", env=env)
+    sh(PY, "-m", "pytest", "tests", "-q", *args, env=env)
+    print(f"all checks passed in {time.time() - t0:.0f} s")
+
+def cmd_sync(args):
+    "Update each notebook from its py:percent twin, keeping outputs; then nbdev-clean and nbdev-export."
+    setup(dev=True)
+    files = args or sorted(str(p) for p in (ROOT / "nbs").glob("*.py"))
+    for f in files: sh(tool("jupytext"), "--update", "--to", "ipynb", f)
+    sh(tool("nbdev-clean")); sh(tool("nbdev-export"))
+
+def cmd_execute(args):
+    "Execute notebooks in place (outputs saved for the docs), then clean and export."
+    setup(dev=True)
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    for nb in args:
+        sh(tool("jupyter"), "nbconvert", "--to", "notebook", "--execute", "--inplace",
+           "--ExecutePreprocessor.timeout=1800", nb, env=env)
+    sh(tool("nbdev-clean")); sh(tool("nbdev-export"))
+
+def cmd_docs(args):
+    setup(dev=True)
+    sh(PY, "tools/build_docs.py", *args)
+
+COMMANDS = dict(demo=cmd_demo, test=cmd_test, sync=cmd_sync, execute=cmd_execute, docs=cmd_docs)
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2 or sys.argv[1] not in COMMANDS:
+        raise SystemExit(f"usage: python3 dev.py {{{'|'.join(COMMANDS)}}} [args...]")
+    COMMANDS[sys.argv[1]](sys.argv[2:])

@@ -1,0 +1,404 @@
+# %% [markdown]
+# # The Stein kernel
+#
+# > Base kernels, Stein's identity and the Stein kernel $k_0$: derived by hand, checked against autograd, then vectorised.
+
+# %%
+#| default_exp stein
+
+# %%
+#| hide
+from nbdev.showdoc import show_doc
+
+# %%
+#| export
+from __future__ import annotations
+import dataclasses, math
+from dataclasses import dataclass
+import numpy as np
+import torch
+
+# %%
+import matplotlib.pyplot as plt
+import pytest
+
+# %% [markdown]
+# ## Why
+#
+# KSRL keeps the model's posterior on a small *coreset* of transitions. To decide which transitions the
+# posterior can do without, it needs a number that says how well a finite set of points represents a
+# distribution $p$ **that we can only evaluate up to a constant** — the model's posterior predictive.
+# The kernelized Stein discrepancy (KSD) is that number: it needs only the *score* $s_p(x)=\nabla_x\log p(x)$,
+# never the normalising constant, and it is a double sum of one function $k_0(x,y)$, the **Stein kernel**.
+# This notebook builds $k_0$; `01_core` builds the KSD and the thinning algorithm on top of it.
+#
+# | symbol | meaning | code |
+# |---|---|---|
+# | $p$ | target density (the model's posterior predictive in KSRL) | — |
+# | $s_p(x)=\nabla_x \log p(x)$ | score of the target | `score` |
+# | $k(x,y)$ | base kernel (IMQ or RBF) | `IMQ`, `RBF` |
+# | $k_0(x,y)$ | Stein kernel | `stein_kernel`, `stein_kernel_matrix` |
+# | $h_i$ | the paper's name for a point (a transition $(s,a,s')$) | rows of `x` |
+# | $d$ | dimension of a point | `x.shape[1]` |
+
+# %% [markdown]
+# ## Stein's identity
+#
+# For a smooth density $p$ on $\mathbb{R}^d$ that vanishes at infinity and a smooth vector field $f$,
+# the Langevin Stein operator $\mathcal{A}_p f(x) = s_p(x)^\top f(x) + \nabla\cdot f(x)$ has zero mean under $p$:
+#
+# $$\mathbb{E}_{x\sim p}\left[s_p(x)^\top f(x) + \nabla\cdot f(x)\right] = \int \nabla\cdot\big(p(x) f(x)\big)\,dx = 0 .$$
+#
+# Under any other distribution $q$ the expectation is generally not zero; the KSD is the largest such
+# expectation over the unit ball of a reproducing-kernel Hilbert space. A Monte Carlo check for a
+# standard normal target ($s_p(x)=-x$) and $f(x)=\sin(x)$ coordinate-wise, under $p$ and under a shifted $q$:
+
+# %%
+g = torch.Generator().manual_seed(0)
+def stein_operator_sin(x):  # s_p(x)^T f(x) + div f(x) for p = N(0, I), f = sin
+    return (-x * torch.sin(x)).sum(-1) + torch.cos(x).sum(-1)
+xp = torch.randn(200_000, 3, generator=g, dtype=torch.float64)
+under_p, under_q = stein_operator_sin(xp).mean().item(), stein_operator_sin(xp + 1.0).mean().item()
+print(f"E_p[A f] = {under_p:+.4f}   E_q[A f] = {under_q:+.4f}   (q = N(1, I))")
+assert abs(under_p) < 0.02 and abs(under_q) > 0.5
+
+
+# %% [markdown]
+# ## The Stein kernel
+#
+# Applying the operator to both arguments of a base kernel $k$ gives (Liu, Lee & Jordan 2016)
+#
+# $$k_0(x,y) = s_p(x)^\top s_p(y)\,k(x,y) + s_p(x)^\top \nabla_y k(x,y) + s_p(y)^\top \nabla_x k(x,y) + \sum_{l=1}^d \frac{\partial^2 k(x,y)}{\partial x_l\,\partial y_l}.$$
+#
+# **Errata.** The paper's typeset formula (§"Posterior Coreset Construction via KSD") has two typos:
+# its first term reads $k(h_i,h_i)$ — it must be $k(h_i,h_j)$ — and its last term reads
+# $\partial^2 k/\partial h_j(l)\,\partial h_j(l)$, a second derivative in one argument — it must be the *mixed*
+# derivative $\partial^2 k/\partial h_i(l)\,\partial h_j(l)$. Below, `stein_kernel_autograd` computes the
+# definition above literally, and a check shows that the paper's literal version is a different function
+# (it is not even symmetric in general, and it breaks Stein's identity).
+#
+# The plainest implementation differentiates the base kernel with autograd, for one pair of points:
+
+# %%
+#| export
+def stein_kernel_autograd(k, x, y, sx, sy):
+    "k0(x, y) by autograd of the definition, for one pair of 1-D tensors (reference implementation, slow)."
+    x = x.detach().clone().requires_grad_(True)
+    y = y.detach().clone().requires_grad_(True)
+    kxy = k(x, y)
+    gx, gy = torch.autograd.grad(kxy, (x, y), create_graph=True)
+    trace = sum(torch.autograd.grad(gx[l], y, retain_graph=True)[0][l] for l in range(len(x)))
+    return (sx @ sy * kxy + sx @ gy + sy @ gx + trace).detach()
+
+
+# %% [markdown]
+# ## Base kernels and their closed forms
+#
+# Both base kernels used here are *radial*: $k(x,y)=\varphi(q)$ with $q=\lVert x-y\rVert^2/\ell^2$.
+# Write $u=x-y$. With $\partial q/\partial x = 2u/\ell^2 = -\partial q/\partial y$:
+#
+# $$\nabla_x k = \frac{2\varphi'(q)}{\ell^2}\,u,\qquad \nabla_y k = -\frac{2\varphi'(q)}{\ell^2}\,u,$$
+#
+# $$\sum_l \frac{\partial^2 k}{\partial x_l\partial y_l} = \sum_l \frac{\partial}{\partial y_l}\Big(\frac{2\varphi'(q)}{\ell^2}u_l\Big)
+#   = -\frac{2}{\ell^2}\Big(d\,\varphi'(q) + 2q\,\varphi''(q)\Big).$$
+#
+# So for **any** radial base kernel
+#
+# $$\boxed{k_0(x,y) = \varphi(q)\,s_x^\top s_y + \frac{2\varphi'(q)}{\ell^2}\big(s_y^\top u - s_x^\top u\big) - \frac{2}{\ell^2}\big(d\,\varphi'(q) + 2q\,\varphi''(q)\big)}$$
+#
+# with $s_x=s_p(x)$, $s_y=s_p(y)$. Each kernel only has to supply $\varphi,\varphi',\varphi''$:
+#
+# * **IMQ** $k=(c^2+q)^\beta$: $\varphi'=\beta(c^2+q)^{\beta-1}$, $\varphi''=\beta(\beta-1)(c^2+q)^{\beta-2}$, so
+#   $$k_0^{\rm IMQ} = (c^2+q)^\beta s_x^\top s_y + \frac{2\beta(c^2+q)^{\beta-1}}{\ell^2}(s_y-s_x)^\top u - \frac{2\beta d}{\ell^2}(c^2+q)^{\beta-1} - \frac{4\beta(\beta-1)q}{\ell^2}(c^2+q)^{\beta-2}.$$
+#   Default $c=1,\beta=-\tfrac12$: Gorham & Mackey (2017) show that KSDs with a Gaussian kernel fail to detect
+#   non-convergence for $d\ge3$, while IMQ with $-1<\beta<0$ does detect it.
+# * **RBF** $k=e^{-q/2}$: $\varphi'=-\tfrac12 e^{-q/2}$, $\varphi''=\tfrac14e^{-q/2}$, so
+#   $$k_0^{\rm RBF} = e^{-q/2}\Big(s_x^\top s_y + \frac{(s_x-s_y)^\top u}{\ell^2} + \frac{d-q}{\ell^2}\Big).$$
+
+# %%
+#| export
+def _check_positive(name, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"`{name}` must be a positive finite number, got {value!r}")
+
+def _check_lengthscale(value):
+    if value == "median": return
+    _check_positive("lengthscale", value)
+
+class RadialKernel:
+    "Base class: k(x, y) = phi(||x - y||^2 / lengthscale^2); subclasses give phi and its first two derivatives."
+    lengthscale: float | str
+    def profile(self, q):
+        "(phi(q), phi'(q), phi''(q)), derivatives with respect to q."
+        raise NotImplementedError
+    def __call__(self, x, y):
+        "k(x, y) for points along the last axis (broadcasts)."
+        if self.lengthscale == "median": raise ValueError("resolve `lengthscale='median'` first: kernel.resolve(x)")
+        return self.profile(((x - y) ** 2).sum(-1) / self.lengthscale ** 2)[0]
+    def resolve(self, x):
+        "This kernel with a numeric lengthscale (the median heuristic applied to `x` if requested)."
+        if self.lengthscale != "median": return self
+        return dataclasses.replace(self, lengthscale=median_heuristic(x))
+
+@dataclass(frozen=True)
+class IMQ(RadialKernel):
+    "Inverse multiquadric kernel k(x, y) = (c^2 + ||x - y||^2 / lengthscale^2)^beta."
+    c: float = 1.0
+    beta: float = -0.5
+    lengthscale: float | str = 1.0
+    def __post_init__(self):
+        _check_positive("c", self.c); _check_lengthscale(self.lengthscale)
+        if isinstance(self.beta, bool) or not isinstance(self.beta, (int, float)) or not -math.inf < self.beta < 0:
+            raise ValueError(f"`beta` must be a negative number (-1 < beta < 0 recommended), got {self.beta!r}")
+    def profile(self, q):
+        b = q + self.c ** 2
+        phi1 = self.beta * b ** (self.beta - 1)
+        return phi1 * b / self.beta, phi1, phi1 * (self.beta - 1) / b
+
+@dataclass(frozen=True)
+class RBF(RadialKernel):
+    "Gaussian kernel k(x, y) = exp(-||x - y||^2 / (2 lengthscale^2))."
+    lengthscale: float | str = 1.0
+    def __post_init__(self): _check_lengthscale(self.lengthscale)
+    def profile(self, q):
+        phi = torch.exp(-q / 2) if torch.is_tensor(q) else np.exp(-q / 2)
+        return phi, -phi / 2, phi / 4
+
+
+# %% [markdown]
+# The median heuristic (a common default when the data's scale is unknown) sets $\ell$ to the median
+# pairwise distance, computed on at most `max_points` evenly spaced points as `stein-thinning` does:
+
+# %%
+#| export
+def median_heuristic(x, max_points: int = 1000) -> float:
+    "Median pairwise Euclidean distance of the rows of `x` (on at most `max_points` evenly spaced rows)."
+    x = torch.as_tensor(x, dtype=torch.float64) if not torch.is_tensor(x) else x.to(torch.float64)
+    if x.ndim != 2 or len(x) < 2: raise ValueError(f"`x` must be 2-D with at least 2 rows, got shape {tuple(x.shape)}")
+    if len(x) > max_points: x = x[torch.linspace(0, len(x) - 1, max_points).long()]
+    med = float(np.median(torch.pdist(x).cpu().numpy()))
+    if not med > 0: raise ValueError("median heuristic needs at least two distinct rows in `x`")
+    return med
+
+
+# %%
+show_doc(IMQ)
+
+
+# %% [markdown]
+# The closed form for one pair of points, straight from the boxed formula:
+
+# %%
+#| export
+def stein_kernel(kernel: RadialKernel, x, y, sx, sy):
+    "k0(x, y) in closed form for points along the last axis (broadcasts); `sx`, `sy` are the scores."
+    ell2 = kernel.lengthscale ** 2
+    u = x - y
+    q = (u ** 2).sum(-1) / ell2
+    phi, phi1, phi2 = kernel.profile(q)
+    d = x.shape[-1]
+    return (phi * (sx * sy).sum(-1) + 2 * phi1 / ell2 * ((sy - sx) * u).sum(-1)
+            - 2 / ell2 * (d * phi1 + 2 * q * phi2))
+
+
+# %% [markdown]
+# ### Check: closed form = autograd of the definition
+#
+# On fresh random points and scores (scores need not come from any density for this identity), several
+# dimensions, both kernels, several hyperparameters, float64:
+
+# %%
+def check_closed_form(seed=0, n_pairs=20):
+    g = torch.Generator().manual_seed(seed)
+    kernels = [IMQ(), IMQ(c=0.5, beta=-0.3, lengthscale=2.0), IMQ(c=2.0, beta=-0.9, lengthscale=0.7),
+               RBF(), RBF(lengthscale=0.5), RBF(lengthscale=3.0)]
+    worst = 0.0
+    for kern in kernels:
+        for d in (1, 2, 5, 17):
+            for _ in range(n_pairs // 4):
+                x, y, sx, sy = (torch.randn(d, generator=g, dtype=torch.float64) * 1.5 for _ in range(4))
+                ref = stein_kernel_autograd(kern, x, y, sx, sy)
+                got = stein_kernel(kern, x, y, sx, sy)
+                torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-12)
+                worst = max(worst, abs(got - ref).item())
+    return worst
+print(f"largest |closed form - autograd| = {check_closed_form():.2e}")
+
+
+# %% [markdown]
+# ### The paper's typeset formula is a different function
+#
+# Taking the paper literally — $k(h_i,h_i)$ in the first term and $\partial^2k/\partial h_j(l)^2$ in the last —
+# gives a different function. For a radial kernel $\partial^2 k/\partial y_l^2 = -\partial^2 k/\partial x_l\partial y_l$, so the
+# literal last term has the wrong sign, and $k(h_i,h_i)=c^{2\beta}$ is a constant. The true $k_0$ satisfies
+# $\mathbb{E}_{x,y\sim p}[k_0(x,y)]=0$ for independent $x,y$ (Stein's identity applied in $x$); the literal one does not,
+# so its "KSD" would not vanish even for a perfect sample. Monte Carlo for $p=N(0,I_2)$:
+
+# %%
+def paper_literal_k0(k, x, y, sx, sy):
+    "The paper's typeset formula, typos included: k(x, x) in term 1, d^2k/dy_l^2 in term 4."
+    x = x.detach().clone().requires_grad_(True); y = y.detach().clone().requires_grad_(True)
+    kxy = k(x, y)
+    gx, gy = torch.autograd.grad(kxy, (x, y), create_graph=True)
+    hess_yy = sum(torch.autograd.grad(gy[l], y, retain_graph=True)[0][l] for l in range(len(x)))
+    return (sx @ sy * k(x, x) + sx @ gy + sy @ gx + hess_yy).detach()
+
+g = torch.Generator().manual_seed(1)
+pairs = torch.randn(1000, 2, 2, generator=g, dtype=torch.float64)  # independent x, y ~ N(0, I_2); score -x
+true_vals = np.array([stein_kernel_autograd(IMQ(), x, y, -x, -y).item() for x, y in pairs])
+paper_vals = np.array([paper_literal_k0(IMQ(), x, y, -x, -y).item() for x, y in pairs])
+se = true_vals.std() / np.sqrt(len(pairs))
+print(f"E[k0]: correct {true_vals.mean():+.3f}, paper-literal {paper_vals.mean():+.3f}  (Monte Carlo s.e. ~{se:.3f})")
+assert abs(true_vals.mean()) < 4 * se and abs(paper_vals.mean()) > 10 * se
+
+
+# %% [markdown]
+# ## The Stein kernel matrix, vectorised
+#
+# For $n$ points $X\in\mathbb{R}^{n\times d}$ with scores $S$, every term of the boxed formula is a matrix
+# product: $s_i^\top s_j = (SS^\top)_{ij}$, $\lVert x_i-x_j\rVert^2 = \lVert x_i\rVert^2+\lVert x_j\rVert^2-2(XX^\top)_{ij}$,
+# and with $u=x_i-x_j$,
+#
+# $$ (s_j - s_i)^\top u = (SX^\top)_{ji} - (SX^\top)_{jj} - (SX^\top)_{ii} + (SX^\top)_{ij}.$$
+#
+# So the whole $n\times m$ block costs four BLAS products, $O(nmd)$, and no Python loop over pairs. Rows
+# are built in blocks so that the temporaries fit a memory budget (the $n\times n$ result itself is kept).
+#
+# Inputs are checked once here and reused by every public function of the package:
+
+# %%
+#| export
+def as_points(name: str, a, dtype=None, device=None) -> torch.Tensor:
+    "`a` (numpy array or torch tensor) as a 2-D finite torch tensor; a clear error naming `name` otherwise."
+    if isinstance(a, np.ndarray): t = torch.from_numpy(a)
+    elif torch.is_tensor(a): t = a
+    else: raise TypeError(f"`{name}` must be a numpy array or torch tensor, got {type(a).__name__}")
+    if t.ndim != 2: raise ValueError(f"`{name}` must be 2-D (n points, d dims), got shape {tuple(t.shape)}")
+    if t.shape[0] == 0 or t.shape[1] == 0: raise ValueError(f"`{name}` must have n >= 1 points and d >= 1 dims, got shape {tuple(t.shape)}")
+    if not (t.is_floating_point() or t.dtype in (torch.int32, torch.int64)):
+        raise TypeError(f"`{name}` must hold real numbers, got dtype {t.dtype}")
+    t = t.to(device=device if device is not None else t.device, dtype=dtype or (t.dtype if t.is_floating_point() else torch.float64))
+    if not torch.isfinite(t).all(): raise ValueError(f"`{name}` contains NaN or inf")
+    return t
+
+def as_points_and_scores(x, score, dtype=torch.float64, device=None):
+    "Validated (x, score) pair of the same shape, as torch tensors of `dtype` on `device`."
+    xt = as_points("x", x, dtype, device)
+    st = as_points("score", score, dtype, xt.device)
+    if st.shape != xt.shape: raise ValueError(f"`score` must have the shape of `x` {tuple(xt.shape)}, got {tuple(st.shape)}")
+    return xt, st
+
+
+# %%
+#| export
+def _stein_block(kernel, x, s, y, sy, sxx, syy):
+    "k0 between rows of (x, s) and rows of (y, sy); sxx, syy are the row-wise s.x products."
+    ell2 = kernel.lengthscale ** 2
+    q = ((x * x).sum(1)[:, None] + (y * y).sum(1)[None, :] - 2 * x @ y.T).clamp_min_(0) / ell2
+    phi, phi1, phi2 = kernel.profile(q)
+    su = x @ sy.T - syy[None, :] - sxx[:, None] + s @ y.T   # (s_j - s_i) . (x_i - x_j)
+    return phi * (s @ sy.T) + (2 / ell2) * phi1 * su - (2 / ell2) * (x.shape[1] * phi1 + 2 * q * phi2)
+
+def check_kernel(kernel):
+    if not isinstance(kernel, RadialKernel): raise TypeError(f"`kernel` must be an IMQ or RBF kernel, got {type(kernel).__name__}")
+
+def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=torch.float64, device=None):
+    "Validated, optionally standardised (x, score) tensors and the kernel with its lengthscale resolved."
+    check_kernel(kernel)
+    xt, st = as_points_and_scores(x, score, dtype, device)
+    if standardize: xt, st = standardize_pair(xt, st, ref=xt)
+    return xt, st, kernel.resolve(xt)
+
+def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**28):
+    "Yield (start, block) with block = k0(x[start:start+b], y): row blocks whose temporaries fit `block_bytes`."
+    y, sy = (x, s) if y is None else (y, sy)
+    sxx, syy = (s * x).sum(1), (sy * y).sum(1)
+    rows = max(1, block_bytes // (8 * len(y) * x.element_size()))  # ~8 temporaries of shape (rows, m)
+    for i in range(0, len(x), rows):
+        yield i, _stein_block(kernel, x[i:i + rows], s[i:i + rows], y, sy, sxx[i:i + rows], syy)
+
+def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *,
+                        standardize: bool = False, dtype=torch.float64, device=None, block_bytes: int = 2**28):
+    "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch)."
+    if (y is None) != (score_y is None): raise ValueError("give both `y` and `score_y`, or neither")
+    check_kernel(kernel)
+    xt, st = as_points_and_scores(x, score, dtype, device)
+    yt, syt = (xt, st) if y is None else as_points_and_scores(y, score_y, dtype, xt.device)
+    if yt.shape[1] != xt.shape[1]: raise ValueError(f"`y` must have {xt.shape[1]} columns like `x`, got {yt.shape[1]}")
+    if standardize: (xt, st), (yt, syt) = standardize_pair(xt, st, ref=xt), standardize_pair(yt, syt, ref=xt)
+    kern = kernel.resolve(xt)
+    out = torch.empty(len(xt), len(yt), dtype=dtype, device=xt.device)
+    for i, block in stein_row_blocks(kern, xt, st, yt, syt, block_bytes): out[i:i + len(block)] = block
+    return out.cpu().numpy() if isinstance(x, np.ndarray) else out
+
+
+# %% [markdown]
+# **Standardisation** (optional, as in `stein-thinning`): divide each coordinate by its mean absolute
+# deviation $\sigma_l$ and multiply the score by it (chain rule: if $\tilde x = x/\sigma$ then
+# $\nabla_{\tilde x}\log \tilde p = \sigma\,\nabla_x \log p$), so that a unit lengthscale means "one typical deviation"
+# in every coordinate. The scales come from `ref` (the dictionary), so that cross blocks are consistent.
+
+# %%
+#| export
+def standardize_pair(x: torch.Tensor, score: torch.Tensor, ref: torch.Tensor):
+    "(x / scale, score * scale) with scale = mean absolute deviation of each column of `ref`."
+    scale = (ref - ref.mean(0)).abs().mean(0)
+    if not (scale > 0).all(): raise ValueError("standardize=True needs every column of `x` to vary")
+    return x / scale, score * scale
+
+
+# %% [markdown]
+# ### Check: vectorised matrix = the plain double loop
+#
+# Fresh random inputs, rectangular blocks, tiny blocks (to exercise the blocking), numpy and torch inputs:
+
+# %%
+def check_matrix(seed=0):
+    rng = np.random.default_rng(seed)
+    for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), RBF(lengthscale=0.8)):
+        for n, m, d in ((7, 7, 1), (9, 5, 3), (12, 12, 8)):
+            x, s = rng.normal(size=(n, d)), rng.normal(size=(n, d))
+            y, sy = rng.normal(size=(m, d)), rng.normal(size=(m, d))
+            X, S, Y, SY = map(torch.from_numpy, (x, s, y, sy))
+            loop = np.array([[stein_kernel(kern, X[i], Y[j], S[i], SY[j]).item() for j in range(m)] for i in range(n)])
+            fast = stein_kernel_matrix(x, s, kern, y, sy, block_bytes=1)  # one row per block
+            np.testing.assert_allclose(fast, loop, rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(stein_kernel_matrix(X, S, kern, Y, SY).numpy(), loop, rtol=1e-10, atol=1e-12)
+    return "ok"
+check_matrix()
+
+# %% [markdown]
+# Bad input is refused with an error that names the argument; inputs are never modified:
+
+# %%
+x = np.random.default_rng(0).normal(size=(5, 2)); x_copy = x.copy()
+K = stein_kernel_matrix(x, -x)
+np.testing.assert_array_equal(x, x_copy)
+with pytest.raises(ValueError, match="`score` must have the shape"): stein_kernel_matrix(x, -x[:4])
+with pytest.raises(ValueError, match="`x` must be 2-D"): stein_kernel_matrix(x[0], -x[0])
+with pytest.raises(ValueError, match="`x` contains NaN"): stein_kernel_matrix(np.where(x > 1, np.nan, x), -x)
+with pytest.raises(ValueError, match="n >= 1"): stein_kernel_matrix(x[:0], -x[:0])
+with pytest.raises(TypeError, match="`x` must be a numpy array"): stein_kernel_matrix(x.tolist(), -x)
+with pytest.raises(ValueError, match="`lengthscale`"): IMQ(lengthscale=0.0)
+with pytest.raises(ValueError, match="`lengthscale`"): RBF(lengthscale=-1)
+with pytest.raises(ValueError, match="`beta`"): IMQ(beta=0.5)
+with pytest.raises(TypeError, match="`kernel`"): stein_kernel_matrix(x, -x, kernel="imq")
+
+# %% [markdown]
+# ## Pictures: $k_0$ for a 1-D target
+#
+# For $p=N(0,1)$ and the IMQ kernel, $k_0(x,y)$ as a function of $y$ for a few fixed $x$, and the diagonal
+# $k_0(x,x)=x^2+1$ (derived in `01_core`). Points far in the tails have a large $k_0(x,x)$: a sample point
+# far from where $p$ puts its mass is expensive for the KSD — which is what lets thinning spot outliers.
+
+# %%
+ys = torch.linspace(-4, 4, 401, dtype=torch.float64)[:, None]
+fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+for x0 in (-2.0, 0.0, 1.0, 3.0):
+    xs = torch.full_like(ys, x0)
+    axes[0].plot(ys[:, 0], stein_kernel(IMQ(), xs, ys, -xs, -ys), label=f"x = {x0:g}")
+axes[0].set(xlabel="y", ylabel=r"$k_0(x, y)$", title=r"IMQ Stein kernel, $p = N(0,1)$"); axes[0].legend()
+for kern, name in ((IMQ(), "IMQ"), (RBF(), "RBF")):
+    axes[1].plot(ys[:, 0], stein_kernel(kern, ys, ys, -ys, -ys), label=name)
+axes[1].set(xlabel="x", ylabel=r"$k_0(x, x)$", title="diagonal"); axes[1].legend()
+plt.tight_layout(); plt.show()

@@ -1,0 +1,104 @@
+# %% [markdown]
+# # ksrl
+#
+# > Posterior sampling model-based reinforcement learning with a posterior kept on a coreset chosen by kernelized Stein discrepancy (KSRL, Chakraborty et al., AAAI 2023) — derived, checked and run, one notebook at a time.
+
+# %% [markdown]
+# ## What KSRL is
+#
+# *Posterior sampling for RL* (PSRL) keeps a Bayesian posterior over the environment's dynamics, samples
+# one model from it at the start of every episode, and acts optimally for that sample (Thompson
+# sampling). MPC-PSRL (Fan & Ming 2021) makes this practical for continuous control: a neural
+# network's last hidden layer gives features $z(s,a)$, a Bayesian linear regression (BLR) on top gives a
+# closed-form Gaussian posterior, and a cross-entropy-method planner acts for the sampled model.
+#
+# The posterior is conditioned on **every** transition seen so far, so its cost grows without bound.
+# **KSRL** (Chakraborty, Bedi, Koppel, Wang, Huang & Manocha, *Posterior Coreset Construction with
+# Kernelized Stein Discrepancy for Model-Based Reinforcement Learning*, AAAI 2023) keeps the posterior on
+# a *dictionary* $\mathcal{D}_k$ of transitions instead, and after each episode removes the transitions
+# whose removal changes the dictionary's **kernelized Stein discrepancy** (KSD) to the current posterior
+# the least, as long as the KSD stays within a budget $\epsilon_k$ (the paper's Algorithm 2). The paper
+# proves a Bayesian regret of $O(d\,H^{1+\alpha/2}\,T^{1-\alpha/2})$ with a dictionary that grows only like
+# $\tilde\Omega(T^{(1+\alpha)/2})$, one knob $\alpha\in[0,1]$ trading regret against dictionary size, and
+# reports large savings in model size and wall-clock time.
+#
+# This package builds all of it from the ground up — the Stein kernel, the KSD, KSD thinning, the budget
+# schedule, the four environments of the paper, the models, the planner and the agents — and then
+# **tests the paper's claims** instead of assuming them. Where the paper has errors (there are several:
+# typos in the Stein kernel, a wrong row in a table, an unsupported lemma), the notebook where they occur
+# shows them and the corrected version, checked.
+
+# %% [markdown]
+# ## Quickstart
+#
+# Two commands, on a fresh machine with only Python ≥ 3.11 and git:
+#
+# ```bash
+# python3 dev.py demo   # sets up .venv (CPU torch first) and runs the main job, with progress
+# python3 dev.py test   # sets up .venv with the dev tools and runs every check; nonzero exit on failure
+# ```
+#
+# The first makes a local virtual environment `.venv/`, installs `torch==2.13.0` (the CPU wheel) *before*
+# the package — a bare `torch` requirement would pull a multi-GB CUDA build — and runs `ksrl demo`: a
+# KSD-thinning demonstration on a synthetic stream that prints the dictionary size and KSD after every
+# episode and writes a figure to `results/demo/`. The second adds the `dev` extra and runs all the checks
+# (below).
+#
+# From Python, once installed:
+#
+# ```python
+# import numpy as np
+# from ksrl.core import IMQ, ksd, ksd_thin
+#
+# x = np.random.default_rng(0).normal(size=(500, 2))   # a sample ...
+# score = -x                                           # ... and the score of the target N(0, I)
+# keep = ksd_thin(x, score, eps=1e-3)                  # indices of the points KSD thinning keeps
+# print(len(keep), ksd(x, score), ksd(x[keep], score[keep]))
+# ```
+
+# %% [markdown]
+# ## The notebooks
+#
+# | notebook | module | what it does |
+# |---|---|---|
+# | `00_stein` | `ksrl.stein` | base kernels, Stein's identity, the Stein kernel $k_0$: derived, checked against autograd, vectorised |
+# | `01_core` | `ksrl.core` | KSD (V- and U-statistic), KSD thinning (Algorithm 2) plain and fast, greedy Stein thinning |
+# | `02_budget` | `ksrl.budget` | the schedule $\epsilon_k$, $f(k)$, the regret / coreset-size trade-off and the paper's errata |
+# | `03_envs` | `ksrl.envs` | cart-pole, pendulum swing-up, 7-DOF reacher and pusher, with batched reward functions |
+# | `90_cli` | `ksrl.cli` | the `ksrl` command line (the demo; training commands as they land) |
+#
+# Notebooks are the source: `ksrl/*.py` is generated from them by `nbdev-export` and is never edited by hand.
+
+# %% [markdown]
+# ## For developers
+#
+# **Configuration.** The project uses nbdev 3, which reads its settings from `[tool.nbdev]` in
+# `pyproject.toml` and refuses the `settings.ini` of nbdev 2 — there is no `settings.ini` here.
+# Package metadata and dependencies live in the same file (`[project]`, with a `dev` extra).
+#
+# **What `python3 dev.py test` checks**, in order, stopping at the first failure:
+# 1. `nbdev-export` and `nbdev-clean`, run on a copy of the tree, change nothing — so `ksrl/*.py` is exactly
+#    what the notebooks export (a hand edit fails) and the notebooks are clean;
+# 2. `nbdev-test` runs every notebook (cells flagged `#| slow` are skipped);
+# 3. `pytest tests/`: the jupytext pair check (each notebook and its py:percent twin hold the same cells,
+#    compared by content, never by timestamp), README = `index.ipynb`, and the package's own tests.
+#
+# **Adding a notebook.** Write `nbs/NN_name.py` in py:percent format (or create `nbs/NN_name.ipynb` in
+# JupyterLab — `nbs/jupytext.toml` pairs every notebook with its twin), start it with an H1 title, a `>`
+# summary and `#| default_exp name`, mark exported cells `#| export`, then
+#
+# ```bash
+# python3 dev.py sync nbs/NN_name.py        # twin -> notebook (outputs kept), nbdev-clean, nbdev-export
+# python3 dev.py execute nbs/NN_name.ipynb  # run it in place so the docs show its outputs
+# ```
+#
+# and add it to the table above (then `python3 dev.py sync nbs/index.py`, which also regenerates `README.md`
+# via the README test's instructions).
+#
+# **One notebook's tests:** `.venv/bin/nbdev-test --path nbs/01_core.ipynb`.
+# **The slow cells** (full sweeps, long training): `.venv/bin/nbdev-test --flags slow` (or `--path` one notebook).
+# **JupyterLab:** `.venv/bin/jupyter lab nbs/` — edits to either twin are synced by jupytext on save.
+#
+# **README.** `README.md` is generated from this notebook (`nbs/index.ipynb`) with
+# `.venv/bin/python tools/make_readme.py`; a test fails when they drift. (`nbdev-readme` needs Quarto,
+# which cannot be installed on these machines.)

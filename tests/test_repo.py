@@ -1,0 +1,42 @@
+"Repository-level checks: notebook twins, README, package layout."
+import subprocess, sys
+from pathlib import Path
+import jupytext, pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NBS = sorted((ROOT / "nbs").glob("*.ipynb"))
+
+def cells(nb):
+    "(cell_type, stripped source) of every non-empty cell: what a notebook *says*, whatever its outputs."
+    return [(c.cell_type, c.source.strip()) for c in nb.cells if c.source.strip()]
+
+def test_there_are_notebooks():
+    assert {p.name for p in NBS} >= {"index.ipynb", "00_stein.ipynb"}
+
+@pytest.mark.parametrize("nb_path", NBS, ids=lambda p: p.name)
+def test_jupytext_twin_matches_by_content(nb_path):
+    twin = nb_path.with_suffix(".py")
+    assert twin.exists(), f"{nb_path.name} has no py:percent twin {twin.name}: run `jupytext --to py:percent {nb_path}`"
+    a, b = cells(jupytext.read(nb_path)), cells(jupytext.read(twin, fmt="py:percent"))
+    assert a == b, (f"{nb_path.name} and {twin.name} hold different cells (first difference at cell "
+                    f"{next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))}); "
+                    "sync them: `python3 dev.py sync` (twin -> notebook) or `jupytext --to py:percent` (notebook -> twin)")
+
+def test_every_twin_has_a_notebook():
+    orphans = [p.name for p in (ROOT / "nbs").glob("*.py") if not p.with_suffix(".ipynb").exists()]
+    assert not orphans, f"py:percent files without a notebook: {orphans}"
+
+def test_readme_says_what_index_says():
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "make_readme.py"), "--check"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr + r.stdout
+
+def test_no_settings_ini_and_nbdev_config_in_pyproject():
+    import tomllib
+    assert not (ROOT / "settings.ini").exists(), "nbdev 3 refuses settings.ini; configuration lives in pyproject.toml"
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    assert "slow" in cfg["tool"]["nbdev"]["tst_flags"].split()
+    assert cfg["tool"]["nbdev"]["readme_nb"] == "index.ipynb"
+
+def test_ci_calls_the_readme_test_command():
+    ci, readme = (ROOT / ".ci" / "run").read_text(), (ROOT / "README.md").read_text()
+    assert "python3 dev.py test" in ci and "python3 dev.py test" in readme
