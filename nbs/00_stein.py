@@ -135,6 +135,11 @@ class RadialKernel:
         "k(x, y) for points along the last axis (broadcasts)."
         if self.lengthscale == "median": raise ValueError("resolve `lengthscale='median'` first: kernel.resolve(x)")
         return self.profile(((x - y) ** 2).sum(-1) / self.lengthscale ** 2)[0]
+    def stein_combine(self, q, ss, su, d):
+        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula (subclasses fuse it)."
+        phi, phi1, phi2 = self.profile(q)
+        ell2 = self.lengthscale ** 2
+        return phi * ss + (2 / ell2) * phi1 * su - (2 / ell2) * (d * phi1 + 2 * q * phi2)
     def resolve(self, x):
         "This kernel with a numeric lengthscale (the median heuristic applied to `x` if requested)."
         if self.lengthscale != "median": return self
@@ -154,6 +159,14 @@ class IMQ(RadialKernel):
         b = q + self.c ** 2
         phi1 = self.beta * b ** (self.beta - 1)
         return phi1 * b / self.beta, phi1, phi1 * (self.beta - 1) / b
+    def stein_combine(self, q, ss, su, d):
+        "Fused, in place: b^(β-1) [b ss + (2β/ℓ²) su - 2βd/ℓ² - 4β(β-1) q/(ℓ² b)], b = c² + q."
+        be, ell2 = self.beta, self.lengthscale ** 2
+        b = q + self.c ** 2
+        out = ss.mul_(b).add_(su, alpha=2 * be / ell2).sub_(2 * be * d / ell2)
+        out.add_(q.div_(b), alpha=-4 * be * (be - 1) / ell2)
+        if be == -0.5: return out.mul_(b.rsqrt_().pow_(3))  # b^(-3/2) without the slow general pow
+        return out.mul_(b.pow_(be - 1))
 
 @dataclass(frozen=True)
 class RBF(RadialKernel):
@@ -163,6 +176,11 @@ class RBF(RadialKernel):
     def profile(self, q):
         phi = torch.exp(-q / 2) if torch.is_tensor(q) else np.exp(-q / 2)
         return phi, -phi / 2, phi / 4
+    def stein_combine(self, q, ss, su, d):
+        "Fused, in place: exp(-q/2) [ss - su/ℓ² + (d - q)/ℓ²]."
+        ell2 = self.lengthscale ** 2
+        out = ss.add_(su, alpha=-1 / ell2).add_(q, alpha=-1 / ell2).add_(d / ell2)
+        return out.mul_(q.mul_(-0.5).exp_())
 
 
 # %% [markdown]
@@ -261,8 +279,11 @@ assert abs(true_vals.mean()) < 4 * se and abs(paper_vals.mean()) > 10 * se
 #
 # $$ (s_j - s_i)^\top u = (SX^\top)_{ji} - (SX^\top)_{jj} - (SX^\top)_{ii} + (SX^\top)_{ij}.$$
 #
-# So the whole $n\times m$ block costs four BLAS products, $O(nmd)$, and no Python loop over pairs. Rows
-# are built in blocks so that the temporaries fit a memory budget (the $n\times n$ result itself is kept).
+# So the whole $n\times m$ block costs four BLAS products, $O(nmd)$, and no Python loop over pairs. The rest is
+# elementwise and memory-bound, so each kernel's `stein_combine` fuses the boxed formula into a few in-place passes
+# (IMQ: $k_0=b^{\beta-1}[b\,s_x^\top s_y + \tfrac{2\beta}{\ell^2}(s_y-s_x)^\top u - \tfrac{2\beta d}{\ell^2} - \tfrac{4\beta(\beta-1)}{\ell^2}\tfrac{q}{b}]$, $b=c^2+q$),
+# and rows are built in blocks small enough for the temporaries to stay in cache (the $n\times m$ result itself is kept).
+# The check below compares this fused block code with the plain per-pair `stein_kernel`.
 #
 # Inputs are checked once here and reused by every public function of the package:
 
@@ -293,11 +314,10 @@ def as_points_and_scores(x, score, dtype=torch.float64, device=None):
 #| export
 def _stein_block(kernel, x, s, y, sy, sxx, syy):
     "k0 between rows of (x, s) and rows of (y, sy); sxx, syy are the row-wise s.x products."
-    ell2 = kernel.lengthscale ** 2
-    q = ((x * x).sum(1)[:, None] + (y * y).sum(1)[None, :] - 2 * x @ y.T).clamp_min_(0) / ell2
-    phi, phi1, phi2 = kernel.profile(q)
-    su = x @ sy.T - syy[None, :] - sxx[:, None] + s @ y.T   # (s_j - s_i) . (x_i - x_j)
-    return phi * (s @ sy.T) + (2 / ell2) * phi1 * su - (2 / ell2) * (x.shape[1] * phi1 + 2 * q * phi2)
+    nx, ny = (x * x).sum(1), (y * y).sum(1)
+    q = torch.addmm(nx[:, None] + ny[None, :], x, y.T, alpha=-2).clamp_(min=0).div_(kernel.lengthscale ** 2)
+    su = torch.addmm(-(syy[None, :] + sxx[:, None]), torch.cat([x, s], 1), torch.cat([sy, y], 1).T)  # (s_j-s_i).(x_i-x_j)
+    return kernel.stein_combine(q, s @ sy.T, su, x.shape[1])
 
 def check_kernel(kernel):
     if not isinstance(kernel, RadialKernel): raise TypeError(f"`kernel` must be an IMQ or RBF kernel, got {type(kernel).__name__}")
@@ -309,16 +329,16 @@ def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=tor
     if standardize: xt, st = standardize_pair(xt, st, ref=xt)
     return xt, st, kernel.resolve(xt)
 
-def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**28):
+def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22):
     "Yield (start, block) with block = k0(x[start:start+b], y): row blocks whose temporaries fit `block_bytes`."
     y, sy = (x, s) if y is None else (y, sy)
     sxx, syy = (s * x).sum(1), (sy * y).sum(1)
-    rows = max(1, block_bytes // (8 * len(y) * x.element_size()))  # ~8 temporaries of shape (rows, m)
+    rows = max(1, block_bytes // (len(y) * x.element_size()))  # one (rows, m) temporary ~ block_bytes
     for i in range(0, len(x), rows):
         yield i, _stein_block(kernel, x[i:i + rows], s[i:i + rows], y, sy, sxx[i:i + rows], syy)
 
 def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *,
-                        standardize: bool = False, dtype=torch.float64, device=None, block_bytes: int = 2**28):
+                        standardize: bool = False, dtype=torch.float64, device=None, block_bytes: int = 2**22):
     "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch)."
     if (y is None) != (score_y is None): raise ValueError("give both `y` and `score_y`, or neither")
     check_kernel(kernel)

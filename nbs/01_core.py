@@ -1,0 +1,428 @@
+# %% [markdown]
+# # KSD, KSD thinning and Stein thinning
+#
+# > The kernelized Stein discrepancy of a set of points, the paper's KSD-thinning (Algorithm 2) written plainly and then fast, and Riabiz et al.'s greedy Stein thinning — each checked against closed forms, known values and the `stein-thinning` package.
+
+# %%
+#| default_exp core
+
+# %%
+#| hide
+from nbdev.showdoc import show_doc
+
+# %%
+#| export
+from __future__ import annotations
+import math, time
+import numpy as np
+import torch
+from ksrl.stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
+                        stein_row_blocks, prepare, as_points_and_scores, check_kernel)
+
+# %%
+#| export
+_all_ = ["IMQ", "RBF", "stein_kernel_matrix", "median_heuristic"]  # re-exported: `from ksrl.core import IMQ, ...`
+
+# %%
+import matplotlib.pyplot as plt
+import pytest
+from scipy import integrate, special
+
+
+# %% [markdown]
+# ## KSD of a set of points
+#
+# For points $\mathcal{W}=\{h_1,\dots,h_n\}$ and the target's score $s_p$, the paper's estimator (eq. KSD_estimate) is the
+# **V-statistic**
+#
+# $$\mathrm{KSD}(\mathcal{W}) = \frac{1}{|\mathcal{W}|}\sqrt{\sum_{i,j\in\mathcal{W}} k_0(h_i,h_j)} .$$
+#
+# It is the RKHS norm of $\frac1n\sum_i k_0(h_i,\cdot)$, so the double sum is never negative; it is biased upwards
+# ($\mathbb{E}\,\mathrm{KSD}_V^2 = \mathrm{KSD}^2 + \frac{1}{n}(\mathbb{E}k_0(x,x) - \mathrm{KSD}^2)$). Dropping the diagonal
+# gives the **U-statistic** $\frac{1}{n(n-1)}\sum_{i\ne j}k_0(h_i,h_j)$, unbiased for the population $\mathrm{KSD}^2$, which can be
+# negative. The sum is accumulated over row blocks, so memory stays $O(n\cdot\text{block})$, never $n^2$.
+
+# %%
+#| export
+def stein_kernel_sum(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None):
+    "(Σ_ij k0(x_i, x_j), Σ_i k0(x_i, x_i), n), accumulated over row blocks without forming the n×n matrix."
+    xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
+    total, diag = 0.0, 0.0
+    for i, block in stein_row_blocks(kern, xt, st):
+        total += block.sum().item()
+        diag += block.diagonal(offset=i).sum().item()
+    return total, diag, len(xt)
+
+def ksd(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None) -> float:
+    "The paper's KSD (V-statistic): sqrt(Σ_ij k0(x_i, x_j)) / n."
+    total, _, n = stein_kernel_sum(x, score, kernel, standardize=standardize, dtype=dtype, device=device)
+    return math.sqrt(max(total, 0.0)) / n
+
+def ksd_u(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None) -> float:
+    "U-statistic estimate of KSD²: Σ_{i≠j} k0(x_i, x_j) / (n(n-1)); unbiased, can be negative."
+    total, diag, n = stein_kernel_sum(x, score, kernel, standardize=standardize, dtype=dtype, device=device)
+    if n < 2: raise ValueError(f"`x` needs at least 2 points for the U-statistic, got {n}")
+    return (total - diag) / (n * (n - 1))
+
+
+# %%
+show_doc(ksd)
+
+# %% [markdown]
+# ### Known values
+#
+# **Diagonal.** For $p=N(0,I_d)$ ($s_p(x)=-x$) and IMQ with $c=1,\beta=-\frac12,\ell=1$: at $x=y$, $q=0$, $\varphi=1$, $\varphi'=-\frac12$, so
+# the boxed formula of `00_stein` gives $k_0(x,x)=\lVert x\rVert^2 + d$. Hence $\mathbb{E}_p[k_0(x,x)]=2d$, and since
+# $\mathbb{E}[k_0(x,y)]=0$ for independent $x,y\sim p$, $\mathbb{E}[\mathrm{KSD}_V^2]=\frac{1}{n^2}\cdot n\cdot 2d = 2d/n$.
+
+# %%
+rng = np.random.default_rng(0)
+for d in (1, 3, 10):
+    x = rng.normal(size=(50, d))
+    np.testing.assert_allclose(np.diag(stein_kernel_matrix(x, -x)), (x ** 2).sum(1) + d, rtol=1e-12)
+n, reps = 100, 400
+for d in (2, 5):
+    vals = np.array([ksd(x, -x) ** 2 for x in rng.normal(size=(reps, n, d))])
+    se = vals.std() / np.sqrt(reps)
+    print(f"d={d}: mean KSD_V^2 = {vals.mean():.5f} ± {se:.5f}, theory 2d/n = {2 * d / n:.5f}")
+    assert abs(vals.mean() - 2 * d / n) < 4 * se
+
+# %% [markdown]
+# **Mean shift.** For data from $q=N(\mu,I)$ against the target $p=N(0,I)$, $s_p - s_q = -\mu$ is constant, and
+# $\mathrm{KSD}^2 = \mathbb{E}_{x,y\sim q}[(s_p-s_q)(x)^\top(s_p-s_q)(y)\,k(x,y)] = \lVert\mu\rVert^2\,\mathbb{E}_{z\sim N(0,2I)}[k(z)]$.
+# For IMQ in $d=2$, $\lVert z\rVert^2\sim\mathrm{Exp}(\text{mean }4)$, and
+# $\mathbb{E}(1+\lVert z\rVert^2)^{-1/2} = \int_0^\infty \tfrac14 e^{-w/4}(1+w)^{-1/2}dw = \tfrac{\sqrt\pi}{2}e^{1/4}\,\mathrm{erfc}(\tfrac12)\approx 0.54564$.
+# The U-statistic of a large sample must agree (it is unbiased; its standard error is estimated from 10 independent batches):
+
+# %%
+closed = math.sqrt(math.pi) / 2 * math.exp(0.25) * special.erfc(0.5)
+quad = integrate.quad(lambda w: 0.25 * math.exp(-w / 4) / math.sqrt(1 + w), 0, np.inf)[0]
+mu = np.array([0.6, 0.8])  # |mu| = 1
+batches = [ksd_u(x, -x) for x in (rng.normal(size=(10, 2000, 2)) + mu)]
+est, se = np.mean(batches), np.std(batches) / np.sqrt(len(batches))
+print(f"closed form {closed:.5f}  quadrature {quad:.5f}  U-statistic {est:.5f} ± {se:.5f}")
+np.testing.assert_allclose(closed, 0.54564, atol=5e-6); np.testing.assert_allclose(quad, closed, rtol=1e-8)
+assert abs(est - closed) < 4 * se + 1e-3
+
+# %% [markdown]
+# ### Check against `stein-thinning`
+#
+# The `stein-thinning` package (Riabiz et al.) implements the IMQ Stein kernel with $c=1,\beta=-\frac12$ and identity
+# preconditioner; its kernel matrix and its cumulative KSD sequence must equal ours on random problems:
+
+# %%
+from stein_thinning.kernel import make_imq
+from stein_thinning.stein import kmat, ksd as st_ksd
+from stein_thinning.thinning import _make_stein_integrand
+for seed in range(3):
+    r = np.random.default_rng(seed)
+    n, d = r.integers(20, 60), r.integers(1, 8)
+    x, s = r.normal(size=(n, d)) * r.uniform(0.5, 2), r.normal(size=(n, d))
+    ref_K = kmat(_make_stein_integrand(x, s, standardize=False, preconditioner="id"), n)
+    np.testing.assert_allclose(stein_kernel_matrix(x, s), ref_K, rtol=1e-10, atol=1e-10)
+    ref_ksd = st_ksd(_make_stein_integrand(x, s, standardize=False, preconditioner="id"), n)
+    np.testing.assert_allclose([ksd(x[:m], s[:m]) for m in (1, n // 2, n)], ref_ksd[[0, n // 2 - 1, n - 1]], rtol=1e-10)
+    ref_std = kmat(_make_stein_integrand(x, s, standardize=True, preconditioner="id"), n)
+    np.testing.assert_allclose(stein_kernel_matrix(x, s, standardize=True), ref_std, rtol=1e-10, atol=1e-10)
+    ref_med = kmat(_make_stein_integrand(x, s, standardize=False, preconditioner="med"), n)
+    np.testing.assert_allclose(stein_kernel_matrix(x, s, IMQ(lengthscale="median")), ref_med, rtol=1e-10, atol=1e-10)
+print("kernel matrix, KSD, standardisation and median heuristic agree with stein-thinning")
+
+
+# %% [markdown]
+# ## KSD thinning (paper Algorithm 2)
+#
+# After episode $k$ the dictionary $\widetilde{\mathcal D}_{k+1}=\mathcal D_k\cup\mathcal C$ is thinned: with the reference
+# $\rho^2=\mathrm{KSD}^2(\widetilde{\mathcal D}_{k+1})$ (the paper calls it $\alpha^2$; we keep $\alpha$ for the budget knob of `02_budget`),
+#
+# ```text
+# KSD-Thinning(W, eps):
+#     rho2 <- KSD(W)^2
+#     while |W| > min_size:
+#         j <- the point whose removal leaves the smallest KSD(W \ {j})^2      # "least influential"
+#         if KSD(W \ {j})^2 < rho2 + eps:  W <- W \ {j}
+#         else: break
+#     return W
+# ```
+#
+# (The paper's `while KSD(W)^2 < rho2 + eps` guard is implied by the inner test; we add the size floor
+# `min_size` that the theory's $|\mathcal D_k|\ge f(k)$ needs.) So whenever a point is removed, the result has
+# $\mathrm{KSD}^2<\rho^2+\epsilon$, and unless the floor was reached, no single further removal stays within the budget.
+# Ties go to the lowest index. First the plainest code — a full recount for every candidate, $O(n^3)$ per removal:
+
+# %%
+#| export
+def ksd_thin_plain(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1):
+    "Algorithm 2 read literally, recomputing every candidate's KSD² from the matrix (slow reference)."
+    xt, st = as_points_and_scores(x, score)
+    K = stein_kernel_matrix(xt, st, kernel).numpy()
+    W = list(range(len(K)))
+    ksd2 = lambda idx: K[np.ix_(idx, idx)].sum() / len(idx) ** 2
+    rho2 = ksd2(W)
+    while len(W) > min_size:
+        cands = [(ksd2(W[:p] + W[p + 1:]), j) for p, j in enumerate(W)]
+        best, j = min(cands)  # smallest KSD² after removal; ties -> lowest index
+        if best < rho2 + eps: W.remove(j)
+        else: break
+    return np.array(W, dtype=np.int64)
+
+
+# %% [markdown]
+# ### The fast version: row sums
+#
+# Let $K$ be the Stein kernel matrix of $\mathcal W$, $\Sigma=\sum_{i,j\in\mathcal W}K_{ij}$ and $r_i=\sum_{j\in\mathcal W}K_{ij}$.
+# Removing $j$ removes row $j$ and column $j$, which share the entry $K_{jj}$:
+#
+# $$\Sigma_{\setminus j} = \Sigma - 2r_j + K_{jj}, \qquad \mathrm{KSD}^2(\mathcal W\setminus\{j\}) = \frac{\Sigma - 2r_j + K_{jj}}{(|\mathcal W|-1)^2}.$$
+#
+# All candidates share the denominator, so the least influential point is $\arg\max_j\,(2r_j - K_{jj})$: $O(n)$. After
+# removing $j^\star$, every remaining row sum loses one entry, $r_i \leftarrow r_i - K_{ij^\star}$ (once — the public KSD-Thinning
+# code subtracts the removed row from its cached $2r-K_{jj}$ only once instead of twice, and drifts). Each removal is
+# $O(n)$; the total is one kernel-matrix build $O(n^2d)$ plus $O(n)$ per removal, instead of $O(n^3)$ per removal.
+
+# %%
+#| export
+def _check_eps(eps):
+    if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not math.isfinite(eps) or eps < 0:
+        raise ValueError(f"`eps` must be a finite number >= 0, got {eps!r}")
+
+def _check_int(name, v, lo, hi=None):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo or (hi is not None and v > hi):
+        raise ValueError(f"`{name}` must be an integer in [{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
+
+def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1):
+    "KSD thinning on a precomputed Stein kernel matrix `K` (not modified); returns (kept indices, KSD² of kept)."
+    n = len(K)
+    active = torch.ones(n, dtype=torch.bool, device=K.device)
+    r = K.sum(1)                       # row sums over the active set
+    diag = K.diagonal().clone()
+    total = r.sum().item()
+    rho2, size = total / n ** 2, n
+    neg_inf = torch.tensor(-math.inf, dtype=K.dtype, device=K.device)
+    while size > min_size:
+        gain = torch.where(active, 2 * r - diag, neg_inf)
+        j = int(torch.argmax(gain))   # first maximum: ties -> lowest index
+        new_total = total - gain[j].item()
+        if not new_total / (size - 1) ** 2 < rho2 + eps: break
+        active[j] = False
+        r -= K[j]
+        total, size = new_total, size - 1
+    return torch.nonzero(active).flatten().cpu().numpy().astype(np.int64), total / size ** 2
+
+def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1, *,
+             standardize: bool = False, dtype=torch.float64, device=None):
+    "Indices (ascending int64) of the points KSD thinning keeps: remove least-influential points while KSD² < ρ² + eps."
+    xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
+    _check_eps(eps); _check_int("min_size", min_size, 1, len(xt))
+    K = stein_kernel_matrix(xt, st, kern)
+    return thin_kernel_matrix(K, eps, min_size)[0]
+
+
+# %%
+show_doc(ksd_thin)
+
+
+# %% [markdown]
+# ### Check: fast = plain, and the guarantees hold
+#
+# On fresh random problems (random $n$, $d$, $\epsilon$, floor, kernel; targets a standard normal with samples that are
+# shifted and scaled so that thinning has something to do), the fast version must keep exactly the plain version's points:
+
+# %%
+def random_problem(r):
+    n, d = int(r.integers(5, 40)), int(r.integers(1, 5))
+    x = r.normal(size=(n, d)) * r.uniform(0.5, 2.0) + r.normal(size=d) * r.uniform(0, 1)
+    kern = [IMQ(), IMQ(c=0.8, beta=-0.3, lengthscale=1.5), RBF(lengthscale=1.2)][int(r.integers(3))]
+    rho2 = ksd(x, -x, kern) ** 2
+    eps = float(r.choice([0.0, 0.01, 0.1, 1.0, 10.0])) * rho2
+    return x, -x, eps, kern, int(r.integers(1, n + 1))
+
+r = np.random.default_rng(42)
+sizes = []
+for trial in range(60):
+    x, s, eps, kern, floor = random_problem(r)
+    fast, plain = ksd_thin(x, s, eps, kern, floor), ksd_thin_plain(x, s, eps, kern, floor)
+    np.testing.assert_array_equal(fast, plain)
+    sizes.append((len(x), len(fast)))
+print(f"60 random problems: identical selections; kept {sum(k for _, k in sizes)} of {sum(n for n, _ in sizes)} points")
+
+
+# %%
+def check_guarantees(x, s, eps, kern, floor, keep):
+    K = stein_kernel_matrix(x, s, kern)
+    rho2 = K.sum() / len(x) ** 2
+    ksd2 = lambda idx: K[np.ix_(idx, idx)].sum() / len(idx) ** 2
+    assert np.all(np.diff(keep) > 0) and keep.dtype == np.int64 and len(keep) >= floor
+    if len(keep) < len(x): assert ksd2(keep) < rho2 + eps + 1e-12 * abs(rho2)
+    if len(keep) > floor:  # no single further removal fits the budget
+        assert all(ksd2(np.delete(keep, p)) >= rho2 + eps - 1e-12 * abs(rho2) for p in range(len(keep)))
+
+for trial in range(60):
+    x, s, eps, kern, floor = random_problem(r)
+    check_guarantees(x, s, eps, kern, floor, ksd_thin(x, s, eps, kern, floor))
+
+# %% [markdown]
+# Numpy or torch inputs give the same result; inputs are not modified; bad input is refused:
+
+# %%
+x = np.random.default_rng(1).normal(size=(30, 2)); x0 = x.copy()
+np.testing.assert_array_equal(ksd_thin(x, -x, 0.01), ksd_thin(torch.from_numpy(x), torch.from_numpy(-x), 0.01))
+np.testing.assert_array_equal(x, x0)
+assert ksd(x, -x) == ksd(torch.from_numpy(x), -torch.from_numpy(x))
+with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, -1.0)
+with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, float("nan"))
+with pytest.raises(ValueError, match="`min_size`"): ksd_thin(x, -x, 0.1, min_size=0)
+with pytest.raises(ValueError, match="`min_size`"): ksd_thin(x, -x, 0.1, min_size=31)
+with pytest.raises(ValueError, match="`score` must have the shape"): ksd_thin(x, -x[:, :1], 0.1)
+with pytest.raises(ValueError, match="`x` contains NaN"): ksd(np.full((3, 2), np.inf), x[:3])
+with pytest.raises(ValueError, match="n >= 1"): ksd(x[:0], x[:0])
+
+
+# %% [markdown]
+# ## Greedy Stein thinning (Riabiz et al. 2022)
+#
+# The other direction: instead of removing points, *select* $m$ points greedily, each step the one that minimises the
+# KSD of the selection so far (with replacement — a point may be chosen again):
+#
+# $$\pi_t = \arg\min_i\Big[k_0(x_i,x_i) + 2\sum_{t'<t}k_0(x_i,x_{\pi_{t'}})\Big].$$
+#
+# Keeping the bracket as a running vector, each step adds one row of $K$. Rows are computed on demand, $O(nd)$ per
+# step with the squared norms and $s_i^\top x_i$ precomputed, which beats building the $n\times n$ matrix unless $m$ is a
+# sizeable fraction of $n$ (then the matrix is built once, if it fits `max_matrix_bytes`).
+
+# %%
+#| export
+def _stein_rows_to(kernel, x, s):
+    "A function j -> the row k0(x_i, x_j) for all i, with O(nd) work (three matrix-vector products) per row."
+    ell2, d = kernel.lengthscale ** 2, x.shape[1]
+    nx, sxx = (x * x).sum(1) / ell2, (s * x).sum(1)
+    Z, xs, sx = torch.cat([x, s], 1), (-2 / ell2) * x, torch.cat([s, x], 1)
+    nxj, sxxj = nx.tolist(), sxx.tolist()
+    def row(j):
+        q = torch.mv(xs, x[j]).add_(nx).add_(nxj[j]).clamp_(min=0)  # |x_i - x_j|² / ℓ²
+        su = torch.mv(Z, sx[j]).sub_(sxx).sub_(sxxj[j])              # (s_j - s_i) . (x_i - x_j)
+        return kernel.stein_combine(q, torch.mv(s, s[j]), su, d)
+    return row
+
+def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: bool = False,
+               dtype=torch.float64, device=None, max_matrix_bytes: int = 2**30):
+    "Riabiz et al.'s greedy Stein thinning: `m` indices (int64, selection order, with replacement)."
+    xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
+    _check_int("m", m, 1)
+    n = len(xt)
+    # a full matrix pays off when the steps revisit many rows; rows on demand cost O(nd) each
+    full = m > n // 4 and n * n * xt.element_size() <= max_matrix_bytes
+    with torch.inference_mode():
+        row = (lambda j, K=stein_kernel_matrix(xt, st, kern): K[j]) if full else _stein_rows_to(kern, xt, st)
+        acc = stein_kernel(kern, xt, xt, st, st)  # the diagonal k0(x_i, x_i)
+        idx = np.empty(m, dtype=np.int64)
+        for t in range(m):
+            idx[t] = j = int(torch.argmin(acc))  # first minimum: ties -> lowest index
+            acc.add_(row(j), alpha=2)
+    return idx
+
+
+# %% [markdown]
+# ### Check: the same indices as `stein_thinning.thin`
+#
+# With IMQ($c=1,\beta=-\frac12,\ell=1$), no standardisation and the identity preconditioner, our selection must equal the
+# package's, index for index, on several random problems — both the full-matrix and the on-demand path:
+
+# %%
+from stein_thinning.thinning import thin as st_thin
+for seed in range(5):
+    r = np.random.default_rng(100 + seed)
+    n, d, m = int(r.integers(50, 300)), int(r.integers(1, 10)), int(r.integers(5, 40))
+    x = r.normal(size=(n, d)) * 1.3 + 0.4
+    s = -x / 1.5
+    ref = st_thin(x, s, m, standardize=False, preconditioner="id").astype(np.int64)
+    np.testing.assert_array_equal(stein_thin(x, s, m), ref)
+    np.testing.assert_array_equal(stein_thin(x, s, m, max_matrix_bytes=0), ref)
+    np.testing.assert_array_equal(stein_thin(x, s, n // 3 + 1), st_thin(x, s, n // 3 + 1, standardize=False, preconditioner="id"))
+    np.testing.assert_array_equal(stein_thin(x, s, m, standardize=True),
+                                  st_thin(x, s, m, standardize=True, preconditioner="id").astype(np.int64))
+print("stein_thin selects the same indices as stein_thinning.thin on 5 random problems")
+with pytest.raises(ValueError, match="`m`"): stein_thin(x, s, 0)
+
+# %% [markdown]
+# ## Pictures: which points thinning keeps
+#
+# A 2-D target $p=N(0,\Sigma)$ with correlation 0.8, 400 points thinned with a budget of 5% of their own $\rho^2$ and a
+# floor of 100 points. Left: a sample from $p$. Middle: the same sample with 10% outliers from a far-away blob — the
+# outliers have a large $k_0(x,x)$ and are the first to go, so the thinned set's KSD is far *smaller* than the sample's.
+# (Without the floor the contaminated sample would be thinned to a handful of points: its reference $\rho^2$ is so large
+# that almost any subset stays within the budget — the budget is relative to the dictionary being thinned.)
+# Right: greedy Stein thinning selects 40 points from the contaminated sample and avoids the outliers too.
+
+# %%
+Sig = np.array([[1.0, 0.8], [0.8, 1.0]]); P = np.linalg.inv(Sig)
+r = np.random.default_rng(7)
+clean = r.multivariate_normal(np.zeros(2), Sig, size=400)
+dirty = np.vstack([clean[:360], r.normal(size=(40, 2)) * 0.4 + np.array([3.0, -2.5])])
+fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+for ax, pts, title in ((axes[0], clean, "sample from p"), (axes[1], dirty, "10% outliers")):
+    sc = -pts @ P
+    rho = ksd(pts, sc)
+    keep = ksd_thin(pts, sc, eps=0.05 * rho ** 2, min_size=100)
+    ax.scatter(*pts.T, s=6, c="lightgray", label=f"all {len(pts)}: KSD {rho:.3f}")
+    ax.scatter(*pts[keep].T, s=10, c="C0", label=f"kept {len(keep)}: KSD {ksd(pts[keep], sc[keep]):.3f}")
+    ax.set(title=f"KSD thinning, {title}", aspect="equal"); ax.legend(loc="upper left", fontsize=8)
+    print(f"{title}: kept {len(keep)} of {len(pts)}, KSD {rho:.4f} -> {ksd(pts[keep], sc[keep]):.4f}")
+    if pts is dirty:
+        out_kept = np.isin(np.arange(360, 400), keep).sum()
+        print(f"  outliers kept: {out_kept} of 40")
+        assert out_kept == 0 and ksd(pts[keep], sc[keep]) < 0.5 * rho
+sel = stein_thin(dirty, -dirty @ P, 40)
+assert not np.isin(sel, np.arange(360, 400)).any()
+axes[2].scatter(*dirty.T, s=6, c="lightgray")
+axes[2].scatter(*dirty[sel].T, s=14, c="C3", label=f"Stein thinning, m=40 ({len(set(sel.tolist()))} distinct)")
+axes[2].set(title="greedy Stein thinning, 10% outliers", aspect="equal"); axes[2].legend(loc="upper left", fontsize=8)
+plt.tight_layout(); plt.show()
+
+
+# %% [markdown]
+# ## Speed and memory
+#
+# `python -m ksrl.bench core` (see `ksrl.bench`) measures, in one run on the same machine: the Stein kernel matrix build,
+# `ksd_thin` on $n=10{,}000$, $d=20$ removing about half (target: at most 1.5× one matrix build), `stein_thin` with
+# $n=2{,}000$, $d=20$, $m=200$ against `stein_thinning.thin` (target: at least 5× faster, same indices) and the peak memory of
+# thinning $n=20{,}000$ points in $d=47$ (the pusher's $(s,a,s')$; target: within 8 GB). A small version runs here:
+
+# %%
+#| export
+def time_call(f, *args, repeat=3, **kw):
+    "Best wall-clock time of `repeat` calls of f(*args, **kw), and the last result."
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter(); out = f(*args, **kw); best = min(best, time.perf_counter() - t0)
+    return best, out
+
+def bench_thin(n=10_000, d=20, seed=0, repeat=2):
+    "Time one Stein-kernel-matrix build against ksd_thin removing about half the points; returns a dict."
+    r = np.random.default_rng(seed)
+    x = torch.from_numpy(r.normal(size=(n, d)))
+    s = -x
+    t_build, K = time_call(stein_kernel_matrix, x, s, repeat=repeat)
+    rho2 = K.sum().item() / n ** 2
+    # budget that removes about half: KSD² of the kept half is about twice rho², so eps ~ rho² (checked below)
+    t_thin, keep = time_call(ksd_thin, x, s, rho2 * 1.0, repeat=repeat)
+    return dict(n=n, d=d, build_s=t_build, thin_s=t_thin, ratio=t_thin / t_build, kept=len(keep))
+
+def bench_stein_thin(n=2_000, d=20, m=200, seed=0, repeat=3):
+    "Time stein_thin against stein_thinning.thin on the same input; returns a dict with the speed-up."
+    from stein_thinning.thinning import thin as reference
+    r = np.random.default_rng(seed)
+    x = r.normal(size=(n, d)); s = -x
+    t_ours, ours = time_call(stein_thin, x, s, m, repeat=repeat)
+    t_ref, ref = time_call(reference, x, s, m, standardize=False, preconditioner="id", repeat=repeat)
+    return dict(n=n, d=d, m=m, ours_s=t_ours, ref_s=t_ref, speedup=t_ref / t_ours,
+                same=bool(np.array_equal(ours, ref.astype(np.int64))))
+
+
+# %%
+small = bench_thin(n=2000, d=20, repeat=1)
+print(small)
+assert small["kept"] < small["n"]
+
+# %%
+print(bench_stein_thin(n=500, d=20, m=50, repeat=1))

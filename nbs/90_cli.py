@@ -1,0 +1,141 @@
+# %% [markdown]
+# # Command line
+#
+# > `ksrl demo` (the package's main job until training lands) and the entry point of the `ksrl` command.
+
+# %%
+#| default_exp cli
+
+# %%
+#| export
+from __future__ import annotations
+import argparse, csv, json, math, os, sys
+from pathlib import Path
+import numpy as np
+from tqdm.auto import tqdm
+from ksrl.core import IMQ, ksd, ksd_thin
+from ksrl.budget import thinning_budget, coreset_floor
+
+# %% [markdown]
+# ## The demo: KSD thinning of a stream
+#
+# The outer loop of KSRL without the RL: episode $k$ brings $H$ new points from a target $p$, the dictionary
+# $\widetilde{\mathcal D}_{k}=\mathcal D_{k-1}\cup\mathcal C_k$ is thinned with budget $\epsilon_k=\epsilon_0 k^{-(1+\alpha)}$ and floor
+# $\lceil f(k)\rceil$ (`ksrl.budget`), and the dictionary's size and KSD are recorded next to the dense stream's.
+# The target is a two-component Gaussian mixture in 2-D (the paper claims its method suits multimodal posteriors),
+# whose score is available in closed form. $\epsilon_0$ is set to the data's own KSD² scale: the mean Stein-kernel diagonal
+# $\overline{k_0(x,x)}$ of the first episode (for an i.i.d. sample, $\mathbb{E}\,\mathrm{KSD}_V^2=\mathbb{E}[k_0(x,x)]/n$).
+
+# %%
+#| export
+MIX_MEANS = np.array([[-2.0, 0.0], [2.0, 0.0]])
+MIX_STD = 0.8
+
+def mixture_sample(rng: np.random.Generator, n: int) -> np.ndarray:
+    "n points from the equal-weight 2-component Gaussian mixture target."
+    comp = rng.integers(0, len(MIX_MEANS), size=n)
+    return MIX_MEANS[comp] + MIX_STD * rng.normal(size=(n, 2))
+
+def mixture_score(x: np.ndarray) -> np.ndarray:
+    "∇ log p(x) of the mixture: responsibilities times each component's score (stable log-sum-exp)."
+    diff = x[:, None, :] - MIX_MEANS[None]                   # (n, K, 2)
+    logw = -0.5 * (diff ** 2).sum(-1) / MIX_STD ** 2         # equal weights
+    resp = np.exp(logw - logw.max(1, keepdims=True)); resp /= resp.sum(1, keepdims=True)
+    return -(resp[..., None] * diff).sum(1) / MIX_STD ** 2
+
+
+# %%
+import torch
+x = mixture_sample(np.random.default_rng(0), 5)
+xt = torch.tensor(x, requires_grad=True)
+logp = torch.logsumexp(-0.5 * ((xt[:, None] - torch.tensor(MIX_MEANS)) ** 2).sum(-1) / MIX_STD ** 2, 1).sum()
+np.testing.assert_allclose(mixture_score(x), torch.autograd.grad(logp, xt)[0].numpy(), rtol=1e-10)
+
+
+# %%
+#| export
+def run_demo(episodes=30, horizon=50, alpha=0.5, seed=0, out="results/demo", progress=True):
+    "Thin a stream of `episodes` × `horizon` mixture points; write steps.csv and demo.png to `out`; return the rows."
+    if episodes < 1 or horizon < 1: raise ValueError(f"`episodes` and `horizon` must be >= 1, got {episodes}, {horizon}")
+    out = Path(out); out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    stream, keep, rows, eps0 = np.empty((0, 2)), np.empty(0, dtype=np.int64), [], None
+    bar = tqdm(range(1, episodes + 1), desc="demo episodes", disable=not progress)
+    for k in bar:
+        stream = np.vstack([stream, mixture_sample(rng, horizon)])
+        cand = np.concatenate([keep, np.arange(len(stream) - horizon, len(stream))])  # D_{k-1} ∪ C_k
+        x, s = stream[cand], mixture_score(stream[cand])
+        if eps0 is None: eps0 = float(np.mean((s ** 2).sum(1) + x.shape[1]))  # mean k0(x,x), IMQ(1,-1/2,1)
+        eps, floor = thinning_budget(k, alpha, eps0), min(coreset_floor(k, alpha), len(cand))
+        keep = cand[ksd_thin(x, s, eps, min_size=floor)]
+        row = dict(episode=k, stream=len(stream), candidates=len(cand), kept=len(keep), floor=floor, eps=eps,
+                   ksd_dictionary=ksd(stream[keep], mixture_score(stream[keep])),
+                   ksd_stream=ksd(stream, mixture_score(stream)))
+        rows.append(row)
+        bar.set_postfix(kept=row["kept"], ksd=f"{row['ksd_dictionary']:.3f}")
+        print(f"episode {k:3d}: stream {row['stream']:5d}  dictionary {row['kept']:4d} (floor {floor:3d})  "
+              f"KSD dictionary {row['ksd_dictionary']:.4f}  stream {row['ksd_stream']:.4f}", flush=True)
+        with open(out / "steps.csv", "w", newline="") as f:  # rewritten every episode: an interruption loses nothing
+            w = csv.DictWriter(f, fieldnames=list(row)); w.writeheader(); w.writerows(rows)
+    plot_demo(rows, stream, keep, out / "demo.png", alpha=alpha, seed=seed)
+    return rows
+
+def plot_demo(rows, stream, keep, path, alpha, seed):
+    "Dictionary size and KSD against the episode, and the final dictionary over the stream."
+    import matplotlib
+    if "ipykernel" not in sys.modules: matplotlib.use("Agg")  # headless when run as a command
+    import matplotlib.pyplot as plt
+    k = [r["episode"] for r in rows]
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    ax[0].plot(k, [r["stream"] for r in rows], label="dense (all points)")
+    ax[0].plot(k, [r["kept"] for r in rows], label="KSD-thinned dictionary")
+    ax[0].plot(k, [r["floor"] for r in rows], ":", label=r"floor $\lceil f(k)\rceil$")
+    ax[0].set(xlabel="episode k", ylabel="points", yscale="log", title="dictionary size"); ax[0].legend()
+    ax[1].plot(k, [r["ksd_stream"] for r in rows], label="dense")
+    ax[1].plot(k, [r["ksd_dictionary"] for r in rows], label="thinned")
+    ax[1].set(xlabel="episode k", ylabel="KSD", yscale="log", title="KSD to the target"); ax[1].legend()
+    ax[2].scatter(*stream.T, s=2, c="lightgray", label="stream")
+    ax[2].scatter(*stream[keep].T, s=6, c="C1", label=f"dictionary ({len(keep)})")
+    ax[2].set(title="final dictionary", aspect="equal"); ax[2].legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"ksrl demo: alpha={alpha}, seed={seed}"); fig.tight_layout(); fig.savefig(path, dpi=100)
+    return fig
+
+
+# %% [markdown]
+# A small run (the default `ksrl demo` is 30 episodes × 50 points):
+
+# %%
+import tempfile
+with tempfile.TemporaryDirectory() as tmp:
+    rows = run_demo(episodes=8, horizon=30, out=tmp, progress=False)
+    assert (Path(tmp) / "demo.png").exists() and len(open(Path(tmp) / "steps.csv").readlines()) == 9
+assert all(r["floor"] <= r["kept"] <= r["candidates"] for r in rows)
+assert rows[-1]["kept"] < rows[-1]["stream"]
+
+
+# %% [markdown]
+# ## The `ksrl` command
+
+# %%
+#| export
+def main(argv=None):
+    "Entry point of the `ksrl` command (and of `python -m ksrl.cli`)."
+    p = argparse.ArgumentParser(prog="ksrl", description="KSRL: posterior coresets by kernelized Stein discrepancy")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    d = sub.add_parser("demo", help="KSD thinning of a synthetic stream: sizes and KSD per episode, and a figure")
+    d.add_argument("--episodes", type=int, default=30, help="number of episodes K (default 30)")
+    d.add_argument("--horizon", type=int, default=50, help="points per episode H (default 50)")
+    d.add_argument("--alpha", type=float, default=0.5, help="budget exponent alpha in [0, 1] (default 0.5)")
+    d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    d.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
+    a = p.parse_args(argv)
+    if a.cmd == "demo":
+        rows = run_demo(a.episodes, a.horizon, a.alpha, a.seed, a.out)
+        print(f"wrote {a.out}/steps.csv and {a.out}/demo.png; final dictionary {rows[-1]['kept']} of {rows[-1]['stream']} points")
+
+if __name__ == "__main__" and "ipykernel" not in sys.modules: main()
+
+# %%
+import pytest
+with pytest.raises(SystemExit): main(["demo", "--episodes", "x"])  # argparse refuses a non-integer
+with pytest.raises(ValueError, match="`episodes`"): run_demo(episodes=0, progress=False)

@@ -1,0 +1,81 @@
+# %% [markdown]
+# # Benchmarks
+#
+# > `python -m ksrl.bench core` (and `envs`): speed and memory targets, measured as ratios within one run.
+
+# %% [markdown]
+# Timings on shared machines are noisy, so targets are never asserted in timed tests. Instead this module measures
+# *ratios* within one run on the same machine — our code against a reference measured seconds apart — and prints them
+# with the target beside each. Peak memory is measured in a fresh subprocess (its `ru_maxrss`), so that nothing else
+# the parent process allocated counts against it.
+#
+# | target (issue "core maths") | measured by |
+# |---|---|
+# | `ksd_thin`, $n=10{,}000$, $d=20$, removing about half: $\le 1.5\times$ one kernel-matrix build | `bench_thin` |
+# | `stein_thin`, $n=2{,}000$, $d=20$, $m=200$: $\ge 5\times$ faster than `stein_thinning.thin`, same indices | `bench_stein_thin` |
+# | $n=20{,}000$, $d=47$ thinned within 8 GB peak memory | `peak_memory_thin` |
+
+# %%
+#| default_exp bench
+
+# %%
+#| export
+import argparse, json, resource, subprocess, sys, time
+from ksrl.core import bench_thin, bench_stein_thin
+
+# %%
+#| export
+_MEM_SNIPPET = """
+import resource, sys, time, numpy as np, torch
+from ksrl.core import ksd_thin, ksd
+n, d = int(sys.argv[1]), int(sys.argv[2])
+x = torch.from_numpy(np.random.default_rng(0).normal(size=(n, d)))
+t0 = time.perf_counter()
+keep = ksd_thin(x, -x, eps=ksd(x, -x) ** 2)
+print(len(keep), time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+def peak_memory_thin(n=20_000, d=47):
+    "Peak resident memory (GB) of a fresh process that thins n points in d dims; returns a dict."
+    out = subprocess.run([sys.executable, "-c", _MEM_SNIPPET, str(n), str(d)], capture_output=True, text=True, check=True)
+    kept, secs, kb = out.stdout.split()
+    return dict(n=n, d=d, kept=int(kept), seconds=float(secs), peak_gb=int(kb) / 2**20)
+
+
+# %%
+#| export
+def bench_core(quick=False):
+    "Run the core benchmarks (small sizes when `quick`), print each against its target, return the results."
+    thin = bench_thin(n=2_000 if quick else 10_000, d=20, repeat=1 if quick else 2)
+    print(f"ksd_thin n={thin['n']} d={thin['d']}: kept {thin['kept']}, thin {thin['thin_s']:.2f} s / build "
+          f"{thin['build_s']:.2f} s = {thin['ratio']:.2f}x   (target <= 1.5x)")
+    st = bench_stein_thin(n=500 if quick else 2_000, d=20, m=50 if quick else 200, repeat=2 if quick else 5)
+    print(f"stein_thin n={st['n']} m={st['m']}: ours {st['ours_s'] * 1e3:.1f} ms, stein-thinning {st['ref_s'] * 1e3:.1f} ms, "
+          f"speed-up {st['speedup']:.1f}x, same indices: {st['same']}   (target >= 5x, same)")
+    mem = peak_memory_thin(n=2_000 if quick else 20_000, d=47)
+    print(f"ksd_thin n={mem['n']} d={mem['d']}: peak memory {mem['peak_gb']:.2f} GB in {mem['seconds']:.1f} s, "
+          f"kept {mem['kept']}   (target <= 8 GB)")
+    return dict(thin=thin, stein_thin=st, memory=mem)
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m ksrl.bench", description="ksrl benchmarks (ratios measured in one run)")
+    p.add_argument("what", choices=["core", "envs"], help="which benchmark")
+    p.add_argument("--quick", action="store_true", help="small sizes (seconds, for smoke tests)")
+    p.add_argument("--json", metavar="PATH", help="also write the results as JSON")
+    a = p.parse_args(argv)
+    if a.what == "core": res = bench_core(a.quick)
+    else:
+        from ksrl.envs import benchmark_envs
+        res = benchmark_envs()
+    if a.json:
+        with open(a.json, "w") as f: json.dump(res, f, indent=2, default=str)
+    return res
+
+if __name__ == "__main__" and "ipykernel" not in sys.modules: main()
+
+# %% [markdown]
+# A quick run (small sizes, so the ratios here are only indicative; the full sizes are `python -m ksrl.bench core`):
+
+# %%
+res = bench_core(quick=True)
+assert res["stein_thin"]["same"] and res["memory"]["peak_gb"] < 8
