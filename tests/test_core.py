@@ -1,0 +1,101 @@
+"Property tests for the Stein kernel, KSD and the thinning algorithms (fresh random inputs every example)."
+import numpy as np, pytest, torch
+from hypothesis import given, settings, strategies as st, HealthCheck
+from stein_thinning.thinning import thin as reference_thin
+from ksrl.core import IMQ, RBF, stein_kernel_matrix, ksd, ksd_u, ksd_thin, ksd_thin_plain, stein_thin, thin_kernel_matrix
+from ksrl.stein import stein_kernel, stein_kernel_autograd
+
+SETTINGS = dict(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+kernels = st.sampled_from([IMQ(), IMQ(c=0.5, beta=-0.3, lengthscale=2.0), IMQ(c=1.5, beta=-0.8, lengthscale=0.6),
+                           RBF(), RBF(lengthscale=0.4), RBF(lengthscale=2.5)])
+
+def problem(seed, n, d, shift=0.0, scale=1.0):
+    r = np.random.default_rng(seed)
+    x = r.normal(size=(n, d)) * scale + shift
+    return x, -x  # target N(0, I)
+
+@settings(**SETTINGS)
+@given(seed=st.integers(0, 2**31), d=st.integers(1, 6), kern=kernels)
+def test_closed_form_equals_autograd(seed, d, kern):
+    g = torch.Generator().manual_seed(seed)
+    x, y, sx, sy = (torch.randn(d, generator=g, dtype=torch.float64) * 2 for _ in range(4))
+    torch.testing.assert_close(stein_kernel(kern, x, y, sx, sy), stein_kernel_autograd(kern, x, y, sx, sy), rtol=1e-9, atol=1e-11)
+
+@settings(**SETTINGS)
+@given(seed=st.integers(0, 2**31), n=st.integers(1, 12), m=st.integers(1, 12), d=st.integers(1, 5), kern=kernels)
+def test_matrix_equals_pairwise(seed, n, m, d, kern):
+    r = np.random.default_rng(seed)
+    x, s, y, sy = r.normal(size=(n, d)), r.normal(size=(n, d)), r.normal(size=(m, d)), r.normal(size=(m, d))
+    K = stein_kernel_matrix(x, s, kern, y, sy, block_bytes=int(r.integers(1, 4096)))
+    T = lambda a: torch.from_numpy(a)
+    loop = np.array([[stein_kernel(kern, T(x[i]), T(y[j]), T(s[i]), T(sy[j])).item() for j in range(m)] for i in range(n)])
+    np.testing.assert_allclose(K, loop, rtol=1e-10, atol=1e-11)
+
+@settings(**SETTINGS)
+@given(seed=st.integers(0, 2**31), n=st.integers(2, 30), d=st.integers(1, 4), kern=kernels,
+       eps_rel=st.sampled_from([0.0, 1e-3, 0.05, 0.5, 3.0]), floor_frac=st.floats(0, 1))
+def test_ksd_thin_fast_equals_plain_and_guarantees(seed, n, d, kern, eps_rel, floor_frac):
+    x, s = problem(seed, n, d, shift=0.3, scale=1.4)
+    K = stein_kernel_matrix(x, s, kern)
+    rho2 = K.sum() / n ** 2
+    eps, floor = eps_rel * rho2, max(1, int(floor_frac * n))
+    keep = ksd_thin(x, s, eps, kern, floor)
+    np.testing.assert_array_equal(keep, ksd_thin_plain(x, s, eps, kern, floor))
+    ksd2 = lambda idx: K[np.ix_(idx, idx)].sum() / len(idx) ** 2
+    assert keep.dtype == np.int64 and keep.ndim == 1 and np.all(np.diff(keep) > 0) and len(keep) >= floor
+    tol = 1e-12 * abs(rho2) + 1e-15
+    if len(keep) < n: assert ksd2(keep) < rho2 + eps + tol
+    if len(keep) > floor: assert min(ksd2(np.delete(keep, p)) for p in range(len(keep))) >= rho2 + eps - tol
+
+@settings(**SETTINGS)
+@given(seed=st.integers(0, 2**31), n=st.integers(5, 120), d=st.integers(1, 8), m=st.integers(1, 60), standardize=st.booleans())
+def test_stein_thin_matches_stein_thinning(seed, n, d, m, standardize):
+    x, _ = problem(seed, n, d, shift=0.5, scale=1.2)
+    s = -x / 1.3
+    ref = reference_thin(x, s, m, standardize=standardize, preconditioner="id").astype(np.int64)
+    np.testing.assert_array_equal(stein_thin(x, s, m, standardize=standardize), ref)
+    np.testing.assert_array_equal(stein_thin(x, s, m, standardize=standardize, max_matrix_bytes=0), ref)
+
+def test_ksd_known_values():
+    r = np.random.default_rng(0)
+    x = r.normal(size=(40, 3))
+    np.testing.assert_allclose(np.diag(stein_kernel_matrix(x, -x)), (x ** 2).sum(1) + 3, rtol=1e-12)
+    K = stein_kernel_matrix(x, -x)
+    np.testing.assert_allclose(ksd(x, -x), np.sqrt(K.sum()) / 40, rtol=1e-12)
+    np.testing.assert_allclose(ksd_u(x, -x), (K.sum() - np.trace(K)) / (40 * 39), rtol=1e-12)
+
+def test_numpy_and_torch_agree_and_inputs_untouched():
+    x, s = problem(3, 25, 3, shift=0.2)
+    x0 = x.copy()
+    xt, stt = torch.from_numpy(x), torch.from_numpy(s)
+    np.testing.assert_array_equal(ksd_thin(x, s, 0.01), ksd_thin(xt, stt, 0.01))
+    np.testing.assert_array_equal(stein_thin(x, s, 7), stein_thin(xt, stt, 7))
+    np.testing.assert_allclose(stein_kernel_matrix(x, s), stein_kernel_matrix(xt, stt).numpy())
+    np.testing.assert_array_equal(x, x0)
+
+def test_thin_kernel_matrix_leaves_matrix_alone():
+    x, s = problem(4, 20, 2, shift=1.0)
+    K = stein_kernel_matrix(torch.from_numpy(x), torch.from_numpy(s))
+    K0 = K.clone()
+    keep, ksd2 = thin_kernel_matrix(K, 0.0)
+    torch.testing.assert_close(K, K0)
+    np.testing.assert_allclose(ksd2, ksd(x[keep], s[keep]) ** 2, rtol=1e-9)
+
+@pytest.mark.parametrize("call, match, exc", [
+    (lambda x: ksd_thin(x, -x[:3], 0.1), "`score` must have the shape", ValueError),
+    (lambda x: ksd_thin(x[None], -x[None], 0.1), "`x` must be 2-D", ValueError),
+    (lambda x: ksd_thin(x[:0], -x[:0], 0.1), "n >= 1", ValueError),
+    (lambda x: ksd_thin(np.where(x > 0.5, np.nan, x), -x, 0.1), "`x` contains NaN", ValueError),
+    (lambda x: ksd_thin(x, np.where(x > 0.5, np.inf, x), 0.1), "`score` contains NaN or inf", ValueError),
+    (lambda x: ksd_thin(x, -x, -0.1), "`eps`", ValueError),
+    (lambda x: ksd_thin(x, -x, 0.1, min_size=0), "`min_size`", ValueError),
+    (lambda x: ksd_thin(x, -x, 0.1, min_size=len(x) + 1), "`min_size`", ValueError),
+    (lambda x: stein_thin(x, -x, 0), "`m`", ValueError),
+    (lambda x: ksd(x.tolist(), -x), "`x` must be a numpy array or torch tensor", TypeError),
+    (lambda x: ksd(x, -x, kernel="imq"), "`kernel`", TypeError),
+    (lambda x: IMQ(lengthscale=-1.0), "`lengthscale`", ValueError),
+    (lambda x: RBF(lengthscale=0), "`lengthscale`", ValueError),
+    (lambda x: ksd_u(x[:1], -x[:1]), "at least 2 points", ValueError),
+])
+def test_bad_input(call, match, exc):
+    with pytest.raises(exc, match=match): call(np.random.default_rng(0).normal(size=(6, 2)))
