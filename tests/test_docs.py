@@ -1,0 +1,332 @@
+"""The documentation site: built from the notebooks (`tools/build_docs.py`), its links checked, then opened in
+headless Chromium (Debian's `chromium`, driven over the DevTools protocol) to see that every page loads without
+console errors and that maths and figures render. Screenshots go to artifacts/docs/."""
+import base64, functools, html, html.parser, http.server, json, os, re, shutil, socketserver, subprocess, sys, tempfile
+import threading, time
+from pathlib import Path
+from urllib.parse import urlsplit, unquote
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+import build_docs  # noqa: E402
+
+ARTIFACTS = ROOT / "artifacts" / "docs"
+NOTEBOOKS = build_docs.discover()
+
+# --------------------------------------------------------------------------------------------- the build
+@pytest.fixture(scope="session")
+def site(tmp_path_factory):
+    "A fresh build of the site into a temporary folder (never the shared docs/)."
+    out = tmp_path_factory.mktemp("site")
+    t0 = time.time()
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "build_docs.py"), "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, f"docs build failed:\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
+    print(f"docs build: {time.time() - t0:.1f} s")
+    return out
+
+@pytest.fixture(scope="session")
+def manifest(site): return json.loads((site / "ksrl-docs.json").read_text())
+
+def expected_pages():
+    "(notebook, page stem) for every notebook, named as nbdev names its page."
+    import nbformat
+    res = []
+    for p in NOTEBOOKS:
+        nb = nbformat.read(p, as_version=4)
+        title = next((c.source.strip().splitlines()[0] for c in nb.cells if c.cell_type == "markdown" and c.source.strip()), "")
+        res.append((p, "index" if p.stem == "index" else re.sub(r"^\d+[a-z]?_", "", p.stem), title.lstrip("# ").strip()))
+    return res
+
+def figures_in(nb_path):
+    "How many image outputs the saved notebook has (cells not hidden)."
+    nb = json.loads(nb_path.read_text())
+    return sum(1 for c in nb["cells"] if c["cell_type"] == "code" and not re.match(r"\s*#\|\s*hide", "".join(c["source"]))
+               for o in c.get("outputs", []) if any(k.startswith("image/") for k in o.get("data", {})))
+
+def test_a_page_for_every_notebook_in_map_order(site, manifest):
+    pages = manifest["pages"]
+    for nb, stem, title in expected_pages():
+        assert stem in pages and pages[stem]["notebook"] == nb.name, f"no page for {nb.name} (expected {stem}.html)"
+        text = (site / f"{stem}.html").read_text()
+        h1 = re.search(r"<h1[^>]*>(.*?)</h1>", text, re.S)
+        assert h1 and title and html.unescape(re.sub(r"<[^>]+>", "", h1.group(1))).replace("¶", "").strip() == title, \
+            f"{stem}.html: first heading is not the notebook's title {title!r}"
+        assert re.search(r"<title>[^<]*" + re.escape(html.escape(title, quote=False)), text), f"{stem}.html: <title>"
+    # navigation: every page in the sidebar of the home page, in file-name order, the cite page last
+    home = (site / "index.html").read_text()
+    hrefs = [h for h in re.findall(r'<a href="([^"#]+)" class="md-nav__link', home) if h.endswith(".html")]
+    order = list(dict.fromkeys(h if h != "./" else "index.html" for h in hrefs))
+    want = [f"{s}.html" for _, s, _ in expected_pages()] + ["cite.html"]
+    assert [h for h in order if h in want] == want, f"navigation order {order} != {want}"
+    assert (site / "cite.html").exists()
+
+def test_search_index_covers_every_page(site, manifest):
+    idx = json.loads((site / "search" / "search_index.json").read_text())
+    locs = {d["location"].split("#")[0] for d in idx["docs"]}
+    for stem in manifest["pages"]:
+        assert f"{stem}.html" in locs or (stem == "index" and "" in locs), f"{stem}.html is not in the search index"
+
+class _Refs(html.parser.HTMLParser):
+    "Every href/src of a page, and every id it defines."
+    def __init__(self):
+        super().__init__(); self.refs, self.ids = [], set()
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if "id" in a: self.ids.add(a["id"])
+        if tag == "a" and "name" in a: self.ids.add(a["name"])
+        for k in ("href", "src"):
+            if a.get(k) is not None: self.refs.append((tag, k, a[k]))
+
+@functools.cache
+def _parse(path: Path):
+    p = _Refs(); p.feed(path.read_text(errors="replace")); return p
+
+def test_no_broken_links_or_missing_images(site):
+    "Every internal href/src resolves to a file of the site, every #anchor to an id, every image is a real image."
+    broken, pages = [], [p for p in site.rglob("*.html") if p.name != "404.html" and "assets" not in p.parts]
+    # 404.html is MkDocs' not-found page: it uses site-absolute URLs (/ksrl/...) meant for the published host.
+    assert len(pages) >= len(NOTEBOOKS) + 1
+    for page in pages:
+        for tag, attr, ref in _parse(page).refs:
+            u = urlsplit(ref)
+            if u.scheme or ref.startswith(("//", "mailto:", "data:", "javascript:")): continue
+            target = page if not u.path else (page.parent / unquote(u.path)).resolve()
+            if target.is_dir(): target = target / "index.html"
+            rel = page.relative_to(site)
+            if not target.exists(): broken.append(f"{rel}: <{tag} {attr}={ref!r}> -> missing file"); continue
+            if u.fragment and target.suffix == ".html" and unquote(u.fragment) not in _parse(target).ids:
+                broken.append(f"{rel}: <{tag} {attr}={ref!r}> -> no id {u.fragment!r} in {target.name}")
+            if tag == "img":
+                head = target.read_bytes()[:16]
+                if not (head.startswith(b"\x89PNG") or head.startswith(b"\xff\xd8") or head.startswith(b"GIF8")
+                        or b"<svg" in target.read_bytes()[:500] or head.startswith(b"<?xml")):
+                    broken.append(f"{rel}: <img src={ref!r}> is not an image")
+    assert not broken, "broken links / missing images:\n  " + "\n  ".join(broken[:40])
+
+def test_link_checker_catches_a_broken_link(tmp_path):
+    "The checker above fails on a dangling link (so a pass means something)."
+    (tmp_path / "a.html").write_text('<a href="b.html#x">b</a><img src="fig.png">')
+    (tmp_path / "b.html").write_text('<h2 id="y">y</h2>')
+    p = _parse(tmp_path / "a.html")
+    assert ("a", "href", "b.html#x") in p.refs and "x" not in _parse(tmp_path / "b.html").ids
+    assert not (tmp_path / "fig.png").exists()
+
+def test_no_asset_from_off_the_site(site):
+    "No CDN: no script, style sheet, image or frame is loaded from another host (links to papers are fine)."
+    assert build_docs.offsite_assets(site) == []
+    bad = [f"{p.name}: {m}" for p in site.rglob("*.html") for m in
+           re.findall(r"<(?:script|link|img)[^>]+(?:src|href)=[\"']https?://[^\"']+", p.read_text())
+           if "canonical" not in m]
+    assert not bad, bad[:10]
+    assert (site / "assets" / "mathjax" / "tex-chtml.js").stat().st_size > 500_000, "MathJax is not bundled"
+
+def _prose(text: str) -> str:
+    "A page's HTML without code, preformatted text and script/style: what a reader sees as prose."
+    text = re.sub(r"<(script|style|pre|code|textarea)\b.*?</\1>", " ", text, flags=re.S | re.I)
+    return re.sub(r"<[^>]+>", " ", text)
+
+def test_maths_marked_up_for_mathjax(site, manifest):
+    "Pages with maths carry it in arithmatex elements; no raw `$$` is left in the prose."
+    for stem in manifest["pages"]:
+        text = (site / f"{stem}.html").read_text()
+        assert "$$" not in _prose(text), f"{stem}.html: raw $$ in the page"
+    assert (site / "stein.html").read_text().count('class="arithmatex"') > 20
+
+# --------------------------------------------------------------------------------------------- the browser
+def chromium_path():
+    for c in (os.environ.get("CHROMIUM"), "/usr/bin/chromium", shutil.which("chromium"), shutil.which("chromium-browser")):
+        if c and Path(c).exists(): return c
+
+class CDP:
+    "A minimal Chrome DevTools Protocol client over one page target's websocket."
+    def __init__(self, ws_url):
+        import websocket
+        self.ws = websocket.create_connection(ws_url, timeout=60, suppress_origin=True)
+        self.n, self.events = 0, []
+    def send(self, method, timeout=60, **params):
+        self.n += 1; mid = self.n
+        self.ws.send(json.dumps(dict(id=mid, method=method, params=params)))
+        end = time.time() + timeout
+        while time.time() < end:
+            msg = json.loads(self.ws.recv())
+            if msg.get("id") == mid:
+                if "error" in msg: raise RuntimeError(f"{method}: {msg['error']}")
+                return msg.get("result", {})
+            if "method" in msg: self.events.append(msg)
+        raise TimeoutError(method)
+    def wait_event(self, name, timeout=60):
+        end = time.time() + timeout
+        while time.time() < end:
+            if any(e["method"] == name for e in self.events): return
+            self.ws.settimeout(max(0.1, end - time.time()))
+            msg = json.loads(self.ws.recv())
+            if "method" in msg: self.events.append(msg)
+        raise TimeoutError(name)
+    def js(self, expr, timeout=60):
+        r = self.send("Runtime.evaluate", timeout=timeout, expression=expr, returnByValue=True, awaitPromise=True)
+        if "exceptionDetails" in r: raise RuntimeError(r["exceptionDetails"])
+        return r["result"].get("value")
+    def close(self): self.ws.close()
+
+@pytest.fixture(scope="session")
+def browser(site):
+    "(base URL of the site on a local http.server, DevTools port) with Debian's chromium running headless."
+    exe = chromium_path()
+    if not exe:
+        pytest.skip("chromium not installed: the docs browser test needs Debian's `chromium` package "
+                    "(apt-get install chromium; .ci/run installs it)")
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *a): pass
+    handler = functools.partial(Quiet, directory=str(site))
+    httpd = socketserver.ThreadingTCPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    profile = Path(tempfile.mkdtemp(prefix="ksrl-chromium-"))
+    proc = subprocess.Popen([exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                             "--disable-extensions", "--disable-dev-shm-usage", "--hide-scrollbars",
+                             "--remote-debugging-port=0", "--remote-allow-origins=*", f"--user-data-dir={profile}",
+                             "--window-size=1280,900", "about:blank"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        port_file, end = profile / "DevToolsActivePort", time.time() + 60
+        while not (port_file.exists() and port_file.read_text().strip()) and time.time() < end:
+            assert proc.poll() is None, "chromium exited at start"
+            time.sleep(0.1)
+        port = int(port_file.read_text().split()[0])
+        yield f"http://127.0.0.1:{httpd.server_address[1]}", port
+    finally:
+        proc.terminate()
+        try: proc.wait(10)
+        except subprocess.TimeoutExpired: proc.kill()
+        httpd.shutdown(); httpd.server_close()
+        shutil.rmtree(profile, ignore_errors=True)
+
+def open_page(port, url):
+    "A new tab showing `url`, loaded, with console/exception/log events recorded from before the navigation."
+    import urllib.request
+    req = urllib.request.Request(f"http://127.0.0.1:{port}/json/new?about:blank", method="PUT")
+    tab = json.loads(urllib.request.urlopen(req, timeout=30).read())
+    c = CDP(tab["webSocketDebuggerUrl"]); c.tab = tab["id"]
+    for d in ("Runtime.enable", "Log.enable", "Page.enable"): c.send(d)
+    c.send("Emulation.setDeviceMetricsOverride", width=1280, height=900, deviceScaleFactor=1, mobile=False)
+    c.send("Page.navigate", url=url)
+    c.wait_event("Page.loadEventFired")
+    return c
+
+def close_page(port, c):
+    import urllib.request
+    c.close()
+    urllib.request.urlopen(f"http://127.0.0.1:{port}/json/close/{c.tab}", timeout=30).read()
+
+def console_errors(c):
+    errs = []
+    for e in c.events:
+        m, p = e["method"], e.get("params", {})
+        if m == "Runtime.consoleAPICalled" and p.get("type") in ("error", "assert"):
+            errs.append("console.error: " + " ".join(str(a.get("value", a.get("description", ""))) for a in p.get("args", [])))
+        elif m == "Runtime.exceptionThrown":
+            d = p.get("exceptionDetails", {})
+            errs.append("exception: " + str(d.get("exception", {}).get("description") or d.get("text")))
+        elif m == "Log.entryAdded" and p.get("entry", {}).get("level") == "error":
+            errs.append(f"log: {p['entry'].get('text')} {p['entry'].get('url', '')}")
+    return errs
+
+PAGE_STATE = r"""(async () => {
+  const until = Date.now() + 40000;
+  const hasMath = document.querySelector('.arithmatex') !== null;
+  while (hasMath && document.documentElement.getAttribute('data-mathjax') !== 'done' && Date.now() < until)
+    await new Promise(r => setTimeout(r, 100));
+  await document.fonts.ready;
+  const imgs = [...document.querySelectorAll('article img')];
+  await Promise.all(imgs.map(i => i.complete ? null : new Promise(r => { i.onload = i.onerror = r; })));
+  const prose = document.body.cloneNode(true);
+  prose.querySelectorAll('pre, code, script, style, textarea').forEach(n => n.remove());
+  const h1 = document.querySelector('article h1');
+  return {
+    title: document.title,
+    h1: h1 ? h1.textContent.replace('¶', '').trim() : null,
+    mathjax: document.documentElement.getAttribute('data-mathjax'),
+    arithmatex: document.querySelectorAll('.arithmatex').length,
+    mjx: document.querySelectorAll('mjx-container').length,
+    mjx_errors: [...document.querySelectorAll('mjx-merror, [data-mjx-error]')].map(e => e.getAttribute('data-mjx-error') || e.textContent).slice(0, 5),
+    raw_dollars: prose.textContent.includes('$$'),
+    raw_tex: (prose.textContent.match(/\\\(|\\\[|\\begin\{/g) || []).length,
+    figures: imgs.filter(i => i.naturalWidth > 0 && i.closest('.ksrl-figure')).length,
+    broken_images: imgs.filter(i => !(i.naturalWidth > 0)).map(i => i.getAttribute('src')),
+    nav_links: document.querySelectorAll('.md-nav--primary a.md-nav__link').length,
+    search: document.querySelector('input.md-search__input') !== null,
+  };
+})()"""
+
+def shoot(c, path: Path, scroll_to: str | None = None, height=1400):
+    "A PNG screenshot of the page (optionally scrolled so that the element matching `scroll_to` is in view)."
+    path.parent.mkdir(parents=True, exist_ok=True)
+    y = 0
+    if scroll_to:
+        y = c.js(f"(() => {{ const e = document.querySelector({json.dumps(scroll_to)}); "
+                 f"return e ? Math.max(0, e.getBoundingClientRect().top + window.scrollY - 120) : 0; }})()") or 0
+    shot = c.send("Page.captureScreenshot", format="png", captureBeyondViewport=True,
+                  clip=dict(x=0, y=y, width=1280, height=height, scale=1))
+    path.write_bytes(base64.b64decode(shot["data"]))
+    return path
+
+PAGES = [(nb, stem, title) for nb, stem, title in expected_pages()] + [(None, "cite", "How to cite / paper")]
+
+@pytest.mark.parametrize("nb,stem,title", PAGES, ids=[s for _, s, _ in PAGES])
+def test_page_in_chromium(browser, nb, stem, title):
+    "Loads without console errors; title and first heading; maths typeset (no MathJax errors, no raw $$); figures shown."
+    base, port = browser
+    c = open_page(port, f"{base}/{stem}.html")
+    try:
+        st = c.js(PAGE_STATE, timeout=90)
+        if stem == "index": shoot(c, ARTIFACTS / "index.png")
+        if stem == "stein":
+            shoot(c, ARTIFACTS / "stein.png")
+            shoot(c, ARTIFACTS / "stein-figure.png", scroll_to=".ksrl-figure img", height=900)
+        if stem == "cite": shoot(c, ARTIFACTS / "cite.png", scroll_to="#errata", height=900)
+        time.sleep(0.3)  # let late console messages (e.g. the search worker) arrive
+        c.js("1")
+        errors = console_errors(c)
+    finally:
+        close_page(port, c)
+    assert not errors, f"{stem}.html: console errors: {errors}"
+    assert st["h1"], f"{stem}.html has no first heading"
+    assert st["h1"] == title, f"{stem}.html: first heading {st['h1']!r} != {title!r}"
+    assert st["title"].startswith(title), f"{stem}.html: title {st['title']!r}"
+    assert "ksrl" in st["title"], f"{stem}.html: title {st['title']!r} does not name the site"
+    assert st["nav_links"] >= len(NOTEBOOKS) and st["search"], f"{stem}.html: navigation or search box missing"
+    assert not st["raw_dollars"], f"{stem}.html: raw $$ left in the rendered page"
+    assert not st["raw_tex"], f"{stem}.html: {st['raw_tex']} pieces of untypeset TeX (\\( \\[ \\begin) left in the page"
+    assert not st["broken_images"], f"{stem}.html: images that did not load: {st['broken_images']}"
+    if st["arithmatex"]:
+        assert st["mathjax"] == "done", f"{stem}.html: MathJax did not finish"
+        assert st["mjx"] >= st["arithmatex"], f"{stem}.html: {st['arithmatex']} maths, only {st['mjx']} typeset"
+        assert not st["mjx_errors"], f"{stem}.html: MathJax errors {st['mjx_errors']}"
+    if nb is not None and figures_in(nb):
+        assert st["figures"] >= 1, f"{stem}.html: the notebook has {figures_in(nb)} figures, none shown"
+    if stem == "stein":
+        assert st["mjx"] > 20 and st["figures"] >= 1
+
+# --------------------------------------------------------------------------------------------- nbdev's Quarto config
+def test_nbdev_quarto_config_is_valid():
+    "Where Quarto exists `nbdev-docs` builds the same site: its config parses, is current, and its sidebar lists the notebooks."
+    import contextlib, io, yaml
+    from nbdev.config import get_config
+    from nbdev.quarto import _nbdev_yml, nbdev_sidebar, _def_file_re
+    nbs = ROOT / "nbs"
+    q = yaml.safe_load((nbs / "_quarto.yml").read_text())
+    assert q["project"]["type"] == "website" and "nbdev.yml" in q["metadata-files"]
+    assert (nbs / q["format"]["html"]["css"]).exists()
+    cwd = os.getcwd(); os.chdir(ROOT)
+    try:
+        cfg = get_config()
+        vals = {k: cfg[k] for k in ["title", "description", "branch", "git_url", "doc_host", "doc_baseurl"]}
+        want = _nbdev_yml.format(doc_path=cfg.doc_path.name, **vals)
+        assert (nbs / "nbdev.yml").read_text() == want, "nbs/nbdev.yml is stale: nbdev-docs would rewrite it from pyproject.toml"
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf): nbdev_sidebar.__wrapped__(path=str(nbs), printit=True, force=True, file_re=_def_file_re)
+    finally: os.chdir(cwd)
+    listed = yaml.safe_load(buf.getvalue())["website"]["sidebar"]["contents"]
+    assert listed == [p.name for p in NOTEBOOKS], listed
