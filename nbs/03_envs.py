@@ -1,0 +1,1053 @@
+# %% [markdown]
+# # The four environments
+#
+# > Continuous cart-pole, pendulum swing-up, 7-DOF reacher and 7-DOF pusher as Gymnasium environments, each with a batched torch reward function $r(s, a, s')$ for the planner.
+
+# %%
+#| default_exp envs
+
+# %%
+#| hide
+from nbdev.showdoc import show_doc
+
+# %%
+#| export
+from __future__ import annotations
+import math, os, time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Callable
+import numpy as np
+import torch
+import gymnasium
+from gymnasium import spaces
+
+# %%
+import copy
+import matplotlib.pyplot as plt
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+
+# %% [markdown]
+# MuJoCo picks its OpenGL backend when it is imported, from `MUJOCO_GL`; we default it to `egl` (headless). If the
+# backend's library is missing, `import mujoco` itself raises (PyOpenGL's `AttributeError` escapes MuJoCo's
+# `except ImportError`), which would take the physics down with the pictures. So the import falls back to
+# `MUJOCO_GL=disable`: physics works, rendering reports why it cannot (see `can_render`).
+
+# %%
+#| export
+def _import_mujoco():
+    "Import mujoco with MUJOCO_GL (default egl); on a broken GL backend, import it without rendering and say why."
+    import sys
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        import mujoco
+        return mujoco, None
+    except (AttributeError, ImportError, OSError) as e:
+        for k in [k for k in sys.modules if k == "mujoco" or k.startswith(("mujoco.", "OpenGL"))]: del sys.modules[k]
+        gl, os.environ["MUJOCO_GL"] = os.environ["MUJOCO_GL"], "disable"
+        try: import mujoco
+        finally: os.environ["MUJOCO_GL"] = gl
+        return mujoco, f"MUJOCO_GL={gl!r} failed when mujoco was imported ({type(e).__name__}: {e}); physics only, no rendering"
+
+mujoco, _GL_IMPORT_ERROR = _import_mujoco()
+
+
+# %% [markdown]
+# ## Why
+#
+# The paper evaluates KSRL on four continuous-control tasks (§"Additional Experiments and Analysis"): two
+# low-dimensional ones with Gaussian process noise and two 7-DOF arm tasks from PETS (Chua et al. 2018).
+# The agent (`06_agent`) plans with CEM on a *learned* dynamics model, so besides the environment itself it
+# needs the reward as a function it can evaluate on thousands of *predicted* transitions at once. That is why
+# every reward below is a function of the observations $(s, a, s')$ alone, and why the reacher's observation
+# carries its goal and the pusher's carries the tip and object positions.
+#
+# | short name | Gymnasium id | $d_s$ | $d_a$ | $H$ | action bounds | noise |
+# |---|---|---|---|---|---|---|
+# | `cartpole` | `ksrl/CartPole-v0` | 4 | 1 | 200 | $[-1,1]$ (force $10a$ N) | $N(0,0.01^2)$ on every state component, each step |
+# | `pendulum` | `ksrl/PendulumSwingUp-v0` | 3 | 1 | 200 | $[-2,2]$ N·m | $N(0,0.01^2)$ on $\theta$ and $\dot\theta$, each step |
+# | `reacher` | `ksrl/Reacher7DOF-v0` | 17 | 7 | 150 | $[-20,20]^7$ | random goal; optional `noise_std` on the arm state |
+# | `pusher` | `ksrl/Pusher7DOF-v0` | 20 | 7 | 150 | $[-2,2]^7$ | random object start; optional `noise_std` on the arm state |
+#
+# Conventions shared by all four (units SI: metres, radians, seconds):
+#
+# * **reward on the next state**: the reward of step $t$ is $r(s_t, a_t, s_{t+1})$ and is computed from the
+#   *observations*; none depends on $s_t$, all on $s_{t+1}$, and all but the cart-pole's balance reward on $a_t$.
+#   (Gymnasium's Pendulum-v1 and Pusher-v5 score the state *before* the step; MPC-PSRL's planner scores the current
+#   instead of the predicted state — DESIGN §4 lists that as a bug not to copy.)
+# * **actions** outside the bounds are **clipped** to them (by `step` and by the reward functions alike); an action
+#   of the wrong shape, or containing NaN or inf, raises `ValueError`.
+# * **no early termination**: every episode runs $H$ steps (`terminated` is always `False`, the `TimeLimit` wrapper
+#   truncates at $H$).
+# * every random draw (start state, goal, object start, noise) comes from the environment's own generator
+#   `self.np_random`, seeded by `reset(seed=...)`.
+#
+# Two implementations of every reward exist: the plain one inside `step` (numpy/MuJoCo, one transition) and the
+# batched torch one for the planner; a check below (and `tests/test_envs.py`) shows they agree.
+
+# %% [markdown]
+# ## Actions: shape, NaN, bounds
+#
+# One helper validates every action that enters `step`:
+
+# %%
+#| export
+def check_action(action, space: spaces.Box) -> np.ndarray:
+    "`action` as a float64 array of `space`'s shape, clipped to its bounds; ValueError on wrong shape, NaN or inf."
+    try: a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"`action` must be an array of {space.shape[0]} numbers, got {type(action).__name__}") from None
+    if a.shape != space.shape: raise ValueError(f"`action` must have shape {space.shape}, got {a.shape}")
+    if not np.isfinite(a).all(): raise ValueError(f"`action` must be finite, got {a} (NaN or inf)")
+    return np.clip(a, space.low, space.high)
+
+
+# %%
+box = spaces.Box(-2.0, 2.0, (3,), np.float32)
+np.testing.assert_array_equal(check_action([0.5, -7.0, 3.0], box), [0.5, -2.0, 2.0])
+with pytest.raises(ValueError, match=r"`action` must have shape \(3,\), got \(2,\)"): check_action([1.0, 2.0], box)
+with pytest.raises(ValueError, match="`action` must be finite"): check_action([1.0, np.nan, 0.0], box)
+with pytest.raises(TypeError, match="`action` must be an array"): check_action(["a", None, 1], box)
+
+
+# %% [markdown]
+# The batched reward functions take torch tensors (or numpy arrays, converted) whose **last** axis is the state or
+# action dimension; any leading batch axes broadcast, e.g. `(popsize, horizon, d)` from the planner. They run on
+# the device and in the dtype of their input. Inputs are only checked for their last dimension (a NaN check would
+# force a device synchronisation on every call of the planner's inner loop).
+
+# %%
+#| export
+def _as_batch(name: str, x, dim: int, like: torch.Tensor | None = None) -> torch.Tensor:
+    "`x` as a floating torch tensor whose last axis has size `dim` (on `like`'s device/dtype when given)."
+    t = torch.as_tensor(x)
+    if like is not None: t = t.to(device=like.device, dtype=like.dtype)
+    elif not t.is_floating_point(): t = t.to(torch.get_default_dtype())
+    if t.ndim == 0 or t.shape[-1] != dim: raise ValueError(f"`{name}` must have last dimension {dim}, got shape {tuple(t.shape)}")
+    return t
+
+def _sas(s, a, s_next, d_s: int, d_a: int):
+    "Validated (s, a, s') batch of tensors on one device and dtype (that of `s_next`)."
+    s_next = _as_batch("s_next", s_next, d_s)
+    return _as_batch("s", s, d_s, s_next), _as_batch("a", a, d_a, s_next), s_next
+
+
+# %% [markdown]
+# ## Continuous cart-pole
+#
+# Classic cart-pole physics (Barto, Sutton & Anderson 1983, as in Gymnasium's CartPole-v1) with a continuous force
+# $F = 10a$, $a\in[-1,1]$. Cart mass $m_c=1$, pole mass $m_p=0.1$, half-length $l=0.5$, $g=9.8$, $M=m_c+m_p$:
+#
+# $$\ddot\theta = \frac{g\sin\theta - \cos\theta\,\frac{F + m_p l\dot\theta^2\sin\theta}{M}}{l\left(\frac43 - \frac{m_p\cos^2\theta}{M}\right)},\qquad
+#   \ddot x = \frac{F + m_p l\dot\theta^2\sin\theta}{M} - \frac{m_p l\,\ddot\theta\cos\theta}{M}.$$
+#
+# Explicit Euler with $\tau=0.02$ s (positions advance with the old velocities), then independent $N(0,0.01^2)$
+# noise on each of $x,\dot x,\theta,\dot\theta$. Start: each component $\sim U(-0.05,0.05)$.
+#
+# **Observation** $s=(x,\dot x,\theta,\dot\theta)$ in m, m/s, rad (not wrapped), rad/s.
+#
+# **Rewards** (both functions of $s'$ only):
+# * the *environment* reward — what `step` returns and what the experiments report — is the balance reward
+#   $r = \mathbb{1}[\,|x'|\le 2.4 \text{ and } |\theta'|\le 12^\circ]$ on the *unwrapped* angle, as in the classic
+#   task's failure test: a pole that has fallen and spun once around ($\theta'\approx 2\pi$) has not been balanced
+#   and scores nothing. It is a function of $s'$ alone (so of $(s,a,s')$); the episode is never reset early, and the
+#   reward returns to 1 only if the cart and pole come back inside the bounds without a full turn.
+# * the *planning* reward $\cos\theta' - 0.01\,x'^2$ (MPC-PSRL's), smooth, so that CEM gets a gradient of
+#   preference even when every sampled plan has already failed. Use `reward_fn("cartpole", planning=True)`.
+
+# %%
+#| export
+class _Raster:
+    "A tiny rasteriser for the 2-D classic-control pictures (no pygame): thick segments and discs on an RGB canvas."
+    def __init__(self, width: int, height: int, xlim, ylim):
+        self.img = np.full((height, width, 3), 255, np.uint8)
+        self.w, self.h, self.xlim, self.ylim = width, height, xlim, ylim
+        self.px = (xlim[1] - xlim[0]) / width  # metres per pixel
+        self.yy, self.xx = np.mgrid[0:height, 0:width]
+    def _pix(self, p):
+        return ((p[0] - self.xlim[0]) / self.px, (self.ylim[1] - p[1]) / self.px)
+    def segment(self, p0, p1, width, color):
+        "Draw a segment from `p0` to `p1` (world units) of `width` world units."
+        (x0, y0), (x1, y1) = self._pix(p0), self._pix(p1)
+        dx, dy = x1 - x0, y1 - y0
+        t = np.clip(((self.xx - x0) * dx + (self.yy - y0) * dy) / max(dx * dx + dy * dy, 1e-12), 0, 1)
+        near = (self.xx - x0 - t * dx) ** 2 + (self.yy - y0 - t * dy) ** 2 <= (width / 2 / self.px) ** 2
+        self.img[near] = color
+    def disc(self, p, radius, color): self.segment(p, p, 2 * radius, color)
+
+
+# %%
+#| export
+class CartPoleEnv(gymnasium.Env):
+    "Continuous cart-pole balance with N(0, noise_std^2) process noise; obs (x, x_dot, theta, theta_dot), reward 1 while balanced."
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+    gravity, masscart, masspole, half_length, force_mag, tau = 9.8, 1.0, 0.1, 0.5, 10.0, 0.02
+    x_threshold, theta_threshold = 2.4, 12 * math.pi / 180
+
+    def __init__(self, render_mode: str | None = None, noise_std: float = 0.01):
+        if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
+        if not noise_std >= 0: raise ValueError(f"`noise_std` must be >= 0, got {noise_std!r}")
+        self.render_mode, self.noise_std = render_mode, float(noise_std)
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (4,), np.float64)
+        self.state = np.zeros(4)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.state = self.np_random.uniform(-0.05, 0.05, 4)
+        return self.state.copy(), {}
+
+    def step(self, action):
+        a = check_action(action, self.action_space)
+        x, x_dot, th, th_dot = self.state
+        force = self.force_mag * a[0]
+        total, polemass_length = self.masscart + self.masspole, self.masspole * self.half_length
+        cos, sin = math.cos(th), math.sin(th)
+        temp = (force + polemass_length * th_dot ** 2 * sin) / total
+        th_acc = (self.gravity * sin - cos * temp) / (self.half_length * (4 / 3 - self.masspole * cos ** 2 / total))
+        x_acc = temp - polemass_length * th_acc * cos / total
+        s = np.array([x + self.tau * x_dot, x_dot + self.tau * x_acc, th + self.tau * th_dot, th_dot + self.tau * th_acc])
+        self.state = s + self.noise_std * self.np_random.standard_normal(4)
+        x, th = self.state[0], self.state[2]
+        reward = float(abs(x) <= self.x_threshold and abs(th) <= self.theta_threshold)
+        return self.state.copy(), reward, False, False, {"planning_reward": math.cos(th) - 0.01 * x * x}
+
+    def render(self):
+        if self.render_mode != "rgb_array": return None
+        x, _, th, _ = self.state
+        r = _Raster(600, 300, (-3.0, 3.0), (-0.6, 2.4))
+        r.segment((-2.4, 0), (2.4, 0), 0.02, (80, 80, 80))
+        r.segment((x - 0.25, 0), (x + 0.25, 0), 0.25, (40, 40, 40))
+        r.segment((x, 0), (x + 2 * self.half_length * math.sin(th), 2 * self.half_length * math.cos(th)), 0.08, (202, 152, 101))
+        r.disc((x, 0), 0.05, (129, 132, 203))
+        return r.img
+
+
+# %%
+#| export
+def cartpole_reward(s, a, s_next) -> torch.Tensor:
+    "Cart-pole balance (environment) reward 1[|x'| <= 2.4 and |theta'| <= 12 deg] (theta unwrapped), batched over leading axes."
+    s, a, s_next = _sas(s, a, s_next, 4, 1)
+    ok = (s_next[..., 0].abs() <= CartPoleEnv.x_threshold) & (s_next[..., 2].abs() <= CartPoleEnv.theta_threshold)
+    return ok.to(s_next.dtype)
+
+def cartpole_planning_reward(s, a, s_next) -> torch.Tensor:
+    "Cart-pole smooth planning reward cos(theta') - 0.01 x'^2 (MPC-PSRL's), batched over leading axes."
+    s, a, s_next = _sas(s, a, s_next, 4, 1)
+    return torch.cos(s_next[..., 2]) - 0.01 * s_next[..., 0] ** 2
+
+
+# %% [markdown]
+# ### Check: a step by hand, and the batched reward equals `step`'s
+#
+# With `noise_std=0` one step from a known state must equal the equations above evaluated by hand:
+
+# %%
+env = CartPoleEnv(noise_std=0.0); env.reset(seed=0)
+env.state = np.array([0.1, -0.2, 0.05, 0.3])
+obs, rew, *_ = env.step(np.array([0.5]))
+th, thd, F, M = 0.05, 0.3, 5.0, 1.1
+temp = (F + 0.05 * thd ** 2 * np.sin(th)) / M
+th_acc = (9.8 * np.sin(th) - np.cos(th) * temp) / (0.5 * (4 / 3 - 0.1 * np.cos(th) ** 2 / M))
+x_acc = temp - 0.05 * th_acc * np.cos(th) / M
+np.testing.assert_allclose(obs, [0.1 - 0.02 * 0.2, -0.2 + 0.02 * x_acc, 0.05 + 0.02 * 0.3, 0.3 + 0.02 * th_acc], rtol=1e-14)
+assert rew == 1.0
+
+
+# %% [markdown]
+# ## Pendulum swing-up
+#
+# Gymnasium's pendulum (Pendulum-v1): $g=10$, $m=l=1$, $\Delta t=0.05$ s, torque $|u|\le2$, speed $|\dot\theta|\le 8$,
+# $\theta=0$ upright. Semi-implicit Euler:
+#
+# $$\dot\theta' = \operatorname{clip}\Big(\dot\theta + \big(\tfrac{3g}{2l}\sin\theta + \tfrac{3}{ml^2}u\big)\Delta t,\ \pm 8\Big),\qquad \theta' = \theta + \dot\theta'\Delta t,$$
+#
+# then independent $N(0,0.01^2)$ noise on $\theta'$ and $\dot\theta'$ (and $\dot\theta'$ clipped to $\pm8$ again, so that the
+# observation stays in its space). The swing-up start is **hanging down**: $\theta_0 = \pi + N(0,0.01^2)$,
+# $\dot\theta_0\sim N(0,0.01^2)$ (Pendulum-v1 starts anywhere in $[-\pi,\pi]$, which makes exploration easy).
+#
+# **Observation** $s=(\cos\theta,\sin\theta,\dot\theta)$. **Reward** from $s'$ and $a$:
+# $r = -(\bar\theta'^2 + 0.1\,\dot\theta'^2 + 0.001\,u^2)$ with $\bar\theta'=\operatorname{atan2}(\sin\theta',\cos\theta')\in(-\pi,\pi]$,
+# so a random policy near the bottom collects about $-\pi^2$ per step.
+
+# %%
+#| export
+class PendulumSwingUpEnv(gymnasium.Env):
+    "Pendulum swing-up from hanging down, N(0, noise_std^2) noise on theta and theta_dot; obs (cos, sin, theta_dot)."
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+    g, m, l, dt, max_speed, max_torque = 10.0, 1.0, 1.0, 0.05, 8.0, 2.0
+
+    def __init__(self, render_mode: str | None = None, noise_std: float = 0.01):
+        if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
+        if not noise_std >= 0: raise ValueError(f"`noise_std` must be >= 0, got {noise_std!r}")
+        self.render_mode, self.noise_std = render_mode, float(noise_std)
+        self.action_space = spaces.Box(-self.max_torque, self.max_torque, (1,), np.float32)
+        high = np.array([1.0, 1.0, self.max_speed])
+        self.observation_space = spaces.Box(-high, high, dtype=np.float64)
+        self.theta = self.theta_dot = 0.0
+
+    def _obs(self): return np.array([math.cos(self.theta), math.sin(self.theta), self.theta_dot])
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.theta = math.pi + 0.01 * self.np_random.standard_normal()
+        self.theta_dot = 0.01 * self.np_random.standard_normal()
+        return self._obs(), {}
+
+    def step(self, action):
+        u = check_action(action, self.action_space)[0]
+        thd = self.theta_dot + (3 * self.g / (2 * self.l) * math.sin(self.theta) + 3 / (self.m * self.l ** 2) * u) * self.dt
+        thd = min(max(thd, -self.max_speed), self.max_speed)
+        th = self.theta + thd * self.dt
+        noise = self.noise_std * self.np_random.standard_normal(2)
+        self.theta, self.theta_dot = th + noise[0], min(max(thd + noise[1], -self.max_speed), self.max_speed)
+        wrapped = (self.theta + math.pi) % (2 * math.pi) - math.pi
+        reward = -(wrapped ** 2 + 0.1 * self.theta_dot ** 2 + 0.001 * u ** 2)
+        return self._obs(), reward, False, False, {}
+
+    def render(self):
+        if self.render_mode != "rgb_array": return None
+        r = _Raster(400, 400, (-1.3, 1.3), (-1.3, 1.3))
+        r.segment((0, 0), (math.sin(self.theta), math.cos(self.theta)), 0.2, (204, 77, 77))
+        r.disc((0, 0), 0.06, (0, 0, 0))
+        return r.img
+
+
+# %%
+#| export
+def pendulum_reward(s, a, s_next) -> torch.Tensor:
+    "Pendulum reward -(theta'^2 + 0.1 theta_dot'^2 + 0.001 u^2), theta' wrapped to (-pi, pi], from s' and a; batched."
+    s, a, s_next = _sas(s, a, s_next, 3, 1)
+    th = torch.atan2(s_next[..., 1], s_next[..., 0])
+    u = a[..., 0].clamp(-PendulumSwingUpEnv.max_torque, PendulumSwingUpEnv.max_torque)
+    return -(th ** 2 + 0.1 * s_next[..., 2] ** 2 + 0.001 * u ** 2)
+
+
+# %% [markdown]
+# Check a noise-free step against Gymnasium's own `Pendulum-v1` from the same state (its reward scores the state
+# *before* the step, ours the state after, so we compare the next states and our reward on them):
+
+# %%
+gym_pend = gymnasium.make("Pendulum-v1").unwrapped; gym_pend.reset(seed=0)
+ours = PendulumSwingUpEnv(noise_std=0.0); ours.reset(seed=0)
+for th0, thd0, u in [(2.0, -1.0, 1.5), (-0.3, 7.9, 2.0), (3.1, 0.0, -2.0)]:
+    gym_pend.state = np.array([th0, thd0]); ours.theta, ours.theta_dot = th0, thd0
+    g_obs, *_ = gym_pend.step(np.array([u], np.float32))
+    o_obs, o_rew, *_ = ours.step(np.array([u]))
+    np.testing.assert_allclose(o_obs, g_obs, rtol=1e-6, atol=1e-6)  # Gymnasium computes in float32
+    th1 = np.arctan2(o_obs[1], o_obs[0])
+    np.testing.assert_allclose(o_rew, -(th1 ** 2 + 0.1 * o_obs[2] ** 2 + 0.001 * u ** 2), rtol=1e-12)
+
+
+# %% [markdown]
+# ## The 7-DOF arm
+#
+# Both arm tasks use the 7-joint arm (shoulder pan/lift, upper-arm roll, elbow flex, forearm roll, wrist flex/roll)
+# of the model that Gymnasium ships for Pusher-v5 (`gymnasium/envs/mujoco/assets/pusher_v5.xml`: zero gravity,
+# Euler integrator, $\Delta t = 0.01$ s, the object-density fix that MuJoCo $\ge 3$ needs). No XML is copied: both
+# models are **derived from that file at run time** with `mujoco.MjSpec`, which edits a parsed model before it is
+# compiled. The changes are listed in the two builders below.
+
+# %%
+#| export
+def arm_spec() -> mujoco.MjSpec:
+    "A fresh MjSpec of Gymnasium's Pusher-v5 model (the 7-DOF arm, a table, an object and a goal)."
+    import gymnasium.envs.mujoco as gym_mujoco
+    return mujoco.MjSpec.from_file(str(Path(gym_mujoco.__file__).parent / "assets" / "pusher_v5.xml"))
+
+@lru_cache(maxsize=None)
+def reacher_model() -> mujoco.MjModel:
+    "The 7-DOF reacher (PETS reacher3d): the arm alone at the origin, zero gravity, motors +-20, a mocap goal sphere."
+    spec = arm_spec()
+    for name in ("object", "goal"): spec.delete(spec.body(name))
+    spec.delete(spec.geom("table"))                      # nothing to collide with: a free-space reaching task
+    spec.body("r_shoulder_pan_link").pos = [0, 0, 0]     # shoulder at the origin: goal coordinates are world coordinates
+    spec.option.gravity = [0, 0, 0]
+    for act in spec.actuators: act.ctrlrange = [-20.0, 20.0]
+    spec.body("tips_arm").add_site(name="fingertip", pos=[0.1, 0, 0], size=[0.015, 0, 0], rgba=[0.2, 0.3, 1, 1])
+    goal = spec.worldbody.add_body(name="goal", mocap=True, pos=[0.0, 0.25, 0.0])  # drawn per episode by ReacherEnv
+    goal.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.03, 0, 0], rgba=[1, 0.1, 0.1, 0.8], contype=0, conaffinity=0)
+    return spec.compile()
+
+@lru_cache(maxsize=None)
+def pusher_model() -> mujoco.MjModel:
+    "The 7-DOF pusher (PETS): Pusher-v5's model with a fixed goal (its slide joints removed) and a `tip` site."
+    spec = arm_spec()
+    for name in ("goal_slidey", "goal_slidex"): spec.delete(spec.joint(name))  # the goal never moves
+    spec.option.gravity = [0, 0, 0]
+    spec.body("tips_arm").add_site(name="tip", pos=[0.1, 0, 0], size=[0.015, 0, 0], rgba=[0.2, 0.3, 1, 1])
+    return spec.compile()
+
+
+# %% [markdown]
+# The `fingertip`/`tip` site sits at the mouth of the gripper, midway between its two finger spheres — the centre
+# of mass of Gymnasium's `tips_arm` body. (Gymnasium's and PETS's `get_body_com("tips_arm")` actually returns that
+# body's *origin*, the wrist; we name the point we mean.)
+
+# %%
+rm, pm = reacher_model(), pusher_model()
+print("reacher: nq", rm.nq, "nu", rm.nu, "ctrl", rm.actuator_ctrlrange[0], "gravity", rm.opt.gravity, "dt", rm.opt.timestep)
+print("pusher:  nq", pm.nq, "nu", pm.nu, "ctrl", pm.actuator_ctrlrange[0], "joints", [pm.joint(i).name for i in range(pm.njnt)][-2:])
+assert (rm.nq, rm.nu, rm.nmocap, pm.nq, pm.nu) == (7, 7, 1, 9, 7)
+d = mujoco.MjData(rm); mujoco.mj_forward(rm, d)
+np.testing.assert_allclose(rm.body_subtreemass[0] > 0, True)
+np.testing.assert_allclose(d.site("fingertip").xpos, [0.1 + 0.4 + 0.321 + 0.1, 0, 0], atol=1e-12)  # arm stretched along +x
+
+
+# %% [markdown]
+# ### Forward kinematics in torch
+#
+# The reacher's reward needs the end-effector position $p(q)$ of predicted joint angles $q\in\mathbb{R}^7$, for thousands
+# of them at once, so MuJoCo (one state at a time) will not do. MuJoCo's kinematics of a serial chain is simple to
+# restate. Each body $b$ has a fixed offset $(\mathbf{t}_b, R_b)$ in its parent's frame; a hinge joint with axis
+# $\mathbf{n}$ through anchor $\mathbf{c}$ (body frame) and angle $q-q_0$ rotates the body about that anchor:
+#
+# $$p_b = p_{\rm parent} + R_{\rm parent}\mathbf{t}_b,\quad R \leftarrow R_{\rm parent}R_b,\qquad
+#   \text{per joint: } p_b \leftarrow p_b + R\,(\mathbf{c} - J\mathbf{c}),\ R\leftarrow R J,$$
+#
+# with Rodrigues' formula $J = I + \sin\phi\,[\mathbf{n}]_\times + (1-\cos\phi)[\mathbf{n}]_\times^2$, $\phi = q-q_0$; the site
+# is at $p_b + R\,\mathbf{t}_{\rm site}$. All offsets, axes, anchors and reference angles are **read from the compiled
+# `MjModel`**, so the torch code follows the model if it changes.
+#
+# `frames` is the plain version: it composes the $3\times3$ rotations from the world outwards, as MuJoCo does, and
+# gives every body's frame. The planner only needs the site, and batched $3\times3$ products are slow for tiny
+# matrices, so `__call__` runs the same composition *backwards* on a vector: starting from $\mathbf{t}_{\rm site}$,
+# each joint maps $v\mapsto \mathbf{c} + J(v-\mathbf{c})$ with $Jv = v\cos\phi + (\mathbf{n}\times v)\sin\phi + \mathbf{n}(\mathbf{n}^\top v)(1-\cos\phi)$
+# (a plane rotation of two components when $\mathbf{n}$ is a coordinate axis, as all seven are here), and each body
+# $v\mapsto \mathbf{t}_b + R_b v$ — elementwise operations on the three components only, all sines and cosines in one call.
+
+# %%
+#| export
+def _rodrigues(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    "Rotation matrices (..., 3, 3) about unit `axis` (3,) by `angle` (...)."
+    K = torch.zeros(3, 3, dtype=axis.dtype, device=axis.device)
+    K[0, 1], K[0, 2], K[1, 0], K[1, 2], K[2, 0], K[2, 1] = -axis[2], axis[1], axis[2], -axis[0], -axis[1], axis[0]
+    s, c = torch.sin(angle)[..., None, None], torch.cos(angle)[..., None, None]
+    return torch.eye(3, dtype=axis.dtype, device=axis.device) + s * K + (1 - c) * (K @ K)
+
+def _rotate_components(axis_np: np.ndarray, axis: torch.Tensor, c, s, v):
+    "Components (x, y, z) of v rotated about unit `axis` by the angle with cosine `c` and sine `s` (Rodrigues)."
+    k = np.flatnonzero(axis_np)
+    if len(k) == 1:  # axis = +-e_k: a plane rotation of the other two components
+        i, j = (k[0] + 1) % 3, (k[0] + 2) % 3
+        s = s * float(np.sign(axis_np[k[0]]))
+        out = list(v); out[i], out[j] = c * v[i] - s * v[j], s * v[i] + c * v[j]
+        return out
+    n = axis
+    cross = (n[1] * v[2] - n[2] * v[1], n[2] * v[0] - n[0] * v[2], n[0] * v[1] - n[1] * v[0])
+    dot = n[0] * v[0] + n[1] * v[1] + n[2] * v[2]
+    return [v[m] * c + cross[m] * s + n[m] * dot * (1 - c) for m in range(3)]
+
+class ArmKinematics:
+    "Batched torch forward kinematics of the serial hinge chain from the world to `site` of a compiled MjModel."
+    def __init__(self, model: mujoco.MjModel, site: str):
+        sid = model.site(site).id
+        chain, b = [], int(model.site_bodyid[sid])
+        while b != 0: chain.append(b); b = int(model.body_parentid[b])
+        self.bodies, self.links = chain[::-1], []
+        for b in self.bodies:
+            rot = np.zeros(9); mujoco.mju_quat2Mat(rot, model.body_quat[b])
+            joints = []
+            for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]):
+                if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE: raise ValueError(f"joint {model.joint(j).name!r} is not a hinge")
+                adr = int(model.jnt_qposadr[j])
+                joints.append((adr, model.jnt_axis[j].copy(), model.jnt_pos[j].copy(), float(model.qpos0[adr])))
+            self.links.append((model.body_pos[b].copy(), rot.reshape(3, 3), joints))
+        self.site_pos, self.nq = model.site_pos[sid].copy(), max(j[0] for _, _, js in self.links for j in js) + 1
+        self._q0 = model.qpos0[:self.nq].copy()
+        self._cache = {}
+
+    def _consts(self, dtype, device):
+        key = (dtype, device)
+        if key not in self._cache:
+            t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
+            self._cache[key] = ([(t(p), t(R), bool(np.any(p)), not np.allclose(R, np.eye(3)),
+                                  [(adr, t(ax), t(c), q0, bool(np.any(c))) for adr, ax, c, q0 in js]) for p, R, js in self.links],
+                                t(self.site_pos))
+        return self._cache[key]
+
+    def frames(self, q: torch.Tensor):
+        "World positions (..., 3) and rotations (..., 3, 3) of every body of the chain, for joint angles `q` (..., nq)."
+        if q.shape[-1] < self.nq: raise ValueError(f"`q` must have last dimension >= {self.nq}, got shape {tuple(q.shape)}")
+        links, _ = self._consts(q.dtype, q.device)
+        p = torch.zeros(*q.shape[:-1], 3, dtype=q.dtype, device=q.device)
+        R = torch.eye(3, dtype=q.dtype, device=q.device).expand(*q.shape[:-1], 3, 3)
+        out = []
+        for pos, rot, has_pos, has_rot, joints in links:
+            if has_pos: p = p + R @ pos
+            if has_rot: R = R @ rot
+            for adr, axis, anchor, q0, has_anchor in joints:
+                J = _rodrigues(axis, q[..., adr] - q0)
+                if has_anchor: p = p + R @ (anchor - J @ anchor)
+                R = R @ J
+            out.append((p, R))
+        return out
+
+    def site_from_frames(self, q: torch.Tensor) -> torch.Tensor:
+        "World position (..., 3) of the site from the composed frames (plain version of `__call__`)."
+        p, R = self.frames(q)[-1]
+        return p + R @ self._consts(q.dtype, q.device)[1]
+
+    def __call__(self, q: torch.Tensor) -> torch.Tensor:
+        "World position (..., 3) of the site for joint angles `q` (..., nq): matrix-free, from the site back to the world."
+        if q.shape[-1] < self.nq: raise ValueError(f"`q` must have last dimension >= {self.nq}, got shape {tuple(q.shape)}")
+        links, site = self._consts(q.dtype, q.device)
+        q0 = torch.as_tensor(self._q0, dtype=q.dtype, device=q.device)
+        phi = q[..., :self.nq] - q0
+        cos, sin = torch.cos(phi), torch.sin(phi)
+        v = [site[0], site[1], site[2]]                      # components, broadcast against the batch as they meet it
+        for (pos, rot, has_pos, has_rot, joints), plain in zip(reversed(links), reversed(self.links)):
+            for (adr, axis, anchor, _, has_anchor), (_, ax_np, c_np, _) in zip(reversed(joints), reversed(plain[2])):
+                if has_anchor: v = [v[k] - anchor[k] for k in range(3)]
+                v = _rotate_components(ax_np, axis, cos[..., adr], sin[..., adr], v)
+                if has_anchor: v = [v[k] + anchor[k] for k in range(3)]
+            if has_rot: v = [rot[k, 0] * v[0] + rot[k, 1] * v[1] + rot[k, 2] * v[2] for k in range(3)]
+            if has_pos: v = [v[k] + pos[k] if plain[0][k] != 0 else v[k] for k in range(3)]
+        return torch.stack(torch.broadcast_tensors(*v), -1)
+
+
+# %% [markdown]
+# Check against MuJoCo's own kinematics on random joint angles (far outside the joint ranges too — the formula
+# must hold for any angle), for the site and for every body's position and orientation:
+
+# %%
+def check_kinematics(model, site, n=200, seed=0):
+    fk, data, rng = ArmKinematics(model, site), mujoco.MjData(model), np.random.default_rng(seed)
+    q = rng.uniform(-np.pi, np.pi, (n, fk.nq))
+    got_site = fk(torch.from_numpy(q)).numpy()
+    np.testing.assert_allclose(fk.site_from_frames(torch.from_numpy(q)).numpy(), got_site, atol=1e-13)  # fast = plain
+    got_frames = [(p.numpy(), R.numpy()) for p, R in fk.frames(torch.from_numpy(q))]
+    worst = 0.0
+    for i in range(n):
+        data.qpos[:fk.nq] = q[i]; mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(got_site[i], data.site(site).xpos, atol=1e-12)
+        for b, (p, R) in zip(fk.bodies, got_frames):
+            np.testing.assert_allclose(p[i], data.xpos[b], atol=1e-12)
+            np.testing.assert_allclose(R[i].ravel(), data.xmat[b], atol=1e-12)
+        worst = max(worst, np.abs(got_site[i] - data.site(site).xpos).max())
+    return worst
+print(f"largest |torch FK - MuJoCo| (reacher fingertip): {check_kinematics(reacher_model(), 'fingertip'):.1e} m")
+print(f"largest |torch FK - MuJoCo| (pusher tip):        {check_kinematics(pusher_model(), 'tip'):.1e} m")
+
+# %% [markdown]
+# The arm's axes are all coordinate axes, so the general branch of `_rotate_components` is not exercised by the
+# model; check it against the Rodrigues matrix on random axes:
+
+# %%
+g = torch.Generator().manual_seed(0)
+for _ in range(5):
+    n = torch.nn.functional.normalize(torch.randn(3, generator=g, dtype=torch.float64), dim=0)
+    phi, v = torch.randn(10, generator=g, dtype=torch.float64), torch.randn(10, 3, generator=g, dtype=torch.float64)
+    got = torch.stack(_rotate_components(n.numpy(), n, torch.cos(phi), torch.sin(phi), list(v.unbind(-1))), -1)
+    torch.testing.assert_close(got, (_rodrigues(n, phi) @ v[..., None])[..., 0], rtol=1e-12, atol=1e-12)
+    for e in torch.eye(3, dtype=torch.float64):  # the plane-rotation branch, both signs
+        for sign in (1.0, -1.0):
+            got = torch.stack(_rotate_components((sign * e).numpy(), sign * e, torch.cos(phi), torch.sin(phi), list(v.unbind(-1))), -1)
+            torch.testing.assert_close(got, (_rodrigues(sign * e, phi) @ v[..., None])[..., 0], rtol=1e-12, atol=1e-12)
+
+
+# %% [markdown]
+# ### The MuJoCo environment base
+#
+# A small base class steps the simulation `frame_skip` times per action, then runs `mj_forward` so that the
+# positions it reports (`site_xpos`, `xpos`) belong to the *new* joint state — after `mj_step` alone they lag one
+# physics step behind, and the reward computed from the observation would not match. Optional process noise
+# $N(0,\sigma^2)$ (`noise_std`, default 0 as in PETS and MPC-PSRL's code) is added to the arm's joint angles and
+# velocities after each step. Rendering is off-screen (`mujoco.Renderer`; `MUJOCO_GL=egl` by default, `osmesa` also works).
+
+# %%
+#| export
+class _ArmEnv(gymnasium.Env):
+    "Base of the 7-DOF arm tasks: frame skip, optional process noise on the arm state, off-screen rendering."
+    metadata = {"render_modes": ["rgb_array"]}
+    n_arm = 7
+    camera = dict(lookat=(0.3, -0.2, -0.2), distance=2.3, azimuth=135.0, elevation=-30.0)
+
+    def __init__(self, model, frame_skip, render_mode=None, noise_std=0.0, width=480, height=480):
+        if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
+        if not noise_std >= 0: raise ValueError(f"`noise_std` must be >= 0, got {noise_std!r}")
+        self.model, self.data, self.frame_skip = model, mujoco.MjData(model), frame_skip
+        self.render_mode, self.noise_std, self.width, self.height = render_mode, float(noise_std), width, height
+        self.dt = model.opt.timestep * frame_skip
+        self.metadata = {**self.metadata, "render_fps": int(round(1 / self.dt))}
+        low, high = model.actuator_ctrlrange.T.astype(np.float32)
+        self.action_space = spaces.Box(low, high, dtype=np.float32)
+        self._renderer = None
+
+    def _reset_arm(self):
+        mujoco.mj_resetData(self.model, self.data)  # arm at rest at q = 0 (stretched along +x)
+
+    def _simulate(self, ctrl):
+        self.data.ctrl[:] = ctrl
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+        if self.noise_std > 0:
+            self.data.qpos[:self.n_arm] += self.noise_std * self.np_random.standard_normal(self.n_arm)
+            self.data.qvel[:self.n_arm] += self.noise_std * self.np_random.standard_normal(self.n_arm)
+        mujoco.mj_forward(self.model, self.data)
+
+    def render(self):
+        if self.render_mode != "rgb_array": return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            self._cam = mujoco.MjvCamera()
+            for k, v in self.camera.items(): setattr(self._cam, k, v)
+        self._renderer.update_scene(self.data, camera=self._cam)
+        return self._renderer.render()
+
+    def close(self):
+        if self._renderer is not None: self._renderer.close(); self._renderer = None
+
+
+# %% [markdown]
+# ## 7-DOF reacher
+#
+# PETS's *reacher3d*: move the fingertip to a goal in free space. Model: the arm alone with its shoulder at the
+# origin, zero gravity, motors $\pm20$, $\Delta t=0.01$ s, frame skip 2 (so one step is 0.02 s). Each episode draws a goal
+# $g = (0, 0.25, 0) + N(0, 0.1^2 I_3)$; the arm starts at rest at $q=0$.
+#
+# **Observation** (17) $s = (q_{1..7},\ g_{x,y,z},\ \dot q_{1..7})$: joint angles (rad), goal (m, world frame), joint
+# velocities (rad/s). **Reward** from $s'$ and $a$: $r = -\lVert p(q') - g\rVert^2 - 0.01\lVert a\rVert^2$, with $p$ the
+# fingertip position (MuJoCo's in `step`, `ArmKinematics` in the batched function).
+
+# %%
+#| export
+class ReacherEnv(_ArmEnv):
+    "7-DOF reacher (PETS reacher3d): obs (q[7], goal[3], q_dot[7]); reward -|fingertip - goal|^2 - 0.01|a|^2."
+    goal_mean, goal_std, ctrl_cost = (0.0, 0.25, 0.0), 0.1, 0.01
+    camera = dict(lookat=(0.3, 0.1, 0.0), distance=1.8, azimuth=120.0, elevation=-35.0)
+
+    def __init__(self, render_mode=None, noise_std=0.0, width=480, height=480):
+        super().__init__(reacher_model(), 2, render_mode, noise_std, width, height)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (17,), np.float64)
+        self.goal = np.array(self.goal_mean)
+
+    def _obs(self): return np.concatenate([self.data.qpos[:7], self.goal, self.data.qvel[:7]])
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._reset_arm()
+        self.goal = np.array(self.goal_mean) + self.goal_std * self.np_random.standard_normal(3)
+        self.data.mocap_pos[0] = self.goal
+        mujoco.mj_forward(self.model, self.data)
+        return self._obs(), {}
+
+    def step(self, action):
+        a = check_action(action, self.action_space)
+        self._simulate(a)
+        dist2 = float(np.sum((self.data.site("fingertip").xpos - self.goal) ** 2))
+        reward = -dist2 - self.ctrl_cost * float(a @ a)
+        return self._obs(), reward, False, False, {"distance": math.sqrt(dist2)}
+
+
+# %%
+#| export
+REACHER_KINEMATICS = ArmKinematics(reacher_model(), "fingertip")
+
+def reacher_reward(s, a, s_next) -> torch.Tensor:
+    "Reacher reward -|p(q') - goal'|^2 - 0.01|a|^2 with p the torch forward kinematics; batched."
+    s, a, s_next = _sas(s, a, s_next, 17, 7)
+    a = a.clamp(-20.0, 20.0)
+    tip = REACHER_KINEMATICS(s_next[..., :7])
+    return -((tip - s_next[..., 7:10]) ** 2).sum(-1) - ReacherEnv.ctrl_cost * (a ** 2).sum(-1)
+
+
+# %% [markdown]
+# ## 7-DOF pusher
+#
+# PETS's *pusher*: push a cylinder (radius 5 cm, sliding on the table in $x,y$) to a fixed goal with the gripper.
+# Model: Pusher-v5's, goal fixed at $(0.45,-0.05,-0.323)$, $\Delta t = 0.01$ s, frame skip 4 (0.04 s per step), actions $\pm2$.
+# Each episode starts the object with slide offsets $(\Delta y, \Delta x) = (-0.25, 0.15) + N(0, 0.025^2 I_2)$ from its
+# body position $(0.45, -0.05)$ — i.e. around $(0.60, -0.30, -0.275)$ in the world — and the arm at rest at $q=0$.
+#
+# **Observation** (20) $s = (q_{1..7},\ \dot q_{1..7},\ \text{tip}_{x,y,z},\ \text{obj}_{x,y,z})$ (rad, rad/s, m, m; world frame).
+# **Reward** from $s'$ and $a$: $r = -\big(1.25\,\lVert \text{obj}'-\text{goal}\rVert_1 + 0.5\,\lVert\text{obj}'-\text{tip}'\rVert_1 + 0.1\lVert a\rVert^2\big)$.
+# The object's centre is 4.8 cm above the goal disc's, so the first term never drops below $1.25\times0.048=0.06$
+# (PETS's cost has the same constant).
+
+# %%
+#| export
+class PusherEnv(_ArmEnv):
+    "7-DOF pusher (PETS): obs (q[7], q_dot[7], tip[3], object[3]); reward -(1.25 L1(obj-goal) + 0.5 L1(obj-tip) + 0.1|a|^2)."
+    goal = np.array([0.45, -0.05, -0.323])
+    object_start, object_std = (-0.25, 0.15), 0.025  # (obj_slidey, obj_slidex) offsets
+    camera = dict(lookat=(0.45, -0.25, -0.3), distance=2.0, azimuth=160.0, elevation=-45.0)
+
+    def __init__(self, render_mode=None, noise_std=0.0, width=480, height=480):
+        super().__init__(pusher_model(), 4, render_mode, noise_std, width, height)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (20,), np.float64)
+        np.testing.assert_allclose(self.model.body("goal").pos, self.goal)  # the model and the reward agree on the goal
+
+    def _obs(self):
+        d = self.data
+        return np.concatenate([d.qpos[:7], d.qvel[:7], d.site("tip").xpos, d.body("object").xpos])
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._reset_arm()
+        dy, dx = np.array(self.object_start) + self.object_std * self.np_random.standard_normal(2)
+        self.data.joint("obj_slidey").qpos, self.data.joint("obj_slidex").qpos = dy, dx
+        mujoco.mj_forward(self.model, self.data)
+        return self._obs(), {}
+
+    def step(self, action):
+        a = check_action(action, self.action_space)
+        self._simulate(a)
+        obj, tip = self.data.body("object").xpos, self.data.site("tip").xpos
+        dist, near = np.abs(obj - self.goal).sum(), np.abs(obj - tip).sum()
+        reward = -(1.25 * dist + 0.5 * near + 0.1 * float(a @ a))
+        return self._obs(), float(reward), False, False, {"object_to_goal": float(dist)}
+
+
+# %%
+#| export
+def pusher_reward(s, a, s_next) -> torch.Tensor:
+    "Pusher reward -(1.25 L1(obj' - goal) + 0.5 L1(obj' - tip') + 0.1|a|^2) from s' and a; batched."
+    s, a, s_next = _sas(s, a, s_next, 20, 7)
+    a = a.clamp(-2.0, 2.0)
+    goal = torch.as_tensor(PusherEnv.goal, dtype=s_next.dtype, device=s_next.device)
+    tip, obj = s_next[..., 14:17], s_next[..., 17:20]
+    return -(1.25 * (obj - goal).abs().sum(-1) + 0.5 * (obj - tip).abs().sum(-1) + 0.1 * (a ** 2).sum(-1))
+
+
+# %% [markdown]
+# ## The public API: `ENVS`, `make_env`, `reward_fn`
+#
+# Registration happens when `ksrl.envs` is imported. `ENVS` maps the CLI's short names to a `TaskSpec` with
+# everything the planner and the agent need.
+
+# %%
+#| export
+@dataclass(frozen=True)
+class TaskSpec:
+    "What the agent needs to know about one task: ids, sizes, horizon, action bounds, reward functions, obs layout."
+    name: str
+    id: str
+    env_class: type
+    horizon: int
+    obs_dim: int
+    act_dim: int
+    action_low: float
+    action_high: float
+    reward_fn: Callable
+    planning_reward_fn: Callable
+    obs_labels: tuple
+    reward_uses: str
+    doc: str = ""
+
+_arm = lambda kind: tuple(f"q{i}" + kind for i in range(1, 8))
+ENVS = {t.name: t for t in [
+    TaskSpec("cartpole", "ksrl/CartPole-v0", CartPoleEnv, 200, 4, 1, -1.0, 1.0, cartpole_reward, cartpole_planning_reward,
+             ("x", "x_dot", "theta", "theta_dot"), "s'",
+             "env reward 1[|x'|<=2.4, |theta'|<=12deg]; planning reward cos(theta') - 0.01 x'^2"),
+    TaskSpec("pendulum", "ksrl/PendulumSwingUp-v0", PendulumSwingUpEnv, 200, 3, 1, -2.0, 2.0, pendulum_reward, pendulum_reward,
+             ("cos_theta", "sin_theta", "theta_dot"), "s', a", "-(theta'^2 + 0.1 theta_dot'^2 + 0.001 u^2)"),
+    TaskSpec("reacher", "ksrl/Reacher7DOF-v0", ReacherEnv, 150, 17, 7, -20.0, 20.0, reacher_reward, reacher_reward,
+             _arm("") + ("goal_x", "goal_y", "goal_z") + _arm("_dot"), "s', a", "-|fingertip(q') - goal|^2 - 0.01|a|^2"),
+    TaskSpec("pusher", "ksrl/Pusher7DOF-v0", PusherEnv, 150, 20, 7, -2.0, 2.0, pusher_reward, pusher_reward,
+             _arm("") + _arm("_dot") + ("tip_x", "tip_y", "tip_z", "obj_x", "obj_y", "obj_z"), "s', a",
+             "-(1.25 L1(obj'-goal) + 0.5 L1(obj'-tip') + 0.1|a|^2)"),
+]}
+
+for _t in ENVS.values():
+    if _t.id not in gymnasium.registry:
+        gymnasium.register(id=_t.id, entry_point=_t.env_class, max_episode_steps=_t.horizon)
+
+
+# %%
+#| export
+def _task(name: str) -> TaskSpec:
+    if name not in ENVS: raise ValueError(f"`name` must be one of {sorted(ENVS)}, got {name!r}")
+    return ENVS[name]
+
+def make_env(name: str, seed: int | None = None, **kwargs) -> gymnasium.Env:
+    "gymnasium.make of task `name` (short name) with its time limit H; reset once with `seed` when given."
+    env = gymnasium.make(_task(name).id, **kwargs)
+    if seed is not None: env.reset(seed=seed); env.action_space.seed(seed)
+    return env
+
+def reward_fn(name: str, planning: bool = False) -> Callable:
+    "Batched torch reward r(s, a, s_next) -> (...,) of task `name`; `planning=True` gives the planner's reward."
+    t = _task(name)
+    return t.planning_reward_fn if planning else t.reward_fn
+
+
+# %%
+show_doc(make_env)
+
+# %%
+show_doc(reward_fn)
+
+
+# %%
+def task_table():
+    "The tasks as a plain-text table."
+    rows = [f"{'name':9} {'id':24} {'H':>4} {'d_s':>4} {'d_a':>4}  {'bounds':11} {'uses':6} reward"]
+    for t in ENVS.values():
+        rows.append(f"{t.name:9} {t.id:24} {t.horizon:4} {t.obs_dim:4} {t.act_dim:4}  [{t.action_low:g}, {t.action_high:g}]".ljust(60)
+                    + f" {t.reward_uses:6} {t.doc}")
+    return "\n".join(rows)
+print(task_table())
+
+# %%
+for t in ENVS.values():
+    env = make_env(t.name, seed=0)
+    assert env.spec.max_episode_steps == t.horizon and env.observation_space.shape == (t.obs_dim,) == (len(t.obs_labels),)
+    assert env.action_space.shape == (t.act_dim,)
+    np.testing.assert_array_equal(env.action_space.low, t.action_low); np.testing.assert_array_equal(env.action_space.high, t.action_high)
+    env.close()
+with pytest.raises(ValueError, match="`name` must be one of"): make_env("acrobot")
+with pytest.raises(ValueError, match="`render_mode`"): CartPoleEnv(render_mode="human")
+
+# %% [markdown]
+# ### Check: Gymnasium's environment checker
+
+# %%
+for t in ENVS.values():
+    env = t.env_class()
+    check_env(env, skip_render_check=True)
+    env.close()
+print("check_env passed for", list(ENVS))
+
+
+# %% [markdown]
+# ### Check: the batched reward equals the reward `step` returns
+#
+# Roll each task out with random actions, sampled from a box *twice* as wide as the bounds so that clipping is
+# exercised, collect $(s, a, s', r)$, and evaluate the batched function on the whole batch at once in float64
+# (and once in float32, looser), with the noise on and off:
+
+# %%
+def rollout(name, seed=0, steps=None, scale=2.0, **kw):
+    "One random-action episode of task `name`: arrays s, a, s_next, r (actions drawn from `scale` x the bounds)."
+    env, rng, t = make_env(name, **kw), np.random.default_rng(seed), ENVS[name]
+    obs, _ = env.reset(seed=seed)
+    S, A, S2, R = [], [], [], []
+    for _ in range(steps or t.horizon):
+        a = rng.uniform(scale * t.action_low, scale * t.action_high, t.act_dim)
+        obs2, r, term, trunc, _ = env.step(a)
+        S.append(obs); A.append(a); S2.append(obs2); R.append(r); obs = obs2
+        if term or trunc: break
+    env.close()
+    return tuple(map(np.array, (S, A, S2, R)))
+
+def check_reward_fn(name, **kw):
+    s, a, s2, r = rollout(name, **kw)
+    for fn in {reward_fn(name), reward_fn(name, planning=True)}:
+        if fn is cartpole_planning_reward: continue  # not what step returns; checked below
+        got = fn(torch.from_numpy(s), torch.from_numpy(a), torch.from_numpy(s2))
+        np.testing.assert_allclose(got.numpy(), r, rtol=1e-10, atol=1e-10)
+        got32 = fn(*(torch.from_numpy(x).float() for x in (s, a, s2)))
+        assert got32.dtype == torch.float32
+        np.testing.assert_allclose(got32.numpy(), r, rtol=1e-4, atol=1e-4 * np.abs(r).max())
+    return len(r)
+for name in ENVS:
+    for noise in (0.0, 0.01):
+        check_reward_fn(name, noise_std=noise)
+print("batched reward = step reward on random transitions of all four tasks, with and without noise")
+
+# %% [markdown]
+# (For the cart-pole, float32 could in principle flip the 0/1 reward for a state within $10^{-7}$ of the boundary;
+# this rollout has none.) The cart-pole's planning reward is reported by `step` in `info["planning_reward"]`:
+
+# %%
+env = make_env("cartpole", seed=3); obs, _ = env.reset(seed=3)
+obs2, r, *_, info = env.step(np.array([0.3]))
+np.testing.assert_allclose(cartpole_planning_reward(torch.tensor(obs), torch.tensor([0.3]), torch.tensor(obs2)).item(), info["planning_reward"], rtol=1e-12)
+
+# %% [markdown]
+# Broadcasting over leading axes, and bad input:
+
+# %%
+fn = reward_fn("reacher")
+out = fn(torch.zeros(17), torch.zeros(5, 30, 7), torch.zeros(5, 30, 17))
+assert out.shape == (5, 30)
+assert reward_fn("pusher")(np.zeros((2, 20)), np.zeros((2, 7)), np.zeros((2, 20))).shape == (2,)
+with pytest.raises(ValueError, match=r"`s_next` must have last dimension 17"): fn(torch.zeros(17), torch.zeros(7), torch.zeros(16))
+with pytest.raises(ValueError, match=r"`a` must have last dimension 7"): fn(torch.zeros(17), torch.zeros(6), torch.zeros(17))
+env = make_env("pusher", seed=0)
+with pytest.raises(ValueError, match=r"`action` must have shape \(7,\)"): env.step(np.zeros(6))
+with pytest.raises(ValueError, match="`action` must be finite"): env.step(np.full(7, np.nan))
+
+# %% [markdown]
+# ### Check: seeding
+#
+# The same seed gives the same trajectory (noise, goal and object start included), a different seed a different one:
+
+# %%
+for name in ENVS:
+    s_a, *_ = rollout(name, seed=5, steps=20); s_b, *_ = rollout(name, seed=5, steps=20); s_c, *_ = rollout(name, seed=6, steps=20)
+    np.testing.assert_array_equal(s_a, s_b)
+    assert np.abs(s_a - s_c).max() > 1e-3, name
+
+
+# %% [markdown]
+# ### Check: the pusher's object is moved by contact
+#
+# A scripted push: a Jacobian-transpose controller drives the tip towards the object's centre ($\tau = J^\top k_p(\text{obj}-\text{tip}) - k_d\dot q$,
+# clipped to the bounds). With the object's collisions switched off the same script leaves it in place, so
+# the displacement comes from contact and nothing else.
+
+# %%
+def scripted_push(steps=150, contact=True, seed=0):
+    "Object displacement (m, in the table plane) after `steps` steps of a tip-to-object Jacobian-transpose controller."
+    env = PusherEnv()
+    if not contact:  # a private copy of the model in which the object collides with nothing
+        env.model = copy.copy(env.model); env.model.geom_contype[env.model.body("object").geomadr[0]] = 0
+        env.data = mujoco.MjData(env.model)
+    start, _ = env.reset(seed=seed); obs = start
+    m, d, jac = env.model, env.data, np.zeros((3, env.model.nv))
+    for _ in range(steps):
+        mujoco.mj_jacSite(m, d, jac, None, m.site("tip").id)
+        obs, *_ = env.step(np.clip(jac[:, :7].T @ (20 * (obs[17:20] - obs[14:17])) - 0.5 * obs[7:14], -2, 2))
+    return float(np.linalg.norm(obs[17:19] - start[17:19]))
+
+moved, moved_ghost = scripted_push(), scripted_push(contact=False)
+print(f"object moved {100 * moved:.2f} cm with contact, {100 * moved_ghost:.2g} cm without")
+assert moved > 0.01 and moved_ghost < 1e-9
+
+# %% [markdown]
+# ## Random policy: the order of the returns
+#
+# Uniform random actions within the bounds, five episodes per task. These are the floors the learning curves of
+# `1x_<env>` start from; `tests/test_envs.py` checks that they stay in the bands printed here.
+
+# %%
+#| export
+RANDOM_RETURN_BANDS = {"cartpole": (5, 60), "pendulum": (-2100, -1500), "reacher": (-2000, -1200), "pusher": (-450, -200)}
+
+def random_returns(name: str, episodes: int = 5, seed: int = 0) -> np.ndarray:
+    "Undiscounted returns of `episodes` episodes of uniform random actions within the bounds of task `name`."
+    t, rng, out = _task(name), np.random.default_rng(seed), []
+    env = make_env(name)
+    for ep in range(episodes):
+        env.reset(seed=seed + ep); total, done = 0.0, False
+        while not done:
+            _, r, term, trunc, _ = env.step(rng.uniform(t.action_low, t.action_high, t.act_dim))
+            total += r; done = term or trunc
+        out.append(total)
+    env.close()
+    return np.array(out)
+
+
+# %%
+for name in ENVS:
+    R = random_returns(name)
+    lo, hi = RANDOM_RETURN_BANDS[name]
+    print(f"{name:9} random-policy return {R.mean():9.1f} ± {R.std():6.1f}   (band {lo}..{hi})")
+    assert lo < R.mean() < hi
+
+
+# %% [markdown]
+# ## Pictures
+#
+# A frame of each task after 30 random steps (MuJoCo renders off-screen; the two classic tasks are drawn by `_Raster`):
+
+# %%
+#| export
+def can_render() -> tuple[bool, str]:
+    "Whether MuJoCo can render off-screen here, and why not (MUJOCO_GL backend, EGL/OSMesa libraries)."
+    if _GL_IMPORT_ERROR: return False, _GL_IMPORT_ERROR
+    try:
+        m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom type='sphere' size='.1'/></worldbody></mujoco>")
+        with mujoco.Renderer(m, 8, 8) as r: r.update_scene(mujoco.MjData(m)); r.render()
+        return True, f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}"
+    except Exception as e:  # no display, no EGL/OSMesa library, ...
+        return False, f"MuJoCo cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: {type(e).__name__}: {e}"
+
+
+# %%
+ok, why = can_render(); print(why)
+if ok:
+    fig, axes = plt.subplots(1, 4, figsize=(16, 4))
+    for ax, name in zip(axes, ENVS):
+        env = make_env(name, render_mode="rgb_array"); env.reset(seed=1); rng = np.random.default_rng(1)
+        for _ in range(30): env.step(rng.uniform(ENVS[name].action_low, ENVS[name].action_high, ENVS[name].act_dim))
+        img = env.render(); env.close()
+        assert img.dtype == np.uint8 and img.ndim == 3 and img.std() > 5, name  # a picture, not a blank frame
+        ax.imshow(img); ax.set_title(ENVS[name].id); ax.axis("off")
+    plt.tight_layout(); plt.show()
+
+# %% [markdown]
+# A short rollout of each task under random actions: the observation components and the reward per step.
+
+# %%
+fig, axes = plt.subplots(2, 4, figsize=(18, 6), sharex="col")
+for j, name in enumerate(ENVS):
+    t = ENVS[name]
+    s, a, s2, r = rollout(name, seed=2, scale=1.0)
+    show = range(t.obs_dim) if t.obs_dim <= 4 else ([7, 8, 9] if name == "reacher" else [14, 15, 16, 17, 18, 19])
+    for k in show: axes[0, j].plot(s2[:, k], label=t.obs_labels[k])
+    if name == "reacher":
+        tip = REACHER_KINEMATICS(torch.from_numpy(s2[:, :7])).numpy()
+        for k, c in enumerate("xyz"): axes[0, j].plot(tip[:, k], "--", label=f"tip_{c}")
+    axes[0, j].set_title(t.id); axes[0, j].legend(fontsize=7, ncol=2)
+    axes[1, j].plot(r); axes[1, j].set(xlabel="step", ylabel="reward")
+plt.tight_layout(); plt.show()
+
+
+# %% [markdown]
+# ## Speed
+#
+# The planner evaluates the reward on `(popsize, horizon)` predicted transitions per CEM iteration — $500\times30$ for
+# the cart-pole, up to 5 iterations per step — and one planning step should cost about 50 ms (DESIGN §4). So a
+# reward call on $500\times30$ states must take a small fraction of that. `benchmark_envs` measures both the
+# environments (steps per second through `gymnasium.make`'s wrappers, random actions) and the batched rewards.
+#
+# `threads=1` by default: these are small kernels (15 000 × 3 floats), and on the shared 2-core machine this
+# package is developed on, two torch intra-op threads made the very same calls 10–20× *slower* (e.g. the reacher's
+# forward kinematics); the planner should measure before raising `torch.set_num_threads`.
+
+# %%
+#| export
+def benchmark_envs(n_steps: int = 2000, batch: tuple = (500, 30), repeats: int = 20, device: str = "cpu",
+                   dtype=torch.float32, budget_s: float = 0.05, names=None, threads: int | None = 1,
+                   verbose: bool = True) -> list[dict]:
+    "Steps/s of each environment and evaluations/s of each batched reward on `batch` states (torch `threads`); prints a table."
+    rows, old_threads = [], torch.get_num_threads()
+    if threads: torch.set_num_threads(threads)
+    try: rows = _bench(n_steps, batch, repeats, device, dtype, budget_s, names)
+    finally: torch.set_num_threads(old_threads)
+    if verbose: print(_bench_table(rows, batch, dtype, device, threads or old_threads, budget_s))
+    return rows
+
+def _bench(n_steps, batch, repeats, device, dtype, budget_s, names):
+    rows = []
+    for name in names or ENVS:
+        t, rng = _task(name), np.random.default_rng(0)
+        env = make_env(name, seed=0); acts = rng.uniform(t.action_low, t.action_high, (n_steps, t.act_dim))
+        t0 = time.perf_counter()
+        for a in acts:
+            *_, term, trunc, _ = env.step(a)
+            if term or trunc: env.reset()
+        env_sps = n_steps / (time.perf_counter() - t0); env.close()
+        g = torch.Generator().manual_seed(0)
+        s, s2 = (torch.randn(*batch, t.obs_dim, generator=g).to(device, dtype) for _ in range(2))
+        a = torch.rand(*batch, t.act_dim, generator=g).to(device, dtype) * (t.action_high - t.action_low) + t.action_low
+        for fn_name, fn in {"reward": t.reward_fn, "planning_reward": t.planning_reward_fn}.items():
+            if fn_name == "planning_reward" and fn is t.reward_fn: continue
+            with torch.inference_mode():
+                fn(s, a, s2)  # warm-up
+                if device != "cpu": torch.cuda.synchronize()
+                t0 = time.perf_counter()
+                for _ in range(repeats): fn(s, a, s2)
+                if device != "cpu": torch.cuda.synchronize()
+                per_call = (time.perf_counter() - t0) / repeats
+            rows.append(dict(env=name, fn=fn_name, env_steps_per_s=env_sps, reward_call_ms=1e3 * per_call,
+                             reward_states_per_s=math.prod(batch) / per_call, share_of_budget=per_call / budget_s))
+    return rows
+
+def _bench_table(rows, batch, dtype, device, threads, budget_s):
+    out = [f"batch {batch}, {dtype}, {device}, torch threads {threads}",
+           f"{'env':9} {'function':16} {'env steps/s':>12} {'reward call (ms)':>17} {'states/s':>12} {'of ' + str(int(budget_s * 1e3)) + ' ms':>9}"]
+    for r in rows:
+        out.append(f"{r['env']:9} {r['fn']:16} {r['env_steps_per_s']:12,.0f} {r['reward_call_ms']:17.2f} "
+                   f"{r['reward_states_per_s']:12,.0f} {100 * r['share_of_budget']:8.1f}%")
+    return "\n".join(out)
+
+
+# %%
+bench = benchmark_envs(n_steps=1000, repeats=10)
+assert all(r["share_of_budget"] < 0.2 for r in bench)  # a reward call is a small part of one planning step
