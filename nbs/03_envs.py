@@ -14,7 +14,7 @@ from nbdev.showdoc import show_doc
 #| export
 from __future__ import annotations
 import math, os, time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Callable
@@ -572,7 +572,7 @@ class _ArmEnv(gymnasium.Env):
         self.model, self.data, self.frame_skip = model, mujoco.MjData(model), frame_skip
         self.render_mode, self.noise_std, self.width, self.height = render_mode, float(noise_std), width, height
         self.dt = model.opt.timestep * frame_skip
-        self.metadata = {**self.metadata, "render_fps": int(round(1 / self.dt))}
+        assert self.metadata["render_fps"] == round(1 / self.dt), "class metadata must match the time step"
         low, high = model.actuator_ctrlrange.T.astype(np.float32)
         self.action_space = spaces.Box(low, high, dtype=np.float32)
         self._renderer = None
@@ -616,6 +616,7 @@ class _ArmEnv(gymnasium.Env):
 #| export
 class ReacherEnv(_ArmEnv):
     "7-DOF reacher (PETS reacher3d): obs (q[7], goal[3], q_dot[7]); reward -|fingertip - goal|^2 - 0.01|a|^2."
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # 0.01 s x frame skip 2
     goal_mean, goal_std, ctrl_cost = (0.0, 0.25, 0.0), 0.1, 0.01
     camera = dict(lookat=(0.3, 0.1, 0.0), distance=1.8, azimuth=120.0, elevation=-35.0)
 
@@ -671,6 +672,7 @@ def reacher_reward(s, a, s_next) -> torch.Tensor:
 #| export
 class PusherEnv(_ArmEnv):
     "7-DOF pusher (PETS): obs (q[7], q_dot[7], tip[3], object[3]); reward -(1.25 L1(obj-goal) + 0.5 L1(obj-tip) + 0.1|a|^2)."
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}  # 0.01 s x frame skip 4
     goal = np.array([0.45, -0.05, -0.323])
     object_start, object_std = (-0.25, 0.15), 0.025  # (obj_slidey, obj_slidex) offsets
     camera = dict(lookat=(0.45, -0.25, -0.3), distance=2.0, azimuth=160.0, elevation=-45.0)
@@ -803,6 +805,9 @@ with pytest.raises(ValueError, match="`render_mode`"): CartPoleEnv(render_mode="
 
 # %% [markdown]
 # ### Check: Gymnasium's environment checker
+#
+# It warns about two things on purpose: unbounded observation boxes (cart position, joint velocities, … have no
+# physical bound here) and action boxes other than $[-1,1]$ (the paper's bounds, kept so that actions are in N·m).
 
 # %%
 for t in ENVS.values():
