@@ -83,12 +83,11 @@ class _Refs(html.parser.HTMLParser):
 def _parse(path: Path):
     p = _Refs(); p.feed(path.read_text(errors="replace")); return p
 
-def test_no_broken_links_or_missing_images(site):
-    "Every internal href/src resolves to a file of the site, every #anchor to an id, every image is a real image."
-    broken, pages = [], [p for p in site.rglob("*.html") if p.name != "404.html" and "assets" not in p.parts]
+def broken_links(site: Path) -> list[str]:
+    "Internal href/src that do not resolve to a file of the site, #anchors without their id, images that are not images."
+    broken = []
     # 404.html is MkDocs' not-found page: it uses site-absolute URLs (/ksrl/...) meant for the published host.
-    assert len(pages) >= len(NOTEBOOKS) + 1
-    for page in pages:
+    for page in sorted(p for p in site.rglob("*.html") if p.name != "404.html" and "assets" not in p.relative_to(site).parts):
         for tag, attr, ref in _parse(page).refs:
             u = urlsplit(ref)
             if u.scheme or ref.startswith(("//", "mailto:", "data:", "javascript:")): continue
@@ -99,19 +98,25 @@ def test_no_broken_links_or_missing_images(site):
             if u.fragment and target.suffix == ".html" and unquote(u.fragment) not in _parse(target).ids:
                 broken.append(f"{rel}: <{tag} {attr}={ref!r}> -> no id {u.fragment!r} in {target.name}")
             if tag == "img":
-                head = target.read_bytes()[:16]
-                if not (head.startswith(b"\x89PNG") or head.startswith(b"\xff\xd8") or head.startswith(b"GIF8")
-                        or b"<svg" in target.read_bytes()[:500] or head.startswith(b"<?xml")):
+                head = target.read_bytes()[:512]
+                if not (head.startswith((b"\x89PNG", b"\xff\xd8", b"GIF8")) or b"<svg" in head):
                     broken.append(f"{rel}: <img src={ref!r}> is not an image")
+    return broken
+
+def test_no_broken_links_or_missing_images(site):
+    "Every internal href/src of the built site resolves (files, #anchors); every image exists and is an image."
+    assert len(list(site.glob("*.html"))) >= len(NOTEBOOKS) + 1
+    broken = broken_links(site)
     assert not broken, "broken links / missing images:\n  " + "\n  ".join(broken[:40])
 
-def test_link_checker_catches_a_broken_link(tmp_path):
-    "The checker above fails on a dangling link (so a pass means something)."
-    (tmp_path / "a.html").write_text('<a href="b.html#x">b</a><img src="fig.png">')
+def test_link_checker_catches_broken_links(tmp_path):
+    "The checker fails on a missing page, a missing anchor, a missing image and a non-image (so a pass means something)."
+    (tmp_path / "a.html").write_text('<a href="b.html#y">ok</a> <a href="b.html#x">bad anchor</a> <a href="c.html">missing</a>'
+                                     '<img src="fig.png"> <img src="b.html"> <a href="https://arxiv.org/abs/2206.01162">ext</a>')
     (tmp_path / "b.html").write_text('<h2 id="y">y</h2>')
-    p = _parse(tmp_path / "a.html")
-    assert ("a", "href", "b.html#x") in p.refs and "x" not in _parse(tmp_path / "b.html").ids
-    assert not (tmp_path / "fig.png").exists()
+    _parse.cache_clear()
+    found = broken_links(tmp_path)
+    assert len(found) == 4 and all(any(k in f for f in found) for k in ("no id 'x'", "c.html", "fig.png", "not an image")), found
 
 def test_no_asset_from_off_the_site(site):
     "No CDN: no script, style sheet, image or frame is loaded from another host (links to papers are fine)."
@@ -134,10 +139,76 @@ def test_maths_marked_up_for_mathjax(site, manifest):
         assert "$$" not in _prose(text), f"{stem}.html: raw $$ in the page"
     assert (site / "stein.html").read_text().count('class="arithmatex"') > 20
 
+def _page_text(site, stem):
+    "A page's visible text (tags removed, entities decoded, whitespace collapsed): code, outputs and prose."
+    text = (site / f"{stem}.html").read_text()
+    text = re.sub(r"<(script|style)\b.*?</\1>", " ", text, flags=re.S | re.I)
+    return re.sub(r"\s+", " ", html.unescape(re.sub(r"<[^>]+>", "", text)))
+
+def _code_cells(nb_path):
+    "(directives, source without them, outputs) of each code cell of a saved notebook."
+    nb = json.loads(nb_path.read_text())
+    for c in nb["cells"]:
+        if c["cell_type"] == "code":
+            opts, code = build_docs.directives("".join(c["source"]))
+            yield opts, code, c.get("outputs", [])
+
+def test_code_and_outputs_as_saved_and_hidden_cells_hidden(site):
+    "Each shown code cell's source and saved text output is on its page; `#| hide` and export cells are not."
+    for nb, stem, _ in expected_pages():
+        page, shown, hidden = _page_text(site, stem), 0, 0
+        for opts, code, outs in _code_cells(nb):
+            line = next((l.strip() for l in code.splitlines() if l.strip() and not l.strip().startswith("#")), "")
+            if not line or len(line) < 12: continue
+            line = re.sub(r"\s+", " ", line)
+            if opts.keys() & {"hide", "export", "exporti", "default_exp"} or build_docs.false(opts.get("include", True)):
+                if not _appears_elsewhere(nb, line):
+                    assert line not in page, f"{stem}.html shows the hidden cell {line!r}"
+                    hidden += 1
+                continue
+            if build_docs.false(opts.get("echo", True)) or re.match(r"show_doc\(", line): continue  # nbdev shows only the entry
+            assert line in page, f"{stem}.html lacks the code {line!r} of {nb.name}"
+            shown += 1
+            for o in outs:
+                if o.get("output_type") == "stream":
+                    first = next((l.strip() for l in build_docs.clean_stream("".join(o["text"])).splitlines() if l.strip()), "")
+                    if first and not build_docs.false(opts.get("output", True)):
+                        assert re.sub(r"\s+", " ", first) in page, f"{stem}.html lacks the output {first!r} of {nb.name}"
+        assert shown or stem == "index", f"{stem}.html shows no code cell of {nb.name}"
+
+def _appears_elsewhere(nb_path, line):
+    "Whether `line` is also in a markdown cell or a cell that is shown (then its presence proves nothing)."
+    nb = json.loads(nb_path.read_text())
+    for c in nb["cells"]:
+        src = "".join(c["source"])
+        opts, _ = build_docs.directives(src) if c["cell_type"] == "code" else ({}, src)
+        if line in src and not (opts.keys() & {"hide", "export", "exporti", "default_exp"}): return True
+    return False
+
+def test_markdown_conversion_units():
+    "The small conversions the generator makes from Quarto-flavoured Markdown."
+    md = build_docs.isolate_display_math("gives\n$$a+b$$\nwhere $x$ is")
+    assert md == "gives\n\n$$a+b$$\n\nwhere $x$ is", md
+    assert build_docs.isolate_display_math("```\ntext\n$$x$$\n```\n").count("\n\n") == 0
+    ad = build_docs.quarto_divs('::: {.callout-warning title="Careful"}\nBody $x$\n:::')
+    assert '!!! warning "Careful"' in ad and "    Body $x$" in ad
+    assert build_docs.directives("#| echo: false\n#| output: asis\nshow_doc(f)") == ({"echo": "false", "output": "asis"}, "show_doc(f)")
+    assert build_docs.pandoc_slug("RadialKernel.pair") == "radialkernel.pair"
+    assert build_docs.pandoc_slug("The Stein kernel") == "the-stein-kernel"
+    assert build_docs.pandoc_slug("stein_kernel") == "stein_kernel"
+    assert build_docs.clean_stream("10%|#  \r100%|###\n\x1b[31mred\x1b[0m") == "100%|###\nred"
+    s = build_docs.Site("https://ksrl-dev.github.io/ksrl/")
+    s.pages = {"stein": dict(md="# The Stein kernel\n\n### IMQ\n"), "index": dict(md="# ksrl\n")}; s.by_nb = {"00_stein.ipynb": "stein"}
+    out = s.rewrite_links("[`IMQ`](https://ksrl-dev.github.io/ksrl/stein.html#imq) [`x`](https://ksrl-dev.github.io/ksrl/stein.html#nope) "
+                          "[nb](00_stein.ipynb#imq)", "index")
+    assert out == "[`IMQ`](stein.md#imq) `x` [nb](stein.md#imq)", out
+
 # --------------------------------------------------------------------------------------------- the browser
 def chromium_path():
-    for c in (os.environ.get("CHROMIUM"), "/usr/bin/chromium", shutil.which("chromium"), shutil.which("chromium-browser")):
-        if c and Path(c).exists(): return c
+    "Debian's chromium (or the browser named by $CHROMIUM, which then is the only candidate)."
+    cands = [os.environ["CHROMIUM"]] if os.environ.get("CHROMIUM") else \
+        ["/usr/bin/chromium", shutil.which("chromium"), shutil.which("chromium-browser")]
+    return next((c for c in cands if c and Path(c).exists()), None)
 
 class CDP:
     "A minimal Chrome DevTools Protocol client over one page target's websocket."
@@ -330,3 +401,23 @@ def test_nbdev_quarto_config_is_valid():
     finally: os.chdir(cwd)
     listed = yaml.safe_load(buf.getvalue())["website"]["sidebar"]["contents"]
     assert listed == [p.name for p in NOTEBOOKS], listed
+
+def test_search_in_chromium(browser):
+    "The offline search (lunr in a web worker) finds the Stein-kernel page from the home page."
+    base, port = browser
+    c = open_page(port, f"{base}/index.html")
+    try:
+        hrefs = c.js("""(async () => {
+          const i = document.querySelector('input.md-search__input');
+          i.focus(); i.value = 'Stein kernel';
+          i.dispatchEvent(new Event('input', {bubbles: true}));
+          i.dispatchEvent(new KeyboardEvent('keyup', {key: 'l', bubbles: true}));
+          const end = Date.now() + 20000;
+          while (Date.now() < end && !document.querySelector('.md-search-result__item')) await new Promise(r => setTimeout(r, 100));
+          return [...document.querySelectorAll('.md-search-result__item a')].map(a => a.getAttribute('href'));
+        })()""", timeout=60)
+        errors = console_errors(c)
+    finally:
+        close_page(port, c)
+    assert not errors, errors
+    assert any("stein.html" in h for h in hrefs), f"search for 'Stein kernel' found {hrefs[:5]}"
