@@ -175,9 +175,10 @@ def ksd_thin_plain(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size:
 #
 # $$\Sigma_{\setminus j} = \Sigma - 2r_j + K_{jj}, \qquad \mathrm{KSD}^2(\mathcal W\setminus\{j\}) = \frac{\Sigma - 2r_j + K_{jj}}{(|\mathcal W|-1)^2}.$$
 #
-# All candidates share the denominator, so the least influential point is $\arg\max_j\,(2r_j - K_{jj})$: $O(n)$. After
-# removing $j^\star$, every remaining row sum loses one entry, $r_i \leftarrow r_i - K_{ij^\star}$ (once — the public KSD-Thinning
-# code subtracts the removed row from its cached $2r-K_{jj}$ only once instead of twice, and drifts). Each removal is
+# All candidates share the denominator, so the least influential point is $\arg\max_j\,g_j$ with $g_j = 2r_j - K_{jj}$: $O(n)$.
+# After removing $j^\star$, every remaining row sum loses one entry, $r_i \leftarrow r_i - K_{ij^\star}$, so the cached gains lose
+# **twice** that entry, $g_i \leftarrow g_i - 2K_{ij^\star}$ (the public KSD-Thinning code subtracts it from its cached $2r-K_{jj}$
+# only once, and drifts), and $g_{j^\star}\leftarrow-\infty$ marks the removed point. Each removal is
 # $O(n)$; the total is one kernel-matrix build $O(n^2d)$ plus $O(n)$ per removal, instead of $O(n^3)$ per removal.
 
 # %%
@@ -193,21 +194,18 @@ def _check_int(name, v, lo, hi=None):
 def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1):
     "KSD thinning on a precomputed Stein kernel matrix `K` (not modified); returns (kept indices, KSD² of kept)."
     n = len(K)
-    active = torch.ones(n, dtype=torch.bool, device=K.device)
-    r = K.sum(1)                       # row sums over the active set
-    diag = K.diagonal().clone()
-    total = r.sum().item()
+    gain = 2 * K.sum(1) - K.diagonal()   # 2 r_j - K_jj: how much removing j lowers Σ
+    total = K.sum().item()
     rho2, size = total / n ** 2, n
-    neg_inf = torch.tensor(-math.inf, dtype=K.dtype, device=K.device)
     while size > min_size:
-        gain = torch.where(active, 2 * r - diag, neg_inf)
-        j = int(torch.argmax(gain))   # first maximum: ties -> lowest index
+        j = int(torch.argmax(gain))      # first maximum: ties -> lowest index
         new_total = total - gain[j].item()
         if not new_total / (size - 1) ** 2 < rho2 + eps: break
-        active[j] = False
-        r -= K[j]
+        gain.sub_(K[j], alpha=2)         # every r_i loses K_ij, so every gain_i loses 2 K_ij
+        gain[j] = -math.inf              # j is gone
         total, size = new_total, size - 1
-    return torch.nonzero(active).flatten().cpu().numpy().astype(np.int64), total / size ** 2
+    keep = torch.isfinite(gain).nonzero().flatten()
+    return keep.cpu().numpy().astype(np.int64), total / size ** 2
 
 def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1, *,
              standardize: bool = False, dtype=torch.float64, device=None):
