@@ -169,11 +169,13 @@ def test_code_and_outputs_as_saved_and_hidden_cells_hidden(site):
             if build_docs.false(opts.get("echo", True)) or re.match(r"show_doc\(", line): continue  # nbdev shows only the entry
             assert line in page, f"{stem}.html lacks the code {line!r} of {nb.name}"
             shown += 1
+            streams = {}
             for o in outs:
-                if o.get("output_type") == "stream":
-                    first = next((l.strip() for l in build_docs.clean_stream("".join(o["text"])).splitlines() if l.strip()), "")
-                    if first and not build_docs.false(opts.get("output", True)):
-                        assert re.sub(r"\s+", " ", first) in page, f"{stem}.html lacks the output {first!r} of {nb.name}"
+                if o.get("output_type") == "stream": streams[o["name"]] = streams.get(o["name"], "") + "".join(o["text"])
+            for text in streams.values():   # tqdm redraws (\r) collapse to the last state, as a reader saw it
+                first = next((l.strip() for l in build_docs.clean_stream(text).splitlines() if l.strip()), "")
+                if first and not build_docs.false(opts.get("output", True)):
+                    assert re.sub(r"\s+", " ", first) in page, f"{stem}.html lacks the output {first!r} of {nb.name}"
         assert shown or stem == "index", f"{stem}.html shows no code cell of {nb.name}"
 
 def _appears_elsewhere(nb_path, line):
@@ -421,3 +423,16 @@ def test_search_in_chromium(browser):
         close_page(port, c)
     assert not errors, errors
     assert any("stein.html" in h for h in hrefs), f"search for 'Stein kernel' found {hrefs[:5]}"
+
+def test_cite_page_links_paper_and_each_erratum_to_its_notebook(site):
+    "The cite page links the paper, has both BibTeX entries, and links each erratum to the page of a notebook that exists."
+    text, shown = (site / "cite.html").read_text(), _page_text(site, "cite")
+    assert 'href="https://arxiv.org/abs/2206.01162"' in text
+    assert "@inproceedings{chakraborty2023posterior," in shown and "@software{ksrl," in shown
+    assert "Tokekar, Pratap" in shown and "Sadler, Brian" in shown   # the author list of the paper's LaTeX source
+    refs = re.findall(r'\{\{\s*ref\s+([\w-]+)', (ROOT / "tools" / "docs" / "cite.md").read_text())
+    assert len(refs) >= 5
+    for nb in refs:
+        if (ROOT / "nbs" / f"{nb}.ipynb").exists():
+            stem = re.sub(r"^\d+[a-z]?_", "", nb)
+            assert re.search(rf'href="{stem}\.html#[\w.-]+"', text), f"cite.html does not link an erratum to {stem}.html"

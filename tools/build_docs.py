@@ -44,6 +44,9 @@ def discover(nbs: Path = NBS) -> list[Path]:
 _PROC = """
 import os, sys
 from pathlib import Path
+# nbdev's exec_show_docs runs export cells as Jupyter would; some guard their CLI with
+# `if __name__ == "__main__" and "ipykernel" not in sys.modules: main()`, which must not fire here.
+import ipykernel
 import nbdev.serve_drv
 from nbdev.processors import FilterDefaults
 src, dst = map(Path, sys.argv[1:3])
@@ -319,7 +322,7 @@ def notebook_md(nb, stem: str, files: Path, nb_dir: Path) -> tuple[str, dict]:
 
 # ---------------------------------------------------------------------------------------------- extra pages
 def resolve_refs(md: str, site: Site, here: str) -> str:
-    "`{{ref NB \"words\"}}` -> a link to the section of notebook NB's page that contains `words`."
+    "`{{ref NB \"words\"}}` -> a link to the section of notebook NB's page titled with (else containing) `words`."
     def fn(m):
         nb, words = m.group(1), m.group(2)
         stem = site.by_nb.get(nb + ".ipynb")
@@ -327,9 +330,11 @@ def resolve_refs(md: str, site: Site, here: str) -> str:
             site.warnings.append(f"{here}: notebook {nb} does not exist yet; reference shown without a link")
             return f"`{nb}` (notebook not written yet)"
         page = site.pages[stem]["md"]
-        pos = page.lower().find(words.lower()) if words else -1
+        hs_all = headings(page)[1:]                                 # [0] is the page's H1
+        named = [h for h in hs_all if words and words.lower() in h[1].lower()]
+        pos = named[0][0] if named else (page.lower().find(words.lower()) if words else -1)
         if words and pos < 0: site.warnings.append(f"{here}: {words!r} not found in {nb}; linking the page top")
-        hs = [h for h in headings(page) if h[0] <= pos][1:] if pos >= 0 else []   # [0] is the page's H1
+        hs = [h for h in hs_all if h[0] <= pos] if pos >= 0 else []
         anchor = f"#{hs[-1][2]}" if hs else ""
         section = re.sub(r"[`*]", "", hs[-1][1]) if hs else ""
         label = site.pages[stem]["title"] + (f", section “{section}”" if section and section != site.pages[stem]["title"] else "")
