@@ -1,0 +1,800 @@
+# %% [markdown]
+# # The regret / coreset-size trade-off
+#
+# > The thinning budget $\epsilon_k$ and the size floor $f(k)$ as functions of one knob $\alpha$, the proof's bound chain made executable, the paper's errata fixed, Lemma 1 tested, and the schedule run through the real thinning code.
+
+# %%
+#| default_exp budget
+
+# %%
+#| hide
+from nbdev.showdoc import show_doc
+
+# %%
+#| export
+from __future__ import annotations
+import math, numbers
+from fractions import Fraction
+import numpy as np
+from ksrl.stein import IMQ, RadialKernel, prepare, stein_kernel
+
+# %%
+import time
+import matplotlib.pyplot as plt
+import torch
+import pytest
+from scipy import integrate
+from tqdm.auto import tqdm
+from ksrl.core import ksd, ksd_u, ksd_thin
+
+
+# %% [markdown]
+# ## Why
+#
+# KSRL thins its dictionary $\mathcal{D}_k$ after every episode: points are removed while the KSD² of what is left stays
+# below the reference plus a **thinning budget** $\epsilon_k$. A large budget gives a small dictionary and a poor posterior,
+# a small one the reverse. Theorem 1 of the paper ties both ends to one knob $\alpha\in[0,1]$: the dictionary must grow at
+# least like $f(k)$, the budget must shrink like $\epsilon_k$, and then regret is $\mathcal{O}(dH^{1+\alpha/2}T^{1-\alpha/2})$
+# while the dictionary is $\tilde\Omega(T^{(1+\alpha)/2})$. This notebook writes the schedule as code that the agent
+# calls, turns each step of the proof into a numerical check that can fail, fixes what the paper gets wrong, and then
+# runs the schedule with the real `ksd_thin` to see which of the theory's orders show up.
+#
+# | symbol | meaning | code |
+# |---|---|---|
+# | $\alpha\in[0,1]$ | the trade-off knob | `alpha` |
+# | $k$, $K=\lceil T/H\rceil$ | episode index (from 1), number of episodes | `k`, `K` |
+# | $H$, $T$ | episode length, total time steps | `H`, `T` |
+# | $f(k)=\sqrt{k^{1+\alpha}\log k}$ | dictionary growth: Lemma 2 assumes $\lvert\mathcal{D}_k\rvert\ge f(k)$ | `growth` |
+# | $\epsilon_k$ | thinning budget (an additive slack on KSD²) | `thinning_budget` |
+# | $\epsilon_0$ | the budget's scale, in units of KSD² | `eps0` |
+# | $c$ | constant in the size floor $\lceil c\,f(k)\rceil$ | `c` |
+# | $\kappa=\mathbb{E}_p[k_0(x,x)]$ | the natural KSD² scale of the data | `budget_scale` |
+# | $M(T)$ | the paper's "coreset size", $\lvert\mathcal{D}_K\rvert$ | — |
+
+# %% [markdown]
+# ## The schedule
+#
+# The paper (Theorem 1) sets
+#
+# $$f(k)=\sqrt{k^{1+\alpha}\log k},\qquad \epsilon_k=\frac{\log k}{f(k)^2}=\frac{\log k}{k^{1+\alpha}\log k}=k^{-(1+\alpha)}\quad(k\ge2).$$
+#
+# So the budget does not involve the logarithm at all: it is a plain power law, steepest ($k^{-2}$) at $\alpha=1$ and
+# $k^{-1}$ at $\alpha=0$. (The paper's Theorem says $\alpha\in(0,1]$, its proof uses $[0,1]$; every formula here is finite on
+# the closed interval, and the edges are discussed below.)
+#
+# **At $k=1$** $\log 1=0$, so $f(1)=0$ and $\log k/f(k)^2=0/0$. We define the values by continuity and sense:
+#
+# * $\epsilon_1=\epsilon_0$ — the limit of $\log k/f(k)^2=k^{-(1+\alpha)}$ as $k\to1$;
+# * the floor at $k=1$ is **1 point**: $\lceil c\,f(1)\rceil=0$, but a dictionary with no point has no KSD and no posterior,
+#   so the floor is $\max(1,\lceil c\,f(k)\rceil)$ for every $k$ (this only changes $k=1$, and $k=2$ for $c\,f(2)$ below 1).
+#
+# Inputs are checked first; the messages name the argument:
+
+# %%
+#| export
+def _check_alpha(alpha):
+    ok = isinstance(alpha, numbers.Real) and not isinstance(alpha, bool) and math.isfinite(alpha) and 0 <= alpha <= 1
+    if not ok: raise ValueError(f"`alpha` must be a number in [0, 1], got {alpha!r}")
+
+def _check_positive(name, v):
+    ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+    if not ok: raise ValueError(f"`{name}` must be a positive finite number, got {v!r}")
+
+def _check_k(k):
+    a = np.asarray(k)
+    if a.dtype == bool or not np.issubdtype(a.dtype, np.integer):
+        raise TypeError(f"`k` must be an integer episode index >= 1 (or an integer array), got {k!r}")
+    if (a < 1).any(): raise ValueError(f"`k` must be >= 1 (episodes are counted from 1), got {k!r}")
+    return a.astype(np.float64)
+
+def _out(a, k, cast=float):
+    "A Python scalar for a scalar `k`, an array otherwise."
+    return cast(a) if np.ndim(k) == 0 else a
+
+
+# %%
+#| export
+def growth(k, alpha: float):
+    "The paper's dictionary growth f(k) = sqrt(k^(1+alpha) · log k); f(1) = 0."
+    _check_alpha(alpha); kf = _check_k(k)
+    return _out(np.sqrt(kf ** (1 + alpha) * np.log(kf)), k)
+
+def thinning_budget(k, alpha: float, eps0: float = 1.0):
+    "Thinning budget eps0 · log k / f(k)² = eps0 · k^-(1+alpha); eps0 at k = 1 (the limit)."
+    _check_alpha(alpha); _check_positive("eps0", eps0); kf = _check_k(k)
+    return _out(eps0 * kf ** -(1 + float(alpha)), k)
+
+def coreset_floor(k, alpha: float, c: float = 1.0):
+    "Smallest dictionary size the theory allows after episode k: max(1, ceil(c · f(k)))."
+    _check_positive("c", c)
+    cf = c * np.asarray(growth(k, alpha))
+    return _out(np.maximum(1, np.ceil(cf * (1 - 1e-12))).astype(np.int64), k, int)  # 1e-12: no float round-up
+
+
+# %% [markdown]
+# The values, and the check that the budget really is the paper's $\log k/f(k)^2$ for every $k\ge2$ and every $\alpha$:
+
+# %%
+print("k     f(k) a=0.5   eps_k a=0.5   floor a=0   floor a=0.5   floor a=1")
+for k in (1, 2, 3, 10, 100, 1000):
+    print(f"{k:<5} {growth(k, .5):11.3f}   {thinning_budget(k, .5):.3e}     {coreset_floor(k, 0):<9}   "
+          f"{coreset_floor(k, .5):<11}   {coreset_floor(k, 1)}")
+
+ks = np.arange(2, 5001)
+for a in np.linspace(0, 1, 11):
+    np.testing.assert_allclose(thinning_budget(ks, a), np.log(ks) / growth(ks, a) ** 2, rtol=1e-12)
+    np.testing.assert_allclose(thinning_budget(ks, a, eps0=3.5), 3.5 * ks ** -(1 + a), rtol=1e-12)
+    fl = coreset_floor(ks, a, c=0.7)
+    assert (fl >= 0.7 * growth(ks, a)).all() and (fl - 1 < 0.7 * growth(ks, a)).all() and (fl >= 1).all()
+assert thinning_budget(1, 0.3, eps0=2.0) == 2.0 and growth(1, 0.3) == 0.0 and coreset_floor(1, 0.3) == 1
+assert coreset_floor(2, 0) == 2 and coreset_floor(2, 0, c=0.1) == 1   # f(2) = sqrt(2 log 2) = 1.18 at alpha = 0
+assert isinstance(coreset_floor(7, 0.5), int) and isinstance(thinning_budget(7, 0.5), float)
+
+# %% [markdown]
+# Bad input:
+
+# %%
+for bad in (-0.1, 1.5, float("nan"), True, "0.5", None):
+    with pytest.raises(ValueError, match="`alpha` must be a number in \\[0, 1\\]"): thinning_budget(3, bad)
+with pytest.raises(ValueError, match="`k` must be >= 1"): thinning_budget(0, 0.5)
+with pytest.raises(ValueError, match="`k` must be >= 1"): coreset_floor(np.array([3, 0]), 0.5)
+with pytest.raises(TypeError, match="`k` must be an integer"): coreset_floor(2.5, 0.5)
+with pytest.raises(TypeError, match="`k` must be an integer"): thinning_budget(True, 0.5)
+for bad in (0, -1.0, float("inf"), False):
+    with pytest.raises(ValueError, match="`eps0` must be a positive"): thinning_budget(3, 0.5, eps0=bad)
+    with pytest.raises(ValueError, match="`c` must be a positive"): coreset_floor(3, 0.5, c=bad)
+
+# %%
+show_doc(thinning_budget)
+
+# %%
+show_doc(coreset_floor)
+
+
+# %% [markdown]
+# ## The scale $\epsilon_0$
+#
+# The paper's $\epsilon_k=\log k/f(k)^2$ is a pure number, but it is compared with KSD², which has units: $k_0$ is a score
+# times a score (1/length²) for the IMQ kernel, and multiplying the kernel by $\lambda$ multiplies every KSD² by $\lambda$.
+# So "$\epsilon_k=k^{-2}$" means something different for every data set. We need $\epsilon_k=\epsilon_0\,k^{-(1+\alpha)}$ with
+# $\epsilon_0$ measured in the data's own KSD² unit. The derivation picks that unit.
+#
+# **The natural unit.** For $n$ independent points from the target, the cross terms of the V-statistic have mean zero (Stein's
+# identity) and only the diagonal survives:
+#
+# $$\mathbb{E}\,\mathrm{KSD}_V^2=\frac{1}{n^2}\sum_i\mathbb{E}\,k_0(x_i,x_i)=\frac{\kappa}{n},\qquad \kappa:=\mathbb{E}_{x\sim p}\,k_0(x,x).$$
+#
+# $\kappa$ is the KSD² of a single perfect point: the scale of every KSD² this dictionary will ever see. For $N(0,I_d)$ with
+# IMQ$(c{=}1,\beta{=}-\tfrac12,\ell{=}1)$, $k_0(x,x)=\lVert x\rVert^2+d$, so $\kappa=2d$.
+#
+# **Why $\epsilon_0=\kappa$.** In the proof of Lemma 2 the budget enters as the term $T_2\le\frac1{k^2}\sum_i\epsilon_i i^2$,
+# next to the sampling term $T_1$ whose constants are $S_i^2\ge k_0(x,x)$ — the diagonal of the Stein kernel, i.e. the
+# scale $\kappa$. The design rule of the proof is "$T_2$ no larger than $T_1$"; in units, that is $\epsilon_0\propto\kappa$. With
+# $\epsilon_0=\kappa$,
+#
+# $$\epsilon_k=\kappa\frac{\log k}{f(k)^2}=\underbrace{\frac{\kappa}{f(k)}}_{\text{KSD}^2\text{ of }f(k)\text{ i.i.d. points}}\cdot\frac{\log k}{f(k)},$$
+#
+# a vanishing fraction ($\log k/f(k)\to0$) of the statistical error of a dictionary at the floor size. Another reading: removing
+# one typical point from $n$ raises KSD² by about $2\kappa/n^2$, so $\epsilon_k$ allows roughly $\tfrac12\log k$ such removals'
+# worth of damage at $n=f(k)$. Smaller $\epsilon_0$ (say $\kappa/100$) would make the budget irrelevant next to the KSD² noise;
+# larger ones let thinning go straight to the floor. $\kappa$ needs only the score, so it can be estimated from the points
+# themselves — no knowledge of the target beyond what thinning already uses:
+
+# %%
+#| export
+def budget_scale(x, score, kernel: RadialKernel = IMQ()) -> float:
+    "kappa = mean_i k0(x_i, x_i): the KSD² scale of the data, a natural `eps0` for `thinning_budget`."
+    xt, st, kern = prepare(x, score, kernel)
+    return float(stein_kernel(kern, xt, xt, st, st).mean())
+
+
+# %% [markdown]
+# Checks: $\kappa=2d$ for the standard normal (Monte Carlo), and $\mathbb{E}\,\mathrm{KSD}_V^2=\kappa/n$ with the real `ksd` of
+# `ksrl.core`, averaged over repeated samples:
+
+# %%
+rng = np.random.default_rng(0)
+for d in (1, 2, 5):
+    x = rng.normal(size=(200_000, d))
+    kappa = budget_scale(x, -x)
+    print(f"d = {d}: kappa = {kappa:.4f} (2d = {2 * d})")
+    np.testing.assert_allclose(kappa, 2 * d, rtol=0.01)
+n, reps = 50, 400
+v2 = [ksd(x, -x) ** 2 for x in rng.normal(size=(reps, n, 2))]
+print(f"E[KSD_V^2] over {reps} samples of n = {n}: {np.mean(v2):.4f} ± {np.std(v2) / np.sqrt(reps):.4f}, kappa/n = {4 / n:.4f}")
+assert abs(np.mean(v2) - 4 / n) < 4 * np.std(v2) / np.sqrt(reps)
+with pytest.raises(ValueError, match="`score` must have the shape"): budget_scale(x, -x[:, :1])
+
+# %% [markdown]
+# ## The bound chain, step by step
+#
+# The proof of Theorem 1 (appendix) runs: Lemma 1 bounds the value error by KSD; Lemma 2 bounds
+# $\mathbb{E}\,\mathrm{KSD}(\mathcal{D}_k)\le\mathcal{O}(\sqrt{k\log k}/f(k))$; summing over $K=\lceil T/H\rceil$ episodes,
+#
+# $$\mathbb{E}[\mathrm{Regret}_T]\le dH^2R_{\max}\sum_{k=1}^{K}\frac{\sqrt{k\log k}}{f(k)}=dH^2R_{\max}\sum_{k=1}^{K}k^{-\alpha/2}
+#   \le dH^2R_{\max}\frac{K^{1-\alpha/2}}{1-\alpha/2}.$$
+#
+# We check each step numerically on a grid of $K$, $H$ and $\alpha$, starting inside Lemma 2.
+#
+# ### Lemma 2, the budget term $T_2$
+#
+# The proof bounds $T_2=\sum_{i\le k}\epsilon_i\prod_{j=i}^{k-1}\big(\tfrac{|\mathcal{D}_j|}{|\mathcal{D}_j|+H/M}\big)^2$ in three steps:
+# (a) $\frac{|\mathcal{D}_j|}{|\mathcal{D}_j|+H/M}\le\frac{j}{j+1}$ because $|\mathcal{D}_j|\le (H/M)\,j$ ($x/(x+a)$ increases in $x$);
+# (b) $\prod_{j=i}^{k-1}\frac{j}{j+1}=\frac ik$ (telescoping); (c) with $\epsilon_i=i^{-(1+\alpha)}$,
+# $\frac1{k^2}\sum_{i\le k}\epsilon_i i^2=\frac1{k^2}\sum_i i^{1-\alpha}\le k^{-\alpha}=\frac{k\log k}{f(k)^2}$, because $i^{1-\alpha}$ is
+# non-decreasing for $\alpha\le1$. Step (b) exactly, in fractions; (a) and (c) on random dictionary-size sequences and a grid:
+
+# %%
+for i, k in ((1, 7), (3, 12), (5, 5), (2, 40)):
+    assert math.prod(Fraction(j, j + 1) for j in range(i, k)) == Fraction(i, k)
+
+def T2_terms(sizes, H_over_M, alpha):
+    "T_2 for one dictionary-size sequence |D_1..D_k|, the proof's bound (1/k²) Σ eps_i i², and k^-alpha."
+    k = len(sizes); eps = thinning_budget(np.arange(1, k + 1), alpha)
+    ratio = sizes / (sizes + H_over_M)
+    T2 = sum(eps[i] * np.prod(ratio[i:k - 1]) ** 2 for i in range(k))
+    return T2, (eps * np.arange(1, k + 1) ** 2).sum() / k ** 2, float(k) ** -alpha
+
+rng, worst = np.random.default_rng(1), 0.0
+for alpha in np.linspace(0, 1, 9):
+    for H_over_M in (1, 5, 50):
+        for k in (2, 10, 60, 300):
+            step = rng.integers(0, H_over_M + 1, size=k); step[0] = max(step[0], 1)
+            sizes = np.cumsum(step).astype(float)   # any thinning: grows by at most H/M per episode
+            assert (sizes / (sizes + H_over_M) <= np.arange(1, k + 1) / np.arange(2, k + 2) + 1e-15).all()  # (a)
+            T2, bound, rate = T2_terms(sizes, H_over_M, alpha)
+            assert T2 <= bound * (1 + 1e-12) and bound <= rate * (1 + 1e-12)                             # (c)
+            worst = max(worst, bound / rate)
+print(f"T_2 chain holds on the grid; largest (1/k²)Σ eps_i i² / k^-alpha = {worst:.3f} (<= 1)")
+
+
+# %% [markdown]
+# ### Lemma 2, the sampling term $T_1$: a step that does not go through
+#
+# The printed bound on $T_1$ is (appendix, before "After simplification")
+#
+# $$T_1\le\frac{1}{f(k)^2}\sum_{i=1}^{k}\Big((H/M+4r_i)S_i^2+\frac{4b\,r_iH}{\gamma M}e^{-\gamma S_i^2/2}\Big),$$
+#
+# with $r_j=Hk/M$ chosen so that the factor $\exp(\frac HM\sum_{j\le k}1/r_j)$ equals $e$. The paper then states
+# $T_1\le\mathcal{O}(k\log k/f(k)^2)$. But every summand is at least $r_i\,m$, where $m=\min_{s\ge0}\big(4s+\frac{4bH}{\gamma M}e^{-\gamma s/2}\big)>0$,
+# whatever $S_i$ is; with $r_i=Hk/M$ the sum is at least $k\cdot\frac{Hk}{M}m$, so the right-hand side is at least
+# $\frac{mH}{M}\frac{k^2}{f(k)^2}$ — a factor $\frac{mH}{M}\frac{k}{\log k}$ more than claimed. No other choice of $r_j$ helps:
+# by Cauchy–Schwarz $\sum_j r_j\cdot\sum_j 1/r_j\ge k^2$, so keeping the exponential bounded forces $\sum_j r_j\gtrsim k^2H/M$.
+# Followed literally, the chain gives $\mathbb{E}\,\mathrm{KSD}^2=\mathcal{O}(Hk^2/(Mf(k)^2))=\mathcal{O}(k^{1-\alpha}/\log k)$, which does not
+# vanish for $\alpha<1$. We state this as a gap in the proof (we could not reproduce the "simplification"), not as a
+# disproof of the rate; the experiment below measures what actually happens. Numerically, for the most favourable $S_i$:
+
+# %%
+def T1_printed_min(k, H, M, b=1.0, gamma=1.0):
+    "The printed T_1 bound times f(k)², minimised over S_i² >= 0, with r_i = Hk/M."
+    r = H * k / M
+    s = np.linspace(0, 50, 20001)
+    per_term = ((H / M + 4 * r) * s + 4 * b * r * H / (gamma * M) * np.exp(-gamma * s / 2)).min()
+    return k * per_term
+
+kk = np.array([10, 100, 1000, 10000])
+for H, M in ((10, 1), (200, 10)):
+    ratios = np.array([T1_printed_min(k, H, M) / (k * math.log(k)) for k in kk])
+    print(f"H={H:<4} M={M:<3} (printed T_1 bound)/(k log k/f(k)^2) at k = 10..10^4:", np.round(ratios, 1),
+          "  divided by k/log k:", np.round(ratios / (kk / np.log(kk)), 2))
+    assert (np.diff(ratios) > 0).all() and np.ptp(ratios / (kk / np.log(kk))) < 0.05 * ratios[0] / (10 / math.log(10))
+
+
+# %% [markdown]
+# ### Theorem 1: the sum and its integral bound
+#
+# $\sqrt{k\log k}/f(k)=k^{-\alpha/2}$ exactly for $k\ge2$ (at $k=1$ it is $0/0$; Lemma 2's $\mathcal{O}(\cdot)$ does not bound the first
+# episode anyway, and we count it as $1^{-\alpha/2}=1$, which only makes the sum larger). Since $x^{-\alpha/2}$ is non-increasing,
+# $k^{-\alpha/2}\le\int_{k-1}^{k}x^{-\alpha/2}dx$ and
+#
+# $$\sum_{k=1}^{K}k^{-\alpha/2}\le\int_0^K x^{-\alpha/2}dx=\frac{K^{1-\alpha/2}}{1-\alpha/2},$$
+#
+# finite for all $\alpha\in[0,1]$ ($1-\alpha/2\ge\tfrac12$), with equality at $\alpha=0$ (both sides are $K$). **Erratum.** The
+# paper (eq. integral_bound) writes $\frac{2}{1-\alpha/2}$. That is still an upper bound — just twice the needed constant,
+# and asymptotically loose by exactly 2, since $\sum_{k\le K}k^{-\alpha/2}\ge\int_1^{K+1}x^{-\alpha/2}dx$ and the ratio tends to 1.
+# The same equation also writes the integral as $T^{1-\alpha/2}H^{1+\alpha/2}$: the integral is
+# $(T/H)^{1-\alpha/2}/(1-\alpha/2)$; the $H^{1+\alpha/2}$ appears only after multiplying by the prefactor $dH^2R_{\max}$.
+
+# %%
+#| export
+def regret_sum(K, alpha: float) -> float:
+    "Σ_{k=1}^K sqrt(k log k) / f(k) = Σ_{k=1}^K k^(-alpha/2): the episode sum in the proof of Theorem 1."
+    _check_alpha(alpha); _check_k(K)
+    return float((np.arange(1, int(K) + 1, dtype=np.float64) ** (-alpha / 2)).sum())
+
+def regret_sum_bound(K, alpha: float) -> float:
+    "The integral bound K^(1-alpha/2) / (1-alpha/2) on `regret_sum` (no factor 2)."
+    _check_alpha(alpha); _check_k(K)
+    return float(K) ** (1 - alpha / 2) / (1 - alpha / 2)
+
+
+# %%
+ks = np.arange(2, 3001)
+for a in np.linspace(0, 1, 11):   # sqrt(k log k)/f(k) = k^-alpha/2 exactly
+    np.testing.assert_allclose(np.sqrt(ks * np.log(ks)) / growth(ks, a), ks ** (-a / 2), rtol=1e-12)
+rows = []
+for a in (0, 0.25, 0.5, 0.75, 1):
+    for K in (1, 2, 3, 10, 100, 10_000, 1_000_000):
+        s, b = regret_sum(K, a), regret_sum_bound(K, a)
+        lower = ((K + 1) ** (1 - a / 2) - 1) / (1 - a / 2)        # the integral from 1 to K+1
+        assert lower - 1e-9 <= s <= b * (1 + 1e-12), (a, K)
+        rows.append((a, K, s / b))
+    assert rows[-1][2] > 0.998   # the constant 1 is sharp as K grows: the paper's 2 is loose by a factor 2
+assert all(abs(r - 1) < 1e-12 for a, K, r in rows if a == 0)   # equality at alpha = 0
+print("sum / integral bound at K = 10^6:", {a: round(r, 5) for a, K, r in rows if K == 1_000_000})
+
+# %% [markdown]
+# **Where the factor 2 is useful after all.** The regret is summed over $K=\lceil T/H\rceil$ episodes, but the paper states the
+# bound in terms of $T/H$. When $H$ does not divide $T$, $\lceil T/H\rceil>T/H$ and the sharp form
+# $\frac{(T/H)^{1-\alpha/2}}{1-\alpha/2}$ can be *violated* (e.g. $\alpha=0$, $T=H+1$: the sum is 2, the bound $1+1/H$). The
+# paper's $\frac{2}{1-\alpha/2}(T/H)^{1-\alpha/2}$ covers it, because $\lceil x\rceil\le2x$ for $x\ge1$ and $(2x)^p\le2x^p$ for $p\le1$. So:
+# with $K$ episodes the constant is 1; in terms of $T/H$ with a ceiling, the 2 is needed. Checked on a grid of $T$, $H$, $\alpha$:
+
+# %%
+violations = 0
+for a in (0, 0.25, 0.5, 0.75, 1):
+    for H in (1, 7, 50, 200):
+        for T in (H, H + 1, 2 * H - 1, 10 * H + 3, 1000 * H + 1):
+            K, x = math.ceil(T / H), T / H
+            s = regret_sum(K, a)
+            assert s <= regret_sum_bound(K, a) * (1 + 1e-12)                     # sharp, in K
+            assert s <= 2 * x ** (1 - a / 2) / (1 - a / 2) * (1 + 1e-12)        # the paper's form, in T/H
+            violations += s > x ** (1 - a / 2) / (1 - a / 2) * (1 + 1e-12)      # sharp form in T/H: can fail
+print(f"the constant-1 bound written in T/H fails in {violations} grid cells (so the paper's 2 is needed there)")
+assert violations > 0 and regret_sum(2, 0) > (1 + 1 / 7) / 1   # T = H + 1, H = 7, alpha = 0
+
+
+# %% [markdown]
+# ### The orders
+#
+# Multiplying by $dH^2R_{\max}$: $dH^2R_{\max}\frac{(T/H)^{1-\alpha/2}}{1-\alpha/2}=\frac{dR_{\max}}{1-\alpha/2}T^{1-\alpha/2}H^{1+\alpha/2}$, so
+#
+# $$\mathbb{E}[\mathrm{Regret}_T]=\mathcal{O}\big(dH^{1+\alpha/2}T^{1-\alpha/2}\big),\qquad M(T)\ge f(K)=\Big(\frac TH\Big)^{\frac{1+\alpha}{2}}\sqrt{\log\tfrac TH}=\tilde\Omega\big(T^{\frac{1+\alpha}2}\big).$$
+#
+# No logarithm survives in the regret for any $\alpha\in[0,1]$ (the $\log k$ of $f$ cancels against Lemma 2's); the coreset
+# order keeps $\sqrt{\log}$, hence the tilde, and hides $H^{-(1+\alpha)/2}$. Exact exponents come back as fractions for
+# rational input:
+
+# %%
+#| export
+def regret_exponents(alpha):
+    "(exponent of T, exponent of H) in the regret order O(d H^(1+alpha/2) T^(1-alpha/2)); Fractions for int/Fraction alpha."
+    _check_alpha(alpha)
+    a = Fraction(alpha) if isinstance(alpha, (int, Fraction)) else float(alpha)
+    return 1 - a / 2, 1 + a / 2
+
+def coreset_exponents(alpha):
+    "(exponent of T, exponent of H) in the floor f(T/H) ~ (T/H)^((1+alpha)/2) (up to sqrt log): M(T) = Ω̃(T^((1+alpha)/2))."
+    _check_alpha(alpha)
+    a = Fraction(alpha) if isinstance(alpha, (int, Fraction)) else float(alpha)
+    return (1 + a) / 2, -(1 + a) / 2
+
+
+# %%
+assert regret_exponents(Fraction(1, 2)) == (Fraction(3, 4), Fraction(5, 4))
+assert regret_exponents(1) == (Fraction(1, 2), Fraction(3, 2)) and regret_exponents(0) == (1, 1)
+np.testing.assert_allclose(regret_exponents(0.3), (0.85, 1.15))
+assert coreset_exponents(Fraction(1, 2)) == (Fraction(3, 4), Fraction(-3, 4))
+with pytest.raises(ValueError, match="`alpha`"): regret_exponents(2)
+with pytest.raises(ValueError, match="`alpha`"): coreset_exponents(-1)
+
+
+# %% [markdown]
+# The exponents are *asymptotic* slopes of the bound. Check them against the bound itself, not only the algebra: the bound
+# $B(T,H)=dH^2\sum_{k\le\lceil T/H\rceil}k^{-\alpha/2}$ is computed exactly and its log–log slope in $T$ (at fixed $H$) and in $H$
+# (at fixed $T$) is fitted; the floor $f(\lceil T/H\rceil)$ likewise, where the $\sqrt{\log}$ adds $\frac{1}{2\log K}$ to the local slope.
+
+# %%
+def loglog_slope(x, y): return np.polyfit(np.log(x), np.log(y), 1)[0]
+
+def B(T, H, a): return H ** 2 * regret_sum(math.ceil(T / H), a)
+
+Ts, Hs = np.logspace(6, 7, 5).astype(int), np.array([10, 20, 40, 80])
+for a in (0, 0.25, 0.5, 0.75, 1):
+    eT, eH = regret_exponents(a)
+    sT = loglog_slope(Ts, [B(T, 50, a) for T in Ts])
+    sH = loglog_slope(Hs, [B(10 ** 7, H, a) for H in Hs])
+    cT = loglog_slope(Ts, [growth(math.ceil(T / 50), a) for T in Ts])
+    log_corr = 1 / (2 * math.log(Ts.mean() / 50))
+    assert abs(sT - eT) < 0.01 and abs(sH - eH) < 0.01, (a, sT, sH)
+    assert abs(cT - coreset_exponents(a)[0] - log_corr) < 0.01, (a, cT)
+print("fitted slopes of the exact bound match regret_exponents and coreset_exponents (tolerance 0.01)")
+
+
+# %% [markdown]
+# ### Table 2, regenerated
+#
+# The paper's Table 2 ("Tradeoff for different values of α"), from the code, with the two rows it omits. **Erratum:** its row
+# $\alpha=0.5$ says $\mathcal{O}(dH^{7/4}T^{1/4})$; Theorem 1 gives $T^{1-1/4}=T^{3/4}$ and $H^{1+1/4}=H^{5/4}$. (The printed row would be a
+# regret that *improves* on $\alpha=1$ in $T$ — $T^{1/4}$ versus $T^{1/2}$ — while keeping fewer points, contradicting the trade-off
+# the table is meant to show.)
+
+# %%
+def power(base, e):
+    if e == 0: return ""
+    if e == 1: return base
+    return f"{base}^{{{e}}}" if e.denominator == 1 else f"{base}^{{{e.numerator}/{e.denominator}}}"
+
+def table2_rows(alphas=(Fraction(0), Fraction(1, 4), Fraction(1, 2), Fraction(3, 4), Fraction(1))):
+    rows = []
+    for a in alphas:
+        eT, eH = regret_exponents(a)
+        cT, _ = coreset_exponents(a)
+        rows.append((a, f"O(d{power('H', eH)}{power('T', eT)})", f"Ω̃({power('T', cT)})"))
+    return rows
+
+paper_table2 = {Fraction(0): ("O(dHT)", "Ω̃(T^{1/2})"), Fraction(1, 2): ("O(dH^{7/4}T^{1/4})", "Ω̃(T^{3/4})"),
+                Fraction(1): ("O(dH^{3/2}T^{1/2})", "Ω̃(T)")}
+print(f"{'alpha':<6} {'regret (theorem)':<22} {'M(T)':<14} paper's Table 2")
+for a, reg, size in table2_rows():
+    paper = paper_table2.get(a)
+    note = "" if paper is None else ("same" if paper == (reg, size) else f"DIFFERS: paper says {paper[0]}")
+    print(f"{str(a):<6} {reg:<22} {size:<14} {note}")
+ours = {a: (r, s) for a, r, s in table2_rows()}
+assert ours[Fraction(1, 2)] == ("O(dH^{5/4}T^{3/4})", "Ω̃(T^{3/4})") != paper_table2[Fraction(1, 2)]
+assert ours[Fraction(0)] == paper_table2[Fraction(0)] and ours[Fraction(1)] == paper_table2[Fraction(1)]
+
+# %% [markdown]
+# ### The edges, honestly
+#
+# * **$\alpha=0$**: regret $\mathcal{O}(dHT)$ is vacuous — per-step rewards are bounded by $R_{\max}$, so regret is at most
+#   $TR_{\max}$ whatever the algorithm does; $dHT$ is larger. Lemma 2 then gives $\mathbb{E}\,\mathrm{KSD}=\mathcal{O}(1)$: no consistency.
+#   $f(k)=\sqrt{k\log k}$ and $\epsilon_k=1/k$.
+# * **$\alpha=1$**: $f(k)=k\sqrt{\log k}$ and $M(T)=\tilde\Omega(T)$, i.e. *no* sublinear coreset (Table 1's "sublinear ... coreset
+#   size for any $\alpha\in(0,1]$" fails at $\alpha=1$). Worse, the floor is eventually infeasible: the dictionary can hold at most
+#   $kH$ points (the proof's accounting: $kH/M$), and $f(k)\le kH$ needs $\sqrt{\log k}\le H$, i.e. $k\le e^{H^2}$ — harmless for
+#   $H=200$, binding for small $H$. For $\alpha<1$, $f(k)\le kH/M$ holds for all large $k$. The experiment below caps the floor at the
+#   number of points available.
+# * The coreset order is a **floor the theory requires**, not a saving it proves: nothing in Theorem 1 bounds $|\mathcal{D}_k|$
+#   from above. Whether thinning actually keeps the dictionary near $f(k)$ is an empirical question (next sections).
+
+# %%
+for H in (1, 2, 3):   # the alpha = 1 floor exceeds the kH points that exist once sqrt(log k) > H
+    k_bad = next(k for k in range(2, 10 ** 6) if coreset_floor(k, 1) > k * H)
+    print(f"H = {H}: ceil(f(k)) > kH first at k = {k_bad} (e^(H^2) = {math.exp(H * H):.0f})")
+    assert 0.5 * math.exp(H * H) < k_bad < 2 * math.exp(H * H) + 3
+
+
+# %% [markdown]
+# ## Lemma 1 (TV ≤ KSD): an assumption, not a fact
+#
+# Lemma 1 bounds the value error by $HR_{\max}\,\mathrm{KSD}$ via $\mathrm{TV}(P^k,P^*)\le\mathrm{KSD}$. Its proof writes
+# $\mathrm{TV}=\sup_{\|f\|_\infty\le1}|\int f\,dp-\int f\,dq|$ (that is *twice* the usual TV, $\int|p-q|$), restricts to bounded RKHS
+# functions, and then claims this set sits inside the Stein class, whose members have $\int f\,dp=0$. That inclusion is false:
+# $f\equiv1$ is bounded by 1 and $\int 1\,dp=1\ne0$. The KSD is a supremum over a *different* set, $\{\mathcal{A}_pg:\|g\|_{\mathcal{H}}\le1\}$,
+# and the two cannot be compared in general:
+#
+# 1. **Scale.** Multiply the base kernel by $\lambda>0$: every KSD is multiplied by $\sqrt\lambda$, TV is unchanged. For any $p\ne q$, a
+#    small enough $\lambda$ gives TV > KSD. The same happens when the data are measured in other units at a fixed lengthscale.
+# 2. **Oscillation.** KSD with an IMQ kernel metrises weak convergence (Gorham & Mackey 2017), which is much weaker than TV:
+#    $q_n(x)=p(x)(1+a\sin nx)$ converges weakly to $p$, so $\mathrm{KSD}(q_n)\to0$, while $\mathrm{TV}(q_n,p)\to a/\pi$. No constant $C$ gives
+#    $\mathrm{TV}\le C\cdot\mathrm{KSD}$.
+#
+# So the regret theorem stands on Lemma 1 only as an **assumption** ("the posterior family is one where TV is controlled by
+# KSD, with constant 1 in these units"). Below: where it holds and where it fails for shifted Gaussians, and the two
+# counterexamples, with KSDs computed by the package's own code and checked against closed forms.
+#
+# ### Shifted Gaussians
+#
+# $p=N(0,1)$, $q=N(\mu,1)$. $\mathrm{TV}=2\Phi(|\mu|/2)-1$ (usual, $\sup_A|P(A)-Q(A)|$). Because $s_p-s_q=-\mu$ is constant,
+# $\mathrm{KSD}^2=\mathbb{E}_{x,y\sim q}[(s_p-s_q)(x)(s_p-s_q)(y)k(x,y)]=\mu^2\,\mathbb{E}_{z\sim N(0,2)}\big[(1+z^2/\ell^2)^{-1/2}\big]$ for IMQ$(1,-\tfrac12,\ell)$.
+# First the closed form against the sample estimate (`ksd_u`, unbiased for KSD²) and against the V-statistic `ksd`
+# (whose bias is $\mathbb{E}k_0(x,x)/n$), and the known 2-D value from the design notes:
+
+# %%
+def imq_mean_n02(ell, d=1):
+    "E_{z ~ N(0, 2 I_d)} (1 + |z|²/ell²)^(-1/2), by quadrature (d = 1, or d = 2 via |z|² ~ Exp(mean 4))."
+    if d == 1: f = lambda z: (1 + z * z / ell ** 2) ** -0.5 * np.exp(-z * z / 4) / math.sqrt(4 * math.pi)
+    else: f = lambda t: (1 + t / ell ** 2) ** -0.5 * np.exp(-t / 4) / 4
+    return integrate.quad(f, -np.inf if d == 1 else 0, np.inf, epsabs=1e-13, epsrel=1e-12, limit=200)[0]
+
+def tv_shift(mu): return math.erf(abs(mu) / (2 * math.sqrt(2)))   # 2 Phi(|mu|/2) - 1
+
+def ksd_shift(mu, ell): return abs(mu) * math.sqrt(imq_mean_n02(ell))
+
+np.testing.assert_allclose(imq_mean_n02(1.0, d=2), math.sqrt(math.pi) / 2 * math.exp(0.25) * math.erfc(0.5), rtol=1e-9)
+rng = np.random.default_rng(2)
+for mu, ell in ((1.0, 1.0), (0.5, 0.3), (2.0, 3.0)):
+    kern = IMQ(lengthscale=ell)
+    samples = rng.normal(mu, 1, size=(10, 1000, 1))                 # 10 independent samples of n = 1000
+    u2 = np.array([ksd_u(x, -x, kern) for x in samples])
+    x = samples[0]; v = ksd(x, -x, kern); bias = budget_scale(x, -x, kern) / len(x)
+    se = u2.std(ddof=1) / np.sqrt(len(u2))
+    print(f"mu={mu}, ell={ell}: closed form KSD^2 = {ksd_shift(mu, ell) ** 2:.4f}, ksd_u {u2.mean():.4f} ± {se:.4f}")
+    assert abs(u2.mean() - ksd_shift(mu, ell) ** 2) < 4 * se
+    np.testing.assert_allclose(v * v - bias, u2[0] * (1 - 1 / len(x)), rtol=1e-9)   # V² = (1 - 1/n) U + diag/n, exactly
+
+# %% [markdown]
+# Now the grid: TV against KSD over $\mu$ and the lengthscale $\ell$ (and the paper's doubled TV). For $\mu\to0$ both are linear in
+# $|\mu|$, with $\mathrm{TV}/\mathrm{KSD}\to\big(\sqrt{2\pi\,\mathbb{E}k(z)}\big)^{-1}$; for small $\ell$, $\mathbb{E}k(z)\to0$ (roughly like $\ell\log(1/\ell)$), so KSD
+# shrinks while TV does not and the inequality fails; for large $|\mu|$, TV saturates at 1 while KSD grows, so it holds:
+
+# %%
+mus, ells = np.logspace(-2, 1, 40), np.logspace(-2, 1, 40)
+Ek = np.array([imq_mean_n02(l) for l in ells])
+TV = np.array([tv_shift(m) for m in mus])[:, None]
+KSD = mus[:, None] * np.sqrt(Ek)[None, :]
+holds, holds_paper = TV <= KSD, 2 * TV <= KSD
+print(f"TV <= KSD holds in {holds.mean():.0%} of the (mu, ell) grid; the paper's 2·TV <= KSD in {holds_paper.mean():.0%}")
+print("at ell = 1 (the default IMQ):", "holds for every mu" if holds[:, np.argmin(abs(ells - 1))].all() else "fails somewhere")
+assert holds.any() and not holds.all() and not holds_paper.all()
+assert not holds[0, 0] and holds[-1, -1]   # small mu, small ell: fails; large mu, large ell: holds
+
+fig, ax = plt.subplots(figsize=(5.5, 4))
+ax.contourf(ells, mus, (KSD / TV), levels=[0, 0.5, 1, 2, 1e9], colors=["#d7301f", "#fc8d59", "#91bfdb", "#4575b4"])
+ax.contour(ells, mus, KSD / TV, levels=[1], colors="k"); ax.contour(ells, mus, KSD / (2 * TV), levels=[1], colors="k", linestyles="--")
+ax.set(xscale="log", yscale="log", xlabel=r"IMQ lengthscale $\ell$", ylabel=r"shift $\mu$",
+       title="KSD / TV for N(μ,1) vs N(0,1)\nred: TV > KSD (Lemma 1 fails); solid: TV = KSD; dashed: paper's 2TV = KSD")
+plt.tight_layout(); plt.show()
+
+# %% [markdown]
+# ### Scale and oscillation
+#
+# The same $q=N(1,1)$ against $p=N(0,1)$, with the kernel multiplied by $\lambda=1/c$: IMQ$(c,\ell=1/c)$ is
+# $(c^2+c^2\lVert u\rVert^2)^{-1/2}=c^{-1}(1+\lVert u\rVert^2)^{-1/2}$, the unit IMQ times $1/c$. Then the oscillating family. For $q_n=p(1+a\sin nx)$ with score of the target $s_p=-x$:
+# $q_n(s_p-s_{q_n})=-a\,n\,p(x)\cos nx$, so $\mathrm{KSD}^2=a^2n^2\iint p(x)p(y)\cos(nx)\cos(ny)\,k(x,y)\,dx\,dy$ — computed on a grid, checked once
+# against `ksd_u` on a sample drawn from $q_n$ by rejection.
+
+# %%
+x = np.random.default_rng(3).normal(1.0, 1, size=(3000, 1))
+for c in (1.0, 10.0, 100.0):
+    kappa_u = ksd_u(x, -x, IMQ(c=c, lengthscale=1.0 / c))   # = KSD² of the unit kernel / c
+    print(f"kernel scaled by 1/c = {1 / c:g}: KSD ≈ {math.sqrt(max(kappa_u, 0)):.4f}, TV = {tv_shift(1.0):.4f}")
+assert math.sqrt(ksd_u(x, -x, IMQ(c=100.0, lengthscale=0.01))) < tv_shift(1.0) < math.sqrt(ksd_u(x, -x, IMQ()))
+
+a_osc = 0.5
+grid = np.linspace(-8, 8, 1601); dx = grid[1] - grid[0]
+p_grid = np.exp(-grid ** 2 / 2) / math.sqrt(2 * math.pi)
+Kgrid = (1 + (grid[:, None] - grid[None, :]) ** 2) ** -0.5
+
+def osc_tv(n): return 0.5 * (a_osc * p_grid * np.abs(np.sin(n * grid))).sum() * dx
+
+def osc_ksd2(n):
+    g = a_osc * n * p_grid * np.cos(n * grid) * dx
+    return float(g @ Kgrid @ g)
+
+def sample_osc(n, size, rng):
+    out = []
+    while sum(map(len, out)) < size:
+        z = rng.normal(size=4 * size)
+        out.append(z[rng.uniform(size=z.size) < (1 + a_osc * np.sin(n * z)) / (1 + a_osc)])
+    return np.concatenate(out)[:size, None]
+
+rng = np.random.default_rng(4)
+xs = sample_osc(2, 4000, rng)
+print(f"n = 2: grid KSD^2 = {osc_ksd2(2):.4f}, ksd_u on 4000 samples = {ksd_u(xs, -xs):.4f}")
+np.testing.assert_allclose(ksd_u(xs, -xs), osc_ksd2(2), rtol=0.15)
+ns = np.array([1, 2, 4, 6, 8, 12, 16, 24])
+tv_n, ksd_n = np.array([osc_tv(n) for n in ns]), np.sqrt([max(osc_ksd2(n), 0) for n in ns])
+for n, t, k in zip(ns, tv_n, ksd_n): print(f"n = {n:>2}: TV = {t:.4f}   KSD = {k:.2e}")
+assert (tv_n[2:] > 0.15).all() and ksd_n[-1] < 1e-3 * tv_n[-1] and (np.diff(ksd_n[2:]) < 0).all()
+
+
+# %% [markdown]
+# ## Empirical check with the real thinning code
+#
+# The theory's claims, for a dictionary thinned after every episode with $\epsilon_k=\kappa\,k^{-(1+\alpha)}$ and floor
+# $\lceil c\,f(k)\rceil$: $|\mathcal{D}_k|$ grows like $f(k)$ (slope $\tfrac{1+\alpha}2$ in $\log k$, plus $\frac1{2\log k}$ from the $\sqrt{\log k}$),
+# and $\mathbb{E}\,\mathrm{KSD}(\mathcal{D}_k)=\mathcal{O}(\sqrt{k\log k}/f(k))=\mathcal{O}(k^{-\alpha/2})$ — an upper bound, so the measured slope should
+# be at most $-\alpha/2$. For comparison: $f(k)$ i.i.d. points would give KSD $\approx\sqrt{\kappa/f(k)}$, slope $-\tfrac{1+\alpha}{4}$.
+#
+# The stream: in episode $k$, $H$ fresh points $x_t\sim p$ join the dictionary, $\mathcal{W}\leftarrow\mathcal{D}_{k-1}\cup\{x_t\}$, then
+# `keep = ksd_thin(W, score(W), eps=thinning_budget(k, alpha, kappa), min_size=min(|W|, coreset_floor(k, alpha, c)))`.
+# Targets: $N(0,I_2)$ and a two-component mixture (the paper claims mixtures), whose score is computed stably as
+# $s(x)=\sum_i w_i(x)\,\nabla\log N_i(x)$ with responsibilities $w_i(x)=\mathrm{softmax}_i(\log\pi_i+\log N_i(x))$.
+
+# %%
+class Gaussian:
+    "N(0, I_d): sampler and score."
+    def __init__(self, d=2): self.d = d
+    def sample(self, n, rng): return rng.normal(size=(n, self.d))
+    def score(self, x): return -x
+
+class Mixture:
+    "Mixture of isotropic Gaussians sum_i pi_i N(mu_i, sigma_i² I): sampler and a logsumexp-stable score."
+    def __init__(self, weights, means, sigmas):
+        self.w, self.mu, self.sd = np.asarray(weights, float), np.asarray(means, float), np.asarray(sigmas, float)
+    def sample(self, n, rng):
+        comp = rng.choice(len(self.w), size=n, p=self.w)
+        return self.mu[comp] + self.sd[comp, None] * rng.normal(size=(n, self.mu.shape[1]))
+    def score(self, x):
+        diff = x[:, None, :] - self.mu[None]                                   # (n, components, d)
+        logp = np.log(self.w) - (diff ** 2).sum(-1) / (2 * self.sd ** 2) - self.mu.shape[1] * np.log(self.sd)
+        resp = np.exp(logp - logp.max(1, keepdims=True)); resp /= resp.sum(1, keepdims=True)
+        return (resp[..., None] * (-diff / self.sd[None, :, None] ** 2)).sum(1)
+
+mixture = Mixture([0.3, 0.7], [[-2.0, 0.0], [1.5, 1.0]], [0.6, 1.0])
+
+
+# %% [markdown]
+# Check the mixture score against autograd of the log-density, including far-out points where a naive ratio of densities
+# would underflow to 0/0:
+
+# %%
+def mixture_logpdf_torch(m, x):
+    diff = x[:, None, :] - torch.as_tensor(m.mu)[None]
+    sd = torch.as_tensor(m.sd)
+    logp = torch.log(torch.as_tensor(m.w)) - (diff ** 2).sum(-1) / (2 * sd ** 2) - m.mu.shape[1] * torch.log(sd)
+    return torch.logsumexp(logp, 1)
+
+xq = np.vstack([np.random.default_rng(5).normal(size=(50, 2)) * 3, [[60.0, -40.0], [-200.0, 5.0]]])
+xt = torch.tensor(xq, requires_grad=True)
+auto = torch.autograd.grad(mixture_logpdf_torch(mixture, xt).sum(), xt)[0].numpy()
+np.testing.assert_allclose(mixture.score(xq), auto, rtol=1e-10, atol=1e-10)
+assert np.isfinite(mixture.score(np.array([[1e3, 1e3]]))).all()
+
+
+# %% [markdown]
+# The stream itself. $\kappa$ is estimated once, from the first episode's points (`budget_scale`), as an agent would:
+
+# %%
+def thinning_stream(target, K, H, alpha, c=1.0, eps0=None, floor=True, seed=0):
+    "Run K episodes of H points through ksd_thin; returns dict of per-episode size, KSD, floor, and eps0 used."
+    rng = np.random.default_rng(seed)
+    W = np.empty((0, target.sample(1, rng).shape[1]))
+    sizes, ksds, floors = [], [], []
+    for k in range(1, K + 1):
+        new = target.sample(H, rng)
+        if eps0 is None: eps0 = budget_scale(new, target.score(new))
+        W = np.vstack([W, new])
+        m = min(len(W), coreset_floor(k, alpha, c)) if floor else 1
+        keep = ksd_thin(W, target.score(W), eps=thinning_budget(k, alpha, eps0), min_size=m)
+        W = W[keep]
+        sizes.append(len(W)); ksds.append(ksd(W, target.score(W))); floors.append(m)
+    return dict(size=np.array(sizes), ksd=np.array(ksds), floor=np.array(floors), eps0=eps0)
+
+def later_half_slope(y):
+    k = np.arange(1, len(y) + 1); half = slice(len(y) // 2, None)
+    return loglog_slope(k[half], y[half])
+
+r = thinning_stream(Gaussian(), K=5, H=10, alpha=0.5)
+assert (r["size"] >= r["floor"]).all() and (r["size"] <= 10 * np.arange(1, 6)).all() and (r["ksd"] > 0).all()
+
+# %% [markdown]
+# Default run: $K=50$ episodes of $H=30$ points in $d=2$, one seed, five values of $\alpha$, both targets, with the floor
+# ($c=1$) and without it (`min_size=1`, the paper's Algorithm 2 as printed, which has no floor). Seeds are fixed; a larger
+# sweep is at the end, behind the `slow` flag.
+
+# %%
+ALPHAS, TARGETS = (0, 0.25, 0.5, 0.75, 1), {"gaussian": Gaussian(), "mixture": mixture}
+def sweep(K, H, seeds, c=1.0, eps0=None):
+    runs = {}
+    for (name, tgt), alpha, floor, seed in tqdm([(t, a, f, s) for t in TARGETS.items() for a in ALPHAS
+                                                 for f in (True, False) for s in seeds], desc="streams"):
+        runs[name, alpha, floor, seed] = thinning_stream(tgt, K, H, alpha, c=c, eps0=eps0, floor=floor, seed=seed)
+    return runs
+
+t0 = time.time()
+K_DEF, H_DEF = 50, 30
+runs = sweep(K_DEF, H_DEF, seeds=(0,))
+print(f"{len(runs)} streams in {time.time() - t0:.1f} s; kappa estimates: gaussian {runs['gaussian', 0, True, 0]['eps0']:.2f} "
+      f"(exact 4), mixture {runs['mixture', 0, True, 0]['eps0']:.2f}")
+
+
+# %%
+def plot_runs(runs, K, seeds=(0,)):
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
+    k = np.arange(1, K + 1); colors = plt.cm.viridis(np.linspace(0, 0.9, len(ALPHAS)))
+    for col, name in enumerate(TARGETS):
+        for a, colr in zip(ALPHAS, colors):
+            for floor, ls in ((True, "-"), (False, ":")):
+                size = np.mean([runs[name, a, floor, s]["size"] for s in seeds], 0)
+                kd = np.mean([runs[name, a, floor, s]["ksd"] for s in seeds], 0)
+                lab = f"α={a}" if floor else None
+                axes[0, col].loglog(k, size, ls, color=colr, label=lab); axes[1, col].loglog(k, kd, ls, color=colr)
+            axes[0, col].loglog(k[1:], growth(k[1:], a), color=colr, lw=0.6, alpha=0.5)
+        axes[0, col].set(title=f"{name}: dictionary size (solid: with floor, dotted: without; thin: f(k))", ylabel="|D_k|")
+        axes[1, col].set(title=f"{name}: KSD of the dictionary", xlabel="episode k", ylabel="KSD")
+        axes[0, col].legend(fontsize=8)
+    plt.tight_layout(); plt.show()
+plot_runs(runs, K_DEF)
+
+
+# %% [markdown]
+# The slopes, fitted on the later half of the episodes, beside the theory's orders (the size slope of $f(k)$ itself over the
+# same window includes the $\sqrt{\log k}$ term):
+
+# %%
+def slope_table(runs, K, seeds=(0,)):
+    half = np.arange(K // 2 + 1, K + 1)
+    rows = []
+    for name in TARGETS:
+        for a in ALPHAS:
+            s_f = np.mean([later_half_slope(runs[name, a, True, s]["size"]) for s in seeds])
+            k_f = np.mean([later_half_slope(runs[name, a, True, s]["ksd"]) for s in seeds])
+            s_n = np.mean([later_half_slope(runs[name, a, False, s]["size"]) for s in seeds])
+            k_n = np.mean([later_half_slope(runs[name, a, False, s]["ksd"]) for s in seeds])
+            rows.append(dict(target=name, alpha=a, size_theory=(1 + a) / 2, size_f=loglog_slope(half, coreset_floor(half, a)),
+                             size_floor=s_f, size_nofloor=s_n, ksd_bound=-a / 2, ksd_iid=-(1 + a) / 4,
+                             ksd_floor=k_f, ksd_nofloor=k_n))
+    print(f"{'target':<9} {'α':<5} | size: {'(1+α)/2':>7} {'⌈f⌉ fit':>8} {'floor':>6} {'no floor':>8} | "
+          f"KSD: {'bound -α/2':>10} {'iid':>6} {'floor':>6} {'no floor':>8}")
+    for r in rows:
+        print(f"{r['target']:<9} {r['alpha']:<5} | {r['size_theory']:>13.3f} {r['size_f']:>8.3f} {r['size_floor']:>6.3f} "
+              f"{r['size_nofloor']:>8.3f} | {r['ksd_bound']:>15.3f} {r['ksd_iid']:>6.3f} {r['ksd_floor']:>6.3f} {r['ksd_nofloor']:>8.3f}")
+    return rows
+rows = slope_table(runs, K_DEF)
+
+# %% [markdown]
+# Checks that can fail — they encode what the table shows, and the next paragraph says what it means:
+
+# %%
+for r in rows:
+    assert abs(r["size_floor"] - r["size_f"]) < 1e-9, r         # with the floor, the size IS the floor
+    assert r["ksd_floor"] < r["ksd_bound"], r                   # KSD decays at least as fast as the bound says
+    assert r["ksd_floor"] < r["ksd_nofloor"], r                 # ... and faster than without the floor
+    assert r["size_nofloor"] < 0.4 < r["size_theory"], r        # without the floor the size does not follow f(k)
+for name in TARGETS:
+    for a in ALPHAS:
+        run = runs[name, a, True, 0]
+        at_floor = run["size"] == run["floor"]
+        assert at_floor[K_DEF // 2:].all() and at_floor.mean() >= 0.95   # thinning went down to the floor (almost) always
+        assert runs[name, a, False, 0]["size"][-1] < run["size"][-1]
+
+# %% [markdown]
+# **What the measurements say, and where they disagree with the theory.**
+#
+# * **With the floor, the dictionary size is the floor, exactly**, for every $\alpha$ and both targets, at every episode of the
+#   later half (the budget stopped thinning above the floor only in one or two early episodes): `ksd_thin` practically
+#   never stops because of the budget. The measured size slope equals the slope of $\lceil f(k)\rceil$ over the same window, which is
+#   above $\tfrac{1+\alpha}2$ by about $\frac1{2\log k}\approx0.14$ — the tilde of $\tilde\Omega$ is not negligible at these $k$ (and the
+#   ceiling pulls it back a little for small floors). So the "coreset order" of the table is an input, not an outcome.
+# * **Why the budget never binds.** Thinning compares with the reference $\rho^2=\mathrm{KSD}^2(\mathcal{D}_{k-1}\cup\text{new})$, and the $H$
+#   fresh i.i.d. points make $\rho^2$ large; greedy removal first *lowers* KSD² (it drops the worst new points), so removals go on
+#   well below $\rho^2$ before any budget is used. Even $\epsilon_k=0$ would thin hard. The budget only matters at the stopping
+#   point, and the floor is reached first.
+# * **Without the floor** (the paper's Algorithm 2 as printed, which has no floor) the dictionary grows with a slope of about
+#   0–0.35 whatever $\alpha$ is — not $\tfrac{1+\alpha}2$, and with no ordering in $\alpha$ — ends far below the floor, and its KSD decays
+#   much more slowly than with the floor. The size settles where adding $H$ fresh points no longer lowers the best subset's
+#   KSD, which has nothing to do with $\alpha$. Lemma 2's hypothesis $|\mathcal{D}_k|\ge f(k)$ does not follow from the algorithm; an
+#   implementation has to enforce it (`coreset_floor` is there for the agent to do so).
+# * **KSD with the floor decays faster than the bound** $k^{-\alpha/2}$ for every $\alpha$, and faster than $f(k)$ i.i.d. points would
+#   ($-\tfrac{1+\alpha}4$): greedy selection from a pool of fresh points behaves like Stein points or herding. So the bound is not
+#   violated, just loose, most of all at $\alpha=0$ where it predicts no decay. Together with the $T_1$ gap above, the measured
+#   decay is a better guide than Lemma 2 to what the schedule buys.
+# * The Gaussian and the mixture behave alike; nothing measured here depends on the target being Gaussian, consistent with
+#   the paper's claim that mixtures are covered.
+
+# %% [markdown]
+# ### Sensitivity to $\epsilon_0$
+#
+# How much does the budget's scale matter? One stream per $\epsilon_0\in\{\kappa/100,\kappa,100\kappa\}$ at $\alpha=0.5$ (Gaussian,
+# $\kappa=4$), with and without the floor:
+
+# %%
+sens = {}
+for scale in (0.01, 1.0, 100.0):
+    r_f = thinning_stream(Gaussian(), K_DEF, H_DEF, 0.5, eps0=4.0 * scale, floor=True)
+    r_n = thinning_stream(Gaussian(), K_DEF, H_DEF, 0.5, eps0=4.0 * scale, floor=False)
+    off = np.nonzero(r_f["size"] != r_f["floor"])[0]
+    sens[scale] = (off, r_f, r_n)
+    print(f"eps0 = {scale:g}·kappa: with floor, size > floor in {len(off)} episodes (last k = {off.max() + 1 if len(off) else '-'}), "
+          f"final {r_f['size'][-1]} = floor {r_f['floor'][-1]}, KSD {r_f['ksd'][-1]:.3f} | "
+          f"without floor: final size {r_n['size'][-1]}, KSD {r_n['ksd'][-1]:.3f}")
+for scale, (off, r_f, r_n) in sens.items():
+    assert (r_f["size"] == r_f["floor"])[K_DEF // 2 + 1:].all()            # the later half sits on the floor, any eps0
+    assert r_n["size"][-1] < r_f["floor"][-1]                              # without the floor: far below f(k)
+assert len(sens[0.01][0]) > 5 and sens[100.0][2]["size"][-1] <= 3          # small eps0 binds early; huge eps0 collapses
+
+# %% [markdown]
+# The picture: without a floor, thinning settles at a size $n^\star$ (here 10–16 points) that barely depends on $\epsilon_0$ over four
+# orders of magnitude — until the budget is so large that the dictionary collapses to a point or two. With the floor the
+# size is $\max(n^\star, \lceil f(k)\rceil)$: the budget decides only the first episodes, while $f(k)<n^\star$. $\epsilon_0=\kappa$ is the
+# largest scale in this range that keeps the budget harmless; it is the default the agent should use
+# (`thinning_budget(k, alpha, eps0=budget_scale(x, score))`).
+
+# %% [markdown]
+# ### Bigger sweep (slow)
+#
+# $K=200$ episodes of $H=50$ points, three seeds, same table and figure. Flagged `slow`: skipped by the default test run.
+
+# %%
+#| slow
+t0 = time.time()
+K_BIG, H_BIG, SEEDS = 200, 50, (0, 1, 2)
+runs_big = sweep(K_BIG, H_BIG, seeds=SEEDS)
+print(f"{len(runs_big)} streams in {time.time() - t0:.0f} s")
+plot_runs(runs_big, K_BIG, SEEDS)
+rows_big = slope_table(runs_big, K_BIG, SEEDS)
+for r in rows_big:
+    assert abs(r["size_floor"] - r["size_f"]) < 0.05 and r["ksd_floor"] < r["ksd_bound"] + 0.05, r

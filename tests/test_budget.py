@@ -1,0 +1,91 @@
+"Fast checks of ksrl.budget: the schedule's values (k = 1 included), its errors, and the proof's bounds on a grid."
+import math
+from fractions import Fraction
+import numpy as np
+import pytest
+from ksrl.budget import (thinning_budget, coreset_floor, regret_exponents, coreset_exponents, growth,
+                         regret_sum, regret_sum_bound, budget_scale)
+
+ALPHAS = [0, 0.1, 0.25, 0.5, 0.75, 0.9, 1]
+
+def test_values():
+    assert thinning_budget(10, 0.5) == pytest.approx(10 ** -1.5, rel=1e-12)
+    assert thinning_budget(10, 0.5, eps0=4.0) == pytest.approx(4 * 10 ** -1.5, rel=1e-12)
+    assert growth(100, 0.5) == pytest.approx(math.sqrt(100 ** 1.5 * math.log(100)), rel=1e-12)
+    assert coreset_floor(100, 0.5) == math.ceil(math.sqrt(100 ** 1.5 * math.log(100))) == 68
+    assert coreset_floor(100, 0.5, c=2.0) == math.ceil(2 * math.sqrt(100 ** 1.5 * math.log(100)))
+    assert coreset_floor(2, 0) == 2 and coreset_floor(1000, 1) == 2629
+    assert isinstance(coreset_floor(5, 0.5), int) and isinstance(thinning_budget(5, 0.5), float)
+
+def test_k_equals_one_convention():
+    for a in ALPHAS:
+        assert thinning_budget(1, a) == 1.0 and thinning_budget(1, a, eps0=3.0) == 3.0   # limit of k^-(1+alpha)
+        assert growth(1, a) == 0.0 and coreset_floor(1, a) == 1 and coreset_floor(1, a, c=50.0) == 1
+
+@pytest.mark.parametrize("alpha", ALPHAS)
+def test_budget_is_paper_formula_and_floor_is_ceil(alpha):
+    k = np.arange(2, 2001)
+    np.testing.assert_allclose(thinning_budget(k, alpha), np.log(k) / growth(k, alpha) ** 2, rtol=1e-12)
+    for c in (0.3, 1.0, 2.5):
+        fl = coreset_floor(k, alpha, c=c)
+        assert fl.dtype == np.int64 and (fl >= c * growth(k, alpha)).all() and (fl - 1 < c * growth(k, alpha)).all()
+        assert (fl >= 1).all() and (np.diff(fl) >= 0).all()
+
+def test_errors():
+    for bad in (-0.01, 1.01, float("nan"), float("inf"), True, "0.5", None):
+        with pytest.raises(ValueError, match="`alpha`"): thinning_budget(2, bad)
+        with pytest.raises(ValueError, match="`alpha`"): coreset_floor(2, bad)
+        with pytest.raises(ValueError, match="`alpha`"): regret_exponents(bad)
+    for bad_k in (0, -3, np.array([1, 0])):
+        with pytest.raises(ValueError, match="`k` must be >= 1"): thinning_budget(bad_k, 0.5)
+        with pytest.raises(ValueError, match="`k` must be >= 1"): coreset_floor(bad_k, 0.5)
+    for bad_k in (1.5, 2.0, True, "3"):
+        with pytest.raises(TypeError, match="`k` must be an integer"): thinning_budget(bad_k, 0.5)
+    for bad in (0, 0.0, -1, float("nan"), float("inf"), False):
+        with pytest.raises(ValueError, match="`eps0`"): thinning_budget(2, 0.5, eps0=bad)
+        with pytest.raises(ValueError, match="`c`"): coreset_floor(2, 0.5, c=bad)
+
+def test_regret_exponents_and_table2():
+    assert regret_exponents(Fraction(1, 2)) == (Fraction(3, 4), Fraction(5, 4))   # the paper's Table 2 says T^1/4 H^7/4
+    assert regret_exponents(0) == (1, 1) and regret_exponents(1) == (Fraction(1, 2), Fraction(3, 2))
+    assert regret_exponents(0.5) == (0.75, 1.25)
+    assert coreset_exponents(Fraction(1, 2)) == (Fraction(3, 4), Fraction(-3, 4)) and coreset_exponents(1)[0] == 1
+    for a in ALPHAS:
+        eT, eH = regret_exponents(a)
+        assert eT + eH == pytest.approx(2) and 0.5 <= eT <= 1
+
+@pytest.mark.parametrize("alpha", ALPHAS)
+def test_integral_bound_holds_and_is_sharp(alpha):
+    for K in (1, 2, 3, 7, 100, 5000, 200_000):
+        s, b = regret_sum(K, alpha), regret_sum_bound(K, alpha)
+        assert s <= b * (1 + 1e-12)
+        assert s >= ((K + 1) ** (1 - alpha / 2) - 1) / (1 - alpha / 2) - 1e-9
+    assert regret_sum(200_000, alpha) / regret_sum_bound(200_000, alpha) > 0.99   # so the paper's factor 2 is loose
+
+def test_ceil_episodes_need_the_factor_two():
+    worst = 0
+    for a in ALPHAS:
+        for H in (1, 3, 10, 200):
+            for T in (H, H + 1, 2 * H - 1, 5 * H + 2, 100 * H + 1):
+                x, s = T / H, regret_sum(math.ceil(T / H), a)
+                assert s <= 2 * x ** (1 - a / 2) / (1 - a / 2) * (1 + 1e-12)
+                worst = max(worst, s / (x ** (1 - a / 2) / (1 - a / 2)))
+    assert worst > 1   # the constant-1 bound in T/H fails when H does not divide T
+
+@pytest.mark.parametrize("alpha", ALPHAS)
+def test_T2_chain(alpha):
+    rng = np.random.default_rng(0)
+    for H_over_M in (1, 4, 30):
+        for k in (2, 15, 120):
+            step = rng.integers(0, H_over_M + 1, size=k); step[0] = max(step[0], 1)
+            sizes = np.cumsum(step).astype(float)
+            eps = thinning_budget(np.arange(1, k + 1), alpha)
+            ratio = sizes / (sizes + H_over_M)
+            T2 = sum(eps[i] * np.prod(ratio[i:k - 1]) ** 2 for i in range(k))
+            bound = (eps * np.arange(1, k + 1) ** 2).sum() / k ** 2
+            assert T2 <= bound * (1 + 1e-12) <= float(k) ** -alpha * (1 + 1e-10)
+
+def test_budget_scale_standard_normal():
+    x = np.random.default_rng(0).normal(size=(20_000, 3))
+    assert budget_scale(x, -x) == pytest.approx(6.0, rel=0.02)    # E[k0(x,x)] = 2d for IMQ(1, -1/2, 1)
+    np.testing.assert_allclose(budget_scale(x[:3], -x[:3]), ((x[:3] ** 2).sum(1) + 3).mean(), rtol=1e-12)
