@@ -49,24 +49,28 @@ from pathlib import Path
 import ipykernel
 import nbdev.serve_drv
 from nbdev.processors import FilterDefaults
-src, dst = map(Path, sys.argv[1:3])
-dst.parent.mkdir(parents=True, exist_ok=True)
-nbdev.serve_drv.main((src, dst, FilterDefaults))
+args = sys.argv[1:]
+for src, dst in zip(args[::2], args[1::2]):
+    src, dst = Path(src), Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    print("processing", src.name, flush=True)
+    nbdev.serve_drv.main((src, dst, FilterDefaults))
 """
 
 def proc_nbs(nbs: list[Path], dest: Path, workers: int = 2) -> list[Path]:
-    "Processed copies of `nbs` in `dest` (what `nbdev-proc-nbs` does per file), `workers` notebooks at a time."
-    jobs, running, done = [(p, dest / p.name) for p in nbs], [], []
+    "Processed copies of `nbs` in `dest` (what `nbdev-proc-nbs` does per file), in `workers` processes."
+    groups = [nbs[i::max(1, workers)] for i in range(max(1, workers))]
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    while jobs or running:
-        while jobs and len(running) < max(1, workers):
-            s, d = jobs.pop(0)  # nbdev reads pyproject.toml from the working directory and runs show_doc cells
-            running.append((s, d, subprocess.Popen([sys.executable, "-c", _PROC, str(s), str(d)], cwd=ROOT, env=env,
-                                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)))
-        s, d, pr = running.pop(0)
+    procs = []
+    for g in filter(None, groups):  # nbdev reads pyproject.toml from the working directory and runs show_doc cells
+        argv = [str(x) for p in g for x in (p, dest / p.name)]
+        procs.append((g, subprocess.Popen([sys.executable, "-c", _PROC, *argv], cwd=ROOT, env=env,
+                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)))
+    for g, pr in procs:
         log = pr.communicate()[0]
-        if pr.returncode: raise SystemExit(f"nbdev's processors failed on {s.name}:\n{log}")
-        done.append(d)
+        if pr.returncode:
+            last = re.findall(r"processing (\S+)", log)
+            raise SystemExit(f"nbdev's processors failed on {last[-1] if last else g[0].name}:\n{log[-6000:]}")
     return [dest / p.name for p in nbs]
 
 # ---------------------------------------------------------------------------------------------- helpers
