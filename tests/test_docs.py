@@ -6,6 +6,7 @@ import threading, time
 from pathlib import Path
 from urllib.parse import urlsplit, unquote
 import pytest
+from nbdev.config import nbpath2html
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
@@ -36,7 +37,7 @@ def expected_pages():
     for p in NOTEBOOKS:
         nb = nbformat.read(p, as_version=4)
         title = next((c.source.strip().splitlines()[0] for c in nb.cells if c.cell_type == "markdown" and c.source.strip()), "")
-        res.append((p, "index" if p.stem == "index" else re.sub(r"^\d+[a-z]?_", "", p.stem), title.lstrip("# ").strip()))
+        res.append((p, nbpath2html(p).stem, title.lstrip("# ").strip()))
     return res
 
 def figures_in(nb_path):
@@ -126,6 +127,14 @@ def test_no_asset_from_off_the_site(site):
            if "canonical" not in m]
     assert not bad, bad[:10]
     assert (site / "assets" / "mathjax" / "tex-chtml.js").stat().st_size > 500_000, "MathJax is not bundled"
+
+def test_offsite_asset_check_catches_a_cdn(tmp_path):
+    (tmp_path / "a.html").write_text('<link rel="canonical" href="https://ksrl-dev.github.io/ksrl/a.html">'
+                                     '<a href="https://arxiv.org/abs/2206.01162">paper</a><script src="js/local.js"></script>')
+    assert build_docs.offsite_assets(tmp_path) == []
+    (tmp_path / "b.html").write_text('<script src="https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js"></script>'
+                                     '<link rel="stylesheet" href="//fonts.googleapis.com/css?family=Roboto">')
+    assert len(build_docs.offsite_assets(tmp_path)) == 2
 
 def _prose(text: str) -> str:
     "A page's HTML without code, preformatted text and script/style: what a reader sees as prose."
@@ -434,5 +443,5 @@ def test_cite_page_links_paper_and_each_erratum_to_its_notebook(site):
     assert len(refs) >= 5
     for nb in refs:
         if (ROOT / "nbs" / f"{nb}.ipynb").exists():
-            stem = re.sub(r"^\d+[a-z]?_", "", nb)
+            stem = nbpath2html(Path(nb + ".ipynb")).stem
             assert re.search(rf'href="{stem}\.html#[\w.-]+"', text), f"cite.html does not link an erratum to {stem}.html"

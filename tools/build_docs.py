@@ -93,8 +93,8 @@ def frontmatter(nb) -> dict:
 
 def page_name(nb_path: Path, fm: dict) -> str:
     "The page's file stem, as nbdev/Quarto name it: `output-file` (e.g. `stein.html`) or the notebook stem."
-    out = fm.get("output-file") or re.sub(r"^\d+[a-z]?_", "", nb_path.stem) + ".html"
-    return Path(out).stem
+    from nbdev.config import nbpath2html
+    return Path(fm.get("output-file") or nbpath2html(nb_path).name).stem
 
 def pandoc_slug(value: str, separator: str = "-") -> str:
     "Heading ids as Pandoc (and so Quarto/nbdev doc links) make them: lower case, keep `_-.`, spaces -> `-`."
