@@ -683,9 +683,10 @@ def plot_runs(runs, K, seeds=(0,)):
                 lab = f"α={a}" if floor else None
                 axes[0, col].loglog(k, size, ls, color=colr, label=lab); axes[1, col].loglog(k, kd, ls, color=colr)
             axes[0, col].loglog(k[1:], growth(k[1:], a), color=colr, lw=0.6, alpha=0.5)
-        axes[0, col].set(title=f"{name}: dictionary size (solid: with floor, dotted: without; thin: f(k))", ylabel="|D_k|")
+        axes[0, col].set(title=f"{name}: dictionary size", ylabel=r"$|\mathcal{D}_k|$")
         axes[1, col].set(title=f"{name}: KSD of the dictionary", xlabel="episode k", ylabel="KSD")
         axes[0, col].legend(fontsize=8)
+    fig.suptitle(f"K = {K} episodes, seeds {list(seeds)}; solid: with floor ⌈f(k)⌉, dotted: without floor, thin: f(k)")
     plt.tight_layout(); plt.show()
 plot_runs(runs, K_DEF)
 
@@ -745,7 +746,7 @@ for name in TARGETS:
 #   point, and the floor is reached first.
 # * **Without the floor** (the paper's Algorithm 2 as printed, which has no floor) the dictionary grows with a slope of about
 #   0–0.35 whatever $\alpha$ is — not $\tfrac{1+\alpha}2$, and with no ordering in $\alpha$ — ends far below the floor, and its KSD decays
-#   much more slowly than with the floor. The size settles where adding $H$ fresh points no longer lowers the best subset's
+#   much more slowly than with the floor (over 200 episodes, in the slow sweep, it stops decaying or even creeps up). The size settles where adding $H$ fresh points no longer lowers the best subset's
 #   KSD, which has nothing to do with $\alpha$. Lemma 2's hypothesis $|\mathcal{D}_k|\ge f(k)$ does not follow from the algorithm; an
 #   implementation has to enforce it (`coreset_floor` is there for the agent to do so).
 # * **KSD with the floor decays faster than the bound** $k^{-\alpha/2}$ for every $\alpha$, and faster than $f(k)$ i.i.d. points would
