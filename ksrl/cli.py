@@ -9,9 +9,9 @@ from __future__ import annotations
 import argparse, csv, json, math, os, sys
 from pathlib import Path
 import numpy as np
-from tqdm.auto import tqdm
+from tqdm import tqdm
 from .core import IMQ, ksd, ksd_thin
-from .budget import thinning_budget, coreset_floor
+from .budget import thinning_budget, coreset_floor, budget_scale
 
 # %% auto #0
 __all__ = ['MIX_MEANS', 'MIX_STD', 'mixture_sample', 'mixture_score', 'run_demo', 'plot_demo', 'main']
@@ -44,7 +44,7 @@ def run_demo(episodes=30, horizon=50, alpha=0.5, seed=0, out="results/demo", pro
         stream = np.vstack([stream, mixture_sample(rng, horizon)])
         cand = np.concatenate([keep, np.arange(len(stream) - horizon, len(stream))])  # D_{k-1} ∪ C_k
         x, s = stream[cand], mixture_score(stream[cand])
-        if eps0 is None: eps0 = float(np.mean((s ** 2).sum(1) + x.shape[1]))  # mean k0(x,x), IMQ(1,-1/2,1)
+        if eps0 is None: eps0 = budget_scale(x, s)  # mean k0(x, x) of the first episode
         eps, floor = thinning_budget(k, alpha, eps0), min(coreset_floor(k, alpha), len(cand))
         keep = cand[ksd_thin(x, s, eps, min_size=floor)]
         row = dict(episode=k, stream=len(stream), candidates=len(cand), kept=len(keep), floor=floor, eps=eps,
@@ -52,11 +52,15 @@ def run_demo(episodes=30, horizon=50, alpha=0.5, seed=0, out="results/demo", pro
                    ksd_stream=ksd(stream, mixture_score(stream)))
         rows.append(row)
         bar.set_postfix(kept=row["kept"], ksd=f"{row['ksd_dictionary']:.3f}")
-        print(f"episode {k:3d}: stream {row['stream']:5d}  dictionary {row['kept']:4d} (floor {floor:3d})  "
-              f"KSD dictionary {row['ksd_dictionary']:.4f}  stream {row['ksd_stream']:.4f}", flush=True)
+        if progress: tqdm.write(f"episode {k:3d}: stream {row['stream']:5d}  dictionary {row['kept']:4d} (floor {floor:3d})  "
+              f"KSD dictionary {row['ksd_dictionary']:.4f}  stream {row['ksd_stream']:.4f}")
         with open(out / "steps.csv", "w", newline="") as f:  # rewritten every episode: an interruption loses nothing
             w = csv.DictWriter(f, fieldnames=list(row)); w.writeheader(); w.writerows(rows)
-    plot_demo(rows, stream, keep, out / "demo.png", alpha=alpha, seed=seed)
+    fig = plot_demo(rows, stream, keep, out / "demo.png", alpha=alpha, seed=seed)
+    if "ipykernel" not in sys.modules: import matplotlib.pyplot as plt; plt.close(fig)
+    left = float(np.mean(stream[keep, 0] < 0))
+    rows[-1]["left_mode_fraction"] = left
+    if progress: tqdm.write(f"final dictionary: {left:.0%} of its points in the left mode (stream: {np.mean(stream[:, 0] < 0):.0%})")
     return rows
 
 def plot_demo(rows, stream, keep, path, alpha, seed):

@@ -44,6 +44,15 @@
 # episode and writes a figure to `results/demo/`. The second adds the `dev` extra and runs all the checks
 # (below).
 #
+# ![The demo: dictionary size and KSD per episode, and the final dictionary](images/demo/demo.png)
+#
+# *The figure above is `python3 dev.py demo --out nbs/images/demo` (seed 0, 30 episodes × 50 points from a two-mode
+# Gaussian mixture, α = ½).* The thinned dictionary grows like its floor $\lceil f(k)\rceil$ (24 points after 1,500) while the
+# dense one grows linearly — but its KSD stays about three times the dense stream's, and its points are not split evenly
+# between the two modes. In `02_budget` the same holds on a wider sweep: **the size floor, not the KSD budget, sets the
+# dictionary size**; without the floor (Algorithm 2 as printed) α has no effect. These are the kind of findings this
+# package reports rather than assumes.
+#
 # From Python, once installed:
 #
 # ```python
@@ -65,7 +74,8 @@
 # | `01_core` | `ksrl.core` | KSD (V- and U-statistic), KSD thinning (Algorithm 2) plain and fast, greedy Stein thinning |
 # | `02_budget` | `ksrl.budget` | the schedule $\epsilon_k$, $f(k)$, the regret / coreset-size trade-off and the paper's errata |
 # | `03_envs` | `ksrl.envs` | cart-pole, pendulum swing-up, 7-DOF reacher and pusher, with batched reward functions |
-# | `90_cli` | `ksrl.cli` | the `ksrl` command line (the demo; training commands as they land) |
+# | `90_cli` | `ksrl.cli` | the `ksrl` command line: `ksrl demo` (training commands as they land) |
+# | `91_bench` | `ksrl.bench` | `python -m ksrl.bench core` / `envs`: speed and memory targets as measured ratios |
 #
 # Notebooks are the source: `ksrl/*.py` is generated from them by `nbdev-export` and is never edited by hand.
 

@@ -17,7 +17,7 @@ def render(nb_path=ROOT / "nbs" / "index.ipynb") -> str:
     for cell in nb.cells:
         src = cell.source.strip()
         if not src or src.startswith("#| hide") or "#| hide\n" in src[:40]: continue
-        if cell.cell_type == "markdown": parts.append(src)
+        if cell.cell_type == "markdown": parts.append(src.replace("](images/", "](nbs/images/"))  # paths from the repo root
         elif cell.cell_type == "code":
             parts.append(f"```python\n{src}\n```")
             texts = [o.get("text", "") or o.get("data", {}).get("text/plain", "") for o in cell.get("outputs", [])]
