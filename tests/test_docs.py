@@ -213,6 +213,8 @@ def test_markdown_conversion_units():
     out = s.rewrite_links("[`IMQ`](https://ksrl-dev.github.io/ksrl/stein.html#imq) [`x`](https://ksrl-dev.github.io/ksrl/stein.html#nope) "
                           "[nb](00_stein.ipynb#imq)", "index")
     assert out == "[`IMQ`](stein.md#imq) `x` [nb](stein.md#imq)", out
+    assert s.rewrite_links("see `00_stein` and `01_core`; [`00_stein`](x.md)", "index") == \
+        "see [`00_stein`](stein.md) and `01_core`; [`00_stein`](x.md)"
 
 PNG_1x1 = ("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNkYPhfDwAChwGA60e6kgAAAABJRU5ErkJggg==")
 

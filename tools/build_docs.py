@@ -213,7 +213,7 @@ class Site:
     def anchors(self, stem): return {h for _, _, h in headings(self.pages[stem]["md"])} if stem in self.pages else set()
 
     def rewrite_links(self, md: str, here: str) -> str:
-        "Links to the published site -> relative (dropped to plain text when the target is missing); `.ipynb` -> page."
+        "Links to the published site -> relative (plain text when the target is missing); `.ipynb` and `NN_name` -> page."
         site = re.escape(self.site_url)
         def autolink(m):
             text, page, anchor = m.group(1), m.group(2), m.group(3) or ""
@@ -226,7 +226,11 @@ class Site:
             text, nb, anchor = m.group(1), m.group(2), m.group(3) or ""
             stem = self.by_nb.get(Path(nb).name)
             return f"[{text}]({stem}.md{anchor})" if stem else m.group(0)
+        def nbname(m):  # `01_core` in prose -> a link to that notebook's page
+            stem = self.by_nb.get(m.group(1) + ".ipynb")
+            return f"[`{m.group(1)}`]({stem}.md)" if stem else m.group(0)
         def fn(chunk):
+            chunk = re.sub(r"(?<![\[`])`(\d+[a-zA-Z0-9]*_\w+|index)`(?![`\]])", nbname, chunk)
             chunk = re.sub(r"\[([^\]]*)\]\(" + site + r"([\w./-]*\.html)?(#[^)\s]*)?\)", autolink, chunk)
             chunk = re.sub(r"\[([^\]]*)\]\((?!\w+://)([\w./-]+\.ipynb)(#[^)\s]*)?\)", ipynb, chunk)
             return chunk
