@@ -17,7 +17,8 @@ Pipeline (see shared DESIGN.md §1 — Quarto, which `nbdev-docs` uses, cannot b
    nbdev points at the published site become relative links; `*.ipynb` links become the page they render to.
 3. **MkDocs + Material** (`tools/docs/mkdocs.yml`) renders the pages with navigation (notebook order), search
    (lunr, offline) and `pymdownx.arithmatex`; maths is typeset in the browser by **MathJax 3**, bundled from
-   the npm registry (`npm pack mathjax@3.2.2`, cached in `.venv/share/ksrl-docs/`), never from a CDN.
+   the npm registry (`npm pack mathjax@3.2.2`, cached in `.venv/share/ksrl-docs/` or `$KSRL_DOCS_CACHE`), never
+   from a CDN.
 4. Extra pages from `tools/docs/` (the "How to cite / paper" page with the paper's errata, each linking to
    the page and section that shows it), then a check that no built page loads a script, style or image from
    off the site.
