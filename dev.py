@@ -65,7 +65,7 @@ def cmd_test(args):
     setup(dev=True)
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "KSRL_FAST": "1"}
     check_export_clean()
-    sh(tool("nbdev-test"), "--n_workers", "2", env=env)
+    sh(tool("nbdev-test"), "--n-workers", "2", env=env)
     sh(PY, "-m", "pytest", "tests", "-q", *args, env=env)
     print(f"all checks passed in {time.time() - t0:.0f} s")
 
