@@ -376,6 +376,17 @@ def mathjax_dir() -> Path:
         with tarfile.open(tgz) as tf: tf.extractall(dest, filter="data")
     return es5
 
+MATHJAX_KEEP = ("tex-chtml.js", "a11y", "adaptors", "input", "output", "sre", "ui")
+
+def copy_mathjax(es5: Path, dest: Path):
+    "The parts of MathJax the pages use: the TeX-to-CHTML component, what it loads on demand, fonts, and its licence."
+    dest.mkdir(parents=True)
+    for name in MATHJAX_KEEP:
+        p = es5 / name
+        if p.is_dir(): shutil.copytree(p, dest / name, ignore=shutil.ignore_patterns("svg", "svg.js"))
+        else: shutil.copy2(p, dest / name)
+    shutil.copy2(es5.parent / "LICENSE", dest / "LICENSE")
+
 # ---------------------------------------------------------------------------------------------- site
 OFFSITE = re.compile(r"<(?:script|link|img|iframe|source)\b[^>]*\b(?:src|href)=[\"'](?:https?:)?//", re.I)
 
@@ -423,7 +434,7 @@ def build(out: Path, keep_src: Path | None = None, workers: int = 2, strict: boo
             (src / f"{stem}.md").write_text(site.rewrite_links(md, stem))
         (src / "css").mkdir(exist_ok=True); shutil.copy2(HERE / "ksrl.css", src / "css" / "ksrl.css")
         (src / "js").mkdir(exist_ok=True); shutil.copy2(HERE / "mathjax-config.js", src / "js" / "mathjax-config.js")
-        shutil.copytree(mathjax_dir(), src / "assets" / "mathjax")
+        copy_mathjax(mathjax_dir(), src / "assets" / "mathjax")
         # mkdocs configuration: the template, plus the navigation in notebook order
         import yaml
         mk = yaml.safe_load((HERE / "mkdocs.yml").read_text())
