@@ -8,7 +8,7 @@ Docs: https://ksrl-dev.github.io/ksrl/bench.html.md"""
 __all__ = ['peak_memory_thin', 'bench_core', 'main']
 
 # %% ../nbs/91_bench.ipynb #091ae0de
-import argparse, json, resource, subprocess, sys, time
+import argparse, json, os, resource, subprocess, sys, time
 from .core import bench_thin, bench_stein_thin
 
 # %% ../nbs/91_bench.ipynb #1f6ac6a6
@@ -56,4 +56,4 @@ def main(argv=None):
         with open(a.json, "w") as f: json.dump(res, f, indent=2, default=str)
     return res
 
-if __name__ == "__main__" and "ipykernel" not in sys.modules: main()
+if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"): main()  # not in notebooks/nbdev

@@ -151,7 +151,7 @@ def main(argv=None):
         rows = run_demo(a.episodes, a.horizon, a.alpha, a.seed, a.out)
         print(f"wrote {a.out}/steps.csv and {a.out}/demo.png; final dictionary {rows[-1]['kept']} of {rows[-1]['stream']} points")
 
-if __name__ == "__main__" and "ipykernel" not in sys.modules: main()
+if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"): main()  # not in notebooks/nbdev
 
 # %%
 import pytest

@@ -20,7 +20,7 @@
 
 # %%
 #| export
-import argparse, json, resource, subprocess, sys, time
+import argparse, json, os, resource, subprocess, sys, time
 from ksrl.core import bench_thin, bench_stein_thin
 
 # %%
@@ -71,7 +71,7 @@ def main(argv=None):
         with open(a.json, "w") as f: json.dump(res, f, indent=2, default=str)
     return res
 
-if __name__ == "__main__" and "ipykernel" not in sys.modules: main()
+if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"): main()  # not in notebooks/nbdev
 
 # %% [markdown]
 # A quick run (small sizes, so the ratios here are only indicative; the full sizes are `python -m ksrl.bench core`):

@@ -13,7 +13,7 @@
 # closed-form Gaussian posterior, and a cross-entropy-method planner acts for the sampled model.
 #
 # The posterior is conditioned on **every** transition seen so far, so its cost grows without bound.
-# **KSRL** (Chakraborty, Bedi, Koppel, Wang, Huang & Manocha, *Posterior Coreset Construction with
+# **KSRL** (Chakraborty, Bedi, Koppel, Tokekar, Sadler, Huang & Manocha, *Posterior Coreset Construction with
 # Kernelized Stein Discrepancy for Model-Based Reinforcement Learning*, AAAI 2023) keeps the posterior on
 # a *dictionary* $\mathcal{D}_k$ of transitions instead, and after each episode removes the transitions
 # whose removal changes the dictionary's **kernelized Stein discrepancy** (KSD) to the current posterior
@@ -105,8 +105,8 @@
 # and add it to the table above (then `python3 dev.py sync nbs/index.py`, which also regenerates `README.md`
 # via the README test's instructions).
 #
-# **One notebook's tests:** `.venv/bin/nbdev-test --path nbs/01_core.ipynb`.
-# **The slow cells** (full sweeps, long training): `.venv/bin/nbdev-test --flags slow` (or `--path` one notebook).
+# **One notebook's tests:** `.venv/bin/nbdev-test nbs/01_core.ipynb`.
+# **The slow cells** (full sweeps, long training): `.venv/bin/nbdev-test --flags slow` (or `.venv/bin/nbdev-test --flags slow nbs/02_budget.ipynb` for one notebook).
 # **JupyterLab:** `.venv/bin/jupyter lab nbs/` — edits to either twin are synced by jupytext on save.
 #
 # **README.** `README.md` is generated from this notebook (`nbs/index.ipynb`) with
