@@ -194,16 +194,18 @@ def _check_int(name, v, lo, hi=None):
 def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1):
     "KSD thinning on a precomputed Stein kernel matrix `K` (not modified); returns (kept indices, KSD² of kept)."
     n = len(K)
-    gain = 2 * K.sum(1) - K.diagonal()   # 2 r_j - K_jj: how much removing j lowers Σ
-    total = K.sum().item()
+    r = K.sum(1)
+    gain = 2 * r - K.diagonal()         # g_j = 2 r_j - K_jj: how much removing j lowers Σ
+    total = r.sum().item()
     rho2, size = total / n ** 2, n
-    while size > min_size:
-        j = int(torch.argmax(gain))      # first maximum: ties -> lowest index
-        new_total = total - gain[j].item()
-        if not new_total / (size - 1) ** 2 < rho2 + eps: break
-        gain.sub_(K[j], alpha=2)         # every r_i loses K_ij, so every gain_i loses 2 K_ij
-        gain[j] = -math.inf              # j is gone
-        total, size = new_total, size - 1
+    with torch.inference_mode():
+        while size > min_size:
+            j = int(torch.argmax(gain))      # first maximum: ties -> lowest index
+            new_total = total - gain[j].item()
+            if not new_total / (size - 1) ** 2 < rho2 + eps: break
+            gain.sub_(K[j], alpha=2)         # every r_i loses K_ij, so every g_i loses 2 K_ij
+            gain[j] = -math.inf              # j is gone
+            total, size = new_total, size - 1
     keep = torch.isfinite(gain).nonzero().flatten()
     return keep.cpu().numpy().astype(np.int64), total / size ** 2
 
@@ -395,15 +397,17 @@ def time_call(f, *args, repeat=3, **kw):
         t0 = time.perf_counter(); out = f(*args, **kw); best = min(best, time.perf_counter() - t0)
     return best, out
 
-def bench_thin(n=10_000, d=20, seed=0, repeat=2):
-    "Time one Stein-kernel-matrix build against ksd_thin removing about half the points; returns a dict."
+def bench_thin(n=10_000, d=20, seed=0, repeat=3):
+    "Time one Stein-kernel-matrix build against ksd_thin removing about half the points (interleaved, best of `repeat`)."
     r = np.random.default_rng(seed)
     x = torch.from_numpy(r.normal(size=(n, d)))
     s = -x
-    t_build, K = time_call(stein_kernel_matrix, x, s, repeat=repeat)
-    rho2 = K.sum().item() / n ** 2
-    # budget that removes about half: KSD² of the kept half is about twice rho², so eps ~ rho² (checked below)
-    t_thin, keep = time_call(ksd_thin, x, s, rho2 * 1.0, repeat=repeat)
+    rho2 = ksd(x, s) ** 2
+    t_build = t_thin = math.inf
+    for _ in range(repeat):  # interleaved, so that a burst of load on a shared machine hits both
+        t, K = time_call(stein_kernel_matrix, x, s, repeat=1); t_build = min(t_build, t); del K
+        # eps = rho² removes about half: greedy removal keeps KSD² low until the set is small
+        t, keep = time_call(ksd_thin, x, s, rho2, repeat=1); t_thin = min(t_thin, t)
     return dict(n=n, d=d, build_s=t_build, thin_s=t_thin, ratio=t_thin / t_build, kept=len(keep))
 
 def bench_stein_thin(n=2_000, d=20, m=200, seed=0, repeat=3):

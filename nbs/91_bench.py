@@ -79,3 +79,22 @@ if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.
 # %%
 res = bench_core(quick=True)
 assert res["stein_thin"]["same"] and res["memory"]["peak_gb"] < 8
+
+# %% [markdown]
+# ## Full-size results
+#
+# Saved by `python -m ksrl.bench core --json results/bench/core.json` (and `envs`) on the 2-core development machine;
+# rerun the command to refresh them. The targets are met: `ksd_thin` costs about 1.2× one kernel-matrix build (removing
+# 5,872 of 10,000 points), `stein_thin` is about 6× faster than `stein-thinning` with the same indices, and thinning the
+# pusher-sized problem peaks at about 3.3 GB.
+
+# %%
+from pathlib import Path
+saved = Path("../results/bench/core.json")
+if saved.exists():
+    res = json.loads(saved.read_text())
+    t, st_, m = res["thin"], res["stein_thin"], res["memory"]
+    print(f"ksd_thin   n={t['n']:>6} d={t['d']}: {t['ratio']:.2f}x one build ({t['thin_s']:.2f} s / {t['build_s']:.2f} s), kept {t['kept']}")
+    print(f"stein_thin n={st_['n']:>6} m={st_['m']}: {st_['speedup']:.1f}x faster than stein-thinning, same indices {st_['same']}")
+    print(f"memory     n={m['n']:>6} d={m['d']}: peak {m['peak_gb']:.2f} GB")
+    assert t["ratio"] <= 1.5 and st_["speedup"] >= 5 and st_["same"] and m["peak_gb"] <= 8
