@@ -70,11 +70,13 @@ def cmd_test(args):
     print(f"all checks passed in {time.time() - t0:.0f} s")
 
 def cmd_sync(args):
-    "Update each notebook from its py:percent twin, keeping outputs; then nbdev-clean and nbdev-export."
+    "Update each notebook from its py:percent twin (outputs kept), nbdev-clean, rewrite the twin, export, README."
     setup(dev=True)
     files = args or sorted(str(p) for p in (ROOT / "nbs").glob("*.py"))
     for f in files: sh(tool("jupytext"), "--update", "--to", "ipynb", f)
-    sh(tool("nbdev-clean")); sh(tool("nbdev-export"))
+    sh(tool("nbdev-clean"))
+    for f in files: sh(tool("jupytext"), "--to", "py:percent", str(Path(f).with_suffix(".ipynb")))
+    sh(tool("nbdev-export")); sh(PY, "tools/make_readme.py")
 
 def cmd_execute(args):
     "Execute notebooks in place (outputs saved for the docs), then clean and export."

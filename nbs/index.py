@@ -98,16 +98,20 @@
 # summary and `#| default_exp name`, mark exported cells `#| export`, then
 #
 # ```bash
-# python3 dev.py sync nbs/NN_name.py        # twin -> notebook (outputs kept), nbdev-clean, nbdev-export
+# python3 dev.py sync nbs/NN_name.py        # twin -> notebook (outputs kept), nbdev-clean, twin, nbdev-export, README
 # python3 dev.py execute nbs/NN_name.ipynb  # run it in place so the docs show its outputs
 # ```
 #
-# and add it to the table above (then `python3 dev.py sync nbs/index.py`, which also regenerates `README.md`
-# via the README test's instructions).
+# and add it to the table above (then `python3 dev.py sync nbs/index.py`). Commit the notebook (with its outputs),
+# its twin and the regenerated `ksrl/` files together.
 #
 # **One notebook's tests:** `.venv/bin/nbdev-test nbs/01_core.ipynb`.
 # **The slow cells** (full sweeps, long training): `.venv/bin/nbdev-test --flags slow` (or `.venv/bin/nbdev-test --flags slow nbs/02_budget.ipynb` for one notebook).
 # **JupyterLab:** `.venv/bin/jupyter lab nbs/` — edits to either twin are synced by jupytext on save.
+#
+# **Docs.** `python3 dev.py docs` builds the site into `docs/` offline: nbdev's processors, then MkDocs Material with a
+# bundled MathJax (Quarto, which `nbdev-docs` uses, cannot be installed here; `nbs/_quarto.yml` stays valid for machines
+# that have it). `tests/test_docs.py` builds it and checks every page in headless Chromium.
 #
 # **README.** `README.md` is generated from this notebook (`nbs/index.ipynb`) with
 # `.venv/bin/python tools/make_readme.py`; a test fails when they drift. (`nbdev-readme` needs Quarto,
