@@ -90,7 +90,10 @@ assert res["stein_thin"]["same"] and res["memory"]["peak_gb"] < 8
 
 # %%
 from pathlib import Path
-saved = Path("../results/bench/core.json")
+import ksrl
+
+# %%
+saved = Path(ksrl.__file__).resolve().parents[1] / "results" / "bench" / "core.json"  # from the repo root
 if saved.exists():
     res = json.loads(saved.read_text())
     t, st_, m = res["thin"], res["stein_thin"], res["memory"]
