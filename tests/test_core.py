@@ -5,7 +5,7 @@ from stein_thinning.thinning import thin as reference_thin
 from ksrl.core import IMQ, RBF, stein_kernel_matrix, ksd, ksd_u, ksd_thin, ksd_thin_plain, stein_thin, thin_kernel_matrix
 from ksrl.stein import stein_kernel, stein_kernel_autograd
 
-SETTINGS = dict(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = dict(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])  # reproducible
 kernels = st.sampled_from([IMQ(), IMQ(c=0.5, beta=-0.3, lengthscale=2.0), IMQ(c=1.5, beta=-0.8, lengthscale=0.6),
                            RBF(), RBF(lengthscale=0.4), RBF(lengthscale=2.5)])
 
