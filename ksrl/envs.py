@@ -6,7 +6,7 @@ Docs: https://ksrl-dev.github.io/ksrl/envs.html.md"""
 
 # %% ../nbs/03_envs.ipynb #12820891
 from __future__ import annotations
-import math, os, time
+import math, numbers, os, time
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -17,10 +17,10 @@ import gymnasium
 from gymnasium import spaces
 
 # %% auto #0
-__all__ = ['mujoco', 'REACHER_KINEMATICS', 'ENVS', 'RANDOM_RETURN_BANDS', 'check_action', 'CartPoleEnv', 'cartpole_reward',
-           'cartpole_planning_reward', 'PendulumSwingUpEnv', 'pendulum_reward', 'arm_spec', 'reacher_model',
-           'pusher_model', 'ArmKinematics', 'ReacherEnv', 'reacher_reward', 'PusherEnv', 'pusher_reward', 'TaskSpec',
-           'make_env', 'reward_fn', 'random_returns', 'can_render', 'benchmark_envs']
+__all__ = ['mujoco', 'REACHER_KINEMATICS', 'ENVS', 'RANDOM_RETURN_BANDS', 'check_action', 'check_noise_std', 'CartPoleEnv',
+           'cartpole_reward', 'cartpole_planning_reward', 'PendulumSwingUpEnv', 'pendulum_reward', 'arm_spec',
+           'reacher_model', 'pusher_model', 'ArmKinematics', 'ReacherEnv', 'reacher_reward', 'PusherEnv',
+           'pusher_reward', 'TaskSpec', 'make_env', 'reward_fn', 'random_returns', 'can_render', 'benchmark_envs']
 
 # %% ../nbs/03_envs.ipynb #3e09f435
 def _import_mujoco():
@@ -48,6 +48,15 @@ def check_action(action, space: spaces.Box) -> np.ndarray:
     if a.shape != space.shape: raise ValueError(f"`action` must have shape {space.shape}, got {a.shape}")
     if not np.isfinite(a).all(): raise ValueError(f"`action` must be finite, got {a} (NaN or inf)")
     return np.clip(a, space.low, space.high)
+
+# %% ../nbs/03_envs.ipynb #0caee437
+def check_noise_std(noise_std) -> float:
+    "`noise_std` as a float; TypeError unless a real number (not bool), ValueError unless finite and >= 0."
+    if isinstance(noise_std, (bool, np.bool_)) or not isinstance(noise_std, numbers.Real):
+        raise TypeError(f"`noise_std` must be a real number (not bool), got {type(noise_std).__name__} {noise_std!r}")
+    if not (math.isfinite(noise_std) and noise_std >= 0):
+        raise ValueError(f"`noise_std` must be finite and >= 0, got {noise_std!r}")
+    return float(noise_std)
 
 # %% ../nbs/03_envs.ipynb #cbb99afc
 def _as_batch(name: str, x, dim: int, like: torch.Tensor | None = None) -> torch.Tensor:
@@ -84,23 +93,26 @@ class _Raster:
 
 # %% ../nbs/03_envs.ipynb #ec321d1c
 class CartPoleEnv(gymnasium.Env):
-    "Continuous cart-pole balance with N(0, noise_std^2) process noise; obs (x, x_dot, theta, theta_dot), reward 1 while balanced."
+    "Continuous cart-pole balance with N(0, noise_std^2) process noise; obs (x, x_dot, theta, theta_dot); reward 1 until the first failure, 0 after."
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
     gravity, masscart, masspole, half_length, force_mag, tau = 9.8, 1.0, 0.1, 0.5, 10.0, 0.02
     x_threshold, theta_threshold = 2.4, 12 * math.pi / 180
 
     def __init__(self, render_mode: str | None = None, noise_std: float = 0.01):
         if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
-        if not noise_std >= 0: raise ValueError(f"`noise_std` must be >= 0, got {noise_std!r}")
-        self.render_mode, self.noise_std = render_mode, float(noise_std)
+        self.render_mode, self.noise_std = render_mode, check_noise_std(noise_std)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (4,), np.float64)
-        self.state = np.zeros(4)
+        self.state, self.failed = np.zeros(4), False
+
+    def inside(self, s) -> bool:
+        "Whether state `s` is inside the bounds |x| <= 2.4, |theta| <= 12 deg (theta unwrapped)."
+        return bool(abs(s[0]) <= self.x_threshold and abs(s[2]) <= self.theta_threshold)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        self.state = self.np_random.uniform(-0.05, 0.05, 4)
-        return self.state.copy(), {}
+        self.state, self.failed = self.np_random.uniform(-0.05, 0.05, 4), False
+        return self.state.copy(), {"failed": False}
 
     def step(self, action):
         a = check_action(action, self.action_space)
@@ -113,9 +125,10 @@ class CartPoleEnv(gymnasium.Env):
         x_acc = temp - polemass_length * th_acc * cos / total
         s = np.array([x + self.tau * x_dot, x_dot + self.tau * x_acc, th + self.tau * th_dot, th_dot + self.tau * th_acc])
         self.state = s + self.noise_std * self.np_random.standard_normal(4)
+        self.failed = self.failed or not self.inside(self.state)  # absorbing: cleared only by reset()
         x, th = self.state[0], self.state[2]
-        reward = float(abs(x) <= self.x_threshold and abs(th) <= self.theta_threshold)
-        return self.state.copy(), reward, False, False, {"planning_reward": math.cos(th) - 0.01 * x * x}
+        reward = 0.0 if self.failed else 1.0  # the step that first leaves the bounds scores 0
+        return self.state.copy(), reward, False, False, {"planning_reward": math.cos(th) - 0.01 * x * x, "failed": self.failed}
 
     def render(self):
         if self.render_mode != "rgb_array": return None
@@ -129,7 +142,7 @@ class CartPoleEnv(gymnasium.Env):
 
 # %% ../nbs/03_envs.ipynb #5030b965
 def cartpole_reward(s, a, s_next) -> torch.Tensor:
-    "Cart-pole balance (environment) reward 1[|x'| <= 2.4 and |theta'| <= 12 deg] (theta unwrapped), batched over leading axes."
+    "Markov cart-pole balance reward 1[|x'| <= 2.4 and |theta'| <= 12 deg] (theta unwrapped), batched; = `step`'s until the first failure."
     s, a, s_next = _sas(s, a, s_next, 4, 1)
     ok = (s_next[..., 0].abs() <= CartPoleEnv.x_threshold) & (s_next[..., 2].abs() <= CartPoleEnv.theta_threshold)
     return ok.to(s_next.dtype)
@@ -147,8 +160,7 @@ class PendulumSwingUpEnv(gymnasium.Env):
 
     def __init__(self, render_mode: str | None = None, noise_std: float = 0.01):
         if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
-        if not noise_std >= 0: raise ValueError(f"`noise_std` must be >= 0, got {noise_std!r}")
-        self.render_mode, self.noise_std = render_mode, float(noise_std)
+        self.render_mode, self.noise_std = render_mode, check_noise_std(noise_std)
         self.action_space = spaces.Box(-self.max_torque, self.max_torque, (1,), np.float32)
         high = np.array([1.0, 1.0, self.max_speed])
         self.observation_space = spaces.Box(-high, high, dtype=np.float64)
@@ -314,9 +326,8 @@ class _ArmEnv(gymnasium.Env):
 
     def __init__(self, model, frame_skip, render_mode=None, noise_std=0.0, width=480, height=480):
         if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
-        if not noise_std >= 0: raise ValueError(f"`noise_std` must be >= 0, got {noise_std!r}")
         self.model, self.data, self.frame_skip = model, mujoco.MjData(model), frame_skip
-        self.render_mode, self.noise_std, self.width, self.height = render_mode, float(noise_std), width, height
+        self.render_mode, self.noise_std, self.width, self.height = render_mode, check_noise_std(noise_std), width, height
         self.dt = model.opt.timestep * frame_skip
         assert self.metadata["render_fps"] == round(1 / self.dt), "class metadata must match the time step"
         low, high = model.actuator_ctrlrange.T.astype(np.float32)
@@ -449,7 +460,7 @@ _arm = lambda kind: tuple(f"q{i}" + kind for i in range(1, 8))
 ENVS = {t.name: t for t in [
     TaskSpec("cartpole", "ksrl/CartPole-v0", CartPoleEnv, 200, 4, 1, -1.0, 1.0, cartpole_reward, cartpole_planning_reward,
              ("x", "x_dot", "theta", "theta_dot"), "s'",
-             "env reward 1[|x'|<=2.4, |theta'|<=12deg]; planning reward cos(theta') - 0.01 x'^2"),
+             "env reward 1 until |x'|>2.4 or |theta'|>12deg, then 0 (absorbing); planning reward cos(theta') - 0.01 x'^2"),
     TaskSpec("pendulum", "ksrl/PendulumSwingUp-v0", PendulumSwingUpEnv, 200, 3, 1, -2.0, 2.0, pendulum_reward, pendulum_reward,
              ("cos_theta", "sin_theta", "theta_dot"), "s', a", "-(theta'^2 + 0.1 theta_dot'^2 + 0.001 u^2)"),
     TaskSpec("reacher", "ksrl/Reacher7DOF-v0", ReacherEnv, 150, 17, 7, -20.0, 20.0, reacher_reward, reacher_reward,

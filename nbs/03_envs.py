@@ -13,7 +13,7 @@ from nbdev.showdoc import show_doc
 # %%
 #| export
 from __future__ import annotations
-import math, os, time
+import math, numbers, os, time
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -62,8 +62,9 @@ mujoco, _GL_IMPORT_ERROR = _import_mujoco()
 # low-dimensional ones with Gaussian process noise and two 7-DOF arm tasks from PETS (Chua et al. 2018).
 # The agent (`06_agent`) plans with CEM on a *learned* dynamics model, so besides the environment itself it
 # needs the reward as a function it can evaluate on thousands of *predicted* transitions at once. That is why
-# every reward below is a function of the observations $(s, a, s')$ alone, and why the reacher's observation
-# carries its goal and the pusher's carries the tip and object positions.
+# every batched reward below is a function of the observations $(s, a, s')$ alone, and why the reacher's observation
+# carries its goal and the pusher's carries the tip and object positions. (The one reward `step` returns that is not
+# Markov in the observation is the cart-pole's, whose failure is absorbing; see its section.)
 #
 # | short name | Gymnasium id | $d_s$ | $d_a$ | $H$ | action bounds | noise |
 # |---|---|---|---|---|---|---|
@@ -75,7 +76,8 @@ mujoco, _GL_IMPORT_ERROR = _import_mujoco()
 # Conventions shared by all four (units SI: metres, radians, seconds):
 #
 # * **reward on the next state**: the reward of step $t$ is $r(s_t, a_t, s_{t+1})$ and is computed from the
-#   *observations*; none depends on $s_t$, all on $s_{t+1}$, and all but the cart-pole's balance reward on $a_t$.
+#   *observations*; none depends on $s_t$, all on $s_{t+1}$; the pendulum, reacher and pusher rewards also depend on
+#   $a_t$ (their control cost), neither cart-pole reward does (balance nor planning reward).
 #   (Gymnasium's Pendulum-v1 and Pusher-v5 score the state *before* the step; MPC-PSRL's planner scores the current
 #   instead of the predicted state — DESIGN §4 lists that as a bug not to copy.)
 # * **actions** outside the bounds are **clipped** to them (by `step` and by the reward functions alike); an action
@@ -111,6 +113,29 @@ np.testing.assert_array_equal(check_action([0.5, -7.0, 3.0], box), [0.5, -2.0, 2
 with pytest.raises(ValueError, match=r"`action` must have shape \(3,\), got \(2,\)"): check_action([1.0, 2.0], box)
 with pytest.raises(ValueError, match="`action` must be finite"): check_action([1.0, np.nan, 0.0], box)
 with pytest.raises(TypeError, match="`action` must be an array"): check_action(["a", None, 1], box)
+
+
+# %% [markdown]
+# Every environment takes a process-noise scale `noise_std`; one helper checks it. `bool` is a subclass of `int`,
+# so `True` would otherwise pass as $\sigma=1$; it is refused, as are strings, `None` and other non-real values.
+
+# %%
+#| export
+def check_noise_std(noise_std) -> float:
+    "`noise_std` as a float; TypeError unless a real number (not bool), ValueError unless finite and >= 0."
+    if isinstance(noise_std, (bool, np.bool_)) or not isinstance(noise_std, numbers.Real):
+        raise TypeError(f"`noise_std` must be a real number (not bool), got {type(noise_std).__name__} {noise_std!r}")
+    if not (math.isfinite(noise_std) and noise_std >= 0):
+        raise ValueError(f"`noise_std` must be finite and >= 0, got {noise_std!r}")
+    return float(noise_std)
+
+
+# %%
+assert check_noise_std(0) == 0.0 and check_noise_std(np.float32(0.5)) == 0.5 and type(check_noise_std(np.int64(1))) is float
+for bad in ["0.01", None, True, np.bool_(False), 1j, [0.1]]:
+    with pytest.raises(TypeError, match="`noise_std` must be a real number"): check_noise_std(bad)
+for bad in [-0.1, float("nan"), float("inf")]:
+    with pytest.raises(ValueError, match="`noise_std` must be finite and >= 0"): check_noise_std(bad)
 
 
 # %% [markdown]
@@ -150,13 +175,22 @@ def _sas(s, a, s_next, d_s: int, d_a: int):
 # **Observation** $s=(x,\dot x,\theta,\dot\theta)$ in m, m/s, rad (not wrapped), rad/s.
 #
 # **Rewards** (both functions of $s'$ only):
-# * the *environment* reward — what `step` returns and what the experiments report — is the balance reward
-#   $r = \mathbb{1}[\,|x'|\le 2.4 \text{ and } |\theta'|\le 12^\circ]$ on the *unwrapped* angle, as in the classic
-#   task's failure test: a pole that has fallen and spun once around ($\theta'\approx 2\pi$) has not been balanced
-#   and scores nothing. It is a function of $s'$ alone (so of $(s,a,s')$); the episode is never reset early, and the
-#   reward returns to 1 only if the cart and pole come back inside the bounds without a full turn.
+# * the *environment* reward — what `step` returns and what the experiments report — is the balance reward with an
+#   **absorbing failure**, as in the classic task (DESIGN §4: "reward 1 while $|x|\le2.4$ and $|\theta|\le12^\circ$, 0
+#   after; 200 steps, no early reset"). Step $t$ *fails* when its next state leaves the bounds,
+#   $|x_{t+1}|>2.4$ or $|\theta_{t+1}|>12^\circ$ (unwrapped angle, so a pole that has spun once around,
+#   $\theta\approx2\pi$, has not been balanced). The env keeps a flag `failed`, cleared by `reset()`, and
+#   $$r_t = \mathbb{1}\big[\text{no step } \le t \text{ has failed}\big].$$
+#   **Decision:** the step that first leaves the bounds scores **0** — the reward, like all rewards here, is scored on
+#   the next state, and that state is outside, so "1 while inside" gives 0. Every later step scores 0 as well, even if
+#   the cart and pole come back inside; the episode still runs its 200 steps (no early reset), and `info["failed"]`
+#   reports the flag. The return is therefore the number of steps before the first failure.
+# * the batched `cartpole_reward` $\mathbb{1}[\,|x'|\le 2.4 \text{ and } |\theta'|\le 12^\circ]$ stays a function of
+#   $s'$ alone (Markov): it cannot see the history. It **equals the step reward up to and including the first
+#   failure**, and may be 1 again afterwards where the step reward is 0. The planner does not use it anyway:
 # * the *planning* reward $\cos\theta' - 0.01\,x'^2$ (MPC-PSRL's), smooth, so that CEM gets a gradient of
-#   preference even when every sampled plan has already failed. Use `reward_fn("cartpole", planning=True)`.
+#   preference even when every sampled plan has already failed. Use `reward_fn("cartpole", planning=True)`; it is
+#   reported by `step` in `info["planning_reward"]`.
 
 # %%
 #| export
@@ -182,23 +216,26 @@ class _Raster:
 # %%
 #| export
 class CartPoleEnv(gymnasium.Env):
-    "Continuous cart-pole balance with N(0, noise_std^2) process noise; obs (x, x_dot, theta, theta_dot), reward 1 while balanced."
+    "Continuous cart-pole balance with N(0, noise_std^2) process noise; obs (x, x_dot, theta, theta_dot); reward 1 until the first failure, 0 after."
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
     gravity, masscart, masspole, half_length, force_mag, tau = 9.8, 1.0, 0.1, 0.5, 10.0, 0.02
     x_threshold, theta_threshold = 2.4, 12 * math.pi / 180
 
     def __init__(self, render_mode: str | None = None, noise_std: float = 0.01):
         if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
-        if not noise_std >= 0: raise ValueError(f"`noise_std` must be >= 0, got {noise_std!r}")
-        self.render_mode, self.noise_std = render_mode, float(noise_std)
+        self.render_mode, self.noise_std = render_mode, check_noise_std(noise_std)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (4,), np.float64)
-        self.state = np.zeros(4)
+        self.state, self.failed = np.zeros(4), False
+
+    def inside(self, s) -> bool:
+        "Whether state `s` is inside the bounds |x| <= 2.4, |theta| <= 12 deg (theta unwrapped)."
+        return bool(abs(s[0]) <= self.x_threshold and abs(s[2]) <= self.theta_threshold)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        self.state = self.np_random.uniform(-0.05, 0.05, 4)
-        return self.state.copy(), {}
+        self.state, self.failed = self.np_random.uniform(-0.05, 0.05, 4), False
+        return self.state.copy(), {"failed": False}
 
     def step(self, action):
         a = check_action(action, self.action_space)
@@ -211,9 +248,10 @@ class CartPoleEnv(gymnasium.Env):
         x_acc = temp - polemass_length * th_acc * cos / total
         s = np.array([x + self.tau * x_dot, x_dot + self.tau * x_acc, th + self.tau * th_dot, th_dot + self.tau * th_acc])
         self.state = s + self.noise_std * self.np_random.standard_normal(4)
+        self.failed = self.failed or not self.inside(self.state)  # absorbing: cleared only by reset()
         x, th = self.state[0], self.state[2]
-        reward = float(abs(x) <= self.x_threshold and abs(th) <= self.theta_threshold)
-        return self.state.copy(), reward, False, False, {"planning_reward": math.cos(th) - 0.01 * x * x}
+        reward = 0.0 if self.failed else 1.0  # the step that first leaves the bounds scores 0
+        return self.state.copy(), reward, False, False, {"planning_reward": math.cos(th) - 0.01 * x * x, "failed": self.failed}
 
     def render(self):
         if self.render_mode != "rgb_array": return None
@@ -229,7 +267,7 @@ class CartPoleEnv(gymnasium.Env):
 # %%
 #| export
 def cartpole_reward(s, a, s_next) -> torch.Tensor:
-    "Cart-pole balance (environment) reward 1[|x'| <= 2.4 and |theta'| <= 12 deg] (theta unwrapped), batched over leading axes."
+    "Markov cart-pole balance reward 1[|x'| <= 2.4 and |theta'| <= 12 deg] (theta unwrapped), batched; = `step`'s until the first failure."
     s, a, s_next = _sas(s, a, s_next, 4, 1)
     ok = (s_next[..., 0].abs() <= CartPoleEnv.x_threshold) & (s_next[..., 2].abs() <= CartPoleEnv.theta_threshold)
     return ok.to(s_next.dtype)
@@ -255,6 +293,25 @@ th_acc = (9.8 * np.sin(th) - np.cos(th) * temp) / (0.5 * (4 / 3 - 0.1 * np.cos(t
 x_acc = temp - 0.05 * th_acc * np.cos(th) / M
 np.testing.assert_allclose(obs, [0.1 - 0.02 * 0.2, -0.2 + 0.02 * x_acc, 0.05 + 0.02 * 0.3, 0.3 + 0.02 * th_acc], rtol=1e-14)
 assert rew == 1.0
+
+# %% [markdown]
+# ### Check: failure is absorbing
+#
+# Put the cart just outside the track: that step scores 0 (as does the Markov batched reward). Then put the cart and
+# pole back upright in the middle by setting the state directly: the step reward stays 0 — the batched reward, which
+# sees only $s'$, says 1 — until `reset()` clears the flag.
+
+# %%
+env = CartPoleEnv(noise_std=0.0); _, info = env.reset(seed=0); assert info == {"failed": False}
+env.state = np.array([2.39, 1.0, 0.0, 0.0])           # x' = 2.39 + 0.02 * 1.0 = 2.41 > 2.4
+s, (s2, rew, term, trunc, info) = env.state.copy(), env.step(np.zeros(1))
+assert rew == 0.0 and info["failed"] and not term and cartpole_reward(s, np.zeros(1), s2).item() == 0.0  # first failure: 0 in both
+env.state = np.zeros(4)                                # back inside, at rest
+rews = [env.step(np.zeros(1))[1] for _ in range(5)]
+assert rews == [0.0] * 5 and env.failed and env.inside(env.state)
+assert cartpole_reward(np.zeros(4), np.zeros(1), env.state).item() == 1.0  # the Markov reward cannot see the failure
+env.reset(seed=0); assert not env.failed and env.step(np.zeros(1))[1] == 1.0
+with pytest.raises(TypeError, match="`noise_std` must be a real number"): CartPoleEnv(noise_std=True)
 
 
 # %% [markdown]
@@ -282,8 +339,7 @@ class PendulumSwingUpEnv(gymnasium.Env):
 
     def __init__(self, render_mode: str | None = None, noise_std: float = 0.01):
         if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
-        if not noise_std >= 0: raise ValueError(f"`noise_std` must be >= 0, got {noise_std!r}")
-        self.render_mode, self.noise_std = render_mode, float(noise_std)
+        self.render_mode, self.noise_std = render_mode, check_noise_std(noise_std)
         self.action_space = spaces.Box(-self.max_torque, self.max_torque, (1,), np.float32)
         high = np.array([1.0, 1.0, self.max_speed])
         self.observation_space = spaces.Box(-high, high, dtype=np.float64)
@@ -568,9 +624,8 @@ class _ArmEnv(gymnasium.Env):
 
     def __init__(self, model, frame_skip, render_mode=None, noise_std=0.0, width=480, height=480):
         if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
-        if not noise_std >= 0: raise ValueError(f"`noise_std` must be >= 0, got {noise_std!r}")
         self.model, self.data, self.frame_skip = model, mujoco.MjData(model), frame_skip
-        self.render_mode, self.noise_std, self.width, self.height = render_mode, float(noise_std), width, height
+        self.render_mode, self.noise_std, self.width, self.height = render_mode, check_noise_std(noise_std), width, height
         self.dt = model.opt.timestep * frame_skip
         assert self.metadata["render_fps"] == round(1 / self.dt), "class metadata must match the time step"
         low, high = model.actuator_ctrlrange.T.astype(np.float32)
@@ -743,7 +798,7 @@ _arm = lambda kind: tuple(f"q{i}" + kind for i in range(1, 8))
 ENVS = {t.name: t for t in [
     TaskSpec("cartpole", "ksrl/CartPole-v0", CartPoleEnv, 200, 4, 1, -1.0, 1.0, cartpole_reward, cartpole_planning_reward,
              ("x", "x_dot", "theta", "theta_dot"), "s'",
-             "env reward 1[|x'|<=2.4, |theta'|<=12deg]; planning reward cos(theta') - 0.01 x'^2"),
+             "env reward 1 until |x'|>2.4 or |theta'|>12deg, then 0 (absorbing); planning reward cos(theta') - 0.01 x'^2"),
     TaskSpec("pendulum", "ksrl/PendulumSwingUp-v0", PendulumSwingUpEnv, 200, 3, 1, -2.0, 2.0, pendulum_reward, pendulum_reward,
              ("cos_theta", "sin_theta", "theta_dot"), "s', a", "-(theta'^2 + 0.1 theta_dot'^2 + 0.001 u^2)"),
     TaskSpec("reacher", "ksrl/Reacher7DOF-v0", ReacherEnv, 150, 17, 7, -20.0, 20.0, reacher_reward, reacher_reward,
@@ -822,7 +877,9 @@ print("check_env passed for", list(ENVS))
 #
 # Roll each task out with random actions, sampled from a box *twice* as wide as the bounds so that clipping is
 # exercised, collect $(s, a, s', r)$, and evaluate the batched function on the whole batch at once in float64
-# (and once in float32, looser), with the noise on and off:
+# (and once in float32, looser), with the noise on and off. For the cart-pole the two agree only up to and including
+# the first failure (the batched reward is Markov, the step reward's failure absorbing), so the comparison stops
+# there, and the step reward must be 0 from there on:
 
 # %%
 def rollout(name, seed=0, steps=None, scale=2.0, **kw):
@@ -838,8 +895,15 @@ def rollout(name, seed=0, steps=None, scale=2.0, **kw):
     env.close()
     return tuple(map(np.array, (S, A, S2, R)))
 
+def upto_first_failure(name, s, a, s2, r):
+    "The transitions up to and including the cart-pole's first failure (all of them for the other tasks)."
+    if name != "cartpole": return s, a, s2, r
+    n = int(np.argmin(r)) + 1 if (r == 0).any() else len(r)
+    assert (r[n:] == 0).all(), "step reward must stay 0 after the first failure"
+    return s[:n], a[:n], s2[:n], r[:n]
+
 def check_reward_fn(name, **kw):
-    s, a, s2, r = rollout(name, **kw)
+    s, a, s2, r = upto_first_failure(name, *rollout(name, **kw))
     for fn in {reward_fn(name), reward_fn(name, planning=True)}:
         if fn is cartpole_planning_reward: continue  # not what step returns; checked below
         got = fn(torch.from_numpy(s), torch.from_numpy(a), torch.from_numpy(s2))
@@ -855,7 +919,16 @@ print("batched reward = step reward on random transitions of all four tasks, wit
 
 # %% [markdown]
 # (For the cart-pole, float32 could in principle flip the 0/1 reward for a state within $10^{-7}$ of the boundary;
-# this rollout has none.) The cart-pole's planning reward is reported by `step` in `info["planning_reward"]`:
+# these rollouts have none.) How many cart-pole steps the comparison covered, and that it includes a failure:
+
+# %%
+for noise in (0.0, 0.01):
+    s, a, s2, r_all = rollout("cartpole", noise_std=noise); n = len(upto_first_failure("cartpole", s, a, s2, r_all)[3])
+    print(f"cart-pole, noise_std={noise}: first failure at step {n - 1}, compared {n} of {len(r_all)} steps")
+    assert r_all[n - 1] == 0 and (r_all[:n - 1] == 1).all()
+
+# %% [markdown]
+# The cart-pole's planning reward is reported by `step` in `info["planning_reward"]`:
 
 # %%
 env = make_env("cartpole", seed=3); obs, _ = env.reset(seed=3)
@@ -944,6 +1017,19 @@ for name in ENVS:
     print(f"{name:9} random-policy return {R.mean():9.1f} ± {R.std():6.1f}   (band {lo}..{hi})")
     assert lo < R.mean() < hi
 
+# %% [markdown]
+# The cart-pole's random-policy return is the number of steps before the first failure. Over 100 episodes, compare
+# it with what the Markov indicator would have summed (which counts steps back inside the bounds after a failure):
+
+# %%
+ret = [rollout("cartpole", seed=ep, scale=1.0) for ep in range(100)]
+absorbing = np.array([r.sum() for *_, r in ret])
+markov = np.array([cartpole_reward(s, a, s2).sum().item() for s, a, s2, _ in ret])
+print(f"cart-pole, 100 random episodes: return {absorbing.mean():.2f} ± {absorbing.std():.2f} (min {absorbing.min():.0f}, "
+      f"max {absorbing.max():.0f}); Markov sum {markov.mean():.2f}; {(markov != absorbing).sum()} episodes differ, "
+      f"by at most {(markov - absorbing).max():.0f} steps")
+assert (markov >= absorbing).all() and RANDOM_RETURN_BANDS["cartpole"][0] < absorbing.mean() < RANDOM_RETURN_BANDS["cartpole"][1]
+
 
 # %% [markdown]
 # ## Pictures
@@ -1001,9 +1087,11 @@ plt.tight_layout(); plt.show()
 # reward call on $500\times30$ states must take a small fraction of that. `benchmark_envs` measures both the
 # environments (steps per second through `gymnasium.make`'s wrappers, random actions) and the batched rewards.
 #
-# `threads=1` by default: these are small kernels (15 000 × 3 floats), and on the shared 2-core machine this
-# package is developed on, two torch intra-op threads made the very same calls 10–20× *slower* (e.g. the reacher's
-# forward kinematics); the planner should measure before raising `torch.set_num_threads`.
+# `threads=1` by default: these are small kernels (15 000 × 3 floats), for which extra torch intra-op threads cost
+# more in synchronisation than they gain, especially on a machine whose cores are shared. The cell below measures
+# the same calls with `threads=2` in the same run and prints the ratio; it is a property of the machine and its
+# load at the time (the saved output is from the shared 2-core development machine), so it is printed, not
+# asserted. The planner should measure before raising `torch.set_num_threads`.
 
 # %%
 #| export
@@ -1056,3 +1144,6 @@ def _bench_table(rows, batch, dtype, device, threads, budget_s):
 # %%
 bench = benchmark_envs(n_steps=1000, repeats=10)
 assert all(r["share_of_budget"] < 0.2 for r in bench)  # a reward call is a small part of one planning step
+bench2 = benchmark_envs(n_steps=1000, repeats=10, threads=2)
+for r1, r2 in zip(bench, bench2):
+    print(f"{r1['env']:9} {r1['fn']:16} 2 threads / 1 thread, reward call time: {r2['reward_call_ms'] / r1['reward_call_ms']:5.2f}x")

@@ -31,7 +31,7 @@ def test_registered_with_spaces_and_horizon(name):
     env = gymnasium.make(IDS[name])
     assert env.spec.max_episode_steps == H
     assert env.observation_space.shape == (d_s,) and env.action_space.shape == (d_a,)
-    obs, _ = env.reset(seed=0)
+    obs, _ = env.reset(seed=0); env.action_space.seed(0)
     assert obs.shape == (d_s,) and env.observation_space.contains(obs)
     n = 0
     while True:
@@ -52,10 +52,20 @@ def test_seeding(name):
     np.testing.assert_array_equal(a, b)
     assert np.abs(a - c).max() > 1e-3
 
+def upto_first_failure(name, s, a, s2, r):
+    "Transitions up to and including the cart-pole's first failure (where the Markov batched reward stops equalling it)."
+    if name != "cartpole": return s, a, s2, r
+    n = int(np.argmin(r)) + 1 if (r == 0).any() else len(r)
+    assert (r[n:] == 0).all()  # absorbing failure
+    return s[:n], a[:n], s2[:n], r[:n]
+
 @pytest.mark.parametrize("noise", [0.0, 0.01])
 @pytest.mark.parametrize("name", NAMES)
 def test_batched_reward_equals_step_reward(name, noise):
     s, a, s2, r = rollout(name, 3, 60, scale=2.0, noise_std=noise)  # scale 2: clipping is exercised too
+    if name == "cartpole":  # compare only up to the first failure, and make sure there is one
+        assert (r == 0).any() and r[0] == 1
+        s, a, s2, r = upto_first_failure(name, s, a, s2, r)
     got = E.reward_fn(name)(torch.from_numpy(s), torch.from_numpy(a), torch.from_numpy(s2))
     assert got.shape == r.shape and got.dtype == torch.float64
     np.testing.assert_allclose(got.numpy(), r, rtol=1e-10, atol=1e-10)
@@ -73,6 +83,37 @@ def test_cartpole_planning_reward_is_smooth_and_reported():
     assert E.cartpole_reward(torch.zeros(4), torch.zeros(1), torch.tensor([2.5, 0, 0, 0.0])).item() == 0.0
     assert E.cartpole_reward(torch.zeros(4), torch.zeros(1), torch.tensor([0, 0, 2 * np.pi, 0.0])).item() == 0.0  # fell, spun round
     assert E.cartpole_reward(torch.zeros(4), torch.zeros(1), torch.tensor([2.3, 0, -0.2, 0.0])).item() == 1.0
+
+def test_cartpole_failure_is_absorbing():
+    env = E.make_env("cartpole", noise_std=0.0); _, info = env.reset(seed=0)
+    inner = env.unwrapped; assert info["failed"] is False and not inner.failed
+    inner.state = np.array([0.0, 0.0, 0.2, 0.0])  # theta 11.5 deg, falling: a few steps until it leaves 12 deg
+    rews = []
+    while not inner.failed: rews.append(env.step(np.zeros(1))[1])
+    assert rews[-1] == 0.0 and set(rews[:-1]) == {1.0} and len(rews) > 1  # the step that first leaves scores 0
+    inner.state = np.zeros(4)  # back inside, upright and at rest (stays there with no noise and no force)
+    for _ in range(10):
+        s2, r, term, trunc, info = env.step(np.zeros(1))
+        assert r == 0.0 and info["failed"] and not term and inner.inside(s2)
+        assert E.cartpole_reward(np.zeros(4), np.zeros(1), s2).item() == 1.0  # the Markov function cannot know
+    _, info = env.reset(seed=0); assert not info["failed"] and env.step(np.zeros(1))[1] == 1.0
+
+def test_cartpole_step_reward_counts_steps_before_first_failure():
+    for seed in range(5):
+        s, a, s2, r = rollout("cartpole", seed, 200, noise_std=0.01)
+        inside = E.cartpole_reward(s, a, s2).numpy()
+        n = int(np.argmin(inside)) if (inside == 0).any() else len(inside)
+        np.testing.assert_array_equal(r, (np.arange(len(r)) < n).astype(float))
+
+@pytest.mark.parametrize("name", NAMES)
+def test_noise_std_is_checked(name):
+    cls = E.ENVS[name].env_class
+    for bad in ["0.01", None, True, False, np.bool_(True), 1j]:
+        with pytest.raises(TypeError, match="`noise_std` must be a real number"): cls(noise_std=bad)
+    for bad in [-0.01, float("nan"), float("inf")]:
+        with pytest.raises(ValueError, match="`noise_std` must be finite and >= 0"): cls(noise_std=bad)
+    for ok in [0, 0.02, np.float32(0.02), np.int64(1)]:
+        env = cls(noise_std=ok); assert type(env.noise_std) is float and env.noise_std == float(ok); env.close()
 
 @pytest.mark.parametrize("model,site", [(E.reacher_model(), "fingertip"), (E.pusher_model(), "tip")], ids=["reacher", "pusher"])
 def test_torch_forward_kinematics_equals_mujoco(model, site):
@@ -148,7 +189,7 @@ def test_render(name):
     if not ok and name in ("reacher", "pusher"): pytest.skip(why)
     env = E.make_env(name, seed=0, render_mode="rgb_array", width=96, height=96) if name in ("reacher", "pusher") \
         else E.make_env(name, seed=0, render_mode="rgb_array")
-    env.step(env.action_space.sample())
+    env.action_space.seed(0); env.step(env.action_space.sample())
     img = env.render(); env.close()
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3 and img.std() > 5
 
