@@ -31,6 +31,13 @@ def _check_k(k):
     if (a < 1).any(): raise ValueError(f"`k` must be >= 1 (episodes are counted from 1), got {k!r}")
     return a.astype(np.float64)
 
+def _check_episodes(K):
+    "A scalar integer number of episodes K >= 1 (numpy integers accepted), as a Python int."
+    if isinstance(K, (bool, np.bool_)) or not isinstance(K, numbers.Integral):
+        raise TypeError(f"`K` must be a scalar integer number of episodes >= 1, got {K!r}")
+    if K < 1: raise ValueError(f"`K` must be >= 1 (episodes are counted from 1), got {K!r}")
+    return int(K)
+
 def _out(a, k, cast=float):
     "A Python scalar for a scalar `k`, an array otherwise."
     return cast(a) if np.ndim(k) == 0 else a
@@ -61,23 +68,23 @@ def budget_scale(x, score, kernel: RadialKernel = IMQ()) -> float:
 # %% ../nbs/02_budget.ipynb #974387d6
 def regret_sum(K, alpha: float) -> float:
     "Σ_{k=1}^K sqrt(k log k) / f(k) = Σ_{k=1}^K k^(-alpha/2): the episode sum in the proof of Theorem 1."
-    _check_alpha(alpha); _check_k(K)
-    return float((np.arange(1, int(K) + 1, dtype=np.float64) ** (-alpha / 2)).sum())
+    _check_alpha(alpha); K = _check_episodes(K)
+    return float((np.arange(1, K + 1, dtype=np.float64) ** (-float(alpha) / 2)).sum())
 
 def regret_sum_bound(K, alpha: float) -> float:
     "The integral bound K^(1-alpha/2) / (1-alpha/2) on `regret_sum` (no factor 2)."
-    _check_alpha(alpha); _check_k(K)
-    return float(K) ** (1 - alpha / 2) / (1 - alpha / 2)
+    _check_alpha(alpha); K = _check_episodes(K); a = float(alpha)
+    return float(K) ** (1 - a / 2) / (1 - a / 2)
 
 # %% ../nbs/02_budget.ipynb #27aec984
 def regret_exponents(alpha):
     "(exponent of T, exponent of H) in the regret order O(d H^(1+alpha/2) T^(1-alpha/2)); Fractions for int/Fraction alpha."
     _check_alpha(alpha)
-    a = Fraction(alpha) if isinstance(alpha, (int, Fraction)) else float(alpha)
+    a = Fraction(int(alpha)) if isinstance(alpha, numbers.Integral) else Fraction(alpha) if isinstance(alpha, Fraction) else float(alpha)
     return 1 - a / 2, 1 + a / 2
 
 def coreset_exponents(alpha):
     "(exponent of T, exponent of H) in the floor f(T/H) ~ (T/H)^((1+alpha)/2) (up to sqrt log): M(T) = Ω̃(T^((1+alpha)/2))."
     _check_alpha(alpha)
-    a = Fraction(alpha) if isinstance(alpha, (int, Fraction)) else float(alpha)
+    a = Fraction(int(alpha)) if isinstance(alpha, numbers.Integral) else Fraction(alpha) if isinstance(alpha, Fraction) else float(alpha)
     return (1 + a) / 2, -(1 + a) / 2

@@ -87,6 +87,13 @@ def _check_k(k):
     if (a < 1).any(): raise ValueError(f"`k` must be >= 1 (episodes are counted from 1), got {k!r}")
     return a.astype(np.float64)
 
+def _check_episodes(K):
+    "A scalar integer number of episodes K >= 1 (numpy integers accepted), as a Python int."
+    if isinstance(K, (bool, np.bool_)) or not isinstance(K, numbers.Integral):
+        raise TypeError(f"`K` must be a scalar integer number of episodes >= 1, got {K!r}")
+    if K < 1: raise ValueError(f"`K` must be >= 1 (episodes are counted from 1), got {K!r}")
+    return int(K)
+
 def _out(a, k, cast=float):
     "A Python scalar for a scalar `k`, an array otherwise."
     return cast(a) if np.ndim(k) == 0 else a
@@ -140,9 +147,15 @@ with pytest.raises(ValueError, match="`k` must be >= 1"): thinning_budget(0, 0.5
 with pytest.raises(ValueError, match="`k` must be >= 1"): coreset_floor(np.array([3, 0]), 0.5)
 with pytest.raises(TypeError, match="`k` must be an integer"): coreset_floor(2.5, 0.5)
 with pytest.raises(TypeError, match="`k` must be an integer"): thinning_budget(True, 0.5)
-for bad in (0, -1.0, float("inf"), False):
+for bad in (0, -1.0, float("inf"), False, np.bool_(True), np.float64("nan")):
     with pytest.raises(ValueError, match="`eps0` must be a positive"): thinning_budget(3, 0.5, eps0=bad)
     with pytest.raises(ValueError, match="`c` must be a positive"): coreset_floor(3, 0.5, c=bad)
+with pytest.raises(ValueError, match="`alpha` must be a number"): thinning_budget(3, np.bool_(False))
+with pytest.raises(TypeError, match="`k` must be an integer"): thinning_budget(np.float64(3.0), 0.5)
+# numpy scalars (np.float64, np.float32, np.int64) are accepted wherever Python numbers are:
+assert thinning_budget(np.int64(10), np.float64(0.5), eps0=np.float32(4.0)) == pytest.approx(4 * 10 ** -1.5, rel=1e-7)
+assert coreset_floor(np.int64(100), np.float32(0.5), c=np.int64(1)) == coreset_floor(100, 0.5) == 68
+assert growth(np.int32(100), np.int64(1)) == growth(100, 1)
 
 # %%
 show_doc(thinning_budget)
@@ -176,8 +189,11 @@ show_doc(coreset_floor)
 #
 # a vanishing fraction ($\log k/f(k)\to0$) of the statistical error of a dictionary at the floor size. Another reading: removing
 # one typical point from $n$ raises KSD² by about $2\kappa/n^2$, so $\epsilon_k$ allows roughly $\tfrac12\log k$ such removals'
-# worth of damage at $n=f(k)$. Smaller $\epsilon_0$ (say $\kappa/100$) would make the budget irrelevant next to the KSD² noise;
-# larger ones let thinning go straight to the floor. $\kappa$ needs only the score, so it can be estimated from the points
+# worth of damage at $n=f(k)$. What the scale does in practice is measured below (*Sensitivity to $\epsilon_0$*, $\alpha=0.5$,
+# $K=50$, $H=30$): with the floor, $\epsilon_0=\kappa$ and $\epsilon_0=100\kappa$ give identical runs — the dictionary sits on the
+# floor in every episode — so a larger scale changes nothing once the floor is reached. The *smaller* scale $\kappa/100$ is the
+# only one tested where the budget binds: the dictionary stays above the floor in 18 episodes, the last at $k=26$. Without a
+# floor, $100\kappa$ collapses the dictionary to 2 points. $\kappa$ needs only the score, so it can be estimated from the points
 # themselves — no knowledge of the target beyond what thinning already uses:
 
 # %%
@@ -299,13 +315,13 @@ for H, M in ((10, 1), (200, 10)):
 #| export
 def regret_sum(K, alpha: float) -> float:
     "Σ_{k=1}^K sqrt(k log k) / f(k) = Σ_{k=1}^K k^(-alpha/2): the episode sum in the proof of Theorem 1."
-    _check_alpha(alpha); _check_k(K)
-    return float((np.arange(1, int(K) + 1, dtype=np.float64) ** (-alpha / 2)).sum())
+    _check_alpha(alpha); K = _check_episodes(K)
+    return float((np.arange(1, K + 1, dtype=np.float64) ** (-float(alpha) / 2)).sum())
 
 def regret_sum_bound(K, alpha: float) -> float:
     "The integral bound K^(1-alpha/2) / (1-alpha/2) on `regret_sum` (no factor 2)."
-    _check_alpha(alpha); _check_k(K)
-    return float(K) ** (1 - alpha / 2) / (1 - alpha / 2)
+    _check_alpha(alpha); K = _check_episodes(K); a = float(alpha)
+    return float(K) ** (1 - a / 2) / (1 - a / 2)
 
 
 # %%
@@ -322,6 +338,14 @@ for a in (0, 0.25, 0.5, 0.75, 1):
     assert rows[-1][2] > 0.998   # the constant 1 is sharp as K grows: the paper's 2 is loose by a factor 2
 assert all(abs(r - 1) < 1e-12 for a, K, r in rows if a == 0)   # equality at alpha = 0
 print("sum / integral bound at K = 10^6:", {a: round(r, 5) for a, K, r in rows if K == 1_000_000})
+assert regret_sum(np.int64(10), np.float64(0.5)) == regret_sum(10, 0.5)            # numpy scalars are numbers too
+assert regret_sum_bound(np.int32(10), np.float32(0.5)) == pytest.approx(regret_sum_bound(10, 0.5), rel=1e-7)
+for bad in (np.array([3, 4]), np.array(3), 2.0, np.float64(3.0), True, np.bool_(True), "3", None):   # K is one integer
+    with pytest.raises(TypeError, match="`K` must be a scalar integer"): regret_sum(bad, 0.5)
+    with pytest.raises(TypeError, match="`K` must be a scalar integer"): regret_sum_bound(bad, 0.5)
+for bad in (0, -2, np.int64(0)):
+    with pytest.raises(ValueError, match="`K` must be >= 1"): regret_sum(bad, 0.5)
+    with pytest.raises(ValueError, match="`K` must be >= 1"): regret_sum_bound(bad, 0.5)
 
 # %% [markdown]
 # **Where the factor 2 is useful after all.** The regret is summed over $K=\lceil T/H\rceil$ episodes, but the paper states the
@@ -360,13 +384,13 @@ assert violations > 0 and regret_sum(2, 0) > (1 + 1 / 7) / 1   # T = H + 1, H = 
 def regret_exponents(alpha):
     "(exponent of T, exponent of H) in the regret order O(d H^(1+alpha/2) T^(1-alpha/2)); Fractions for int/Fraction alpha."
     _check_alpha(alpha)
-    a = Fraction(alpha) if isinstance(alpha, (int, Fraction)) else float(alpha)
+    a = Fraction(int(alpha)) if isinstance(alpha, numbers.Integral) else Fraction(alpha) if isinstance(alpha, Fraction) else float(alpha)
     return 1 - a / 2, 1 + a / 2
 
 def coreset_exponents(alpha):
     "(exponent of T, exponent of H) in the floor f(T/H) ~ (T/H)^((1+alpha)/2) (up to sqrt log): M(T) = Ω̃(T^((1+alpha)/2))."
     _check_alpha(alpha)
-    a = Fraction(alpha) if isinstance(alpha, (int, Fraction)) else float(alpha)
+    a = Fraction(int(alpha)) if isinstance(alpha, numbers.Integral) else Fraction(alpha) if isinstance(alpha, Fraction) else float(alpha)
     return (1 + a) / 2, -(1 + a) / 2
 
 
@@ -377,6 +401,7 @@ np.testing.assert_allclose(regret_exponents(0.3), (0.85, 1.15))
 assert coreset_exponents(Fraction(1, 2)) == (Fraction(3, 4), Fraction(-3, 4))
 with pytest.raises(ValueError, match="`alpha`"): regret_exponents(2)
 with pytest.raises(ValueError, match="`alpha`"): coreset_exponents(-1)
+assert regret_exponents(np.int64(1)) == (Fraction(1, 2), Fraction(3, 2)) and regret_exponents(np.float64(0.5)) == (0.75, 1.25)
 
 
 # %% [markdown]
@@ -714,7 +739,22 @@ def slope_table(runs, K, seeds=(0,)):
         print(f"{r['target']:<9} {r['alpha']:<5} | {r['size_theory']:>13.3f} {r['size_f']:>8.3f} {r['size_floor']:>6.3f} "
               f"{r['size_nofloor']:>8.3f} | {r['ksd_bound']:>15.3f} {r['ksd_iid']:>6.3f} {r['ksd_floor']:>6.3f} {r['ksd_nofloor']:>8.3f}")
     return rows
+
+def nofloor_slopes(rows, name): return np.array([r["size_nofloor"] for r in rows if r["target"] == name])
+
+def check_nofloor(rows):
+    "What the text says about the size slope without the floor, asserted from the table."
+    for r in rows:
+        assert -0.2 < r["size_nofloor"] < 0.4, r                      # roughly between -0.2 and 0.4 ...
+        assert r["size_theory"] - r["size_nofloor"] > 0.15, r         # ... far below (1+α)/2 for every α
+    for name in TARGETS:
+        s = nofloor_slopes(rows, name)
+        assert s[-1] < s[0], (name, s)                                # α = 1 below α = 0: no rise of +0.5 as f(k) has
+        print(f"{name}: no-floor size slope α=0..1: {np.round(s, 3)}, change α=0 -> 1: {s[-1] - s[0]:+.3f} "
+              f"(theory +0.5); monotone decreasing: {bool((np.diff(s) < 0).all())}")
 rows = slope_table(runs, K_DEF)
+check_nofloor(rows)
+assert not all((np.diff(nofloor_slopes(rows, n)) < 0).all() for n in TARGETS)   # one seed: noisy, no clean ordering
 
 # %% [markdown]
 # Checks that can fail — they encode what the table shows, and the next paragraph says what it means:
@@ -742,19 +782,38 @@ for name in TARGETS:
 #   ceiling pulls it back a little for small floors). So the "coreset order" of the table is an input, not an outcome.
 # * **Why the budget never binds.** Thinning compares with the reference $\rho^2=\mathrm{KSD}^2(\mathcal{D}_{k-1}\cup\text{new})$, and the $H$
 #   fresh i.i.d. points make $\rho^2$ large; greedy removal first *lowers* KSD² (it drops the worst new points), so removals go on
-#   well below $\rho^2$ before any budget is used. Even $\epsilon_k=0$ would thin hard. The budget only matters at the stopping
-#   point, and the floor is reached first.
-# * **Without the floor** (the paper's Algorithm 2 as printed, which has no floor) the dictionary grows with a slope of about
-#   0–0.35 whatever $\alpha$ is — not $\tfrac{1+\alpha}2$, and with no ordering in $\alpha$ — ends far below the floor, and its KSD decays
-#   much more slowly than with the floor (over 200 episodes, in the slow sweep, it stops decaying or even creeps up). The size settles where adding $H$ fresh points no longer lowers the best subset's
-#   KSD, which has nothing to do with $\alpha$. Lemma 2's hypothesis $|\mathcal{D}_k|\ge f(k)$ does not follow from the algorithm; an
-#   implementation has to enforce it (`coreset_floor` is there for the agent to do so).
+#   well below $\rho^2$ before any budget is used. Even $\epsilon_k=0$ thins hard: the run after this list, with no slack at all
+#   ($K=50$, $H=30$, no floor), keeps 8–26 points per episode. The budget only matters at the stopping point, and the floor is
+#   reached first.
+# * **Without the floor** (the paper's Algorithm 2 as printed, which has no floor) the later-half size slope lies between
+#   $-0.175$ and $0.360$ (roughly $-0.2$ to $0.4$), far below the theory's $\tfrac{1+\alpha}2\in[0.5,1]$ for every $\alpha$ (by at
+#   least 0.17). $\alpha$ has a weak, noisy effect, and not the theory's: from $\alpha=0$ to $\alpha=1$ the slope *drops*
+#   ($0.324\to0.273$ for the Gaussian, $0.326\to0.002$ for the mixture) instead of rising by $0.5$, and with one seed it is not
+#   monotone in $\alpha$ (the three-seed slow sweep at the end is cleaner). The dictionary ends far below the floor and its KSD
+#   decays much more slowly than with the floor. The size settles near the point where adding $H$ fresh points no longer lowers
+#   the best subset's KSD, whatever $\alpha$ asks for. Lemma 2's hypothesis $|\mathcal{D}_k|\ge f(k)$ does not follow from the
+#   algorithm; an implementation has to enforce it (`coreset_floor` is there for the agent to do so).
 # * **KSD with the floor decays faster than the bound** $k^{-\alpha/2}$ for every $\alpha$, and faster than $f(k)$ i.i.d. points would
 #   ($-\tfrac{1+\alpha}4$): greedy selection from a pool of fresh points behaves like Stein points or herding. So the bound is not
 #   violated, just loose, most of all at $\alpha=0$ where it predicts no decay. Together with the $T_1$ gap above, the measured
 #   decay is a better guide than Lemma 2 to what the schedule buys.
 # * The Gaussian and the mixture behave alike; nothing measured here depends on the target being Gaussian, consistent with
 #   the paper's claim that mixtures are covered.
+
+# %% [markdown]
+# The zero-budget run behind the second point: Gaussian target, $K=50$ episodes of $H=30$ points, `ksd_thin(..., eps=0.0)`, no
+# floor. Every removal must keep KSD² strictly below the reference $\rho^2$, and still most points go:
+
+# %%
+rng = np.random.default_rng(0)
+W, kept0, pool0 = np.empty((0, 2)), [], []
+for k in range(1, K_DEF + 1):
+    W = np.vstack([W, Gaussian().sample(H_DEF, rng)]); pool0.append(len(W))
+    W = W[ksd_thin(W, -W, eps=0.0)]; kept0.append(len(W))
+kept0, pool0 = np.array(kept0), np.array(pool0)
+print("eps = 0, kept per episode:", kept0.tolist())
+print(f"kept {kept0.min()}–{kept0.max()} points (mean {kept0.mean():.1f}) of the {pool0.min()}–{pool0.max()} in the working set")
+assert kept0.min() >= 1 and kept0.max() < H_DEF and (kept0 < pool0).all()   # fewer than one episode's points, every episode
 
 # %% [markdown]
 # ### Sensitivity to $\epsilon_0$
@@ -776,18 +835,34 @@ for scale, (off, r_f, r_n) in sens.items():
     assert (r_f["size"] == r_f["floor"])[K_DEF // 2 + 1:].all()            # the later half sits on the floor, any eps0
     assert r_n["size"][-1] < r_f["floor"][-1]                              # without the floor: far below f(k)
 assert len(sens[0.01][0]) > 5 and sens[100.0][2]["size"][-1] <= 3          # small eps0 binds early; huge eps0 collapses
+assert len(sens[1.0][0]) == 0 == len(sens[100.0][0])                       # from kappa up, the floor binds in every episode
+np.testing.assert_array_equal(sens[1.0][1]["size"], sens[100.0][1]["size"])  # ... so kappa and 100 kappa are identical
+np.testing.assert_allclose(sens[1.0][1]["ksd"], sens[100.0][1]["ksd"], rtol=1e-12)
+assert sens[0.01][1]["ksd"][-1] > sens[1.0][1]["ksd"][-1]                  # the binding budget costs KSD at equal size
+n_star = {sc: sens[sc][2]["size"][K_DEF // 2:] for sc in sens}             # no floor, later half
+print("no floor, later-half size range:", {sc: (int(v.min()), int(v.max())) for sc, v in n_star.items()})
+assert n_star[0.01].min() >= 8 and max(n_star[0.01].max(), n_star[1.0].max()) <= 21 and n_star[100.0].max() <= 2
 
 # %% [markdown]
-# The picture: without a floor, thinning settles at a size $n^\star$ (here 10–16 points) that barely depends on $\epsilon_0$ over four
-# orders of magnitude — until the budget is so large that the dictionary collapses to a point or two. With the floor the
-# size is $\max(n^\star, \lceil f(k)\rceil)$: the budget decides only the first episodes, while $f(k)<n^\star$. $\epsilon_0=\kappa$ is the
-# largest scale in this range that keeps the budget harmless; it is the default the agent should use
-# (`thinning_budget(k, alpha, eps0=budget_scale(x, score))`).
+# The picture. **With the floor**, $\epsilon_0=\kappa$ and $100\kappa$ give identical runs (size = floor in all 50 episodes, final
+# 38 points, KSD 0.098): the budget allows thinning down to the floor every time, so its scale no longer matters.
+# $\kappa/100$ is the only scale where the budget binds — the dictionary stays above the floor in 18 episodes, the last at
+# $k=26$ (where $\lceil f(k)\rceil$ passes the size that thinning with almost no slack settles at) — and it ends on the floor too,
+# with a slightly larger KSD (0.112). **Without the floor**, $\kappa/100$ behaves like $\epsilon_k=0$ (final size 14),
+# $\kappa$ ends at 12 points, and $100\kappa$ collapses the dictionary to 1–2 points (KSD 0.962). $\epsilon_0=\kappa$ is the
+# tested scale that does both jobs: with the floor, the size is the floor the theory assumes; without it, the dictionary
+# does not collapse. It is the default the agent should use (`thinning_budget(k, alpha, eps0=budget_scale(x, score))`).
 
 # %% [markdown]
 # ### Bigger sweep (slow)
 #
 # $K=200$ episodes of $H=50$ points, three seeds, same table and figure. Flagged `slow`: skipped by the default test run.
+#
+# With three seeds and four times the episodes, the no-floor size slope has a clearer dependence on $\alpha$, still nowhere near the
+# theory's: for the Gaussian it falls steadily, $0.272, 0.162, 0.093, 0.062, -0.017$ for $\alpha=0,\dots,1$; for the mixture it
+# falls from $0.156$ to between $-0.14$ and $-0.02$ for $\alpha\ge0.25$ ($-0.087$ at $\alpha=1$). The theory asks for a *rise* from
+# $0.5$ to $1$. Without the floor the KSD stops decaying (Gaussian, $\alpha=1$: slope $-0.004$) or even creeps up (mixture,
+# $\alpha\ge0.5$: up to $+0.094$). The cell asserts these orderings from its own table.
 
 # %%
 #| slow
@@ -799,3 +874,8 @@ plot_runs(runs_big, K_BIG, SEEDS)
 rows_big = slope_table(runs_big, K_BIG, SEEDS)
 for r in rows_big:
     assert abs(r["size_floor"] - r["size_f"]) < 0.05 and r["ksd_floor"] < r["ksd_bound"] + 0.05, r
+check_nofloor(rows_big)
+g, m = nofloor_slopes(rows_big, "gaussian"), nofloor_slopes(rows_big, "mixture")
+assert (np.diff(g) < 0).all()                     # three seeds: the Gaussian no-floor slope falls steadily with α
+assert (m[1:] < m[0] - 0.1).all() and (m[1:] < 0).all()   # the mixture's drops below 0 after α = 0
+assert max(r["ksd_nofloor"] for r in rows_big) > 0 and max(r["ksd_nofloor"] for r in rows_big if r["target"] == "gaussian") > -0.01

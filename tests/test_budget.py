@@ -89,3 +89,25 @@ def test_budget_scale_standard_normal():
     x = np.random.default_rng(0).normal(size=(20_000, 3))
     assert budget_scale(x, -x) == pytest.approx(6.0, rel=0.02)    # E[k0(x,x)] = 2d for IMQ(1, -1/2, 1)
     np.testing.assert_allclose(budget_scale(x[:3], -x[:3]), ((x[:3] ** 2).sum(1) + 3).mean(), rtol=1e-12)
+
+def test_regret_sum_needs_one_integer_K():
+    for bad in (np.array([3, 4]), np.array(3), 2.0, np.float64(3.0), True, np.bool_(True), "3", None):
+        with pytest.raises(TypeError, match="`K` must be a scalar integer"): regret_sum(bad, 0.5)
+        with pytest.raises(TypeError, match="`K` must be a scalar integer"): regret_sum_bound(bad, 0.5)
+    for bad in (0, -1, np.int64(0)):
+        with pytest.raises(ValueError, match="`K` must be >= 1"): regret_sum(bad, 0.5)
+        with pytest.raises(ValueError, match="`K` must be >= 1"): regret_sum_bound(bad, 0.5)
+
+def test_numpy_scalars_are_numbers():
+    assert regret_sum(np.int64(10), np.float64(0.5)) == regret_sum(10, 0.5)
+    assert regret_sum_bound(np.int32(10), np.float32(0.5)) == pytest.approx(regret_sum_bound(10, 0.5), rel=1e-7)
+    assert thinning_budget(np.int64(10), np.float64(0.5), eps0=np.float32(4.0)) == pytest.approx(4 * 10 ** -1.5, rel=1e-7)
+    assert coreset_floor(np.int64(100), np.float32(0.5), c=np.int64(1)) == 68
+    assert growth(np.int32(100), np.int64(1)) == growth(100, 1)
+    assert regret_exponents(np.int64(1)) == (Fraction(1, 2), Fraction(3, 2))
+    assert regret_exponents(np.float64(0.5)) == (0.75, 1.25) and coreset_exponents(np.int64(0)) == (Fraction(1, 2), Fraction(-1, 2))
+    for bad in (np.bool_(True), np.float64("nan"), np.float64(-1.0)):
+        with pytest.raises(ValueError, match="`eps0`"): thinning_budget(2, 0.5, eps0=bad)
+        with pytest.raises(ValueError, match="`c`"): coreset_floor(2, 0.5, c=bad)
+    with pytest.raises(ValueError, match="`alpha`"): thinning_budget(2, np.bool_(False))
+    with pytest.raises(TypeError, match="`k` must be an integer"): coreset_floor(np.float64(3.0), 0.5)
