@@ -63,7 +63,7 @@ def cmd_demo(args):
 def cmd_test(args):
     t0 = time.time()
     setup(dev=True)
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "KSRL_FAST": "1"}
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     check_export_clean()
     sh(tool("nbdev-test"), "--n-workers", "2", env=env)
     sh(PY, "-m", "pytest", "tests", "-q", *args, env=env)

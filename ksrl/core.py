@@ -6,15 +6,15 @@ Docs: https://ksrl-dev.github.io/ksrl/core.html.md"""
 
 # %% ../nbs/01_core.ipynb #6fa7577d
 from __future__ import annotations
-import math, time
+import math, numbers, time
 import numpy as np
 import torch
 from .stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
-                        stein_row_blocks, prepare, as_points_and_scores, check_kernel)
+                        stein_row_blocks, prepare, as_points_and_scores, check_kernel, _is_real)
 
 # %% auto #0
-__all__ = ['stein_kernel_sum', 'ksd', 'ksd_u', 'ksd_thin_plain', 'thin_kernel_matrix', 'ksd_thin', 'stein_thin', 'time_call',
-           'bench_thin', 'bench_stein_thin', 'IMQ', 'RBF', 'stein_kernel_matrix', 'median_heuristic']
+__all__ = ['stein_kernel_sum', 'ksd', 'ksd_u', 'tie_tolerance', 'ksd_thin_plain', 'thin_kernel_matrix', 'ksd_thin', 'stein_thin',
+           'time_call', 'bench_thin', 'bench_stein_thin', 'IMQ', 'RBF', 'stein_kernel_matrix', 'median_heuristic']
 
 # %% ../nbs/01_core.ipynb #93478327
 _all_ = ["IMQ", "RBF", "stein_kernel_matrix", "median_heuristic"]  # re-exported: `from ksrl.core import IMQ, ...`
@@ -41,27 +41,32 @@ def ksd_u(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=to
     return (total - diag) / (n * (n - 1))
 
 # %% ../nbs/01_core.ipynb #8ef7fb4b
+def tie_tolerance(K) -> float:
+    "Gains closer than this are ties (rounding of sums over n entries): 1e-9 · max_j |K_jj|."
+    return 1e-9 * float(abs(K.diagonal()).max())
+
 def ksd_thin_plain(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1):
     "Algorithm 2 read literally, recomputing every candidate's KSD² from the matrix (slow reference)."
     xt, st = as_points_and_scores(x, score)
     K = stein_kernel_matrix(xt, st, kernel).numpy()
-    W = list(range(len(K)))
-    ksd2 = lambda idx: K[np.ix_(idx, idx)].sum() / len(idx) ** 2
-    rho2 = ksd2(W)
+    W, tol = list(range(len(K))), tie_tolerance(K)
+    total = lambda idx: K[np.ix_(idx, idx)].sum()
+    rho2 = total(W) / len(W) ** 2
     while len(W) > min_size:
-        cands = [(ksd2(W[:p] + W[p + 1:]), j) for p, j in enumerate(W)]
-        best, j = min(cands)  # smallest KSD² after removal; ties -> lowest index
-        if best < rho2 + eps: W.remove(j)
+        sums = [total(W[:p] + W[p + 1:]) for p in range(len(W))]  # Σ of the rest, for each candidate
+        best = min(sums)  # the smallest KSD² after removal; ties (equal up to rounding) -> lowest index
+        j = next(W[p] for p, v in enumerate(sums) if v <= best + tol)
+        if best / (len(W) - 1) ** 2 < rho2 + eps: W.remove(j)
         else: break
     return np.array(W, dtype=np.int64)
 
 # %% ../nbs/01_core.ipynb #601b78e0
 def _check_eps(eps):
-    if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not math.isfinite(eps) or eps < 0:
+    if not _is_real(eps) or not math.isfinite(eps) or eps < 0:
         raise ValueError(f"`eps` must be a finite number >= 0, got {eps!r}")
 
 def _check_int(name, v, lo, hi=None):
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo or (hi is not None and v > hi):
+    if not isinstance(v, numbers.Integral) or isinstance(v, (bool, np.bool_)) or v < lo or (hi is not None and v > hi):
         raise ValueError(f"`{name}` must be an integer in [{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
 
 def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1):
@@ -70,10 +75,10 @@ def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1):
     r = K.sum(1)
     gain = 2 * r - K.diagonal()         # g_j = 2 r_j - K_jj: how much removing j lowers Σ
     total = r.sum().item()
-    rho2, size = total / n ** 2, n
+    rho2, size, tol = total / n ** 2, n, tie_tolerance(K)
     with torch.inference_mode():
         while size > min_size:
-            j = int(torch.argmax(gain))      # first maximum: ties -> lowest index
+            j = int(torch.argmax(gain.ge(gain.max() - tol).view(torch.int8)))  # ties (up to rounding) -> lowest index
             new_total = total - gain[j].item()
             if not new_total / (size - 1) ** 2 < rho2 + eps: break
             gain.sub_(K[j], alpha=2)         # every r_i loses K_ij, so every g_i loses 2 K_ij

@@ -6,7 +6,7 @@ Docs: https://ksrl-dev.github.io/ksrl/stein.html.md"""
 
 # %% ../nbs/00_stein.ipynb #66753d24
 from __future__ import annotations
-import dataclasses, math
+import dataclasses, math, numbers
 from dataclasses import dataclass
 import numpy as np
 import torch
@@ -27,8 +27,12 @@ def stein_kernel_autograd(k, x, y, sx, sy):
     return (sx @ sy * kxy + sx @ gy + sy @ gx + trace).detach()
 
 # %% ../nbs/00_stein.ipynb #0ea4f6c5
+def _is_real(value) -> bool:
+    "A real scalar (Python or numpy), not a bool."
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
 def _check_positive(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+    if not _is_real(value) or not math.isfinite(value) or value <= 0:
         raise ValueError(f"`{name}` must be a positive finite number, got {value!r}")
 
 def _check_lengthscale(value):
@@ -63,7 +67,7 @@ class IMQ(RadialKernel):
     lengthscale: float | str = 1.0
     def __post_init__(self):
         _check_positive("c", self.c); _check_lengthscale(self.lengthscale)
-        if isinstance(self.beta, bool) or not isinstance(self.beta, (int, float)) or not -math.inf < self.beta < 0:
+        if not _is_real(self.beta) or not -math.inf < self.beta < 0:
             raise ValueError(f"`beta` must be a negative number (-1 < beta < 0 recommended), got {self.beta!r}")
     def profile(self, q):
         b = q + self.c ** 2
@@ -116,13 +120,14 @@ def stein_kernel(kernel: RadialKernel, x, y, sx, sy):
 # %% ../nbs/00_stein.ipynb #b0f42155
 def as_points(name: str, a, dtype=None, device=None) -> torch.Tensor:
     "`a` (numpy array or torch tensor) as a 2-D finite torch tensor; a clear error naming `name` otherwise."
-    if isinstance(a, np.ndarray): t = torch.from_numpy(a)
+    if isinstance(a, np.ndarray):
+        if a.dtype.kind not in "fiu": raise TypeError(f"`{name}` must hold real numbers, got numpy dtype {a.dtype}")
+        t = torch.from_numpy(a)
     elif torch.is_tensor(a): t = a
     else: raise TypeError(f"`{name}` must be a numpy array or torch tensor, got {type(a).__name__}")
+    if t.is_complex() or t.dtype == torch.bool: raise TypeError(f"`{name}` must hold real numbers, got dtype {t.dtype}")
     if t.ndim != 2: raise ValueError(f"`{name}` must be 2-D (n points, d dims), got shape {tuple(t.shape)}")
     if t.shape[0] == 0 or t.shape[1] == 0: raise ValueError(f"`{name}` must have n >= 1 points and d >= 1 dims, got shape {tuple(t.shape)}")
-    if not (t.is_floating_point() or t.dtype in (torch.int32, torch.int64)):
-        raise TypeError(f"`{name}` must hold real numbers, got dtype {t.dtype}")
     t = t.to(device=device if device is not None else t.device, dtype=dtype or (t.dtype if t.is_floating_point() else torch.float64))
     if not torch.isfinite(t).all(): raise ValueError(f"`{name}` contains NaN or inf")
     return t

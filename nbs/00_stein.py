@@ -13,7 +13,7 @@ from nbdev.showdoc import show_doc
 # %%
 #| export
 from __future__ import annotations
-import dataclasses, math
+import dataclasses, math, numbers
 from dataclasses import dataclass
 import numpy as np
 import torch
@@ -75,7 +75,7 @@ assert abs(under_p) < 0.02 and abs(under_q) > 0.5
 # $\partial^2 k/\partial h_j(l)\,\partial h_j(l)$, a second derivative in one argument — it must be the *mixed*
 # derivative $\partial^2 k/\partial h_i(l)\,\partial h_j(l)$. Below, `stein_kernel_autograd` computes the
 # definition above literally, and a check shows that the paper's literal version is a different function
-# (it is not even symmetric in general, and it breaks Stein's identity).
+# (for the radial kernels used here it stays symmetric, but it breaks Stein's identity).
 #
 # The plainest implementation differentiates the base kernel with autograd, for one pair of points:
 
@@ -117,8 +117,12 @@ def stein_kernel_autograd(k, x, y, sx, sy):
 
 # %%
 #| export
+def _is_real(value) -> bool:
+    "A real scalar (Python or numpy), not a bool."
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
 def _check_positive(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+    if not _is_real(value) or not math.isfinite(value) or value <= 0:
         raise ValueError(f"`{name}` must be a positive finite number, got {value!r}")
 
 def _check_lengthscale(value):
@@ -153,7 +157,7 @@ class IMQ(RadialKernel):
     lengthscale: float | str = 1.0
     def __post_init__(self):
         _check_positive("c", self.c); _check_lengthscale(self.lengthscale)
-        if isinstance(self.beta, bool) or not isinstance(self.beta, (int, float)) or not -math.inf < self.beta < 0:
+        if not _is_real(self.beta) or not -math.inf < self.beta < 0:
             raise ValueError(f"`beta` must be a negative number (-1 < beta < 0 recommended), got {self.beta!r}")
     def profile(self, q):
         b = q + self.c ** 2
@@ -291,13 +295,14 @@ assert abs(true_vals.mean()) < 4 * se and abs(paper_vals.mean()) > 10 * se
 #| export
 def as_points(name: str, a, dtype=None, device=None) -> torch.Tensor:
     "`a` (numpy array or torch tensor) as a 2-D finite torch tensor; a clear error naming `name` otherwise."
-    if isinstance(a, np.ndarray): t = torch.from_numpy(a)
+    if isinstance(a, np.ndarray):
+        if a.dtype.kind not in "fiu": raise TypeError(f"`{name}` must hold real numbers, got numpy dtype {a.dtype}")
+        t = torch.from_numpy(a)
     elif torch.is_tensor(a): t = a
     else: raise TypeError(f"`{name}` must be a numpy array or torch tensor, got {type(a).__name__}")
+    if t.is_complex() or t.dtype == torch.bool: raise TypeError(f"`{name}` must hold real numbers, got dtype {t.dtype}")
     if t.ndim != 2: raise ValueError(f"`{name}` must be 2-D (n points, d dims), got shape {tuple(t.shape)}")
     if t.shape[0] == 0 or t.shape[1] == 0: raise ValueError(f"`{name}` must have n >= 1 points and d >= 1 dims, got shape {tuple(t.shape)}")
-    if not (t.is_floating_point() or t.dtype in (torch.int32, torch.int64)):
-        raise TypeError(f"`{name}` must hold real numbers, got dtype {t.dtype}")
     t = t.to(device=device if device is not None else t.device, dtype=dtype or (t.dtype if t.is_floating_point() else torch.float64))
     if not torch.isfinite(t).all(): raise ValueError(f"`{name}` contains NaN or inf")
     return t
@@ -399,6 +404,10 @@ with pytest.raises(ValueError, match="`x` must be 2-D"): stein_kernel_matrix(x[0
 with pytest.raises(ValueError, match="`x` contains NaN"): stein_kernel_matrix(np.where(x > 1, np.nan, x), -x)
 with pytest.raises(ValueError, match="n >= 1"): stein_kernel_matrix(x[:0], -x[:0])
 with pytest.raises(TypeError, match="`x` must be a numpy array"): stein_kernel_matrix(x.tolist(), -x)
+with pytest.raises(TypeError, match="`x` must hold real numbers"): stein_kernel_matrix(x.astype(object), -x)
+with pytest.raises(TypeError, match="`score` must hold real numbers"): stein_kernel_matrix(x, -x > 0)
+np.testing.assert_allclose(stein_kernel_matrix(np.int16([[1, 2], [3, 4]]), np.float32([[0.5, 1], [1, 2]]), IMQ(lengthscale=np.float32(2))),
+                           stein_kernel_matrix(np.array([[1., 2], [3, 4]]), np.array([[0.5, 1], [1, 2]]), IMQ(lengthscale=2.0)))
 with pytest.raises(ValueError, match="`lengthscale`"): IMQ(lengthscale=0.0)
 with pytest.raises(ValueError, match="`lengthscale`"): RBF(lengthscale=-1)
 with pytest.raises(ValueError, match="`beta`"): IMQ(beta=0.5)

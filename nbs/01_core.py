@@ -13,11 +13,11 @@ from nbdev.showdoc import show_doc
 # %%
 #| export
 from __future__ import annotations
-import math, time
+import math, numbers, time
 import numpy as np
 import torch
 from ksrl.stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
-                        stein_row_blocks, prepare, as_points_and_scores, check_kernel)
+                        stein_row_blocks, prepare, as_points_and_scores, check_kernel, _is_real)
 
 # %%
 #| export
@@ -148,21 +148,28 @@ print("kernel matrix, KSD, standardisation and median heuristic agree with stein
 # (The paper's `while KSD(W)^2 < rho2 + eps` guard is implied by the inner test; we add the size floor
 # `min_size` that the theory's $|\mathcal D_k|\ge f(k)$ needs.) So whenever a point is removed, the result has
 # $\mathrm{KSD}^2<\rho^2+\epsilon$, and unless the floor was reached, no single further removal stays within the budget.
-# Ties go to the lowest index. First the plainest code — a full recount for every candidate, $O(n^3)$ per removal:
+# Ties go to the lowest index; sums over many entries are only equal up to rounding, so candidates whose sums differ by
+# less than $10^{-9}\max_j|K_{jj}|$ count as tied (`tie_tolerance`). First the plainest code — a full recount for every
+# candidate, $O(n^3)$ per removal:
 
 # %%
 #| export
+def tie_tolerance(K) -> float:
+    "Gains closer than this are ties (rounding of sums over n entries): 1e-9 · max_j |K_jj|."
+    return 1e-9 * float(abs(K.diagonal()).max())
+
 def ksd_thin_plain(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1):
     "Algorithm 2 read literally, recomputing every candidate's KSD² from the matrix (slow reference)."
     xt, st = as_points_and_scores(x, score)
     K = stein_kernel_matrix(xt, st, kernel).numpy()
-    W = list(range(len(K)))
-    ksd2 = lambda idx: K[np.ix_(idx, idx)].sum() / len(idx) ** 2
-    rho2 = ksd2(W)
+    W, tol = list(range(len(K))), tie_tolerance(K)
+    total = lambda idx: K[np.ix_(idx, idx)].sum()
+    rho2 = total(W) / len(W) ** 2
     while len(W) > min_size:
-        cands = [(ksd2(W[:p] + W[p + 1:]), j) for p, j in enumerate(W)]
-        best, j = min(cands)  # smallest KSD² after removal; ties -> lowest index
-        if best < rho2 + eps: W.remove(j)
+        sums = [total(W[:p] + W[p + 1:]) for p in range(len(W))]  # Σ of the rest, for each candidate
+        best = min(sums)  # the smallest KSD² after removal; ties (equal up to rounding) -> lowest index
+        j = next(W[p] for p, v in enumerate(sums) if v <= best + tol)
+        if best / (len(W) - 1) ** 2 < rho2 + eps: W.remove(j)
         else: break
     return np.array(W, dtype=np.int64)
 
@@ -184,11 +191,11 @@ def ksd_thin_plain(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size:
 # %%
 #| export
 def _check_eps(eps):
-    if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not math.isfinite(eps) or eps < 0:
+    if not _is_real(eps) or not math.isfinite(eps) or eps < 0:
         raise ValueError(f"`eps` must be a finite number >= 0, got {eps!r}")
 
 def _check_int(name, v, lo, hi=None):
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo or (hi is not None and v > hi):
+    if not isinstance(v, numbers.Integral) or isinstance(v, (bool, np.bool_)) or v < lo or (hi is not None and v > hi):
         raise ValueError(f"`{name}` must be an integer in [{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
 
 def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1):
@@ -197,10 +204,10 @@ def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1):
     r = K.sum(1)
     gain = 2 * r - K.diagonal()         # g_j = 2 r_j - K_jj: how much removing j lowers Σ
     total = r.sum().item()
-    rho2, size = total / n ** 2, n
+    rho2, size, tol = total / n ** 2, n, tie_tolerance(K)
     with torch.inference_mode():
         while size > min_size:
-            j = int(torch.argmax(gain))      # first maximum: ties -> lowest index
+            j = int(torch.argmax(gain.ge(gain.max() - tol).view(torch.int8)))  # ties (up to rounding) -> lowest index
             new_total = total - gain[j].item()
             if not new_total / (size - 1) ** 2 < rho2 + eps: break
             gain.sub_(K[j], alpha=2)         # every r_i loses K_ij, so every g_i loses 2 K_ij
@@ -246,6 +253,23 @@ for trial in range(60):
     sizes.append((len(x), len(fast)))
 print(f"60 random problems: identical selections; kept {sum(k for _, k in sizes)} of {sum(n for n, _ in sizes)} points")
 
+# %% [markdown]
+# Ties: duplicated points have equal gains only up to rounding (BLAS treats rows at block edges differently, and the
+# updates accumulate), which is why both versions use `tie_tolerance`. Two copies of an outlier (rows 3 and 7) — the first
+# removal must take row 3 — and fast must equal plain on samples made of many exact duplicates:
+
+# %%
+r = np.random.default_rng(5)
+x = r.normal(size=(10, 2)); x[3] = x[7] = [4.0, -3.0]
+first = ksd_thin(x, -x, eps=1e6, min_size=9)
+np.testing.assert_array_equal(first, np.delete(np.arange(10), 3))
+np.testing.assert_array_equal(ksd_thin_plain(x, -x, eps=1e6, min_size=9), first)
+for trial in range(40):
+    base = r.normal(size=(int(r.integers(3, 10)), 2)) * 1.5
+    x = base[r.integers(0, len(base), size=int(r.integers(4, 20)))]  # many exact duplicates
+    eps, floor = float(r.choice([0.0, 0.1, 1.0])) * ksd(x, -x) ** 2, int(r.integers(1, len(x) + 1))
+    np.testing.assert_array_equal(ksd_thin(x, -x, eps, min_size=floor), ksd_thin_plain(x, -x, eps, min_size=floor))
+
 
 # %%
 def check_guarantees(x, s, eps, kern, floor, keep):
@@ -271,6 +295,8 @@ np.testing.assert_array_equal(x, x0)
 assert ksd(x, -x) == ksd(torch.from_numpy(x), -torch.from_numpy(x))
 with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, -1.0)
 with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, float("nan"))
+with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, True)
+assert len(ksd_thin(x, -x, np.float32(0.01), min_size=np.int64(3))) >= 3  # numpy scalars are fine
 with pytest.raises(ValueError, match="`min_size`"): ksd_thin(x, -x, 0.1, min_size=0)
 with pytest.raises(ValueError, match="`min_size`"): ksd_thin(x, -x, 0.1, min_size=31)
 with pytest.raises(ValueError, match="`score` must have the shape"): ksd_thin(x, -x[:, :1], 0.1)

@@ -57,6 +57,14 @@ def bench_core(quick=False):
           f"kept {mem['kept']}   (target <= 8 GB)")
     return dict(thin=thin, stein_thin=st, memory=mem)
 
+def git_commit() -> str:
+    "The checkout's commit (with '+dirty' if it has uncommitted changes), or 'unknown' outside git."
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "ksrl", "nbs"], capture_output=True, text=True).stdout.strip()
+        return sha + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError): return "unknown"
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m ksrl.bench", description="ksrl benchmarks (ratios measured in one run)")
     p.add_argument("what", choices=["core", "envs"], help="which benchmark")
@@ -68,7 +76,7 @@ def main(argv=None):
         from ksrl.envs import benchmark_envs
         res = benchmark_envs()
     if a.json:
-        with open(a.json, "w") as f: json.dump(res, f, indent=2, default=str)
+        with open(a.json, "w") as f: json.dump(dict(results=res, commit=git_commit()), f, indent=2, default=str)
     return res
 
 if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"): main()  # not in notebooks/nbdev
@@ -95,7 +103,9 @@ import ksrl
 # %%
 saved = Path(ksrl.__file__).resolve().parents[1] / "results" / "bench" / "core.json"  # from the repo root
 if saved.exists():
-    res = json.loads(saved.read_text())
+    saved_run = json.loads(saved.read_text())
+    res = saved_run["results"]
+    print(f"saved by commit {saved_run['commit']}")
     t, st_, m = res["thin"], res["stein_thin"], res["memory"]
     print(f"ksd_thin   n={t['n']:>6} d={t['d']}: {t['ratio']:.2f}x one build ({t['thin_s']:.2f} s / {t['build_s']:.2f} s), kept {t['kept']}")
     print(f"stein_thin n={st_['n']:>6} m={st_['m']}: {st_['speedup']:.1f}x faster than stein-thinning, same indices {st_['same']}")

@@ -50,7 +50,9 @@
 # Gaussian mixture, α = ½).* The thinned dictionary grows like its floor $\lceil f(k)\rceil$ (24 points after 1,500) while the
 # dense one grows linearly — but its KSD stays about three times the dense stream's, and its points are not split evenly
 # between the two modes. In `02_budget` the same holds on a wider sweep: **the size floor, not the KSD budget, sets the
-# dictionary size**; without the floor (Algorithm 2 as printed) α has no effect. These are the kind of findings this
+# dictionary size**; without the floor (Algorithm 2 as printed) α has only a weak, noisy effect, nowhere near the
+# theory's: the size slope stays between −0.2 and 0.4 instead of $(1+\alpha)/2\in[0.5,1]$, and it falls rather than rises
+# with α (Gaussian, 3 seeds, K = 200: 0.27 at α = 0 to −0.02 at α = 1). These are the kind of findings this
 # package reports rather than assumes.
 #
 # From Python, once installed:

@@ -96,6 +96,26 @@ def test_thin_kernel_matrix_leaves_matrix_alone():
     (lambda x: IMQ(lengthscale=-1.0), "`lengthscale`", ValueError),
     (lambda x: RBF(lengthscale=0), "`lengthscale`", ValueError),
     (lambda x: ksd_u(x[:1], -x[:1]), "at least 2 points", ValueError),
+    (lambda x: ksd(x.astype(object), -x), "`x` must hold real numbers", TypeError),
+    (lambda x: ksd(x, (x > 0)), "`score` must hold real numbers", TypeError),
+    (lambda x: ksd_thin(x, -x, True), "`eps`", ValueError),
+    (lambda x: ksd_thin(x, -x, 0.1, min_size=2.0), "`min_size`", ValueError),
 ])
+
 def test_bad_input(call, match, exc):
     with pytest.raises(exc, match=match): call(np.random.default_rng(0).normal(size=(6, 2)))
+
+def test_numpy_scalars_accepted():
+    x, s = problem(6, 12, 2)
+    np.testing.assert_array_equal(ksd_thin(x, s, np.float32(0.01), min_size=np.int64(3)), ksd_thin(x, s, 0.01, min_size=3))
+    assert stein_thin(x, s, np.int32(4)).shape == (4,)
+
+def test_ties_go_to_the_lowest_index():
+    r = np.random.default_rng(5)
+    x = r.normal(size=(10, 2)); x[3] = x[7] = [4.0, -3.0]  # two copies of an outlier
+    np.testing.assert_array_equal(ksd_thin(x, -x, 1e6, min_size=9), np.delete(np.arange(10), 3))
+    for _ in range(30):
+        base = r.normal(size=(int(r.integers(3, 8)), 2))
+        x = base[r.integers(0, len(base), size=int(r.integers(4, 16)))]
+        floor = int(r.integers(1, len(x) + 1))
+        np.testing.assert_array_equal(ksd_thin(x, -x, 0.1, min_size=floor), ksd_thin_plain(x, -x, 0.1, min_size=floor))
