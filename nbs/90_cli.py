@@ -148,7 +148,8 @@ def main(argv=None):
     d.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
     a = p.parse_args(argv)
     if a.cmd == "demo":
-        rows = run_demo(a.episodes, a.horizon, a.alpha, a.seed, a.out)
+        try: rows = run_demo(a.episodes, a.horizon, a.alpha, a.seed, a.out)
+        except ValueError as e: p.error(str(e))  # bad values: a usage error, not a traceback
         print(f"wrote {a.out}/steps.csv and {a.out}/demo.png; final dictionary {rows[-1]['kept']} of {rows[-1]['stream']} points")
 
 if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"): main()  # not in notebooks/nbdev
@@ -157,3 +158,4 @@ if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.
 import pytest
 with pytest.raises(SystemExit): main(["demo", "--episodes", "x"])  # argparse refuses a non-integer
 with pytest.raises(ValueError, match="`episodes`"): run_demo(episodes=0, progress=False)
+with pytest.raises(SystemExit): main(["demo", "--alpha", "2"])  # out of [0, 1]: argparse-style usage error
