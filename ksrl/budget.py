@@ -9,7 +9,7 @@ from __future__ import annotations
 import math, numbers
 from fractions import Fraction
 import numpy as np
-from .stein import IMQ, RadialKernel, prepare, stein_kernel
+from .stein import IMQ, RadialKernel, prepare, stein_kernel, _check_positive  # shared argument check
 
 # %% auto #0
 __all__ = ['growth', 'thinning_budget', 'coreset_floor', 'budget_scale', 'regret_sum', 'regret_sum_bound', 'regret_exponents',
@@ -20,9 +20,6 @@ def _check_alpha(alpha):
     ok = isinstance(alpha, numbers.Real) and not isinstance(alpha, bool) and math.isfinite(alpha) and 0 <= alpha <= 1
     if not ok: raise ValueError(f"`alpha` must be a number in [0, 1], got {alpha!r}")
 
-def _check_positive(name, v):
-    ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v > 0
-    if not ok: raise ValueError(f"`{name}` must be a positive finite number, got {v!r}")
 
 def _check_k(k):
     a = np.asarray(k)

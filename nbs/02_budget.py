@@ -16,7 +16,7 @@ from __future__ import annotations
 import math, numbers
 from fractions import Fraction
 import numpy as np
-from ksrl.stein import IMQ, RadialKernel, prepare, stein_kernel
+from ksrl.stein import IMQ, RadialKernel, prepare, stein_kernel, _check_positive  # shared argument check
 
 # %%
 import time
@@ -76,9 +76,6 @@ def _check_alpha(alpha):
     ok = isinstance(alpha, numbers.Real) and not isinstance(alpha, bool) and math.isfinite(alpha) and 0 <= alpha <= 1
     if not ok: raise ValueError(f"`alpha` must be a number in [0, 1], got {alpha!r}")
 
-def _check_positive(name, v):
-    ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) and v > 0
-    if not ok: raise ValueError(f"`{name}` must be a positive finite number, got {v!r}")
 
 def _check_k(k):
     a = np.asarray(k)
