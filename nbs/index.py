@@ -68,6 +68,38 @@
 # ```
 
 # %% [markdown]
+# ## The library at a glance
+#
+# ```python
+# from ksrl.core import IMQ, RBF, stein_kernel_matrix, ksd, ksd_u, ksd_thin, stein_thin
+# from ksrl.budget import thinning_budget, coreset_floor, regret_exponents, budget_scale
+# import gymnasium, ksrl.envs                        # registers the four tasks of the paper
+#
+# env = gymnasium.make("ksrl/Pusher7DOF-v0")         # also ksrl/CartPole-v0, ksrl/PendulumSwingUp-v0, ksrl/Reacher7DOF-v0
+# r = ksrl.envs.reward_fn("pusher")                  # batched torch r(s, a, s') for the planner
+# ```
+#
+# | id | short name | $d_s$ | $d_a$ | $H$ |
+# |---|---|---|---|---|
+# | `ksrl/CartPole-v0` | `cartpole` | 4 | 1 | 200 |
+# | `ksrl/PendulumSwingUp-v0` | `pendulum` | 3 | 1 | 200 |
+# | `ksrl/Reacher7DOF-v0` | `reacher` | 17 | 7 | 150 |
+# | `ksrl/Pusher7DOF-v0` | `pusher` | 20 | 7 | 150 |
+#
+# Benchmarks: `python -m ksrl.bench core` and `python -m ksrl.bench envs` print the speed and memory targets as ratios
+# measured in one run (saved results in `results/bench/`).
+
+# %%
+#| hide
+# the table above, checked against the registered environments
+import gymnasium, ksrl.envs
+for name, (env_id, d_s, d_a, H) in dict(cartpole=("ksrl/CartPole-v0", 4, 1, 200), pendulum=("ksrl/PendulumSwingUp-v0", 3, 1, 200),
+                                       reacher=("ksrl/Reacher7DOF-v0", 17, 7, 150), pusher=("ksrl/Pusher7DOF-v0", 20, 7, 150)).items():
+    env = gymnasium.make(env_id)
+    assert ksrl.envs.ENVS[name].id == env_id and env.spec.max_episode_steps == H
+    assert env.observation_space.shape == (d_s,) and env.action_space.shape == (d_a,)
+
+# %% [markdown]
 # ## The notebooks
 #
 # | notebook | module | what it does |
