@@ -32,7 +32,7 @@ def setup(dev: bool):
     if stamp.exists() and stamp.read_text() == key: return
     sh(PY, "-m", "pip", "install", "-q", "--upgrade", "pip")
     sh(PY, "-m", "pip", "install", "-q", TORCH)
-    sh(PY, "-m", "pip", "install", "-q", "-e", f".[dev]" if dev else ".")
+    sh(PY, "-m", "pip", "install", "-q", "-e", ".[dev]" if dev else ".")
     stamp.write_text(key)
 
 def tool(name): return BIN / name

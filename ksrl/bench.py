@@ -8,7 +8,7 @@ Docs: https://ksrl-dev.github.io/ksrl/bench.html.md"""
 __all__ = ['peak_memory_thin', 'bench_core', 'git_commit', 'main']
 
 # %% ../nbs/91_bench.ipynb #091ae0de
-import argparse, json, os, resource, subprocess, sys, time
+import argparse, json, os, subprocess, sys
 from .core import bench_thin, bench_stein_thin
 
 # %% ../nbs/91_bench.ipynb #1f6ac6a6

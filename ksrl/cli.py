@@ -6,11 +6,11 @@ Docs: https://ksrl-dev.github.io/ksrl/cli.html.md"""
 
 # %% ../nbs/90_cli.ipynb #89fdb94e
 from __future__ import annotations
-import argparse, csv, json, math, os, sys
+import argparse, csv, os, sys
 from pathlib import Path
 import numpy as np
 from tqdm import tqdm
-from .core import IMQ, ksd, ksd_thin
+from .core import ksd, ksd_thin
 from .budget import thinning_budget, coreset_floor, budget_scale
 
 # %% auto #0

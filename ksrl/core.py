@@ -10,7 +10,7 @@ import math, numbers, time
 import numpy as np
 import torch
 from .stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
-                        stein_row_blocks, prepare, as_points_and_scores, check_kernel, _is_real)
+                        stein_row_blocks, prepare, as_points_and_scores, _is_real)
 
 # %% auto #0
 __all__ = ['stein_kernel_sum', 'ksd', 'ksd_u', 'tie_tolerance', 'ksd_thin_plain', 'thin_kernel_matrix', 'ksd_thin', 'stein_thin',

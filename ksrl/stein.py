@@ -140,11 +140,10 @@ def as_points_and_scores(x, score, dtype=torch.float64, device=None):
     return xt, st
 
 # %% ../nbs/00_stein.ipynb #dea0b791
-def _stein_block(kernel, x, s, y, sy, sxx, syy):
-    "k0 between rows of (x, s) and rows of (y, sy); sxx, syy are the row-wise s.x products."
-    nx, ny = (x * x).sum(1), (y * y).sum(1)
+def _stein_block(kernel, x, s, xs, nx, sxx, y, sy, sy_y, ny, syy):
+    "k0 between rows of (x, s) and rows of (y, sy); xs = [x s], sy_y = [sy y]ᵀ, n* = squared norms, s** = s.x by row."
     q = torch.addmm(nx[:, None] + ny[None, :], x, y.T, alpha=-2).clamp_(min=0).div_(kernel.lengthscale ** 2)
-    su = torch.addmm(-(syy[None, :] + sxx[:, None]), torch.cat([x, s], 1), torch.cat([sy, y], 1).T)  # (s_j-s_i).(x_i-x_j)
+    su = torch.addmm(-(syy[None, :] + sxx[:, None]), xs, sy_y)  # (s_j - s_i) . (x_i - x_j)
     return kernel.stein_combine(q, s @ sy.T, su, x.shape[1])
 
 def check_kernel(kernel):
@@ -160,10 +159,12 @@ def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=tor
 def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22):
     "Yield (start, block) with block = k0(x[start:start+b], y): row blocks whose temporaries fit `block_bytes`."
     y, sy = (x, s) if y is None else (y, sy)
-    sxx, syy = (s * x).sum(1), (sy * y).sum(1)
+    nx, sxx, xs = (x * x).sum(1), (s * x).sum(1), torch.cat([x, s], 1)      # computed once, not per block
+    ny, syy, sy_y = (y * y).sum(1), (sy * y).sum(1), torch.cat([sy, y], 1).T
     rows = max(1, block_bytes // (len(y) * x.element_size()))  # one (rows, m) temporary ~ block_bytes
     for i in range(0, len(x), rows):
-        yield i, _stein_block(kernel, x[i:i + rows], s[i:i + rows], y, sy, sxx[i:i + rows], syy)
+        b = slice(i, i + rows)
+        yield i, _stein_block(kernel, x[b], s[b], xs[b], nx[b], sxx[b], y, sy, sy_y, ny, syy)
 
 def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *,
                         standardize: bool = False, dtype=torch.float64, device=None, block_bytes: int = 2**22):

@@ -17,7 +17,7 @@ import math, numbers, time
 import numpy as np
 import torch
 from ksrl.stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
-                        stein_row_blocks, prepare, as_points_and_scores, check_kernel, _is_real)
+                        stein_row_blocks, prepare, as_points_and_scores, _is_real)
 
 # %%
 #| export

@@ -9,11 +9,11 @@
 # %%
 #| export
 from __future__ import annotations
-import argparse, csv, json, math, os, sys
+import argparse, csv, os, sys
 from pathlib import Path
 import numpy as np
 from tqdm import tqdm
-from ksrl.core import IMQ, ksd, ksd_thin
+from ksrl.core import ksd, ksd_thin
 from ksrl.budget import thinning_budget, coreset_floor, budget_scale
 
 # %% [markdown]

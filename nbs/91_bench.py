@@ -20,7 +20,7 @@
 
 # %%
 #| export
-import argparse, json, os, resource, subprocess, sys, time
+import argparse, json, os, subprocess, sys
 from ksrl.core import bench_thin, bench_stein_thin
 
 # %%
