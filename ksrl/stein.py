@@ -14,7 +14,7 @@ import torch
 # %% auto #0
 __all__ = ['stein_kernel_autograd', 'RadialKernel', 'IMQ', 'RBF', 'median_heuristic', 'stein_kernel', 'as_points',
            'as_points_and_scores', 'check_kernel', 'prepare', 'stein_row_blocks', 'stein_kernel_matrix',
-           'standardize_pair']
+           'standardize_pair', 'conditional_stein_kernel_matrix', 'conditional_stein_kernel_autograd']
 
 # %% ../nbs/00_stein.ipynb #b2868794
 def stein_kernel_autograd(k, x, y, sx, sy):
@@ -186,3 +186,39 @@ def standardize_pair(x: torch.Tensor, score: torch.Tensor, ref: torch.Tensor):
     scale = (ref - ref.mean(0)).abs().mean(0)
     if not (scale > 0).all(): raise ValueError("standardize=True needs every column of `x` to vary")
     return x / scale, score * scale
+
+# %% ../nbs/00_stein.ipynb #18232195
+def _check_dims(dims, d):
+    idx = np.asarray(dims)
+    if idx.ndim != 1 or len(idx) == 0 or not np.issubdtype(idx.dtype, np.integer) or idx.dtype == bool:
+        raise ValueError(f"`dims` must be a non-empty 1-D sequence of column indices, got {dims!r}")
+    if (idx < 0).any() or (idx >= d).any() or len(np.unique(idx)) != len(idx):
+        raise ValueError(f"`dims` must be distinct column indices in [0, {d}), got {dims!r}")
+    return torch.from_numpy(idx.astype(np.int64))
+
+def conditional_stein_kernel_matrix(x, score, dims, kernel: RadialKernel = IMQ(), *, dtype=torch.float64, device=None,
+                                    rows=None) -> torch.Tensor:
+    "k0 with the Stein operator on the columns `dims` of `x` only; `score` (n, len(dims)) is ∇ log p(x_dims | rest). Rows `rows` (default all) × all."
+    check_kernel(kernel)
+    xt = as_points("x", x, dtype, device)
+    idx = _check_dims(dims, xt.shape[1])
+    st = as_points("score", score, dtype, xt.device)
+    if st.shape != (len(xt), len(idx)): raise ValueError(f"`score` must have shape {(len(xt), len(idx))}, got {tuple(st.shape)}")
+    full = torch.zeros_like(xt); full[:, idx] = st
+    kern = kernel.resolve(xt)
+    r = slice(None) if rows is None else rows
+    K = stein_kernel_matrix(xt[r], full[r], kern, xt, full)
+    ell2, d, dY = kern.lengthscale ** 2, xt.shape[1], len(idx)
+    xr = xt[r]
+    q = torch.cdist(xr, xt).pow_(2).div_(ell2)              # differences, not the |x|²+|y|²-2xy expansion
+    qY = torch.cdist(xr[:, idx], xt[:, idx]).pow_(2).div_(ell2)
+    _, phi1, phi2 = kern.profile(q)
+    return K.sub_((2 / ell2) * ((dY - d) * phi1 + 2 * (qY - q) * phi2))
+
+def conditional_stein_kernel_autograd(k, x, y, sx, sy, dims):
+    "k0^Y(x, y) by autograd of the definition for one pair (scores sx, sy on the block `dims`); slow reference."
+    x = x.detach().clone().requires_grad_(True); y = y.detach().clone().requires_grad_(True)
+    kxy = k(x, y)
+    gx, gy = torch.autograd.grad(kxy, (x, y), create_graph=True)
+    trace = sum(torch.autograd.grad(gx[l], y, retain_graph=True)[0][l] for l in dims)
+    return (sx @ sy * kxy + sx @ gy[dims] + sy @ gx[dims] + trace).detach()

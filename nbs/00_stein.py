@@ -432,3 +432,116 @@ for kern, name in ((IMQ(), "IMQ"), (RBF(), "RBF")):
     axes[1].plot(ys[:, 0], stein_kernel(kern, ys, ys, -ys, -ys), label=name)
 axes[1].set(xlabel="x", ylabel=r"$k_0(x, x)$", title="diagonal"); axes[1].legend()
 plt.tight_layout(); plt.show()
+
+# %% [markdown]
+# ## The conditional Stein kernel: the operator on a block of coordinates
+#
+# In RL the points are transitions $h=(s,a,s')$ and the model gives a *conditional* density $p(s'\mid s,a)$; nobody has
+# the density of $(s,a)$. Stein's operator can be applied to the $s'$ block alone. Write $h=(u,y)$ with $y=s'$ the block
+# of $d_Y$ coordinates the operator acts on, and $s_Y(h)=\nabla_y\log p(y\mid u)$ its conditional score. For a test
+# function $g:\mathbb R^d\to\mathbb R^{d_Y}$,
+#
+# $$\mathcal A g(h) = s_Y(h)^\top g(h) + \nabla_y\!\cdot g(h),\qquad \mathbb E_{y\sim p(\cdot\mid u)}[\mathcal A g(u,y)] = 0\ \text{for every } u,$$
+#
+# by the same integration by parts as Stein's identity, now in $y$ only with $u$ held fixed. Averaging over *any*
+# distribution of $u$ keeps the zero: the identity holds whatever the state-action distribution, which is exactly what
+# the RL dictionary needs (its $(s,a)$ come from a changing policy). Taking the supremum over $g$ in the unit ball of the
+# RKHS of $k$ gives, with the same steps as for the full kernel, the **conditional Stein kernel**
+#
+# $$k_0^Y(h,h') = s_Y(h)^\top s_Y(h')\,k(h,h') + s_Y(h)^\top\nabla_{y'}k(h,h') + s_Y(h')^\top\nabla_{y}k(h,h') + \sum_{l\in Y}\frac{\partial^2 k(h,h')}{\partial y_l\,\partial y'_l}.$$
+#
+# The base kernel still sees all of $h$ (so the discrepancy compares transitions from similar state-actions); only the
+# derivatives are restricted. For a radial kernel $k=\varphi(q)$, $q=\lVert h-h'\rVert^2/\ell^2$, the first three terms are the
+# full formula's with the score padded by zeros outside $Y$, and the trace runs over $Y$ only:
+#
+# $$\sum_{l\in Y}\partial_{y_l}\partial_{y'_l}k = -\frac{2}{\ell^2}\big(d_Y\,\varphi'(q) + 2\,q_Y\,\varphi''(q)\big),\qquad q_Y = \lVert y-y'\rVert^2/\ell^2 .$$
+#
+# So `conditional_stein_kernel_matrix` pads the score, runs the vectorised full kernel, and corrects the trace term — a
+# correction of $-\tfrac{2}{\ell^2}\big((d_Y-d)\varphi' + 2(q_Y-q)\varphi''\big)$. Checked below against autograd of the
+# definition, and its identity (mean zero) on samples from a conditional model.
+
+# %%
+#| export
+def _check_dims(dims, d):
+    idx = np.asarray(dims)
+    if idx.ndim != 1 or len(idx) == 0 or not np.issubdtype(idx.dtype, np.integer) or idx.dtype == bool:
+        raise ValueError(f"`dims` must be a non-empty 1-D sequence of column indices, got {dims!r}")
+    if (idx < 0).any() or (idx >= d).any() or len(np.unique(idx)) != len(idx):
+        raise ValueError(f"`dims` must be distinct column indices in [0, {d}), got {dims!r}")
+    return torch.from_numpy(idx.astype(np.int64))
+
+def conditional_stein_kernel_matrix(x, score, dims, kernel: RadialKernel = IMQ(), *, dtype=torch.float64, device=None,
+                                    rows=None) -> torch.Tensor:
+    "k0 with the Stein operator on the columns `dims` of `x` only; `score` (n, len(dims)) is ∇ log p(x_dims | rest). Rows `rows` (default all) × all."
+    check_kernel(kernel)
+    xt = as_points("x", x, dtype, device)
+    idx = _check_dims(dims, xt.shape[1])
+    st = as_points("score", score, dtype, xt.device)
+    if st.shape != (len(xt), len(idx)): raise ValueError(f"`score` must have shape {(len(xt), len(idx))}, got {tuple(st.shape)}")
+    full = torch.zeros_like(xt); full[:, idx] = st
+    kern = kernel.resolve(xt)
+    r = slice(None) if rows is None else rows
+    K = stein_kernel_matrix(xt[r], full[r], kern, xt, full)
+    ell2, d, dY = kern.lengthscale ** 2, xt.shape[1], len(idx)
+    xr = xt[r]
+    q = torch.cdist(xr, xt).pow_(2).div_(ell2)              # differences, not the |x|²+|y|²-2xy expansion
+    qY = torch.cdist(xr[:, idx], xt[:, idx]).pow_(2).div_(ell2)
+    _, phi1, phi2 = kern.profile(q)
+    return K.sub_((2 / ell2) * ((dY - d) * phi1 + 2 * (qY - q) * phi2))
+
+def conditional_stein_kernel_autograd(k, x, y, sx, sy, dims):
+    "k0^Y(x, y) by autograd of the definition for one pair (scores sx, sy on the block `dims`); slow reference."
+    x = x.detach().clone().requires_grad_(True); y = y.detach().clone().requires_grad_(True)
+    kxy = k(x, y)
+    gx, gy = torch.autograd.grad(kxy, (x, y), create_graph=True)
+    trace = sum(torch.autograd.grad(gx[l], y, retain_graph=True)[0][l] for l in dims)
+    return (sx @ sy * kxy + sx @ gy[dims] + sy @ gx[dims] + trace).detach()
+
+# %% [markdown]
+# **Check against autograd**, for IMQ (two exponents and lengthscales) and RBF, on random points and scores in 5-D with
+# the operator on two different blocks; and with the block equal to all coordinates it is the full Stein kernel:
+
+# %%
+gen = np.random.default_rng(11)
+for kern in [IMQ(), IMQ(c=0.5, beta=-0.3, lengthscale=1.7), RBF(lengthscale=1.3)]:
+    for dims in ([3, 4], [0, 2, 4]):
+        X = torch.from_numpy(gen.normal(size=(6, 5))); Sc = torch.from_numpy(gen.normal(size=(6, len(dims))))
+        Kc = conditional_stein_kernel_matrix(X, Sc, dims, kern)
+        ref = torch.tensor([[conditional_stein_kernel_autograd(kern, X[i], X[j], Sc[i], Sc[j], dims).item()
+                             for j in range(6)] for i in range(6)], dtype=torch.float64)
+        torch.testing.assert_close(Kc, ref, rtol=1e-9, atol=1e-11)
+    S5 = torch.from_numpy(gen.normal(size=(6, 5)))
+    torch.testing.assert_close(conditional_stein_kernel_matrix(X, S5, range(5), kern), stein_kernel_matrix(X, S5, kern))
+torch.testing.assert_close(conditional_stein_kernel_matrix(X, Sc, [0, 2, 4], IMQ(), rows=[1, 3]),
+                           conditional_stein_kernel_matrix(X, Sc, [0, 2, 4], IMQ())[[1, 3]])
+for bad in ([], [5], [1, 1], [0.5]):
+    with pytest.raises(ValueError, match="`dims`"): conditional_stein_kernel_matrix(X, Sc[:, :1], bad)
+with pytest.raises(ValueError, match="`score` must have shape"): conditional_stein_kernel_matrix(X, Sc, [0])
+
+# %% [markdown]
+# **Its Stein identity holds for any distribution of the conditioning block.** Take $u\sim$ a skewed, bimodal mixture
+# (no density anyone supplies) and $y\mid u\sim N(\sin 2u_1,\ 0.3^2)$. With the conditional score $-(y-\sin 2u_1)/0.3^2$,
+# the U-statistic of the conditional kernel averages to zero over replicates; the full kernel cannot even be formed
+# without $\nabla_u\log p(u)$, and using the conditional score in every coordinate instead (the paper's reading, see
+# `06_agent`) is biased:
+
+# %%
+def cond_sample(r, n):
+    u = np.where(r.random((n, 1)) < 0.7, r.gamma(2.0, 0.5, (n, 1)), -2 + 0.3 * r.normal(size=(n, 1)))
+    y = np.sin(2 * u) + 0.3 * r.normal(size=(n, 1))
+    return np.hstack([u, y]), -(y - np.sin(2 * u)) / 0.09, u
+
+def u_stat(K): n = len(K); return float((K.sum() - K.diagonal().sum()) / (n * (n - 1)))
+
+r_ = np.random.default_rng(3)
+cond, lit = [], []
+for _ in range(40):
+    H_, sy_, u_ = cond_sample(r_, 200)
+    cond.append(u_stat(conditional_stein_kernel_matrix(H_, sy_, [1])))
+    s_full = np.hstack([(H_[:, 1:] - np.sin(2 * u_)) / 0.09 * 2 * np.cos(2 * u_), sy_])  # ∇_(u,y) log p(y|u)
+    lit.append(u_stat(stein_kernel_matrix(H_, s_full)))
+cond, lit = np.array(cond), np.array(lit)
+print(f"U-statistic KSD² over 40 replicates of n=200: conditional {cond.mean():+.4f} ± {cond.std(ddof=1) / 40 ** .5:.4f} (s.e.), "
+      f"paper-literal {lit.mean():+.4f} ± {lit.std(ddof=1) / 40 ** .5:.4f}")
+assert abs(cond.mean()) < 3 * cond.std(ddof=1) / 40 ** .5 + 1e-3
+assert lit.mean() > 5 * lit.std(ddof=1) / 40 ** .5

@@ -1,0 +1,609 @@
+# %% [markdown]
+# # The agents: MPC-PSRL and KSRL
+#
+# > The paper's Algorithm 1 in code: one random episode, then per episode sample a model from the posterior, plan every step with CEM, append the episode to the dictionary, and — for KSRL — thin the dictionary by KSD; with resumable runs, per-episode metrics and the `ksrl train` command.
+
+# %%
+#| default_exp agent
+
+# %%
+#| hide
+from nbdev.showdoc import show_doc
+
+# %%
+#| export
+from __future__ import annotations
+import csv, dataclasses, json, math, numbers, os, platform, subprocess, sys, time, types
+from dataclasses import dataclass, field, asdict
+from pathlib import Path
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+from ksrl.stein import IMQ, conditional_stein_kernel_matrix, stein_kernel_matrix, median_heuristic
+from ksrl.core import thin_kernel_matrix
+from ksrl.budget import thinning_budget, coreset_floor
+from ksrl.envs import ENVS, make_env, reward_fn
+from ksrl.models import ModelConfig, DynamicsModel, RewardModel
+from ksrl.planning import CEMConfig, CEM_DEFAULTS, CEMPlanner, rollout_return
+
+# %%
+import tempfile
+import matplotlib.pyplot as plt
+import pytest
+
+# %% [markdown]
+# ## Algorithm 1, as the paper writes it
+#
+# ```
+# Input: episode length H, episodes K, prior φ, planning horizon τ, thinning budgets ε_k
+# D_1 ← H transitions of random actions; posterior φ_{D_1}
+# for k = 1 … K:
+#     sample a transition model P^k ~ P_{D_k} (and a reward model r^k ~ R_{D_k}); C ← []
+#     for i = 1 … H:
+#         a* ← argmax over action sequences of Σ_{t=i}^{i+τ} E[r(s_t, a_t)]      (MPC with CEM, `05_planning`)
+#         execute a*_i; C ← C ∪ {(s_i, a_i, s_{i+1}, r_i)}
+#     D̃_{k+1} ← D_k ∪ C
+#     (φ_{D_{k+1}}, D_{k+1}) ← KSD-Thinning(φ_{D̃_{k+1}}, D̃_{k+1}, ε_k)             (Algorithm 2, `01_core`)
+# ```
+#
+# MPC-PSRL (Fan & Ming 2021) is the same loop without the thinning line: $\mathcal D_{k+1}=\widetilde{\mathcal D}_{k+1}$.
+# The code below uses the same names: `sample_models` (line 4), `plan` (6–7), `append` (10), `thin` (11). Two more
+# dictionaries of the same sizes as KSRL's serve as ablations: `random` keeps a uniformly random subset of
+# $\widetilde{\mathcal D}_{k+1}$ and `fifo` the newest points, each exactly as many as KSRL's size floor allows.
+#
+# **What the paper leaves open, and what this package decides** (each measured below or in the sweep):
+#
+# * *Which points, which score.* A point is $h=(s,a,s')$. The model's predictive $p(s'\mid s,a)=N(s+\mu(s,a),v(s,a))$ has a
+#   score in $s'$ only; nobody has $\nabla\log p(s,a)$. Two options: **conditional** — the Stein operator on the $s'$ block
+#   (`conditional_stein_kernel_matrix`, `00_stein`), whose KSD has mean zero under the model whatever the state-action
+#   distribution — and **joint**, the paper's literal reading: the conditional's gradient in every coordinate of $h$
+#   (by autograd through the network). Default: conditional (the comparison is in this notebook).
+# * *Coordinates.* In raw units the predictive std of $s'$ is about the noise level (0.01 for cart-pole) while $s'$ itself
+#   spreads over units: scores are in the hundreds and the Stein kernel is dominated by them (measured here first: the
+#   U-statistic KSD² of model-sampled cart-pole transitions was 1116 ± 635, noise far larger than any signal). So each point is written
+#   as $h=(s,a,e)$ with $e=(s'-m(s,a))/\sigma$ the model's **scaled residual** ($m$ the predictive mean, $\sigma$ one
+#   constant per dimension, the root mean predictive variance over the points). For fixed $(s,a)$ this is an affine
+#   bijection of $s'$, so the conditional Stein identity carries over to $e$, with score $-e\,\sigma^2/v(s,a)$, $O(1)$.
+# * *Which posterior scores the points.* Algorithm 2 takes $q_W$, the posterior given $W=\widetilde{\mathcal D}_{k+1}$: the BLR
+#   is refitted on $\widetilde{\mathcal D}_{k+1}$ (on the current network's features, a closed-form step) before the scores
+#   are computed.
+# * *Units.* $h$ is standardised column by column (mean absolute deviation, the scores scaled by the chain rule), the
+#   base kernel is IMQ ($\beta=-\tfrac12$) with the median-heuristic lengthscale, and the budget is relative:
+#   $\epsilon_k = \epsilon_0\,k^{-(1+\alpha)}$ with $\epsilon_0$ = `eps_scale` × the mean Stein-kernel diagonal of the points
+#   being thinned (the data's own KSD² scale, `02_budget`).
+# * *The size floor* $|\mathcal D_k|\ge \lceil c\,f(\cdot)\rceil$, with $f(t)=\sqrt{t^{1+\alpha}\log t}$, is what the theory
+#   assumes and what, in practice, sets the size (`02_budget`). Its unit is a choice: `floor_unit="transitions"` evaluates
+#   $f$ at the number of transitions seen, `"episodes"` at the episode index. The constant $c$ and $\alpha$ are swept below.
+# * *Fitted on what.* KSRL's network and BLR are trained on the dictionary only — the paper's model complexity is
+#   $|\mathcal D_k|$. `net_data="all"` trains the network on everything seen and keeps only the BLR on the dictionary.
+# * *Noise and prior* of the BLR are hyperparameters (`04_models`); the noise variance is estimated from the data.
+
+# %% [markdown]
+# ## Configuration
+#
+# One frozen dataclass per part, each validating its fields (a wrong type or value is an error naming the field,
+# raised before any work starts), and `default_config(env, algo)` with the paper's settings per environment: episode
+# budgets 15 / 15 / 30 / 200, networks 2×200 / 2×200 / 4×200 / 4×200, CEM from `CEM_DEFAULTS`.
+
+# %%
+#| export
+ALGOS = ("mpc-psrl", "ksrl", "random", "fifo")
+SCORES = ("conditional", "joint")
+EPISODES = {"cartpole": 15, "pendulum": 15, "reacher": 30, "pusher": 200}
+LAYERS = {"cartpole": 2, "pendulum": 2, "reacher": 4, "pusher": 4}
+
+def _is_int(v): return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
+def _is_real(v): return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+@dataclass(frozen=True)
+class ThinConfig:
+    "How KSRL (and the same-size ablations) size and choose the dictionary."
+    alpha: float = 0.5            # the paper's knob: eps_k = eps0 k^-(1+alpha), floor c f(.) with f(t) = sqrt(t^(1+alpha) log t)
+    floor_c: float = 0.3          # the floor's constant c (see the sweep)
+    floor_unit: str = "transitions"   # f evaluated at the transitions seen ("transitions") or at the episode index ("episodes")
+    eps_scale: float = 1.0        # eps0 = eps_scale * mean Stein-kernel diagonal of the points being thinned
+    score: str = "conditional"    # "conditional": Stein operator on s' only; "joint": the paper-literal score on all of h
+    lengthscale: float | str = "median"
+    net_data: str = "dictionary"  # train the network on the "dictionary" (paper) or on "all" transitions seen
+
+    def __post_init__(self):
+        if not (_is_real(self.alpha) and 0 <= self.alpha <= 1): raise ValueError(f"`alpha` must be in [0, 1], got {self.alpha!r}")
+        for k in ["floor_c", "eps_scale"]:
+            v = getattr(self, k)
+            if not (_is_real(v) and math.isfinite(v) and v > 0): raise ValueError(f"`{k}` must be a positive number, got {v!r}")
+        for k, allowed in [("floor_unit", ("transitions", "episodes")), ("score", SCORES), ("net_data", ("dictionary", "all"))]:
+            if getattr(self, k) not in allowed: raise ValueError(f"`{k}` must be one of {allowed}, got {getattr(self, k)!r}")
+        if self.lengthscale != "median" and not (_is_real(self.lengthscale) and self.lengthscale > 0):
+            raise ValueError(f"`lengthscale` must be 'median' or a positive number, got {self.lengthscale!r}")
+
+@dataclass(frozen=True)
+class AgentConfig:
+    "Every hyperparameter of one run."
+    env: str = "cartpole"
+    algo: str = "ksrl"
+    episodes: int = 15               # planned episodes after the random one
+    seed: int = 0
+    oracle_reward: bool = True       # plan with the known reward; False: learn it (a second network + BLR)
+    planning_reward: bool = True     # cart-pole only: plan with cos(theta) - 0.01 x^2 (MPC-PSRL's), not the 0/1 env reward
+    max_steps: int | None = None     # cut episodes to this many steps (tiny test runs); None: the task's horizon H
+    threads: int = 1                 # torch threads (1: small ops on 2 loaded cores collapse with 2, see 03_envs)
+    device: str = "cpu"
+    model: ModelConfig = ModelConfig()
+    reward_model: ModelConfig = ModelConfig()
+    cem: CEMConfig = CEMConfig()
+    thin: ThinConfig = ThinConfig()
+
+    def __post_init__(self):
+        if self.env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {self.env!r}")
+        if self.algo not in ALGOS: raise ValueError(f"`algo` must be one of {ALGOS}, got {self.algo!r}")
+        for k in ["episodes", "threads"]:
+            if not (_is_int(getattr(self, k)) and getattr(self, k) >= 1): raise ValueError(f"`{k}` must be a positive integer, got {getattr(self, k)!r}")
+        if not (_is_int(self.seed) and self.seed >= 0): raise ValueError(f"`seed` must be an integer >= 0, got {self.seed!r}")
+        if self.max_steps is not None and not (_is_int(self.max_steps) and self.max_steps >= 1):
+            raise ValueError(f"`max_steps` must be None or a positive integer, got {self.max_steps!r}")
+        for k in ["oracle_reward", "planning_reward"]:
+            if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
+        for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("thin", ThinConfig)]:
+            if not isinstance(getattr(self, k), cls): raise TypeError(f"`{k}` must be a {cls.__name__}, got {type(getattr(self, k)).__name__}")
+        try: torch.device(self.device)
+        except (RuntimeError, TypeError): raise ValueError(f"`device` must be a torch device such as 'cpu' or 'cuda', got {self.device!r}") from None
+
+# %% [markdown]
+# Overrides come as keyword arguments: top-level fields by name (`episodes=3`), sub-configs as a dataclass or a dict of
+# their fields (`thin=dict(alpha=0.0)`, `cem=dict(popsize=50)`), and on the command line as `--set thin.alpha=0`.
+# Every value is type-checked against the field's annotation — an `int` field refuses `2.5` and `True`, a `float`
+# field takes `1` — before the dataclass checks its range.
+
+# %%
+#| export
+def _check_type(cls, name, value):
+    "Raise TypeError unless `value` fits the annotation of field `name` of dataclass `cls` (annotations are strings)."
+    ann = {f.name: f.type for f in dataclasses.fields(cls)}[name]
+    if not isinstance(ann, str): ann = ann.__name__ if isinstance(ann, type) else str(ann)
+    ok = False
+    for t in (a.strip() for a in str(ann).split("|")):
+        ok |= ((t == "int" and _is_int(value)) or (t == "float" and _is_real(value)) or (t == "bool" and isinstance(value, bool))
+               or (t == "str" and isinstance(value, str)) or (t == "None" and value is None)
+               or (t not in ("int", "float", "bool", "str", "None") and type(value).__name__ == t))
+    if not ok: raise TypeError(f"`{name}` must be of type {ann}, got {type(value).__name__} {value!r}")
+
+def _replace(obj, updates: dict):
+    "dataclasses.replace with unknown names refused and every value type-checked; nested dicts update sub-configs."
+    names = {f.name for f in dataclasses.fields(obj)}
+    out = {}
+    for k, v in updates.items():
+        if k not in names: raise ValueError(f"unknown setting `{k}` for {type(obj).__name__}; known: {sorted(names)}")
+        cur = getattr(obj, k)
+        if dataclasses.is_dataclass(cur) and isinstance(v, dict): v = _replace(cur, v)
+        _check_type(type(obj), k, v)
+        out[k] = v
+    return dataclasses.replace(obj, **out)
+
+def default_config(env: str = "cartpole", algo: str = "ksrl", **overrides) -> AgentConfig:
+    "The paper's settings for `env` (episodes, network, CEM), then `overrides` (type-checked)."
+    if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
+    base = AgentConfig(env=env, algo=algo, episodes=EPISODES[env], model=ModelConfig(layers=LAYERS[env]),
+                       reward_model=ModelConfig(layers=LAYERS[env]), cem=CEM_DEFAULTS[env])
+    return _replace(base, overrides)
+
+def parse_setting(text: str) -> tuple[str, object]:
+    "'thin.alpha=0.5' -> ('thin.alpha', 0.5): JSON values (numbers, true/false, null, strings) or bare strings."
+    if "=" not in text: raise ValueError(f"`--set` takes KEY=VALUE, got {text!r}")
+    key, raw = text.split("=", 1)
+    try: value = json.loads(raw)
+    except json.JSONDecodeError: value = raw
+    return key.strip(), value
+
+def nest(settings: dict) -> dict:
+    "{'thin.alpha': 0} -> {'thin': {'alpha': 0}}."
+    out = {}
+    for k, v in settings.items():
+        *path, last = k.split(".")
+        d = out
+        for p in path: d = d.setdefault(p, {})
+        d[last] = v
+    return out
+
+# %%
+c = default_config("pusher", "mpc-psrl")
+assert (c.episodes, c.model.layers, c.cem.popsize, c.cem.horizon) == (200, 4, 500, 25)
+c = default_config("cartpole", thin=dict(alpha=0.0), cem=dict(popsize=50), episodes=3)
+assert (c.thin.alpha, c.cem.popsize, c.episodes, c.cem.elites) == (0.0, 50, 3, 50)
+assert nest(dict([parse_setting("thin.alpha=0"), parse_setting("model.noise_var=null")])) == {"thin": {"alpha": 0}, "model": {"noise_var": None}}
+with pytest.raises(TypeError, match="`episodes` must be of type int"): default_config(episodes=2.5)
+with pytest.raises(TypeError, match="`episodes` must be of type int"): default_config(episodes=True)
+with pytest.raises(ValueError, match="`episodes` must be a positive"): default_config(episodes=0)
+with pytest.raises(ValueError, match="`env` must be one of"): default_config("mountaincar")
+with pytest.raises(ValueError, match="`algo` must be one of"): default_config(algo="sac")
+with pytest.raises(ValueError, match="unknown setting `popsize`"): default_config(popsize=3)
+with pytest.raises(TypeError, match="`oracle_reward` must be of type bool"): default_config(oracle_reward="no")
+with pytest.raises(ValueError, match="`score` must be one of"): default_config(thin=dict(score="full"))
+with pytest.raises(TypeError, match="`alpha` must be of type float"): default_config(thin=dict(alpha="0.5"))
+assert default_config(thin=dict(alpha=1)).thin.alpha == 1  # an int is a fine float
+
+# %% [markdown]
+# ## Thinning the dictionary
+#
+# `thin` takes the candidate transitions $\widetilde{\mathcal D}_{k+1}$ (indices into everything seen), refits the BLR on them
+# (so the scores are those of $\phi_{\widetilde{\mathcal D}_{k+1}}$), builds the Stein kernel matrix of the standardised points,
+# and calls `thin_kernel_matrix` (`01_core`: Algorithm 2 with the row-sum cache) with budget $\epsilon_k$ and the floor.
+# `stein_matrix` is shared by the metric: the KSD of a dictionary is $\sqrt{\sum_{ij}K_{ij}}/n$ of the same matrix.
+
+# %%
+#| export
+def size_floor(tc: ThinConfig, k: int, transitions: int) -> int:
+    "The dictionary's minimum size after episode index k with `transitions` seen: ceil(c f(.)) in the configured unit."
+    return int(coreset_floor(max(2, transitions if tc.floor_unit == "transitions" else k), tc.alpha, tc.floor_c))
+
+def points_and_scores(model: DynamicsModel, S, A, S2, score: str):
+    "h = (s, a, e), e = (s' - mean(s, a)) / σ the model's scaled residual, and the score of p(e | s, a): e block or all of h."
+    St, At = torch.from_numpy(S), torch.from_numpy(A)
+    if score == "joint": St.requires_grad_(True); At.requires_grad_(True)
+    mu, var = model.predict_torch(St, At)                # predictive of s' given (s, a)
+    sig = var.detach().mean(0).sqrt()                    # one scale per s' dimension
+    E = (torch.from_numpy(S2) - mu.detach()) / sig
+    sE = -E * sig ** 2 / var.detach()                    # ∇_e log p(e | s, a)
+    H = np.hstack([S, A, E.numpy()])
+    if score == "conditional": return H, sE.numpy()
+    logp = (-0.5 * ((sig * E) ** 2 / var + torch.log(var))).sum()   # log p(e | s, a) + const, e held fixed
+    gS, gA = torch.autograd.grad(logp, (St, At))
+    return H, np.hstack([gS.numpy(), gA.numpy(), sE.numpy()])
+
+def stein_matrix(H, score, d_next: int, tc: ThinConfig) -> torch.Tensor:
+    "Stein kernel matrix of standardised points H (the last `d_next` columns are s') with scores `score`."
+    scale = np.abs(H - H.mean(0)).mean(0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    Hs = H / scale
+    dims = np.arange(H.shape[1] - d_next, H.shape[1])
+    kern = IMQ(lengthscale=median_heuristic(Hs) if tc.lengthscale == "median" else tc.lengthscale)
+    if tc.score == "conditional":
+        return conditional_stein_kernel_matrix(Hs, score * scale[dims], dims, kern)
+    return stein_kernel_matrix(torch.from_numpy(Hs), torch.from_numpy(score * scale), kern)
+
+def thin(model: DynamicsModel, S, A, S2, tc: ThinConfig, k: int, floor: int):
+    "KSD-Thinning of the candidates (S, A, S2): (kept positions, KSD of the kept, KSD of all candidates, eps_k)."
+    model.fit_posterior_transitions(S, A, S2)                  # φ_{D̃}: the posterior given the candidates
+    H, sc = points_and_scores(model, S, A, S2, tc.score)
+    K = stein_matrix(H, sc, S.shape[1], tc)
+    n = len(K)
+    eps = thinning_budget(k, tc.alpha, tc.eps_scale * float(K.diagonal().mean()))
+    keep, ksd2 = thin_kernel_matrix(K, eps, min_size=min(floor, n))
+    return keep, math.sqrt(max(ksd2, 0.0)), math.sqrt(max(K.sum().item(), 0.0)) / n, eps
+
+# %% [markdown]
+# ## The agent
+#
+# `PSRLAgent` holds everything a run needs and nothing else: the data seen (float64 arrays), the dictionary (indices
+# into them), the dynamics model (and the reward model without oracle rewards), the planner, one `torch.Generator`
+# for every draw (training shuffles, posterior samples, CEM samples) and one numpy generator (random actions, the
+# random ablation). Episode $k$'s environment is reset with its own seed, so resuming needs no environment state.
+#
+# Per episode it records: the return (the environment's own reward: for cart-pole the 0/1 balance reward, whatever
+# the planner used), the dictionary size after thinning, the dictionary's KSD (and the candidates'), the
+# posterior variance (mean epistemic variance $z^\top\Sigma z$ of the refitted model on the episode's state-actions,
+# relative to the variance of $\Delta s$), the model error (normalised RMSE of the *pre-episode* model's predictive mean
+# on the episode's transitions: a held-out error), and the time split: planning, training (network + BLR), thinning
+# (scores, kernel matrix, Algorithm 2), and `wall_s`, the whole episode without the metric-only computations.
+
+# %%
+#| export
+class PSRLAgent:
+    "State and loop of one MPC-PSRL / KSRL run (Algorithm 1)."
+    def __init__(self, cfg: AgentConfig):
+        self.cfg, self.task = cfg, ENVS[cfg.env]
+        t = self.task
+        self.H = min(cfg.max_steps or t.horizon, t.horizon)
+        self.device = torch.device(cfg.device)
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.model = DynamicsModel(t.obs_dim, t.act_dim, cfg.model, seed=cfg.seed, device=self.device)
+        self.reward_model = None if cfg.oracle_reward else RewardModel(t.obs_dim, t.act_dim, cfg.reward_model, seed=cfg.seed + 1, device=self.device)
+        self.planner = CEMPlanner(cfg.cem, t.act_dim, t.action_low, t.action_high, device=self.device)
+        self.data = {k: np.zeros((0, d)) for k, d in [("S", t.obs_dim), ("A", t.act_dim), ("S2", t.obs_dim), ("R", 1)]}
+        self.dictionary = np.zeros(0, dtype=np.int64)
+        self.rows, self.episode = [], -1                      # episode 0 is the random one
+
+    # -- Algorithm 1, line by line --------------------------------------------------------------------------------
+    def sample_models(self):
+        "Line 4: one dynamics model (and reward model) from the posterior, as batched functions."
+        step = self.model.step_sampler(self.gen)
+        if self.cfg.oracle_reward:
+            rew = reward_fn(self.cfg.env, planning=self.cfg.planning_reward and self.cfg.env == "cartpole")
+        else: rew = self.reward_model.reward_sampler(self.gen)
+        return step, rew
+
+    def act(self, obs, step, rew):
+        "Lines 6-7: plan from `obs` with CEM on the sampled model; the first action of the plan."
+        s0 = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        return self.planner.plan(lambda acts: rollout_return(step, rew, s0, acts), self.gen).cpu().numpy().astype(np.float64)
+
+    def rollout(self, k: int, progress: bool = False):
+        "One episode in the real environment (random actions for k = 0); returns its transitions and the plan time."
+        t, env = self.task, make_env(self.cfg.env)
+        obs, _ = env.reset(seed=episode_seed(self.cfg.seed, k))
+        out, plan_s = [], 0.0
+        if k > 0: step, rew = self.sample_models(); self.planner.reset()
+        for _ in tqdm(range(self.H), desc=f"episode {k} steps", leave=False, disable=not progress):
+            if k == 0: a = self.rng.uniform(t.action_low, t.action_high, t.act_dim)
+            else:
+                t0 = time.perf_counter(); a = self.act(obs, step, rew); plan_s += time.perf_counter() - t0
+            obs2, r, term, trunc, _ = env.step(a)
+            out.append((obs, a, obs2, [r])); obs = obs2
+            if term: break
+        env.close()
+        return {k_: np.array(v, dtype=np.float64) for k_, v in zip(["S", "A", "S2", "R"], zip(*out))}, plan_s
+
+    def append(self, ep):
+        "Line 10: D̃ = D ∪ C; returns the candidates (indices into the data)."
+        n0 = len(self.data["S"])
+        for k in self.data: self.data[k] = np.vstack([self.data[k], ep[k]])
+        return np.concatenate([self.dictionary, np.arange(n0, n0 + len(ep["S"]))])
+
+    def thin(self, cand, k):
+        "Line 11: the new dictionary from the candidates (all of them for MPC-PSRL); (dictionary, info dict)."
+        cfg, n = self.cfg, len(self.data["S"])
+        floor = size_floor(cfg.thin, k + 1, n)
+        info = dict(floor=floor, eps=math.nan, ksd=math.nan, ksd_candidates=math.nan)
+        if cfg.algo == "mpc-psrl" or k == 0: return cand, info
+        if cfg.algo == "random": return np.sort(self.rng.choice(cand, size=min(floor, len(cand)), replace=False)), info
+        if cfg.algo == "fifo": return cand[-floor:], info
+        D = self.data
+        keep, info["ksd"], info["ksd_candidates"], info["eps"] = thin(self.model, D["S"][cand], D["A"][cand], D["S2"][cand],
+                                                                      cfg.thin, k + 1, floor)
+        return cand[keep], info
+
+    def fit(self):
+        "Train the network (warm start) and the BLR on the dictionary (or the network on all data, `net_data='all'`)."
+        D, idx = self.data, self.dictionary
+        if self.cfg.thin.net_data == "all" and len(idx) < len(D["S"]):
+            self.model.fit_transitions(D["S"], D["A"], D["S2"], self.gen)
+            self.model.fit_posterior_transitions(D["S"][idx], D["A"][idx], D["S2"][idx])
+        else: self.model.fit_transitions(D["S"][idx], D["A"][idx], D["S2"][idx], self.gen)
+        if self.reward_model is not None:
+            self.reward_model.fit_rewards(D["S"][idx], D["A"][idx], D["S2"][idx], D["R"][idx], self.gen)
+
+    # -- metrics ----------------------------------------------------------------------------------------------------
+    def model_error(self, ep) -> float:
+        "Normalised RMSE of the current model's predictive mean of s' on an episode it has not seen."
+        mu, _ = self.model.predict_next(ep["S"], ep["A"])
+        return float(np.sqrt((((mu.numpy() - ep["S2"]) / self.scale) ** 2).mean()))
+
+    def posterior_var(self, ep) -> float:
+        "Mean epistemic variance of Δs on the episode's state-actions, relative to Var(Δs) over all data."
+        v = self.model.epistemic_var(torch.from_numpy(np.hstack([ep["S"], ep["A"]])).float()).numpy()
+        return float((v / self.dvar).mean())
+
+    def dictionary_ksd(self, max_points: int = 4000) -> float:
+        "KSD of the dictionary under the posterior given it (metric for the algorithms that do not thin by KSD)."
+        idx = self.dictionary
+        if len(idx) > max_points: idx = np.sort(np.random.default_rng(0).choice(idx, max_points, replace=False))
+        D = self.data
+        self.model.fit_posterior_transitions(D["S"][idx], D["A"][idx], D["S2"][idx])
+        K = stein_matrix(*points_and_scores(self.model, D["S"][idx], D["A"][idx], D["S2"][idx], self.cfg.thin.score),
+                         self.task.obs_dim, self.cfg.thin)
+        self.fit_blr_only()
+        return math.sqrt(max(K.sum().item(), 0.0)) / len(K)
+
+    def fit_blr_only(self):
+        D, idx = self.data, self.dictionary
+        self.model.fit_posterior_transitions(D["S"][idx], D["A"][idx], D["S2"][idx])
+
+    # -- one episode ------------------------------------------------------------------------------------------------
+    def run_episode(self, progress: bool = False) -> dict:
+        "Run the next episode (the random one first), update the dictionary and the models; return its metrics row."
+        k = self.episode + 1
+        t_start = time.perf_counter()
+        ep, plan_s = self.rollout(k, progress)
+        if k == 0:
+            self.scale = np.maximum(ep["S2"].std(0), 1e-8)
+            self.dvar = np.maximum((ep["S2"] - ep["S"]).var(0), 1e-12)
+        t0 = time.perf_counter()
+        model_error = self.model_error(ep) if k > 0 else math.nan
+        metric_s = time.perf_counter() - t0
+        cand = self.append(ep)
+        t0 = time.perf_counter(); self.dictionary, info = self.thin(cand, k); thin_s = time.perf_counter() - t0
+        t0 = time.perf_counter(); self.fit(); train_s = time.perf_counter() - t0
+        wall_s = time.perf_counter() - t_start - metric_s
+        t0 = time.perf_counter()
+        if k > 0 and math.isnan(info["ksd"]) and self.cfg.algo != "ksrl": info["ksd"] = self.dictionary_ksd()
+        post = self.posterior_var(ep)
+        metric_s += time.perf_counter() - t0
+        noise_sd = float((self.model.blr.noise.sqrt() * self.model.net.y_std.double()).mean())
+        row = dict(episode=k, **{"return": float(ep["R"].sum())}, dictionary_size=len(self.dictionary), ksd=info["ksd"],
+                   posterior_var=post, model_error=model_error, plan_s=plan_s, train_s=train_s, thin_s=thin_s, wall_s=wall_s,
+                   transitions=len(self.data["S"]), floor=info["floor"], eps=info["eps"], ksd_candidates=info["ksd_candidates"],
+                   noise_sd=noise_sd, train_loss=self.model.train_loss, metric_s=metric_s, steps=len(ep["S"]))
+        self.rows.append(row); self.episode = k
+        return row
+
+    # -- resume -----------------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return dict(episode=self.episode, rows=self.rows, data=self.data, dictionary=self.dictionary,
+                    scale=getattr(self, "scale", None), dvar=getattr(self, "dvar", None),
+                    model=self.model.state_dict(), reward_model=None if self.reward_model is None else self.reward_model.state_dict(),
+                    gen=self.gen.get_state(), rng=self.rng.bit_generator.state, torch_rng=torch.get_rng_state())
+
+    def load_state_dict(self, d: dict):
+        self.episode, self.rows, self.data, self.dictionary = d["episode"], d["rows"], d["data"], d["dictionary"]
+        self.scale, self.dvar = d["scale"], d["dvar"]
+        self.model.load_state_dict(d["model"])
+        if self.reward_model is not None: self.reward_model.load_state_dict(d["reward_model"])
+        self.gen.set_state(d["gen"]); self.rng.bit_generator.state = d["rng"]; torch.set_rng_state(d["torch_rng"])
+        return self
+
+def episode_seed(seed: int, k: int) -> int:
+    "The environment seed of episode k of run `seed` (distinct across runs and episodes)."
+    return 1_000_003 * seed + k
+
+# %% [markdown]
+# ## Runs on disk: metrics, config, commit, resume
+#
+# A run folder holds `config.json` (the whole `AgentConfig`, the git commit, versions), `metrics.csv` (one row per
+# finished episode) and `checkpoint.pt` (everything `PSRLAgent.state_dict` holds: data, dictionary, network and
+# optimiser state, BLR state, every RNG state). After each episode the checkpoint is written first (to a temporary
+# file, then renamed: atomic), then `metrics.csv` is rewritten from the rows *in* the checkpoint — so the two always
+# agree, and an interruption at any moment loses at most the episode in progress, never a row, and never duplicates one.
+#
+# An existing folder is refused unless `resume` (continue; the config must be the same except for `episodes`, which
+# may grow) or `force` (start over). All checks happen before any work.
+
+# %%
+#| export
+METRICS = ["episode", "return", "dictionary_size", "ksd", "posterior_var", "model_error", "plan_s", "train_s", "thin_s",
+           "wall_s", "transitions", "floor", "eps", "ksd_candidates", "noise_sd", "train_loss", "metric_s", "steps"]
+
+def git_commit() -> str:
+    "The package's git commit (with '+dirty' if the tree has changes), or 'unknown'."
+    root = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()
+    try:
+        h = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
+                               text=True, timeout=10).stdout.strip()
+        return (h + ("+dirty" if dirty else "")) if h else "unknown"
+    except (OSError, subprocess.SubprocessError): return "unknown"
+
+def _atomic_write(path: Path, write):
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp); os.replace(tmp, path)
+
+def _comparable(cfg_dict: dict) -> dict:
+    d = json.loads(json.dumps(cfg_dict)); d.pop("episodes", None); return d
+
+def prepare_run_dir(cfg: AgentConfig, out, resume: bool = False, force: bool = False) -> Path | None:
+    "Check the run folder before any work; returns it (None when `out` is None). Raises ValueError with the reason."
+    if resume and force: raise ValueError("give `resume` or `force`, not both")
+    if out is None:
+        if resume: raise ValueError("`resume` needs an `out` folder")
+        return None
+    if not isinstance(out, (str, os.PathLike)) or str(out) == "": raise ValueError(f"`out` must be a folder path, got {out!r}")
+    out = Path(out)
+    if out.exists() and not out.is_dir(): raise ValueError(f"`out` {str(out)!r} exists and is not a folder")
+    cfg_file = out / "config.json"
+    if resume:
+        if not cfg_file.exists(): raise ValueError(f"cannot resume: {str(out)!r} holds no run (no config.json)")
+        saved = json.loads(cfg_file.read_text())["config"]
+        if _comparable(saved) != _comparable(asdict(cfg)):
+            diff = sorted(k for k in set(saved) | set(asdict(cfg)) if k != "episodes" and json.dumps(saved.get(k)) != json.dumps(asdict(cfg).get(k)))
+            raise ValueError(f"cannot resume {str(out)!r}: it was made with another config (differs in {diff}); use a new `out` or `force`")
+        return out
+    if out.exists() and any(out.iterdir()) and not force:
+        raise ValueError(f"`out` {str(out)!r} already holds files: pass `resume` to continue the run or `force` to start over")
+    try: out.mkdir(parents=True, exist_ok=True)
+    except OSError as e: raise ValueError(f"cannot create `out` {str(out)!r}: {e}") from None
+    if not os.access(out, os.W_OK): raise ValueError(f"`out` {str(out)!r} is not writable")
+    if force:
+        for f in ["checkpoint.pt", "metrics.csv", "config.json"]: (out / f).unlink(missing_ok=True)
+    return out
+
+def save_run(agent: PSRLAgent, out: Path):
+    "Checkpoint first (atomic), then metrics.csv rewritten from the checkpoint's rows (atomic)."
+    _atomic_write(out / "checkpoint.pt", lambda p: torch.save(agent.state_dict(), p))
+    def write_csv(p):
+        with open(p, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=METRICS); w.writeheader(); w.writerows(agent.rows)
+    _atomic_write(out / "metrics.csv", write_csv)
+
+def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None, seed: int = 0, oracle_reward: bool = True,
+          out=None, resume: bool = False, force: bool = False, progress: bool = True, **overrides) -> list[dict]:
+    "Train `algo` on `env` for `episodes` planned episodes (after one random); per-episode metrics rows. See `AgentConfig`."
+    kw = dict(seed=seed, oracle_reward=oracle_reward, **overrides)
+    if episodes is not None: kw["episodes"] = episodes
+    cfg = default_config(env, algo, **kw)
+    out = prepare_run_dir(cfg, out, resume, force)
+    old_threads = torch.get_num_threads(); torch.set_num_threads(cfg.threads)
+    try:
+        agent = PSRLAgent(cfg)
+        if out is not None:
+            if resume and (out / "checkpoint.pt").exists():
+                agent.load_state_dict(torch.load(out / "checkpoint.pt", weights_only=False))
+            meta = dict(config=asdict(cfg), commit=git_commit(), python=platform.python_version(), torch=torch.__version__,
+                        machine=platform.machine(), written=time.strftime("%Y-%m-%d %H:%M:%S"))
+            _atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
+        bar = tqdm(total=cfg.episodes + 1, initial=agent.episode + 1, desc=f"{cfg.algo} {cfg.env} seed {cfg.seed}", disable=not progress)
+        while agent.episode < cfg.episodes:
+            row = agent.run_episode(progress)
+            if out is not None: save_run(agent, out)
+            bar.update(1); bar.set_postfix(ret=f"{row['return']:.0f}", size=row["dictionary_size"])
+        bar.close()
+        return agent.rows
+    finally: torch.set_num_threads(old_threads)
+
+def read_metrics(path) -> list[dict]:
+    "Rows of a run's metrics.csv (`path`: the file or its folder), numbers parsed."
+    p = Path(path); p = p / "metrics.csv" if p.is_dir() else p
+    with open(p) as f: return [{k: (float(v) if v not in ("", None) else math.nan) for k, v in r.items()} for r in csv.DictReader(f)]
+
+# %% [markdown]
+# ### Checks of the machinery (tiny budgets)
+#
+# Every algorithm runs; KSRL's dictionary never falls below its floor nor grows beyond the candidates; MPC-PSRL keeps
+# everything; the metrics file has one row per episode; and an interrupted run, resumed, gives **the same rows** as one
+# that ran straight through (timings aside) — the checkpoint holds every RNG state.
+
+# %%
+tiny = dict(max_steps=25, cem=dict(popsize=30, elites=5, horizon=8, iterations=2), model=dict(hidden=32, epochs=2, min_steps=20),
+            reward_model=dict(hidden=32, epochs=2, min_steps=20), thin=dict(floor_c=0.05))
+TIMING = {"plan_s", "train_s", "thin_s", "wall_s", "metric_s"}
+def same_rows(a, b): return json.dumps([{k: v for k, v in r.items() if k not in TIMING} for r in a]) == json.dumps([{k: v for k, v in r.items() if k not in TIMING} for r in b])  # NaN == NaN here
+
+with tempfile.TemporaryDirectory() as tmp:
+    for algo in ALGOS:
+        rows = train("cartpole", algo, episodes=3, out=f"{tmp}/{algo}", progress=False, **tiny)
+        assert [r["episode"] for r in rows] == [0, 1, 2, 3] and len(read_metrics(f"{tmp}/{algo}")) == 4
+        sizes = [r["dictionary_size"] for r in rows]
+        if algo == "mpc-psrl": assert sizes == [25, 50, 75, 100]
+        else: assert all(r["floor"] <= r["dictionary_size"] <= r["transitions"] for r in rows) and sizes[-1] < 100
+    straight = read_metrics(f"{tmp}/ksrl")
+    train("cartpole", "ksrl", episodes=1, out=f"{tmp}/resumed", progress=False, **tiny)
+    rows = train("cartpole", "ksrl", episodes=3, out=f"{tmp}/resumed", resume=True, progress=False, **tiny)
+    assert same_rows(read_metrics(f"{tmp}/resumed"), straight) and len(rows) == 4
+    print("resumed run = straight run:", same_rows(read_metrics(f"{tmp}/resumed"), straight))
+    with pytest.raises(ValueError, match="already holds files"): train("cartpole", "ksrl", episodes=3, out=f"{tmp}/ksrl", progress=False, **tiny)
+    with pytest.raises(ValueError, match="another config"):
+        train("cartpole", "ksrl", episodes=3, out=f"{tmp}/ksrl", resume=True, progress=False, **{**tiny, "seed": 1})
+    before = (Path(tmp) / "ksrl" / "metrics.csv").read_text()
+    with pytest.raises(TypeError): train("cartpole", "ksrl", episodes=3, out=f"{tmp}/ksrl", resume=True, progress=False, **{**tiny, "thin": dict(alpha="x")})
+    assert (Path(tmp) / "ksrl" / "metrics.csv").read_text() == before     # nothing written is lost
+    rows = train("cartpole", "ksrl", episodes=2, oracle_reward=False, out=f"{tmp}/learned", progress=False, **tiny)
+    assert len(rows) == 3
+    for env in ["pendulum", "reacher", "pusher"]:
+        for algo in ["mpc-psrl", "ksrl"]:
+            rows = train(env, algo, episodes=1, progress=False, **{**tiny, "max_steps": 10})
+            assert len(rows) == 2 and all(math.isfinite(r["return"]) for r in rows)
+
+# %% [markdown]
+# ## Which score: conditional or paper-literal
+#
+# On transitions whose $s'$ is drawn *from the model itself* (so the model is exactly right), the conditional KSD must
+# average to zero and the paper-literal one need not. Take a model fitted on a random cart-pole episode, the episode's
+# $(s,a)$, and fresh $s'\sim p(\cdot\mid s,a)$ from its predictive; compute the U-statistic KSD² of each kind over replicates:
+
+# %%
+#| export
+def u_statistic(K) -> float:
+    "Σ_{i≠j} K_ij / (n(n-1)): the unbiased estimate of KSD²."
+    n = len(K); return float((K.sum() - K.diagonal().sum()) / (n * (n - 1)))
+
+def score_bias(env: str = "cartpole", n: int = 200, replicates: int = 20, seed: int = 0) -> dict:
+    "U-statistic KSD² of both score options on transitions sampled from a fitted model (mean and s.e. over replicates)."
+    from ksrl.models import random_transitions
+    t = ENVS[env]
+    S, A, S2, _ = random_transitions(env, 2 * n, seed)
+    m = DynamicsModel(t.obs_dim, t.act_dim, ModelConfig(hidden=64, layers=LAYERS[env], epochs=10), seed=seed)
+    m.fit_transitions(S, A, S2, torch.Generator().manual_seed(seed))
+    S, A = S[:n], A[:n]
+    mu, var = m.predict_next(S, A)
+    g, out = torch.Generator().manual_seed(seed + 1), {}
+    for score in SCORES:
+        tc, vals = ThinConfig(score=score), []
+        for r in range(replicates):
+            S2s = (mu + var.sqrt() * torch.randn(mu.shape, generator=g, dtype=mu.dtype)).numpy()
+            vals.append(u_statistic(stein_matrix(*points_and_scores(m, S, A, S2s, score), t.obs_dim, tc)))
+        out[score] = (float(np.mean(vals)), float(np.std(vals, ddof=1) / math.sqrt(replicates)))
+    return out
+
+# %%
+bias = score_bias("cartpole", n=200, replicates=20)
+for k, (mean, se) in bias.items(): print(f"{k:12s} U-statistic KSD² = {mean:+.4f} ± {se:.4f} (s.e., 20 replicates of 200 model-sampled transitions)")
+assert abs(bias["conditional"][0]) < 3 * bias["conditional"][1] + 1e-3       # mean zero: the model is right
+assert bias["joint"][0] > 3 * bias["joint"][1]                              # biased although the model is right
