@@ -251,7 +251,9 @@ class NeuralBLR:
         Wz, b = W[:-1].contiguous(), W[-1] + self.net.y_mean
         net = self.net
         @torch.no_grad()
-        def f(x): return torch.addmm(b, net.features(x), Wz)
+        def f(x):
+            z = net.features(x)
+            return torch.addmm(b, z, Wz) if z.ndim == 2 else z @ Wz + b
         return f
 
     def state_dict(self) -> dict:

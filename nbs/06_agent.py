@@ -99,7 +99,7 @@ def _is_real(v): return isinstance(v, numbers.Real) and not isinstance(v, (bool,
 class ThinConfig:
     "How KSRL (and the same-size ablations) size and choose the dictionary."
     alpha: float = 0.5            # the paper's knob: eps_k = eps0 k^-(1+alpha), floor c f(.) with f(t) = sqrt(t^(1+alpha) log t)
-    floor_c: float = 0.3          # the floor's constant c (see the sweep)
+    floor_c: float = 0.5          # the floor's constant c (see the sweep)
     floor_unit: str = "transitions"   # f evaluated at the transitions seen ("transitions") or at the episode index ("episodes")
     eps_scale: float = 1.0        # eps0 = eps_scale * mean Stein-kernel diagonal of the points being thinned
     score: str = "conditional"    # "conditional": Stein operator on s' only; "joint": the paper-literal score on all of h
@@ -607,3 +607,153 @@ bias = score_bias("cartpole", n=200, replicates=20)
 for k, (mean, se) in bias.items(): print(f"{k:12s} U-statistic KSD² = {mean:+.4f} ± {se:.4f} (s.e., 20 replicates of 200 model-sampled transitions)")
 assert abs(bias["conditional"][0]) < 3 * bias["conditional"][1] + 1e-3       # mean zero: the model is right
 assert bias["joint"][0] > 3 * bias["joint"][1]                              # biased although the model is right
+
+# %% [markdown]
+# ## Figures and summaries of runs
+#
+# `plot_runs` draws, for a list of run folders grouped by label, the five per-episode curves the paper shows: return,
+# dictionary size, return against cumulative wall-clock, the dictionary's KSD, and the posterior variance (mean ±
+# std over the seeds in each group). `summarize` gives one line per group.
+
+# %%
+#| export
+def run_label(cfg: dict) -> str:
+    "A short label of a run's config: algorithm, and for the sized ones the floor (c, alpha)."
+    t = cfg["thin"]
+    base = cfg["algo"] + ("" if cfg["oracle_reward"] else " (learned r)")
+    return base if cfg["algo"] == "mpc-psrl" else f"{base} c={t['floor_c']:g} α={t['alpha']:g}"
+
+def load_runs(dirs) -> dict:
+    "{label: [rows of each run]} for run folders `dirs` (label from each config.json)."
+    groups = {}
+    for d in dirs:
+        d = Path(d)
+        if not (d / "metrics.csv").exists(): continue
+        cfg = json.loads((d / "config.json").read_text())["config"]
+        groups.setdefault(run_label(cfg), []).append(read_metrics(d))
+    return groups
+
+def _curve(runs, key, cumulative=False):
+    n = min(len(r) for r in runs)
+    a = np.array([[row[key] for row in r[:n]] for r in runs], dtype=float)
+    if cumulative: a = np.cumsum(np.nan_to_num(a), 1)
+    return np.arange(n), a
+
+def plot_runs(dirs, path=None, title: str = ""):
+    "Return, dictionary size, return vs wall-clock, KSD and posterior variance per episode (mean ± std over seeds)."
+    import matplotlib
+    if "ipykernel" not in sys.modules: matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    groups = load_runs(dirs)
+    if not groups: raise ValueError(f"no finished episodes in {list(map(str, dirs))}: nothing to plot")
+    fig, ax = plt.subplots(1, 5, figsize=(22, 4))
+    for i, (label, runs) in enumerate(sorted(groups.items())):
+        col = f"C{i % 10}"
+        for a, key, ylabel in [(ax[0], "return", "return"), (ax[1], "dictionary_size", "dictionary size"),
+                               (ax[3], "ksd", "KSD of the dictionary"), (ax[4], "posterior_var", "posterior variance (rel.)")]:
+            x, y = _curve(runs, key)
+            m, s = np.nanmean(y, 0), np.nanstd(y, 0)
+            a.plot(x, m, color=col, label=f"{label} ({len(runs)})"); a.fill_between(x, m - s, m + s, color=col, alpha=0.15)
+            a.set(xlabel="episode", ylabel=ylabel)
+        _, w = _curve(runs, "wall_s", cumulative=True); _, r = _curve(runs, "return")
+        ax[2].plot(w.mean(0) / 60, r.mean(0), color=col); ax[2].set(xlabel="wall-clock (min, mean over seeds)", ylabel="return")
+    for a in ax[3:]: a.set_yscale("log")
+    ax[1].set_yscale("log"); ax[0].legend(fontsize=7)
+    fig.suptitle(title); fig.tight_layout()
+    if path is not None: fig.savefig(path, dpi=90)
+    return fig
+
+def summarize(dirs, last: int = 3) -> list[dict]:
+    "Per label: seeds, mean return of the last `last` episodes (mean and min over seeds), final size, total wall-clock."
+    out = []
+    for label, runs in sorted(load_runs(dirs).items()):
+        lastret = [np.mean([r["return"] for r in rows[-last:]]) for rows in runs]
+        out.append(dict(label=label, seeds=len(runs), episodes=min(len(r) for r in runs) - 1,
+                        last_return=float(np.mean(lastret)), last_return_min=float(np.min(lastret)),
+                        final_size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
+                        wall_min=float(np.mean([sum(r["wall_s"] for r in rows) for rows in runs]) / 60),
+                        plan_s=float(np.mean([sum(r["plan_s"] for r in rows) for rows in runs])),
+                        train_s=float(np.mean([sum(r["train_s"] for r in rows) for rows in runs])),
+                        thin_s=float(np.mean([sum(r["thin_s"] for r in rows) for rows in runs]))))
+    return out
+
+def format_summary(rows) -> str:
+    head = f"{'run':34} {'seeds':>5} {'ep':>3} {'last-3 return':>14} {'(min)':>7} {'final |D|':>9} {'wall min':>8} {'plan s':>7} {'train s':>7} {'thin s':>6}"
+    return "\n".join([head] + [f"{r['label']:34} {r['seeds']:5d} {r['episodes']:3d} {r['last_return']:14.1f} {r['last_return_min']:7.1f} "
+                               f"{r['final_size']:9.0f} {r['wall_min']:8.2f} {r['plan_s']:7.1f} {r['train_s']:7.1f} {r['thin_s']:6.1f}" for r in rows])
+
+# %% [markdown]
+# ## Many runs: jobs on local processes
+#
+# `run_jobs` runs a list of `(folder, train kwargs)` jobs on `workers` local processes (each with its own torch
+# threads). A finished run is skipped, an interrupted one resumed, so rerunning the same command after an interruption
+# only does what is missing. (The experiments' sweeps move this onto Ray.)
+
+# %%
+#| export
+def run_finished(folder, episodes: int) -> bool:
+    p = Path(folder) / "metrics.csv"
+    return p.exists() and len(read_metrics(p)) >= episodes + 1
+
+def _job(args):
+    folder, kw = args
+    resume = (Path(folder) / "config.json").exists()
+    t0 = time.time()
+    train(out=folder, resume=resume, progress=False, **kw)
+    return folder, time.time() - t0
+
+def run_jobs(jobs, workers: int = 2, progress: bool = True):
+    "Run `(folder, kwargs)` jobs not yet finished on `workers` processes; skip finished ones, resume interrupted ones."
+    todo = [(f, kw) for f, kw in jobs if not run_finished(f, default_config(kw.get("env", "cartpole"), kw.get("algo", "ksrl"),
+                                                                              **{k: v for k, v in kw.items() if k not in ("env", "algo")}).episodes)]
+    if progress: print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished; {len(todo)} to run on {workers} processes", flush=True)
+    if not todo: return []
+    if workers == 1: return [_job(j) for j in tqdm(todo, desc="runs", disable=not progress)]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    done = []
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+        futs = [ex.submit(_job, j) for j in todo]
+        for f in tqdm(as_completed(futs), total=len(futs), desc="runs", disable=not progress):
+            done.append(f.result())
+            if progress: tqdm.write(f"finished {done[-1][0]} in {done[-1][1]:.0f} s")
+    return done
+
+LIGHT_CEM = dict(popsize=100, elites=10, horizon=20, iterations=3)   # the sweeps' planner: ~10x cheaper than the paper's
+
+def floor_sweep_jobs(root, env: str = "cartpole", seeds=(0, 1, 2), floor_cs=(0.1, 0.3, 0.5, 1.0), alphas=(0.0, 0.5, 1.0),
+                     random_alpha: float = 0.5, **overrides) -> list:
+    "Jobs of the floor sweep: KSRL over floor_c × alpha, the random same-size buffer at `random_alpha`, and MPC-PSRL."
+    root, jobs = Path(root), []
+    overrides = {"cem": LIGHT_CEM, **overrides}
+    cfg0 = default_config(env, "ksrl", **overrides)
+    K, H = cfg0.episodes, min(cfg0.max_steps or ENVS[env].horizon, ENVS[env].horizon)
+    def never_thins(c, a):  # the floor is at least the data at every episode: the run is MPC-PSRL's, RNG draw for RNG draw
+        tc = ThinConfig(floor_c=c, alpha=a)
+        return all(size_floor(tc, k + 1, (k + 1) * H) >= (k + 1) * H for k in range(1, K + 1))
+    for seed in seeds:
+        jobs.append((root / f"mpc-psrl/s{seed}", dict(env=env, algo="mpc-psrl", seed=seed, **overrides)))
+        for c in floor_cs:
+            for a in alphas:
+                if never_thins(c, a): continue
+                th = dict(floor_c=c, alpha=a)
+                jobs.append((root / f"ksrl/c{c:g}_a{a:g}/s{seed}", dict(env=env, algo="ksrl", seed=seed, thin=th, **overrides)))
+            jobs.append((root / f"random/c{c:g}_a{random_alpha:g}/s{seed}",
+                         dict(env=env, algo="random", seed=seed, thin=dict(floor_c=c, alpha=random_alpha), **overrides)))
+    return jobs
+
+def agent_jobs(root, seeds=(0, 1, 2), envs=("cartpole", "pendulum", "reacher", "pusher"), **overrides) -> list:
+    "Jobs of the per-environment targets: MPC-PSRL and KSRL (defaults), oracle reward, and cart-pole with the learned reward (cart-pole's oracle runs are the floor sweep's)."
+    root, jobs = Path(root), []
+    overrides = {"cem": LIGHT_CEM, **overrides}
+    for seed in seeds:
+        for env in envs:
+            extra = dict(episodes=20) if env == "pusher" else {}
+            if env == "pusher" and seed > 0: continue   # the pusher's curve: one seed here (its 200 episodes: the experiments)
+            for algo in ("mpc-psrl", "ksrl"):
+                if env != "cartpole":   # cart-pole with the oracle reward: the floor sweep's runs (its defaults are one point)
+                    jobs.append((root / f"{env}/{algo}/s{seed}", dict(env=env, algo=algo, seed=seed, **extra, **overrides)))
+                else:
+                    jobs.append((root / f"{env}-learned-reward/{algo}/s{seed}",
+                                 dict(env=env, algo=algo, seed=seed, oracle_reward=False, **overrides)))
+    return jobs

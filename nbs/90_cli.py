@@ -1,7 +1,7 @@
 # %% [markdown]
 # # Command line
 #
-# > `ksrl demo` (the package's main job until training lands) and the entry point of the `ksrl` command.
+# > The `ksrl` command: `ksrl demo` (a short KSRL-vs-MPC-PSRL cart-pole run), `ksrl train`, `ksrl plot`, `ksrl sweep`, and `ksrl thin-demo` (KSD thinning of a synthetic stream).
 
 # %%
 #| default_exp cli
@@ -17,7 +17,7 @@ from ksrl.core import ksd, ksd_thin
 from ksrl.budget import thinning_budget, coreset_floor, budget_scale
 
 # %% [markdown]
-# ## The demo: KSD thinning of a stream
+# ## The thinning demo: KSD thinning of a stream
 #
 # The outer loop of KSRL without the RL: episode $k$ brings $H$ new points from a target $p$, the dictionary
 # $\widetilde{\mathcal D}_{k}=\mathcal D_{k-1}\cup\mathcal C_k$ is thinned with budget $\epsilon_k=\epsilon_0 k^{-(1+\alpha)}$ and floor
@@ -54,7 +54,7 @@ np.testing.assert_allclose(mixture_score(x), torch.autograd.grad(logp, xt)[0].nu
 
 # %%
 #| export
-def run_demo(episodes=30, horizon=50, alpha=0.5, seed=0, out="results/demo", progress=True):
+def run_demo(episodes=30, horizon=50, alpha=0.5, seed=0, out="results/thin-demo", progress=True):
     "Thin a stream of `episodes` × `horizon` mixture points; write steps.csv and demo.png to `out`; return the rows."
     if episodes < 1 or horizon < 1: raise ValueError(f"`episodes` and `horizon` must be >= 1, got {episodes}, {horizon}")
     out = Path(out); out.mkdir(parents=True, exist_ok=True)
@@ -132,30 +132,137 @@ assert rows[-1]["kept"] == rows[-1]["floor"] and rows[-1]["ksd_dictionary"] > ro
 
 
 # %% [markdown]
+# ## The demo: KSRL against MPC-PSRL on cart-pole
+#
+# `ksrl demo` (what `python3 dev.py demo` runs) trains both agents for a few episodes on cart-pole with the oracle
+# reward, a lighter planner than the paper's (popsize 200, 20 elites, horizon 20, 3 iterations) so that it fits in a
+# few minutes on two cores, then prints the comparison and writes the figure of `ksrl plot`. The full-budget runs are
+# `ksrl train` (defaults: the paper's settings) and the sweeps of `06_agent`.
+
+# %%
+#| export
+DEMO_SETTINGS = dict(cem=dict(popsize=200, elites=20, horizon=20, iterations=3))
+
+def run_rl_demo(episodes: int = 5, seed: int = 0, out="results/demo", progress: bool = True, **overrides):
+    "KSRL and MPC-PSRL on cart-pole for `episodes` episodes each; writes runs, summary and figure under `out`; returns the summary."
+    from ksrl.agent import train, summarize, format_summary, plot_runs
+    out = _check_out(out)
+    dirs = []
+    for algo in ("mpc-psrl", "ksrl"):
+        d = out / algo; dirs.append(d)
+        train("cartpole", algo, episodes=episodes, seed=seed, out=d, force=True, progress=progress, **{**DEMO_SETTINGS, **overrides})
+    summary = summarize(dirs, last=min(3, episodes))
+    text = format_summary(summary)
+    (out / "summary.txt").write_text(text + "\n")
+    fig = plot_runs(dirs, out / "demo.png", title=f"ksrl demo: cart-pole, {episodes} episodes, seed {seed}")
+    if "ipykernel" not in sys.modules: import matplotlib.pyplot as plt; plt.close(fig)
+    if progress: print(text)
+    return summary
+
+def _check_out(out) -> Path:
+    "`out` as a folder we can write (created); ValueError naming `out` otherwise, before any work."
+    if not isinstance(out, (str, os.PathLike)) or str(out).strip() == "": raise ValueError(f"`out` must be a folder path, got {out!r}")
+    out = Path(out)
+    if out.exists() and not out.is_dir(): raise ValueError(f"`out` {str(out)!r} exists and is not a folder")
+    try: out.mkdir(parents=True, exist_ok=True)
+    except OSError as e: raise ValueError(f"cannot create `out` {str(out)!r}: {e}") from None
+    if not os.access(out, os.W_OK): raise ValueError(f"`out` {str(out)!r} is not writable")
+    return out
+
+# %% [markdown]
 # ## The `ksrl` command
 
 # %%
 #| export
+def _positive_int(text):
+    try: v = int(text)
+    except ValueError: raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1: raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+def _nonneg_int(text):
+    try: v = int(text)
+    except ValueError: raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if v < 0: raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
+    return v
+
 def main(argv=None):
     "Entry point of the `ksrl` command (and of `python -m ksrl.cli`)."
+    from ksrl.envs import ENVS
     p = argparse.ArgumentParser(prog="ksrl", description="KSRL: posterior coresets by kernelized Stein discrepancy")
     sub = p.add_subparsers(dest="cmd", required=True)
-    d = sub.add_parser("demo", help="KSD thinning of a synthetic stream: sizes and KSD per episode, and a figure")
+    dm = sub.add_parser("demo", help="KSRL vs MPC-PSRL on cart-pole, a few episodes each: table and figure")
+    dm.add_argument("--episodes", type=_positive_int, default=5, help="planned episodes per agent (default 5)")
+    dm.add_argument("--seed", type=_nonneg_int, default=0, help="random seed (default 0)")
+    dm.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
+    t = sub.add_parser("train", help="train one agent; one row per episode in OUT/metrics.csv, resumable")
+    t.add_argument("--env", required=True, choices=sorted(ENVS))
+    t.add_argument("--algo", required=True, choices=["ksrl", "mpc-psrl", "random", "fifo"])
+    t.add_argument("--episodes", type=_positive_int, default=None, help="planned episodes after the random one (default: the paper's)")
+    t.add_argument("--seed", type=_nonneg_int, default=0)
+    t.add_argument("--no-oracle-reward", action="store_true", help="learn the reward (a second network + BLR)")
+    t.add_argument("--out", required=True, help="run folder")
+    g = t.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true", help="continue the run in OUT from its last finished episode")
+    g.add_argument("--force", action="store_true", help="start over in OUT, deleting its run")
+    t.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a setting, e.g. --set thin.alpha=0 --set cem.popsize=200 (repeatable)")
+    pl = sub.add_parser("plot", help="figures of run folders: return, dictionary size, wall-clock, KSD, posterior variance")
+    pl.add_argument("dirs", nargs="+", help="run folders (or folders holding run folders)")
+    pl.add_argument("--out", default=None, help="figure path (default: DIRS[0]/runs.png)")
+    sw = sub.add_parser("sweep", help="run a set of runs on local processes (finished runs skipped, interrupted ones resumed)")
+    sw.add_argument("name", choices=["floor", "agents"], help="floor: the dictionary-size sweep of 06_agent; agents: the per-environment runs")
+    sw.add_argument("--out", required=True, help="root folder of the runs")
+    sw.add_argument("--env", default="cartpole", choices=sorted(ENVS), help="environment of the floor sweep (default cartpole)")
+    sw.add_argument("--seeds", type=_positive_int, default=3)
+    sw.add_argument("--workers", type=_positive_int, default=2)
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a setting of every run")
+    d = sub.add_parser("thin-demo", help="KSD thinning of a synthetic stream: sizes and KSD per episode, and a figure")
     d.add_argument("--episodes", type=int, default=30, help="number of episodes K (default 30)")
     d.add_argument("--horizon", type=int, default=50, help="points per episode H (default 50)")
     d.add_argument("--alpha", type=float, default=0.5, help="budget exponent alpha in [0, 1] (default 0.5)")
     d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    d.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
+    d.add_argument("--out", default="results/thin-demo", help="output folder (default results/thin-demo)")
     a = p.parse_args(argv)
-    if a.cmd == "demo":
-        try: rows = run_demo(a.episodes, a.horizon, a.alpha, a.seed, a.out)
-        except ValueError as e: p.error(str(e))  # bad values: a usage error, not a traceback
-        print(f"wrote {a.out}/steps.csv and {a.out}/demo.png; final dictionary {rows[-1]['kept']} of {rows[-1]['stream']} points")
+    try:
+        if a.cmd == "thin-demo":
+            rows = run_demo(a.episodes, a.horizon, a.alpha, a.seed, a.out)
+            print(f"wrote {a.out}/steps.csv and {a.out}/demo.png; final dictionary {rows[-1]['kept']} of {rows[-1]['stream']} points")
+        elif a.cmd == "demo":
+            run_rl_demo(a.episodes, a.seed, a.out)
+            print(f"wrote {a.out}/summary.txt and {a.out}/demo.png")
+        elif a.cmd == "train":
+            from ksrl.agent import train, nest, parse_setting
+            over = nest(dict(parse_setting(s) for s in a.set))
+            rows = train(a.env, a.algo, a.episodes, a.seed, not a.no_oracle_reward, a.out, a.resume, a.force,
+                         device=a.device, **over)
+            print(f"wrote {a.out}/metrics.csv: {len(rows)} episodes, last return {rows[-1]['return']:.1f}, "
+                  f"dictionary {rows[-1]['dictionary_size']}")
+        elif a.cmd == "plot":
+            from ksrl.agent import plot_runs, summarize, format_summary
+            dirs = [q.parent for d in a.dirs for q in sorted(Path(d).rglob("metrics.csv"))]
+            if not dirs: raise ValueError(f"no run folders (with metrics.csv) under {a.dirs}")
+            path = a.out or str(Path(a.dirs[0]) / "runs.png")
+            plot_runs(dirs, path); print(format_summary(summarize(dirs))); print(f"wrote {path}")
+        elif a.cmd == "sweep":
+            from ksrl.agent import floor_sweep_jobs, agent_jobs, run_jobs, nest, parse_setting
+            over, seeds = nest(dict(parse_setting(s) for s in a.set)), tuple(range(a.seeds))
+            jobs = floor_sweep_jobs(a.out, a.env, seeds=seeds, **over) if a.name == "floor" else agent_jobs(a.out, seeds=seeds, **over)
+            run_jobs(jobs, workers=a.workers)
+    except (ValueError, TypeError) as e: p.error(str(e))  # bad values: a usage error, not a traceback
 
 if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"): main()  # not in notebooks/nbdev
 
 # %%
 import pytest
-with pytest.raises(SystemExit): main(["demo", "--episodes", "x"])  # argparse refuses a non-integer
+with pytest.raises(SystemExit): main(["thin-demo", "--episodes", "x"])  # argparse refuses a non-integer
 with pytest.raises(ValueError, match="`episodes`"): run_demo(episodes=0, progress=False)
-with pytest.raises(SystemExit): main(["demo", "--alpha", "2"])  # out of [0, 1]: argparse-style usage error
+with pytest.raises(SystemExit): main(["thin-demo", "--alpha", "2"])  # out of [0, 1]: argparse-style usage error
+for bad in [["train", "--env", "mountaincar", "--algo", "ksrl", "--out", "x"], ["train", "--env", "cartpole", "--algo", "sac", "--out", "x"],
+            ["train", "--env", "cartpole", "--algo", "ksrl", "--episodes", "0", "--out", "x"],
+            ["train", "--env", "cartpole", "--algo", "ksrl", "--out", "x", "--resume", "--force"],
+            ["train", "--env", "cartpole", "--algo", "ksrl", "--out", tempfile.mkdtemp(), "--set", "cem.popsize=2.5"],
+            ["train", "--env", "cartpole", "--algo", "ksrl", "--out", tempfile.mkdtemp(), "--resume"],
+            ["demo", "--episodes", "-1"]]:
+    with pytest.raises(SystemExit): main(bad)   # each a usage error before any work
