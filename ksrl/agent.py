@@ -20,11 +20,12 @@ from .models import ModelConfig, DynamicsModel, RewardModel
 from .planning import CEMConfig, CEM_DEFAULTS, CEMPlanner, rollout_return
 
 # %% auto #0
-__all__ = ['ALGOS', 'SCORES', 'EPISODES', 'LAYERS', 'METRICS', 'LIGHT_CEM', 'ThinConfig', 'AgentConfig', 'default_config',
-           'parse_setting', 'nest', 'size_floor', 'points_and_scores', 'stein_matrix', 'thin', 'PSRLAgent',
-           'episode_seed', 'git_commit', 'prepare_run_dir', 'save_run', 'train', 'read_metrics', 'u_statistic',
-           'score_bias', 'run_label', 'load_runs', 'plot_runs', 'summarize', 'format_summary', 'run_finished',
-           'run_jobs', 'floor_sweep_jobs', 'agent_jobs']
+__all__ = ['ALGOS', 'SCORES', 'EPISODES', 'LAYERS', 'METRICS', 'LIGHT_CEM', 'RESULTS', 'TARGETS', 'ThinConfig', 'AgentConfig',
+           'default_config', 'parse_setting', 'nest', 'size_floor', 'points_and_scores', 'stein_matrix', 'thin',
+           'PSRLAgent', 'episode_seed', 'git_commit', 'prepare_run_dir', 'save_run', 'train', 'read_metrics',
+           'u_statistic', 'score_bias', 'run_label', 'load_runs', 'plot_runs', 'summarize', 'format_summary',
+           'run_finished', 'run_jobs', 'floor_sweep_jobs', 'agent_jobs', 'ablation_jobs', 'run_dirs',
+           'floor_sweep_table', 'plot_floor_sweep', 'env_table', 'format_env_table', 'load_agent', 'which_points']
 
 # %% ../nbs/06_agent.ipynb #33df7047
 ALGOS = ("mpc-psrl", "ksrl", "random", "fifo")
@@ -42,7 +43,7 @@ class ThinConfig:
     floor_c: float = 0.5          # the floor's constant c (see the sweep)
     floor_unit: str = "transitions"   # f evaluated at the transitions seen ("transitions") or at the episode index ("episodes")
     eps_scale: float = 1.0        # eps0 = eps_scale * mean Stein-kernel diagonal of the points being thinned
-    score: str = "conditional"    # "conditional": Stein operator on s' only; "joint": the paper-literal score on all of h
+    score: str = "joint"          # "joint": the paper-literal score on all of h (default, see below); "conditional": s' only
     lengthscale: float | str = "median"
     net_data: str = "dictionary"  # train the network on the "dictionary" (paper) or on "all" transitions seen
 
@@ -567,3 +568,120 @@ def agent_jobs(root, seeds=(0, 1, 2), envs=("cartpole", "pendulum", "reacher", "
                     jobs.append((root / f"{env}-learned-reward/{algo}/s{seed}",
                                  dict(env=env, algo=algo, seed=seed, oracle_reward=False, **overrides)))
     return jobs
+
+def ablation_jobs(root, seeds=(0, 1, 2), **overrides) -> list:
+    "KSRL on cart-pole (defaults) with the conditional score instead of the joint one, and with the network trained on all data."
+    root, overrides = Path(root), {"cem": LIGHT_CEM, **overrides}
+    return [(root / f"cartpole-{name}/ksrl/s{seed}", dict(env="cartpole", algo="ksrl", seed=seed, thin=th, **overrides))
+            for seed in seeds for name, th in [("conditional-score", dict(score="conditional")), ("net-on-all-data", dict(net_data="all"))]]
+
+# %% ../nbs/06_agent.ipynb #efc00363
+import ksrl as _ksrl
+RESULTS = Path(_ksrl.__file__).resolve().parents[1] / "results" / "agents"
+
+def run_dirs(root) -> list[Path]:
+    "Every run folder (holding metrics.csv) under `root`."
+    return sorted(p.parent for p in Path(root).rglob("metrics.csv"))
+
+def floor_sweep_table(root, last: int = 3) -> list[dict]:
+    "Per config of the floor sweep: algo, c, alpha, seeds, final dictionary size and last-`last` return per seed."
+    groups = {}
+    for d in run_dirs(root):
+        cfg, rows = json.loads((d / "config.json").read_text())["config"], read_metrics(d)
+        key = (cfg["algo"], cfg["thin"]["floor_c"] if cfg["algo"] != "mpc-psrl" else None, cfg["thin"]["alpha"] if cfg["algo"] != "mpc-psrl" else None)
+        groups.setdefault(key, []).append(dict(size=rows[-1]["dictionary_size"], ret=float(np.mean([r["return"] for r in rows[-last:]])),
+                                               episodes=len(rows) - 1, wall=sum(r["wall_s"] for r in rows)))
+    return [dict(algo=a, c=c, alpha=al, seeds=len(v), size=float(np.mean([x["size"] for x in v])), ret=float(np.mean([x["ret"] for x in v])),
+                 ret_min=float(min(x["ret"] for x in v)), ret_max=float(max(x["ret"] for x in v)),
+                 episodes=min(x["episodes"] for x in v), wall=float(np.mean([x["wall"] for x in v])))
+            for (a, c, al), v in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0, kv[0][2] or 0))]
+
+def plot_floor_sweep(root, path=None, last: int = 3):
+    "Return (mean of the last episodes) against final dictionary size: KSRL per (c, alpha), the random buffer, MPC-PSRL."
+    import matplotlib
+    if "ipykernel" not in sys.modules: matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    tab = floor_sweep_table(root, last)
+    fig, ax = plt.subplots(figsize=(8, 5))
+    marks = {0.0: "o", 0.5: "s", 1.0: "^"}
+    for r in tab:
+        err = [[r["ret"] - r["ret_min"]], [r["ret_max"] - r["ret"]]]
+        if r["algo"] == "ksrl":
+            ax.errorbar(r["size"], r["ret"], yerr=err, fmt=marks.get(r["alpha"], "o"), color="C0", capsize=3, ms=7,
+                        label=f"KSRL α={r['alpha']:g}")
+            ax.annotate(f"c={r['c']:g}", (r["size"], r["ret"]), textcoords="offset points", xytext=(6, -10), fontsize=7, color="C0")
+        elif r["algo"] == "random":
+            ax.errorbar(r["size"] * 1.04, r["ret"], yerr=err, fmt="x", color="C1", capsize=3, ms=8, label="random buffer, same size (α=½)")
+        elif r["algo"] == "mpc-psrl":
+            ax.errorbar(r["size"], r["ret"], yerr=err, fmt="*", color="k", capsize=3, ms=14, label="MPC-PSRL (all data)")
+    h, l = ax.get_legend_handles_labels(); uniq = dict(zip(l, h))
+    ax.legend(uniq.values(), uniq.keys(), fontsize=8, loc="lower right")
+    ax.set(xscale="log", xlabel="final dictionary size (transitions kept)", ylabel=f"return, mean of the last {last} episodes",
+           title="cart-pole, oracle reward: return against dictionary size\n(marker: mean over seeds; bar: min-max over seeds)")
+    ax.axhline(150, color="gray", ls=":", lw=1)
+    fig.tight_layout()
+    if path is not None: fig.savefig(path, dpi=100)
+    return fig, tab
+
+# %% ../nbs/06_agent.ipynb #a361ded7
+TARGETS = {"cartpole": (3, 150.0), "cartpole-learned-reward": (3, 150.0), "pendulum": (3, -400.0), "reacher": (5, -60.0), "pusher": (5, None)}
+
+def env_table(roots) -> list[dict]:
+    "One row per (task, algo) over the run folders under `roots`: last-episodes return vs target, size, time split."
+    out = []
+    for task, (last, target) in TARGETS.items():
+        for algo in ("mpc-psrl", "ksrl"):
+            dirs = [d for root in roots for d in run_dirs(Path(root) / task / algo)]
+            if task == "cartpole":
+                dirs = [d for root in roots for d in run_dirs(Path(root) / "cartpole-floor" / algo)
+                        if algo == "mpc-psrl" or d.parent.name == "c0.5_a0.5"]
+            if not dirs: continue
+            runs = [read_metrics(d) for d in dirs]
+            lastret = [float(np.mean([r["return"] for r in rows[-last:]])) for rows in runs]
+            tot = lambda key: float(np.mean([sum(r[key] for r in rows) for rows in runs]))
+            out.append(dict(task=task, algo=algo, seeds=len(runs), episodes=min(len(r) for r in runs) - 1, last=last,
+                            ret=float(np.mean(lastret)), ret_min=min(lastret), target=target,
+                            met=None if target is None else bool(np.mean(lastret) >= target),
+                            size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
+                            plan_s=tot("plan_s"), train_s=tot("train_s"), thin_s=tot("thin_s"), wall_s=tot("wall_s")))
+    return out
+
+def format_env_table(rows) -> str:
+    head = (f"{'task':24} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
+            f"{'final |D|':>9} {'plan s':>7} {'train s':>7} {'thin s':>6} {'wall min':>8}")
+    lines = [head]
+    for r in rows:
+        tgt = "" if r["target"] is None else f"{r['target']:g}"
+        met = "" if r["met"] is None else ("yes" if r["met"] else "NO")
+        lines.append(f"{r['task']:24} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
+                     f"{tgt:>7} {met:>4} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
+    return "\n".join(lines)
+
+# %% ../nbs/06_agent.ipynb #6fea9277
+def load_agent(run_dir) -> PSRLAgent:
+    "The agent of a run folder as its checkpoint left it."
+    run_dir = Path(run_dir)
+    meta = json.loads((run_dir / "config.json").read_text())["config"]
+    cfg = default_config(meta["env"], meta["algo"], **{k: v for k, v in meta.items() if k not in ("env", "algo")})
+    return PSRLAgent(cfg).load_state_dict(torch.load(run_dir / "checkpoint.pt", weights_only=False))
+
+def which_points(run_dir, size: int, seed: int = 0, tc: ThinConfig | None = None) -> dict:
+    "KSD thinning vs a random subset of `size` points of a run's data: residuals, states, and refitted models' errors."
+    ag = load_agent(run_dir); D = ag.data; n = len(D["S"])
+    tc = tc or ag.cfg.thin
+    m = ag.model
+    m.fit_posterior_transitions(D["S"], D["A"], D["S2"])
+    H, _ = points_and_scores(m, D["S"], D["A"], D["S2"], "conditional")
+    absE = np.abs(H[:, -ag.task.obs_dim:]).mean(1)
+    keep_ksd, *_ = thin(m, D["S"], D["A"], D["S2"], tc, k=len(ag.rows), floor=size)
+    keep_rand = np.sort(np.random.default_rng(seed).choice(n, len(keep_ksd), replace=False))
+    out = dict(n=n, size=len(keep_ksd), absE_all=float(absE.mean()))
+    for name, idx in [("ksd", keep_ksd), ("random", keep_rand)]:
+        fresh = DynamicsModel(ag.task.obs_dim, ag.task.act_dim, ag.cfg.model, seed=seed)
+        fresh.fit_transitions(D["S"][idx], D["A"][idx], D["S2"][idx], torch.Generator().manual_seed(seed))
+        mu, _ = fresh.predict_next(D["S"], D["A"])
+        out[f"absE_{name}"] = float(absE[idx].mean())
+        out[f"state_spread_{name}"] = (np.abs(D["S"][idx] - D["S"].mean(0)) / D["S"].std(0)).mean(0).round(3).tolist()
+        out[f"refit_error_{name}"] = float(np.sqrt((((mu.numpy() - D["S2"]) / ag.scale) ** 2).mean()))
+    out["state_spread_all"] = (np.abs(D["S"] - D["S"].mean(0)) / D["S"].std(0)).mean(0).round(3).tolist()
+    return out

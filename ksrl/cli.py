@@ -152,7 +152,8 @@ def main(argv=None):
     pl.add_argument("dirs", nargs="+", help="run folders (or folders holding run folders)")
     pl.add_argument("--out", default=None, help="figure path (default: DIRS[0]/runs.png)")
     sw = sub.add_parser("sweep", help="run a set of runs on local processes (finished runs skipped, interrupted ones resumed)")
-    sw.add_argument("name", choices=["floor", "agents"], help="floor: the dictionary-size sweep of 06_agent; agents: the per-environment runs")
+    sw.add_argument("name", choices=["floor", "agents", "ablations"],
+                    help="floor: the dictionary-size sweep of 06_agent; agents: the per-environment runs; ablations: KSRL's score and network data")
     sw.add_argument("--out", required=True, help="root folder of the runs")
     sw.add_argument("--env", default="cartpole", choices=sorted(ENVS), help="environment of the floor sweep (default cartpole)")
     sw.add_argument("--seeds", type=_positive_int, default=3)
@@ -186,9 +187,10 @@ def main(argv=None):
             path = a.out or str(Path(a.dirs[0]) / "runs.png")
             plot_runs(dirs, path); print(format_summary(summarize(dirs))); print(f"wrote {path}")
         elif a.cmd == "sweep":
-            from ksrl.agent import floor_sweep_jobs, agent_jobs, run_jobs, nest, parse_setting
+            from ksrl.agent import floor_sweep_jobs, agent_jobs, ablation_jobs, run_jobs, nest, parse_setting
             over, seeds = nest(dict(parse_setting(s) for s in a.set)), tuple(range(a.seeds))
-            jobs = floor_sweep_jobs(a.out, a.env, seeds=seeds, **over) if a.name == "floor" else agent_jobs(a.out, seeds=seeds, **over)
+            jobs = (floor_sweep_jobs(a.out, a.env, seeds=seeds, **over) if a.name == "floor" else
+                    agent_jobs(a.out, seeds=seeds, **over) if a.name == "agents" else ablation_jobs(a.out, seeds=seeds, **over))
             run_jobs(jobs, workers=a.workers)
     except (ValueError, TypeError) as e: p.error(str(e))  # bad values: a usage error, not a traceback
 

@@ -110,6 +110,7 @@ def plot_demo(rows, stream, keep, path, alpha, seed):
 
 # %%
 import tempfile
+import pytest
 with tempfile.TemporaryDirectory() as tmp:
     rows = run_demo(episodes=8, horizon=30, out=tmp, progress=False)
     assert (Path(tmp) / "demo.png").exists() and len(open(Path(tmp) / "steps.csv").readlines()) == 9
@@ -170,6 +171,17 @@ def _check_out(out) -> Path:
     return out
 
 # %% [markdown]
+# A tiny run of the same code path (2 episodes of 30 steps, a very small planner), as the test suite runs it:
+
+# %%
+with tempfile.TemporaryDirectory() as tmp:
+    summ = run_rl_demo(episodes=2, out=tmp, progress=False, max_steps=30, cem=dict(popsize=20, elites=4, horizon=5, iterations=2),
+                       model=dict(hidden=16, epochs=1, min_steps=10))
+    assert {r["label"].split()[0] for r in summ} == {"ksrl", "mpc-psrl"} and (Path(tmp) / "demo.png").exists()
+    assert (Path(tmp) / "mpc-psrl" / "metrics.csv").exists() and (Path(tmp) / "summary.txt").read_text().startswith("run")
+with pytest.raises(ValueError, match="`out`"): run_rl_demo(out="", progress=False)
+
+# %% [markdown]
 # ## The `ksrl` command
 
 # %%
@@ -212,7 +224,8 @@ def main(argv=None):
     pl.add_argument("dirs", nargs="+", help="run folders (or folders holding run folders)")
     pl.add_argument("--out", default=None, help="figure path (default: DIRS[0]/runs.png)")
     sw = sub.add_parser("sweep", help="run a set of runs on local processes (finished runs skipped, interrupted ones resumed)")
-    sw.add_argument("name", choices=["floor", "agents"], help="floor: the dictionary-size sweep of 06_agent; agents: the per-environment runs")
+    sw.add_argument("name", choices=["floor", "agents", "ablations"],
+                    help="floor: the dictionary-size sweep of 06_agent; agents: the per-environment runs; ablations: KSRL's score and network data")
     sw.add_argument("--out", required=True, help="root folder of the runs")
     sw.add_argument("--env", default="cartpole", choices=sorted(ENVS), help="environment of the floor sweep (default cartpole)")
     sw.add_argument("--seeds", type=_positive_int, default=3)
@@ -246,9 +259,10 @@ def main(argv=None):
             path = a.out or str(Path(a.dirs[0]) / "runs.png")
             plot_runs(dirs, path); print(format_summary(summarize(dirs))); print(f"wrote {path}")
         elif a.cmd == "sweep":
-            from ksrl.agent import floor_sweep_jobs, agent_jobs, run_jobs, nest, parse_setting
+            from ksrl.agent import floor_sweep_jobs, agent_jobs, ablation_jobs, run_jobs, nest, parse_setting
             over, seeds = nest(dict(parse_setting(s) for s in a.set)), tuple(range(a.seeds))
-            jobs = floor_sweep_jobs(a.out, a.env, seeds=seeds, **over) if a.name == "floor" else agent_jobs(a.out, seeds=seeds, **over)
+            jobs = (floor_sweep_jobs(a.out, a.env, seeds=seeds, **over) if a.name == "floor" else
+                    agent_jobs(a.out, seeds=seeds, **over) if a.name == "agents" else ablation_jobs(a.out, seeds=seeds, **over))
             run_jobs(jobs, workers=a.workers)
     except (ValueError, TypeError) as e: p.error(str(e))  # bad values: a usage error, not a traceback
 

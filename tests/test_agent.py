@@ -1,0 +1,99 @@
+"Tests of ksrl.agent: every algorithm and environment runs with tiny budgets; resume after a real interruption; bad input."
+import json, math, os, signal, subprocess, sys, time
+from pathlib import Path
+import numpy as np, pytest, torch
+from ksrl.agent import (ALGOS, AgentConfig, ThinConfig, default_config, train, read_metrics, size_floor, stein_matrix,
+                        points_and_scores, u_statistic)
+from ksrl.models import DynamicsModel, ModelConfig, random_transitions
+
+TINY = dict(max_steps=20, cem=dict(popsize=20, elites=4, horizon=5, iterations=2), model=dict(hidden=16, epochs=1, min_steps=10),
+            reward_model=dict(hidden=16, epochs=1, min_steps=10), thin=dict(floor_c=0.05))
+TIMING = {"plan_s", "train_s", "thin_s", "wall_s", "metric_s"}
+
+def strip(rows): return json.dumps([{k: v for k, v in r.items() if k not in TIMING} for r in rows])
+
+@pytest.mark.parametrize("env", ["cartpole", "pendulum", "reacher", "pusher"])
+@pytest.mark.parametrize("algo", ["mpc-psrl", "ksrl"])
+def test_every_env_and_algo_runs(env, algo, tmp_path):
+    rows = train(env, algo, episodes=2, out=tmp_path / "run", progress=False, **{**TINY, "max_steps": 8})
+    assert [r["episode"] for r in rows] == [0, 1, 2]
+    assert len(read_metrics(tmp_path / "run")) == 3 and (tmp_path / "run" / "config.json").exists()
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["config"]["env"] == env and "commit" in cfg
+    if algo == "mpc-psrl": assert [r["dictionary_size"] for r in rows] == [8, 16, 24]
+    else: assert all(r["floor"] <= r["dictionary_size"] <= r["transitions"] for r in rows)
+
+@pytest.mark.parametrize("algo", ["random", "fifo"])
+def test_same_size_ablations_follow_the_floor(algo):
+    rows = train("cartpole", algo, episodes=3, progress=False, **TINY)
+    assert [r["dictionary_size"] for r in rows[1:]] == [min(r["floor"], r["transitions"]) for r in rows[1:]]
+
+def test_learned_reward_runs():
+    rows = train("cartpole", "ksrl", episodes=2, oracle_reward=False, progress=False, **TINY)
+    assert len(rows) == 3 and all(math.isfinite(r["return"]) for r in rows)
+
+def test_resume_after_a_real_interruption_gives_the_same_rows(tmp_path):
+    code = ("import sys, json; from ksrl.agent import train; "
+            f"train('cartpole', 'ksrl', episodes=8, out=sys.argv[1], resume=sys.argv[2] == '1', progress=False, **json.loads(sys.argv[3]))")
+    args = [sys.executable, "-c", code]
+    straight = tmp_path / "straight"; cut = tmp_path / "cut"
+    subprocess.run(args + [str(straight), "0", json.dumps(TINY)], check=True)
+    p = subprocess.Popen(args + [str(cut), "0", json.dumps(TINY)])
+    t0 = time.time()
+    while time.time() - t0 < 120:
+        if (cut / "metrics.csv").exists() and len(read_metrics(cut)) >= 3: break
+        time.sleep(0.02)
+    p.send_signal(signal.SIGKILL); p.wait()
+    n_cut = len(read_metrics(cut))
+    subprocess.run(args + [str(cut), "1", json.dumps(TINY)], check=True)
+    assert strip(read_metrics(cut)) == strip(read_metrics(straight))
+    assert [r["episode"] for r in read_metrics(cut)] == list(range(9))
+    assert n_cut < 9 or pytest.skip("the run finished before it could be interrupted")
+
+def test_existing_folder_needs_resume_or_force_and_loses_nothing(tmp_path):
+    train("cartpole", "ksrl", episodes=1, out=tmp_path, progress=False, **TINY)
+    before = (tmp_path / "metrics.csv").read_text()
+    with pytest.raises(ValueError, match="already holds files"): train("cartpole", "ksrl", episodes=1, out=tmp_path, progress=False, **TINY)
+    with pytest.raises(ValueError, match="another config"):
+        train("cartpole", "mpc-psrl", episodes=2, out=tmp_path, resume=True, progress=False, **TINY)
+    with pytest.raises(ValueError, match="not both"): train("cartpole", "ksrl", out=tmp_path, resume=True, force=True, **TINY)
+    assert (tmp_path / "metrics.csv").read_text() == before
+    rows = train("cartpole", "ksrl", episodes=2, out=tmp_path, resume=True, progress=False, **TINY)   # episodes may grow
+    assert len(rows) == 3 and (tmp_path / "metrics.csv").read_text().startswith(before.splitlines()[0])
+
+@pytest.mark.parametrize("kw,exc,match", [
+    (dict(env="mountaincar"), ValueError, "`env`"), (dict(algo="sac"), ValueError, "`algo`"),
+    (dict(episodes=0), ValueError, "`episodes`"), (dict(episodes=1.5), TypeError, "`episodes`"),
+    (dict(thin=dict(alpha=2.0)), ValueError, "`alpha`"), (dict(thin=dict(bogus=1)), ValueError, "unknown setting `bogus`"),
+    (dict(cem=dict(popsize="many")), TypeError, "`popsize`"), (dict(oracle_reward=1), TypeError, "`oracle_reward`"),
+    (dict(device="gpu0"), ValueError, "`device`")])
+def test_bad_config_is_refused_before_any_work(kw, exc, match, tmp_path):
+    kw = {"env": "cartpole", "algo": "ksrl", **kw}
+    with pytest.raises(exc, match=match): train(out=tmp_path / "x", progress=False, **kw)
+    assert not (tmp_path / "x").exists()
+
+def test_cli_usage_errors(tmp_path):
+    run = lambda *a: subprocess.run([sys.executable, "-m", "ksrl.cli", *a], capture_output=True, text=True, env={**os.environ, "IN_TEST": ""})
+    r = run("train", "--env", "cartpole", "--algo", "ksrl", "--out", str(tmp_path), "--set", "thin.alpha=3")
+    assert r.returncode == 2 and "`alpha`" in r.stderr
+    r = run("train", "--env", "nope", "--algo", "ksrl", "--out", str(tmp_path))
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+
+def test_size_floor_units():
+    tc = ThinConfig(alpha=0.5, floor_c=1.0)
+    assert size_floor(tc, 3, 600) == math.ceil(math.sqrt(600 ** 1.5 * math.log(600)) * (1 - 1e-12))
+    te = ThinConfig(alpha=0.5, floor_c=1.0, floor_unit="episodes")
+    assert size_floor(te, 3, 600) == math.ceil(math.sqrt(3 ** 1.5 * math.log(3)))
+
+def test_conditional_score_is_unbiased_joint_is_not():
+    S, A, S2, _ = random_transitions("pendulum", 300, seed=0)
+    m = DynamicsModel(3, 1, ModelConfig(hidden=32, epochs=5), seed=0).fit_transitions(S, A, S2, torch.Generator().manual_seed(0))
+    S, A = S[:150], A[:150]
+    mu, var = m.predict_next(S, A)
+    g, vals = torch.Generator().manual_seed(1), {"conditional": [], "joint": []}
+    for _ in range(12):
+        S2s = (mu + var.sqrt() * torch.randn(mu.shape, generator=g, dtype=mu.dtype)).numpy()
+        for k in vals: vals[k].append(u_statistic(stein_matrix(*points_and_scores(m, S, A, S2s, k), 3, ThinConfig(score=k))))
+    c, j = np.array(vals["conditional"]), np.array(vals["joint"])
+    assert abs(c.mean()) < 3 * c.std(ddof=1) / np.sqrt(12) + 1e-3
+    assert j.mean() > 3 * j.std(ddof=1) / np.sqrt(12)
