@@ -1,0 +1,818 @@
+# %% [markdown]
+# # Planning
+#
+# > The cross-entropy-method (CEM) model-predictive-control planner: box-bounded action sequences, warm-started from one step to the next, checked against the LQR optimum, a plain reference implementation and its own bounds.
+
+# %%
+#| default_exp planning
+
+# %%
+#| hide
+from nbdev.showdoc import show_doc
+
+# %%
+#| export
+from __future__ import annotations
+import math, numbers, os, statistics, subprocess, sys, time
+from dataclasses import dataclass, replace
+from typing import Callable
+import numpy as np
+import torch
+from ksrl.stein import _is_real
+
+# %%
+import heapq, timeit
+import matplotlib.pyplot as plt
+import pytest
+import scipy.linalg
+from scipy import stats
+torch.set_num_threads(1)  # small kernels: a second thread gains little and collapses on a loaded machine (see Speed)
+
+
+# %% [markdown]
+# ## Why
+#
+# The agent (`06_agent`) acts by model-predictive control on the model it sampled from its posterior: at every
+# environment step it looks for the action sequence $a_{0:T-1}$ in the box $[\text{low}, \text{high}]^{T}$ that
+# maximises the *predicted* return of the next $T$ steps,
+#
+# $$J(a_{0:T-1}) = \sum_{t=0}^{T-1} r(s_t, a_t, s_{t+1}),\qquad s_{t+1} = f(s_t, a_t),\ s_0 = \text{the current state},$$
+#
+# executes the first action, observes the real next state and plans again. The planner only sees $J$ as a black box
+# that scores a batch of sequences at once; the paper (like MPC-PSRL and PETS before it) maximises it with the
+# cross-entropy method.
+#
+# ## CEM, and the choices made here
+#
+# CEM keeps a Gaussian with diagonal covariance over the sequence — a mean $\mu\in\mathbb R^{T\times d_a}$ and a variance
+# $\sigma^2\in\mathbb R^{T\times d_a}$ — and repeats, at most `iterations` times:
+#
+# ```text
+# sample popsize sequences from N(mu, sigma^2), truncated so that every action lies in [low, high]
+# score them with the objective J (higher is better)
+# E <- the `elites` best sequences
+# mu      <- smoothing * mu      + (1 - smoothing) * mean(E)
+# sigma^2 <- smoothing * sigma^2 + (1 - smoothing) * var(E)        (per coordinate, population variance)
+# stop early when max(sigma^2 / ((high - low)/4)^2) < min_var
+# ```
+#
+# and then **executes $\mu_0$**, the first action of the final mean. Each choice:
+#
+# * **Truncation (`sampler="pets"`, the default).** PETS' CEM (Chua et al. 2018), whose sampler the public MPC-PSRL
+#   planner reuses, samples $x = \mu + \tilde\sigma z$ with $z\sim N(0,1)$ truncated to $[-2, 2]$ and the variance
+#   *constrained* to $\tilde\sigma^2 = \min\big(\sigma^2, \tfrac14\min(\mu-\text{low}, \text{high}-\mu)^2\big)$.
+#   Then $|x-\mu| \le 2\tilde\sigma \le \min(\mu-\text{low}, \text{high}-\mu)$, so **every sample is inside the box**, provided
+#   that $\mu$ is: it is, since $\mu$ starts at the middle of the box and every update is a convex combination of the
+#   old mean and an average of samples inside the box. $z$ is drawn by inverting the CDF,
+#   $z = \Phi^{-1}\big(\Phi(-2) + (\Phi(2)-\Phi(-2))\,u\big)$, $u\sim U(0,1)$, which is exactly the truncated normal.
+#   The price: near a bound the sampling spread collapses with the distance to it, so a mean that has been pushed
+#   against a bound leaves it only slowly (measured below).
+# * **Truncation (`sampler="truncnorm"`).** $N(\mu,\sigma^2)$ truncated to $[\text{low}, \text{high}]$, exactly, by the
+#   same inverse-CDF construction with $\Phi((\text{low}-\mu)/\sigma)$ and $\Phi((\text{high}-\mu)/\sigma)$ (computed in
+#   float64; tails beyond about $8\sigma$, of probability $<10^{-15}$, are cut). The spread does not shrink near a
+#   bound. It is there for comparison and for the agent to choose; the paper's planner is the default.
+# * **Rounding.** In floating point, $\mu + \tilde\sigma z$ can land one unit in the last place outside the box; a final
+#   clamp moves such a sample by that much. The bounds themselves are stored in the planner's dtype **rounded
+#   towards the inside** (`low` up, `high` down, to the nearest representable number), so a sample inside the
+#   stored bounds is inside the bounds the caller gave, exactly.
+# * **Smoothing** ($\alpha$ in PETS): the new mean and variance keep a fraction `smoothing` of the old ones, which
+#   damps the jump of the first iterations.
+# * **Elites and ties.** The returns are sorted with a *stable* descending sort and the first `elites` taken: among
+#   equal returns the sequence sampled first wins; a NaN return ranks last. (Selecting the elites by looking up
+#   each of the largest returns' first occurrence, as `list.index` after `heapq.nlargest` does, picks a repeated
+#   return's sequence twice.)
+# * **The elites' mean is executed, not the best sample.** The objective is a model's prediction; the single best
+#   sample is the one whose predicted return is highest, errors of the prediction included, while the elites' mean
+#   averages over the `elites` best. PETS and MPC-PSRL both act with the mean.
+# * **Warm start.** After acting, the final mean is shifted by one step, $\mu \leftarrow (\mu_1, \dots, \mu_{T-1},
+#   \text{mid})$, so the next planning step starts from the rest of this step's plan; the variance is reset to the
+#   initial one, $\big((\text{high}-\text{low})/4\big)^2$ unless `init_std` is given, so that every step explores afresh.
+# * **Early stop (`min_var`).** PETS stops when $\max\sigma^2 < \varepsilon = 0.001$ in absolute units. Here `min_var` is a
+#   **fraction of $((\text{high}-\text{low})/4)^2$**, per action dimension, so that one value means the same for the
+#   cart-pole's $[-1,1]$ and the reacher's $[-20,20]^7$. The test comes after an iteration: at least one runs.
+#
+# `rollout_return` builds the objective from a one-step model and a reward. The reward of step $t$ is scored on the
+# **predicted next state** $s_{t+1}$ (the convention of `03_envs`). The public MPC-PSRL planner scored each step's reward
+# on the *current* state $s_t$ instead, which never scores the last predicted state and does score the known $s_0$;
+# the LQR check below shows that this changes the optimal first action, and that the test would catch it.
+
+# %% [markdown]
+# ## Configuration
+#
+# The paper's hyperparameter table gives, per environment, the population size, the number of elites and the
+# planning horizon; the iteration count (5) and the smoothing (0.1) follow PETS' CEM settings.
+#
+# | env | popsize | elites | horizon | iterations |
+# |---|---|---|---|---|
+# | `cartpole` | 500 | 50 | 30 | 5 |
+# | `pendulum` | 100 | 5 | 20 | 5 |
+# | `reacher` | 400 | 40 | 25 | 5 |
+# | `pusher` | 500 | 50 | 25 | 5 |
+#
+# The paper says the pendulum's horizon is 20; MPC-PSRL's public code used 30. We follow the paper's table.
+
+# %%
+#| export
+def _is_int(v) -> bool: return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
+
+SAMPLERS = ("pets", "truncnorm")
+
+@dataclass(frozen=True)
+class CEMConfig:
+    "Settings of one CEM planning step; validated on construction (ValueError naming the field)."
+    popsize: int = 500             # sequences sampled per iteration
+    elites: int = 50               # best sequences the mean and variance are refitted to
+    horizon: int = 30              # planning horizon T (steps)
+    iterations: int = 5            # at most this many CEM iterations per planning step
+    smoothing: float = 0.1         # mean <- smoothing*old + (1-smoothing)*elite mean; same for the variance (PETS' alpha)
+    init_std: float | None = None  # initial std per action dim; None -> (high - low) / 4
+    min_var: float = 1e-3          # stop when max var < min_var * ((high-low)/4)^2 (checked after each iteration)
+    sampler: str = "pets"          # "pets": 2-std truncation, variance constrained by the bounds; "truncnorm": exact
+
+    def __post_init__(self):
+        for f in ("popsize", "elites", "horizon", "iterations"):
+            v = getattr(self, f)
+            if not _is_int(v) or v < 1: raise ValueError(f"`{f}` must be a positive integer, got {v!r}")
+        if self.elites > self.popsize: raise ValueError(f"`elites` must be <= `popsize` ({self.popsize}), got {self.elites}")
+        if not _is_real(self.smoothing) or not 0 <= self.smoothing < 1:
+            raise ValueError(f"`smoothing` must be a number in [0, 1), got {self.smoothing!r}")
+        if self.init_std is not None and not (_is_real(self.init_std) and math.isfinite(self.init_std) and self.init_std > 0):
+            raise ValueError(f"`init_std` must be None or a finite number > 0, got {self.init_std!r}")
+        if not _is_real(self.min_var) or not (math.isfinite(self.min_var) and self.min_var >= 0):
+            raise ValueError(f"`min_var` must be a finite number >= 0, got {self.min_var!r}")
+        if self.sampler not in SAMPLERS: raise ValueError(f"`sampler` must be one of {SAMPLERS}, got {self.sampler!r}")
+
+CEM_DEFAULTS = {"cartpole": CEMConfig(500, 50, 30, 5), "pendulum": CEMConfig(100, 5, 20, 5),
+                "reacher": CEMConfig(400, 40, 25, 5), "pusher": CEMConfig(500, 50, 25, 5)}
+
+# %%
+show_doc(CEMConfig)
+
+# %%
+from ksrl.envs import ENVS
+assert set(CEM_DEFAULTS) == set(ENVS)
+assert {k: (c.popsize, c.elites, c.horizon, c.iterations) for k, c in CEM_DEFAULTS.items()} == {
+    "cartpole": (500, 50, 30, 5), "pendulum": (100, 5, 20, 5), "reacher": (400, 40, 25, 5), "pusher": (500, 50, 25, 5)}
+assert all(c.smoothing == 0.1 and c.init_std is None and c.sampler == "pets" for c in CEM_DEFAULTS.values())
+for field, bad in [("popsize", 0), ("popsize", 2.5), ("popsize", True), ("elites", 0), ("horizon", -3), ("iterations", 0)]:
+    with pytest.raises(ValueError, match=f"`{field}` must be a positive integer"): CEMConfig(**{field: bad})
+with pytest.raises(ValueError, match=r"`elites` must be <= `popsize` \(10\)"): CEMConfig(popsize=10, elites=11)
+for bad in (1.0, -0.1, float("nan"), "0.1"):
+    with pytest.raises(ValueError, match=r"`smoothing` must be a number in \[0, 1\)"): CEMConfig(smoothing=bad)
+for bad in (0, -1.0, float("inf"), "1"):
+    with pytest.raises(ValueError, match="`init_std` must be None or a finite number > 0"): CEMConfig(init_std=bad)
+for bad in (-1e-3, float("nan"), None):
+    with pytest.raises(ValueError, match="`min_var` must be a finite number >= 0"): CEMConfig(min_var=bad)
+with pytest.raises(ValueError, match="`sampler` must be one of"): CEMConfig(sampler="gauss")
+with pytest.raises(ValueError, match="`elites` must be <= `popsize`"): replace(CEM_DEFAULTS["pendulum"], popsize=4)  # replace re-validates
+
+# %% [markdown]
+# ## The planner
+
+# %%
+#| export
+_PHI2 = 0.5 * math.erfc(-math.sqrt(2))  # Phi(2), the standard normal CDF at 2
+
+def _inward(x: np.ndarray, dtype, device, up: bool) -> torch.Tensor:
+    "The float64 bounds `x` in `dtype`, rounded towards the inside of the box: up for `low`, down for `high`."
+    x64 = torch.as_tensor(x, dtype=torch.float64)
+    t = x64.to(dtype)
+    outside = t.double() < x64 if up else t.double() > x64
+    t = torch.where(outside, torch.nextafter(t, torch.full_like(t, math.inf if up else -math.inf)), t)
+    return t.to(device)
+
+def _bound(name: str, v, act_dim: int) -> np.ndarray:
+    "`v` (a number or `act_dim` numbers) as a float64 array of shape (act_dim,); errors name the argument."
+    if isinstance(v, torch.Tensor): v = v.detach().cpu()
+    try: a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError): raise TypeError(f"`{name}` must be a number or {act_dim} numbers, got {v!r}") from None
+    if a.ndim > 1 or (a.ndim == 1 and a.shape != (act_dim,)):
+        raise ValueError(f"`{name}` must be a number or have shape ({act_dim},), got shape {a.shape}")
+    if not np.isfinite(a).all(): raise ValueError(f"`{name}` must be finite, got {a.tolist()}")
+    return np.broadcast_to(a, (act_dim,)).copy()
+
+
+# %%
+#| export
+class CEMPlanner:
+    "CEM model-predictive control over action sequences in the box [low, high], warm-started from the previous step."
+    def __init__(self, config: CEMConfig, act_dim: int, low, high, device="cpu", dtype=torch.float32):
+        if not isinstance(config, CEMConfig): raise TypeError(f"`config` must be a CEMConfig, got {type(config).__name__}")
+        if not _is_int(act_dim) or act_dim < 1: raise ValueError(f"`act_dim` must be a positive integer, got {act_dim!r}")
+        if dtype not in (torch.float32, torch.float64): raise ValueError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")
+        lo, hi = _bound("low", low, act_dim), _bound("high", high, act_dim)
+        if not (lo < hi).all(): raise ValueError(f"`low` must be < `high` in every dimension, got low={lo.tolist()}, high={hi.tolist()}")
+        self.config, self.act_dim, self.device, self.dtype = config, act_dim, torch.device(device), dtype
+        self.low, self.high = _inward(lo, dtype, self.device, up=True), _inward(hi, dtype, self.device, up=False)
+        self.mid = ((self.low.double() + self.high.double()) / 2).to(dtype)
+        self.scale = (self.high - self.low) / 4  # the default initial std, and the unit of `min_var`
+        std = self.scale if config.init_std is None else torch.full_like(self.scale, config.init_std)
+        self.init_var = (std ** 2).expand(config.horizon, act_dim).clone()
+        self.last_plan, self.last_info = None, {}
+        self.reset()
+
+    def reset(self):
+        "Forget the warm start: the mean is the middle of the box at every horizon step."
+        self.mean = self.mid.expand(self.config.horizon, self.act_dim).clone()
+
+    def _sample(self, mean: torch.Tensor, var: torch.Tensor, g: torch.Generator) -> torch.Tensor:
+        "popsize sequences (popsize, horizon, act_dim), every action inside [low, high]."
+        c, shape = self.config, (self.config.popsize, *mean.shape)
+        if c.sampler == "pets":  # z ~ N(0,1) truncated to [-2, 2], scaled by the std the bounds allow
+            u = torch.rand(shape, generator=g, device=self.device, dtype=self.dtype)
+            cvar = torch.minimum(torch.minimum(mean - self.low, self.high - mean).square() / 4, var)
+            z = torch.special.ndtri((1 - _PHI2) + (2 * _PHI2 - 1) * u).clamp_(-2, 2)
+            x = mean + cvar.sqrt() * z
+        else:  # N(mean, var) truncated to [low, high], inverse CDF in float64
+            u = torch.rand(shape, generator=g, device=self.device, dtype=torch.float64)
+            m, s, lo, hi = mean.double(), var.double().sqrt(), self.low.double(), self.high.double()
+            fa, fb = torch.special.ndtr((lo - m) / s), torch.special.ndtr((hi - m) / s)
+            x = torch.where(s > 0, m + s * torch.special.ndtri(fa + (fb - fa) * u), m).clamp_(lo, hi).to(self.dtype)
+        return x.clamp_(self.low, self.high)  # moves a sample only where rounding put it an ulp outside
+
+    def _returns(self, r) -> torch.Tensor:
+        P = self.config.popsize
+        if not isinstance(r, torch.Tensor): r = torch.as_tensor(r)
+        if r.shape != (P,):
+            raise ValueError(f"`objective` must return one return per sequence, shape ({P},), got shape {tuple(r.shape)}")
+        r = r.to(device=self.device, dtype=self.dtype)
+        return torch.where(torch.isnan(r), -math.inf, r)  # a NaN return ranks last
+
+    def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
+        "First action (act_dim,) of the final CEM mean for `objective` (actions -> returns, higher is better); then warm-start shift."
+        if not callable(objective): raise TypeError(f"`objective` must be callable, got {type(objective).__name__}")
+        if not isinstance(generator, torch.Generator):
+            raise TypeError(f"`generator` must be a torch.Generator, got {type(generator).__name__}")
+        c = self.config
+        with torch.inference_mode():
+            mean, var = self.mean.clone(), self.init_var.clone()
+            for it in range(1, c.iterations + 1):
+                x = self._sample(mean, var, generator)
+                r = self._returns(objective(x))
+                top = torch.sort(r, descending=True, stable=True).indices[:c.elites]  # ties: the earlier sample first
+                elites = x[top]
+                mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
+                var = c.smoothing * var + (1 - c.smoothing) * elites.var(0, unbiased=False)
+                if (var / self.scale ** 2).max().item() < c.min_var: break
+            info = dict(iterations=it, best_return=r[top[0]].item(), elite_return=r[top].mean().item())
+            self.mean = torch.cat([mean[1:], self.mid[None]])  # warm start; the variance restarts from init_var
+        self.last_plan, self.last_info = mean.clone(), info   # clones outside inference mode: ordinary tensors
+        return mean[0].clamp(self.low, self.high).clone()
+
+    def state_dict(self) -> dict:
+        "The warm-start mean (horizon, act_dim), to resume a run."
+        return {"mean": self.mean.clone()}
+
+    def load_state_dict(self, d: dict):
+        "Restore the warm-start mean saved by `state_dict` (checked: shape, finite, inside the bounds)."
+        if not isinstance(d, dict) or "mean" not in d: raise ValueError("`d` must be a dict with key 'mean', as state_dict() returns")
+        m = torch.as_tensor(d["mean"]).to(self.device, self.dtype)
+        if m.shape != self.mean.shape: raise ValueError(f"`d['mean']` must have shape {tuple(self.mean.shape)}, got {tuple(m.shape)}")
+        if not (torch.isfinite(m).all() and (m >= self.low).all() and (m <= self.high).all()):
+            raise ValueError("`d['mean']` must be finite and inside [low, high]")
+        self.mean = m.clone()
+
+
+# %%
+show_doc(CEMPlanner.plan)
+
+
+# %% [markdown]
+# After `plan`, `last_plan` holds the final mean (the whole planned sequence, before the shift) and `last_info` the
+# number of iterations run and the best and mean elite return of the last iteration, for logging.
+#
+# ## Building the objective: `rollout_return`
+#
+# `step(s, a)` maps $P$ states $(P, d_s)$ and actions $(P, d_a)$ to next states $(P, d_s)$; the reward is evaluated
+# **once**, on all $P\times T$ transitions stacked as $(P, T, \cdot)$ tensors — the batched rewards of `03_envs` take any
+# leading axes — which costs one call instead of $T$ (measured below). `batched_reward=False` calls
+# `reward(s_t, a_t, s_{t+1})` per step with $(P, \cdot)$ tensors instead, for a reward that only takes those.
+
+# %%
+#| export
+def rollout_return(step: Callable, reward: Callable, s0, actions, batched_reward: bool = True) -> torch.Tensor:
+    "Predicted returns (P,): sum_t reward(s_t, a_t, s_{t+1}) along s_{t+1} = step(s_t, a_t), for actions (P, T, d_a)."
+    actions = torch.as_tensor(actions)
+    if actions.ndim != 3: raise ValueError(f"`actions` must have shape (P, T, d_a), got {tuple(actions.shape)}")
+    P, T, _ = actions.shape
+    s = torch.as_tensor(s0, device=actions.device, dtype=actions.dtype)
+    if s.ndim == 1: s = s.expand(P, -1)
+    elif s.ndim != 2 or s.shape[0] != P: raise ValueError(f"`s0` must have shape (d_s,) or ({P}, d_s), got {tuple(s.shape)}")
+    states, total = [s], actions.new_zeros(P)
+    for t in range(T):
+        a = actions[:, t]
+        s2 = step(s, a)
+        if s2.shape != s.shape: raise ValueError(f"`step` must return next states of shape {tuple(s.shape)}, got {tuple(s2.shape)}")
+        if not batched_reward:
+            r = reward(s, a, s2)  # scored on the predicted next state s2
+            if r.shape != (P,): raise ValueError(f"`reward` must return shape ({P},), got {tuple(r.shape)}")
+            total = total + r
+        states.append(s2); s = s2
+    if not batched_reward: return total
+    S = torch.stack(states, 1)  # (P, T + 1, d_s): s_0 .. s_T
+    r = reward(S[:, :-1], actions, S[:, 1:])
+    if r.shape != (P, T):
+        raise ValueError(f"`reward` must return shape ({P}, {T}) on (P, T, d) inputs, got {tuple(r.shape)} "
+                         "(batched_reward=False calls it per step on (P, d) inputs)")
+    return r.sum(1)
+
+
+# %% [markdown]
+# ### Check: the reward is scored on the next state
+#
+# With $s' = s + a$ from $s_0 = 0$ and $r(s, a, s') = -{s'}^2$, the sequence $(a_0, a_1) = (1, 2)$ visits $s_1 = 1$, $s_2 = 3$ and
+# returns $-(1 + 9) = -10$; scored on the current state it would be $-(0 + 1) = -1$. Both reward modes must agree, and
+# `reward_fn`'s rewards from `03_envs` must work in the batched mode:
+
+# %%
+step_add = lambda s, a: s + a
+neg_sq = lambda s, a, s2: -(s2 ** 2).sum(-1)
+U = torch.tensor([[[1.0], [2.0]], [[0.0], [-1.0]]])
+for batched in (True, False):
+    np.testing.assert_array_equal(rollout_return(step_add, neg_sq, torch.zeros(1), U, batched_reward=batched), [-10.0, -1.0])
+from ksrl.envs import reward_fn
+s0, U = torch.tensor([0.0, 0.0, 0.1, 0.0]), torch.rand(7, 5, 1, generator=torch.Generator().manual_seed(0)) * 2 - 1
+toy_step = lambda s, a: s + 0.1 * a  # the one action moves every state component
+for name in ("cartpole", "pendulum"):
+    s_init = s0 if name == "cartpole" else s0[:3]
+    torch.testing.assert_close(rollout_return(toy_step, reward_fn(name, planning=True), s_init, U),
+                               rollout_return(toy_step, reward_fn(name, planning=True), s_init, U, batched_reward=False))
+with pytest.raises(ValueError, match=r"`actions` must have shape \(P, T, d_a\)"): rollout_return(step_add, neg_sq, torch.zeros(1), torch.zeros(2, 3))
+with pytest.raises(ValueError, match=r"`s0` must have shape \(d_s,\) or \(2, d_s\)"): rollout_return(step_add, neg_sq, torch.zeros(3, 1), U[:2])
+with pytest.raises(ValueError, match=r"`step` must return next states of shape \(2, 1\)"):
+    rollout_return(lambda s, a: s[:, :0], neg_sq, torch.zeros(1), torch.zeros(2, 3, 1))
+with pytest.raises(ValueError, match=r"`reward` must return shape \(2, 3\)"):
+    rollout_return(step_add, lambda s, a, s2: s2, torch.zeros(1), torch.zeros(2, 3, 1))
+with pytest.raises(ValueError, match=r"`reward` must return shape \(2,\)"):
+    rollout_return(step_add, lambda s, a, s2: s2, torch.zeros(1), torch.zeros(2, 3, 1), batched_reward=False)
+
+# %% [markdown]
+# The cost of the two modes for the pendulum's reward at its planning size, popsize 100 and horizon 20 (the same
+# values; per planning iteration, one thread), against one forward pass of the pendulum's network of 2×200 units on
+# 100 rows — the batched call is what makes the small-network case meet its overhead target (see Speed):
+
+# %%
+rew = reward_fn("pendulum")
+S, Ar = torch.randn(100, 21, 3), torch.randn(100, 20, 1)
+per_step = lambda: sum(rew(S[:, t], Ar[:, t], S[:, t + 1]) for t in range(20))
+batched = lambda: rew(S[:, :-1], Ar, S[:, 1:]).sum(1)
+net = torch.nn.Sequential(torch.nn.Linear(4, 200), torch.nn.SiLU(), torch.nn.Linear(200, 200), torch.nn.SiLU(), torch.nn.Linear(200, 3))
+x_in = torch.randn(100, 4)
+torch.testing.assert_close(per_step(), batched())
+with torch.inference_mode():
+    t_step, t_batch, t_net = (min(timeit.repeat(f, number=20, repeat=3)) / 20 for f in (per_step, batched, lambda: net(x_in)))
+print(f"reward per iteration: {1e6 * t_step:.0f} µs called per step, {1e6 * t_batch:.0f} µs batched; "
+      f"one forward pass {1e6 * t_net:.0f} µs (20 per iteration)")
+
+
+# %% [markdown]
+# ## Check: the same algorithm written plainly
+#
+# A reference written from the pseudo-code above in numpy/scipy, in float64: `scipy.stats.truncnorm` for the
+# truncated normals, `np.argsort(kind="stable")` for the elites, its own shift. It draws the same uniforms from the
+# same generator (`torch.rand`, in the same order), so with a float64 planner the two must give the same actions —
+# over several planning steps (warm start and variance reset included), with both samplers, a smoothing that is not
+# the default, an objective whose optimum is partly outside the box, and a fixed `init_std`.
+
+# %%
+def reference_cem(cfg, low, high, objective, seed, steps):
+    "PETS-style CEM read literally (numpy float64), on the same uniforms as the planner; returns the actions it executes."
+    g, T, d = torch.Generator().manual_seed(seed), cfg.horizon, len(low)
+    low, high = np.asarray(low, float), np.asarray(high, float)
+    init_var = np.tile(((high - low) / 4 if cfg.init_std is None else np.full(d, cfg.init_std)) ** 2, (T, 1))
+    mean, acts = np.tile((low + high) / 2, (T, 1)), []
+    for _ in range(steps):
+        var = init_var.copy()
+        for _ in range(cfg.iterations):
+            u = torch.rand((cfg.popsize, T, d), generator=g, dtype=torch.float64).numpy()
+            if cfg.sampler == "pets":
+                cvar = np.minimum(np.minimum(mean - low, high - mean) ** 2 / 4, var)
+                x = mean + np.sqrt(cvar) * stats.truncnorm(-2, 2).ppf(u)
+            else:
+                sd = np.sqrt(var)
+                x = stats.truncnorm((low - mean) / sd, (high - mean) / sd, loc=mean, scale=sd).ppf(u)
+            r = objective(torch.from_numpy(x)).numpy()
+            elites = x[np.argsort(-r, kind="stable")[:cfg.elites]]
+            mean = cfg.smoothing * mean + (1 - cfg.smoothing) * elites.mean(0)
+            var = cfg.smoothing * var + (1 - cfg.smoothing) * elites.var(0)
+            if (var / ((high - low) / 4) ** 2).max() < cfg.min_var: break
+        acts.append(mean[0].copy())
+        mean = np.concatenate([mean[1:], ((low + high) / 2)[None]])
+    return np.array(acts)
+
+target = torch.tensor([[1.6, -0.3], [0.2, 0.9], [-1.4, 0.0], [0.5, 0.5]], dtype=torch.float64)
+bumpy = lambda U: -((U - target) ** 2).sum((1, 2)) + 0.3 * torch.sin(5 * U).sum((1, 2))
+for cfg in [CEMConfig(60, 6, 4, 4, smoothing=0.25), CEMConfig(60, 6, 4, 4, sampler="truncnorm"),
+            CEMConfig(40, 8, 4, 3, init_std=0.3, min_var=0.0)]:
+    pl, g = CEMPlanner(cfg, 2, [-1.0, -0.5], [1.0, 1.0], dtype=torch.float64), torch.Generator().manual_seed(7)
+    ours = np.array([pl.plan(bumpy, g).numpy() for _ in range(5)])
+    ref = reference_cem(cfg, [-1.0, -0.5], [1.0, 1.0], bumpy, 7, 5)
+    np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-9)
+    print(f"{cfg.sampler:9} smoothing={cfg.smoothing} init_std={cfg.init_std}: 5 actions equal to the reference, "
+          f"max |diff| {np.abs(ours - ref).max():.1e}")
+
+# %% [markdown]
+# ## Check: the executed action is the elites' mean, not the best sample
+#
+# One iteration, horizon 1, on a return with two equal peaks at $a=\pm0.6$: the elites split between the peaks, so
+# their mean lies near 0 while the best sample lies near a peak. With `smoothing` $=0.3$ the executed action must be
+# $0.3\cdot\text{mid} + 0.7\cdot$(mean of the 10 best recorded samples), and `last_plan` must
+# agree with it. A constant objective shows how ties go: the elites are the first samples drawn, each once.
+
+# %%
+seen = []
+def two_peaks(U):
+    seen.append(U.clone()); return -torch.minimum((U - 0.6).abs(), (U + 0.6).abs()).sum((1, 2))
+pl = CEMPlanner(CEMConfig(200, 10, 1, 1, smoothing=0.3), 1, -1.0, 1.0)
+act = pl.plan(two_peaks, torch.Generator().manual_seed(0))
+x, r = seen[0][:, 0, 0], two_peaks(seen[0])
+elite_mean = x[torch.argsort(r, descending=True, stable=True)[:10]].mean()
+best = x[r.argmax()]
+torch.testing.assert_close(act, (0.3 * 0.0 + 0.7 * elite_mean).reshape(1))
+torch.testing.assert_close(pl.last_plan[0], act)
+print(f"executed {act.item():+.4f} = 0.7 x elite mean {elite_mean.item():+.4f}; best sample {best.item():+.4f}")
+assert (best.abs() - 0.6).abs() < 0.02 and (act - best).abs() > 0.3  # the best sample sits on a peak, the action does not
+
+seen.clear()
+pl = CEMPlanner(CEMConfig(50, 7, 3, 1, smoothing=0.0), 2, -1.0, 1.0)
+act = pl.plan(lambda U: (seen.append(U.clone()), torch.zeros(50))[1], torch.Generator().manual_seed(1))
+torch.testing.assert_close(act, seen[0][:7, 0].mean(0))  # all returns tied: the 7 first samples are the elites
+returns = [1.0, 3.0, 3.0]  # the list.index-after-heapq.nlargest selection picks the sequence of a repeated return twice
+assert list(map(returns.index, heapq.nlargest(2, returns))) == [1, 1]
+assert torch.sort(torch.tensor(returns), descending=True, stable=True).indices[:2].tolist() == [1, 2]
+
+# %% [markdown]
+# ## Check: warm start, reset, state_dict
+#
+# After `plan`, the stored mean is the final mean shifted by one step with the middle of the box appended, and the
+# next step starts from it; `reset` puts the middle everywhere; `state_dict`/`load_state_dict` carry the warm start to
+# a fresh planner, which then plans exactly as the original does.
+
+# %%
+cfg = CEMConfig(100, 10, 6, 3)
+pl = CEMPlanner(cfg, 2, [-1.0, 0.0], [1.0, 4.0]); g = torch.Generator().manual_seed(3)
+mid = torch.tensor([0.0, 2.0])
+torch.testing.assert_close(pl.state_dict()["mean"], mid.expand(6, 2))
+obj = lambda U: -((U - torch.tensor([0.7, 3.1])) ** 2).sum((1, 2))
+a1 = pl.plan(obj, g); plan1 = pl.last_plan
+torch.testing.assert_close(a1, plan1[0])
+torch.testing.assert_close(pl.state_dict()["mean"], torch.cat([plan1[1:], mid[None]]))
+pl2 = CEMPlanner(cfg, 2, [-1.0, 0.0], [1.0, 4.0]); pl2.load_state_dict(pl.state_dict())
+g2 = torch.Generator().set_state(g.get_state())
+torch.testing.assert_close(pl2.plan(obj, g2), pl.plan(obj, g))  # resumed run = original run
+pl.reset(); torch.testing.assert_close(pl.mean, mid.expand(6, 2))
+with pytest.raises(ValueError, match=r"`d\['mean'\]` must have shape \(6, 2\)"): pl.load_state_dict({"mean": torch.zeros(5, 2)})
+with pytest.raises(ValueError, match=r"`d\['mean'\]` must be finite and inside"): pl.load_state_dict({"mean": torch.full((6, 2), 5.0)})
+with pytest.raises(ValueError, match="`d` must be a dict with key 'mean'"): pl.load_state_dict(torch.zeros(6, 2))
+
+
+# %% [markdown]
+# ## Check: determinism
+#
+# The planner draws all its randomness from the generator it is given: the same seed gives the same actions, bit for
+# bit, another seed other actions.
+
+# %%
+def actions_for(seed, cfg=CEM_DEFAULTS["pendulum"], steps=3):
+    pl, g = CEMPlanner(cfg, 1, -2.0, 2.0), torch.Generator().manual_seed(seed)
+    return torch.stack([pl.plan(lambda U: -((U - 1.3) ** 2).sum((1, 2)) + torch.cos(3 * U).sum((1, 2)), g) for _ in range(steps)])
+assert torch.equal(actions_for(0), actions_for(0)) and not torch.equal(actions_for(0), actions_for(1))
+assert torch.equal(actions_for(5, replace(CEM_DEFAULTS["pendulum"], sampler="truncnorm")),
+                   actions_for(5, replace(CEM_DEFAULTS["pendulum"], sampler="truncnorm")))
+
+# %% [markdown]
+# ## Check: no action ever leaves the box
+#
+# Tight bounds — dimension 1 in $[-1, 1]$, dimension 2 in $[0.1, 0.1001]$, neither end representable in float32 — and
+# an objective that pushes the mean against the upper bound of both dimensions for 30 planning steps, then against
+# the lower bound for 30 more. Every sequence the planner proposes is recorded: all must lie inside the planner's
+# float32 bounds and, in float64, inside the bounds as given; so must every executed action.
+
+# %%
+low, high = np.array([-1.0, 0.1]), np.array([1.0, 0.1001])
+def push_run(sampler, steps=60, flip=30, seed=0):
+    "Proposed sequences and executed actions while the objective pushes up for `flip` steps, then down."
+    pl, g, seen, sign = CEMPlanner(CEMConfig(100, 10, 8, 5, sampler=sampler), 2, low, high), torch.Generator().manual_seed(seed), [], [1.0]
+    def obj(U): seen.append(U.clone()); return sign[0] * U.sum((1, 2))
+    acts = []
+    for k in range(steps):
+        if k == flip: sign[0] = -1.0
+        acts.append(pl.plan(obj, g))
+    return pl, torch.stack(seen), torch.stack(acts)
+
+near = {}
+for sampler in SAMPLERS:
+    pl, X, A = push_run(sampler)
+    assert pl.low.dtype == torch.float32 and (pl.low.double() >= torch.from_numpy(low)).all() and (pl.high.double() <= torch.from_numpy(high)).all()
+    assert (torch.nextafter(pl.high, torch.tensor(np.inf)).double() > torch.from_numpy(high)).all()  # the largest float32 <= high
+    for Z in (X, A):
+        assert ((Z >= pl.low) & (Z <= pl.high)).all() and ((Z.double() >= torch.from_numpy(low)) & (Z.double() <= torch.from_numpy(high))).all()
+    near[sampler] = (1 - A[20:30, 0]).max().item(), (A[50:, 0] + 1).max().item()
+    print(f"{sampler:9}: {X.numel() // 2:,} proposed actions, all inside; executed actions of steps 20-29 within "
+          f"{near[sampler][0]:.1e} of high, of steps 50-59 within {near[sampler][1]:.1e} of low")
+assert max(near["pets"]) < 1e-2 and 1e-2 < min(near["truncnorm"]) and max(near["truncnorm"]) < 0.3
+
+# %% [markdown]
+# Both samplers stay inside, but they do not behave alike at a bound. PETS' sampler executes actions within $10^{-2}$ of
+# the bound the objective pushes towards; the exact truncated normal stays 0.1 to 0.2 short of it: its spread does not
+# shrink near the bound, so the elites — the samples nearest the bound — still average to a point inside.
+#
+# ### How fast a mean leaves a bound
+#
+# The same run, read differently: how many planning steps after the flip does the executed action take to cross to
+# the other half of the box? With PETS' sampler a mean pressed against a bound can only sample within twice its
+# (tiny) distance to the bound, and that distance grows geometrically per iteration; the exact truncated normal keeps
+# its spread.
+
+# %%
+fig, ax = plt.subplots(figsize=(7, 3))
+lag = {}
+for sampler in SAMPLERS:
+    _, _, A = push_run(sampler)
+    lag[sampler] = int(np.argmax(A[30:, 0].numpy() < 0))
+    ax.plot(A[:, 0], ".-", label=f"{sampler} (crosses 0 {lag[sampler]} steps after the flip)")
+ax.axvline(30, color="k", lw=0.5); ax.set(xlabel="planning step", ylabel="executed action, dim 1", title="objective pushes up, then down from step 30")
+ax.legend(); plt.tight_layout(); plt.show()
+print(lag)
+assert lag["truncnorm"] <= 1 < lag["pets"]
+
+# %% [markdown]
+# So each sampler has its cost at a bound: the paper's replans sluggishly — here it keeps executing actions near $+1$
+# for several steps after the objective has turned — while the exact one never quite reaches a bound that is optimal.
+# The paper's stays the default; `sampler="truncnorm"` is there for the agent to compare.
+#
+# ## Check: the LQR optimum
+#
+# A double integrator with $\Delta t = 0.1$: state $x = (\text{position}, \text{velocity})$, control $u$ a force,
+#
+# $$x_{t+1} = A x_t + B u_t,\qquad A = \begin{pmatrix}1 & \Delta t\\ 0 & 1\end{pmatrix},\quad B = \begin{pmatrix}\Delta t^2/2\\ \Delta t\end{pmatrix},$$
+#
+# and the objective is minus the quadratic cost scored on the next state, as `rollout_return` scores rewards:
+#
+# $$J(u_{0:T-1}) = -\sum_{t=0}^{T-1}\big(x_{t+1}^\top Q x_{t+1} + u_t^\top R u_t\big),\qquad Q = \mathrm{diag}(1, 0.1),\ R = 0.1,\ T = 10 .$$
+#
+# **Riccati recursion.** Let $V_t(x) = x^\top P_t x$ be the optimal cost still to come from $x$ at step $t$, with $P_T = 0$
+# (no terminal cost). Writing $x' = Ax + Bu$ and $S_t = Q + P_{t+1}$,
+#
+# $$V_t(x) = \min_u\ {x'}^\top S_t\, x' + u^\top R u .$$
+#
+# The gradient in $u$ vanishes at $u = -K_t x$ with $K_t = (R + B^\top S_t B)^{-1} B^\top S_t A$, and substituting gives
+# $P_t = A^\top S_t (A - B K_t)$. The optimal first action is $u_0^\star = -K_0 x_0$.
+#
+# **Long horizon.** $S_{t-1} = Q + P_t = Q + A^\top S_t A - A^\top S_t B (R + B^\top S_t B)^{-1} B^\top S_t A$ is the standard Riccati
+# recursion, so as $T\to\infty$, $S_0$ tends to the solution $P$ of the discrete algebraic Riccati equation and $K_0$ to
+# $(R + B^\top P B)^{-1} B^\top P A$, which `scipy.linalg.solve_discrete_are` gives independently.
+#
+# **Scoring the current state instead** (the MPC-PSRL bug) gives $-\sum_{t=0}^{T-1}(x_t^\top Q x_t + u_t^\top R u_t)$: $x_0$ is fixed,
+# $x_T$ is never scored, so $u_{T-1} = 0$ and the first action is the optimal first action of horizon $T-1$.
+#
+# The first action is also the first entry of the batch least-squares solution: with $X = G x_0 + F U$ the stacked
+# states $x_{1:T}$, $-J = U^\top (F^\top \bar Q F + \bar R) U + 2 U^\top F^\top \bar Q G x_0 + \text{const}$, minimised by
+# $U^\star = -(F^\top \bar Q F + \bar R)^{-1} F^\top \bar Q G x_0$.
+
+# %%
+dt, T_lqr = 0.1, 10
+A_ = np.array([[1.0, dt], [0.0, 1.0]]); B_ = np.array([[dt * dt / 2], [dt]]); Q_ = np.diag([1.0, 0.1]); R_ = np.array([[0.1]])
+
+def riccati_gains(T, A=A_, B=B_, Q=Q_, R=R_):
+    "Finite-horizon gains K_0..K_{T-1} (u_t = -K_t x_t) for cost sum_t x_{t+1}'Q x_{t+1} + u_t'R u_t, no terminal cost."
+    P, gains = np.zeros_like(Q), []
+    for _ in range(T):
+        S = Q + P
+        K = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A)
+        P = A.T @ S @ (A - B @ K)
+        gains.append(K)
+    return gains[::-1]
+
+def batch_lqr(T, x0, A=A_, B=B_, Q=Q_, R=R_):
+    "The optimal sequence U* (T,) by least squares on the stacked states."
+    n, m = B.shape
+    F, G = np.zeros((T * n, T * m)), np.zeros((T * n, n))
+    for t in range(T):
+        G[t * n:(t + 1) * n] = np.linalg.matrix_power(A, t + 1)
+        for k in range(t + 1): F[t * n:(t + 1) * n, k * m:(k + 1) * m] = np.linalg.matrix_power(A, t - k) @ B
+    Qb, Rb = np.kron(np.eye(T), Q), np.kron(np.eye(T), R)
+    return -np.linalg.solve(F.T @ Qb @ F + Rb, F.T @ Qb @ G @ x0)
+
+K0, K0_bug = riccati_gains(T_lqr)[0], riccati_gains(T_lqr - 1)[0]
+starts = [np.array(p) for p in [(1.0, 0.0), (-0.8, 0.3), (0.3, -1.0), (0.0, 1.0), (-0.5, -0.5), (0.4, 0.4)]]
+for x0 in starts:
+    U_star = batch_lqr(T_lqr, x0)
+    np.testing.assert_allclose(U_star[0], -(K0 @ x0)[0], rtol=1e-10)
+    assert np.abs(U_star).max() < 3  # the optimal sequences are far inside the box [-5, 5] used below: it does not bind
+
+P_are = scipy.linalg.solve_discrete_are(A_, B_, Q_, R_)
+K_are = np.linalg.solve(R_ + B_.T @ P_are @ B_, B_.T @ P_are @ A_)
+np.testing.assert_allclose(riccati_gains(500)[0], K_are, rtol=1e-10)
+print(f"K_0 (T={T_lqr}) = {K0.round(4)}, K_0 (T=500) = {riccati_gains(500)[0].round(4)} = DARE gain {K_are.round(4)}")
+
+# %% [markdown]
+# Now CEM on the same problem: `rollout_return` with a torch step function, bounds $[-5, 5]$ (the optimum is inside,
+# so the box-constrained optimum is the unconstrained one), popsize 500 and 50 elites as the cart-pole uses, but up to
+# 20 iterations and `min_var` $=10^{-5}$ so that it converges. The tolerance is **0.01** (force units, on actions of
+# size up to 2.5): at the stop every coordinate's std is below $\sqrt{10^{-5}}\cdot(10/4) \approx 0.008$, so the mean
+# can still be off by about that much; over 5 seeds, these 6 start states and both samplers the largest error we
+# measured was 0.0018. The current-state scoring moves the optimal first action, $|u_0^\star(T) - u_0^\star(T-1)|$, by
+# more than 5 times the tolerance for every one of these start states, and a CEM run with that scoring must match *its*
+# optimum $u_0^\star(T-1)$ and miss $u_0^\star(T)$: the check tells the two scorings apart.
+
+# %%
+At, Bt, Qt, Rt = (torch.tensor(m, dtype=torch.float32) for m in (A_, B_, Q_, R_))
+lin_step = lambda s, a: s @ At.T + a @ Bt.T
+lqr_reward = lambda s, a, s2: -((s2 @ Qt) * s2).sum(-1) - ((a @ Rt) * a).sum(-1)          # scored on the next state
+lqr_reward_bug = lambda s, a, s2: -((s @ Qt) * s).sum(-1) - ((a @ Rt) * a).sum(-1)        # on the current state
+lqr_cfg, tol = CEMConfig(500, 50, T_lqr, 20, min_var=1e-5), 0.01
+
+def cem_first_action(x0, reward=lqr_reward, seed=0, sampler="pets"):
+    pl = CEMPlanner(replace(lqr_cfg, sampler=sampler), 1, -5.0, 5.0)
+    x0t = torch.tensor(x0, dtype=torch.float32)
+    u = pl.plan(lambda U: rollout_return(lin_step, reward, x0t, U), torch.Generator().manual_seed(seed)).item()
+    assert pl.last_info["iterations"] < lqr_cfg.iterations  # stopped by min_var: every std below 0.008
+    return u
+
+for x0 in starts:
+    u_star, u_bug = -(K0 @ x0).item(), -(K0_bug @ x0).item()
+    assert abs(u_star - u_bug) > 5 * tol
+    u = {sampler: cem_first_action(x0, sampler=sampler) for sampler in SAMPLERS}
+    assert all(abs(v - u_star) < tol for v in u.values()), (x0, u, u_star)
+    u_b = cem_first_action(x0, reward=lqr_reward_bug)
+    assert abs(u_b - u_bug) < tol and abs(u_b - u_star) > tol
+    print(f"x0={x0}: Riccati {u_star:+.4f}, CEM {u['pets']:+.4f} (pets) {u['truncnorm']:+.4f} (truncnorm)  |  "
+          f"current-state scoring: Riccati(T-1) {u_bug:+.4f}, CEM {u_b:+.4f}")
+
+# %% [markdown]
+# The first action over a range of start states (position swept at zero velocity, and velocity swept at zero
+# position): CEM's executed action on the Riccati line, the current-state scoring visibly off it.
+
+# %%
+fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharey=True)
+grid = np.linspace(-1, 1, 9)
+for ax, k, name in zip(axes, (0, 1), ("position", "velocity")):
+    X0 = [np.eye(2)[k] * v for v in grid]
+    u_cem = [cem_first_action(x0, seed=i) for i, x0 in enumerate(X0)]
+    ax.plot(grid, [-(K0 @ x0).item() for x0 in X0], "-", label=f"Riccati, horizon {T_lqr}")
+    ax.plot(grid, [-(K0_bug @ x0).item() for x0 in X0], "--", label="Riccati, current-state scoring")
+    ax.plot(grid, u_cem, "o", mfc="none", label="CEM (executed action)")
+    ax.set(xlabel=f"start {name} (other component 0)", title=f"first action vs start {name}")
+    np.testing.assert_allclose(u_cem, [-(K0 @ x0).item() for x0 in X0], atol=tol)
+axes[0].set_ylabel("first action $u_0$"); axes[0].legend(); plt.tight_layout(); plt.show()
+
+# %% [markdown]
+# ## Check: early stop and bad input
+#
+# A sharp optimum makes the variance collapse; with `min_var` $=10^{-3}$ the planner stops before its 20 iterations,
+# with `min_var=0` it runs them all. Then every validation of the planner's arguments and of the objective's output:
+
+# %%
+sharp = lambda U: -1e3 * ((U - 0.3) ** 2).sum((1, 2))
+pl = CEMPlanner(CEMConfig(200, 20, 5, 20), 1, -1.0, 1.0); pl.plan(sharp, torch.Generator().manual_seed(0))
+early = pl.last_info["iterations"]
+pl = CEMPlanner(CEMConfig(200, 20, 5, 20, min_var=0.0), 1, -1.0, 1.0); pl.plan(sharp, torch.Generator().manual_seed(0))
+print(f"iterations run: {early} with min_var=1e-3, {pl.last_info['iterations']} with min_var=0")
+assert early < 20 and pl.last_info["iterations"] == 20
+
+cfg, g = CEMConfig(20, 4, 3, 2), torch.Generator().manual_seed(0)
+with pytest.raises(TypeError, match="`config` must be a CEMConfig"): CEMPlanner({"popsize": 20}, 1, -1, 1)
+for bad in (0, -2, 1.5, True):
+    with pytest.raises(ValueError, match="`act_dim` must be a positive integer"): CEMPlanner(cfg, bad, -1, 1)
+with pytest.raises(ValueError, match="`low` must be < `high` in every dimension"): CEMPlanner(cfg, 2, [-1, 1], [1, 1])
+with pytest.raises(ValueError, match="`low` must be < `high`"): CEMPlanner(cfg, 1, 2.0, -2.0)
+with pytest.raises(ValueError, match=r"`high` must be a number or have shape \(2,\)"): CEMPlanner(cfg, 2, -1, [1, 1, 1])
+with pytest.raises(ValueError, match="`low` must be finite"): CEMPlanner(cfg, 1, -np.inf, 1)
+with pytest.raises(TypeError, match="`low` must be a number or 1 numbers"): CEMPlanner(cfg, 1, "low", 1)
+with pytest.raises(ValueError, match="`dtype` must be torch.float32 or torch.float64"): CEMPlanner(cfg, 1, -1, 1, dtype=torch.float16)
+pl = CEMPlanner(cfg, 1, -1, 1)
+with pytest.raises(ValueError, match=r"`objective` must return one return per sequence, shape \(20,\), got shape \(20, 1\)"):
+    pl.plan(lambda U: U.sum(1), g)
+with pytest.raises(ValueError, match=r"`objective` must return one return per sequence, shape \(20,\), got shape \(\)"):
+    pl.plan(lambda U: U.sum(), g)
+with pytest.raises(TypeError, match="`objective` must be callable"): pl.plan(None, g)
+with pytest.raises(TypeError, match="`generator` must be a torch.Generator"): pl.plan(lambda U: U.sum((1, 2)), 0)
+act = pl.plan(lambda U: torch.full((20,), float("nan")), g)  # all-NaN returns: ranks are ties, the action is still inside
+assert act.shape == (1,) and -1 <= act.item() <= 1
+
+# %% [markdown]
+# ## Speed
+#
+# One planning step costs `iterations` × `horizon` sequential model calls on `popsize` rows. `bench_planning` times a
+# step with the paper's settings whose objective rolls out a plain torch MLP of the paper's size — 2 hidden layers of
+# 200 SiLU units for the cart-pole and the pendulum, 4 for the reacher and the pusher, input $d_s + d_a$, output the
+# change of state, the planning reward of `03_envs` — against a **bare** forward pass of the same network: the same
+# number of sequential calls (iterations × horizon) on the same batch (popsize rows), nothing else. The ratio is the
+# planner's overhead: sampling, sorting, the rollout's concatenations and the reward. Target: $\le 1.5\times$.
+#
+# It is measured with 1 and 2 torch threads and, with `busy=True`, again while a background process spins a numpy
+# matrix product on one core (the machine the numbers below come from has 2 cores), to see whether 2 threads
+# collapse when a core is taken. Planning and bare passes alternate, and the median of `steps` steps is reported.
+
+# %%
+#| export
+_MLP_LAYERS = {"cartpole": 2, "pendulum": 2, "reacher": 4, "pusher": 4}  # hidden layers of the paper's networks
+_BUSY = "import numpy as np\na = np.random.rand(400, 400)\nwhile True: a = a @ a; a /= a.max()"
+
+def _bench_mlp(d_in: int, d_out: int, hidden: int, layers: int, seed: int = 0) -> torch.nn.Module:
+    "A plain MLP: `layers` hidden layers of `hidden` SiLU units."
+    torch.manual_seed(seed)
+    mods, d = [], d_in
+    for _ in range(layers): mods += [torch.nn.Linear(d, hidden), torch.nn.SiLU()]; d = hidden
+    return torch.nn.Sequential(*mods, torch.nn.Linear(d, d_out)).eval()
+
+def _time_env(name: str, steps: int, hidden: int, layers: int | None) -> dict:
+    from ksrl.envs import ENVS, reward_fn
+    t, cfg = ENVS[name], replace(CEM_DEFAULTS[name], min_var=0.0)  # min_var=0: always all iterations
+    layers = layers or _MLP_LAYERS[name]
+    net, rew = _bench_mlp(t.obs_dim + t.act_dim, t.obs_dim, hidden, layers), reward_fn(name, planning=True)
+    step = lambda s, a: s + net(torch.cat([s, a], -1))
+    s0 = torch.randn(t.obs_dim, generator=torch.Generator().manual_seed(1))
+    pl, g = CEMPlanner(cfg, t.act_dim, t.action_low, t.action_high), torch.Generator().manual_seed(0)
+    objective = lambda U: rollout_return(step, rew, s0, U)
+    x = torch.randn(cfg.popsize, t.obs_dim + t.act_dim, generator=torch.Generator().manual_seed(2))
+    def bare():
+        with torch.inference_mode():
+            for _ in range(cfg.iterations * cfg.horizon): net(x)
+    pl.plan(objective, g); bare()  # warm-up
+    plan_s, bare_s = [], []
+    for _ in range(steps):  # alternate, so that a change of load hits both alike
+        t0 = time.perf_counter(); pl.plan(objective, g); plan_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter(); bare(); bare_s.append(time.perf_counter() - t0)
+    p, b = statistics.median(plan_s), statistics.median(bare_s)
+    return dict(env=name, popsize=cfg.popsize, horizon=cfg.horizon, iterations=pl.last_info["iterations"],
+                hidden=hidden, layers=layers, plan_ms=1e3 * p, bare_ms=1e3 * b, ratio=p / b)
+
+def bench_planning(env="cartpole", steps: int = 20, threads=(1, 2), busy: bool = False, hidden: int = 200,
+                   layers: int | None = None) -> list[dict]:
+    "Time of one CEM planning step (paper settings, MLP model) / a bare forward pass of the same calls; prints a table."
+    names = list(CEM_DEFAULTS) if env == "all" else [env] if isinstance(env, str) else list(env)
+    for n in names:
+        if n not in CEM_DEFAULTS: raise ValueError(f"`env` must be 'all' or among {sorted(CEM_DEFAULTS)}, got {n!r}")
+    if not _is_int(steps) or steps < 1: raise ValueError(f"`steps` must be a positive integer, got {steps!r}")
+    rows, old = [], torch.get_num_threads()
+    for load in ("idle", "busy") if busy else ("idle",):
+        proc = None
+        if load == "busy":
+            one = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+            proc = subprocess.Popen([sys.executable, "-c", _BUSY], env={**os.environ, **one})
+            time.sleep(0.5)
+        try:
+            for th in threads:
+                torch.set_num_threads(th)
+                rows += [dict(_time_env(n, steps, hidden, layers), threads=th, load=load) for n in names]
+        finally:
+            torch.set_num_threads(old)
+            if proc is not None: proc.kill(); proc.wait()
+    print(f"{'env':9} {'load':5} {'threads':>7} {'popsize x T x it':>17} {'plan (ms)':>10} {'bare (ms)':>10} {'ratio':>6}  (target <= 1.5)")
+    for r in rows:
+        print(f"{r['env']:9} {r['load']:5} {r['threads']:7} {r['popsize']:>8} x {r['horizon']} x {r['iterations']} "
+              f"{r['plan_ms']:10.1f} {r['bare_ms']:10.1f} {r['ratio']:6.2f}")
+    return rows
+
+
+# %% [markdown]
+# A short run (2 steps, cart-pole, 1 thread — 2 threads can take seconds per step on a loaded machine, see below; its
+# ratio is printed, not asserted: it depends on the machine and its load):
+
+# %%
+rows = bench_planning("cartpole", steps=2, threads=(1,))
+assert [(r["threads"], r["load"], r["iterations"]) for r in rows] == [(1, "idle", 5)]
+assert all(r["plan_ms"] > 0 and r["bare_ms"] > 0 for r in rows)
+with pytest.raises(ValueError, match="`env` must be 'all' or among"): bench_planning("acrobot")
+
+# %% [markdown]
+# The full measurement, not run by the tests:
+#
+# ```
+# .venv/bin/python -c "from ksrl.planning import bench_planning; bench_planning('all', steps=20, busy=True)"
+# ```
+#
+# We ran it twice on the 2-core development machine (torch 2.13 CPU, float32), which other sessions share: run A
+# started with a 1-minute load average of 0.8; run B is the saved output of the cell below, made while two sweep
+# workers and a training run of other sessions kept the load average at 5 to 6. Each entry is the median time of one
+# planning step in ms, and in brackets its ratio to the bare forward passes:
+#
+# | env | threads | A, idle | A, busy | B, idle | B, busy |
+# |---|---|---|---|---|---|
+# | cartpole | 1 | 171 (1.10) | 165 (1.19) | 155 (1.22) | 303 (1.03) |
+# | pendulum | 1 | 37 (1.27) | 32 (1.26) | 28 (1.35) | 75 (1.39) |
+# | reacher | 1 | 359 (1.23) | 533 (1.12) | 339 (1.20) | 519 (1.17) |
+# | pusher | 1 | 391 (1.27) | 775 (1.17) | 374 (1.08) | 630 (1.13) |
+# | cartpole | 2 | 140 (1.18) | 490 (1.13) | 575 (1.13) | 3498 (0.68) |
+# | pendulum | 2 | 49 (1.41) | 137 (2.00) | 102 (1.24) | 365 (1.37) |
+# | reacher | 2 | 305 (1.32) | 653 (1.19) | 727 (1.32) | 1999 (1.45) |
+# | pusher | 2 | 379 (1.16) | 2111 (1.14) | 808 (1.06) | 3081 (1.13) |
+#
+# What this says:
+#
+# * **Overhead.** With 1 thread the planner costs 1.03 to 1.39 times the bare forward passes in all 16 rows: within the
+#   1.5× target. With 2 threads one row misses it (pendulum under load, 2.00 — its network and batch are the smallest,
+#   popsize 100, so fixed costs weigh most) and one is below 1 (0.68: the bare passes of that row were slowed more by
+#   the load than the planning steps; under such load single rows are noise).
+# * **Threads.** On the quiet machine 2 threads gain little (cart-pole 171 → 140 ms, reacher 359 → 305 ms) or lose
+#   (pendulum 37 → 49 ms). When the second core is taken they **collapse**: across the four columns a 2-thread step's
+#   slowest time is 6.6 to 25 times its fastest (cart-pole: 140 ms idle in run A, 3.5 s busy in run B), a 1-thread step's
+#   at most 2.7 times (pendulum: 28 vs 75 ms). So plan with `torch.set_num_threads(1)` on a shared machine.
+# * **Absolute cost.** A cart-pole planning step takes about 0.16 s with one thread, so the planning of one 200-step
+#   episode about 30 s; a pendulum step about 30 ms; a reacher or pusher step about 0.37 s (150 steps: about 55 s).
+
+# %%
+#| slow
+rows = bench_planning("all", steps=20, busy=True)

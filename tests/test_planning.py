@@ -1,0 +1,109 @@
+"Tests of ksrl.planning: the CEM planner's bounds, determinism, warm start, LQR optimum and input validation."
+from dataclasses import replace
+import numpy as np, pytest, torch
+from ksrl.planning import CEMConfig, CEMPlanner, CEM_DEFAULTS, SAMPLERS, rollout_return
+
+torch.set_num_threads(1)
+
+def random_case(seed):
+    "A random config, action dimension and box (some boxes tight, some with ends not representable in float32)."
+    r = np.random.default_rng(seed)
+    pop = int(r.integers(5, 80)); cfg = CEMConfig(pop, int(r.integers(1, pop + 1)), int(r.integers(1, 8)), int(r.integers(1, 5)),
+                                                  smoothing=float(r.uniform(0, 0.9)), sampler=SAMPLERS[seed % 2],
+                                                  init_std=None if seed % 3 else float(r.uniform(0.01, 5)))
+    d = int(r.integers(1, 4))
+    low = r.uniform(-3, 3, d); high = low + 10.0 ** r.uniform(-5, 1, d)
+    return cfg, d, low, high, r
+
+@pytest.mark.parametrize("seed", range(12))
+def test_bounds_never_violated(seed):
+    cfg, d, low, high, r = random_case(seed)
+    pl, g, seen = CEMPlanner(cfg, d, low, high), torch.Generator().manual_seed(seed), []
+    w = torch.from_numpy(r.normal(size=d)).float() * 10
+    def obj(U):
+        seen.append(U.clone())
+        return (U * w).sum((1, 2)) + torch.sin(50 * U).sum((1, 2))  # pushes towards a corner, bumpy
+    acts = torch.stack([pl.plan(obj, g) for _ in range(15)])
+    lo64, hi64 = torch.from_numpy(low), torch.from_numpy(high)
+    for Z in (torch.cat(seen), acts, pl.mean):
+        assert ((Z >= pl.low) & (Z <= pl.high)).all()
+        assert ((Z.double() >= lo64) & (Z.double() <= hi64)).all()  # inside the bounds as given, in float64 too
+    assert acts.shape == (15, d) and acts.dtype == torch.float32
+
+@pytest.mark.parametrize("sampler", SAMPLERS)
+def test_same_seed_same_actions(sampler):
+    cfg = replace(CEM_DEFAULTS["pendulum"], sampler=sampler)
+    obj = lambda U: -((U - 1.3) ** 2).sum((1, 2)) + torch.cos(3 * U).sum((1, 2))
+    def run(seed):
+        pl, g = CEMPlanner(cfg, 1, -2.0, 2.0), torch.Generator().manual_seed(seed)
+        return torch.stack([pl.plan(obj, g) for _ in range(3)])
+    assert torch.equal(run(0), run(0))
+    assert not torch.equal(run(0), run(1))
+
+def test_warm_start_shift_and_state_dict():
+    pl, g = CEMPlanner(CEMConfig(50, 5, 4, 2), 2, [-1.0, 0.0], [1.0, 2.0]), torch.Generator().manual_seed(0)
+    obj = lambda U: -((U - torch.tensor([0.5, 1.5])) ** 2).sum((1, 2))
+    a = pl.plan(obj, g)
+    torch.testing.assert_close(a, pl.last_plan[0])
+    torch.testing.assert_close(pl.state_dict()["mean"], torch.cat([pl.last_plan[1:], torch.tensor([[0.0, 1.0]])]))
+    other = CEMPlanner(CEMConfig(50, 5, 4, 2), 2, [-1.0, 0.0], [1.0, 2.0]); other.load_state_dict(pl.state_dict())
+    g2 = torch.Generator().set_state(g.get_state())
+    assert torch.equal(other.plan(obj, g2), pl.plan(obj, g))
+    pl.reset(); torch.testing.assert_close(pl.mean, torch.tensor([[0.0, 1.0]]).expand(4, 2))
+
+def test_executes_elite_mean_not_best_sample():
+    seen = []
+    def two_peaks(U):
+        seen.append(U.clone()); return -torch.minimum((U - 0.6).abs(), (U + 0.6).abs()).sum((1, 2))
+    pl = CEMPlanner(CEMConfig(200, 10, 1, 1, smoothing=0.0), 1, -1.0, 1.0)
+    act = pl.plan(two_peaks, torch.Generator().manual_seed(0))
+    x, r = seen[0][:, 0, 0], two_peaks(seen[0])
+    torch.testing.assert_close(act, x[torch.argsort(r, descending=True, stable=True)[:10]].mean().reshape(1))
+    assert (act - x[r.argmax()]).abs() > 0.3
+
+def test_lqr_first_action():
+    dt, T = 0.1, 10
+    A = np.array([[1.0, dt], [0.0, 1.0]]); B = np.array([[dt * dt / 2], [dt]]); Q = np.diag([1.0, 0.1]); R = np.array([[0.1]])
+    P = np.zeros((2, 2))
+    for _ in range(T):  # backward Riccati, cost on the next state, no terminal cost
+        S = Q + P; K = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A); P = A.T @ S @ (A - B @ K)
+    x0 = np.array([1.0, 0.0]); u_star = -(K @ x0).item()
+    At, Bt, Qt, Rt = (torch.tensor(m, dtype=torch.float32) for m in (A, B, Q, R))
+    step = lambda s, a: s @ At.T + a @ Bt.T
+    reward = lambda s, a, s2: -((s2 @ Qt) * s2).sum(-1) - ((a @ Rt) * a).sum(-1)
+    pl = CEMPlanner(CEMConfig(500, 50, T, 20, min_var=1e-5), 1, -5.0, 5.0)
+    u = pl.plan(lambda U: rollout_return(step, reward, torch.tensor(x0, dtype=torch.float32), U), torch.Generator().manual_seed(0))
+    assert abs(u.item() - u_star) < 0.01, (u.item(), u_star)
+
+def test_rollout_scores_the_next_state():
+    U = torch.tensor([[[1.0], [2.0]]])
+    for batched in (True, False):
+        out = rollout_return(lambda s, a: s + a, lambda s, a, s2: -(s2 ** 2).sum(-1), torch.zeros(1), U, batched_reward=batched)
+        assert out.tolist() == [-10.0]  # s1 = 1, s2 = 3: -(1 + 9); the current state would give -(0 + 1)
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(popsize=0), "`popsize` must be a positive integer"), (dict(popsize=3.0), "`popsize` must be a positive integer"),
+    (dict(elites=0), "`elites` must be a positive integer"), (dict(popsize=5, elites=6), "`elites` must be <= `popsize`"),
+    (dict(horizon=0), "`horizon` must be a positive integer"), (dict(iterations=True), "`iterations` must be a positive integer"),
+    (dict(smoothing=1.0), "`smoothing` must be a number in"), (dict(smoothing=-0.5), "`smoothing` must be a number in"),
+    (dict(init_std=0.0), "`init_std` must be None or a finite number > 0"), (dict(min_var=-1.0), "`min_var` must be a finite number >= 0"),
+    (dict(sampler="normal"), "`sampler` must be one of")])
+def test_config_errors_name_the_field(kw, match):
+    with pytest.raises(ValueError, match=match): CEMConfig(**kw)
+
+def test_planner_errors_name_the_argument():
+    cfg, g = CEMConfig(10, 2, 3, 1), torch.Generator()
+    with pytest.raises(ValueError, match="`act_dim` must be a positive integer"): CEMPlanner(cfg, 0, -1, 1)
+    with pytest.raises(ValueError, match="`low` must be < `high`"): CEMPlanner(cfg, 2, [0, 0], [1, 0])
+    with pytest.raises(ValueError, match=r"`low` must be a number or have shape \(2,\)"): CEMPlanner(cfg, 2, [0, 0, 0], 1)
+    with pytest.raises(ValueError, match="`high` must be finite"): CEMPlanner(cfg, 1, 0, np.nan)
+    with pytest.raises(TypeError, match="`config` must be a CEMConfig"): CEMPlanner(None, 1, -1, 1)
+    pl = CEMPlanner(cfg, 1, -1, 1)
+    with pytest.raises(ValueError, match=r"`objective` must return one return per sequence, shape \(10,\), got shape \(10, 3\)"):
+        pl.plan(lambda U: U.sum(2), g)
+    with pytest.raises(TypeError, match="`generator` must be a torch.Generator"): pl.plan(lambda U: U.sum((1, 2)), 123)
+    with pytest.raises(ValueError, match=r"`d\['mean'\]` must have shape \(3, 1\)"): pl.load_state_dict({"mean": torch.zeros(3)})
+    with pytest.raises(ValueError, match=r"`actions` must have shape \(P, T, d_a\)"):
+        rollout_return(lambda s, a: s, lambda s, a, s2: s2.sum(-1), torch.zeros(1), torch.zeros(4, 2))
+    with pytest.raises(ValueError, match=r"`reward` must return shape \(4, 2\)"):
+        rollout_return(lambda s, a: s, lambda s, a, s2: s2, torch.zeros(1), torch.zeros(4, 2, 1))
