@@ -1,4 +1,4 @@
-"""`python -m ksrl.bench core` (and `envs`): speed and memory targets, measured as ratios within one run.
+"""`python -m ksrl.bench core` (and `envs`, `planning`): speed and memory targets, measured as ratios within one run.
 
 Docs: https://ksrl-dev.github.io/ksrl/bench.html.md"""
 
@@ -52,11 +52,14 @@ def git_commit() -> str:
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m ksrl.bench", description="ksrl benchmarks (ratios measured in one run)")
-    p.add_argument("what", choices=["core", "envs"], help="which benchmark")
+    p.add_argument("what", choices=["core", "envs", "planning"], help="which benchmark (planning: CEM step vs bare forward passes, 1 and 2 threads, quiet and beside a busy process)")
     p.add_argument("--quick", action="store_true", help="small sizes (seconds, for smoke tests)")
     p.add_argument("--json", metavar="PATH", help="also write the results as JSON")
     a = p.parse_args(argv)
     if a.what == "core": res = bench_core(a.quick)
+    elif a.what == "planning":
+        from ksrl.planning import bench_planning
+        res = bench_planning("cartpole" if a.quick else "all", steps=2 if a.quick else 20, busy=not a.quick)
     else:
         from ksrl.envs import benchmark_envs
         res = benchmark_envs()

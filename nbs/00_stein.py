@@ -433,6 +433,7 @@ for kern, name in ((IMQ(), "IMQ"), (RBF(), "RBF")):
 axes[1].set(xlabel="x", ylabel=r"$k_0(x, x)$", title="diagonal"); axes[1].legend()
 plt.tight_layout(); plt.show()
 
+
 # %% [markdown]
 # ## The conditional Stein kernel: the operator on a block of coordinates
 #
@@ -497,6 +498,7 @@ def conditional_stein_kernel_autograd(k, x, y, sx, sy, dims):
     trace = sum(torch.autograd.grad(gx[l], y, retain_graph=True)[0][l] for l in dims)
     return (sx @ sy * kxy + sx @ gy[dims] + sy @ gx[dims] + trace).detach()
 
+
 # %% [markdown]
 # **Check against autograd**, for IMQ (two exponents and lengthscales) and RBF, on random points and scores in 5-D with
 # the operator on two different blocks; and with the block equal to all coordinates it is the full Stein kernel:
@@ -517,6 +519,7 @@ torch.testing.assert_close(conditional_stein_kernel_matrix(X, Sc, [0, 2, 4], IMQ
 for bad in ([], [5], [1, 1], [0.5]):
     with pytest.raises(ValueError, match="`dims`"): conditional_stein_kernel_matrix(X, Sc[:, :1], bad)
 with pytest.raises(ValueError, match="`score` must have shape"): conditional_stein_kernel_matrix(X, Sc, [0])
+
 
 # %% [markdown]
 # **Its Stein identity holds for any distribution of the conditioning block.** Take $u\sim$ a skewed, bimodal mixture

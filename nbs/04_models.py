@@ -24,7 +24,9 @@ from ksrl.envs import ENVS, make_env
 import time
 import matplotlib.pyplot as plt
 import pytest
+torch.set_num_threads(1)  # small ops on a loaded 2-core machine collapse with 2 threads (03_envs, 05_planning)
 from ksrl.envs import ENVS, make_env
+
 
 # %% [markdown]
 # ## What the model is
@@ -247,6 +249,7 @@ C = 0.3 * torch.eye(n, dtype=torch.float64) + 1.0 * Zb @ Zb.T
 ref = torch.distributions.MultivariateNormal(torch.zeros(n, dtype=torch.float64), C).log_prob(Yb[:, 0])
 torch.testing.assert_close(est.log_evidence(Zb, Yb, torch.full((3,), 0.3, dtype=torch.float64))[0], ref)
 
+
 # %% [markdown]
 # **The predictive variance shrinks with data**, on a 1-D toy: $y = \sin 3x + 0.1\,\varepsilon$ with random Fourier
 # features $z(x)$ (fixed, so only the BLR learns). With 5, 20 and 200 points the epistemic band narrows where data
@@ -338,6 +341,7 @@ def train_net(net: FeatureNet, X, Y, optimizer, epochs: int = 5, batch_size: int
             total += loss.item() * len(idx)
     net.eval()
     return total / n
+
 
 # %% [markdown]
 # ## Network + BLR: `NeuralBLR`
@@ -470,6 +474,7 @@ torch.testing.assert_close(mdl.sampler(mean=True)(Xs[:7]).double(), mu, rtol=1e-
 print(f"train loss (standardised MSE) {mdl.train_loss:.4f}; predictive sd of y: {var.sqrt().mean(0).tolist()}")
 assert mdl.train_loss < 0.1
 
+
 # %% [markdown]
 # ## As a dynamics model and as a reward model
 #
@@ -566,6 +571,7 @@ def random_transitions(name: str, steps: int, seed: int = 0):
     env.close()
     return tuple(np.array(v, dtype=np.float64) for v in zip(*out))
 
+
 # %%
 from ksrl.envs import ENVS, make_env, reward_fn
 S, A, S2, R = random_transitions("cartpole", 600, seed=0)
@@ -579,7 +585,8 @@ torch.testing.assert_close(lp.detach(), torch.distributions.Normal(mu, var.sqrt(
                            rtol=1e-4, atol=1e-3)
 dm2 = DynamicsModel(4, 1, ModelConfig(hidden=64, epochs=10), seed=1).load_state_dict(dm.state_dict())
 torch.testing.assert_close(dm2.predict_next(S[:50], A[:50]), dm.predict_next(S[:50], A[:50]))
-print("noise sd estimated per state dim:", (dm.blr.noise.sqrt() * dm.net.y_std.double()).numpy().round(4), "(true 0.01)")
+print("noise sd estimated per state dim:", (dm.blr.noise.sqrt() * dm.net.y_std.double()).numpy().round(4),
+      "(true 0.01; the estimate also holds what this small network does not fit)")
 rm = RewardModel(4, 1, ModelConfig(hidden=64, epochs=30), seed=0)
 rp = reward_fn("cartpole", planning=True)(*(torch.from_numpy(v) for v in (S, A, S2)))
 rm.fit_rewards(S, A, S2, rp.numpy(), torch.Generator().manual_seed(0))
@@ -587,6 +594,7 @@ rhat = rm.reward_sampler(mean=True)(*(torch.from_numpy(v).float() for v in (S, A
 rel = float(((rhat - rp.float()) ** 2).mean() / rp.float().var())
 print(f"learned reward: MSE / Var(r) = {rel:.4f}")
 assert rel < 0.05
+
 
 # %% [markdown]
 # ## Prediction error on held-out transitions
@@ -620,11 +628,11 @@ def prediction_errors(name: str, train_steps: int = 2000, test_steps: int = 300,
     multi = float(np.sqrt((((s.double().numpy() - end) / scale) ** 2).mean()))
     return dict(env=name, train=train_steps, one_step=one, multi_step=multi, rollout=rollout, windows=len(starts))
 
+
 # %%
 t0 = time.time()
 errs = [prediction_errors(n, train_steps=1000, test_steps=300, config=ModelConfig(layers=2 if ENVS[n].obs_dim < 10 else 4, epochs=10))
         for n in ENVS]
 print(f"{'env':9} {'one-step':>9} {'30-step':>8}   (RMSE / std of s'; 1000 random training transitions)")
 for e in errs: print(f"{e['env']:9} {e['one_step']:9.3f} {e['multi_step']:8.3f}")
-print(f"({time.time() - t0:.0f} s)")
 assert all(e["one_step"] < 0.3 for e in errs)  # far better than predicting the mean (1.0)

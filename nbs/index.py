@@ -23,7 +23,7 @@
 # reports large savings in model size and wall-clock time.
 #
 # This package builds all of it from the ground up — the Stein kernel, the KSD, KSD thinning, the budget
-# schedule, the four environments of the paper, the models, the planner and the agents — and then
+# schedule, the four environments of the paper, the models, the planner and the agents (MPC-PSRL and KSRL) — and then
 # **tests the paper's claims** instead of assuming them. Where the paper has errors (there are several:
 # typos in the Stein kernel, a wrong row in a table, an unsupported lemma), the notebook where they occur
 # shows them and the corrected version, checked.
@@ -39,15 +39,23 @@
 # ```
 #
 # The first makes a local virtual environment `.venv/`, installs `torch==2.13.0` (the CPU wheel) *before*
-# the package — a bare `torch` requirement would pull a multi-GB CUDA build — and runs `ksrl demo`: a
-# KSD-thinning demonstration on a synthetic stream that prints the dictionary size and KSD after every
-# episode and writes a figure to `results/demo/`. The second adds the `dev` extra and runs all the checks
-# (below).
+# the package — a bare `torch` requirement would pull a multi-GB CUDA build — and runs `ksrl demo`: MPC-PSRL and KSRL
+# on cart-pole for 5 episodes each (a lighter planner than the paper's, so that it takes a few minutes on two cores),
+# with a progress bar, a comparison table and a figure in `results/demo/`. The second adds the `dev` extra and runs
+# all the checks (below). The installed commands live in `.venv/bin/` (`.venv/bin/ksrl --help`, `.venv/bin/python`).
 #
-# ![The demo: dictionary size and KSD per episode, and the final dictionary](images/demo/demo.png)
+# Training, plotting and the sweeps are commands too (defaults: the paper's settings per environment):
 #
-# *The figure above is `python3 dev.py demo --out nbs/images/demo` (seed 0, 30 episodes × 50 points from a two-mode
-# Gaussian mixture, α = ½).* The thinned dictionary grows like its floor $\lceil f(k)\rceil$ (24 points after 1,500) while the
+# ```bash
+# .venv/bin/ksrl train --env cartpole --algo ksrl --episodes 15 --seed 0 --out runs/ksrl0   # --resume / --force, --no-oracle-reward
+# .venv/bin/ksrl plot runs/                                                                  # return, size, wall-clock, KSD, posterior variance
+# .venv/bin/ksrl sweep floor --out results/agents/cartpole-floor                             # the dictionary-size sweep of 06_agent
+# ```
+#
+# ![The KSD-thinning demo: dictionary size and KSD per episode, and the final dictionary](images/demo/demo.png)
+#
+# *The figure above is `.venv/bin/ksrl thin-demo --out nbs/images/demo` (seed 0, 30 episodes × 50 points from a two-mode
+# Gaussian mixture, α = ½): KSD thinning of a synthetic stream, without the RL.* The thinned dictionary grows like its floor $\lceil f(k)\rceil$ (24 points after 1,500) while the
 # dense one grows linearly — but its KSD stays about three times the dense stream's, and its points are not split evenly
 # between the two modes. In `02_budget` the same holds on a wider sweep: **the size floor, not the KSD budget, sets the
 # dictionary size**; without the floor (Algorithm 2 as printed) α has only a weak, noisy effect, nowhere near the
@@ -77,6 +85,9 @@
 #
 # env = gymnasium.make("ksrl/Pusher7DOF-v0")         # also ksrl/CartPole-v0, ksrl/PendulumSwingUp-v0, ksrl/Reacher7DOF-v0
 # r = ksrl.envs.reward_fn("pusher")                  # batched torch r(s, a, s') for the planner
+#
+# from ksrl.agent import train                       # MPC-PSRL and KSRL (Algorithm 1), resumable runs
+# rows = train(env="cartpole", algo="ksrl", episodes=15, seed=0, oracle_reward=True, out="runs/ksrl0")
 # ```
 #
 # | id | short name | $d_s$ | $d_a$ | $H$ |
@@ -108,7 +119,10 @@ for name, (env_id, d_s, d_a, H) in dict(cartpole=("ksrl/CartPole-v0", 4, 1, 200)
 # | `01_core` | `ksrl.core` | KSD (V- and U-statistic), KSD thinning (Algorithm 2) plain and fast, greedy Stein thinning |
 # | `02_budget` | `ksrl.budget` | the schedule $\epsilon_k$, $f(k)$, the regret / coreset-size trade-off and the paper's errata |
 # | `03_envs` | `ksrl.envs` | cart-pole, pendulum swing-up, 7-DOF reacher and pusher, with batched reward functions |
-# | `90_cli` | `ksrl.cli` | the `ksrl` command line: `ksrl demo` (training commands as they land) |
+# | `04_models` | `ksrl.models` | the feature network, the conjugate Bayesian linear regression (checked against its closed form), dynamics and reward models |
+# | `05_planning` | `ksrl.planning` | CEM model-predictive control, batched, checked against LQR |
+# | `06_agent` | `ksrl.agent` | Algorithm 1: MPC-PSRL and KSRL, which score to thin with, the dictionary-size sweep, results on the four tasks |
+# | `90_cli` | `ksrl.cli` | the `ksrl` command line: `demo`, `train`, `plot`, `sweep`, `thin-demo` |
 # | `91_bench` | `ksrl.bench` | `python -m ksrl.bench core` / `envs`: speed and memory targets as measured ratios |
 #
 # Notebooks are the source: `ksrl/*.py` is generated from them by `nbdev-export` and is never edited by hand.
