@@ -30,6 +30,7 @@ from ksrl.planning import CEMConfig, CEM_DEFAULTS, CEMPlanner, rollout_return
 import tempfile
 import matplotlib.pyplot as plt
 import pytest
+torch.set_num_threads(1)  # small ops on a loaded 2-core machine collapse with 2 threads (03_envs, 05_planning)
 
 # %% [markdown]
 # ## Algorithm 1, as the paper writes it
@@ -100,7 +101,7 @@ def _is_real(v): return isinstance(v, numbers.Real) and not isinstance(v, (bool,
 class ThinConfig:
     "How KSRL (and the same-size ablations) size and choose the dictionary."
     alpha: float = 0.5            # the paper's knob: eps_k = eps0 k^-(1+alpha), floor c f(.) with f(t) = sqrt(t^(1+alpha) log t)
-    floor_c: float = 0.5          # the floor's constant c (see the sweep)
+    floor_c: float = 0.3          # the floor's constant c: the floor sweep's choice (below)
     floor_unit: str = "transitions"   # f evaluated at the transitions seen ("transitions") or at the episode index ("episodes")
     eps_scale: float = 1.0        # eps0 = eps_scale * mean Stein-kernel diagonal of the points being thinned
     score: str = "joint"          # "joint": the paper-literal score on all of h (default, see below); "conditional": s' only
@@ -929,3 +930,20 @@ def which_points(run_dir, size: int, seed: int = 0, tc: ThinConfig | None = None
         out[f"refit_error_{name}"] = float(np.sqrt((((mu.numpy() - D["S2"]) / ag.scale) ** 2).mean()))
     out["state_spread_all"] = (np.abs(D["S"] - D["S"].mean(0)) / D["S"].std(0)).mean(0).round(3).tolist()
     return out
+
+# %%
+ckpt_run = RESULTS / "cartpole-floor" / "mpc-psrl" / "s0"
+if (ckpt_run / "checkpoint.pt").exists():
+    print(f"{'score':12} {'size':>5} {'mean |e| kept':>13} {'(all)':>6} {'state spread kept (x, xdot, th, thdot)':>40} {'refit error':>11}")
+    wp = {}
+    for score in SCORES:
+        for size in (121, 605):
+            r = wp[score, size] = which_points(ckpt_run, size, tc=ThinConfig(score=score))
+            print(f"{score:12} {size:5d} {r['absE_ksd']:13.3f} {r['absE_all']:6.3f} {str(r['state_spread_ksd']):>40} {r['refit_error_ksd']:11.4f}")
+            if score == "joint":
+                print(f"{'random':12} {size:5d} {r['absE_random']:13.3f} {r['absE_all']:6.3f} {str(r['state_spread_random']):>40} {r['refit_error_random']:11.4f}")
+    print(f"{'all data':12} {r['n']:5d} {'':13} {'':6} {str(r['state_spread_all']):>40}")
+    for size in (121, 605):   # the conditional KSD keeps a cluster; its refitted model is far worse than a random subset's
+        assert wp["conditional", size]["refit_error_ksd"] > wp["conditional", size]["refit_error_random"]
+        assert np.mean(wp["conditional", size]["state_spread_ksd"]) < np.mean(wp["conditional", size]["state_spread_all"])
+else: print(f"{ckpt_run}/checkpoint.pt is not there: run the floor sweep first")

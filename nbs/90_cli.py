@@ -223,6 +223,9 @@ def main(argv=None):
     pl = sub.add_parser("plot", help="figures of run folders: return, dictionary size, wall-clock, KSD, posterior variance")
     pl.add_argument("dirs", nargs="+", help="run folders (or folders holding run folders)")
     pl.add_argument("--out", default=None, help="figure path (default: DIRS[0]/runs.png)")
+    ps = sub.add_parser("plot-sweep", help="the floor sweep's figure: return against final dictionary size")
+    ps.add_argument("dir", help="root folder of the floor sweep (e.g. results/agents/cartpole-floor)")
+    ps.add_argument("--out", default=None, help="figure path (default: DIR/floor_sweep.png)")
     sw = sub.add_parser("sweep", help="run a set of runs on local processes (finished runs skipped, interrupted ones resumed)")
     sw.add_argument("name", choices=["floor", "agents", "ablations"],
                     help="floor: the dictionary-size sweep of 06_agent; agents: the per-environment runs; ablations: KSRL's score and network data")
@@ -258,6 +261,11 @@ def main(argv=None):
             if not dirs: raise ValueError(f"no run folders (with metrics.csv) under {a.dirs}")
             path = a.out or str(Path(a.dirs[0]) / "runs.png")
             plot_runs(dirs, path); print(format_summary(summarize(dirs))); print(f"wrote {path}")
+        elif a.cmd == "plot-sweep":
+            from ksrl.agent import plot_floor_sweep, run_dirs
+            if not run_dirs(a.dir): raise ValueError(f"no run folders (with metrics.csv) under {a.dir!r}")
+            path = a.out or str(Path(a.dir) / "floor_sweep.png")
+            plot_floor_sweep(a.dir, path); print(f"wrote {path}")
         elif a.cmd == "sweep":
             from ksrl.agent import floor_sweep_jobs, agent_jobs, ablation_jobs, run_jobs, nest, parse_setting
             over, seeds = nest(dict(parse_setting(s) for s in a.set)), tuple(range(a.seeds))
