@@ -6,6 +6,7 @@
 
 Other sub-commands used while developing: `sync` (py:percent twins -> notebooks, keep outputs),
 `execute NB...` (run notebooks in place so their outputs are saved), `docs` (build the site into docs/).
+`python3 dev.py --help` describes each. Written for Python 3.11.2 (Debian 12's python3) and later.
 """
 import hashlib, os, shutil, subprocess, sys, tempfile, time
 from pathlib import Path
@@ -93,7 +94,40 @@ def cmd_docs(args):
 
 COMMANDS = dict(demo=cmd_demo, test=cmd_test, sync=cmd_sync, execute=cmd_execute, docs=cmd_docs)
 
+HELP = f"""usage: python3 dev.py {{{'|'.join(COMMANDS)}}} [ARGS...]
+
+The project's commands. They need only Python >= 3.11 and git: each first creates .venv (the torch CPU wheel
+{TORCH.split('==')[1]}, then the package) unless it is already up to date with pyproject.toml.
+
+commands:
+  demo [ARGS]       run the package's main job, `python -m ksrl.cli demo ARGS` (progress shown; see
+                    `python3 dev.py demo --help` for its options, e.g. --out DIR)
+  test [ARGS]       install the dev extra and run every check, stopping at the first failure: nbdev-export and
+                    nbdev-clean must leave ksrl/ and nbs/ unchanged, nbdev-test runs every notebook, then
+                    pytest tests/ (ARGS go to pytest, e.g. -k envs -x); nonzero exit on failure
+  sync [NB.py...]   py:percent twins -> notebooks (outputs kept), nbdev-clean, twins rewritten from the
+                    notebooks, nbdev-export, README.md regenerated (default: every nbs/*.py)
+  execute NB...     run the notebooks in place so that their outputs are saved (MUJOCO_GL=egl unless set),
+                    then nbdev-clean and nbdev-export
+  docs [ARGS]       build the documentation site into docs/ offline (tools/build_docs.py; ARGS such as
+                    --out DIR, see `python3 dev.py docs --help`)
+
+options:
+  -h, --help        show this help and exit
+
+exit status: 0 on success, 2 for a missing or unknown command, otherwise the failing step's status."""
+
+def main(argv: list[str]) -> int:
+    if argv[:1] in (["-h"], ["--help"], ["help"]):
+        print(HELP); return 0
+    if not argv or argv[0] not in COMMANDS:
+        print(f"dev.py: {'unknown command ' + repr(argv[0]) if argv else 'no command given'}\n\n{HELP}", file=sys.stderr)
+        return 2
+    if argv[0] == "execute" and len(argv) < 2:
+        print("dev.py: `execute` needs at least one notebook, e.g. python3 dev.py execute nbs/03_envs.ipynb", file=sys.stderr)
+        return 2
+    COMMANDS[argv[0]](argv[1:])
+    return 0
+
 if __name__ == "__main__":
-    if len(sys.argv) < 2 or sys.argv[1] not in COMMANDS:
-        raise SystemExit(f"usage: python3 dev.py {{{'|'.join(COMMANDS)}}} [args...]")
-    COMMANDS[sys.argv[1]](sys.argv[2:])
+    raise SystemExit(main(sys.argv[1:]))

@@ -605,9 +605,10 @@ def plot_floor_sweep(root, path=None, last: int = 3):
     for r in tab:
         err = [[r["ret"] - r["ret_min"]], [r["ret_max"] - r["ret"]]]
         if r["algo"] == "ksrl":
-            ax.errorbar(r["size"], r["ret"], yerr=err, fmt=marks.get(r["alpha"], "o"), color="C0", capsize=3, ms=7,
+            col = {0.0: "C0", 0.5: "C2", 1.0: "C3"}.get(r["alpha"], "C4")
+            ax.errorbar(r["size"], r["ret"], yerr=err, fmt=marks.get(r["alpha"], "o"), color=col, capsize=3, ms=7,
                         label=f"KSRL α={r['alpha']:g}")
-            ax.annotate(f"c={r['c']:g}", (r["size"], r["ret"]), textcoords="offset points", xytext=(6, -10), fontsize=7, color="C0")
+            ax.annotate(f"c={r['c']:g}", (r["size"], r["ret"]), textcoords="offset points", xytext=(6, -10), fontsize=7, color=col)
         elif r["algo"] == "random":
             ax.errorbar(r["size"] * 1.04, r["ret"], yerr=err, fmt="x", color="C1", capsize=3, ms=8, label="random buffer, same size (α=½)")
         elif r["algo"] == "mpc-psrl":
@@ -632,7 +633,7 @@ def env_table(roots) -> list[dict]:
             dirs = [d for root in roots for d in run_dirs(Path(root) / task / algo)]
             if task == "cartpole":
                 dirs = [d for root in roots for d in run_dirs(Path(root) / "cartpole-floor" / algo)
-                        if algo == "mpc-psrl" or d.parent.name == "c0.5_a0.5"]
+                        if algo == "mpc-psrl" or d.parent.name == f"c{ThinConfig().floor_c:g}_a{ThinConfig().alpha:g}"]  # the defaults
             if not dirs: continue
             runs = [read_metrics(d) for d in dirs]
             lastret = [float(np.mean([r["return"] for r in rows[-last:]])) for rows in runs]

@@ -13,7 +13,7 @@ from nbdev.showdoc import show_doc
 # %%
 #| export
 from __future__ import annotations
-import math, numbers
+import decimal, math, numbers
 from fractions import Fraction
 import numpy as np
 from ksrl.stein import IMQ, RadialKernel, prepare, stein_kernel, _check_positive  # shared argument check
@@ -108,11 +108,32 @@ def thinning_budget(k, alpha: float, eps0: float = 1.0):
     _check_alpha(alpha); _check_positive("eps0", eps0); kf = _check_k(k)
     return _out(eps0 * kf ** -(1 + float(alpha)), k)
 
+def _exact_ceil(k: int, alpha: float, c: float) -> int:
+    "ceil(c · sqrt(k^(1+alpha) · log k)) for the exact values of the (binary) float arguments, in decimal arithmetic."
+    D = decimal.Decimal
+    with decimal.localcontext() as ctx:
+        ctx.prec = 40 + max(0, int(math.log10(c * math.sqrt(k ** (1 + alpha) * math.log(k)))))  # 40 digits past the units
+        x = D(c) * (D(k) ** (1 + D(alpha)) * D(k).ln()).sqrt()
+        return int(x.to_integral_value(rounding=decimal.ROUND_CEILING))
+
 def coreset_floor(k, alpha: float, c: float = 1.0):
-    "Smallest dictionary size the theory allows after episode k: max(1, ceil(c · f(k)))."
-    _check_positive("c", c)
-    cf = c * np.asarray(growth(k, alpha))
-    return _out(np.maximum(1, np.ceil(cf * (1 - 1e-12))).astype(np.int64), k, int)  # 1e-12: no float round-up
+    "Smallest dictionary size the theory allows after episode k: max(1, ceil(c · f(k))), exact; a Python int for scalar `k`."
+    _check_positive("c", c); c = float(c)
+    with np.errstate(over="ignore"): cf = np.atleast_1d(c * np.asarray(growth(k, alpha), dtype=np.float64))
+    if not np.isfinite(cf).all():
+        raise OverflowError(f"`c` · f(`k`) overflows a float (c={c!r}, k up to {int(np.max(k))}): no floor can be represented")
+    fl = np.maximum(1.0, np.ceil(cf))
+    # the float c·f(k) is within ~15 ulp of the true value (pow, log, sqrt, and 1+alpha's rounding times log k <= 45);
+    # where an integer lies within 1e-13 (450 ulp) of it, and so always from c·f(k) ~ 5e12 on, recompute in decimal
+    near = np.flatnonzero((np.abs(cf - np.round(cf)) <= 1e-13 * cf) & (cf > 0))
+    exact = {i: max(1, _exact_ceil(int(np.ravel(k)[i]), float(alpha), c)) for i in near}
+    if np.ndim(k) == 0: return exact.get(0, int(fl[0]))  # an exact Python int: no int64 overflow
+    if fl.max(initial=0) >= 2.0 ** 63 or max(exact.values(), default=0) >= 2 ** 63:
+        raise OverflowError(f"the floor for `k` up to {int(np.max(k))} with `c`={c!r} is beyond int64 ({fl.max():.3g}): "
+                            "call coreset_floor with a scalar `k` to get a Python int")
+    out = fl.astype(np.int64)
+    for i, v in exact.items(): out[i] = v
+    return out.reshape(np.shape(k))
 
 
 # %% [markdown]
@@ -153,6 +174,41 @@ with pytest.raises(TypeError, match="`k` must be an integer"): thinning_budget(n
 assert thinning_budget(np.int64(10), np.float64(0.5), eps0=np.float32(4.0)) == pytest.approx(4 * 10 ** -1.5, rel=1e-7)
 assert coreset_floor(np.int64(100), np.float32(0.5), c=np.int64(1)) == coreset_floor(100, 0.5) == 68
 assert growth(np.int32(100), np.int64(1)) == growth(100, 1)
+
+
+# %% [markdown]
+# **Large $k$.** The floor is an exact integer: a Python `int` for a scalar `k` (an `int64` array for an array, and an
+# `OverflowError` naming `k` when the array would not fit in `int64`). The float $c\,f(k)$ is accurate to about 15 ulp; where an
+# integer lies within $10^{-13}$ relative of it — always once $c\,f(k)\gtrsim5\cdot10^{12}$, where that is half a point — the
+# ceiling is recomputed in 40-digit decimal arithmetic. (Rounding $c\,f(k)(1-10^{-12})$ up instead, to absorb float round-up,
+# undercounts by up to $10^{-12}c\,f(k)$ points, i.e. several points from $c\,f(k)\approx10^{12}$ on; and casting to `int64` wraps
+# round beyond $9.2\cdot10^{18}$.) Checked against the defining inequality $(n-1)^2<c^2k^{1+\alpha}\log k\le n^2$, evaluated with
+# 60 digits:
+
+# %%
+def floor_ok(n, k, alpha, c):
+    "Whether n is the ceiling of c·sqrt(k^(1+alpha) log k): (n-1)^2 < c^2 k^(1+alpha) log k <= n^2 (60-digit decimals)."
+    D = decimal.Decimal
+    with decimal.localcontext() as ctx:
+        ctx.prec = 60
+        v = D(c) ** 2 * D(k) ** (1 + D(alpha)) * D(k).ln()
+        return D(n - 1) ** 2 < v <= D(n) ** 2
+
+short = {}
+for k in (10 ** 6 + 3, 10 ** 12, 10 ** 13, 10 ** 15, 10 ** 18):
+    for a in (0, 0.5, 1):
+        for c in (1.0, 2.0):
+            n = coreset_floor(k, a, c=c)
+            assert type(n) is int and n > 0 and floor_ok(n, k, a, c), (k, a, c, n)
+            short[k, a, c] = n - int(np.ceil(c * growth(k, a) * (1 - 1e-12)))   # what the 1e-12 rounding drops
+print("points the (1 - 1e-12) rounding would drop:", {f"k=1e{round(math.log10(k))}": v for (k, a, c), v in short.items()
+                                                      if a == 1 and c == 1.0})
+assert short[10 ** 13, 1, 1.0] >= 5 and all(v >= 0 for v in short.values())
+assert coreset_floor(10 ** 18, 1.0, c=2.0) == 12_875_796_157_736_083_438 > 2 ** 63   # int64 would wrap round
+big = np.array([10 ** 12, 10 ** 18])
+assert coreset_floor(big, 1.0).dtype == np.int64 and coreset_floor(big, 1.0).tolist() == [coreset_floor(int(k), 1.0) for k in big]
+with pytest.raises(OverflowError, match="`k` up to 1000000000000000000 .* beyond int64"): coreset_floor(big, 1.0, c=2.0)
+with pytest.raises(OverflowError, match="overflows a float"): coreset_floor(10 ** 18, 1.0, c=1e300)
 
 # %%
 show_doc(thinning_budget)
@@ -292,7 +348,6 @@ for H, M in ((10, 1), (200, 10)):
           "  divided by k/log k:", np.round(ratios / (kk / np.log(kk)), 2))
     assert (np.diff(ratios) > 0).all() and np.ptp(ratios / (kk / np.log(kk))) < 0.05 * ratios[0] / (10 / math.log(10))
 
-
 # %% [markdown]
 # ### Theorem 1: the sum and its integral bound
 #
@@ -310,15 +365,31 @@ for H, M in ((10, 1), (200, 10)):
 
 # %%
 #| export
+_EXACT_TERMS = 10 ** 6  # regret_sum adds this many terms one by one; the rest by Euler–Maclaurin
+
+def _power_sum(n: int, s: float) -> float:
+    "Σ_{k=1}^n k^-s term by term (n <= _EXACT_TERMS: one float64 array of at most 8 MB)."
+    return float((np.arange(1, n + 1, dtype=np.float64) ** -s).sum())
+
+def _em_tail(K: int, s: float, N: int = _EXACT_TERMS) -> float:
+    "Σ_{k=N+1}^K k^-s by Euler–Maclaurin up to the B_4 term; |error| <= s(s+1)(s+2) N^-(s+3) / 720 (< 1e-22 at N = 10^6)."
+    Kf, Nf = float(K), float(N)                     # OverflowError beyond 1.8e308
+    Ks, Ns = Kf ** -s, Nf ** -s                     # -s is exact; K^(1-s) = K · K^-s keeps 1-s's rounding out of the power
+    x = lambda m: Ks * Kf ** m - Ns * Nf ** m       # K^(m-s) - N^(m-s), m integer
+    return x(1) / (1 - s) + x(0) / 2 - s * x(-1) / 12 + s * (s + 1) * (s + 2) * x(-3) / 720
+
 def regret_sum(K, alpha: float) -> float:
-    "Σ_{k=1}^K sqrt(k log k) / f(k) = Σ_{k=1}^K k^(-alpha/2): the episode sum in the proof of Theorem 1."
-    _check_alpha(alpha); K = _check_episodes(K)
-    return float((np.arange(1, K + 1, dtype=np.float64) ** (-float(alpha) / 2)).sum())
+    "Σ_{k=1}^K sqrt(k log k) / f(k) = Σ_{k=1}^K k^(-alpha/2): the episode sum in the proof of Theorem 1 (bounded memory, any K)."
+    _check_alpha(alpha); K = _check_episodes(K); s = float(alpha) / 2
+    if K <= _EXACT_TERMS: return _power_sum(K, s)
+    try: return _power_sum(_EXACT_TERMS, s) + _em_tail(K, s)
+    except OverflowError: raise OverflowError(f"`K` ({len(str(K))} digits) is too large for a float") from None
 
 def regret_sum_bound(K, alpha: float) -> float:
     "The integral bound K^(1-alpha/2) / (1-alpha/2) on `regret_sum` (no factor 2)."
     _check_alpha(alpha); K = _check_episodes(K); a = float(alpha)
-    return float(K) ** (1 - a / 2) / (1 - a / 2)
+    try: return float(K) ** (1 - a / 2) / (1 - a / 2)
+    except OverflowError: raise OverflowError(f"`K` ({len(str(K))} digits) is too large for a float") from None
 
 
 # %%
@@ -343,6 +414,45 @@ for bad in (np.array([3, 4]), np.array(3), 2.0, np.float64(3.0), True, np.bool_(
 for bad in (0, -2, np.int64(0)):
     with pytest.raises(ValueError, match="`K` must be >= 1"): regret_sum(bad, 0.5)
     with pytest.raises(ValueError, match="`K` must be >= 1"): regret_sum_bound(bad, 0.5)
+
+# %% [markdown]
+# **Any $K$, in bounded memory.** Adding $K$ terms one by one in one array needs $16K$ bytes ($K=10^9$: 16 GB). So
+# `regret_sum` adds the first $N=10^6$ terms that way and the rest by the Euler–Maclaurin formula with $f(x)=x^{-s}$, $s=\alpha/2$:
+#
+# $$\sum_{k=N+1}^{K}f(k)=\int_N^K f+\frac{f(K)-f(N)}2+\frac{f'(K)-f'(N)}{12}-\frac{f'''(K)-f'''(N)}{720}+R,\qquad
+#   |R|\le\frac{1}{720}\int_N^K|f^{(4)}|\le\frac{s(s+1)(s+2)}{720\,N^{s+3}}$$
+#
+# (the periodic Bernoulli function $\tilde B_4$ is bounded by $|B_4|=1/30$), below $10^{-22}$ for every $\alpha$ — far below the float
+# rounding of a sum that exceeds $10^3$. Checked against the exact sum (added in blocks of $10^6$, `math.fsum` over the blocks) at
+# moderate $K$ just past and well past $N$, and for time and peak memory at $K=10^9$ and $10^{18}$:
+
+# %%
+import tracemalloc
+def regret_sum_blocks(K, alpha, block=10 ** 6):
+    "Σ_{k<=K} k^(-alpha/2) term by term, in blocks (the reference; slow for large K)."
+    return math.fsum(float((np.arange(i, min(i + block, K + 1), dtype=np.float64) ** (-alpha / 2)).sum())
+                     for i in range(1, K + 1, block))
+
+s_grid = np.linspace(0, 0.5, 501)[1:]
+R_bound = (s_grid * (s_grid + 1) * (s_grid + 2) / (720 * float(_EXACT_TERMS) ** (s_grid + 3))).max()
+print(f"Euler–Maclaurin remainder bound at N = 10^6, worst alpha: {R_bound:.1e}")
+assert R_bound < 1e-22
+worst = 0.0
+for a in (0, 0.1, 0.5, 0.9, 1):
+    for K in (_EXACT_TERMS, _EXACT_TERMS + 1, 2 * _EXACT_TERMS + 7, 12_345_678):
+        exact = regret_sum_blocks(K, a)
+        worst = max(worst, abs(regret_sum(K, a) - exact) / exact)
+print(f"largest relative difference from the block sum, K up to 1.2e7: {worst:.1e}")
+assert worst < 1e-14
+for K in (10 ** 9, 10 ** 18):
+    tracemalloc.start(); t0 = time.perf_counter(); v = regret_sum(K, 0.5); dt = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]; tracemalloc.stop()
+    print(f"regret_sum({K:.0e}, 0.5) = {v:.10e} in {1e3 * dt:.0f} ms, peak memory {peak / 1e6:.0f} MB; "
+          f"bound {regret_sum_bound(K, 0.5):.10e}")
+    assert peak < 20e6 and v <= regret_sum_bound(K, 0.5)
+assert regret_sum(10 ** 18, 0) == 1e18 and regret_sum(10 ** 300, 0) == 1e300
+with pytest.raises(OverflowError, match="`K` .* too large"): regret_sum(10 ** 400, 0.5)
+with pytest.raises(OverflowError, match="`K` .* too large"): regret_sum_bound(10 ** 400, 0.5)
 
 # %% [markdown]
 # **Where the factor 2 is useful after all.** The regret is summed over $K=\lceil T/H\rceil$ episodes, but the paper states the

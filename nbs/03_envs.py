@@ -81,11 +81,12 @@ mujoco, _GL_IMPORT_ERROR = _import_mujoco()
 #   (Gymnasium's Pendulum-v1 and Pusher-v5 score the state *before* the step; MPC-PSRL's planner scores the current
 #   instead of the predicted state — DESIGN §4 lists that as a bug not to copy.)
 # * **actions** outside the bounds are **clipped** to them (by `step` and by the reward functions alike); an action
-#   of the wrong shape, or containing NaN or inf, raises `ValueError`.
+#   of the wrong shape, or containing NaN or inf, raises `ValueError`; one of bools, complex numbers or strings
+#   raises `TypeError`.
 # * **no early termination**: every episode runs $H$ steps (`terminated` is always `False`, the `TimeLimit` wrapper
 #   truncates at $H$).
 # * every random draw (start state, goal, object start, noise) comes from the environment's own generator
-#   `self.np_random`, seeded by `reset(seed=...)`.
+#   `self.np_random`, seeded by `reset(seed=...)` (numpy integers accepted); `step()` before the first `reset()` raises.
 #
 # Two implementations of every reward exist: the plain one inside `step` (numpy/MuJoCo, one transition) and the
 # batched torch one for the planner; a check below (and `tests/test_envs.py`) shows they agree.
@@ -93,15 +94,28 @@ mujoco, _GL_IMPORT_ERROR = _import_mujoco()
 # %% [markdown]
 # ## Actions: shape, NaN, bounds
 #
-# One helper validates every action that enters `step`:
+# One helper validates every action that enters `step`. Booleans and complex numbers are refused with a `TypeError`,
+# not cast: numpy would silently turn `True` into 1.0 and drop an imaginary part, and neither is ever a meant torque.
 
 # %%
 #| export
+def _leaves(x):
+    "The elements of nested lists and tuples."
+    if isinstance(x, (list, tuple)):
+        for v in x: yield from _leaves(v)
+    else: yield x
+
+def _real_array(name: str, x, what: str) -> np.ndarray:
+    "`x` as a float64 array; TypeError (naming `name`) for bool, complex, strings, None and ragged nesting."
+    bad = [v for v in (_leaves(x) if isinstance(x, (list, tuple)) else [x]) if np.asarray(v).dtype.kind not in "iuf"][:1]
+    msg = f"`{name}` must be {what} real numbers (not bool, complex or str), got {type(x).__name__}"
+    if bad: raise TypeError(msg + (f" of dtype {x.dtype}" if hasattr(x, "dtype") else f" containing {bad[0]!r}"))
+    try: return np.asarray(x, dtype=np.float64)
+    except ValueError: raise TypeError(msg + " of ragged shape") from None
+
 def check_action(action, space: spaces.Box) -> np.ndarray:
-    "`action` as a float64 array of `space`'s shape, clipped to its bounds; ValueError on wrong shape, NaN or inf."
-    try: a = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"`action` must be an array of {space.shape[0]} numbers, got {type(action).__name__}") from None
+    "`action` as a float64 array of `space`'s shape, clipped to its bounds; TypeError unless real numbers, ValueError on wrong shape, NaN or inf."
+    a = _real_array("action", action, f"an array of {space.shape[0]}")
     if a.shape != space.shape: raise ValueError(f"`action` must have shape {space.shape}, got {a.shape}")
     if not np.isfinite(a).all(): raise ValueError(f"`action` must be finite, got {a} (NaN or inf)")
     return np.clip(a, space.low, space.high)
@@ -113,6 +127,12 @@ np.testing.assert_array_equal(check_action([0.5, -7.0, 3.0], box), [0.5, -2.0, 2
 with pytest.raises(ValueError, match=r"`action` must have shape \(3,\), got \(2,\)"): check_action([1.0, 2.0], box)
 with pytest.raises(ValueError, match="`action` must be finite"): check_action([1.0, np.nan, 0.0], box)
 with pytest.raises(TypeError, match="`action` must be an array"): check_action(["a", None, 1], box)
+for bad in (np.array([True, False, True]), [0.5, True, 1.0], np.array([1, 2, 3j]), [1.0, 2.0, 1j], ["1", "2", "3"],
+            [0.1, [0.2], 0.3]):
+    with pytest.raises(TypeError, match=r"`action` must be an array of 3 real numbers \(not bool, complex or str\)"):
+        check_action(bad, box)
+np.testing.assert_array_equal(check_action(np.array([1, -3, 0]), box), [1.0, -2.0, 0.0])   # integers are numbers
+np.testing.assert_array_equal(check_action([np.float32(0.5), np.int64(1), 0.25], box), [0.5, 1.0, 0.25])
 
 
 # %% [markdown]
@@ -139,25 +159,64 @@ for bad in [-0.1, float("nan"), float("inf")]:
 
 
 # %% [markdown]
+# Seeds get the same treatment: Gymnasium's `reset(seed=...)` accepts only a Python `int`, so `np.int64(3)` — what
+# `np.arange` and `rng.integers` hand out — would be refused while the budget functions take it. `check_seed` accepts any
+# integer $\ge0$ (numpy's included), passes it on as a Python `int`, and refuses bools, floats and negative numbers.
+
+# %%
+#| export
+def check_seed(seed, name: str = "seed", allow_none: bool = True) -> int | None:
+    "`seed` as a Python int >= 0 (numpy integers accepted), or None when `allow_none`; TypeError/ValueError otherwise."
+    if seed is None and allow_none: return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral):
+        raise TypeError(f"`{name}` must be {'None or ' if allow_none else ''}an integer >= 0, got {type(seed).__name__} {seed!r}")
+    if seed < 0: raise ValueError(f"`{name}` must be >= 0, got {seed!r}")
+    return int(seed)
+
+
+# %%
+assert check_seed(np.int64(3)) == 3 and type(check_seed(np.uint8(3))) is int and check_seed(None) is None
+for bad in (True, 2.0, "3", np.float64(1.0)):
+    with pytest.raises(TypeError, match="`seed` must be None or an integer >= 0"): check_seed(bad)
+with pytest.raises(ValueError, match="`seed` must be >= 0"): check_seed(-1)
+with pytest.raises(TypeError, match="`seed` must be an integer >= 0"): check_seed(None, allow_none=False)
+
+
+# %% [markdown]
 # The batched reward functions take torch tensors (or numpy arrays, converted) whose **last** axis is the state or
-# action dimension; any leading batch axes broadcast, e.g. `(popsize, horizon, d)` from the planner. They run on
-# the device and in the dtype of their input. Inputs are only checked for their last dimension (a NaN check would
-# force a device synchronisation on every call of the planner's inner loop).
+# action dimension; any leading batch axes broadcast, e.g. `(popsize, horizon, d)` from the planner, and the reward has
+# the broadcast batch shape. They run on the device and in the dtype of their input (integers become the default float
+# dtype). All three arguments are checked, the ones a reward does not use included (the cart-pole rewards ignore `s`
+# and `a`, but an `s` of the wrong shape is still the caller's bug): the last dimension, the batch shapes broadcasting
+# together, and real values (bool and complex tensors are refused, not cast). There is no NaN check: it would force a
+# device synchronisation on every call of the planner's inner loop.
 
 # %%
 #| export
 def _as_batch(name: str, x, dim: int, like: torch.Tensor | None = None) -> torch.Tensor:
     "`x` as a floating torch tensor whose last axis has size `dim` (on `like`'s device/dtype when given)."
-    t = torch.as_tensor(x)
+    try: t = torch.as_tensor(x)
+    except (TypeError, ValueError, RuntimeError):
+        raise TypeError(f"`{name}` must be a tensor or array of real numbers, got {type(x).__name__}") from None
+    if t.dtype == torch.bool or t.is_complex():
+        raise TypeError(f"`{name}` must hold real numbers (not bool or complex), got dtype {t.dtype}")
     if like is not None: t = t.to(device=like.device, dtype=like.dtype)
     elif not t.is_floating_point(): t = t.to(torch.get_default_dtype())
     if t.ndim == 0 or t.shape[-1] != dim: raise ValueError(f"`{name}` must have last dimension {dim}, got shape {tuple(t.shape)}")
     return t
 
 def _sas(s, a, s_next, d_s: int, d_a: int):
-    "Validated (s, a, s') batch of tensors on one device and dtype (that of `s_next`)."
+    "Validated (s, a, s') batch of tensors on one device and dtype (that of `s_next`), `s_next` expanded to the common batch shape."
     s_next = _as_batch("s_next", s_next, d_s)
-    return _as_batch("s", s, d_s, s_next), _as_batch("a", a, d_a, s_next), s_next
+    s, a = _as_batch("s", s, d_s, s_next), _as_batch("a", a, d_a, s_next)
+    batch, seen = tuple(s_next.shape[:-1]), "`s_next`"
+    for name, t in (("s", s), ("a", a)):
+        try: batch = tuple(torch.broadcast_shapes(batch, t.shape[:-1]))
+        except RuntimeError:
+            raise ValueError(f"`{name}` has batch shape {tuple(t.shape[:-1])} (all axes but the last), which does not "
+                             f"broadcast with {seen}'s {batch}") from None
+        seen += f" and `{name}`"
+    return s, a, s_next.expand(*batch, d_s)
 
 
 # %% [markdown]
@@ -187,7 +246,9 @@ def _sas(s, a, s_next, d_s: int, d_a: int):
 #   reports the flag. The return is therefore the number of steps before the first failure.
 # * the batched `cartpole_reward` $\mathbb{1}[\,|x'|\le 2.4 \text{ and } |\theta'|\le 12^\circ]$ stays a function of
 #   $s'$ alone (Markov): it cannot see the history. It **equals the step reward up to and including the first
-#   failure**, and may be 1 again afterwards where the step reward is 0. The planner does not use it anyway:
+#   failure**, and may be 1 again afterwards where the step reward is 0. A NaN in $x'$ or $\theta'$ (a diverged model
+#   prediction) gives NaN, not 0: 0 would read as a failure of a state nobody knows (the planner ranks a NaN return last).
+#   The planner does not use this reward anyway:
 # * the *planning* reward $\cos\theta' - 0.01\,x'^2$ (MPC-PSRL's), smooth, so that CEM gets a gradient of
 #   preference even when every sampled plan has already failed. Use `reward_fn("cartpole", planning=True)`; it is
 #   reported by `step` in `info["planning_reward"]`.
@@ -213,9 +274,30 @@ class _Raster:
     def disc(self, p, radius, color): self.segment(p, p, 2 * radius, color)
 
 
+# %% [markdown]
+# All four environments share a small base. `gymnasium.make` wraps an environment in an order check, but the classes
+# themselves would happily `step()` from the zero state their constructor leaves — a rollout that silently skips the
+# start-state distribution. So `step()` before the first `reset()` raises Gymnasium's own `ResetNeeded`, whether the
+# class is used directly or through `make_env`; and `reset(seed=...)` takes numpy integers (`check_seed`).
+
 # %%
 #| export
-class CartPoleEnv(gymnasium.Env):
+class _Env(gymnasium.Env):
+    "Base of the four tasks: `step` before the first `reset` raises ResetNeeded; `reset(seed=...)` accepts numpy integers."
+    _was_reset = False
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=check_seed(seed))
+        self._was_reset = True
+
+    def _check_reset(self):
+        if not self._was_reset:
+            raise gymnasium.error.ResetNeeded(f"Cannot call {type(self).__name__}.step() before calling reset()")
+
+
+# %%
+#| export
+class CartPoleEnv(_Env):
     "Continuous cart-pole balance with N(0, noise_std^2) process noise; obs (x, x_dot, theta, theta_dot); reward 1 until the first failure, 0 after."
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
     gravity, masscart, masspole, half_length, force_mag, tau = 9.8, 1.0, 0.1, 0.5, 10.0, 0.02
@@ -238,6 +320,7 @@ class CartPoleEnv(gymnasium.Env):
         return self.state.copy(), {"failed": False}
 
     def step(self, action):
+        self._check_reset()
         a = check_action(action, self.action_space)
         x, x_dot, th, th_dot = self.state
         force = self.force_mag * a[0]
@@ -269,8 +352,9 @@ class CartPoleEnv(gymnasium.Env):
 def cartpole_reward(s, a, s_next) -> torch.Tensor:
     "Markov cart-pole balance reward 1[|x'| <= 2.4 and |theta'| <= 12 deg] (theta unwrapped), batched; = `step`'s until the first failure."
     s, a, s_next = _sas(s, a, s_next, 4, 1)
-    ok = (s_next[..., 0].abs() <= CartPoleEnv.x_threshold) & (s_next[..., 2].abs() <= CartPoleEnv.theta_threshold)
-    return ok.to(s_next.dtype)
+    x, th = s_next[..., 0], s_next[..., 2]
+    ok = ((x.abs() <= CartPoleEnv.x_threshold) & (th.abs() <= CartPoleEnv.theta_threshold)).to(s_next.dtype)
+    return torch.where(torch.isnan(x) | torch.isnan(th), torch.nan, ok)  # NaN in, NaN out: not a failure (0)
 
 def cartpole_planning_reward(s, a, s_next) -> torch.Tensor:
     "Cart-pole smooth planning reward cos(theta') - 0.01 x'^2 (MPC-PSRL's), batched over leading axes."
@@ -332,7 +416,7 @@ with pytest.raises(TypeError, match="`noise_std` must be a real number"): CartPo
 
 # %%
 #| export
-class PendulumSwingUpEnv(gymnasium.Env):
+class PendulumSwingUpEnv(_Env):
     "Pendulum swing-up from hanging down, N(0, noise_std^2) noise on theta and theta_dot; obs (cos, sin, theta_dot)."
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
     g, m, l, dt, max_speed, max_torque = 10.0, 1.0, 1.0, 0.05, 8.0, 2.0
@@ -354,6 +438,7 @@ class PendulumSwingUpEnv(gymnasium.Env):
         return self._obs(), {}
 
     def step(self, action):
+        self._check_reset()
         u = check_action(action, self.action_space)[0]
         thd = self.theta_dot + (3 * self.g / (2 * self.l) * math.sin(self.theta) + 3 / (self.m * self.l ** 2) * u) * self.dt
         thd = min(max(thd, -self.max_speed), self.max_speed)
@@ -474,6 +559,8 @@ np.testing.assert_allclose(d.site("fingertip").xpos, [0.1 + 0.4 + 0.321 + 0.1, 0
 # each joint maps $v\mapsto \mathbf{c} + J(v-\mathbf{c})$ with $Jv = v\cos\phi + (\mathbf{n}\times v)\sin\phi + \mathbf{n}(\mathbf{n}^\top v)(1-\cos\phi)$
 # (a plane rotation of two components when $\mathbf{n}$ is a coordinate axis, as all seven are here), and each body
 # $v\mapsto \mathbf{t}_b + R_b v$ — elementwise operations on the three components only, all sines and cosines in one call.
+# The constants are cast to the dtype of `q`, so integer angles are first converted to the default float dtype (cast
+# the other way, the offsets would be truncated to whole metres); bool and complex angles are refused.
 
 # %%
 #| export
@@ -525,9 +612,19 @@ class ArmKinematics:
                                 t(self.site_pos))
         return self._cache[key]
 
+    def _angles(self, q) -> torch.Tensor:
+        "`q` as a floating tensor (integers in the default float dtype) with last dimension >= nq."
+        q = torch.as_tensor(q)
+        if q.dtype == torch.bool or q.is_complex():
+            raise TypeError(f"`q` must hold real joint angles (not bool or complex), got dtype {q.dtype}")
+        if not q.is_floating_point(): q = q.to(torch.get_default_dtype())  # else the offsets would be cast to integers
+        if q.ndim == 0 or q.shape[-1] < self.nq:
+            raise ValueError(f"`q` must have last dimension >= {self.nq}, got shape {tuple(q.shape)}")
+        return q
+
     def frames(self, q: torch.Tensor):
         "World positions (..., 3) and rotations (..., 3, 3) of every body of the chain, for joint angles `q` (..., nq)."
-        if q.shape[-1] < self.nq: raise ValueError(f"`q` must have last dimension >= {self.nq}, got shape {tuple(q.shape)}")
+        q = self._angles(q)
         links, _ = self._consts(q.dtype, q.device)
         p = torch.zeros(*q.shape[:-1], 3, dtype=q.dtype, device=q.device)
         R = torch.eye(3, dtype=q.dtype, device=q.device).expand(*q.shape[:-1], 3, 3)
@@ -544,12 +641,12 @@ class ArmKinematics:
 
     def site_from_frames(self, q: torch.Tensor) -> torch.Tensor:
         "World position (..., 3) of the site from the composed frames (plain version of `__call__`)."
-        p, R = self.frames(q)[-1]
+        q = self._angles(q); p, R = self.frames(q)[-1]
         return p + R @ self._consts(q.dtype, q.device)[1]
 
     def __call__(self, q: torch.Tensor) -> torch.Tensor:
         "World position (..., 3) of the site for joint angles `q` (..., nq): matrix-free, from the site back to the world."
-        if q.shape[-1] < self.nq: raise ValueError(f"`q` must have last dimension >= {self.nq}, got shape {tuple(q.shape)}")
+        q = self._angles(q)
         links, site = self._consts(q.dtype, q.device)
         q0 = torch.as_tensor(self._q0, dtype=q.dtype, device=q.device)
         phi = q[..., :self.nq] - q0
@@ -587,6 +684,14 @@ def check_kinematics(model, site, n=200, seed=0):
     return worst
 print(f"largest |torch FK - MuJoCo| (reacher fingertip): {check_kinematics(reacher_model(), 'fingertip'):.1e} m")
 print(f"largest |torch FK - MuJoCo| (pusher tip):        {check_kinematics(pusher_model(), 'tip'):.1e} m")
+fk = ArmKinematics(reacher_model(), "fingertip")
+q_int = torch.tensor([[0, 1, 0, -1, 0, 1, 0], [0, 0, 0, 0, 0, 0, 0]])
+torch.testing.assert_close(fk(q_int), fk(q_int.to(torch.get_default_dtype())), rtol=0, atol=0)   # integers: float maths
+torch.testing.assert_close(fk.site_from_frames(q_int), fk(q_int.double()).to(torch.get_default_dtype()), rtol=1e-6, atol=1e-6)
+assert fk(q_int)[1, 0].item() == pytest.approx(0.921)   # q = 0: stretched along +x (not 0, as with integer offsets)
+with pytest.raises(TypeError, match="`q` must hold real joint angles"): fk(torch.zeros(7, dtype=torch.bool))
+with pytest.raises(TypeError, match="`q` must hold real joint angles"): fk.frames(torch.zeros(7, dtype=torch.complex64))
+with pytest.raises(ValueError, match=r"`q` must have last dimension >= 7"): fk(torch.zeros(6))
 
 # %% [markdown]
 # The arm's axes are all coordinate axes, so the general branch of `_rotate_components` is not exercised by the
@@ -613,10 +718,12 @@ for _ in range(5):
 # physics step behind, and the reward computed from the observation would not match. Optional process noise
 # $N(0,\sigma^2)$ (`noise_std`, default 0 as in PETS and MPC-PSRL's code) is added to the arm's joint angles and
 # velocities after each step. Rendering is off-screen (`mujoco.Renderer`; `MUJOCO_GL=egl` by default, `osmesa` also works).
+# The renderer holds a GL context, which can be neither copied nor pickled, so `copy.deepcopy` and `pickle` leave it
+# behind (`__getstate__`) and a copy makes its own at its first `render()` (checked under *Pictures*).
 
 # %%
 #| export
-class _ArmEnv(gymnasium.Env):
+class _ArmEnv(_Env):
     "Base of the 7-DOF arm tasks: frame skip, optional process noise on the arm state, off-screen rendering."
     metadata = {"render_modes": ["rgb_array"]}
     n_arm = 7
@@ -655,6 +762,12 @@ class _ArmEnv(gymnasium.Env):
     def close(self):
         if self._renderer is not None: self._renderer.close(); self._renderer = None
 
+    def __getstate__(self):
+        "Copies and pickles leave the off-screen renderer (a GL context) behind; a copy makes its own at its first render()."
+        state = self.__dict__.copy()
+        state["_renderer"] = None; state.pop("_cam", None)
+        return state
+
 
 # %% [markdown]
 # ## 7-DOF reacher
@@ -691,6 +804,7 @@ class ReacherEnv(_ArmEnv):
         return self._obs(), {}
 
     def step(self, action):
+        self._check_reset()
         a = check_action(action, self.action_space)
         self._simulate(a)
         dist2 = float(np.sum((self.data.site("fingertip").xpos - self.goal) ** 2))
@@ -750,6 +864,7 @@ class PusherEnv(_ArmEnv):
         return self._obs(), {}
 
     def step(self, action):
+        self._check_reset()
         a = check_action(action, self.action_space)
         self._simulate(a)
         obj, tip = self.data.body("object").xpos, self.data.site("tip").xpos
@@ -821,7 +936,8 @@ def _task(name: str) -> TaskSpec:
 
 def make_env(name: str, seed: int | None = None, **kwargs) -> gymnasium.Env:
     "gymnasium.make of task `name` (short name) with its time limit H; reset once with `seed` when given."
-    env = gymnasium.make(_task(name).id, **kwargs)
+    t, seed = _task(name), check_seed(seed)
+    env = gymnasium.make(t.id, **kwargs)
     if seed is not None: env.reset(seed=seed); env.action_space.seed(seed)
     return env
 
@@ -857,6 +973,16 @@ for t in ENVS.values():
     env.close()
 with pytest.raises(ValueError, match="`name` must be one of"): make_env("acrobot")
 with pytest.raises(ValueError, match="`render_mode`"): CartPoleEnv(render_mode="human")
+for t in ENVS.values():   # step() before reset(): refused by the class itself, not only by gymnasium.make's wrapper
+    env = t.env_class()
+    with pytest.raises(gymnasium.error.ResetNeeded, match=rf"Cannot call {t.env_class.__name__}.step\(\) before calling reset"):
+        env.step(np.zeros(t.act_dim))
+    env.reset(seed=np.int64(1)); env.step(np.zeros(t.act_dim)); env.close()   # numpy seeds are seeds
+for seed in (np.int64(3), np.uint32(3)):   # make_env takes numpy integers, and they seed exactly as 3 does
+    np.testing.assert_array_equal(make_env("pendulum", seed=seed).unwrapped._obs(), make_env("pendulum", seed=3).unwrapped._obs())
+for bad in (3.0, True, "3"):
+    with pytest.raises(TypeError, match="`seed` must be None or an integer >= 0"): make_env("cartpole", seed=bad)
+with pytest.raises(ValueError, match="`seed` must be >= 0"): make_env("cartpole", seed=-1)
 
 # %% [markdown]
 # ### Check: Gymnasium's environment checker
@@ -936,7 +1062,7 @@ obs2, r, *_, info = env.step(np.array([0.3]))
 np.testing.assert_allclose(cartpole_planning_reward(torch.tensor(obs), torch.tensor([0.3]), torch.tensor(obs2)).item(), info["planning_reward"], rtol=1e-12)
 
 # %% [markdown]
-# Broadcasting over leading axes, and bad input:
+# Broadcasting over leading axes, and bad input — the arguments a reward ignores included — and NaN:
 
 # %%
 fn = reward_fn("reacher")
@@ -945,6 +1071,24 @@ assert out.shape == (5, 30)
 assert reward_fn("pusher")(np.zeros((2, 20)), np.zeros((2, 7)), np.zeros((2, 20))).shape == (2,)
 with pytest.raises(ValueError, match=r"`s_next` must have last dimension 17"): fn(torch.zeros(17), torch.zeros(7), torch.zeros(16))
 with pytest.raises(ValueError, match=r"`a` must have last dimension 7"): fn(torch.zeros(17), torch.zeros(6), torch.zeros(17))
+# every argument is checked, also those a reward ignores (the cart-pole rewards read s' only):
+for f in (cartpole_reward, cartpole_planning_reward):
+    assert f(torch.zeros(5, 4), torch.zeros(1), torch.zeros(4)).shape == (5,)     # the broadcast batch shape
+    with pytest.raises(ValueError, match=r"`s` has batch shape \(5,\) .* broadcast with `s_next`'s \(3,\)"):
+        f(torch.zeros(5, 4), torch.zeros(1), torch.zeros(3, 4))
+    with pytest.raises(ValueError, match=r"`a` has batch shape \(2,\) .* `s_next` and `s`'s \(3,\)"):
+        f(torch.zeros(4), torch.zeros(2, 1), torch.zeros(3, 4))
+    with pytest.raises(ValueError, match="`s` must have last dimension 4"): f(torch.zeros(3), torch.zeros(1), torch.zeros(4))
+    with pytest.raises(ValueError, match="`a` must have last dimension 1"): f(torch.zeros(4), torch.zeros(2), torch.zeros(4))
+    with pytest.raises(TypeError, match="`a` must hold real numbers"): f(torch.zeros(4), torch.zeros(1, dtype=torch.bool), torch.zeros(4))
+    with pytest.raises(TypeError, match="`s` must hold real numbers"): f(torch.zeros(4, dtype=torch.complex64), torch.zeros(1), torch.zeros(4))
+with pytest.raises(TypeError, match="`s_next` must hold real numbers"): pendulum_reward(np.zeros(3), np.zeros(1), np.ones(3, dtype=bool))
+with pytest.raises(TypeError, match="`s_next` must be a tensor or array of real numbers"): pendulum_reward(np.zeros(3), np.zeros(1), "abc")
+# NaN in x' or theta' propagates (it is not a failure); NaN in the velocities, which the reward ignores, does not matter
+nan = float("nan")
+got = cartpole_reward(torch.zeros(4), torch.zeros(1), torch.tensor([[nan, 0, 0, 0], [0, 0, nan, 0], [0, nan, 0, nan], [3.0, 0, nan, 0]]))
+assert torch.isnan(got[[0, 1, 3]]).all() and got[2].item() == 1.0
+assert cartpole_reward(torch.zeros(4), torch.zeros(1), torch.tensor([float("inf"), 0, 0, 0])).item() == 0.0   # inf is outside
 env = make_env("pusher", seed=0)
 with pytest.raises(ValueError, match=r"`action` must have shape \(7,\)"): env.step(np.zeros(6))
 with pytest.raises(ValueError, match="`action` must be finite"): env.step(np.full(7, np.nan))
@@ -990,15 +1134,20 @@ assert moved > 0.01 and moved_ghost < 1e-9
 # ## Random policy: the order of the returns
 #
 # Uniform random actions within the bounds, five episodes per task. These are the floors the learning curves of
-# `1x_<env>` start from; `tests/test_envs.py` checks that they stay in the bands printed here.
+# `1x_<env>` start from; `tests/test_envs.py` checks that they stay in the bands printed here. `episodes` must be at
+# least 1: an empty array of returns has no mean, and a band check on it would compare NaN.
 
 # %%
 #| export
 RANDOM_RETURN_BANDS = {"cartpole": (5, 60), "pendulum": (-2100, -1500), "reacher": (-2000, -1200), "pusher": (-450, -200)}
 
 def random_returns(name: str, episodes: int = 5, seed: int = 0) -> np.ndarray:
-    "Undiscounted returns of `episodes` episodes of uniform random actions within the bounds of task `name`."
-    t, rng, out = _task(name), np.random.default_rng(seed), []
+    "Undiscounted returns of `episodes` (>= 1) episodes of uniform random actions within the bounds of task `name`."
+    t, seed = _task(name), check_seed(seed, allow_none=False)
+    if isinstance(episodes, (bool, np.bool_)) or not isinstance(episodes, numbers.Integral):
+        raise TypeError(f"`episodes` must be an integer >= 1, got {type(episodes).__name__} {episodes!r}")
+    if episodes < 1: raise ValueError(f"`episodes` must be >= 1 (an empty set of returns has no mean), got {episodes!r}")
+    rng, out = np.random.default_rng(seed), []
     env = make_env(name)
     for ep in range(episodes):
         env.reset(seed=seed + ep); total, done = 0.0, False
@@ -1016,6 +1165,12 @@ for name in ENVS:
     lo, hi = RANDOM_RETURN_BANDS[name]
     print(f"{name:9} random-policy return {R.mean():9.1f} ± {R.std():6.1f}   (band {lo}..{hi})")
     assert lo < R.mean() < hi
+for bad in (0, -1, np.int64(0)):
+    with pytest.raises(ValueError, match="`episodes` must be >= 1"): random_returns("cartpole", episodes=bad)
+for bad in (2.0, True, None):
+    with pytest.raises(TypeError, match="`episodes` must be an integer >= 1"): random_returns("cartpole", episodes=bad)
+with pytest.raises(TypeError, match="`seed` must be an integer >= 0"): random_returns("cartpole", episodes=1, seed=None)
+assert random_returns("cartpole", episodes=np.int64(2), seed=np.int64(7)).tolist() == random_returns("cartpole", 2, 7).tolist()
 
 # %% [markdown]
 # The cart-pole's random-policy return is the number of steps before the first failure. Over 100 episodes, compare
@@ -1060,6 +1215,28 @@ if ok:
         assert img.dtype == np.uint8 and img.ndim == 3 and img.std() > 5, name  # a picture, not a blank frame
         ax.imshow(img); ax.set_title(ENVS[name].id); ax.axis("off")
     plt.tight_layout(); plt.show()
+
+# %% [markdown]
+# Copies and pickles of an environment that has rendered: the arm environments' `mujoco.Renderer` (a GL context) stays
+# behind, and the copy renders the same picture with a renderer of its own and continues from the same state (random
+# generator included). Where MuJoCo cannot render, a stand-in renderer that refuses to be copied (a lock) checks the same:
+
+# %%
+import pickle, threading
+for name in ENVS:
+    arm, a = name in ("reacher", "pusher"), np.full(ENVS[name].act_dim, 0.1)
+    env = make_env(name, seed=0, render_mode="rgb_array"); env.step(np.zeros(ENVS[name].act_dim))
+    img = env.render() if ok else None
+    if arm and not ok: env.unwrapped._renderer = threading.Lock()   # unpicklable, like the GL context
+    for twin in (copy.deepcopy(env), pickle.loads(pickle.dumps(env))):
+        if arm: assert twin.unwrapped._renderer is None
+        if ok: np.testing.assert_array_equal(twin.render(), img)   # its own renderer, the same picture
+        (o1, r1, *_), (o2, r2, *_) = copy.deepcopy(env).step(a), twin.step(a)
+        np.testing.assert_array_equal(o1, o2); assert r1 == r2
+        twin.close()
+    if arm and not ok: env.unwrapped._renderer = None
+    env.close()
+print("deepcopy and pickle after render():", list(ENVS), "(real renderer)" if ok else "(stand-in renderer)")
 
 # %% [markdown]
 # A short rollout of each task under random actions: the observation components and the reward per step.

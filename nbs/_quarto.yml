@@ -12,7 +12,6 @@ format:
 website:
   twitter-card: true
   open-graph: true
-  repo-actions: [issue]
   navbar:
     background: primary
     search: true

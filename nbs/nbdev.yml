@@ -3,10 +3,10 @@ project:
 
 website:
   title: "ksrl"
-  site-url: "https://ksrl-dev.github.io/ksrl"
+  site-url: "/"
   description: "Posterior sampling model-based RL with a kernelized-Stein-discrepancy coreset (KSRL), as literate nbdev notebooks"
   repo-branch: main
-  repo-url: "https://github.com/ksrl-dev/ksrl"
+  repo-url: ""
 
 format-links:
   - html

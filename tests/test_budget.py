@@ -111,3 +111,50 @@ def test_numpy_scalars_are_numbers():
         with pytest.raises(ValueError, match="`c`"): coreset_floor(2, 0.5, c=bad)
     with pytest.raises(ValueError, match="`alpha`"): thinning_budget(2, np.bool_(False))
     with pytest.raises(TypeError, match="`k` must be an integer"): coreset_floor(np.float64(3.0), 0.5)
+
+def test_regret_sum_any_K_in_bounded_memory():
+    "Large K: first 10^6 terms added one by one, the rest by Euler–Maclaurin; exact to rounding against Hurwitz zeta."
+    import time, tracemalloc
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.dps = 40
+    def ref(K, a):   # Σ_{k<=K} k^-s = ζ(s) - ζ(s, K+1), by analytic continuation for s in (0, 1/2]
+        s = mpmath.mpf(a) / 2
+        return mpmath.mpf(K) if a == 0 else mpmath.zeta(s) - mpmath.zeta(s, K + 1)
+    for a in ALPHAS:
+        for K in (10 ** 6, 10 ** 6 + 1, 3 * 10 ** 6 + 5, 10 ** 9, 10 ** 12, 10 ** 18, 10 ** 100):
+            v = regret_sum(K, a)
+            assert abs(mpmath.mpf(v) / ref(K, a) - 1) < 2e-15, (a, K)
+            assert v <= regret_sum_bound(K, a) * (1 + 1e-12)
+    exact = math.fsum(float((np.arange(i, min(i + 10 ** 6, 5 * 10 ** 6 + 3), dtype=np.float64) ** -0.25).sum())
+                      for i in range(1, 5 * 10 ** 6 + 3, 10 ** 6))   # the exact sum at K = 5e6 + 2, in blocks
+    assert regret_sum(5 * 10 ** 6 + 2, 0.5) == pytest.approx(exact, rel=1e-14)
+    tracemalloc.start(); t0 = time.perf_counter()
+    regret_sum(10 ** 9, 0.5)
+    dt, peak = time.perf_counter() - t0, tracemalloc.get_traced_memory()[1]; tracemalloc.stop()
+    assert peak < 20e6 and dt < 5, (peak, dt)   # was a 16 GB array and 39 s before failing
+    assert regret_sum(10 ** 18, 0) == 1e18
+    with pytest.raises(OverflowError, match="`K` .* too large"): regret_sum(10 ** 400, 0.5)
+    with pytest.raises(OverflowError, match="`K` .* too large"): regret_sum_bound(10 ** 400, 0.5)
+
+def test_coreset_floor_is_exact_for_large_k():
+    "No int64 wrap-round, and no (1 - 1e-12) undercount: the floor is the exact ceiling, checked in 60-digit decimals."
+    import decimal
+    D = decimal.Decimal
+    def is_ceiling(n, k, a, c):
+        with decimal.localcontext() as ctx:
+            ctx.prec = 60
+            v = D(c) ** 2 * D(k) ** (1 + D(a)) * D(k).ln()
+            return D(n - 1) ** 2 < v <= D(n) ** 2
+    for k in (10 ** 6 + 3, 10 ** 12, 10 ** 13, 10 ** 15, 10 ** 18, 2 ** 63 - 1):
+        for a in (0, 0.25, 0.5, 1):
+            for c in (1.0, 2.0, 0.3):
+                n = coreset_floor(k, a, c=c)
+                assert type(n) is int and is_ceiling(n, k, a, c), (k, a, c, n)
+    assert coreset_floor(10 ** 18, 1.0, c=2.0) == 12_875_796_157_736_083_438   # was -9223372036854775808
+    assert coreset_floor(10 ** 13, 1) - math.ceil(math.sqrt(1e26 * math.log(1e13)) * (1 - 1e-12)) >= 5
+    big = np.array([10 ** 12, 10 ** 15, 10 ** 18])
+    fl = coreset_floor(big, 1.0)
+    assert fl.dtype == np.int64 and fl.tolist() == [coreset_floor(int(k), 1.0) for k in big]
+    assert coreset_floor(np.array([[2, 3], [4, 1]]), 0.5).shape == (2, 2)
+    with pytest.raises(OverflowError, match="`k` up to 1000000000000000000 .* beyond int64"): coreset_floor(big, 1.0, c=2.0)
+    with pytest.raises(OverflowError, match="overflows a float"): coreset_floor(10 ** 18, 1.0, c=1e300)

@@ -196,3 +196,100 @@ def test_render(name):
 def test_benchmark_runs():
     rows = E.benchmark_envs(n_steps=50, batch=(20, 5), repeats=2, verbose=False)
     assert {r["env"] for r in rows} == set(NAMES) and all(r["env_steps_per_s"] > 0 for r in rows)
+
+def test_cartpole_reward_propagates_nan():
+    "A NaN in x' or theta' is NaN (not 0, a failure); NaN in the velocities, which the reward ignores, changes nothing."
+    nan = float("nan")
+    s2 = torch.tensor([[nan, 0, 0, 0], [0, 0, nan, 0], [0, nan, 0, nan], [3.0, 0, 0, 0], [0.0, 0, 0, 0]], dtype=torch.float64)
+    r = E.cartpole_reward(torch.zeros(4), torch.zeros(1), s2)
+    assert torch.isnan(r[:2]).all() and r[2:].tolist() == [1.0, 0.0, 1.0] and r.dtype == torch.float64
+    assert torch.isnan(E.cartpole_planning_reward(torch.zeros(4), torch.zeros(1), s2[:2])).all()
+
+@pytest.mark.parametrize("name", NAMES)
+def test_batched_reward_checks_every_argument(name):
+    "Unused arguments too: their last dimension, that all batch shapes broadcast, and real (not bool/complex) values."
+    d_s, d_a, _ = DIMS[name]; fn = E.reward_fn(name)
+    assert fn(torch.zeros(5, d_s), torch.zeros(d_a), torch.zeros(d_s)).shape == (5,)   # the broadcast batch shape
+    assert fn(torch.zeros(d_s), torch.zeros(2, 1, d_a), torch.zeros(3, d_s)).shape == (2, 3)
+    with pytest.raises(ValueError, match=r"`s` has batch shape \(5,\) .* broadcast with `s_next`'s \(3,\)"):
+        fn(torch.zeros(5, d_s), torch.zeros(d_a), torch.zeros(3, d_s))
+    with pytest.raises(ValueError, match=r"`a` has batch shape \(4,\) .* with `s_next` and `s`'s \(3,\)"):
+        fn(torch.zeros(3, d_s), torch.zeros(4, d_a), torch.zeros(3, d_s))
+    with pytest.raises(ValueError, match=rf"`s` must have last dimension {d_s}"): fn(torch.zeros(d_s + 1), torch.zeros(d_a), torch.zeros(d_s))
+    with pytest.raises(ValueError, match=rf"`a` must have last dimension {d_a}"): fn(torch.zeros(d_s), torch.zeros(d_a + 1), torch.zeros(d_s))
+    for arg in range(3):
+        args = [torch.zeros(d_s), torch.zeros(d_a), torch.zeros(d_s)]
+        for bad in (args[arg].bool(), args[arg].to(torch.complex64)):
+            args_bad = list(args); args_bad[arg] = bad
+            with pytest.raises(TypeError, match=rf"`{['s', 'a', 's_next'][arg]}` must hold real numbers"): fn(*args_bad)
+    assert fn(np.zeros(d_s, dtype=np.int64), np.zeros(d_a, dtype=np.int32), np.zeros(d_s, dtype=np.int64)).dtype == torch.get_default_dtype()
+
+@pytest.mark.parametrize("name", NAMES)
+def test_bool_complex_and_string_actions_are_refused(name):
+    env = E.make_env(name, seed=0); d_a = DIMS[name][1]
+    for bad in (np.ones(d_a, dtype=bool), [True] * d_a, np.full(d_a, 0.5 + 1j), [0.1] * (d_a - 1) + [1j], ["0.1"] * d_a,
+                torch.zeros(d_a, dtype=torch.bool), [None] * d_a):
+        with pytest.raises(TypeError, match=rf"`action` must be an array of {d_a} real numbers \(not bool, complex or str\)"):
+            env.step(bad)
+    env.step(np.zeros(d_a, dtype=np.int64)); env.step([0] * d_a); env.step(torch.zeros(d_a))   # integers, tensors: fine
+    env.close()
+
+@pytest.mark.parametrize("name", NAMES)
+def test_step_before_reset_raises_and_numpy_seeds_work(name):
+    env = E.ENVS[name].env_class(); d_a = DIMS[name][1]
+    with pytest.raises(gymnasium.error.ResetNeeded, match=r"step\(\) before calling reset"): env.step(np.zeros(d_a))
+    obs_np, _ = env.reset(seed=np.int64(5)); obs_int, _ = env.reset(seed=5)
+    np.testing.assert_array_equal(obs_np, obs_int); env.step(np.zeros(d_a)); env.close()
+    a, b = E.make_env(name, seed=np.int64(3)), E.make_env(name, seed=3)
+    np.testing.assert_array_equal(a.step(np.zeros(d_a))[0], b.step(np.zeros(d_a))[0])
+    for bad in (3.0, True, "3", np.float64(3)):
+        with pytest.raises(TypeError, match="`seed` must be None or an integer >= 0"): E.make_env(name, seed=bad)
+    with pytest.raises(ValueError, match="`seed` must be >= 0"): E.make_env(name, seed=np.int64(-1))
+
+def test_random_returns_needs_at_least_one_episode():
+    for bad in (0, -2, np.int64(0)):
+        with pytest.raises(ValueError, match="`episodes` must be >= 1"): E.random_returns("cartpole", episodes=bad)
+    for bad in (1.0, True, None, "2"):
+        with pytest.raises(TypeError, match="`episodes` must be an integer >= 1"): E.random_returns("cartpole", episodes=bad)
+    with pytest.raises(TypeError, match="`seed` must be an integer >= 0"): E.random_returns("cartpole", 1, seed=None)
+    assert E.random_returns("pendulum", np.int64(1), np.int64(2)).tolist() == E.random_returns("pendulum", 1, 2).tolist()
+
+@pytest.mark.parametrize("fk", [E.REACHER_KINEMATICS, E.ArmKinematics(E.pusher_model(), "tip")], ids=["reacher", "pusher"])
+def test_kinematics_of_integer_angles_is_computed_in_floating_point(fk):
+    q = torch.tensor([[0, 1, 0, -1, 0, 1, 0], [0, 0, 0, 0, 0, 0, 0]])
+    for f in (fk, fk.site_from_frames):
+        got = f(q)
+        assert got.dtype == torch.get_default_dtype()
+        torch.testing.assert_close(got, f(q.double()).to(got.dtype), rtol=1e-6, atol=1e-6)
+        assert got[1].abs().sum() > 0.5   # q = 0, arm stretched out: not the zero that integer offsets gave
+    np.testing.assert_allclose(fk(np.zeros(7, dtype=np.int64)).numpy(), fk(torch.zeros(7, dtype=torch.float64)).numpy(), atol=1e-6)
+    for bad in (torch.zeros(7, dtype=torch.bool), torch.zeros(7, dtype=torch.complex128)):
+        with pytest.raises(TypeError, match="`q` must hold real joint angles"): fk(bad)
+        with pytest.raises(TypeError, match="`q` must hold real joint angles"): fk.frames(bad)
+    with pytest.raises(ValueError, match="`q` must have last dimension >= 7"): fk(torch.zeros(6))
+
+class _Unpicklable:
+    "Stands in for mujoco.Renderer (a GL context) where MuJoCo cannot render: refuses to be copied or pickled."
+    def __reduce__(self): raise TypeError("cannot pickle a GL context")
+    def close(self): pass
+
+@pytest.mark.parametrize("renderer", ["real", "stand-in"])
+@pytest.mark.parametrize("name", NAMES)
+def test_deepcopy_and_pickle_after_render(name, renderer):
+    "The renderer stays behind (the copy makes its own: the same picture), the copy steps exactly as the original would."
+    import pickle
+    ok, why = E.can_render(); arm = name in ("reacher", "pusher")
+    if renderer == "real" and arm and not ok: pytest.skip(why)
+    kw = dict(width=64, height=64) if arm else {}
+    env = E.make_env(name, seed=0, render_mode="rgb_array", **kw); d_a = DIMS[name][1]
+    env.step(np.full(d_a, 0.1))
+    img = env.render() if renderer == "real" else None
+    if renderer == "stand-in" and arm: env.unwrapped._renderer = _Unpicklable()
+    for twin in (copy.deepcopy(env), pickle.loads(pickle.dumps(env))):
+        if arm: assert twin.unwrapped._renderer is None   # left behind; the original keeps its own
+        if img is not None: np.testing.assert_array_equal(twin.render(), img)
+        o1, r1, *_ = copy.deepcopy(env).step(np.full(d_a, -0.2)); o2, r2, *_ = twin.step(np.full(d_a, -0.2))
+        np.testing.assert_array_equal(o1, o2); assert r1 == r2
+        twin.close()
+    if arm: assert env.unwrapped._renderer is not None
+    env.close()

@@ -27,7 +27,7 @@ nbdev's own Quarto configuration (`nbs/_quarto.yml`, `nbs/nbdev.yml`, `nbs/style
 `nbdev-docs` builds the same site where Quarto exists.
 """
 from __future__ import annotations
-import argparse, base64, html, json, os, re, shutil, subprocess, sys, tarfile, tempfile, time
+import argparse, base64, copy, html, json, os, re, shutil, subprocess, sys, tarfile, tempfile, time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -203,6 +203,10 @@ def isolate_display_math(md: str) -> str:
         return "".join(res)
     return map_prose(md, by_block)
 
+# show_doc links `[source]` to `{git_url}/blob/{branch}/ksrl/....py#L..`; with no git_url (pyproject.toml has no
+# [project.urls] while the project has no public repository) that is a bare `/blob/...` path leading nowhere: dropped.
+HOSTLESS_SOURCE = re.compile(r"\[source\]\((?![A-Za-z][\w+.-]*:)[^)\s]*\)(?:\{[^}\n]*\})?[ \t]*\n?")
+
 class Site:
     "Everything about the pages being built: names, headings, link rewriting."
     def __init__(self, site_url: str):
@@ -231,6 +235,7 @@ class Site:
             stem = self.by_nb.get(m.group(1) + ".ipynb")
             return f"[`{m.group(1)}`]({stem}.md)" if stem else m.group(0)
         def fn(chunk):
+            chunk = HOSTLESS_SOURCE.sub("", chunk)
             chunk = re.sub(r"(?<![\[`])`(\d+[a-zA-Z0-9]*_\w+|index)`(?![`\]])", nbname, chunk)
             chunk = re.sub(r"\[([^\]]*)\]\(" + site + r"([\w./-]*\.html)?(#[^)\s]*)?\)", autolink, chunk)
             chunk = re.sub(r"\[([^\]]*)\]\((?!\w+://)([\w./-]+\.ipynb)(#[^)\s]*)?\)", ipynb, chunk)
@@ -373,8 +378,47 @@ def mathjax_dir() -> Path:
         subprocess.run([npm, "pack", f"mathjax@{MATHJAX_VERSION}", "--silent", "--pack-destination", tmp], check=True,
                        stdout=subprocess.DEVNULL)
         tgz = next(Path(tmp).glob("mathjax-*.tgz"))
-        with tarfile.open(tgz) as tf: tf.extractall(dest, filter="data")
+        with tarfile.open(tgz) as tf: safe_extract(tf, dest)
     return es5
+
+HAS_DATA_FILTER = hasattr(tarfile, "data_filter")  # Python >= 3.11.4 (and 3.12+); Debian 12's python3 is 3.11.2
+
+class UnsafeTarMember(tarfile.TarError):
+    "A tar member that would be written, or would link, outside the destination folder, or is a device or FIFO."
+
+def _inside(path: str, root: str) -> bool:
+    return os.path.commonpath([path, root]) == root
+
+def check_member(m: tarfile.TarInfo, dest: Path) -> tarfile.TarInfo:
+    "A copy of `m` that tarfile's 'data' filter would pass: leading '/' stripped; UnsafeTarMember for `..` names, links to absolute paths or outside `dest`, devices and FIFOs; no set-uid/gid/sticky or group/other write bits, not the archive's owners."
+    root = os.path.realpath(dest)
+    m = copy.copy(m)
+    name = m.name = m.name.lstrip("/" + os.sep)   # as the 'data' filter does: /a/b lands in dest/a/b
+    if re.match(r"[A-Za-z]:", name) or ".." in re.split(r"[/\\]", name):
+        raise UnsafeTarMember(f"tar member {name!r}: a drive letter or a '..' component")
+    target = os.path.realpath(os.path.join(root, name))   # follows links extracted before this member
+    if not _inside(target, root): raise UnsafeTarMember(f"tar member {name!r} would be written outside {dest}")
+    if m.issym() or m.islnk():
+        if m.linkname.startswith(("/", "\\")) or re.match(r"[A-Za-z]:", m.linkname):
+            raise UnsafeTarMember(f"tar member {name!r} links to the absolute path {m.linkname!r}")
+        base = os.path.dirname(os.path.join(root, name)) if m.issym() else root   # hard links name a member
+        if not _inside(os.path.realpath(os.path.join(base, m.linkname)), root):
+            raise UnsafeTarMember(f"tar member {name!r} links outside {dest}: {m.linkname!r}")
+    elif not (m.isfile() or m.isdir()):
+        raise UnsafeTarMember(f"tar member {name!r} is a device or FIFO")
+    if m.mode is not None: m.mode = (m.mode & 0o755) | (0o700 if m.isdir() else 0o600)
+    if hasattr(os, "getuid"): m.uid, m.gid = os.getuid(), os.getgid()   # never chown to the archive's owners
+    m.uname = m.gname = ""
+    return m
+
+def safe_extract(tf: tarfile.TarFile, dest: Path):
+    "Extract `tf` into `dest` with tarfile's 'data' filter where it exists, otherwise member by member through `check_member`."
+    if HAS_DATA_FILTER:
+        tf.extractall(dest, filter="data"); return
+    dest = Path(dest); dest.mkdir(parents=True, exist_ok=True)
+    trusted = {"filter": "fully_trusted"} if hasattr(tarfile, "fully_trusted_filter") else {}  # members checked already
+    for m in tf.getmembers():
+        tf.extract(check_member(m, dest), dest, **trusted)
 
 MATHJAX_KEEP = ("tex-chtml.js", "a11y", "adaptors", "input", "output", "sre", "ui")
 
@@ -408,7 +452,8 @@ def build(out: Path, keep_src: Path | None = None, workers: int = 2, strict: boo
     mod = {}
     exec(compile((ROOT / "ksrl" / "_modidx.py").read_text(), "_modidx", "exec"), mod)
     settings = mod["d"]["settings"]
-    site_url = settings.get("doc_host", "") + settings.get("doc_baseurl", "") + "/"
+    host = settings.get("doc_host", "")   # '' without [project.urls]: nbdev's doc links are then site-absolute paths
+    site_url = (host + settings.get("doc_baseurl", "")).rstrip("/") + "/"
     nbs = discover()
     if not nbs: raise SystemExit("no notebooks in nbs/")
     work = Path(tempfile.mkdtemp(prefix="ksrl-docs-"))
@@ -440,7 +485,7 @@ def build(out: Path, keep_src: Path | None = None, workers: int = 2, strict: boo
         mk = yaml.safe_load((HERE / "mkdocs.yml").read_text())
         nav = [{("Home" if s == "index" else pg["title"]): f"{s}.md"} for s, pg in site.pages.items() if s != "cite"]
         mk.update(site_name=nbdev_cfg.get("title", project["name"]), site_description=project.get("description", ""),
-                  site_url=site_url, docs_dir=str(src), site_dir=str(work / "site"),
+                  site_url=site_url if host else None, docs_dir=str(src), site_dir=str(work / "site"),
                   nav=nav + [{"How to cite / paper": "cite.md"}])
         mk.setdefault("extra", {})["version"] = version()
         (work / "mkdocs.yml").write_text(yaml.safe_dump(mk, sort_keys=False, allow_unicode=True))

@@ -43,9 +43,6 @@ extra_javascript:
   - assets/mathjax/tex-chtml.js
 extra:
   generator: false
-  social:
-    - icon: fontawesome/brands/github
-      link: https://github.com/ksrl-dev/ksrl
 validation:                  # with strict mode these fail the build
   anchors: warn
   unrecognized_links: warn
