@@ -814,9 +814,10 @@ def plot_floor_sweep(root, path=None, last: int = 3):
     for r in tab:
         err = [[r["ret"] - r["ret_min"]], [r["ret_max"] - r["ret"]]]
         if r["algo"] == "ksrl":
-            ax.errorbar(r["size"], r["ret"], yerr=err, fmt=marks.get(r["alpha"], "o"), color="C0", capsize=3, ms=7,
+            col = {0.0: "C0", 0.5: "C2", 1.0: "C3"}.get(r["alpha"], "C4")
+            ax.errorbar(r["size"], r["ret"], yerr=err, fmt=marks.get(r["alpha"], "o"), color=col, capsize=3, ms=7,
                         label=f"KSRL α={r['alpha']:g}")
-            ax.annotate(f"c={r['c']:g}", (r["size"], r["ret"]), textcoords="offset points", xytext=(6, -10), fontsize=7, color="C0")
+            ax.annotate(f"c={r['c']:g}", (r["size"], r["ret"]), textcoords="offset points", xytext=(6, -10), fontsize=7, color=col)
         elif r["algo"] == "random":
             ax.errorbar(r["size"] * 1.04, r["ret"], yerr=err, fmt="x", color="C1", capsize=3, ms=8, label="random buffer, same size (α=½)")
         elif r["algo"] == "mpc-psrl":
@@ -838,7 +839,38 @@ if run_dirs(sweep_root):
     for r in tab:
         print(f"{r['algo']:9} {r['c'] if r['c'] is not None else '':>5} {r['alpha'] if r['alpha'] is not None else '':>4} {r['seeds']:5d} "
               f"{r['episodes']:3d} {r['size']:9.0f} {r['ret']:10.1f} ({r['ret_min']:5.1f}..{r['ret_max']:5.1f}) {r['wall'] / 60:8.2f}")
+    on = [(r["dictionary_size"] == min(r["floor"], r["transitions"])) for d in run_dirs(sweep_root / "ksrl") for r in read_metrics(d)[1:]]
+    print(f"KSRL episodes that ended on the size floor: {sum(on)} of {len(on)}")
 else: print(f"no runs under {sweep_root} yet: run the sweep command above")
+
+# %% [markdown]
+# **What the floor sweep shows** (cart-pole, oracle reward, 15 episodes after the random one, 3 seeds; MPC-PSRL ends with
+# all 3,200 transitions):
+#
+# * **The floor's constant and α set the size, and the size sets the return.** Every KSRL run ended exactly on its floor:
+#   the KSD budget never stopped thinning earlier. Below ≈ 150 points the agent does not learn to balance (α = 0:
+#   17–81 points, returns 14–63); from ≈ 360 points on it matches MPC-PSRL.
+# * **KSRL reaches MPC-PSRL's return with 11% of its data**: $c=0.3$, $\alpha=\tfrac12$ keeps 363 transitions and returned
+#   200 over the last 3 episodes on all 3 seeds, as MPC-PSRL did. That is the default (`ThinConfig`): the smallest
+#   dictionary in the sweep whose every seed matched MPC-PSRL. The paper's "≈ 80% smaller model at equal return"
+#   holds here, and more — *if* the floor is set for it; the theory's own floor ($c=1$ with $f$ in episodes, 13 points
+#   after 15 episodes) is far too small to learn from.
+# * **Which points KSD keeps matters, a little, at and above ≈ 360 points**: at the same sizes, a random subset returned
+#   186 (min 157 over seeds) at 363 points and 183 (min 149) at 605, against KSRL's 200 and 192. At 121 points
+#   random did better (145 vs 114): there KSRL's seeds split (24 to 164).
+# * **α matters only through the size it implies.** Points of different α at similar sizes (α = 0, $c=1$: 161 points,
+#   178; α = ½, $c=0.1$: 121 points, 114) lie on one noisy curve.
+#
+# The next cell shows *why* the score matters this much: on the data of a finished MPC-PSRL run, the **conditional**
+# (unbiased) KSD keeps a tight cluster of states (spread about half the data's) and a model refitted on it is
+# hundreds of times worse than one refitted on a random subset of the same size; the **joint** (paper-literal, biased)
+# score keeps points spread *wider* than the data and its refitted model is as good as or better than random. The
+# reason is in the Stein kernel: with the operator on $e$ only, isolated points cost their diagonal $k_0(h,h)>0$ while
+# neighbours can cancel each other (negative cross terms), so greedy removal strips the periphery first. The joint
+# score's $(s,a)$ part, $\nabla_{s,a}\log p(e\mid s,a)$, is large where the predictive variance changes fast — at the edge
+# of the data — so it protects exactly those points. An unbiased discrepancy is not what makes a good coreset for
+# *learning*; the partial sweep with the conditional score (seed 0, `results/agents/cartpole-floor-conditional`)
+# returned 34 at 121 points and 119 at 363, against the joint score's 114 and 200.
 
 # %% [markdown]
 # ### Every environment: returns against the targets, and where the time goes
@@ -860,7 +892,7 @@ def env_table(roots) -> list[dict]:
             dirs = [d for root in roots for d in run_dirs(Path(root) / task / algo)]
             if task == "cartpole":
                 dirs = [d for root in roots for d in run_dirs(Path(root) / "cartpole-floor" / algo)
-                        if algo == "mpc-psrl" or d.parent.name == "c0.5_a0.5"]
+                        if algo == "mpc-psrl" or d.parent.name == f"c{ThinConfig().floor_c:g}_a{ThinConfig().alpha:g}"]  # the defaults
             if not dirs: continue
             runs = [read_metrics(d) for d in dirs]
             lastret = [float(np.mean([r["return"] for r in rows[-last:]])) for rows in runs]
@@ -886,6 +918,45 @@ def format_env_table(rows) -> str:
 # %%
 tab = env_table([RESULTS, RESULTS / "envs"])
 print(format_env_table(tab) if tab else "no runs yet: run the commands above")
+
+# %% [markdown]
+# **What the table shows** (3 seeds, the pusher 1; `LIGHT_CEM` planner; the table above is recomputed from the committed
+# runs each time this notebook runs):
+#
+# * **Cart-pole, oracle reward: both targets met.** KSRL 200 over the last 3 episodes on every seed with 363 of 3,200
+#   transitions (11%; target ≤ 25%), MPC-PSRL 200.
+# * **Cart-pole, learned reward: MPC-PSRL 150 (just at the target; worst seed 113), KSRL 16 — not met.** The cell below
+#   shows why: KSRL's dictionary is 98–100% zero-reward transitions (the data: ≈ 90%), so its reward model barely
+#   sees a success. Thinning chooses points by the *dynamics'* KSD and ignores the reward model it also starves. Fixes
+#   to try: fit the reward model on all data (it is one more BLR), or put $r$ into $h$ with the reward model's score.
+# * **Pendulum: neither reaches −400** (MPC-PSRL −615, KSRL −770 over the last 3). Individual episodes still swing up
+#   (best ≈ −350), but the sampled models and the 1-second look-ahead (20 steps × 0.05 s) leave many episodes that never
+#   do (≈ −1,500). The paper's own pendulum CEM (100/5/20/5, `results/agents/envs-paper-cem`, same command with no
+#   `cem` override) did not do better: −942 and −881. MPC-PSRL's public code planned 30 steps ahead; that, and longer
+#   runs, are the next things to try.
+# * **Reacher: neither reaches −60** (MPC-PSRL −136, KSRL −142 over the last 5 of 30; MPC-PSRL's public log: −30.5).
+#   Both plateau from episode ≈ 3 (MPC-PSRL) or ≈ 11 (KSRL: its small early dictionaries, 70 points for a 24-dimensional
+#   input at episode 2, are too few). The planner is the likely limit: 100 samples in a 7 × 20-dimensional action space
+#   against the paper's 400 × 25 with 5 iterations, whose cost (≈ 0.37 s a step here) puts one 30-episode run at ≈ 30
+#   minutes. KSRL again keeps ≈ 11% of the data (491 of 4,650) for nearly the same return.
+# * **Pusher (20 episodes, 1 seed):** both learn (−280 random to −117 MPC-PSRL, −138 KSRL, mean of the last 5); KSRL
+#   starts learning later (episode ≈ 11), as on the reacher.
+# * **Wall-clock: KSRL is not faster.** Planning is 85–90% of every run and costs the same whatever the dictionary.
+#   KSRL's training is cheaper (reacher: 18 s against 33 s in total), its thinning costs ≈ 1 s per run, and the totals
+#   come out equal (reacher 3.92 against 3.93 minutes) or slower (cart-pole 1.57 against 1.27 minutes, where KSRL's planning took
+#   longer — in an interleaved measurement on the same states its step took 26–29 ms against 20–22 ms with the same 3
+#   CEM iterations; the cause is not identified). The paper's "up to 50% less wall-clock" does not hold here.
+#
+# Two ablations of KSRL on cart-pole at the defaults (`ksrl sweep ablations`, 3 seeds): the conditional score instead of
+# the joint one returned 156 (worst seed 119) against 200; training the network on all data, the BLR on the dictionary
+# (`net_data="all"`), returned 177 (worst 159) — it did not help, so the results use the dictionary for both, as the paper does.
+
+# %%
+paper_pend = [r for r in env_table([RESULTS / "envs-paper-cem"]) if r["task"] == "pendulum"]
+if paper_pend: print("pendulum with the paper's CEM (100/5/20/5):"); print(format_env_table(paper_pend))
+for name in ["cartpole-conditional-score", "cartpole-net-on-all-data"]:
+    rows = summarize(run_dirs(RESULTS / "envs" / name))
+    if rows: print(name); print(format_summary(rows))
 
 # %%
 for task in ["cartpole-learned-reward", "pendulum", "reacher", "pusher"]:
@@ -947,3 +1018,19 @@ if (ckpt_run / "checkpoint.pt").exists():
         assert wp["conditional", size]["refit_error_ksd"] > wp["conditional", size]["refit_error_random"]
         assert np.mean(wp["conditional", size]["state_spread_ksd"]) < np.mean(wp["conditional", size]["state_spread_all"])
 else: print(f"{ckpt_run}/checkpoint.pt is not there: run the floor sweep first")
+
+# %% [markdown]
+# **Why KSRL fails with the learned reward.** KSD thinning looks at the dynamics only. In cart-pole the reward is 1 until
+# the pole falls or the cart leaves the track and 0 afterwards (absorbing), and most of what an agent that fails sees is
+# the far-away drift after a failure — exactly the spread-out points the joint score keeps. The learned reward is fitted
+# on the dictionary too, so it sees almost nothing but zeros:
+
+# %%
+learned = RESULTS / "envs" / "cartpole-learned-reward"
+for algo in ("ksrl", "mpc-psrl"):
+    for d in run_dirs(learned / algo):
+        if not (d / "checkpoint.pt").exists(): continue
+        ag = load_agent(d); R = ag.data["R"][:, 0]
+        print(f"{algo:9} {d.name}: share of zero-reward transitions — all data {np.mean(R == 0):.3f}, "
+              f"dictionary {np.mean(R[ag.dictionary] == 0):.3f} ({len(ag.dictionary)} points)")
+        if algo == "ksrl": assert np.mean(R[ag.dictionary] == 0) >= np.mean(R == 0)
