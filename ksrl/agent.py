@@ -4,12 +4,12 @@
 
 # %% ../nbs/06_agent.ipynb #b01d84b4
 from __future__ import annotations
-import csv, dataclasses, json, math, numbers, os, platform, subprocess, sys, time, types
+import csv, dataclasses, json, math, numbers, os, platform, subprocess, sys, time, types, warnings
 from dataclasses import dataclass, field, asdict
 from pathlib import Path
 import numpy as np
 import torch
-from tqdm.auto import tqdm
+from tqdm import tqdm
 from .stein import IMQ, conditional_stein_kernel_matrix, stein_kernel_matrix, median_heuristic
 from .core import thin_kernel_matrix
 from .budget import thinning_budget, coreset_floor
@@ -451,6 +451,7 @@ def load_runs(dirs) -> dict:
     return groups
 
 def _curve(runs, key, cumulative=False):
+    "(episodes, values (runs × episodes)) of `key`, cut to the shortest run."
     n = min(len(r) for r in runs)
     a = np.array([[row[key] for row in r[:n]] for r in runs], dtype=float)
     if cumulative: a = np.cumsum(np.nan_to_num(a), 1)
@@ -469,7 +470,8 @@ def plot_runs(dirs, path=None, title: str = ""):
         for a, key, ylabel in [(ax[0], "return", "return"), (ax[1], "dictionary_size", "dictionary size"),
                                (ax[3], "ksd", "KSD of the dictionary"), (ax[4], "posterior_var", "posterior variance (rel.)")]:
             x, y = _curve(runs, key)
-            m, s = np.nanmean(y, 0), np.nanstd(y, 0)
+            with warnings.catch_warnings():   # episode 0 has no KSD: an all-NaN column is expected
+                warnings.simplefilter("ignore", RuntimeWarning); m, s = np.nanmean(y, 0), np.nanstd(y, 0)
             a.plot(x, m, color=col, label=f"{label} ({len(runs)})"); a.fill_between(x, m - s, m + s, color=col, alpha=0.15)
             a.set(xlabel="episode", ylabel=ylabel)
         _, w = _curve(runs, "wall_s", cumulative=True); _, r = _curve(runs, "return")

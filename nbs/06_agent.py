@@ -13,12 +13,12 @@ from nbdev.showdoc import show_doc
 # %%
 #| export
 from __future__ import annotations
-import csv, dataclasses, json, math, numbers, os, platform, subprocess, sys, time, types
+import csv, dataclasses, json, math, numbers, os, platform, subprocess, sys, time, types, warnings
 from dataclasses import dataclass, field, asdict
 from pathlib import Path
 import numpy as np
 import torch
-from tqdm.auto import tqdm
+from tqdm import tqdm
 from ksrl.stein import IMQ, conditional_stein_kernel_matrix, stein_kernel_matrix, median_heuristic
 from ksrl.core import thin_kernel_matrix
 from ksrl.budget import thinning_budget, coreset_floor
@@ -150,6 +150,7 @@ class AgentConfig:
         try: torch.device(self.device)
         except (RuntimeError, TypeError): raise ValueError(f"`device` must be a torch device such as 'cpu' or 'cuda', got {self.device!r}") from None
 
+
 # %% [markdown]
 # Overrides come as keyword arguments: top-level fields by name (`episodes=3`), sub-configs as a dataclass or a dict of
 # their fields (`thin=dict(alpha=0.0)`, `cem=dict(popsize=50)`), and on the command line as `--set thin.alpha=0`.
@@ -206,6 +207,7 @@ def nest(settings: dict) -> dict:
         d[last] = v
     return out
 
+
 # %%
 c = default_config("pusher", "mpc-psrl")
 assert (c.episodes, c.model.layers, c.cem.popsize, c.cem.horizon) == (200, 4, 500, 25)
@@ -222,6 +224,7 @@ with pytest.raises(TypeError, match="`oracle_reward` must be of type bool"): def
 with pytest.raises(ValueError, match="`score` must be one of"): default_config(thin=dict(score="full"))
 with pytest.raises(TypeError, match="`alpha` must be of type float"): default_config(thin=dict(alpha="0.5"))
 assert default_config(thin=dict(alpha=1)).thin.alpha == 1  # an int is a fine float
+
 
 # %% [markdown]
 # ## Thinning the dictionary
@@ -271,6 +274,7 @@ def thin(model: DynamicsModel, S, A, S2, tc: ThinConfig, k: int, floor: int):
     eps = thinning_budget(k, tc.alpha, tc.eps_scale * float(K.diagonal().mean()))
     keep, ksd2 = thin_kernel_matrix(K, eps, min_size=min(floor, n))
     return keep, math.sqrt(max(ksd2, 0.0)), math.sqrt(max(K.sum().item(), 0.0)) / n, eps
+
 
 # %% [markdown]
 # ## The agent
@@ -437,6 +441,7 @@ def episode_seed(seed: int, k: int) -> int:
     "The environment seed of episode k of run `seed` (distinct across runs and episodes)."
     return 1_000_003 * seed + k
 
+
 # %% [markdown]
 # ## Runs on disk: metrics, config, commit, resume
 #
@@ -535,6 +540,7 @@ def read_metrics(path) -> list[dict]:
     p = Path(path); p = p / "metrics.csv" if p.is_dir() else p
     with open(p) as f: return [{k: (float(v) if v not in ("", None) else math.nan) for k, v in r.items()} for r in csv.DictReader(f)]
 
+
 # %% [markdown]
 # ### Checks of the machinery (tiny budgets)
 #
@@ -573,6 +579,7 @@ with tempfile.TemporaryDirectory() as tmp:
             rows = train(env, algo, episodes=1, progress=False, **{**tiny, "max_steps": 10})
             assert len(rows) == 2 and all(math.isfinite(r["return"]) for r in rows)
 
+
 # %% [markdown]
 # ## Which score: conditional or paper-literal
 #
@@ -604,11 +611,13 @@ def score_bias(env: str = "cartpole", n: int = 200, replicates: int = 20, seed: 
         out[score] = (float(np.mean(vals)), float(np.std(vals, ddof=1) / math.sqrt(replicates)))
     return out
 
+
 # %%
 bias = score_bias("cartpole", n=200, replicates=20)
 for k, (mean, se) in bias.items(): print(f"{k:12s} U-statistic KSD² = {mean:+.4f} ± {se:.4f} (s.e., 20 replicates of 200 model-sampled transitions)")
 assert abs(bias["conditional"][0]) < 3 * bias["conditional"][1] + 1e-3       # mean zero: the model is right
 assert bias["joint"][0] > 3 * bias["joint"][1]                              # biased although the model is right
+
 
 # %% [markdown]
 # ## Figures and summaries of runs
@@ -636,6 +645,7 @@ def load_runs(dirs) -> dict:
     return groups
 
 def _curve(runs, key, cumulative=False):
+    "(episodes, values (runs × episodes)) of `key`, cut to the shortest run."
     n = min(len(r) for r in runs)
     a = np.array([[row[key] for row in r[:n]] for r in runs], dtype=float)
     if cumulative: a = np.cumsum(np.nan_to_num(a), 1)
@@ -654,7 +664,8 @@ def plot_runs(dirs, path=None, title: str = ""):
         for a, key, ylabel in [(ax[0], "return", "return"), (ax[1], "dictionary_size", "dictionary size"),
                                (ax[3], "ksd", "KSD of the dictionary"), (ax[4], "posterior_var", "posterior variance (rel.)")]:
             x, y = _curve(runs, key)
-            m, s = np.nanmean(y, 0), np.nanstd(y, 0)
+            with warnings.catch_warnings():   # episode 0 has no KSD: an all-NaN column is expected
+                warnings.simplefilter("ignore", RuntimeWarning); m, s = np.nanmean(y, 0), np.nanstd(y, 0)
             a.plot(x, m, color=col, label=f"{label} ({len(runs)})"); a.fill_between(x, m - s, m + s, color=col, alpha=0.15)
             a.set(xlabel="episode", ylabel=ylabel)
         _, w = _curve(runs, "wall_s", cumulative=True); _, r = _curve(runs, "return")
@@ -683,6 +694,7 @@ def format_summary(rows) -> str:
     head = f"{'run':34} {'seeds':>5} {'ep':>3} {'last-3 return':>14} {'(min)':>7} {'final |D|':>9} {'wall min':>8} {'plan s':>7} {'train s':>7} {'thin s':>6}"
     return "\n".join([head] + [f"{r['label']:34} {r['seeds']:5d} {r['episodes']:3d} {r['last_return']:14.1f} {r['last_return_min']:7.1f} "
                                f"{r['final_size']:9.0f} {r['wall_min']:8.2f} {r['plan_s']:7.1f} {r['train_s']:7.1f} {r['thin_s']:6.1f}" for r in rows])
+
 
 # %% [markdown]
 # ## Many runs: jobs on local processes
@@ -766,6 +778,7 @@ def ablation_jobs(root, seeds=(0, 1, 2), **overrides) -> list:
     return [(root / f"cartpole-{name}/ksrl/s{seed}", dict(env="cartpole", algo="ksrl", seed=seed, thin=th, **overrides))
             for seed in seeds for name, th in [("conditional-score", dict(score="conditional")), ("net-on-all-data", dict(net_data="all"))]]
 
+
 # %% [markdown]
 # ## Results
 #
@@ -831,6 +844,7 @@ def plot_floor_sweep(root, path=None, last: int = 3):
     if path is not None: fig.savefig(path, dpi=100)
     return fig, tab
 
+
 # %%
 sweep_root = RESULTS / "cartpole-floor"
 if run_dirs(sweep_root):
@@ -863,7 +877,7 @@ else: print(f"no runs under {sweep_root} yet: run the sweep command above")
 #
 # The next cell shows *why* the score matters this much: on the data of a finished MPC-PSRL run, the **conditional**
 # (unbiased) KSD keeps a tight cluster of states (spread about half the data's) and a model refitted on it is
-# hundreds of times worse than one refitted on a random subset of the same size; the **joint** (paper-literal, biased)
+# 15–150 times worse (one-step error) than one refitted on a random subset of the same size; the **joint** (paper-literal, biased)
 # score keeps points spread *wider* than the data and its refitted model is as good as or better than random. The
 # reason is in the Stein kernel: with the operator on $e$ only, isolated points cost their diagonal $k_0(h,h)>0$ while
 # neighbours can cancel each other (negative cross terms), so greedy removal strips the periphery first. The joint
@@ -915,6 +929,7 @@ def format_env_table(rows) -> str:
                      f"{tgt:>7} {met:>4} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
     return "\n".join(lines)
 
+
 # %%
 tab = env_table([RESULTS, RESULTS / "envs"])
 print(format_env_table(tab) if tab else "no runs yet: run the commands above")
@@ -963,6 +978,7 @@ for task in ["cartpole-learned-reward", "pendulum", "reacher", "pusher"]:
     dirs = run_dirs(RESULTS / "envs" / task)
     if dirs: plot_runs(dirs, title=f"{task} (commands above; mean ± std over seeds)"); plt.show()
 
+
 # %% [markdown]
 # ### Which points does KSD thinning keep?
 #
@@ -1001,6 +1017,7 @@ def which_points(run_dir, size: int, seed: int = 0, tc: ThinConfig | None = None
         out[f"refit_error_{name}"] = float(np.sqrt((((mu.numpy() - D["S2"]) / ag.scale) ** 2).mean()))
     out["state_spread_all"] = (np.abs(D["S"] - D["S"].mean(0)) / D["S"].std(0)).mean(0).round(3).tolist()
     return out
+
 
 # %%
 ckpt_run = RESULTS / "cartpole-floor" / "mpc-psrl" / "s0"

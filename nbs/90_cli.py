@@ -131,7 +131,6 @@ print(f"dictionary {rows[-1]['kept']} of {rows[-1]['stream']}, KSD {rows[-1]['ks
       f"{rows[-1]['ksd_stream']:.3f}; {rows[-1]['left_mode_fraction']:.0%} of the dictionary in the left mode")
 assert rows[-1]["kept"] == rows[-1]["floor"] and rows[-1]["ksd_dictionary"] > rows[-1]["ksd_stream"]
 
-
 # %% [markdown]
 # ## The demo: KSRL against MPC-PSRL on cart-pole
 #
@@ -170,6 +169,7 @@ def _check_out(out) -> Path:
     if not os.access(out, os.W_OK): raise ValueError(f"`out` {str(out)!r} is not writable")
     return out
 
+
 # %% [markdown]
 # A tiny run of the same code path (2 episodes of 30 steps, a very small planner), as the test suite runs it:
 
@@ -180,6 +180,7 @@ with tempfile.TemporaryDirectory() as tmp:
     assert {r["label"].split()[0] for r in summ} == {"ksrl", "mpc-psrl"} and (Path(tmp) / "demo.png").exists()
     assert (Path(tmp) / "mpc-psrl" / "metrics.csv").exists() and (Path(tmp) / "summary.txt").read_text().startswith("run")
 with pytest.raises(ValueError, match="`out`"): run_rl_demo(out="", progress=False)
+
 
 # %% [markdown]
 # ## The `ksrl` command

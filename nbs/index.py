@@ -63,6 +63,22 @@
 # with α (Gaussian, 3 seeds, K = 200: 0.27 at α = 0 to −0.02 at α = 1). These are the kind of findings this
 # package reports rather than assumes.
 #
+# ## What the agents show so far
+#
+# ![Cart-pole, oracle reward: return against final dictionary size for KSRL (floor constant c, α), a random buffer of the same size, and MPC-PSRL](images/agents/floor_sweep.png)
+#
+# *The figure is `.venv/bin/ksrl plot-sweep results/agents/cartpole-floor --out nbs/images/agents/floor_sweep.png`, drawn
+# from the committed runs of `.venv/bin/ksrl sweep floor --out results/agents/cartpole-floor` (cart-pole, oracle reward,
+# 15 episodes, 3 seeds, a planner lighter than the paper's; `06_agent`).* On cart-pole **KSRL matches MPC-PSRL's return
+# (200 over the last 3 episodes, every seed) with 363 of the 3,200 transitions (11%)** — the paper's "≈ 80% smaller
+# model" holds — but only because the size floor is set for it: every KSRL episode ended exactly on its floor, the KSD
+# budget never bound, and the theory's own floor would keep 13 points. At the same sizes a random subset does almost
+# as well (186 at 363 points, 183 at 605, against KSRL's 200 and 192). KSRL was **not** faster: planning is ≈ 85–90% of
+# the time and costs the same for any dictionary. And the score the paper writes down (the conditional's gradient in
+# every coordinate) is biased as a discrepancy, yet it is the one that works: the unbiased conditional KSD keeps a
+# tight cluster of states and its agent learns far worse. `06_agent` has the figures, the other environments and the
+# learned-reward runs.
+#
 # From Python, once installed:
 #
 # ```python
