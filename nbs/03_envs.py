@@ -1223,6 +1223,8 @@ if ok:
 
 # %%
 import pickle, threading
+
+# %%
 for name in ENVS:
     arm, a = name in ("reacher", "pusher"), np.full(ENVS[name].act_dim, 0.1)
     env = make_env(name, seed=0, render_mode="rgb_array"); env.step(np.zeros(ENVS[name].act_dim))

@@ -573,7 +573,9 @@ def random_transitions(name: str, steps: int, seed: int = 0):
 
 
 # %%
-from ksrl.envs import ENVS, make_env, reward_fn
+from ksrl.envs import reward_fn
+
+# %%
 S, A, S2, R = random_transitions("cartpole", 600, seed=0)
 dm = DynamicsModel(4, 1, ModelConfig(hidden=64, epochs=10), seed=0).fit_transitions(S, A, S2, torch.Generator().manual_seed(0))
 St, At, S2t = (torch.from_numpy(v[:50]).requires_grad_(True) for v in (S, A, S2))

@@ -111,6 +111,8 @@ def plot_demo(rows, stream, keep, path, alpha, seed):
 # %%
 import tempfile
 import pytest
+
+# %%
 with tempfile.TemporaryDirectory() as tmp:
     rows = run_demo(episodes=8, horizon=30, out=tmp, progress=False)
     assert (Path(tmp) / "demo.png").exists() and len(open(Path(tmp) / "steps.csv").readlines()) == 9
@@ -278,7 +280,6 @@ def main(argv=None):
 if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"): main()  # not in notebooks/nbdev
 
 # %%
-import pytest
 with pytest.raises(SystemExit): main(["thin-demo", "--episodes", "x"])  # argparse refuses a non-integer
 with pytest.raises(ValueError, match="`episodes`"): run_demo(episodes=0, progress=False)
 with pytest.raises(SystemExit): main(["thin-demo", "--alpha", "2"])  # out of [0, 1]: argparse-style usage error
