@@ -65,6 +65,7 @@ class AgentConfig:
     oracle_reward: bool = True       # plan with the known reward; False: learn it (a second network + BLR)
     planning_reward: bool = True     # cart-pole only: plan with cos(theta) - 0.01 x^2 (MPC-PSRL's), not the 0/1 env reward
     max_steps: int | None = None     # cut episodes to this many steps (tiny test runs); None: the task's horizon H
+    reward_data: str = "dictionary"  # fit the learned reward on the "dictionary" (paper) or on "all" transitions seen
     threads: int = 1                 # torch threads (1: small ops on 2 loaded cores collapse with 2, see 03_envs)
     device: str = "cpu"
     model: ModelConfig = ModelConfig()
@@ -80,6 +81,7 @@ class AgentConfig:
         if not (_is_int(self.seed) and self.seed >= 0): raise ValueError(f"`seed` must be an integer >= 0, got {self.seed!r}")
         if self.max_steps is not None and not (_is_int(self.max_steps) and self.max_steps >= 1):
             raise ValueError(f"`max_steps` must be None or a positive integer, got {self.max_steps!r}")
+        if self.reward_data not in ("dictionary", "all"): raise ValueError(f"`reward_data` must be 'dictionary' or 'all', got {self.reward_data!r}")
         for k in ["oracle_reward", "planning_reward"]:
             if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
         for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("thin", ThinConfig)]:
@@ -250,7 +252,8 @@ class PSRLAgent:
             self.model.fit_posterior_transitions(D["S"][idx], D["A"][idx], D["S2"][idx])
         else: self.model.fit_transitions(D["S"][idx], D["A"][idx], D["S2"][idx], self.gen)
         if self.reward_model is not None:
-            self.reward_model.fit_rewards(D["S"][idx], D["A"][idx], D["S2"][idx], D["R"][idx], self.gen)
+            r = idx if self.cfg.reward_data == "dictionary" else slice(None)
+            self.reward_model.fit_rewards(D["S"][r], D["A"][r], D["S2"][r], D["R"][r], self.gen)
 
     # -- metrics ----------------------------------------------------------------------------------------------------
     def model_error(self, ep) -> float:
@@ -570,10 +573,12 @@ def agent_jobs(root, seeds=(0, 1, 2), envs=("cartpole", "pendulum", "reacher", "
     return jobs
 
 def ablation_jobs(root, seeds=(0, 1, 2), **overrides) -> list:
-    "KSRL on cart-pole (defaults) with the conditional score instead of the joint one, and with the network trained on all data."
+    "KSRL on cart-pole (defaults): the conditional score instead of the joint one; the network on all data; the learned reward on all data."
     root, overrides = Path(root), {"cem": LIGHT_CEM, **overrides}
-    return [(root / f"cartpole-{name}/ksrl/s{seed}", dict(env="cartpole", algo="ksrl", seed=seed, thin=th, **overrides))
+    jobs = [(root / f"cartpole-{name}/ksrl/s{seed}", dict(env="cartpole", algo="ksrl", seed=seed, thin=th, **overrides))
             for seed in seeds for name, th in [("conditional-score", dict(score="conditional")), ("net-on-all-data", dict(net_data="all"))]]
+    return jobs + [(root / f"cartpole-learned-reward-on-all-data/ksrl/s{seed}",   # the learned reward fitted on all data
+                    dict(env="cartpole", algo="ksrl", seed=seed, oracle_reward=False, reward_data="all", **overrides)) for seed in seeds]
 
 # %% ../nbs/06_agent.ipynb #efc00363
 import ksrl as _ksrl

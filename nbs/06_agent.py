@@ -128,6 +128,7 @@ class AgentConfig:
     oracle_reward: bool = True       # plan with the known reward; False: learn it (a second network + BLR)
     planning_reward: bool = True     # cart-pole only: plan with cos(theta) - 0.01 x^2 (MPC-PSRL's), not the 0/1 env reward
     max_steps: int | None = None     # cut episodes to this many steps (tiny test runs); None: the task's horizon H
+    reward_data: str = "dictionary"  # fit the learned reward on the "dictionary" (paper) or on "all" transitions seen
     threads: int = 1                 # torch threads (1: small ops on 2 loaded cores collapse with 2, see 03_envs)
     device: str = "cpu"
     model: ModelConfig = ModelConfig()
@@ -143,6 +144,7 @@ class AgentConfig:
         if not (_is_int(self.seed) and self.seed >= 0): raise ValueError(f"`seed` must be an integer >= 0, got {self.seed!r}")
         if self.max_steps is not None and not (_is_int(self.max_steps) and self.max_steps >= 1):
             raise ValueError(f"`max_steps` must be None or a positive integer, got {self.max_steps!r}")
+        if self.reward_data not in ("dictionary", "all"): raise ValueError(f"`reward_data` must be 'dictionary' or 'all', got {self.reward_data!r}")
         for k in ["oracle_reward", "planning_reward"]:
             if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
         for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("thin", ThinConfig)]:
@@ -366,7 +368,8 @@ class PSRLAgent:
             self.model.fit_posterior_transitions(D["S"][idx], D["A"][idx], D["S2"][idx])
         else: self.model.fit_transitions(D["S"][idx], D["A"][idx], D["S2"][idx], self.gen)
         if self.reward_model is not None:
-            self.reward_model.fit_rewards(D["S"][idx], D["A"][idx], D["S2"][idx], D["R"][idx], self.gen)
+            r = idx if self.cfg.reward_data == "dictionary" else slice(None)
+            self.reward_model.fit_rewards(D["S"][r], D["A"][r], D["S2"][r], D["R"][r], self.gen)
 
     # -- metrics ----------------------------------------------------------------------------------------------------
     def model_error(self, ep) -> float:
@@ -773,10 +776,12 @@ def agent_jobs(root, seeds=(0, 1, 2), envs=("cartpole", "pendulum", "reacher", "
     return jobs
 
 def ablation_jobs(root, seeds=(0, 1, 2), **overrides) -> list:
-    "KSRL on cart-pole (defaults) with the conditional score instead of the joint one, and with the network trained on all data."
+    "KSRL on cart-pole (defaults): the conditional score instead of the joint one; the network on all data; the learned reward on all data."
     root, overrides = Path(root), {"cem": LIGHT_CEM, **overrides}
-    return [(root / f"cartpole-{name}/ksrl/s{seed}", dict(env="cartpole", algo="ksrl", seed=seed, thin=th, **overrides))
+    jobs = [(root / f"cartpole-{name}/ksrl/s{seed}", dict(env="cartpole", algo="ksrl", seed=seed, thin=th, **overrides))
             for seed in seeds for name, th in [("conditional-score", dict(score="conditional")), ("net-on-all-data", dict(net_data="all"))]]
+    return jobs + [(root / f"cartpole-learned-reward-on-all-data/ksrl/s{seed}",   # the learned reward fitted on all data
+                    dict(env="cartpole", algo="ksrl", seed=seed, oracle_reward=False, reward_data="all", **overrides)) for seed in seeds]
 
 
 # %% [markdown]
@@ -940,10 +945,11 @@ print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 #
 # * **Cart-pole, oracle reward: both targets met.** KSRL 200 over the last 3 episodes on every seed with 363 of 3,200
 #   transitions (11%; target ≤ 25%), MPC-PSRL 200.
-# * **Cart-pole, learned reward: MPC-PSRL 150 (just at the target; worst seed 113), KSRL 16 — not met.** The cell below
-#   shows why: KSRL's dictionary is 98–100% zero-reward transitions (the data: ≈ 90%), so its reward model barely
-#   sees a success. Thinning chooses points by the *dynamics'* KSD and ignores the reward model it also starves. Fixes
-#   to try: fit the reward model on all data (it is one more BLR), or put $r$ into $h$ with the reward model's score.
+# * **Cart-pole, learned reward: MPC-PSRL 150 (just at the target; worst seed 113), KSRL 16 — not met.** KSRL's
+#   dictionary is 98–100% zero-reward transitions (the data: ≈ 90%; cell below), so its reward model barely sees a
+#   success — but that is not the whole cause: fitting the learned reward on *all* data (`reward_data="all"`, an
+#   ablation below) did not help (≈ 10 over the last 3 episodes). The dynamics dictionary itself, full of post-failure
+#   drift, is the next suspect; putting $r$ into $h$, or a floor on balancing-region points, are the next things to try.
 # * **Pendulum: neither reaches −400** (MPC-PSRL −615, KSRL −770 over the last 3). Individual episodes still swing up
 #   (best ≈ −350), but the sampled models and the 1-second look-ahead (20 steps × 0.05 s) leave many episodes that never
 #   do (≈ −1,500). The paper's own pendulum CEM (100/5/20/5, `results/agents/envs-paper-cem`, same command with no
@@ -965,11 +971,13 @@ print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 # Two ablations of KSRL on cart-pole at the defaults (`ksrl sweep ablations`, 3 seeds): the conditional score instead of
 # the joint one returned 156 (worst seed 119) against 200; training the network on all data, the BLR on the dictionary
 # (`net_data="all"`), returned 177 (worst 159) — it did not help, so the results use the dictionary for both, as the paper does.
+# With the learned reward, fitting the reward model on all data (`reward_data="all"`) left KSRL where it was (last-3
+# returns ≈ 10, table below).
 
 # %%
 paper_pend = [r for r in env_table([RESULTS / "envs-paper-cem"]) if r["task"] == "pendulum"]
 if paper_pend: print("pendulum with the paper's CEM (100/5/20/5):"); print(format_env_table(paper_pend))
-for name in ["cartpole-conditional-score", "cartpole-net-on-all-data"]:
+for name in ["cartpole-conditional-score", "cartpole-net-on-all-data", "cartpole-learned-reward-on-all-data"]:
     rows = summarize(run_dirs(RESULTS / "envs" / name))
     if rows: print(name); print(format_summary(rows))
 
@@ -1037,10 +1045,11 @@ if (ckpt_run / "checkpoint.pt").exists():
 else: print(f"{ckpt_run}/checkpoint.pt is not there: run the floor sweep first")
 
 # %% [markdown]
-# **Why KSRL fails with the learned reward.** KSD thinning looks at the dynamics only. In cart-pole the reward is 1 until
-# the pole falls or the cart leaves the track and 0 afterwards (absorbing), and most of what an agent that fails sees is
-# the far-away drift after a failure — exactly the spread-out points the joint score keeps. The learned reward is fitted
-# on the dictionary too, so it sees almost nothing but zeros:
+# **KSRL with the learned reward.** KSD thinning looks at the dynamics only. In cart-pole the reward is 1 until the pole
+# falls or the cart leaves the track and 0 afterwards (absorbing), and most of what an agent that fails sees is the
+# far-away drift after a failure — exactly the spread-out points the joint score keeps. A reward model fitted on the
+# dictionary sees almost nothing but zeros (below); one fitted on all data did no better (the ablation above), so this
+# is a symptom of the failure, not its only cause:
 
 # %%
 learned = RESULTS / "envs" / "cartpole-learned-reward"

@@ -28,8 +28,9 @@ def test_same_size_ablations_follow_the_floor(algo):
     rows = train("cartpole", algo, episodes=3, progress=False, **TINY)
     assert [r["dictionary_size"] for r in rows[1:]] == [min(r["floor"], r["transitions"]) for r in rows[1:]]
 
-def test_learned_reward_runs():
-    rows = train("cartpole", "ksrl", episodes=2, oracle_reward=False, progress=False, **TINY)
+@pytest.mark.parametrize("reward_data", ["dictionary", "all"])
+def test_learned_reward_runs(reward_data):
+    rows = train("cartpole", "ksrl", episodes=2, oracle_reward=False, reward_data=reward_data, progress=False, **TINY)
     assert len(rows) == 3 and all(math.isfinite(r["return"]) for r in rows)
 
 def test_resume_after_a_real_interruption_gives_the_same_rows(tmp_path):
@@ -66,7 +67,7 @@ def test_existing_folder_needs_resume_or_force_and_loses_nothing(tmp_path):
     (dict(episodes=0), ValueError, "`episodes`"), (dict(episodes=1.5), TypeError, "`episodes`"),
     (dict(thin=dict(alpha=2.0)), ValueError, "`alpha`"), (dict(thin=dict(bogus=1)), ValueError, "unknown setting `bogus`"),
     (dict(cem=dict(popsize="many")), TypeError, "`popsize`"), (dict(oracle_reward=1), TypeError, "`oracle_reward`"),
-    (dict(device="gpu0"), ValueError, "`device`")])
+    (dict(device="gpu0"), ValueError, "`device`"), (dict(reward_data="some"), ValueError, "`reward_data`")])
 def test_bad_config_is_refused_before_any_work(kw, exc, match, tmp_path):
     kw = {"env": "cartpole", "algo": "ksrl", **kw}
     with pytest.raises(exc, match=match): train(out=tmp_path / "x", progress=False, **kw)
