@@ -107,6 +107,7 @@ class ThinConfig:
     score: str = "joint"          # "joint": the paper-literal score on all of h (default, see below); "conditional": s' only
     lengthscale: float | str = "median"
     net_data: str = "dictionary"  # train the network on the "dictionary" (paper) or on "all" transitions seen
+    reward_in_h: bool = False     # learned reward only: add the reward model's scaled residual of r to h (below)
 
     def __post_init__(self):
         if not (_is_real(self.alpha) and 0 <= self.alpha <= 1): raise ValueError(f"`alpha` must be in [0, 1], got {self.alpha!r}")
@@ -115,6 +116,7 @@ class ThinConfig:
             if not (_is_real(v) and math.isfinite(v) and v > 0): raise ValueError(f"`{k}` must be a positive number, got {v!r}")
         for k, allowed in [("floor_unit", ("transitions", "episodes")), ("score", SCORES), ("net_data", ("dictionary", "all"))]:
             if getattr(self, k) not in allowed: raise ValueError(f"`{k}` must be one of {allowed}, got {getattr(self, k)!r}")
+        if not isinstance(self.reward_in_h, bool): raise TypeError(f"`reward_in_h` must be True or False, got {self.reward_in_h!r}")
         if self.lengthscale != "median" and not (_is_real(self.lengthscale) and self.lengthscale > 0):
             raise ValueError(f"`lengthscale` must be 'median' or a positive number, got {self.lengthscale!r}")
 
@@ -149,6 +151,7 @@ class AgentConfig:
             if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
         for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("thin", ThinConfig)]:
             if not isinstance(getattr(self, k), cls): raise TypeError(f"`{k}` must be a {cls.__name__}, got {type(getattr(self, k)).__name__}")
+        if self.thin.reward_in_h and self.oracle_reward: raise ValueError("`thin.reward_in_h` needs a learned reward: set `oracle_reward=False`")
         try: torch.device(self.device)
         except (RuntimeError, TypeError): raise ValueError(f"`device` must be a torch device such as 'cpu' or 'cuda', got {self.device!r}") from None
 
@@ -242,19 +245,44 @@ def size_floor(tc: ThinConfig, k: int, transitions: int) -> int:
     "The dictionary's minimum size after episode index k with `transitions` seen: ceil(c f(.)) in the configured unit."
     return int(coreset_floor(max(2, transitions if tc.floor_unit == "transitions" else k), tc.alpha, tc.floor_c))
 
-def points_and_scores(model: DynamicsModel, S, A, S2, score: str):
-    "h = (s, a, e), e = (s' - mean(s, a)) / σ the model's scaled residual, and the score of p(e | s, a): e block or all of h."
+def _predictive_torch(m, X):
+    "Predictive (mean, var) of a NeuralBLR at X (float64 tensor), differentiable in X through the network and the BLR."
+    z = m.net.features(X.float()).double()
+    F = torch.cat([z, torch.ones(len(z), 1, dtype=z.dtype, device=z.device)], 1)
+    b = m.blr
+    sd, mean = m.net.y_std.double(), m.net.y_mean.double()
+    return (F @ b.mean) * sd + mean, (b.noise + ((F @ b.V) ** 2) @ b.cdiag) * sd ** 2
+
+def points_and_scores(model: DynamicsModel, S, A, S2, score: str, reward=None):
+    """h = (s, a, e), e = (s' - mean(s, a)) / σ the model's scaled residual, and the score of p(e | s, a): e block or all of h.
+    `reward=(reward_model, R)` appends e_r = (r - mean(s, a, s')) / σ_r, the reward model's scaled residual, to h; the
+    score is then that of p(e, e_r | s, a) = p(e | s, a) p(e_r | s, a, s'(s, a, e))."""
     St, At = torch.from_numpy(S), torch.from_numpy(A)
     if score == "joint": St.requires_grad_(True); At.requires_grad_(True)
     mu, var = model.predict_torch(St, At)                # predictive of s' given (s, a)
     sig = var.detach().mean(0).sqrt()                    # one scale per s' dimension
     E = (torch.from_numpy(S2) - mu.detach()) / sig
     sE = -E * sig ** 2 / var.detach()                    # ∇_e log p(e | s, a)
-    H = np.hstack([S, A, E.numpy()])
-    if score == "conditional": return H, sE.numpy()
-    logp = (-0.5 * ((sig * E) ** 2 / var + torch.log(var))).sum()   # log p(e | s, a) + const, e held fixed
-    gS, gA = torch.autograd.grad(logp, (St, At))
-    return H, np.hstack([gS.numpy(), gA.numpy(), sE.numpy()])
+    if reward is None:
+        H = np.hstack([S, A, E.numpy()])
+        if score == "conditional": return H, sE.numpy()
+        logp = (-0.5 * ((sig * E) ** 2 / var + torch.log(var))).sum()   # log p(e | s, a) + const, e held fixed
+        gS, gA = torch.autograd.grad(logp, (St, At))
+        return H, np.hstack([gS.numpy(), gA.numpy(), sE.numpy()])
+    rm, R = reward
+    R = torch.as_tensor(np.asarray(R, dtype=np.float64)).reshape(-1, 1)
+    Et = E.clone().requires_grad_(True)
+    S2t = mu + sig * Et if score == "joint" else torch.from_numpy(S2)     # s' as a function of (s, a, e)
+    mr, vr = _predictive_torch(rm, torch.cat([St, At, S2t], 1))
+    sr = vr.detach().mean(0).sqrt()
+    Er = (R - mr.detach()) / sr
+    H = np.hstack([S, A, E.numpy(), Er.numpy()])
+    sEr = -Er * sr ** 2 / vr.detach()                    # ∇_{e_r} log p(e_r | s, a, s')
+    if score == "conditional": return H, np.hstack([sE.numpy(), sEr.numpy()])
+    # e_r held fixed: r = mean_r + σ_r e_r moves with (s, a, e) through the reward model's mean
+    logp = (-0.5 * ((sig * Et) ** 2 / var + torch.log(var))).sum() + (-0.5 * ((sr * Er) ** 2 / vr + torch.log(vr))).sum()
+    gS, gA, gE = torch.autograd.grad(logp, (St, At, Et))
+    return H, np.hstack([gS.numpy(), gA.numpy(), gE.numpy(), sEr.numpy()])
 
 def stein_matrix(H, score, d_next: int, tc: ThinConfig) -> torch.Tensor:
     "Stein kernel matrix of standardised points H (the last `d_next` columns are s') with scores `score`."
@@ -267,11 +295,12 @@ def stein_matrix(H, score, d_next: int, tc: ThinConfig) -> torch.Tensor:
         return conditional_stein_kernel_matrix(Hs, score * scale[dims], dims, kern)
     return stein_kernel_matrix(torch.from_numpy(Hs), torch.from_numpy(score * scale), kern)
 
-def thin(model: DynamicsModel, S, A, S2, tc: ThinConfig, k: int, floor: int):
+def thin(model: DynamicsModel, S, A, S2, tc: ThinConfig, k: int, floor: int, reward=None):
     "KSD-Thinning of the candidates (S, A, S2): (kept positions, KSD of the kept, KSD of all candidates, eps_k)."
     model.fit_posterior_transitions(S, A, S2)                  # φ_{D̃}: the posterior given the candidates
-    H, sc = points_and_scores(model, S, A, S2, tc.score)
-    K = stein_matrix(H, sc, S.shape[1], tc)
+    if reward is not None: reward[0].fit_posterior(np.hstack([S, A, S2]), np.asarray(reward[1]).reshape(-1, 1))
+    H, sc = points_and_scores(model, S, A, S2, tc.score, reward)
+    K = stein_matrix(H, sc, S.shape[1] + (reward is not None), tc)
     n = len(K)
     eps = thinning_budget(k, tc.alpha, tc.eps_scale * float(K.diagonal().mean()))
     keep, ksd2 = thin_kernel_matrix(K, eps, min_size=min(floor, n))
@@ -356,8 +385,9 @@ class PSRLAgent:
         if cfg.algo == "random": return np.sort(self.rng.choice(cand, size=min(floor, len(cand)), replace=False)), info
         if cfg.algo == "fifo": return cand[-floor:], info
         D = self.data
+        reward = (self.reward_model, D["R"][cand]) if cfg.thin.reward_in_h else None
         keep, info["ksd"], info["ksd_candidates"], info["eps"] = thin(self.model, D["S"][cand], D["A"][cand], D["S2"][cand],
-                                                                      cfg.thin, k + 1, floor)
+                                                                      cfg.thin, k + 1, floor, reward)
         return cand[keep], info
 
     def fit(self):
@@ -476,8 +506,14 @@ def _atomic_write(path: Path, write):
     tmp = path.with_name(path.name + ".tmp")
     write(tmp); os.replace(tmp, path)
 
+def _with_new_fields(d: dict, base: dict) -> dict:
+    "`d` with the fields it lacks (settings added after it was saved) taken from `base`, the dataclass defaults."
+    return {k: (_with_new_fields(d[k], v) if isinstance(v, dict) and isinstance(d.get(k), dict) else d.get(k, v)) for k, v in base.items()} | \
+           {k: v for k, v in d.items() if k not in base}
+
 def _comparable(cfg_dict: dict) -> dict:
-    d = json.loads(json.dumps(cfg_dict)); d.pop("episodes", None); return d
+    d = _with_new_fields(json.loads(json.dumps(cfg_dict)), json.loads(json.dumps(asdict(AgentConfig()))))
+    d.pop("episodes", None); return d
 
 def prepare_run_dir(cfg: AgentConfig, out, resume: bool = False, force: bool = False) -> Path | None:
     "Check the run folder before any work; returns it (None when `out` is None). Raises ValueError with the reason."

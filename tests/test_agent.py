@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np, pytest, torch
 from ksrl.agent import (ALGOS, AgentConfig, ThinConfig, default_config, train, read_metrics, size_floor, stein_matrix,
                         points_and_scores, u_statistic)
-from ksrl.models import DynamicsModel, ModelConfig, random_transitions
+from ksrl.models import DynamicsModel, ModelConfig, RewardModel, random_transitions
 
 TINY = dict(max_steps=20, cem=dict(popsize=20, elites=4, horizon=5, iterations=2), model=dict(hidden=16, epochs=1, min_steps=10),
             reward_model=dict(hidden=16, epochs=1, min_steps=10), thin=dict(floor_c=0.05))
@@ -28,9 +28,10 @@ def test_same_size_ablations_follow_the_floor(algo):
     rows = train("cartpole", algo, episodes=3, progress=False, **TINY)
     assert [r["dictionary_size"] for r in rows[1:]] == [min(r["floor"], r["transitions"]) for r in rows[1:]]
 
-@pytest.mark.parametrize("reward_data", ["dictionary", "all"])
-def test_learned_reward_runs(reward_data):
-    rows = train("cartpole", "ksrl", episodes=2, oracle_reward=False, reward_data=reward_data, progress=False, **TINY)
+@pytest.mark.parametrize("reward_data,reward_in_h", [("dictionary", False), ("all", False), ("dictionary", True)])
+def test_learned_reward_runs(reward_data, reward_in_h):
+    tiny = {**TINY, "thin": {**TINY["thin"], "reward_in_h": reward_in_h}}
+    rows = train("cartpole", "ksrl", episodes=2, oracle_reward=False, reward_data=reward_data, progress=False, **tiny)
     assert len(rows) == 3 and all(math.isfinite(r["return"]) for r in rows)
 
 def test_resume_after_a_real_interruption_gives_the_same_rows(tmp_path):
@@ -67,7 +68,8 @@ def test_existing_folder_needs_resume_or_force_and_loses_nothing(tmp_path):
     (dict(episodes=0), ValueError, "`episodes`"), (dict(episodes=1.5), TypeError, "`episodes`"),
     (dict(thin=dict(alpha=2.0)), ValueError, "`alpha`"), (dict(thin=dict(bogus=1)), ValueError, "unknown setting `bogus`"),
     (dict(cem=dict(popsize="many")), TypeError, "`popsize`"), (dict(oracle_reward=1), TypeError, "`oracle_reward`"),
-    (dict(device="gpu0"), ValueError, "`device`"), (dict(reward_data="some"), ValueError, "`reward_data`")])
+    (dict(device="gpu0"), ValueError, "`device`"), (dict(reward_data="some"), ValueError, "`reward_data`"),
+    (dict(thin=dict(reward_in_h=True)), ValueError, "needs a learned reward"), (dict(thin=dict(reward_in_h=1)), TypeError, "`reward_in_h`")])
 def test_bad_config_is_refused_before_any_work(kw, exc, match, tmp_path):
     kw = {"env": "cartpole", "algo": "ksrl", **kw}
     with pytest.raises(exc, match=match): train(out=tmp_path / "x", progress=False, **kw)
@@ -98,3 +100,38 @@ def test_conditional_score_is_unbiased_joint_is_not():
     c, j = np.array(vals["conditional"]), np.array(vals["joint"])
     assert abs(c.mean()) < 3 * c.std(ddof=1) / np.sqrt(12) + 1e-3
     assert j.mean() > 3 * j.std(ddof=1) / np.sqrt(12)
+
+def _reward_setup(n=80):
+    S, A, S2, R = random_transitions("pendulum", 300, seed=0)
+    m = DynamicsModel(3, 1, ModelConfig(hidden=16, epochs=3), seed=0).fit_transitions(S, A, S2, torch.Generator().manual_seed(0))
+    rm = RewardModel(3, 1, ModelConfig(hidden=16, epochs=3), seed=1).fit_rewards(S, A, S2, R, torch.Generator().manual_seed(0))
+    return m, rm, S[:n], A[:n], S2[:n], R[:n]
+
+def test_joint_score_with_reward_is_the_gradient_of_the_joint_log_density():
+    "Finite differences of log p(e | s, a) + log p(e_r | s, a, s'(s, a, e)) in every coordinate of h = (s, a, e, e_r)."
+    m, rm, S, A, S2, R = _reward_setup(6)
+    H, sc = points_and_scores(m, S, A, S2, "joint", (rm, R))
+    mu0, var0 = m.predict_next(S, A); sig = var0.mean(0).sqrt().numpy()
+    mr0, vr0 = rm.predict(np.hstack([S, A, S2])); sr = vr0.mean(0).sqrt().numpy()
+    def logp(h):   # the density of h's last 3 + 1 coordinates given its first 4, from the models' own predict
+        s, a, e, er = h[:, :3], h[:, 3:4], h[:, 4:7], h[:, 7:]
+        mu, var = (t.numpy() for t in m.predict_next(s, a)); s2 = mu + sig * e
+        mr, vr = (t.numpy() for t in rm.predict(np.hstack([s, a, s2])))
+        return (-0.5 * ((sig * e) ** 2 / var + np.log(var))).sum(1) + (-0.5 * ((sr * er) ** 2 / vr + np.log(vr))).sum(1)
+    fd = np.zeros_like(H)
+    for j in range(H.shape[1]):
+        d = np.zeros(H.shape[1]); d[j] = 1e-4
+        fd[:, j] = (logp(H + d) - logp(H - d)) / 2e-4
+    assert np.allclose(sc, fd, rtol=2e-3, atol=2e-3 * np.abs(fd).max())   # float32 networks: finite differences at 1e-4
+
+def test_conditional_score_with_reward_is_unbiased():
+    m, rm, S, A, S2, _ = _reward_setup(120)
+    mu, var = m.predict_next(S, A)
+    g, vals = torch.Generator().manual_seed(1), []
+    for _ in range(12):
+        S2s = (mu + var.sqrt() * torch.randn(mu.shape, generator=g, dtype=mu.dtype)).numpy()
+        mr, vr = rm.predict(np.hstack([S, A, S2s]))
+        Rs = (mr + vr.sqrt() * torch.randn(mr.shape, generator=g, dtype=mr.dtype)).numpy()
+        vals.append(u_statistic(stein_matrix(*points_and_scores(m, S, A, S2s, "conditional", (rm, Rs)), 4, ThinConfig(score="conditional"))))
+    c = np.array(vals)
+    assert abs(c.mean()) < 3 * c.std(ddof=1) / np.sqrt(12) + 1e-3

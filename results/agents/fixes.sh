@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# The three proposed fixes of the targets that 06_agent's first runs missed (issue 9). Rerun: bash results/agents/fixes.sh
+# Each run resumes where it stopped; finished runs are skipped. One run at a time (1 torch thread each).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+KSRL=${KSRL:-.venv/bin/ksrl}
+LIGHT="--set cem.popsize=100 --set cem.elites=10 --set cem.horizon=20 --set cem.iterations=3"   # LIGHT_CEM
+run() {   # run OUT ARGS...: train into OUT, resuming an unfinished run
+  local out=$1; shift
+  if [ -f "$out/config.json" ]; then "$KSRL" train --out "$out" --resume "$@"; else "$KSRL" train --out "$out" "$@"; fi
+}
+# 1. cart-pole, learned reward: the reward model's residual of r in h (thin.reward_in_h), KSRL, 3 seeds
+for s in 0 1 2; do
+  run results/agents/envs/cartpole-learned-reward-r-in-h/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.reward_in_h=true
+done
+# 2. pendulum: a 30-step look-ahead (MPC-PSRL's public code), both algorithms, 3 seeds
+for s in 0 1 2; do for a in mpc-psrl ksrl; do
+  run results/agents/envs/pendulum-horizon-30/$a/s$s --env pendulum --algo $a --seed $s $LIGHT --set cem.horizon=30
+done; done
+# 3. reacher: the paper's CEM (400/40/25/5, the default: no cem override), 30 episodes, seed 0
+for a in mpc-psrl ksrl; do
+  run results/agents/envs-paper-cem/reacher/$a/s0 --env reacher --algo $a --seed 0
+done
