@@ -48,7 +48,7 @@ class RadialKernel:
         if self.lengthscale == "median": raise ValueError("resolve `lengthscale='median'` first: kernel.resolve(x)")
         return self.profile(((x - y) ** 2).sum(-1) / self.lengthscale ** 2)[0]
     def stein_combine(self, q, ss, su, d):
-        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula (subclasses fuse it)."
+        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula, plainly (IMQ and RBF fuse it, below)."
         phi, phi1, phi2 = self.profile(q)
         ell2 = self.lengthscale ** 2
         return phi * ss + (2 / ell2) * phi1 * su - (2 / ell2) * (d * phi1 + 2 * q * phi2)
@@ -71,14 +71,6 @@ class IMQ(RadialKernel):
         b = q + self.c ** 2
         phi1 = self.beta * b ** (self.beta - 1)
         return phi1 * b / self.beta, phi1, phi1 * (self.beta - 1) / b
-    def stein_combine(self, q, ss, su, d):
-        "Fused, in place: b^(β-1) [b ss + (2β/ℓ²) su - 2βd/ℓ² - 4β(β-1) q/(ℓ² b)], b = c² + q."
-        be, ell2 = self.beta, self.lengthscale ** 2
-        b = q + self.c ** 2
-        out = ss.mul_(b).add_(su, alpha=2 * be / ell2).sub_(2 * be * d / ell2)
-        out.add_(q.div_(b), alpha=-4 * be * (be - 1) / ell2)
-        if be == -0.5: return out.mul_(b.rsqrt_().pow_(3))  # b^(-3/2) without the slow general pow
-        return out.mul_(b.pow_(be - 1))
 
 @dataclass(frozen=True)
 class RBF(RadialKernel):
@@ -88,11 +80,6 @@ class RBF(RadialKernel):
     def profile(self, q):
         phi = torch.exp(-q / 2) if torch.is_tensor(q) else np.exp(-q / 2)
         return phi, -phi / 2, phi / 4
-    def stein_combine(self, q, ss, su, d):
-        "Fused, in place: exp(-q/2) [ss - su/ℓ² + (d - q)/ℓ²]."
-        ell2 = self.lengthscale ** 2
-        out = ss.add_(su, alpha=-1 / ell2).add_(q, alpha=-1 / ell2).add_(d / ell2)
-        return out.mul_(q.mul_(-0.5).exp_())
 
 # %% ../nbs/00_stein.ipynb #44c1bf05
 def median_heuristic(x, max_points: int = 1000) -> float:
@@ -144,6 +131,7 @@ def _stein_block(kernel, x, s, xs, nx, sxx, y, sy, sy_y, ny, syy):
     su = torch.addmm(-(syy[None, :] + sxx[:, None]), xs, sy_y)  # (s_j - s_i) . (x_i - x_j)
     return kernel.stein_combine(q, s @ sy.T, su, x.shape[1])
 
+# %% ../nbs/00_stein.ipynb #8973dc15
 def check_kernel(kernel):
     if not isinstance(kernel, RadialKernel): raise TypeError(f"`kernel` must be an IMQ or RBF kernel, got {type(kernel).__name__}")
 
@@ -154,6 +142,7 @@ def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=tor
     if standardize: xt, st = standardize_pair(xt, st, ref=xt)
     return xt, st, kernel.resolve(xt)
 
+# %% ../nbs/00_stein.ipynb #4264bdff
 def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22):
     "Yield (start, block) with block = k0(x[start:start+b], y): row blocks whose temporaries fit `block_bytes`."
     y, sy = (x, s) if y is None else (y, sy)
@@ -184,6 +173,24 @@ def standardize_pair(x: torch.Tensor, score: torch.Tensor, ref: torch.Tensor):
     scale = (ref - ref.mean(0)).abs().mean(0)
     if not (scale > 0).all(): raise ValueError("standardize=True needs every column of `x` to vary")
     return x / scale, score * scale
+
+# %% ../nbs/00_stein.ipynb #0a52e276
+def _imq_stein_combine(self, q, ss, su, d):
+    "Fused, in place (q, ss, su are overwritten): b^(β-1) [b ss + (2β/ℓ²) su - 2βd/ℓ² - 4β(β-1) q/(ℓ² b)], b = c² + q."
+    be, ell2 = self.beta, self.lengthscale ** 2
+    b = q + self.c ** 2
+    out = ss.mul_(b).add_(su, alpha=2 * be / ell2).sub_(2 * be * d / ell2)
+    out.add_(q.div_(b), alpha=-4 * be * (be - 1) / ell2)
+    if be == -0.5: return out.mul_(b.rsqrt_().pow_(3))  # b^(-3/2) without the slow general pow
+    return out.mul_(b.pow_(be - 1))
+
+def _rbf_stein_combine(self, q, ss, su, d):
+    "Fused, in place (q, ss, su are overwritten): exp(-q/2) [ss - su/ℓ² + (d - q)/ℓ²]."
+    ell2 = self.lengthscale ** 2
+    out = ss.add_(su, alpha=-1 / ell2).add_(q, alpha=-1 / ell2).add_(d / ell2)
+    return out.mul_(q.mul_(-0.5).exp_())
+
+IMQ.stein_combine, RBF.stein_combine = _imq_stein_combine, _rbf_stein_combine
 
 # %% ../nbs/00_stein.ipynb #18232195
 def _check_dims(dims, d):

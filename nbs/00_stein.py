@@ -44,23 +44,35 @@ import pytest
 # %% [markdown]
 # ## Stein's identity
 #
-# For a smooth density $p$ on $\mathbb{R}^d$ that vanishes at infinity and a smooth vector field $f$,
-# the Langevin Stein operator $\mathcal{A}_p f(x) = s_p(x)^\top f(x) + \nabla\cdot f(x)$ has zero mean under $p$:
+# For a smooth density $p$ on $\mathbb{R}^d$ and a smooth vector field $f:\mathbb R^d\to\mathbb R^d$, the Langevin Stein
+# operator is $\mathcal{A}_p f(x) = s_p(x)^\top f(x) + \nabla\cdot f(x)$. The identity is one product rule and one
+# divergence theorem. Since $\nabla p = p\,s_p$,
 #
-# $$\mathbb{E}_{x\sim p}\left[s_p(x)^\top f(x) + \nabla\cdot f(x)\right] = \int \nabla\cdot\big(p(x) f(x)\big)\,dx = 0 .$$
+# $$\nabla\cdot\big(p f\big) = p\,\nabla\cdot f + f^\top\nabla p = p\,\big(s_p^\top f + \nabla\cdot f\big) = p\,\mathcal A_p f ,$$
 #
-# Under any other distribution $q$ the expectation is generally not zero; the KSD is the largest such
-# expectation over the unit ball of a reproducing-kernel Hilbert space. A Monte Carlo check for a
-# standard normal target ($s_p(x)=-x$) and $f(x)=\sin(x)$ coordinate-wise, under $p$ and under a shifted $q$:
+# so integrating over a ball $B_R$ and applying the divergence theorem,
+#
+# $$\int_{B_R} p\,\mathcal A_p f\,dx = \oint_{\partial B_R} p\,f^\top n\,dS \;\xrightarrow[R\to\infty]{}\; 0
+# \qquad\text{whenever } p\,f\to0 \text{ fast enough } \big(R^{d-1}\sup_{|x|=R} p|f| \to 0\big)\text{ and } \mathbb E_p|\mathcal A_pf|<\infty .$$
+#
+# Hence $\mathbb{E}_{x\sim p}[\mathcal A_p f(x)] = 0$. Under any other distribution $q$ the expectation is generally not
+# zero. A Monte Carlo check for a standard normal target ($s_p(x)=-x$), $f(x)=\sin(x)$ coordinate-wise and $d=3$, under
+# $p$ and under $q=N(\mu\mathbf 1, I)$. The exact value under $q$: with $x=\mu+z$, $\mathbb E\sin x = e^{-1/2}\sin\mu$,
+# $\mathbb E\cos x = e^{-1/2}\cos\mu$ and $\mathbb E[z\sin x] = \mathbb E\cos x$ (Stein's identity for $z$), so each coordinate
+# gives $-\mathbb E[x\sin x] + \mathbb E\cos x = -\mu e^{-1/2}\sin\mu$, and $\mathbb E_q[\mathcal A_p f] = -3\mu e^{-1/2}\sin\mu$
+# ($-1.531$ at $\mu=1$). Both are asserted within four standard errors:
 
 # %%
 g = torch.Generator().manual_seed(0)
 def stein_operator_sin(x):  # s_p(x)^T f(x) + div f(x) for p = N(0, I), f = sin
     return (-x * torch.sin(x)).sum(-1) + torch.cos(x).sum(-1)
 xp = torch.randn(200_000, 3, generator=g, dtype=torch.float64)
-under_p, under_q = stein_operator_sin(xp).mean().item(), stein_operator_sin(xp + 1.0).mean().item()
-print(f"E_p[A f] = {under_p:+.4f}   E_q[A f] = {under_q:+.4f}   (q = N(1, I))")
-assert abs(under_p) < 0.02 and abs(under_q) > 0.5
+vp, vq = stein_operator_sin(xp), stein_operator_sin(xp + 1.0)
+exact_q = -3 * 1.0 * math.exp(-0.5) * math.sin(1.0)
+se_p, se_q = vp.std().item() / len(xp) ** 0.5, vq.std().item() / len(xp) ** 0.5
+print(f"E_p[A f] = {vp.mean().item():+.4f} ± {se_p:.4f} (exact 0)   E_q[A f] = {vq.mean().item():+.4f} ± {se_q:.4f} "
+      f"(exact {exact_q:+.4f}, q = N(1, I))")
+assert abs(vp.mean().item()) < 4 * se_p and abs(vq.mean().item() - exact_q) < 4 * se_q
 
 
 # %% [markdown]
@@ -70,7 +82,17 @@ assert abs(under_p) < 0.02 and abs(under_q) > 0.5
 #
 # $$k_0(x,y) = s_p(x)^\top s_p(y)\,k(x,y) + s_p(x)^\top \nabla_y k(x,y) + s_p(y)^\top \nabla_x k(x,y) + \sum_{l=1}^d \frac{\partial^2 k(x,y)}{\partial x_l\,\partial y_l}.$$
 #
-# **Errata.** The paper's typeset formula (§"Posterior Coreset Construction via KSD") has two typos:
+# Side by side, the paper's typeset formula (§"Posterior Coreset Construction via KSD", eq. `stein kernel`) and the
+# corrected one this package implements:
+#
+# | term | paper, as typeset | corrected (Liu, Lee & Jordan 2016) |
+# |---|---|---|
+# | 1 | $s_P(h_i)^\top s_P(h_j)\,\kappa(h_i,h_i)$ | $s_P(h_i)^\top s_P(h_j)\,\kappa(h_i,h_j)$ |
+# | 2 | $s_P(h_j)^\top\nabla_{h_i}\kappa(h_i,h_j)$ | same |
+# | 3 | $s_P(h_i)^\top\nabla_{h_j}\kappa(h_i,h_j)$ | same |
+# | 4 | $\sum_l \partial^2\kappa(h_i,h_j)/\partial h_j(l)\,\partial h_j(l)$ | $\sum_l \partial^2\kappa(h_i,h_j)/\partial h_i(l)\,\partial h_j(l)$ |
+#
+# **Errata.** The paper's typeset formula has two typos:
 # its first term reads $k(h_i,h_i)$ — it must be $k(h_i,h_j)$ — and its last term reads
 # $\partial^2 k/\partial h_j(l)\,\partial h_j(l)$, a second derivative in one argument — it must be the *mixed*
 # derivative $\partial^2 k/\partial h_i(l)\,\partial h_j(l)$. Below, `stein_kernel_autograd` computes the
@@ -90,6 +112,37 @@ def stein_kernel_autograd(k, x, y, sx, sy):
     trace = sum(torch.autograd.grad(gx[l], y, retain_graph=True)[0][l] for l in range(len(x)))
     return (sx @ sy * kxy + sx @ gy + sy @ gx + trace).detach()
 
+
+# %% [markdown]
+# ## From Stein's identity to the KSD: where $k_0$ comes from
+#
+# Why this particular function of two points? Let $\mathcal H$ be the RKHS of the base kernel $k$ and take test functions
+# $f=(f_1,\dots,f_d)\in\mathcal H^d$, with $\lVert f\rVert^2=\sum_l\lVert f_l\rVert_{\mathcal H}^2$. Three steps:
+#
+# 1. **Reproducing property.** $f_l(x)=\langle f_l, k(x,\cdot)\rangle$, and for a differentiable kernel also
+#    $\partial_{x_l}f_l(x)=\langle f_l,\partial_{x_l}k(x,\cdot)\rangle$. So the Stein operator is an inner product,
+#    $$\mathcal A_pf(x)=\sum_l\big(s_{p,l}(x)f_l(x)+\partial_{x_l}f_l(x)\big)=\langle f,\xi(x)\rangle,\qquad
+#    \xi_l(x)=s_{p,l}(x)\,k(x,\cdot)+\partial_{x_l}k(x,\cdot)\in\mathcal H .$$
+# 2. **Expectation inside.** If $\mathbb E_q\lVert\xi(x)\rVert<\infty$ the expectation passes into the inner product:
+#    $\mathbb E_q[\mathcal A_pf]=\langle f,\mathbb E_q\xi\rangle$.
+# 3. **Supremum over the unit ball.** By Cauchy–Schwarz, attained at $f^\star=\mathbb E_q\xi/\lVert\mathbb E_q\xi\rVert$,
+#    $$\mathrm{KSD}(q,p)=\sup_{\lVert f\rVert\le1}\mathbb E_q[\mathcal A_pf]=\lVert\mathbb E_q\xi\rVert,\qquad
+#    \mathrm{KSD}^2=\langle\mathbb E_{x\sim q}\xi(x),\mathbb E_{y\sim q}\xi(y)\rangle=\mathbb E_{x,y\sim q}\,k_0(x,y),\quad
+#    k_0(x,y)=\langle\xi(x),\xi(y)\rangle .$$
+#    Expanding $\langle\xi(x),\xi(y)\rangle$ with the reproducing property once more ($\langle k(x,\cdot),k(y,\cdot)\rangle=k(x,y)$,
+#    $\langle\partial_{x_l}k(x,\cdot),k(y,\cdot)\rangle=\partial_{x_l}k(x,y)$, $\langle\partial_{x_l}k(x,\cdot),\partial_{y_l}k(y,\cdot)\rangle=\partial_{x_l}\partial_{y_l}k(x,y)$)
+#    gives exactly the four terms of $k_0$ above.
+#
+# This is what the estimators of `01_core` estimate: for $n$ points, $q$ is their empirical distribution and
+# $\mathrm{KSD}^2=\frac1{n^2}\sum_{ij}k_0(x_i,x_j)$ (the V-statistic); the U-statistic drops the diagonal to estimate the
+# population $\mathbb E_{x,y\sim q}k_0(x,y)$ for independent $x,y$. Stein's identity says $\mathbb E_{y\sim p}k_0(x,y)=0$ for every $x$, so the
+# population KSD is zero when $q=p$.
+#
+# **Check: the supremum is attained and is the KSD.** For an empirical $q$ on $n$ points, $f^\star=\frac1Z\sum_i\xi(x_i)$
+# with $Z=\sqrt{\sum_{ij}k_0(x_i,x_j)}$ is an explicit function; evaluate $\mathcal A_pf^\star$ at the points *by autograd* (no $k_0$
+# involved) and average: it must equal $\sqrt{\sum_{ij}k_0}/n$, while random $f$ of unit RKHS norm
+# ($f_l=\sum_m C_{ml}k(z_m,\cdot)$, $\lVert f\rVert^2=\sum_l C_{:l}^\top K_zC_{:l}$) must stay below it. This check appears after the closed form below
+# (it needs `stein_kernel`).
 
 # %% [markdown]
 # ## Base kernels and their closed forms
@@ -140,7 +193,7 @@ class RadialKernel:
         if self.lengthscale == "median": raise ValueError("resolve `lengthscale='median'` first: kernel.resolve(x)")
         return self.profile(((x - y) ** 2).sum(-1) / self.lengthscale ** 2)[0]
     def stein_combine(self, q, ss, su, d):
-        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula (subclasses fuse it)."
+        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula, plainly (IMQ and RBF fuse it, below)."
         phi, phi1, phi2 = self.profile(q)
         ell2 = self.lengthscale ** 2
         return phi * ss + (2 / ell2) * phi1 * su - (2 / ell2) * (d * phi1 + 2 * q * phi2)
@@ -163,14 +216,6 @@ class IMQ(RadialKernel):
         b = q + self.c ** 2
         phi1 = self.beta * b ** (self.beta - 1)
         return phi1 * b / self.beta, phi1, phi1 * (self.beta - 1) / b
-    def stein_combine(self, q, ss, su, d):
-        "Fused, in place: b^(β-1) [b ss + (2β/ℓ²) su - 2βd/ℓ² - 4β(β-1) q/(ℓ² b)], b = c² + q."
-        be, ell2 = self.beta, self.lengthscale ** 2
-        b = q + self.c ** 2
-        out = ss.mul_(b).add_(su, alpha=2 * be / ell2).sub_(2 * be * d / ell2)
-        out.add_(q.div_(b), alpha=-4 * be * (be - 1) / ell2)
-        if be == -0.5: return out.mul_(b.rsqrt_().pow_(3))  # b^(-3/2) without the slow general pow
-        return out.mul_(b.pow_(be - 1))
 
 @dataclass(frozen=True)
 class RBF(RadialKernel):
@@ -180,11 +225,6 @@ class RBF(RadialKernel):
     def profile(self, q):
         phi = torch.exp(-q / 2) if torch.is_tensor(q) else np.exp(-q / 2)
         return phi, -phi / 2, phi / 4
-    def stein_combine(self, q, ss, su, d):
-        "Fused, in place: exp(-q/2) [ss - su/ℓ² + (d - q)/ℓ²]."
-        ell2 = self.lengthscale ** 2
-        out = ss.add_(su, alpha=-1 / ell2).add_(q, alpha=-1 / ell2).add_(d / ell2)
-        return out.mul_(q.mul_(-0.5).exp_())
 
 
 # %% [markdown]
@@ -248,6 +288,43 @@ print(f"largest |closed form - autograd| = {check_closed_form():.2e}")
 
 
 # %% [markdown]
+# **Check: the supremum of the derivation is attained, and it is the KSD** (the step-3 claim above). Points from
+# $q=N(0.5, 1.2^2I_2)$, target $p=N(0,I_2)$, IMQ:
+
+# %%
+def stein_operator(f, x, score_fn):
+    "A_p f at each row of x, by autograd of the vector field f (rows independent): s_p(x).f(x) + div f(x)."
+    x = x.detach().clone().requires_grad_(True)
+    F = f(x)
+    div = sum(torch.autograd.grad(F[:, l].sum(), x, retain_graph=True)[0][:, l] for l in range(x.shape[1]))
+    return ((score_fn(x) * F).sum(1) + div).detach()
+
+kern = IMQ()
+gq = torch.Generator().manual_seed(3)
+Xq = 0.5 + 1.2 * torch.randn(30, 2, generator=gq, dtype=torch.float64); Sq = -Xq
+K0 = stein_kernel(kern, Xq[:, None], Xq[None], Sq[:, None], Sq[None])     # (30, 30) from the closed form
+ksd_v = K0.sum().sqrt().item() / len(Xq)
+
+def f_star(x):   # (1/Z) Σ_i ξ(x_i) evaluated at the rows of x: ξ_l(x_i)(x) = s_il k(x_i, x) + ∂k(x_i, x)/∂x_il
+    u = Xq[:, None] - x[None]                                     # (n, m, d): x_i - x
+    q = (u ** 2).sum(-1) / kern.lengthscale ** 2
+    phi, phi1, _ = kern.profile(q)
+    return (Sq[:, None] * phi[..., None] + (2 * phi1 / kern.lengthscale ** 2)[..., None] * u).sum(0) / K0.sum().sqrt()
+
+attained = stein_operator(f_star, Xq, lambda x: -x).mean().item()
+Z_ = torch.randn(20, 2, generator=gq, dtype=torch.float64) * 1.5
+Kz = kern(Z_[:, None], Z_[None])
+best_random = -math.inf
+for _ in range(300):                  # random unit-norm f_l = Σ_m C_ml k(z_m, .)
+    C = torch.randn(20, 2, generator=gq, dtype=torch.float64)
+    C = C / torch.sqrt(sum(C[:, l] @ Kz @ C[:, l] for l in range(2)))
+    f = lambda x, C=C: kern(Z_[:, None], x[None]).T @ C
+    best_random = max(best_random, stein_operator(f, Xq, lambda x: -x).mean().item())
+print(f"KSD_V = sqrt(Σ k0)/n = {ksd_v:.6f};  E_q[A_p f*] by autograd = {attained:.6f};  best of 300 random unit f: {best_random:.6f}")
+assert abs(attained - ksd_v) < 1e-10 * ksd_v and best_random < ksd_v
+
+
+# %% [markdown]
 # ### The paper's typeset formula is a different function
 #
 # Taking the paper literally — $k(h_i,h_i)$ in the first term and $\partial^2k/\partial h_j(l)^2$ in the last —
@@ -283,7 +360,7 @@ assert abs(true_vals.mean()) < 4 * se and abs(paper_vals.mean()) > 10 * se
 #
 # $$ (s_j - s_i)^\top u = (SX^\top)_{ji} - (SX^\top)_{jj} - (SX^\top)_{ii} + (SX^\top)_{ij}.$$
 #
-# So the whole $n\times m$ block costs four BLAS products, $O(nmd)$, and no Python loop over pairs. The rest is
+# So the whole $n\times m$ block costs three BLAS products (one for $XY^\top$, one for the $SX^\top$ terms, stacked as $[X\ S][S_Y\ Y]^\top$, one for $SS_Y^\top$), $O(nmd)$, and no Python loop over pairs. The rest is
 # elementwise and memory-bound, so each kernel's `stein_combine` fuses the boxed formula into a few in-place passes
 # (IMQ: $k_0=b^{\beta-1}[b\,s_x^\top s_y + \tfrac{2\beta}{\ell^2}(s_y-s_x)^\top u - \tfrac{2\beta d}{\ell^2} - \tfrac{4\beta(\beta-1)}{\ell^2}\tfrac{q}{b}]$, $b=c^2+q$),
 # and rows are built in blocks small enough for the temporaries to stay in cache (the $n\times m$ result itself is kept).
@@ -315,6 +392,9 @@ def as_points_and_scores(x, score, dtype=torch.float64, device=None):
     return xt, st
 
 
+# %% [markdown]
+# The maths of one block — the three products and the combine:
+
 # %%
 #| export
 def _stein_block(kernel, x, s, xs, nx, sxx, y, sy, sy_y, ny, syy):
@@ -323,6 +403,13 @@ def _stein_block(kernel, x, s, xs, nx, sxx, y, sy, sy_y, ny, syy):
     su = torch.addmm(-(syy[None, :] + sxx[:, None]), xs, sy_y)  # (s_j - s_i) . (x_i - x_j)
     return kernel.stein_combine(q, s @ sy.T, su, x.shape[1])
 
+
+# %% [markdown]
+# Validation shared by the public functions (kernel type, points and scores, optional standardisation, the median
+# lengthscale resolved on the data):
+
+# %%
+#| export
 def check_kernel(kernel):
     if not isinstance(kernel, RadialKernel): raise TypeError(f"`kernel` must be an IMQ or RBF kernel, got {type(kernel).__name__}")
 
@@ -333,6 +420,12 @@ def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=tor
     if standardize: xt, st = standardize_pair(xt, st, ref=xt)
     return xt, st, kernel.resolve(xt)
 
+
+# %% [markdown]
+# Blocking: rows are built in blocks whose temporaries fit `block_bytes`, with the per-point quantities computed once:
+
+# %%
+#| export
 def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22):
     "Yield (start, block) with block = k0(x[start:start+b], y): row blocks whose temporaries fit `block_bytes`."
     y, sy = (x, s) if y is None else (y, sy)
@@ -393,6 +486,47 @@ def check_matrix(seed=0):
     return "ok"
 check_matrix()
 
+
+# %% [markdown]
+# ### Fusing the elementwise part
+#
+# The check above ran the plain boxed formula on the matrices `q`, `ss`, `su`. That part is memory-bound: each operation
+# reads and writes an $n\times m$ temporary. Folding the formula into a few in-place passes on the buffers it is given —
+# IMQ: $k_0=b^{\beta-1}\big[b\,s_x^\top s_y + \tfrac{2\beta}{\ell^2}(s_y-s_x)^\top u - \tfrac{2\beta d}{\ell^2} - \tfrac{4\beta(\beta-1)}{\ell^2}\tfrac{q}{b}\big]$
+# with $b=c^2+q$ (factor $b^{\beta-1}$ out of the boxed formula's IMQ line), RBF: $k_0=e^{-q/2}\big[s_x^\top s_y-\tfrac{(s_y-s_x)^\top u}{\ell^2}+\tfrac{d-q}{\ell^2}\big]$ —
+# saves most of that traffic. The fused versions overwrite their inputs, which the block code owns.
+
+# %%
+#| export
+def _imq_stein_combine(self, q, ss, su, d):
+    "Fused, in place (q, ss, su are overwritten): b^(β-1) [b ss + (2β/ℓ²) su - 2βd/ℓ² - 4β(β-1) q/(ℓ² b)], b = c² + q."
+    be, ell2 = self.beta, self.lengthscale ** 2
+    b = q + self.c ** 2
+    out = ss.mul_(b).add_(su, alpha=2 * be / ell2).sub_(2 * be * d / ell2)
+    out.add_(q.div_(b), alpha=-4 * be * (be - 1) / ell2)
+    if be == -0.5: return out.mul_(b.rsqrt_().pow_(3))  # b^(-3/2) without the slow general pow
+    return out.mul_(b.pow_(be - 1))
+
+def _rbf_stein_combine(self, q, ss, su, d):
+    "Fused, in place (q, ss, su are overwritten): exp(-q/2) [ss - su/ℓ² + (d - q)/ℓ²]."
+    ell2 = self.lengthscale ** 2
+    out = ss.add_(su, alpha=-1 / ell2).add_(q, alpha=-1 / ell2).add_(d / ell2)
+    return out.mul_(q.mul_(-0.5).exp_())
+
+IMQ.stein_combine, RBF.stein_combine = _imq_stein_combine, _rbf_stein_combine
+
+# %% [markdown]
+# **Check: fused = plain** on fresh random $q\ge0$, $s_x^\top s_y$, $(s_y-s_x)^\top u$, several kernels (including $\beta\ne-\tfrac12$,
+# which takes the general power), and the matrix still equals the double loop:
+
+# %%
+gf = torch.Generator().manual_seed(5)
+for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), IMQ(beta=-0.9, lengthscale=0.3), RBF(), RBF(lengthscale=2.5)):
+    q, ss, su = torch.rand(40, 30, generator=gf, dtype=torch.float64) * 9, *torch.randn(2, 40, 30, generator=gf, dtype=torch.float64)
+    plain = RadialKernel.stein_combine(kern, q, ss, su, 4)
+    torch.testing.assert_close(kern.stein_combine(q.clone(), ss.clone(), su.clone(), 4), plain, rtol=1e-12, atol=1e-13)
+check_matrix()
+
 # %% [markdown]
 # Bad input is refused with an error that names the argument; inputs are never modified:
 
@@ -417,20 +551,35 @@ with pytest.raises(TypeError, match="`kernel`"): stein_kernel_matrix(x, -x, kern
 # %% [markdown]
 # ## Pictures: $k_0$ for a 1-D target
 #
-# For $p=N(0,1)$ and the IMQ kernel, $k_0(x,y)$ as a function of $y$ for a few fixed $x$, and the diagonal
-# $k_0(x,x)=x^2+1$ (derived in `01_core`). Points far in the tails have a large $k_0(x,x)$: a sample point
-# far from where $p$ puts its mass is expensive for the KSD — which is what lets thinning spot outliers.
+# For $p=N(0,1)$, $k_0(x,y)$ as a function of $y$ for a few fixed $x$ (left), the IMQ and RBF Stein kernels against each
+# other away from the diagonal (middle), and the diagonal (right). At $x=y$, $q=0$ and the boxed formula leaves
+# $k_0(x,x)=\varphi(0)\lVert s_p(x)\rVert^2-\tfrac{2d}{\ell^2}\varphi'(0)$. IMQ with $c=1,\beta=-\tfrac12$ and RBF share
+# $\varphi(0)=1$, $\varphi'(0)=-\tfrac12$, so **their diagonals are the same function**, $\lVert s_p(x)\rVert^2+d/\ell^2$
+# ($=x^2+1$ here): one curve, drawn for two lengthscales, with RBF dashed on top (asserted equal). Points far in the tails
+# have a large $k_0(x,x)$: a sample point far from where $p$ puts its mass is expensive for the KSD — which is what lets
+# thinning spot outliers. The kernels differ off the diagonal (middle, log scale): RBF's $k_0(1,y)$ dies like
+# $e^{-(1-y)^2/2}$, while IMQ's does not decay at all — its base kernel's $1/|x-y|$ tail times the growing score
+# $s_p(y)=-y$ stays of order one. This long reach is what lets an IMQ KSD notice mass that has drifted far away, which an
+# RBF KSD can miss (Gorham & Mackey 2017).
 
 # %%
 ys = torch.linspace(-4, 4, 401, dtype=torch.float64)[:, None]
-fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+fig, axes = plt.subplots(1, 3, figsize=(14, 3.5))
 for x0 in (-2.0, 0.0, 1.0, 3.0):
     xs = torch.full_like(ys, x0)
     axes[0].plot(ys[:, 0], stein_kernel(IMQ(), xs, ys, -xs, -ys), label=f"x = {x0:g}")
 axes[0].set(xlabel="y", ylabel=r"$k_0(x, y)$", title=r"IMQ Stein kernel, $p = N(0,1)$"); axes[0].legend()
-for kern, name in ((IMQ(), "IMQ"), (RBF(), "RBF")):
-    axes[1].plot(ys[:, 0], stein_kernel(kern, ys, ys, -ys, -ys), label=name)
-axes[1].set(xlabel="x", ylabel=r"$k_0(x, x)$", title="diagonal"); axes[1].legend()
+yw = torch.linspace(-10, 10, 801, dtype=torch.float64)[:, None]; x1 = torch.full_like(yw, 1.0)
+for kern, name, ls in ((IMQ(), "IMQ", "-"), (RBF(), "RBF", "--")):
+    axes[1].plot(yw[:, 0], stein_kernel(kern, x1, yw, -x1, -yw).abs(), ls, label=name)
+axes[1].set(xlabel="y", ylabel=r"$|k_0(1, y)|$", yscale="log", ylim=(1e-8, 10), title="off the diagonal: tails"); axes[1].legend()
+for ell in (1.0, 0.5):
+    imq_d = stein_kernel(IMQ(lengthscale=ell), ys, ys, -ys, -ys); rbf_d = stein_kernel(RBF(lengthscale=ell), ys, ys, -ys, -ys)
+    torch.testing.assert_close(imq_d, rbf_d, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(imq_d, ys[:, 0] ** 2 + 1 / ell ** 2, rtol=1e-12, atol=1e-12)
+    axes[2].plot(ys[:, 0], imq_d, lw=3, alpha=0.5, label=fr"IMQ, $\ell={ell:g}$")
+    axes[2].plot(ys[:, 0], rbf_d, "k--", lw=1, label=fr"RBF, $\ell={ell:g}$ (same)")
+axes[2].set(xlabel="x", ylabel=r"$k_0(x, x)$", title=r"diagonal: $x^2 + 1/\ell^2$ for both"); axes[2].legend(fontsize=8)
 plt.tight_layout(); plt.show()
 
 
@@ -548,3 +697,41 @@ print(f"U-statistic KSD² over 40 replicates of n=200: conditional {cond.mean():
       f"paper-literal {lit.mean():+.4f} ± {lit.std(ddof=1) / 40 ** .5:.4f}")
 assert abs(cond.mean()) < 3 * cond.std(ddof=1) / 40 ** .5 + 1e-3
 assert lit.mean() > 5 * lit.std(ddof=1) / 40 ** .5
+
+# %% [markdown]
+# ## Summary
+#
+# * Stein's identity $\mathbb E_p[s_p^\top f+\nabla\cdot f]=0$ is a product rule and a divergence theorem; it needs $p f\to0$ at infinity and only the *score* of $p$.
+# * Taking test functions in the unit ball of an RKHS turns the worst-case Stein expectation into a norm:
+#   $\mathrm{KSD}^2(q,p)=\mathbb E_{x,y\sim q}k_0(x,y)$ with $k_0(x,y)=\langle\xi(x),\xi(y)\rangle$ — checked above: the maximiser
+#   $f^\star$ attains $\sqrt{\sum k_0}/n$, random unit-norm $f$ stay below.
+# * For a radial base kernel, $k_0$ has one closed form (boxed) needing $\varphi,\varphi',\varphi''$; it matches autograd of the
+#   definition to $10^{-10}$. The paper's typeset $k_0$ has two typos, and the literal version breaks $\mathbb E_pk_0=0$.
+# * The $n\times m$ matrix costs three matrix products plus a fused elementwise pass; the conditional kernel restricts the
+#   operator to a block (the $s'$ of a transition) and keeps its mean zero for any distribution of the rest.
+#
+# ## Exercises
+#
+# 1. For $p=N(m,\sigma^2)$ in one dimension and IMQ ($c=1,\beta=-\tfrac12,\ell=1$), what is $k_0(x,x)$? (Answer hidden below, checked.)
+# 2. Redo the exact value of $\mathbb E_q[\mathcal A_pf]$ for $f=\sin$, $p=N(0,I_d)$, $q=N(\mu\mathbf 1,I_d)$ as a function of $\mu$ and $d$.
+#    For which $\mu$ does this test function fail to tell $q$ from $p$? (It vanishes at $\mu=k\pi$ — one test function is not enough, which is why the KSD takes a supremum.)
+# 3. In the last check, replace the mixture for $u$ by $u\sim\mathrm{Uniform}(-2,2)$ with the same $y\mid u$. Without running it:
+#    what is the mean of the conditional U-statistic, and why does the argument not care how $u$ is distributed? (Checked below.)
+
+# %%
+#| hide
+# Exercise 1: k0(x, x) = ((x - m)/σ²)² + 1
+m_, sig_ = 0.7, 1.8
+xx = torch.linspace(-3, 3, 13, dtype=torch.float64)[:, None]
+torch.testing.assert_close(stein_kernel(IMQ(), xx, xx, -(xx - m_) / sig_ ** 2, -(xx - m_) / sig_ ** 2)[:, None],
+                           ((xx - m_) / sig_ ** 2) ** 2 + 1)
+# Exercise 2: E_q[A_p f] = -d μ e^{-1/2} sin μ, zero at μ = π
+for mu_, d_ in ((2.0, 2), (math.pi, 3)):
+    v = stein_operator_sin(torch.randn(400_000, d_, generator=torch.Generator().manual_seed(9), dtype=torch.float64) + mu_)
+    assert abs(v.mean().item() + d_ * mu_ * math.exp(-0.5) * math.sin(mu_)) < 4 * v.std().item() / 400_000 ** 0.5
+# Exercise 3: the conditional U-statistic has mean zero for u ~ Uniform(-2, 2) too
+r3, c3 = np.random.default_rng(4), []
+for _ in range(30):
+    u3 = r3.uniform(-2, 2, (200, 1)); y3 = np.sin(2 * u3) + 0.3 * r3.normal(size=(200, 1))
+    c3.append(u_stat(conditional_stein_kernel_matrix(np.hstack([u3, y3]), -(y3 - np.sin(2 * u3)) / 0.09, [1])))
+assert abs(np.mean(c3)) < 3 * np.std(c3, ddof=1) / 30 ** 0.5 + 1e-3
