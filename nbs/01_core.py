@@ -88,8 +88,13 @@ for d in (2, 5):
     assert abs(vals.mean() - 2 * d / n) < 4 * se
 
 # %% [markdown]
-# **Mean shift.** For data from $q=N(\mu,I)$ against the target $p=N(0,I)$, $s_p - s_q = -\mu$ is constant, and
-# $\mathrm{KSD}^2 = \mathbb{E}_{x,y\sim q}[(s_p-s_q)(x)^\top(s_p-s_q)(y)\,k(x,y)] = \lVert\mu\rVert^2\,\mathbb{E}_{z\sim N(0,2I)}[k(z)]$.
+# **Mean shift.** First an identity for any $q$ with a score $s_q$ (and $q f\to0$ at infinity): Stein's identity *under $q$*
+# says $\mathbb E_q[\mathcal A_qf]=0$, and $\mathcal A_pf-\mathcal A_qf=(s_p-s_q)^\top f$, so
+# $\mathbb E_q[\mathcal A_pf]=\mathbb E_q[(s_p-s_q)^\top f]$. The three RKHS steps of `00_stein`, now with
+# $\xi'(x)=(s_p-s_q)(x)\,k(x,\cdot)$, give
+# $\mathrm{KSD}^2 = \mathbb{E}_{x,y\sim q}[(s_p-s_q)(x)^\top(s_p-s_q)(y)\,k(x,y)]$ (Liu, Lee & Jordan 2016, Thm 3.6).
+# For data from $q=N(\mu,I)$ against the target $p=N(0,I)$, $s_p - s_q = -x + (x-\mu) = -\mu$ is constant and $x-y\sim N(0,2I)$, so
+# $\mathrm{KSD}^2 = \lVert\mu\rVert^2\,\mathbb{E}_{z\sim N(0,2I)}[k(z)]$.
 # For IMQ in $d=2$, $\lVert z\rVert^2\sim\mathrm{Exp}(\text{mean }4)$, and
 # $\mathbb{E}(1+\lVert z\rVert^2)^{-1/2} = \int_0^\infty \tfrac14 e^{-w/4}(1+w)^{-1/2}dw = \tfrac{\sqrt\pi}{2}e^{1/4}\,\mathrm{erfc}(\tfrac12)\approx 0.54564$.
 # The U-statistic of a large sample must agree (it is unbiased; its standard error is estimated from 10 independent batches):
@@ -145,8 +150,13 @@ print("kernel matrix, KSD, standardisation and median heuristic agree with stein
 #     return W
 # ```
 #
-# (The paper's `while KSD(W)^2 < rho2 + eps` guard is implied by the inner test; we add the size floor
-# `min_size` that the theory's $|\mathcal D_k|\ge f(k)$ needs.) So whenever a point is removed, the result has
+# Two departures from the typeset Algorithm 2, both deliberate. (i) We add the size floor `min_size` that the theory's
+# $|\mathcal D_k|\ge f(k)$ needs. (ii) The paper's loop is guarded by `while KSD(W)^2 < rho2 + eps`. For $\epsilon>0$ that guard
+# is implied by the inner test (true on entry since $\mathrm{KSD}^2(\mathcal W)=\rho^2$, and after each removal by the test that allowed it),
+# so the two are **equivalent for $\epsilon>0$** (checked below against an independent literal implementation). At $\epsilon=0$
+# the literal guard $\rho^2<\rho^2$ fails on entry and Algorithm 2 removes nothing; here $\epsilon=0$ instead means "remove while
+# the KSD stays *below* the reference", which greedy removal often achieves (it can lower the V-statistic), so `ksd_thin` with
+# $\epsilon=0$ does thin. So whenever a point is removed, the result has
 # $\mathrm{KSD}^2<\rho^2+\epsilon$, and unless the floor was reached, no single further removal stays within the budget.
 # Ties go to the lowest index; sums over many entries are only equal up to rounding, so candidates whose sums differ by
 # less than $10^{-9}\max_j|K_{jj}|$ count as tied (`tie_tolerance`). First the plainest code — a full recount for every
@@ -271,6 +281,68 @@ for trial in range(40):
     np.testing.assert_array_equal(ksd_thin(x, -x, eps, min_size=floor), ksd_thin_plain(x, -x, eps, min_size=floor))
 
 
+# %% [markdown]
+# ### Check: the paper's Algorithm 2, read literally and independently
+#
+# `ksd_thin_plain` shares the package's reading of Algorithm 2, so fast = plain cannot catch a misreading. Here is a literal
+# transcription written apart from both — the `while` guard as typeset, no floor (it stops at one point), no tie tolerance,
+# its kernel from the per-pair closed form `stein_kernel` rather than the matrix code. On random problems with $\epsilon>0$ it must
+# keep exactly what `ksd_thin` keeps; at $\epsilon=0$ it keeps everything, while `ksd_thin` does not:
+
+# %%
+def ksd_thin_paper(x, score, eps, kernel=IMQ()):
+    "Algorithm 2 as typeset: while KSD(W)² < α² + ε, remove the least influential point if that stays < α² + ε."
+    X, S = torch.as_tensor(x, dtype=torch.float64), torch.as_tensor(score, dtype=torch.float64)
+    K = stein_kernel(kernel, X[:, None], X[None], S[:, None], S[None]).numpy()
+    ksd2 = lambda W: K[np.ix_(W, W)].mean()          # Σ_{i,j ∈ W} k0 / |W|²
+    W = list(range(len(K))); alpha2 = ksd2(W)
+    while ksd2(W) < alpha2 + eps and len(W) > 1:
+        after = [ksd2(W[:p] + W[p + 1:]) for p in range(len(W))]
+        p = int(np.argmin(after))
+        if after[p] < alpha2 + eps: del W[p]
+        else: break
+    return np.array(W, dtype=np.int64)
+
+r = np.random.default_rng(8)
+same, zero_removes = 0, 0
+for trial in range(120):
+    x, s, _, kern, _ = random_problem(r)
+    eps = float(r.choice([0.01, 0.1, 1.0, 10.0])) * ksd(x, s, kern) ** 2
+    same += np.array_equal(ksd_thin_paper(x, s, eps, kern), ksd_thin(x, s, eps, kern, min_size=1))
+for trial in range(60):
+    x, s, _, kern, _ = random_problem(r)
+    assert len(ksd_thin_paper(x, s, 0.0, kern)) == len(x)          # literal: nothing at eps = 0
+    zero_removes += len(ksd_thin(x, s, 0.0, kern)) < len(x)
+print(f"eps > 0: literal Algorithm 2 = ksd_thin on {same} of 120 problems;  eps = 0: literal removes nothing, ksd_thin removes points on {zero_removes} of 60")
+assert same == 120 and zero_removes > 30
+
+# %% [markdown]
+# ### A worked example: six points
+#
+# Five points from $p=N(0,1)$ and one at $x=3.5$; budget $\epsilon=0.3\,\rho^2$, floor 2. Each step prints the gains
+# $g_j=2r_j-K_{jj}$ (removed points: $-\infty$), the point removed, and the KSD² it leaves against the budget $\rho^2+\epsilon$:
+
+# %%
+x6 = np.array([[-1.1], [-0.4], [0.1], [0.7], [1.3], [3.5]]); s6 = -x6
+K6 = torch.from_numpy(stein_kernel_matrix(x6, s6))
+eps6 = 0.3 * K6.sum().item() / 36
+print("K =\n", K6.numpy().round(3))
+gain, total, size = 2 * K6.sum(1) - K6.diagonal(), K6.sum().item(), 6
+rho2_6 = total / 36
+print(f"rho² = {rho2_6:.4f}, budget rho² + eps = {rho2_6 + eps6:.4f}")
+while size > 2:
+    j = int(torch.argmax(gain)); new_total = total - gain[j].item(); after = new_total / (size - 1) ** 2
+    ok = after < rho2_6 + eps6
+    print(f"gains {np.array2string(gain.numpy(), precision=3, floatmode='fixed')} -> x={x6[j, 0]:+.1f}: KSD² after {after:.4f}",
+          "(within budget: removed)" if ok else "(over budget: stop)")
+    if not ok: break
+    gain.sub_(K6[j], alpha=2); gain[j] = -math.inf; total, size = new_total, size - 1
+kept6 = torch.isfinite(gain).nonzero().flatten().numpy()
+print("kept:", x6[kept6, 0])
+np.testing.assert_array_equal(kept6, ksd_thin(x6, s6, eps6, min_size=2))
+assert 5 not in kept6          # the far point goes first
+
+
 # %%
 def check_guarantees(x, s, eps, kern, floor, keep):
     K = stein_kernel_matrix(x, s, kern)
@@ -311,6 +383,13 @@ with pytest.raises(ValueError, match="n >= 1"): ksd(x[:0], x[:0])
 # KSD of the selection so far (with replacement — a point may be chosen again):
 #
 # $$\pi_t = \arg\min_i\Big[k_0(x_i,x_i) + 2\sum_{t'<t}k_0(x_i,x_{\pi_{t'}})\Big].$$
+#
+# The bracket is the increment of $t^2\,\mathrm{KSD}^2$: with $\Sigma_t=\sum_{a,b\le t}k_0(x_{\pi_a},x_{\pi_b})$, adding $x_i$ at step $t$ gives
+# $\Sigma_t=\Sigma_{t-1}+k_0(x_i,x_i)+2\sum_{t'<t}k_0(x_i,x_{\pi_{t'}})$, and since $\mathrm{KSD}^2_t=\Sigma_t/t^2$ has the same denominator for
+# every candidate, minimising the bracket minimises the new KSD. *With replacement* because the selection is an empirical
+# measure: choosing a point twice doubles its weight, which is how a small selection puts more mass where $p$ has more mass
+# than the candidates happen to (the greedy step would otherwise be forced onto worse points once the best are used), and it
+# is the algorithm whose convergence Riabiz et al. prove.
 #
 # Keeping the bracket as a running vector, each step adds one row of $K$. Rows are computed on demand, $O(nd)$ per
 # step with the squared norms and $s_i^\top x_i$ precomputed, which beats building the $n\times n$ matrix unless $m$ is a
@@ -374,37 +453,64 @@ with pytest.raises(ValueError, match="`m`"): stein_thin(x, s, 0)
 # ## Pictures: which points thinning keeps
 #
 # A 2-D target $p=N(0,\Sigma)$ with correlation 0.8, 400 points thinned with a budget of 5% of their own $\rho^2$ and a
-# floor of 100 points. Left: a sample from $p$. Middle: the same sample with 10% outliers from a far-away blob — the
-# outliers have a large $k_0(x,x)$ and are the first to go, so the thinned set's KSD is far *smaller* than the sample's.
-# (Without the floor the contaminated sample would be thinned to a handful of points: its reference $\rho^2$ is so large
-# that almost any subset stays within the budget — the budget is relative to the dictionary being thinned.)
-# Right: greedy Stein thinning selects 40 points from the contaminated sample and avoids the outliers too.
+# floor of 100 points. Left: a sample from $p$. Middle: the same sample with 10% outliers from a far-away blob. Right:
+# greedy Stein thinning selects 40 points from the contaminated sample.
 
 # %%
 Sig = np.array([[1.0, 0.8], [0.8, 1.0]]); P = np.linalg.inv(Sig)
+kappa = np.trace(P) + 2           # E_p k0(x, x) = E|P x|² + d = tr(P) + d for IMQ(1, -1/2, 1)
 r = np.random.default_rng(7)
 clean = r.multivariate_normal(np.zeros(2), Sig, size=400)
 dirty = np.vstack([clean[:360], r.normal(size=(40, 2)) * 0.4 + np.array([3.0, -2.5])])
-fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+fig, axes = plt.subplots(1, 4, figsize=(18, 4.2))
+res = {}
 for ax, pts, title in ((axes[0], clean, "sample from p"), (axes[1], dirty, "10% outliers")):
     sc = -pts @ P
     rho = ksd(pts, sc)
     keep = ksd_thin(pts, sc, eps=0.05 * rho ** 2, min_size=100)
+    res[title] = (rho, len(keep), ksd(pts[keep], sc[keep]))
     ax.scatter(*pts.T, s=6, c="lightgray", label=f"all {len(pts)}: KSD {rho:.3f}")
     ax.scatter(*pts[keep].T, s=10, c="C0", label=f"kept {len(keep)}: KSD {ksd(pts[keep], sc[keep]):.3f}")
     ax.set(title=f"KSD thinning, {title}", aspect="equal"); ax.legend(loc="upper left", fontsize=8)
-    print(f"{title}: kept {len(keep)} of {len(pts)}, KSD {rho:.4f} -> {ksd(pts[keep], sc[keep]):.4f}")
+    print(f"{title}: kept {len(keep)} of {len(pts)}, KSD {rho:.4f} -> {res[title][2]:.4f}")
     if pts is dirty:
         out_kept = np.isin(np.arange(360, 400), keep).sum()
         print(f"  outliers kept: {out_kept} of 40")
-        assert out_kept == 0 and ksd(pts[keep], sc[keep]) < 0.5 * rho
+        assert out_kept == 0 and res[title][2] < 0.5 * rho
 sel = stein_thin(dirty, -dirty @ P, 40)
 assert not np.isin(sel, np.arange(360, 400)).any()
 axes[2].scatter(*dirty.T, s=6, c="lightgray")
 axes[2].scatter(*dirty[sel].T, s=14, c="C3", label=f"Stein thinning, m=40 ({len(set(sel.tolist()))} distinct)")
 axes[2].set(title="greedy Stein thinning, 10% outliers", aspect="equal"); axes[2].legend(loc="upper left", fontsize=8)
+# the reference: KSD of m i.i.d. points from p, against thinning the clean sample down to m
+ms = [25, 50, 100, 200, 400]
+iid = {m: np.array([ksd(z, -z @ P) for z in r.multivariate_normal(np.zeros(2), Sig, size=(200, m))]) for m in ms}
+thinned = {m: ksd(clean[k], -clean[k] @ P) for m in ms for k in [ksd_thin(clean, -clean @ P, eps=1e9, min_size=m)]}
+axes[3].fill_between(ms, [np.quantile(iid[m], 0.1) for m in ms], [np.quantile(iid[m], 0.9) for m in ms], color="C7", alpha=0.3,
+                     label="m i.i.d. points: 10–90%")
+axes[3].plot(ms, [np.median(iid[m]) for m in ms], "C7", label="m i.i.d. points: median")
+axes[3].plot(ms, np.sqrt(kappa / np.array(ms)), "k:", label=r"$\sqrt{\kappa/m}$, $\kappa=\mathbb{E}_p k_0(x,x)$")
+axes[3].plot(ms[:-1], [thinned[m] for m in ms[:-1]], "C0o-", label="the clean sample (400) thinned to m")
+axes[3].plot([400], [res["sample from p"][0]], "C0x", ms=9, label="the clean sample itself")
+axes[3].set(xscale="log", yscale="log", xlabel="points m", ylabel="KSD", title="thinning vs i.i.d. at equal size")
+axes[3].set_xticks(ms, [str(m) for m in ms]); axes[3].xaxis.set_minor_formatter(plt.NullFormatter())
+axes[3].set_ylim(0.012, 1.0); axes[3].legend(fontsize=7, loc="lower left")
 plt.tight_layout(); plt.show()
+print(f"sqrt(kappa/400) = {np.sqrt(kappa / 400):.3f};  i.i.d. 400: median KSD {np.median(iid[400]):.3f}, seed 7's clean sample {res['sample from p'][0]:.3f} "
+      f"(share of i.i.d. draws at least as large: {np.mean(iid[400] >= res['sample from p'][0]):.2f})")
+print("m:", ms[:-1], "\nthinned KSD:", [round(thinned[m], 3) for m in ms[:-1]], "\ni.i.d. median:", [round(float(np.median(iid[m])), 3) for m in ms[:-1]])
+for m in ms[:-1]: assert thinned[m] < np.quantile(iid[m], 0.1)      # greedy removal beats 90% of i.i.d. sets of the same size
 
+
+# %% [markdown]
+# **What the panels show.** The outliers have a large $k_0(x,x)$ and are the first to go, so the contaminated set's KSD
+# drops sharply (middle: 1.909 → 0.056). But the clean panel ends just as low (0.301 → 0.065) — so removing outliers is not the main effect. The
+# fourth panel says what is: a set of $m$ points *chosen* by greedy removal has a far smaller KSD than $m$ i.i.d. points
+# from $p$ itself (whose KSD follows $\sqrt{\kappa/m}$), at every $m$. The selection cancels the sample's fluctuations,
+# as kernel herding does; an i.i.d. sample cannot. Note also that seed 7's clean sample is an atypical draw: its KSD is
+# larger than most i.i.d. samples of 400 (printed above). (Without the floor the contaminated sample would be thinned to a
+# handful of points: its reference $\rho^2$ is so large that almost any subset stays within the budget — the budget is relative
+# to the dictionary being thinned.) Greedy Stein thinning (right) avoids the outliers too.
 
 # %% [markdown]
 # ## Speed and memory
@@ -448,9 +554,51 @@ def bench_stein_thin(n=2_000, d=20, m=200, seed=0, repeat=3):
 
 
 # %%
-small = bench_thin(n=2000, d=20, repeat=1)
-print(small)
-assert small["kept"] < small["n"]
+threads = torch.get_num_threads(); torch.set_num_threads(1)   # one thread: the numbers do not depend on other processes' load
+try:
+    small = bench_thin(n=2000, d=20, repeat=3)
+    small_st = bench_stein_thin(n=500, d=20, m=50, repeat=3)
+finally: torch.set_num_threads(threads)
+removed = small["n"] - small["kept"]
+per_removal_us = (small["thin_s"] - small["build_s"]) / removed * 1e6
+print(f"n = 2,000, d = 20, 1 thread: build {small['build_s'] * 1e3:.1f} ms, ksd_thin {small['thin_s'] * 1e3:.1f} ms "
+      f"(ratio {small['ratio']:.2f}), {removed} removals at {per_removal_us:.0f} µs each")
+print(f"stein_thin n = 500, m = 50: {small_st['speedup']:.1f}x faster than stein-thinning, same indices: {small_st['same']}")
+assert small_st["same"]
+
+# %% [markdown]
+# At this small size the ratio can exceed the 1.5 target, and that is expected: the build is $O(n^2d)$ but the removal loop
+# pays a fixed per-removal overhead (a few torch calls, tens of µs) about $n/2$ times, which the build does not amortise
+# until $n$ is large. The target is for $n=10{,}000$ and is measured by `python -m ksrl.bench core`.
+
+# %% [markdown]
+# ## Summary
+#
+# * $\mathrm{KSD}^2$ of a point set is the double sum of $k_0$ over $n^2$ (V-statistic, $\ge0$, biased up by $\approx\kappa/n$); the
+#   U-statistic drops the diagonal and is unbiased for the population $\mathbb E_{q\otimes q}k_0$. Checked: $2d/n$, the mean-shift
+#   closed form, and `stein-thinning`'s matrix and KSD to $10^{-10}$.
+# * KSD thinning (Algorithm 2) removes the least influential point while the KSD² stays under $\rho^2+\epsilon$. With the row sums
+#   cached, the gain of every candidate is $g_j=2r_j-K_{jj}$ and a removal costs $O(n)$. It equals an independent literal
+#   transcription of the paper for $\epsilon>0$; at $\epsilon=0$ the literal algorithm does nothing and ours still thins.
+# * Greedy removal is herding: at equal size the thinned set beats i.i.d. samples from $p$ itself.
+# * Stein thinning selects instead of removing; its greedy bracket is the increment of $t^2\mathrm{KSD}^2$, and it matches
+#   `stein-thinning` index for index.
+#
+# ## Exercises
+#
+# 1. Removing point $j$ changes $\Sigma$ by $-(2r_j-K_{jj})$. What does *adding* a point $z$ with Stein-kernel row $k$ (against the
+#    current set) and diagonal $k_0(z,z)$ do to $\Sigma$? (Answer hidden below, checked.)
+# 2. In the six-point example, raise the budget to $\epsilon=10\rho^2$: how many points are left, and why is it the floor?
+# 3. For $p=N(0,1)$ and $q=N(\mu,1)$ with the RBF kernel ($\ell=1$), use the mean-shift identity to show $\mathrm{KSD}^2=\mu^2/\sqrt3$.
 
 # %%
-print(bench_stein_thin(n=500, d=20, m=50, repeat=1))
+#| hide
+# Exercise 1: Σ grows by 2 Σ_i k0(x_i, z) + k0(z, z)
+xe = np.random.default_rng(2).normal(size=(9, 2)); Ke = stein_kernel_matrix(xe, -xe)
+np.testing.assert_allclose(Ke.sum(), Ke[:8, :8].sum() + 2 * Ke[8, :8].sum() + Ke[8, 8], rtol=1e-12)
+# Exercise 2: with eps = 10 rho² every removal is within budget, so thinning stops at the floor
+assert len(ksd_thin(x6, s6, 10 * rho2_6, min_size=2)) == 2
+# Exercise 3: KSD² = μ² E_{z ~ N(0, 2)} exp(-z²/2) = μ² / sqrt(3)
+mu_e = 0.8
+ue = [ksd_u(z, -z, RBF()) for z in np.random.default_rng(3).normal(size=(10, 2000, 1)) + mu_e]
+assert abs(np.mean(ue) - mu_e ** 2 / math.sqrt(3)) < 4 * np.std(ue) / math.sqrt(10) + 1e-3
