@@ -19,12 +19,13 @@ import numpy as np
 from ksrl.stein import IMQ, RadialKernel, prepare, stein_kernel, _check_positive  # shared argument check
 
 # %%
-import time
+import time, tracemalloc
 import matplotlib.pyplot as plt
+from matplotlib.lines import Line2D
 import torch
 import pytest
 from scipy import integrate
-from tqdm.auto import tqdm
+from tqdm import tqdm
 from ksrl.core import ksd, ksd_u, ksd_thin
 
 
@@ -36,8 +37,9 @@ from ksrl.core import ksd, ksd_u, ksd_thin
 # a small one the reverse. Theorem 1 of the paper ties both ends to one knob $\alpha\in[0,1]$: the dictionary must grow at
 # least like $f(k)$, the budget must shrink like $\epsilon_k$, and then regret is $\mathcal{O}(dH^{1+\alpha/2}T^{1-\alpha/2})$
 # while the dictionary is $\tilde\Omega(T^{(1+\alpha)/2})$. This notebook writes the schedule as code that the agent
-# calls, turns each step of the proof into a numerical check that can fail, fixes what the paper gets wrong, and then
-# runs the schedule with the real `ksd_thin` to see which of the theory's orders show up.
+# calls, checks each step of the proof numerically (saying so where a check only confirms our own algebra), fixes what the
+# paper gets wrong, collects where the proof breaks, and then runs the schedule with the real `ksd_thin` to see which of the
+# theory's orders show up.
 #
 # | symbol | meaning | code |
 # |---|---|---|
@@ -50,6 +52,9 @@ from ksrl.core import ksd, ksd_u, ksd_thin
 # | $c$ | constant in the size floor $\lceil c\,f(k)\rceil$ | `c` |
 # | $\kappa=\mathbb{E}_p[k_0(x,x)]$ | the natural KSD² scale of the data | `budget_scale` |
 # | $M(T)$ | the paper's "coreset size", $\lvert\mathcal{D}_K\rvert$ | — |
+# | $d$, $R_{\max}$ | dimension of $h=(s,a,s')$ ($2d_s+d_a$); bound on the mean reward per step, $\lvert\bar r\rvert\le R_{\max}$ | `d` |
+#
+# The proof of Lemma 2 needs a few more symbols; they are defined where it is quoted (*The bound chain*).
 
 # %% [markdown]
 # ## The schedule
@@ -66,7 +71,8 @@ from ksrl.core import ksd, ksd_u, ksd_thin
 #
 # * $\epsilon_1=\epsilon_0$ — the limit of $\log k/f(k)^2=k^{-(1+\alpha)}$ as $k\to1$;
 # * the floor at $k=1$ is **1 point**: $\lceil c\,f(1)\rceil=0$, but a dictionary with no point has no KSD and no posterior,
-#   so the floor is $\max(1,\lceil c\,f(k)\rceil)$ for every $k$ (this only changes $k=1$, and $k=2$ for $c\,f(2)$ below 1).
+#   so the floor is $\max(1,\lceil c\,f(k)\rceil)$ for every $k$. This changes only $k=1$: for $k\ge2$, $c\,f(k)>0$, so
+#   $\lceil c\,f(k)\rceil\ge1$ already, however small $c$ is (checked below with $c=10^{-9}$).
 #
 # Inputs are checked first; the messages name the argument:
 
@@ -153,27 +159,9 @@ for a in np.linspace(0, 1, 11):
     assert (fl >= 0.7 * growth(ks, a)).all() and (fl - 1 < 0.7 * growth(ks, a)).all() and (fl >= 1).all()
 assert thinning_budget(1, 0.3, eps0=2.0) == 2.0 and growth(1, 0.3) == 0.0 and coreset_floor(1, 0.3) == 1
 assert coreset_floor(2, 0) == 2 and coreset_floor(2, 0, c=0.1) == 1   # f(2) = sqrt(2 log 2) = 1.18 at alpha = 0
+tiny = 1e-9 * growth(ks, 0.5)                                         # max(1, .) changes only k = 1: for k >= 2, ceil > 0
+assert (tiny > 0).all() and (coreset_floor(ks, 0.5, c=1e-9) == np.ceil(tiny)).all()
 assert isinstance(coreset_floor(7, 0.5), int) and isinstance(thinning_budget(7, 0.5), float)
-
-# %% [markdown]
-# Bad input:
-
-# %%
-for bad in (-0.1, 1.5, float("nan"), True, "0.5", None):
-    with pytest.raises(ValueError, match="`alpha` must be a number in \\[0, 1\\]"): thinning_budget(3, bad)
-with pytest.raises(ValueError, match="`k` must be >= 1"): thinning_budget(0, 0.5)
-with pytest.raises(ValueError, match="`k` must be >= 1"): coreset_floor(np.array([3, 0]), 0.5)
-with pytest.raises(TypeError, match="`k` must be an integer"): coreset_floor(2.5, 0.5)
-with pytest.raises(TypeError, match="`k` must be an integer"): thinning_budget(True, 0.5)
-for bad in (0, -1.0, float("inf"), False, np.bool_(True), np.float64("nan")):
-    with pytest.raises(ValueError, match="`eps0` must be a positive"): thinning_budget(3, 0.5, eps0=bad)
-    with pytest.raises(ValueError, match="`c` must be a positive"): coreset_floor(3, 0.5, c=bad)
-with pytest.raises(ValueError, match="`alpha` must be a number"): thinning_budget(3, np.bool_(False))
-with pytest.raises(TypeError, match="`k` must be an integer"): thinning_budget(np.float64(3.0), 0.5)
-# numpy scalars (np.float64, np.float32, np.int64) are accepted wherever Python numbers are:
-assert thinning_budget(np.int64(10), np.float64(0.5), eps0=np.float32(4.0)) == pytest.approx(4 * 10 ** -1.5, rel=1e-7)
-assert coreset_floor(np.int64(100), np.float32(0.5), c=np.int64(1)) == coreset_floor(100, 0.5) == 68
-assert growth(np.int32(100), np.int64(1)) == growth(100, 1)
 
 
 # %% [markdown]
@@ -240,9 +228,11 @@ show_doc(coreset_floor)
 #
 # $$\epsilon_k=\kappa\frac{\log k}{f(k)^2}=\underbrace{\frac{\kappa}{f(k)}}_{\text{KSD}^2\text{ of }f(k)\text{ i.i.d. points}}\cdot\frac{\log k}{f(k)},$$
 #
-# a vanishing fraction ($\log k/f(k)\to0$) of the statistical error of a dictionary at the floor size. Another reading: removing
-# one typical point from $n$ raises KSD² by about $2\kappa/n^2$, so $\epsilon_k$ allows roughly $\tfrac12\log k$ such removals'
-# worth of damage at $n=f(k)$. What the scale does in practice is measured below (*Sensitivity to $\epsilon_0$*, $\alpha=0.5$,
+# a vanishing fraction ($\log k/f(k)\to0$) of the statistical error of a dictionary at the floor size. Another reading, in
+# points: removing one *random* point from $n$ perfect ones turns $\mathbb{E}\,\mathrm{KSD}_V^2=\kappa/n$ into $\kappa/(n-1)$, so it
+# raises KSD² by $\kappa/(n(n-1))$ on average (measured below). At $n=f(k)$, $\epsilon_k=\kappa\log k/f(k)^2\approx\log k\cdot\kappa/(n(n-1))$:
+# the budget pays for about $\log k$ random removals. A *greedy* removal — the one `ksd_thin` makes — *lowers* KSD² on average,
+# so most removals cost nothing; the budget is only spent once the remaining removals start to raise KSD². What the scale does in practice is measured below (*Sensitivity to $\epsilon_0$*, $\alpha=0.5$,
 # $K=50$, $H=30$): with the floor, $\epsilon_0=\kappa$ and $\epsilon_0=100\kappa$ give identical runs — the dictionary sits on the
 # floor in every episode — so a larger scale changes nothing once the floor is reached. The *smaller* scale $\kappa/100$ is the
 # only one tested where the budget binds: the dictionary stays above the floor in 18 episodes, the last at $k=26$. Without a
@@ -258,8 +248,7 @@ def budget_scale(x, score, kernel: RadialKernel = IMQ()) -> float:
 
 
 # %% [markdown]
-# Checks: $\kappa=2d$ for the standard normal (Monte Carlo), and $\mathbb{E}\,\mathrm{KSD}_V^2=\kappa/n$ with the real `ksd` of
-# `ksrl.core`, averaged over repeated samples:
+# Check: $\kappa=2d$ for the standard normal (Monte Carlo). ($\mathbb{E}\,\mathrm{KSD}_V^2=\kappa/n$ itself is checked once, in `01_core`.)
 
 # %%
 rng = np.random.default_rng(0)
@@ -268,11 +257,36 @@ for d in (1, 2, 5):
     kappa = budget_scale(x, -x)
     print(f"d = {d}: kappa = {kappa:.4f} (2d = {2 * d})")
     np.testing.assert_allclose(kappa, 2 * d, rtol=0.01)
-n, reps = 50, 400
-v2 = [ksd(x, -x) ** 2 for x in rng.normal(size=(reps, n, 2))]
-print(f"E[KSD_V^2] over {reps} samples of n = {n}: {np.mean(v2):.4f} ± {np.std(v2) / np.sqrt(reps):.4f}, kappa/n = {4 / n:.4f}")
-assert abs(np.mean(v2) - 4 / n) < 4 * np.std(v2) / np.sqrt(reps)
-with pytest.raises(ValueError, match="`score` must have the shape"): budget_scale(x, -x[:, :1])
+
+# %% [markdown]
+# The cost of one removal, measured: $n=60$ points from $N(0,I_2)$ ($\kappa=4$), 2000 independent samples. For each, the change of
+# KSD² (V-statistic, `ksd`) when one point chosen at random is removed, and when the greedy point is removed (`ksd_thin` with an
+# unlimited budget and `min_size=n-1` removes exactly one point, the best):
+
+# %%
+n, reps, kappa = 60, 2000, 4.0
+rng = np.random.default_rng(6)
+rand_cost, greedy_cost = [], []
+for x in rng.normal(size=(reps, n, 2)):
+    v2 = ksd(x, -x) ** 2
+    rest = np.delete(x, rng.integers(n), 0)
+    rand_cost.append(ksd(rest, -rest) ** 2 - v2)
+    keep = ksd_thin(x, -x, eps=1e9, min_size=n - 1)
+    greedy_cost.append(ksd(x[keep], -x[keep]) ** 2 - v2)
+rand_cost, greedy_cost = np.array(rand_cost), np.array(greedy_cost)
+se_r, se_g = rand_cost.std(ddof=1) / np.sqrt(reps), greedy_cost.std(ddof=1) / np.sqrt(reps)
+print(f"random removal: KSD² change {rand_cost.mean():.5f} ± {se_r:.5f}; kappa/(n(n-1)) = {kappa / (n * (n - 1)):.5f}, "
+      f"2 kappa/n² = {2 * kappa / n ** 2:.5f}")
+print(f"greedy removal: KSD² change {greedy_cost.mean():.5f} ± {se_g:.5f}")
+assert abs(rand_cost.mean() - kappa / (n * (n - 1))) < 4 * se_r      # the prediction kappa/(n(n-1)) ...
+assert abs(rand_cost.mean() - 2 * kappa / n ** 2) > 4 * se_r          # ... not 2 kappa/n²
+assert greedy_cost.mean() < -10 * se_g                                # a greedy removal lowers KSD² on average
+print("k      floor n   eps_k / (kappa/(n(n-1)))   log k")
+for k in (10, 100, 1000, 10_000):
+    m = coreset_floor(k, 0.5)
+    allowed = thinning_budget(k, 0.5, eps0=kappa) / (kappa / (m * (m - 1)))
+    print(f"{k:<6} {m:<9} {allowed:<26.2f} {math.log(k):.2f}")
+    assert 0.9 < allowed / math.log(k) < 1.1                          # eps_k pays for about log k random removals at n = floor
 
 # %% [markdown]
 # ## The bound chain, step by step
@@ -283,35 +297,107 @@ with pytest.raises(ValueError, match="`score` must have the shape"): budget_scal
 # $$\mathbb{E}[\mathrm{Regret}_T]\le dH^2R_{\max}\sum_{k=1}^{K}\frac{\sqrt{k\log k}}{f(k)}=dH^2R_{\max}\sum_{k=1}^{K}k^{-\alpha/2}
 #   \le dH^2R_{\max}\frac{K^{1-\alpha/2}}{1-\alpha/2}.$$
 #
-# We check each step numerically on a grid of $K$, $H$ and $\alpha$, starting inside Lemma 2.
+# We check each step numerically on a grid of $K$, $H$ and $\alpha$, starting inside Lemma 2. First what the paper states, and
+# what its proofs assume.
 #
+# ### The statements
+#
+# > **Lemma 2** (KSD upper bound). *Under the Assumptions of Lemma 1 and thinning budget $\epsilon_k=\frac{\log(k)}{f(k)^2}$, for
+# > the iterates of proposed Algorithm 1, it holds that $\mathbb{E}\big[\mathrm{KSD}(\Lambda_{\mathcal{D}_k})\big]=\mathcal{O}\big(\frac{\sqrt{k\log(k)}}{f(k)}\big)$,
+# > where $f(k)$ lower-bounds the growth rate of the posterior's parameterization complexity (coreset size) as $|\mathcal{D}_k|\ge f(k)$.*
+#
+# > **Theorem 1** (Regret and coreset size trade-off). *Under the thinning budget $\epsilon_k=\frac{\log(k)}{f(k)^2}$ and coreset size
+# > growth condition $f(k)=\sqrt{k^{\alpha+1}\log(k)}$ where $\alpha\in(0,1]$, the total Bayes regret for our KSD based posterior
+# > thinning algorithm for model-based RL (cf. Algorithm 1) is given by $\mathbb{E}[\mathrm{Regret}_T]=\mathcal{O}\big(dT^{1-\frac\alpha2}H^{1+\frac\alpha2}\big)$
+# > and coreset size ($M(T)$) order is given by $M(T)=\tilde\Omega\big(\sqrt{T^{1+\alpha}}\big)$.*
+#
+# The assumptions, collected from these statements and the appendix proofs:
+#
+# 1. *Lemma 1's*: the posteriors are continuously differentiable, and (inside its proof) $\mathrm{TV}(P^k,P^*)\le\mathrm{KSD}$ — tested in
+#    *Lemma 1* below: false in general.
+# 2. *Size*: $|\mathcal{D}_k|\ge f(k)$ in every episode. Algorithm 1 does not ensure it; `coreset_floor` does.
+# 3. *Bounded diagonal*: $k_0(x,x)\le S_k^2$ for every candidate point of episode $k$ (the proof "restricts attention to regions"
+#    where this holds).
+# 4. *Exponential moment*: $b:=\mathbb{E}_{y\sim P}\big[e^{\gamma k_0(y,y)}\big]<\infty$ for some $\gamma>0$.
+# 5. *Selection*: the episode's $H$ points are split into $G$ batches, and the best point of each batch (Stein-point MCMC's
+#    choice) joins the dictionary — $q:=H/G$ points per episode, $q$ an integer. (The paper calls the number of batches $M$; we
+#    write $G$ because $M(T)$ is the coreset size.)
+# 6. *Dimension* (Theorem 1): Lemma 1 is proved for $d=1$ and extended to $d$ dimensions "assuming that the variables are
+#    independent of each other in all the dimensions"; that is where the factor $d$ comes from.
+#
+# Symbols of the proof:
+#
+# | symbol | meaning |
+# |---|---|
+# | $\Lambda_{\mathcal{D}_k}$ | the posterior (transition and reward model) represented by dictionary $\mathcal{D}_k$; $\mathrm{KSD}(\Lambda_{\mathcal{D}_k})$ is the V-statistic KSD of $\mathcal{D}_k$'s points |
+# | $n_j=\lvert\mathcal{D}_j\rvert$ | dictionary size after episode $j$ ($n_0=0$) |
+# | $G$, $q=H/G$ | batches per episode, points added per episode in the proof |
+# | $S_k$, $b$, $\gamma$ | assumptions 3 and 4 |
+# | $r_k>0$ | free constants of a Young-type inequality taken from Hawkins et al. (2022, Thm 5), one per episode |
+# | $f_k$, $\lVert\cdot\rVert_{\mathcal{K}_0}$ | an element of $\mathcal{K}_0$, the RKHS of $k_0$, from that inequality, and the norm of $\mathcal{K}_0$; the proof uses only a bound on $\mathbb{E}\lVert f_k\rVert^2_{\mathcal{K}_0}$. Not the growth $f(k)$ |
+#
+# ### The recursion, unrolled
+#
+# Adding episode $k$'s $q$ points and thinning with budget $\epsilon_k$ gives the proof's one-episode recursion (its eq. *recursion*)
+# for $x_k:=\mathrm{KSD}^2(\Lambda_{\mathcal{D}_k})$:
+#
+# $$x_k\le a_k\,x_{k-1}+c_k+\epsilon_k,\qquad a_k=\Big(\frac{n_{k-1}}{n_{k-1}+q}\Big)^2\Big(1+\frac q{r_k}\Big),\qquad c_k=\frac{q\,(S_k^2+r_k\lVert f_k\rVert^2_{\mathcal{K}_0})}{(n_{k-1}+q)^2}.$$
+#
+# Unrolled from $x_0=0$ (induction on $k$: substitute the bound for $x_{k-1}$ into the one for $x_k$),
+#
+# $$x_k\le\sum_{i=1}^{k}(c_i+\epsilon_i)\prod_{j=i+1}^{k}a_j=\sum_{i=1}^{k}(c_i+\epsilon_i)\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+q}\Big)^2\Big(1+\frac q{r_{j+1}}\Big).$$
+#
+# With $1+u\le e^u$, every product of the $(1+q/r_{j+1})$ is at most $\exp\big(q\sum_{j\le k}1/r_j\big)$, which comes out of the sum:
+#
+# $$\mathbb{E}\,x_k\le e^{\,q\sum_{j\le k}1/r_j}\,(T_1+T_2),\qquad T_1=\mathbb{E}\sum_{i=1}^{k}c_i\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+q}\Big)^2,\qquad
+#   T_2=\mathbb{E}\sum_{i=1}^{k}\epsilon_i\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+q}\Big)^2.$$
+#
+# $T_1$ is the sampling term, $T_2$ the price of thinning. Check of the unrolling: iterate the recursion with equality on random
+# coefficients and compare with the closed sum (an off-by-one in the product's range would fail), then the exponential bound:
+
+# %%
+rng = np.random.default_rng(7)
+for k in (1, 2, 5, 40):
+    a, c, eps = rng.uniform(0.2, 1.5, k + 1), rng.uniform(0, 1, k + 1), rng.uniform(0, 1, k + 1)   # index 1..k used
+    x = 0.0
+    for j in range(1, k + 1): x = a[j] * x + c[j] + eps[j]
+    unrolled = sum((c[i] + eps[i]) * np.prod(a[i + 1:k + 1]) for i in range(1, k + 1))
+    np.testing.assert_allclose(x, unrolled, rtol=1e-12)
+q, r, n_sz = 5.0, rng.uniform(0.5, 20, 41), np.cumsum(rng.integers(1, 6, 41)).astype(float)
+for i in range(1, 41):   # the product of (1 + q/r_{j+1}) over j = i..k-1 is at most exp(q Σ_{j<=k} 1/r_j), k = 40
+    assert np.prod(1 + q / r[i + 1:41]) <= math.exp(q * (1 / r[1:41]).sum())
+print("unrolled recursion = iterated recursion; exponential factor bounds every product")
+
+# %% [markdown]
 # ### Lemma 2, the budget term $T_2$
 #
-# The proof bounds $T_2=\sum_{i\le k}\epsilon_i\prod_{j=i}^{k-1}\big(\tfrac{|\mathcal{D}_j|}{|\mathcal{D}_j|+H/M}\big)^2$ in three steps:
-# (a) $\frac{|\mathcal{D}_j|}{|\mathcal{D}_j|+H/M}\le\frac{j}{j+1}$ because $|\mathcal{D}_j|\le (H/M)\,j$ ($x/(x+a)$ increases in $x$);
+# The proof bounds $T_2$ in three steps:
+# (a) $\frac{n_j}{n_j+q}\le\frac{j}{j+1}$ because $n_j\le q\,j$ ($x/(x+q)$ increases in $x$);
 # (b) $\prod_{j=i}^{k-1}\frac{j}{j+1}=\frac ik$ (telescoping); (c) with $\epsilon_i=i^{-(1+\alpha)}$,
 # $\frac1{k^2}\sum_{i\le k}\epsilon_i i^2=\frac1{k^2}\sum_i i^{1-\alpha}\le k^{-\alpha}=\frac{k\log k}{f(k)^2}$, because $i^{1-\alpha}$ is
-# non-decreasing for $\alpha\le1$. Step (b) exactly, in fractions; (a) and (c) on random dictionary-size sequences and a grid:
+# non-decreasing for $\alpha\le1$. Step (b) exactly, in fractions; (c) on random dictionary-size sequences and a grid. Step (a) is
+# algebra once its premise $n_j\le qj$ holds, and the sequences below are built to satisfy it, so the `# (a)` line only confirms
+# the transcription; whether the premise holds for Algorithm 1 is point (e) of *Where the proof breaks* below.
 
 # %%
 for i, k in ((1, 7), (3, 12), (5, 5), (2, 40)):
     assert math.prod(Fraction(j, j + 1) for j in range(i, k)) == Fraction(i, k)
 
-def T2_terms(sizes, H_over_M, alpha):
+def T2_terms(sizes, q, alpha):
     "T_2 for one dictionary-size sequence |D_1..D_k|, the proof's bound (1/k²) Σ eps_i i², and k^-alpha."
     k = len(sizes); eps = thinning_budget(np.arange(1, k + 1), alpha)
-    ratio = sizes / (sizes + H_over_M)
+    ratio = sizes / (sizes + q)
     T2 = sum(eps[i] * np.prod(ratio[i:k - 1]) ** 2 for i in range(k))
     return T2, (eps * np.arange(1, k + 1) ** 2).sum() / k ** 2, float(k) ** -alpha
 
 rng, worst = np.random.default_rng(1), 0.0
 for alpha in np.linspace(0, 1, 9):
-    for H_over_M in (1, 5, 50):
+    for q in (1, 5, 50):
         for k in (2, 10, 60, 300):
-            step = rng.integers(0, H_over_M + 1, size=k); step[0] = max(step[0], 1)
-            sizes = np.cumsum(step).astype(float)   # any thinning: grows by at most H/M per episode
-            assert (sizes / (sizes + H_over_M) <= np.arange(1, k + 1) / np.arange(2, k + 2) + 1e-15).all()  # (a)
-            T2, bound, rate = T2_terms(sizes, H_over_M, alpha)
+            step = rng.integers(0, q + 1, size=k); step[0] = max(step[0], 1)
+            sizes = np.cumsum(step).astype(float)   # any thinning: grows by at most q per episode (the premise of (a))
+            assert (sizes / (sizes + q) <= np.arange(1, k + 1) / np.arange(2, k + 2) + 1e-15).all()  # (a)
+            T2, bound, rate = T2_terms(sizes, q, alpha)
             assert T2 <= bound * (1 + 1e-12) and bound <= rate * (1 + 1e-12)                             # (c)
             worst = max(worst, bound / rate)
 print(f"T_2 chain holds on the grid; largest (1/k²)Σ eps_i i² / k^-alpha = {worst:.3f} (<= 1)")
@@ -320,31 +406,34 @@ print(f"T_2 chain holds on the grid; largest (1/k²)Σ eps_i i² / k^-alpha = {w
 # %% [markdown]
 # ### Lemma 2, the sampling term $T_1$: a step that does not go through
 #
-# The printed bound on $T_1$ is (appendix, before "After simplification")
+# The printed bound on $T_1$ is (appendix, before "After simplification"; $H/M$ there is our $q$)
 #
-# $$T_1\le\frac{1}{f(k)^2}\sum_{i=1}^{k}\Big((H/M+4r_i)S_i^2+\frac{4b\,r_iH}{\gamma M}e^{-\gamma S_i^2/2}\Big),$$
+# $$T_1\le\frac{1}{f(k)^2}\sum_{i=1}^{k}\Big((q+4r_i)S_i^2+\frac{4b\,r_i\,q}{\gamma}e^{-\gamma S_i^2/2}\Big),$$
 #
-# with $r_j=Hk/M$ chosen so that the factor $\exp(\frac HM\sum_{j\le k}1/r_j)$ equals $e$. The paper then states
-# $T_1\le\mathcal{O}(k\log k/f(k)^2)$. But every summand is at least $r_i\,m$, where $m=\min_{s\ge0}\big(4s+\frac{4bH}{\gamma M}e^{-\gamma s/2}\big)>0$,
-# whatever $S_i$ is; with $r_i=Hk/M$ the sum is at least $k\cdot\frac{Hk}{M}m$, so the right-hand side is at least
-# $\frac{mH}{M}\frac{k^2}{f(k)^2}$ — a factor $\frac{mH}{M}\frac{k}{\log k}$ more than claimed. No other choice of $r_j$ helps:
-# by Cauchy–Schwarz $\sum_j r_j\cdot\sum_j 1/r_j\ge k^2$, so keeping the exponential bounded forces $\sum_j r_j\gtrsim k^2H/M$.
-# Followed literally, the chain gives $\mathbb{E}\,\mathrm{KSD}^2=\mathcal{O}(Hk^2/(Mf(k)^2))=\mathcal{O}(k^{1-\alpha}/\log k)$, which does not
+# with $r_j=qk$ chosen so that the factor $\exp(q\sum_{j\le k}1/r_j)$ equals $e$. The paper then states
+# $T_1\le\mathcal{O}(k\log k/f(k)^2)$. But every summand is at least $r_i\,m$, where $m=\min_{s\ge0}\big(4s+\frac{4bq}{\gamma}e^{-\gamma s/2}\big)>0$,
+# whatever $S_i$ is; with $r_i=qk$ the sum is at least $k\cdot qk\cdot m$, so the right-hand side is at least
+# $mq\frac{k^2}{f(k)^2}$ — a factor $mq\frac{k}{\log k}$ more than claimed. No other choice of $r_j$ helps:
+# by Cauchy–Schwarz $\sum_j r_j\cdot\sum_j 1/r_j\ge k^2$, so keeping the exponential bounded forces $\sum_j r_j\gtrsim qk^2$.
+# Followed literally, the chain gives $\mathbb{E}\,\mathrm{KSD}^2=\mathcal{O}(qk^2/f(k)^2)=\mathcal{O}(k^{1-\alpha}/\log k)$, which does not
 # vanish for $\alpha<1$. We state this as a gap in the proof (we could not reproduce the "simplification"), not as a
-# disproof of the rate; the experiment below measures what actually happens. Numerically, for the most favourable $S_i$:
+# disproof of the rate; the experiment below measures what actually happens.
+#
+# The cell evaluates *our transcription* of the printed bound, minimised over $S_i$, at two values of $q$. It is an
+# illustration of the argument above (the ratio to the claimed order grows like $k/\log k$), not an independent test of the paper:
 
 # %%
-def T1_printed_min(k, H, M, b=1.0, gamma=1.0):
-    "The printed T_1 bound times f(k)², minimised over S_i² >= 0, with r_i = Hk/M."
-    r = H * k / M
+def T1_printed_min(k, q, b=1.0, gamma=1.0):
+    "The printed T_1 bound times f(k)², minimised over S_i² >= 0, with r_i = qk (q = H/G points per episode)."
+    r = q * k
     s = np.linspace(0, 50, 20001)
-    per_term = ((H / M + 4 * r) * s + 4 * b * r * H / (gamma * M) * np.exp(-gamma * s / 2)).min()
+    per_term = ((q + 4 * r) * s + 4 * b * r * q / gamma * np.exp(-gamma * s / 2)).min()
     return k * per_term
 
 kk = np.array([10, 100, 1000, 10000])
-for H, M in ((10, 1), (200, 10)):
-    ratios = np.array([T1_printed_min(k, H, M) / (k * math.log(k)) for k in kk])
-    print(f"H={H:<4} M={M:<3} (printed T_1 bound)/(k log k/f(k)^2) at k = 10..10^4:", np.round(ratios, 1),
+for q in (10, 20):
+    ratios = np.array([T1_printed_min(k, q) / (k * math.log(k)) for k in kk])
+    print(f"q={q:<3} (printed T_1 bound)/(k log k/f(k)^2) at k = 10..10^4:", np.round(ratios, 1),
           "  divided by k/log k:", np.round(ratios / (kk / np.log(kk)), 2))
     assert (np.diff(ratios) > 0).all() and np.ptp(ratios / (kk / np.log(kk))) < 0.05 * ratios[0] / (10 / math.log(10))
 
@@ -406,14 +495,7 @@ for a in (0, 0.25, 0.5, 0.75, 1):
     assert rows[-1][2] > 0.998   # the constant 1 is sharp as K grows: the paper's 2 is loose by a factor 2
 assert all(abs(r - 1) < 1e-12 for a, K, r in rows if a == 0)   # equality at alpha = 0
 print("sum / integral bound at K = 10^6:", {a: round(r, 5) for a, K, r in rows if K == 1_000_000})
-assert regret_sum(np.int64(10), np.float64(0.5)) == regret_sum(10, 0.5)            # numpy scalars are numbers too
-assert regret_sum_bound(np.int32(10), np.float32(0.5)) == pytest.approx(regret_sum_bound(10, 0.5), rel=1e-7)
-for bad in (np.array([3, 4]), np.array(3), 2.0, np.float64(3.0), True, np.bool_(True), "3", None):   # K is one integer
-    with pytest.raises(TypeError, match="`K` must be a scalar integer"): regret_sum(bad, 0.5)
-    with pytest.raises(TypeError, match="`K` must be a scalar integer"): regret_sum_bound(bad, 0.5)
-for bad in (0, -2, np.int64(0)):
-    with pytest.raises(ValueError, match="`K` must be >= 1"): regret_sum(bad, 0.5)
-    with pytest.raises(ValueError, match="`K` must be >= 1"): regret_sum_bound(bad, 0.5)
+
 
 # %% [markdown]
 # **Any $K$, in bounded memory.** Adding $K$ terms one by one in one array needs $16K$ bytes ($K=10^9$: 16 GB). So
@@ -427,7 +509,6 @@ for bad in (0, -2, np.int64(0)):
 # moderate $K$ just past and well past $N$, and for time and peak memory at $K=10^9$ and $10^{18}$:
 
 # %%
-import tracemalloc
 def regret_sum_blocks(K, alpha, block=10 ** 6):
     "Σ_{k<=K} k^(-alpha/2) term by term, in blocks (the reference; slow for large K)."
     return math.fsum(float((np.arange(i, min(i + block, K + 1), dtype=np.float64) ** (-alpha / 2)).sum())
@@ -506,9 +587,6 @@ assert regret_exponents(Fraction(1, 2)) == (Fraction(3, 4), Fraction(5, 4))
 assert regret_exponents(1) == (Fraction(1, 2), Fraction(3, 2)) and regret_exponents(0) == (1, 1)
 np.testing.assert_allclose(regret_exponents(0.3), (0.85, 1.15))
 assert coreset_exponents(Fraction(1, 2)) == (Fraction(3, 4), Fraction(-3, 4))
-with pytest.raises(ValueError, match="`alpha`"): regret_exponents(2)
-with pytest.raises(ValueError, match="`alpha`"): coreset_exponents(-1)
-assert regret_exponents(np.int64(1)) == (Fraction(1, 2), Fraction(3, 2)) and regret_exponents(np.float64(0.5)) == (0.75, 1.25)
 
 
 # %% [markdown]
@@ -567,18 +645,57 @@ assert ours[Fraction(1, 2)] == ("O(dH^{5/4}T^{3/4})", "Ω̃(T^{3/4})") != paper_
 assert ours[Fraction(0)] == paper_table2[Fraction(0)] and ours[Fraction(1)] == paper_table2[Fraction(1)]
 
 # %% [markdown]
+# ### Table 1, checked
+#
+# The paper's Table 1 compares Bayes regret and "coreset size" with earlier posterior-sampling methods: tabular PSRL variants
+# ($\tilde{\mathcal{O}}(HS\sqrt{AT})$, $\tilde{\mathcal{O}}(H\sqrt{SAT})$, …) and MPC-PSRL ($\tilde{\mathcal{O}}(H^{3/2}d\sqrt T)$), all with coreset
+# $\Omega(T)$ because they keep every point. Its KSRL row reads $\tilde{\mathcal{O}}(dH^{1+\alpha/2}T^{1-\alpha/2})$ and $\Omega(\sqrt{T^{1+\alpha}})$;
+# the caption claims sublinear regret *and* coreset size "for any $\alpha\in(0,1]$", and that $\alpha=1$ recovers MPC-PSRL. Against
+# Theorem 1 and the derivation above:
+#
+# * **regret**: the theorem's $\mathcal{O}$ has no logarithm (*The orders*); the table's $\tilde{\mathcal{O}}$ is looser, not wrong.
+# * **coreset**: the theorem's $\tilde\Omega$ carries $\sqrt{\log}$; the table drops the tilde. Either way it is a *lower* bound — the
+#   size the dictionary must at least have (assumption 2) — while the other rows' $\Omega(T)$ is what those methods store. The
+#   column compares a required minimum with actual storage.
+# * **"sublinear for any $\alpha\in(0,1]$"**: the regret exponent $1-\alpha/2$ is below 1 for every $\alpha>0$; the coreset exponent
+#   $\frac{1+\alpha}2$ is below 1 only for $\alpha<1$. At $\alpha=1$ the coreset is $\tilde\Omega(T)$, the dense methods' order.
+# * **$\alpha=1$ recovers MPC-PSRL's exponents** $dH^{3/2}T^{1/2}$ — with no compression in order.
+
+# %%
+for a in (Fraction(1, 4), Fraction(1, 2), Fraction(3, 4), Fraction(1)):
+    (eT, eH), (cT, _) = regret_exponents(a), coreset_exponents(a)
+    print(f"alpha = {str(a):<4}: regret T^{eT} H^{eH}, coreset T^{cT}: regret sublinear {eT < 1}, coreset sublinear {cT < 1}")
+    assert eT < 1 and (cT < 1) == (a < 1)
+assert regret_exponents(1) == (Fraction(1, 2), Fraction(3, 2))   # MPC-PSRL's H^{3/2} T^{1/2}
+
+# %% [markdown]
 # ### The edges, honestly
 #
-# * **$\alpha=0$**: regret $\mathcal{O}(dHT)$ is vacuous — per-step rewards are bounded by $R_{\max}$, so regret is at most
-#   $TR_{\max}$ whatever the algorithm does; $dHT$ is larger. Lemma 2 then gives $\mathbb{E}\,\mathrm{KSD}=\mathcal{O}(1)$: no consistency.
+# * **$\alpha=0$**: regret $\mathcal{O}(dHT)$ is vacuous — the mean reward per step lies in $[-R_{\max},R_{\max}]$, so each step's
+#   regret is at most $2R_{\max}$ and $\mathrm{Regret}_T\le2TR_{\max}$ whatever the algorithm does; $dHT$ is larger. Lemma 2 then gives $\mathbb{E}\,\mathrm{KSD}=\mathcal{O}(1)$: no consistency.
 #   $f(k)=\sqrt{k\log k}$ and $\epsilon_k=1/k$.
 # * **$\alpha=1$**: $f(k)=k\sqrt{\log k}$ and $M(T)=\tilde\Omega(T)$, i.e. *no* sublinear coreset (Table 1's "sublinear ... coreset
 #   size for any $\alpha\in(0,1]$" fails at $\alpha=1$). Worse, the floor is eventually infeasible: the dictionary can hold at most
-#   $kH$ points (the proof's accounting: $kH/M$), and $f(k)\le kH$ needs $\sqrt{\log k}\le H$, i.e. $k\le e^{H^2}$ — harmless for
-#   $H=200$, binding for small $H$. For $\alpha<1$, $f(k)\le kH/M$ holds for all large $k$. The experiment below caps the floor at the
+#   $kH$ points (the proof's accounting: $kq$), and $f(k)\le kH$ needs $\sqrt{\log k}\le H$, i.e. $k\le e^{H^2}$ — harmless for
+#   $H=200$, binding for small $H$. For $\alpha<1$, $f(k)\le kq$ holds for all large $k$. The experiment below caps the floor at the
 #   number of points available.
 # * The coreset order is a **floor the theory requires**, not a saving it proves: nothing in Theorem 1 bounds $|\mathcal{D}_k|$
 #   from above. Whether thinning actually keeps the dictionary near $f(k)$ is an empirical question (next sections).
+# * **At the paper's scales the bound is vacuous for every $\alpha$.** Take the pusher: $d=2d_s+d_a=47$, $H=150$, and
+#   $T=30{,}000$ steps (200 episodes). Per step and per unit $R_{\max}$, the order $dH^{1+\alpha/2}T^{1-\alpha/2}/T$ and the proof's own
+#   bound $dH^2\sum_{k\le K}k^{-\alpha/2}/T$ are computed in the next cell: both are in the hundreds or thousands, against the trivial 2.
+#   The order drops below 2 only at $T>(dH^{1+\alpha/2}/2)^{2/\alpha}$, e.g. about $2\cdot10^{16}$ steps at $\alpha=\tfrac12$.
+
+# %%
+d_p, H_p, T_p = 2 * 20 + 7, 150, 30_000
+for a in (0.25, 0.5, 1.0):
+    order = d_p * H_p ** (1 + a / 2) * T_p ** (1 - a / 2) / T_p
+    proof = d_p * H_p ** 2 * regret_sum(math.ceil(T_p / H_p), a) / T_p
+    T_useful = (d_p * H_p ** (1 + a / 2) / 2) ** (2 / a)
+    print(f"pusher, alpha = {a}: bound per step / R_max: order {order:,.0f}, proof's bound {proof:,.0f} (trivial: 2); "
+          f"order < 2 from T = {T_useful:.1e}")
+    assert min(order, proof) > 100 * 2       # vacuous by more than two orders of magnitude
+    assert d_p * H_p ** (1 + a / 2) * (2 * T_useful) ** (-a / 2) < 2 < d_p * H_p ** (1 + a / 2) * (T_useful / 2) ** (-a / 2)
 
 # %%
 for H in (1, 2, 3):   # the alpha = 1 floor exceeds the kH points that exist once sqrt(log k) > H
@@ -598,8 +715,9 @@ for H in (1, 2, 3):   # the alpha = 1 floor exceeds the kH points that exist onc
 #
 # 1. **Scale.** Multiply the base kernel by $\lambda>0$: every KSD is multiplied by $\sqrt\lambda$, TV is unchanged. For any $p\ne q$, a
 #    small enough $\lambda$ gives TV > KSD. The same happens when the data are measured in other units at a fixed lengthscale.
-# 2. **Oscillation.** KSD with an IMQ kernel metrises weak convergence (Gorham & Mackey 2017), which is much weaker than TV:
-#    $q_n(x)=p(x)(1+a\sin nx)$ converges weakly to $p$, so $\mathrm{KSD}(q_n)\to0$, while $\mathrm{TV}(q_n,p)\to a/\pi$. No constant $C$ gives
+# 2. **Oscillation.** KSD with an IMQ kernel detects non-convergence and is controlled by Wasserstein convergence (Gorham &
+#    Mackey 2017): both are much weaker than convergence in TV. $q_n(x)=p(x)(1+a\sin nx)$ converges to $p$ weakly and in
+#    Wasserstein distance, and $\mathrm{KSD}(q_n)\to0$ (computed below), while $\mathrm{TV}(q_n,p)\to a/\pi$. No constant $C$ gives
 #    $\mathrm{TV}\le C\cdot\mathrm{KSD}$.
 #
 # So the regret theorem stands on Lemma 1 only as an **assumption** ("the posterior family is one where TV is controlled by
@@ -652,11 +770,13 @@ print("at ell = 1 (the default IMQ):", "holds for every mu" if holds[:, np.argmi
 assert holds.any() and not holds.all() and not holds_paper.all()
 assert not holds[0, 0] and holds[-1, -1]   # small mu, small ell: fails; large mu, large ell: holds
 
-fig, ax = plt.subplots(figsize=(5.5, 4))
-ax.contourf(ells, mus, (KSD / TV), levels=[0, 0.5, 1, 2, 1e9], colors=["#d7301f", "#fc8d59", "#91bfdb", "#4575b4"])
+fig, ax = plt.subplots(figsize=(6.5, 4.2))
+cs = ax.contourf(ells, mus, KSD / TV, levels=[0, 0.5, 1, 2, 1e9], colors=["#d7301f", "#fc8d59", "#91bfdb", "#4575b4"])
 ax.contour(ells, mus, KSD / TV, levels=[1], colors="k"); ax.contour(ells, mus, KSD / (2 * TV), levels=[1], colors="k", linestyles="--")
+cb = fig.colorbar(cs, ax=ax, spacing="uniform", ticks=[0, 0.5, 1, 2, 1e9])
+cb.ax.set_yticklabels(["0", "0.5", "1", "2", "∞"]); cb.set_label("KSD / TV")
 ax.set(xscale="log", yscale="log", xlabel=r"IMQ lengthscale $\ell$", ylabel=r"shift $\mu$",
-       title="KSD / TV for N(μ,1) vs N(0,1)\nred: TV > KSD (Lemma 1 fails); solid: TV = KSD; dashed: paper's 2TV = KSD")
+       title="KSD / TV for N(μ,1) vs N(0,1)\nred and orange (< 1): TV > KSD, Lemma 1 fails\nsolid: TV = KSD; dashed: paper's 2TV = KSD")
 plt.tight_layout(); plt.show()
 
 # %% [markdown]
@@ -701,6 +821,71 @@ tv_n, ksd_n = np.array([osc_tv(n) for n in ns]), np.sqrt([max(osc_ksd2(n), 0) fo
 for n, t, k in zip(ns, tv_n, ksd_n): print(f"n = {n:>2}: TV = {t:.4f}   KSD = {k:.2e}")
 assert (tv_n[2:] > 0.15).all() and ksd_n[-1] < 1e-3 * tv_n[-1] and (np.diff(ksd_n[2:]) < 0).all()
 
+# %% [markdown]
+# ## Where the proof breaks
+#
+# The chain above is sound link by link *given* its inputs. Five of the inputs do not hold as written:
+#
+# **(a) Two different KSDs are chained as one.** Lemma 1's KSD stands in for $\mathrm{TV}(P^k,P^*)$: it compares the sampled model
+# with the *true* transition law. Lemma 2's KSD is that of the dictionary's points against the *current posterior's* score: how
+# well the points represent $\Lambda_{\mathcal{D}_k}$. Theorem 1 inserts the second into the first; nothing in the proofs relates them.
+# A dictionary can represent a wrong model perfectly: points drawn from $P^k=N(1,1)$ have KSD² ≈ 0 against $P^k$'s own score, and
+# KSD² $=\mu^2\,\mathbb{E}k(z)$ (the closed form above) against that of $P^*=N(0,1)$.
+
+# %%
+rng = np.random.default_rng(8)
+pts = rng.normal(1.0, 1.0, size=(10, 2000, 1))                          # 10 samples of n = 2000 from P^k = N(1, 1)
+own = np.array([ksd_u(x, -(x - 1.0)) for x in pts])                     # against P^k's score: Lemma 2's quantity
+true = np.array([ksd_u(x, -x) for x in pts])                            # against P*'s score: what Lemma 1 needs
+se_own, se_true = own.std(ddof=1) / np.sqrt(10), true.std(ddof=1) / np.sqrt(10)
+print(f"KSD² vs P^k's score {own.mean():+.4f} ± {se_own:.4f};  vs P*'s score {true.mean():.4f} ± {se_true:.4f} "
+      f"(closed form {ksd_shift(1.0, 1.0) ** 2:.4f})")
+assert abs(own.mean()) < 4 * se_own and abs(true.mean() - ksd_shift(1.0, 1.0) ** 2) < 4 * se_true
+
+# %% [markdown]
+# **(b) "The score of the conditional equals the score of the joint" is false.** The paper justifies using the joint KSD of
+# $h=(s,a,s')$ with the model's conditional score by this sentence. What is true is that $\log p(s'|s)$ and $\log p(s,s')$ differ
+# by $\log p(s)$, which does not depend on $s'$: the scores agree in the $s'$ coordinates and differ by $\nabla_s\log p(s)$ in the
+# others. Check: $s\sim N(0,1)$, $s'|s\sim N(s,1)$, perfect samples, $n=2000$, eight seeds. The joint score is
+# $\big(-s+(s'-s),\,-(s'-s)\big)$, the conditional score in every coordinate $\big(s'-s,\,-(s'-s)\big)$. With the joint score the
+# U-statistic is unbiased for 0 (Stein's identity); with the conditional score it is not:
+
+# %%
+n, seeds = 2000, range(8)
+u_cond, u_joint = [], []
+for seed in seeds:
+    rng = np.random.default_rng(100 + seed)
+    s = rng.normal(size=n); s2 = s + rng.normal(size=n)
+    h = np.stack([s, s2], 1)
+    u_cond.append(ksd_u(h, np.stack([s2 - s, -(s2 - s)], 1)))
+    u_joint.append(ksd_u(h, np.stack([-s + (s2 - s), -(s2 - s)], 1)))
+u_cond, u_joint = np.array(u_cond), np.array(u_joint)
+se_c, se_j = u_cond.std(ddof=1) / np.sqrt(len(u_cond)), u_joint.std(ddof=1) / np.sqrt(len(u_joint))
+print(f"U-statistic KSD², n = {n}, {len(u_cond)} seeds: conditional score in every coordinate {u_cond.mean():+.4f} ± {se_c:.4f}; "
+      f"joint score {u_joint.mean():+.4f} ± {se_j:.4f}")
+assert u_cond.mean() > 20 * se_c and (u_cond > 0).all()    # biased away from 0: the conditional score is not the joint's
+assert abs(u_joint.mean()) < 4 * se_j                      # the joint score: zero mean, as Stein's identity says
+
+
+# %% [markdown]
+# So the paper-literal KSD of a perfect dictionary does not vanish. The *conditional* alternative — the Stein operator on the
+# $s'$ block only, base kernel over all of $h$ — keeps the zero mean for any distribution of $(s,a)$. `00_stein` defines
+# it (`conditional_stein_kernel_matrix`); `06_agent` offers both scores.
+#
+# **(c) $\mathbb{E}[\Delta_k^I]=0$ needs the posterior given the full history.** The PSRL identity behind it (Osband et al. 2013):
+# if $M^k$ is drawn from the posterior given everything observed before episode $k$, then $M^k$ and $M^*$ have the same law given
+# that history, so the optimism term vanishes in expectation. KSRL draws $M^k$ from the posterior given the *thinned* dictionary;
+# $M^*$ given the full history is not distributed like that, and the difference is a term the proof does not bound.
+#
+# **(d) The factor $d$** comes only from Lemma 1's last step: proved for $d=1$, it is extended by "assuming that the variables are
+# independent of each other in all the dimensions". That is not proved, and its premise — independent coordinates of
+# $h=(s,a,s')$ — fails whenever $s'$ depends on $s$, i.e. for every dynamics worth learning.
+#
+# **(e) Lemma 2 analyses a different algorithm.** Its proof adds $q=H/G$ points per episode, each the best (Stein-point) choice
+# from a batch of candidates, and thins after that (its text says "$G$ batches of $H/G$", its formulas sum over $H/G$ batches
+# of $G$; either way $q$ points join). Algorithm 1 adds all $H$ points, unselected, and then thins. The proof covers Algorithm 1
+# only as $G=1$, where the selection step selects nothing — and the proof asks for $G>1$. The premise $n_j\le qj$ of step (a)
+# of $T_2$ holds for Algorithm 1 with $q=H$ and no smaller $q$ in general.
 
 # %% [markdown]
 # ## Empirical check with the real thinning code
@@ -789,39 +974,66 @@ assert (r["size"] >= r["floor"]).all() and (r["size"] <= 10 * np.arange(1, 6)).a
 
 # %%
 ALPHAS, TARGETS = (0, 0.25, 0.5, 0.75, 1), {"gaussian": Gaussian(), "mixture": mixture}
-def sweep(K, H, seeds, c=1.0, eps0=None):
+def sweep(K, H, seeds, c=1.0, eps0=None, progress=True):
+    "All streams: targets × ALPHAS × (floor, no floor) × seeds; a tqdm bar unless progress=False."
     runs = {}
     for (name, tgt), alpha, floor, seed in tqdm([(t, a, f, s) for t in TARGETS.items() for a in ALPHAS
-                                                 for f in (True, False) for s in seeds], desc="streams"):
+                                                 for f in (True, False) for s in seeds], desc="streams", disable=not progress):
         runs[name, alpha, floor, seed] = thinning_stream(tgt, K, H, alpha, c=c, eps0=eps0, floor=floor, seed=seed)
     return runs
 
 t0 = time.time()
 K_DEF, H_DEF = 50, 30
-runs = sweep(K_DEF, H_DEF, seeds=(0,))
+runs = sweep(K_DEF, H_DEF, seeds=(0,), progress=False)   # no bar in the saved outputs
 print(f"{len(runs)} streams in {time.time() - t0:.1f} s; kappa estimates: gaussian {runs['gaussian', 0, True, 0]['eps0']:.2f} "
       f"(exact 4), mixture {runs['mixture', 0, True, 0]['eps0']:.2f}")
 
 
 # %%
-def plot_runs(runs, K, seeds=(0,)):
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True)
+def plot_runs(runs, K, H, seeds=(0,)):
+    "Size and KSD per episode, with and without the floor, against i.i.d. and dense (no thinning) references."
+    fig, axes = plt.subplots(3, 2, figsize=(11, 10), sharex=True)
     k = np.arange(1, K + 1); colors = plt.cm.viridis(np.linspace(0, 0.9, len(ALPHAS)))
     for col, name in enumerate(TARGETS):
+        kappa = runs[name, ALPHAS[0], True, seeds[0]]["eps0"]
+        mean = lambda a, floor, key: np.mean([runs[name, a, floor, s][key] for s in seeds], 0)
         for a, colr in zip(ALPHAS, colors):
-            for floor, ls in ((True, "-"), (False, ":")):
-                size = np.mean([runs[name, a, floor, s]["size"] for s in seeds], 0)
-                kd = np.mean([runs[name, a, floor, s]["ksd"] for s in seeds], 0)
-                lab = f"α={a}" if floor else None
-                axes[0, col].loglog(k, size, ls, color=colr, label=lab); axes[1, col].loglog(k, kd, ls, color=colr)
-            axes[0, col].loglog(k[1:], growth(k[1:], a), color=colr, lw=0.6, alpha=0.5)
+            axes[0, col].loglog(k, mean(a, True, "size"), "-", color=colr, lw=1.5)
+            axes[0, col].loglog(k, mean(a, False, "size"), "--", color=colr, lw=1.5)
+            axes[1, col].loglog(k, mean(a, True, "ksd"), "-", color=colr, lw=1.5)
+            axes[1, col].loglog(k, np.sqrt(kappa / mean(a, True, "floor")), ":", color=colr, lw=1)
+            axes[2, col].loglog(k, mean(a, False, "ksd"), "--", color=colr, lw=1.5)
+        axes[0, col].loglog(k, k * H, "k-.", lw=1)
+        for row in (1, 2): axes[row, col].loglog(k, np.sqrt(kappa / (k * H)), "k-.", lw=1)
         axes[0, col].set(title=f"{name}: dictionary size", ylabel=r"$|\mathcal{D}_k|$")
-        axes[1, col].set(title=f"{name}: KSD of the dictionary", xlabel="episode k", ylabel="KSD")
-        axes[0, col].legend(fontsize=8)
-    fig.suptitle(f"K = {K} episodes, seeds {list(seeds)}; solid: with floor ⌈f(k)⌉, dotted: without floor, thin: f(k)")
-    plt.tight_layout(); plt.show()
-plot_runs(runs, K_DEF)
+        axes[1, col].set(title=f"{name}: KSD, with the floor", ylabel="KSD")
+        axes[2, col].set(title=f"{name}: KSD, without the floor", xlabel="episode k", ylabel="KSD")
+    handles = [Line2D([], [], color=c, lw=2, label=f"α = {a}") for a, c in zip(ALPHAS, colors)] + [
+        Line2D([], [], color="grey", ls="-", label="with floor ⌈f(k)⌉ (size = floor)"),
+        Line2D([], [], color="grey", ls="--", label="without floor"),
+        Line2D([], [], color="grey", ls=":", label="√(κ/n): n = ⌈f(k)⌉ i.i.d. points"),
+        Line2D([], [], color="k", ls="-.", label="dense: all kH points (size kH, KSD √(κ/kH))")]
+    fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8, frameon=False)
+    fig.suptitle(f"Thinning streams: K = {K} episodes of H = {H} points, seeds {list(seeds)}")
+    plt.tight_layout(rect=(0, 0.06, 1, 1)); plt.show()
+plot_runs(runs, K_DEF, H_DEF)
+dense_ratio = [K_DEF * H_DEF / runs[t, a, True, 0]["size"][-1] for t in TARGETS for a in ALPHAS]
+iid_ratio = [runs[t, a, True, 0]["ksd"][-1] / math.sqrt(runs[t, a, True, 0]["eps0"] / runs[t, a, True, 0]["size"][-1])
+             for t in TARGETS for a in ALPHAS]
+dense_ksd = [runs[t, a, True, 0]["ksd"][-1] / math.sqrt(runs[t, a, True, 0]["eps0"] / (K_DEF * H_DEF)) for t in TARGETS for a in ALPHAS]
+ksd_nf = [runs[t, a, False, 0]["ksd"][-1] for t in TARGETS for a in ALPHAS]
+print(f"at k = {K_DEF}: the dense dictionary holds {min(dense_ratio):.0f}–{max(dense_ratio):.0f}x the floor's points; KSD with the floor "
+      f"/ sqrt(kappa/n) = {min(iid_ratio):.2f}–{max(iid_ratio):.2f}, / dense sqrt(kappa/kH) = {min(dense_ksd):.2f}–{max(dense_ksd):.2f}; "
+      f"KSD without the floor {min(ksd_nf):.2f}–{max(ksd_nf):.2f}")
+assert max(iid_ratio) < 1    # thinned beats i.i.d. points of the same number, for every alpha and both targets
 
+
+# %% [markdown]
+# Reading the figure: with the floor (solid) the size is the floor, and by the last episode the KSD is below that of as many
+# i.i.d. points (dotted; 0.27–0.48 times their KSD) — greedy selection beats random points of the same number — and above the
+# dense dictionary's (dash-dot; 1.07–4.96 times), which keeps all $kH$ points, 15–107 times more. At $\alpha=1$ the thinned
+# dictionary almost matches the dense one with a fifteenth of its points. Without the floor (dashed) the sizes flatten out and
+# the KSD stalls near 0.26–0.40, for every $\alpha$.
 
 # %% [markdown]
 # The slopes, fitted on the later half of the episodes, beside the theory's orders (the size slope of $f(k)$ itself over the
@@ -861,7 +1073,6 @@ def check_nofloor(rows):
               f"(theory +0.5); monotone decreasing: {bool((np.diff(s) < 0).all())}")
 rows = slope_table(runs, K_DEF)
 check_nofloor(rows)
-assert not all((np.diff(nofloor_slopes(rows, n)) < 0).all() for n in TARGETS)   # one seed: noisy, no clean ordering
 
 # %% [markdown]
 # Checks that can fail — they encode what the table shows, and the next paragraph says what it means:
@@ -889,14 +1100,16 @@ for name in TARGETS:
 #   ceiling pulls it back a little for small floors). So the "coreset order" of the table is an input, not an outcome.
 # * **Why the budget never binds.** Thinning compares with the reference $\rho^2=\mathrm{KSD}^2(\mathcal{D}_{k-1}\cup\text{new})$, and the $H$
 #   fresh i.i.d. points make $\rho^2$ large; greedy removal first *lowers* KSD² (it drops the worst new points), so removals go on
-#   well below $\rho^2$ before any budget is used. Even $\epsilon_k=0$ thins hard: the run after this list, with no slack at all
-#   ($K=50$, $H=30$, no floor), keeps 8–26 points per episode. The budget only matters at the stopping point, and the floor is
+#   well below $\rho^2$ before any budget is used. Even $\epsilon_k=0$ thins hard *in the package's reading of Algorithm 2*
+#   (`ksd_thin` tests each removal against $\rho^2+\epsilon$; read literally, the paper's `while` test $\mathrm{KSD}^2<\rho^2+0$ fails on
+#   entry and removes nothing — see `01_core`): the run after this list, with no slack at all ($K=50$, $H=30$, no floor), keeps
+#   8–26 points per episode, on average a third of the working set. The budget only matters at the stopping point, and the floor is
 #   reached first.
 # * **Without the floor** (the paper's Algorithm 2 as printed, which has no floor) the later-half size slope lies between
 #   $-0.175$ and $0.360$ (roughly $-0.2$ to $0.4$), far below the theory's $\tfrac{1+\alpha}2\in[0.5,1]$ for every $\alpha$ (by at
 #   least 0.17). $\alpha$ has a weak, noisy effect, and not the theory's: from $\alpha=0$ to $\alpha=1$ the slope *drops*
-#   ($0.324\to0.273$ for the Gaussian, $0.326\to0.002$ for the mixture) instead of rising by $0.5$, and with one seed it is not
-#   monotone in $\alpha$ (the three-seed slow sweep at the end is cleaner). The dictionary ends far below the floor and its KSD
+#   ($0.324\to0.273$ for the Gaussian, $0.326\to0.002$ for the mixture) instead of rising by $0.5$; with one seed the order in
+#   between is noise (the printed "monotone decreasing" flags; the three-seed slow sweep at the end is cleaner). The dictionary ends far below the floor and its KSD
 #   decays much more slowly than with the floor. The size settles near the point where adding $H$ fresh points no longer lowers
 #   the best subset's KSD, whatever $\alpha$ asks for. Lemma 2's hypothesis $|\mathcal{D}_k|\ge f(k)$ does not follow from the
 #   algorithm; an implementation has to enforce it (`coreset_floor` is there for the agent to do so).
@@ -909,18 +1122,20 @@ for name in TARGETS:
 
 # %% [markdown]
 # The zero-budget run behind the second point: Gaussian target, $K=50$ episodes of $H=30$ points, `ksd_thin(..., eps=0.0)`, no
-# floor. Every removal must keep KSD² strictly below the reference $\rho^2$, and still most points go:
+# floor. Every removal must keep KSD² strictly below the reference $\rho^2$ (checked, per episode, with `ksd`), and still most points go:
 
 # %%
 rng = np.random.default_rng(0)
-W, kept0, pool0 = np.empty((0, 2)), [], []
+W, kept0, pool0, rise0 = np.empty((0, 2)), [], [], []
 for k in range(1, K_DEF + 1):
-    W = np.vstack([W, Gaussian().sample(H_DEF, rng)]); pool0.append(len(W))
-    W = W[ksd_thin(W, -W, eps=0.0)]; kept0.append(len(W))
-kept0, pool0 = np.array(kept0), np.array(pool0)
+    W = np.vstack([W, Gaussian().sample(H_DEF, rng)]); pool0.append(len(W)); rho2 = ksd(W, -W) ** 2
+    W = W[ksd_thin(W, -W, eps=0.0)]; kept0.append(len(W)); rise0.append(ksd(W, -W) ** 2 - rho2)
+kept0, pool0, rise0 = np.array(kept0), np.array(pool0), np.array(rise0)
 print("eps = 0, kept per episode:", kept0.tolist())
-print(f"kept {kept0.min()}–{kept0.max()} points (mean {kept0.mean():.1f}) of the {pool0.min()}–{pool0.max()} in the working set")
-assert kept0.min() >= 1 and kept0.max() < H_DEF and (kept0 < pool0).all()   # fewer than one episode's points, every episode
+print(f"kept {kept0.min()}–{kept0.max()} points (mean {kept0.mean():.1f}) of the {pool0.min()}–{pool0.max()} in the working set; "
+      f"kept fraction: mean {(kept0 / pool0).mean():.2f}, max {(kept0 / pool0).max():.2f}; largest KSD² - rho² {rise0.max():.1e}")
+assert (rise0 < 0).all()                                   # eps = 0: the kept set's KSD² is below the reference, every episode
+assert (kept0 / pool0).mean() < 0.4 and (kept0 / pool0).max() < 0.6   # ... and about two thirds of the points go
 
 # %% [markdown]
 # ### Sensitivity to $\epsilon_0$
@@ -975,9 +1190,9 @@ assert n_star[0.01].min() >= 8 and max(n_star[0.01].max(), n_star[1.0].max()) <=
 #| slow
 t0 = time.time()
 K_BIG, H_BIG, SEEDS = 200, 50, (0, 1, 2)
-runs_big = sweep(K_BIG, H_BIG, seeds=SEEDS)
+runs_big = sweep(K_BIG, H_BIG, seeds=SEEDS, progress=False)
 print(f"{len(runs_big)} streams in {time.time() - t0:.0f} s")
-plot_runs(runs_big, K_BIG, SEEDS)
+plot_runs(runs_big, K_BIG, H_BIG, SEEDS)
 rows_big = slope_table(runs_big, K_BIG, SEEDS)
 for r in rows_big:
     assert abs(r["size_floor"] - r["size_f"]) < 0.05 and r["ksd_floor"] < r["ksd_bound"] + 0.05, r
@@ -986,3 +1201,85 @@ g, m = nofloor_slopes(rows_big, "gaussian"), nofloor_slopes(rows_big, "mixture")
 assert (np.diff(g) < 0).all()                     # three seeds: the Gaussian no-floor slope falls steadily with α
 assert (m[1:] < m[0] - 0.1).all() and (m[1:] < 0).all()   # the mixture's drops below 0 after α = 0
 assert max(r["ksd_nofloor"] for r in rows_big) > 0 and max(r["ksd_nofloor"] for r in rows_big if r["target"] == "gaussian") > -0.01
+
+# %% [markdown]
+# ## Summary
+#
+# * The budget $\epsilon_k=\log k/f(k)^2$ is the power law $k^{-(1+\alpha)}$. It needs a scale: $\epsilon_0=\kappa=\mathbb{E}\,k_0(x,x)$
+#   (`budget_scale`), with which $\epsilon_k$ pays for about $\log k$ random removals at the floor size (one costs $\kappa/(n(n-1))$;
+#   a greedy removal usually lowers KSD²).
+# * Theorem 1's chain: Lemma 1 (value error $\le HR_{\max}\,\mathrm{KSD}$), Lemma 2 (a one-episode recursion, unrolled into $T_1+T_2$),
+#   and a sum over episodes bounded by $K^{1-\alpha/2}/(1-\alpha/2)$ (constant 1 in $K$; the paper's 2 is needed only in $T/H$).
+#   Errata fixed: Table 2's row $\alpha=\tfrac12$ is $\mathcal{O}(dH^{5/4}T^{3/4})$.
+# * The proof does not go through as written: the printed $T_1$ bound is larger than claimed by $k/\log k$; Lemma 1's TV ≤ KSD
+#   fails in general; the two lemmas' KSDs are different quantities; the conditional score is not the joint score (KSD² ≈ 0.09
+#   instead of ≈ 0); $\mathbb{E}[\Delta^I_k]=0$ and the factor $d$ rest on unproved steps; Lemma 2 analyses another algorithm.
+#   At the paper's scales the bound is vacuous anyway (pusher, $\alpha=\tfrac12$: about 1,900 $R_{\max}$ per step, against 2).
+# * Run through `ksd_thin`, the schedule behaves better than its proof: with the floor the size *is* the floor and KSD decays
+#   faster than both the bound and i.i.d. points of the same number; without the floor the size does not follow $f(k)$.
+#
+# ## Exercises
+#
+# 1. How many random removals does $\epsilon_k$ (with $\epsilon_0=\kappa$) pay for at $k=1000$, $\alpha=\tfrac12$, for a dictionary at the
+#    floor size $n=\lceil f(k)\rceil$? Compare with $\log k$.
+# 2. The reacher has $d_s=17$, $d_a=7$, $H=150$. At $\alpha=1$, from which $T$ on is the order $dH^{3/2}T^{1/2}$ below the trivial
+#    bound $2T$ (both per unit $R_{\max}$)?
+# 3. Repeat check (b) of *Where the proof breaks* for $s'|s\sim N(2s,1)$: write down the joint and the conditional score of
+#    $h=(s,s')$ and show that only the joint one gives a U-statistic KSD² with mean 0.
+#
+# Answers (the hidden cells below assert them): 1. $\epsilon_k\,n(n-1)/\kappa\approx6.91=\log 1000$. 2. $T>(dH^{3/2}/2)^2\approx1.4\cdot10^9$
+# steps ($d=41$). 3. Joint $\big(-s+2(s'-2s),\,-(s'-2s)\big)$, conditional $\big(2(s'-2s),\,-(s'-2s)\big)$; the first coordinates differ by
+# $\nabla_s\log p(s)=-s$.
+
+# %%
+#| hide
+m = coreset_floor(1000, 0.5)
+assert abs(thinning_budget(1000, 0.5, eps0=4.0) * m * (m - 1) / 4.0 - math.log(1000)) < 0.05            # exercise 1
+d_r, H_r = 2 * 17 + 7, 150
+T_star = (d_r * H_r ** 1.5 / 2) ** 2
+assert 1.3e9 < T_star < 1.5e9 and d_r * H_r ** 1.5 * math.sqrt(1.01 * T_star) < 2 * 1.01 * T_star   # exercise 2
+assert d_r * H_r ** 1.5 * math.sqrt(0.99 * T_star) > 2 * 0.99 * T_star
+uc, uj = [], []                                                                                    # exercise 3
+for seed in range(6):
+    rng = np.random.default_rng(200 + seed)
+    s = rng.normal(size=1500); s2 = 2 * s + rng.normal(size=1500); h = np.stack([s, s2], 1)
+    uc.append(ksd_u(h, np.stack([2 * (s2 - 2 * s), -(s2 - 2 * s)], 1)))
+    uj.append(ksd_u(h, np.stack([-s + 2 * (s2 - 2 * s), -(s2 - 2 * s)], 1)))
+uc, uj = np.array(uc), np.array(uj)
+assert uc.mean() > 10 * uc.std(ddof=1) / np.sqrt(6) and abs(uj.mean()) < 4 * uj.std(ddof=1) / np.sqrt(6)
+
+# %% [markdown]
+# ## Appendix: argument checks
+#
+# The exported functions refuse bad input with messages that name the argument, and accept numpy scalars wherever Python
+# numbers are accepted. (Kept here, out of the maths; `tests/test_budget.py` repeats the main ones.)
+
+# %%
+for bad in (-0.1, 1.5, float("nan"), True, "0.5", None):
+    with pytest.raises(ValueError, match="`alpha` must be a number in \\[0, 1\\]"): thinning_budget(3, bad)
+with pytest.raises(ValueError, match="`k` must be >= 1"): thinning_budget(0, 0.5)
+with pytest.raises(ValueError, match="`k` must be >= 1"): coreset_floor(np.array([3, 0]), 0.5)
+with pytest.raises(TypeError, match="`k` must be an integer"): coreset_floor(2.5, 0.5)
+with pytest.raises(TypeError, match="`k` must be an integer"): thinning_budget(True, 0.5)
+for bad in (0, -1.0, float("inf"), False, np.bool_(True), np.float64("nan")):
+    with pytest.raises(ValueError, match="`eps0` must be a positive"): thinning_budget(3, 0.5, eps0=bad)
+    with pytest.raises(ValueError, match="`c` must be a positive"): coreset_floor(3, 0.5, c=bad)
+with pytest.raises(ValueError, match="`alpha` must be a number"): thinning_budget(3, np.bool_(False))
+with pytest.raises(TypeError, match="`k` must be an integer"): thinning_budget(np.float64(3.0), 0.5)
+# numpy scalars (np.float64, np.float32, np.int64) are accepted wherever Python numbers are:
+assert thinning_budget(np.int64(10), np.float64(0.5), eps0=np.float32(4.0)) == pytest.approx(4 * 10 ** -1.5, rel=1e-7)
+assert coreset_floor(np.int64(100), np.float32(0.5), c=np.int64(1)) == coreset_floor(100, 0.5) == 68
+assert growth(np.int32(100), np.int64(1)) == growth(100, 1)
+x = np.random.default_rng(0).normal(size=(10, 2))
+with pytest.raises(ValueError, match="`score` must have the shape"): budget_scale(x, -x[:, :1])
+assert regret_sum(np.int64(10), np.float64(0.5)) == regret_sum(10, 0.5)            # numpy scalars are numbers too
+assert regret_sum_bound(np.int32(10), np.float32(0.5)) == pytest.approx(regret_sum_bound(10, 0.5), rel=1e-7)
+for bad in (np.array([3, 4]), np.array(3), 2.0, np.float64(3.0), True, np.bool_(True), "3", None):   # K is one integer
+    with pytest.raises(TypeError, match="`K` must be a scalar integer"): regret_sum(bad, 0.5)
+    with pytest.raises(TypeError, match="`K` must be a scalar integer"): regret_sum_bound(bad, 0.5)
+for bad in (0, -2, np.int64(0)):
+    with pytest.raises(ValueError, match="`K` must be >= 1"): regret_sum(bad, 0.5)
+    with pytest.raises(ValueError, match="`K` must be >= 1"): regret_sum_bound(bad, 0.5)
+with pytest.raises(ValueError, match="`alpha`"): regret_exponents(2)
+with pytest.raises(ValueError, match="`alpha`"): coreset_exponents(-1)
+assert regret_exponents(np.int64(1)) == (Fraction(1, 2), Fraction(3, 2)) and regret_exponents(np.float64(0.5)) == (0.75, 1.25)
