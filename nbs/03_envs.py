@@ -24,7 +24,7 @@ import gymnasium
 from gymnasium import spaces
 
 # %%
-import copy
+import copy, re, warnings
 import matplotlib.pyplot as plt
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -989,13 +989,25 @@ with pytest.raises(ValueError, match="`seed` must be >= 0"): make_env("cartpole"
 #
 # It warns about two things on purpose: unbounded observation boxes (cart position, joint velocities, … have no
 # physical bound here) and action boxes other than $[-1,1]$ (the paper's bounds, kept so that actions are in N·m).
+# The cell ignores exactly these two messages and fails on any other warning; the action-box warning must appear for
+# the three tasks whose bounds are not $[-1,1]$, and only for them.
 
 # %%
+EXPECTED_CHECK_ENV = {"unbounded obs": r".*A Box observation space (minimum|maximum) value is -?infinity",
+                      "action box": r".*For Box action spaces, we recommend using a symmetric and normalized space"}
 for t in ENVS.values():
     env = t.env_class()
-    check_env(env, skip_render_check=True)
+    with warnings.catch_warnings(record=True) as caught:   # recorded, not printed: the two known ones are by design
+        warnings.simplefilter("always")
+        check_env(env, skip_render_check=True)
     env.close()
-print("check_env passed for", list(ENVS))
+    kinds = set()
+    for w in caught:
+        kind = next((k for k, pat in EXPECTED_CHECK_ENV.items() if re.match(pat, str(w.message))), None)
+        assert kind is not None, f"{t.name}: unexpected check_env warning: {w.message}"   # only the two known ones
+        kinds.add(kind)
+    assert ("action box" in kinds) == ((t.action_low, t.action_high) != (-1.0, 1.0)), (t.name, kinds)
+print("check_env passed for", list(ENVS), "(only the expected warnings: unbounded observations, non-[-1, 1] actions)")
 
 
 # %% [markdown]
@@ -1240,22 +1252,56 @@ for name in ENVS:
     env.close()
 print("deepcopy and pickle after render():", list(ENVS), "(real renderer)" if ok else "(stand-in renderer)")
 
+
 # %% [markdown]
-# A short rollout of each task under random actions: the observation components and the reward per step.
+# A short rollout of each task under random actions: the observation components and the reward per step, with the part
+# of the reward that is control cost. That part is measured with the batched reward itself, as $r(s,0,s')-r(s,a,s')$ (all four
+# rewards are a state term minus a control term, so this isolates the control term without restating its constant):
 
 # %%
+def control_cost(name, s, a, s2):
+    "The control-cost part of task `name`'s reward on each transition: r(s, 0, s') - r(s, a, s') (>= 0)."
+    fn, t = reward_fn(name), lambda x: torch.from_numpy(x)
+    return (fn(t(s), torch.zeros_like(t(a)), t(s2)) - fn(t(s), t(a), t(s2))).numpy()
+
 fig, axes = plt.subplots(2, 4, figsize=(18, 6), sharex="col")
+shares = {}
 for j, name in enumerate(ENVS):
     t = ENVS[name]
     s, a, s2, r = rollout(name, seed=2, scale=1.0)
+    ctrl = control_cost(name, s, a, s2); shares[name] = (r, ctrl)
     show = range(t.obs_dim) if t.obs_dim <= 4 else ([7, 8, 9] if name == "reacher" else [14, 15, 16, 17, 18, 19])
     for k in show: axes[0, j].plot(s2[:, k], label=t.obs_labels[k])
     if name == "reacher":
         tip = REACHER_KINEMATICS(torch.from_numpy(s2[:, :7])).numpy()
         for k, c in enumerate("xyz"): axes[0, j].plot(tip[:, k], "--", label=f"tip_{c}")
     axes[0, j].set_title(t.id); axes[0, j].legend(fontsize=7, ncol=2)
-    axes[1, j].plot(r); axes[1, j].set(xlabel="step", ylabel="reward")
+    axes[1, j].plot(r, label="reward"); axes[1, j].plot(-ctrl, "--", label="− control cost")
+    axes[1, j].set(xlabel="step", ylabel="reward"); axes[1, j].legend(fontsize=7)
 plt.tight_layout(); plt.show()
+
+# %% [markdown]
+# Reading the figure. The cart-pole scores 1 until the pole passes 12° or the cart the track's end (here at step 14, printed below), then 0; its reward has
+# no control term. The pendulum hangs and swings a little: its reward is almost all angle cost ($-\theta^2\approx-\pi^2$ when
+# hanging). The reacher's random-action reward is **mostly control cost**: $0.01\lVert a\rVert^2$ with $a\sim U(-20,20)^7$ has mean
+# $0.01\cdot7\cdot20^2/3=9.33$ per step, against a distance term of well under one. So the reacher's random-policy return mostly
+# measures how hard the motors push, and a planner gains most of it by pushing less. The pusher's control cost is about half its
+# reward. Measured on the rollouts above, against the expected control cost $c\,d_a\,a_{\max}^2/3$ for uniform actions, with the
+# coefficient $c$ read off the reward at a unit action:
+
+# %%
+share = {}
+for name, (r, ctrl) in shares.items():
+    t = ENVS[name]; e1 = np.eye(t.act_dim)[:1]; z = np.zeros((1, t.obs_dim))
+    coef = control_cost(name, z, e1, z)[0]                          # c: the cost of a unit action
+    expected, se = coef * t.act_dim * t.action_high ** 2 / 3, ctrl.std(ddof=1) / np.sqrt(len(ctrl))
+    share[name] = ctrl.sum() / -r.sum() if r.sum() < 0 else 0.0
+    print(f"{name:9} reward per step {r.mean():7.3f}; control cost {ctrl.mean():.3f} ± {se:.3f} per step "
+          f"(expected {expected:.3f}): {100 * share[name]:.1f}% of the cost")
+    assert abs(ctrl.mean() - expected) <= 4 * se + 1e-12
+print("cart-pole: first failure at step", int(np.argmin(shares["cartpole"][0])))
+assert share["reacher"] > 0.8 and 0.3 < share["pusher"] < 0.7 and share["pendulum"] < 0.01
+assert (shares["cartpole"][1] == 0).all()                           # no control term
 
 
 # %% [markdown]
@@ -1326,3 +1372,39 @@ assert {r["env"] for r in bench} == set(ENVS) and all(r["reward_call_ms"] > 0 fo
 bench2 = benchmark_envs(n_steps=1000, repeats=10, threads=2)
 for r1, r2 in zip(bench, bench2):
     print(f"{r1['env']:9} {r1['fn']:16} 2 threads / 1 thread, reward call time: {r2['reward_call_ms'] / r1['reward_call_ms']:5.2f}x")
+
+# %% [markdown]
+# ## Summary
+#
+# * Four tasks as Gymnasium environments with shared conventions: the reward of a step is scored on the next state (and the
+#   action's control cost), out-of-bounds actions are clipped, episodes never end early, and every random draw comes from the
+#   environment's seeded generator.
+# * Each reward exists twice — inside `step`, and as a batched torch function of $(s,a,s')$ for the planner — and the two agree
+#   on random rollouts (the cart-pole's only up to its first failure, because its step reward is absorbing).
+# * Under random actions the reacher's reward is mostly control cost, the pusher's about half, the pendulum's almost all
+#   angle cost: keep that in mind when reading learning curves that start from these returns.
+#
+# ## Exercises
+#
+# 1. Cart-pole without noise, released at rest from $\theta=0.05$ rad with $x=\dot x=0$, no force. At which step (counting from 0)
+#    does the step reward first become 0?
+# 2. What is the expected control cost per step of the reacher and of the pusher under uniform random actions within the bounds?
+# 3. The planner calls `reacher_reward` with `s` of shape `(500, 30, 17)`, `a` of shape `(500, 30, 7)` and `s_next` of shape
+#    `(500, 30, 17)`. What shape comes back? And with `a` of shape `(7,)` (one action for every state)?
+#
+# Answers (asserted by the hidden cell below): 1. step 27 (the pole passes 12°; the cart has barely moved). 2. $0.01\cdot7\cdot20^2/3=9.33$
+# and $0.1\cdot7\cdot2^2/3=0.933$. 3. `(500, 30)` both times: leading axes broadcast.
+
+# %%
+#| hide
+env = CartPoleEnv(noise_std=0.0); env.reset(seed=0); env.state = np.array([0.0, 0.0, 0.05, 0.0])
+first = next(t for t in range(200) if env.step(np.zeros(1))[1] == 0.0)
+assert first == 27 and abs(env.state[2]) > CartPoleEnv.theta_threshold and abs(env.state[0]) < 0.1   # exercise 1
+rng = np.random.default_rng(0)
+for name, answer in (("reacher", 9.33), ("pusher", 0.933)):                                        # exercise 2
+    t = ENVS[name]; a = rng.uniform(t.action_low, t.action_high, (200_000, t.act_dim)); z = np.zeros((len(a), t.obs_dim))
+    c = control_cost(name, z, a, z)
+    assert abs(c.mean() - answer) < 4 * c.std() / np.sqrt(len(c)) + 0.005 * answer, (name, c.mean())
+g = torch.Generator().manual_seed(0)
+s_b, a_b = torch.randn(500, 30, 17, generator=g), torch.randn(500, 30, 7, generator=g)                 # exercise 3
+assert reacher_reward(s_b, a_b, s_b).shape == (500, 30) == reacher_reward(s_b, a_b[0, 0], s_b).shape
