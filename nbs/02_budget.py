@@ -319,9 +319,10 @@ for k in (10, 100, 1000, 10_000):
 # 3. *Bounded diagonal*: $k_0(x,x)\le S_k^2$ for every candidate point of episode $k$ (the proof "restricts attention to regions"
 #    where this holds).
 # 4. *Exponential moment*: $b:=\mathbb{E}_{y\sim P}\big[e^{\gamma k_0(y,y)}\big]<\infty$ for some $\gamma>0$.
-# 5. *Selection*: the episode's $H$ points are split into $G$ batches, and the best point of each batch (Stein-point MCMC's
-#    choice) joins the dictionary — $q:=H/G$ points per episode, $q$ an integer. (The paper calls the number of batches $M$; we
-#    write $G$ because $M(T)$ is the coreset size.)
+# 5. *Selection*: the episode's $H$ points are split into batches, and the best point of each batch (Stein-point MCMC's
+#    choice) joins the dictionary — $q:=H/G$ points per episode, $q$ an integer. (The paper writes $M$ for $G$; we write $G$
+#    because $M(T)$ is the coreset size. Its text says "$G$ batches", its formulas use $H/G$ batches of $G$ candidates; either
+#    way $q$ points join.)
 # 6. *Dimension* (Theorem 1): Lemma 1 is proved for $d=1$ and extended to $d$ dimensions "assuming that the variables are
 #    independent of each other in all the dimensions"; that is where the factor $d$ comes from.
 #
@@ -331,7 +332,7 @@ for k in (10, 100, 1000, 10_000):
 # |---|---|
 # | $\Lambda_{\mathcal{D}_k}$ | the posterior (transition and reward model) represented by dictionary $\mathcal{D}_k$; $\mathrm{KSD}(\Lambda_{\mathcal{D}_k})$ is the V-statistic KSD of $\mathcal{D}_k$'s points |
 # | $n_j=\lvert\mathcal{D}_j\rvert$ | dictionary size after episode $j$ ($n_0=0$) |
-# | $G$, $q=H/G$ | batches per episode, points added per episode in the proof |
+# | $G$, $q=H/G$ | the proof's split of an episode (the paper's $M$); points added per episode in the proof |
 # | $S_k$, $b$, $\gamma$ | assumptions 3 and 4 |
 # | $r_k>0$ | free constants of a Young-type inequality taken from Hawkins et al. (2022, Thm 5), one per episode |
 # | $f_k$, $\lVert\cdot\rVert_{\mathcal{K}_0}$ | an element of $\mathcal{K}_0$, the RKHS of $k_0$, from that inequality, and the norm of $\mathcal{K}_0$; the proof uses only a bound on $\mathbb{E}\lVert f_k\rVert^2_{\mathcal{K}_0}$. Not the growth $f(k)$ |
@@ -363,7 +364,7 @@ for k in (1, 2, 5, 40):
     for j in range(1, k + 1): x = a[j] * x + c[j] + eps[j]
     unrolled = sum((c[i] + eps[i]) * np.prod(a[i + 1:k + 1]) for i in range(1, k + 1))
     np.testing.assert_allclose(x, unrolled, rtol=1e-12)
-q, r, n_sz = 5.0, rng.uniform(0.5, 20, 41), np.cumsum(rng.integers(1, 6, 41)).astype(float)
+q, r = 5.0, rng.uniform(0.5, 20, 41)
 for i in range(1, 41):   # the product of (1 + q/r_{j+1}) over j = i..k-1 is at most exp(q Σ_{j<=k} 1/r_j), k = 40
     assert np.prod(1 + q / r[i + 1:41]) <= math.exp(q * (1 / r[1:41]).sum())
 print("unrolled recursion = iterated recursion; exponential factor bounds every product")
@@ -882,9 +883,8 @@ assert abs(u_joint.mean()) < 4 * se_j                      # the joint score: ze
 # $h=(s,a,s')$ — fails whenever $s'$ depends on $s$, i.e. for every dynamics worth learning.
 #
 # **(e) Lemma 2 analyses a different algorithm.** Its proof adds $q=H/G$ points per episode, each the best (Stein-point) choice
-# from a batch of candidates, and thins after that (its text says "$G$ batches of $H/G$", its formulas sum over $H/G$ batches
-# of $G$; either way $q$ points join). Algorithm 1 adds all $H$ points, unselected, and then thins. The proof covers Algorithm 1
-# only as $G=1$, where the selection step selects nothing — and the proof asks for $G>1$. The premise $n_j\le qj$ of step (a)
+# from a batch of candidates, and thins after that (assumption 5). Algorithm 1 adds all $H$ points, unselected, and then
+# thins. The proof covers Algorithm 1 only as $G=1$, where the selection step selects nothing — and the proof asks for $G>1$. The premise $n_j\le qj$ of step (a)
 # of $T_2$ holds for Algorithm 1 with $q=H$ and no smaller $q$ in general.
 
 # %% [markdown]
