@@ -4,11 +4,12 @@
 
 # %% ../nbs/01_core.ipynb #6fa7577d
 from __future__ import annotations
-import math, numbers, time
+import math, numbers, os, time
 import numpy as np
 import torch
 from .stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
-                        stein_row_blocks, prepare, as_points_and_scores, _is_real)
+                        stein_row_blocks, prepare, as_points_and_scores, _is_real, thread_limit, _needs_grad, _not_finite,
+                        _stein_matrix, _Factors, _fast_block, _plain_block)
 
 # %% auto #0
 __all__ = ['stein_kernel_sum', 'ksd', 'ksd_u', 'tie_tolerance', 'ksd_thin_plain', 'thin_kernel_matrix', 'ksd_thin', 'stein_thin',
@@ -19,21 +20,25 @@ _all_ = ["IMQ", "RBF", "stein_kernel_matrix", "median_heuristic"]  # re-exported
 
 # %% ../nbs/01_core.ipynb #d6553c8e
 def stein_kernel_sum(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None):
-    "(Σ_ij k0(x_i, x_j), Σ_i k0(x_i, x_i), n), accumulated over row blocks without forming the n×n matrix."
-    xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
-    total, diag = 0.0, 0.0
-    for i, block in stein_row_blocks(kern, xt, st):
-        total += block.sum().item()
-        diag += block.diagonal(offset=i).sum().item()
+    "(Σ_ij k0(x_i, x_j), Σ_i k0(x_i, x_i), n), accumulated over row blocks without forming the n×n matrix (0-d tensors when grad is needed)."
+    with thread_limit():
+        xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
+        grad = _needs_grad(xt, st)
+        total = diag = 0.0
+        for i, block in stein_row_blocks(kern, xt, st):
+            total = total + (block.sum() if grad else block.sum().item())
+            diag = diag + (block.diagonal(offset=i).sum() if grad else block.diagonal(offset=i).sum().item())
+    if not all(math.isfinite(float(v.detach()) if torch.is_tensor(v) else v) for v in (total, diag)): raise _not_finite()
     return total, diag, len(xt)
 
-def ksd(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None) -> float:
-    "The paper's KSD (V-statistic): sqrt(Σ_ij k0(x_i, x_j)) / n."
+def ksd(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None):
+    "The paper's KSD (V-statistic): sqrt(Σ_ij k0(x_i, x_j)) / n; a float, or a differentiable 0-d tensor when `x` or `score` requires grad."
     total, _, n = stein_kernel_sum(x, score, kernel, standardize=standardize, dtype=dtype, device=device)
+    if torch.is_tensor(total): return total.clamp(min=0).sqrt() / n
     return math.sqrt(max(total, 0.0)) / n
 
-def ksd_u(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None) -> float:
-    "U-statistic estimate of KSD²: Σ_{i≠j} k0(x_i, x_j) / (n(n-1)); unbiased, can be negative."
+def ksd_u(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None):
+    "U-statistic estimate of KSD²: Σ_{i≠j} k0(x_i, x_j) / (n(n-1)); unbiased, can be negative (a 0-d tensor when grad is needed)."
     total, diag, n = stein_kernel_sum(x, score, kernel, standardize=standardize, dtype=dtype, device=device)
     if n < 2: raise ValueError(f"`x` needs at least 2 points for the U-statistic, got {n}")
     return (total - diag) / (n * (n - 1))
@@ -67,60 +72,118 @@ def _check_int(name, v, lo, hi=None):
     if not isinstance(v, numbers.Integral) or isinstance(v, (bool, np.bool_)) or v < lo or (hi is not None and v > hi):
         raise ValueError(f"`{name}` must be an integer in [{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
 
-def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1):
+def _removals(gain, total, n, row, eps, min_size, tol):
+    "The removal loop on float64 gains: `row(j)` gives row j of K; returns (kept mask as gains > -inf, total, size)."
+    rho2, size = total / n ** 2, n
+    if gain.device.type == "cpu":                          # numpy: a few µs per step instead of torch's per-op overhead
+        g = gain.numpy()
+        while size > min_size:
+            j = int(g.argmax()); cut = g[j] - tol          # ties (up to rounding) -> lowest index:
+            if j and g[0] >= cut or j > 1 and (g[:j] >= cut).any(): j = int(np.argmax(g[:j] >= cut))
+            new_total = total - g[j]
+            if not new_total / (size - 1) ** 2 < rho2 + eps: break
+            rj = row(j)
+            rj = rj.numpy() if torch.is_tensor(rj) else rj
+            g -= rj; g -= rj                               # every r_i loses K_ij, so every g_i loses 2 K_ij
+            g[j] = -math.inf                               # j is gone
+            total, size = new_total, size - 1
+        return torch.from_numpy(g), total, size
+    while size > min_size:
+        j = int(torch.argmax(gain.ge(gain.max() - tol).view(torch.int8)))
+        new_total = total - gain[j].item()
+        if not new_total / (size - 1) ** 2 < rho2 + eps: break
+        gain.sub_(row(j).double(), alpha=2); gain[j] = -math.inf
+        total, size = new_total, size - 1
+    return gain, total, size
+
+def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1, row_sums=None):
     "KSD thinning on a precomputed Stein kernel matrix `K` (not modified); returns (kept indices, KSD² of kept)."
     n = len(K)
-    r = K.sum(1)
-    gain = 2 * r - K.diagonal()         # g_j = 2 r_j - K_jj: how much removing j lowers Σ
-    total = r.sum().item()
-    rho2, size, tol = total / n ** 2, n, tie_tolerance(K)
     with torch.inference_mode():
-        while size > min_size:
-            j = int(torch.argmax(gain.ge(gain.max() - tol).view(torch.int8)))  # ties (up to rounding) -> lowest index
-            new_total = total - gain[j].item()
-            if not new_total / (size - 1) ** 2 < rho2 + eps: break
-            gain.sub_(K[j], alpha=2)         # every r_i loses K_ij, so every g_i loses 2 K_ij
-            gain[j] = -math.inf              # j is gone
-            total, size = new_total, size - 1
-    keep = torch.isfinite(gain).nonzero().flatten()
-    return keep.cpu().numpy().astype(np.int64), total / size ** 2
+        r = (K.sum(1) if row_sums is None else row_sums).double()
+        gain = 2 * r - K.diagonal().double()               # g_j = 2 r_j - K_jj: how much removing j lowers Σ
+        if not torch.isfinite(gain).all(): raise _not_finite("Stein kernel matrix entries")
+        Kn = K.numpy() if K.device.type == "cpu" else None         # numpy rows: no per-step torch indexing
+        gain, total, size = _removals(gain, r.sum().item(), n, (lambda j: Kn[j]) if Kn is not None else (lambda j: K[j]), eps, min_size, tie_tolerance(K))
+    keep = torch.isfinite(gain).nonzero().flatten().cpu().numpy().astype(np.int64)
+    if len(keep) < min(min_size, n): raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
+    return keep, total / size ** 2
 
-def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1, *,
-             standardize: bool = False, dtype=torch.float64, device=None):
-    "Indices (ascending int64) of the points KSD thinning keeps: remove least-influential points while KSD² < ρ² + eps."
-    xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
-    _check_eps(eps); _check_int("min_size", min_size, 1, len(xt))
-    K = stein_kernel_matrix(xt, st, kern)
-    return thin_kernel_matrix(K, eps, min_size)[0]
+def _row_function(kern, xt, st):
+    "j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call)."
+    c = xt.mean(0); xc = xt - c
+    if type(kern) not in (IMQ, RBF): return lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
+    L, R = _Factors(kern, xc, st, right=False), _Factors(kern, xc, st, right=True)
+    B, T1, T2 = (torch.empty(1, len(xt), dtype=xt.dtype, device=xt.device) for _ in range(3))
+    return lambda j: _fast_block(kern, L, R, j, j + 1, B, T1, T2)[0]
+
+def _available_bytes() -> int:
+    "Memory available to this process now (Linux MemAvailable; else half the physical memory)."
+    try:
+        for line in open("/proc/meminfo"):
+            if line.startswith("MemAvailable:"): return int(line.split()[1]) * 1024
+    except OSError: pass
+    try: return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+    except (ValueError, OSError, AttributeError): return 2**31
+
+def _thin_lean(kern, xt, st, eps, min_size, block_bytes=2**26):
+    "KSD thinning without the n×n matrix: row sums by blocks, each removed row recomputed. Same selections as the full path."
+    n = len(xt)
+    r, diag = torch.empty(n, dtype=torch.float64), torch.empty(n, dtype=torch.float64)
+    with torch.inference_mode():
+        for i, block in stein_row_blocks(kern, xt, st, block_bytes=block_bytes):
+            r[i:i + len(block)] = block.sum(1); diag[i:i + len(block)] = block.diagonal(offset=i)
+        gain = 2 * r - diag
+        if not torch.isfinite(gain).all(): raise _not_finite()
+        gain, total, size = _removals(gain, r.sum().item(), n, _row_function(kern, xt, st), eps, min_size, 1e-9 * float(diag.abs().max()))
+    keep = torch.isfinite(gain).nonzero().flatten().cpu().numpy().astype(np.int64)
+    if len(keep) < min(min_size, n): raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
+    return keep, total / size ** 2
+
+def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1, *, standardize: bool = False,
+             dtype=torch.float64, device=None, max_matrix_bytes: int | None = None, threads: int | None = None):
+    """Indices (ascending int64) of the points KSD thinning keeps: remove least-influential points while KSD² < ρ² + eps.
+    The n×n matrix is built when it fits `max_matrix_bytes` (default: half the memory available now); otherwise the lean
+    path (row sums by blocks, rows recomputed) gives the same selection in O(n) memory."""
+    with thread_limit(threads):
+        xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
+        _check_eps(eps); _check_int("min_size", min_size, 1, len(xt))
+        limit = _available_bytes() // 2 if max_matrix_bytes is None else max_matrix_bytes
+        if len(xt) ** 2 * xt.element_size() > limit: return _thin_lean(kern, xt, st, eps, min_size)[0]
+        K, r = _stein_matrix(xt, st, kern, row_sums=True)
+        return thin_kernel_matrix(K, eps, min_size, row_sums=r)[0]
 
 # %% ../nbs/01_core.ipynb #6e944770
-def _stein_rows_to(kernel, x, s):
-    "A function j -> the row k0(x_i, x_j) for all i, with O(nd) work (three matrix-vector products) per row."
-    ell2, d = kernel.lengthscale ** 2, x.shape[1]
-    nx, sxx = (x * x).sum(1) / ell2, (s * x).sum(1)
-    Z, xs, sx = torch.cat([x, s], 1), (-2 / ell2) * x, torch.cat([s, x], 1)
-    nxj, sxxj = nx.tolist(), sxx.tolist()
-    def row(j):
-        q = torch.mv(xs, x[j]).add_(nx).add_(nxj[j]).clamp_(min=0)  # |x_i - x_j|² / ℓ²
-        su = torch.mv(Z, sx[j]).sub_(sxx).sub_(sxxj[j])              # (s_j - s_i) . (x_i - x_j)
-        return kernel.stein_combine(q, torch.mv(s, s[j]), su, d)
-    return row
-
 def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: bool = False,
-               dtype=torch.float64, device=None, max_matrix_bytes: int = 2**30):
+               dtype=torch.float64, device=None, max_matrix_bytes: int = 2**30, threads: int | None = None):
     "Riabiz et al.'s greedy Stein thinning: `m` indices (int64, selection order, with replacement)."
-    xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
-    _check_int("m", m, 1)
-    n = len(xt)
-    # a full matrix pays off when the steps revisit many rows; rows on demand cost O(nd) each
-    full = m > n // 4 and n * n * xt.element_size() <= max_matrix_bytes
-    with torch.inference_mode():
-        row = (lambda j, K=stein_kernel_matrix(xt, st, kern): K[j]) if full else _stein_rows_to(kern, xt, st)
-        acc = stein_kernel(kern, xt, xt, st, st)  # the diagonal k0(x_i, x_i)
-        idx = np.empty(m, dtype=np.int64)
-        for t in range(m):
-            idx[t] = j = int(torch.argmin(acc))  # first minimum: ties -> lowest index
-            acc.add_(row(j), alpha=2)
+    with thread_limit(threads):
+        xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
+        _check_int("m", m, 1)
+        n = len(xt)
+        # a full matrix pays off when the steps revisit many rows; rows on demand cost O(nd) each and are cached
+        full = m > n // 4 and n * n * xt.element_size() <= max_matrix_bytes
+        with torch.inference_mode():
+            if full: K = _stein_matrix(xt, st, kern)[0]; row = lambda j: K[j]
+            else:
+                fresh, cache = _row_function(kern, xt, st), {}
+                cap = max(1, max_matrix_bytes // (n * xt.element_size()))
+                def row(j):
+                    if j not in cache:
+                        if len(cache) >= cap: return fresh(j)
+                        cache[j] = fresh(j).clone()
+                    return cache[j]
+            acc = stein_kernel(kern, xt, xt, st, st).double()  # the diagonal k0(x_i, x_i)
+            if not torch.isfinite(acc).all(): raise _not_finite()
+            idx = np.empty(m, dtype=np.int64)
+            if acc.device.type == "cpu":
+                a = acc.numpy()
+                for t in range(m):
+                    idx[t] = j = int(np.argmin(a))           # first minimum: ties -> lowest index
+                    a += 2 * row(j).numpy()
+            else:
+                for t in range(m):
+                    idx[t] = j = int(torch.argmin(acc)); acc.add_(row(j).double(), alpha=2)
     return idx
 
 # %% ../nbs/01_core.ipynb #5e3a4752

@@ -4,14 +4,14 @@
 
 # %% ../nbs/00_stein.ipynb #66753d24
 from __future__ import annotations
-import dataclasses, math, numbers
+import contextlib, dataclasses, math, numbers, os
 from dataclasses import dataclass
 import numpy as np
 import torch
 
 # %% auto #0
-__all__ = ['stein_kernel_autograd', 'RadialKernel', 'IMQ', 'RBF', 'median_heuristic', 'stein_kernel', 'as_points',
-           'as_points_and_scores', 'check_kernel', 'prepare', 'stein_row_blocks', 'stein_kernel_matrix',
+__all__ = ['THREADS', 'stein_kernel_autograd', 'RadialKernel', 'IMQ', 'RBF', 'median_heuristic', 'stein_kernel', 'as_points',
+           'as_points_and_scores', 'check_kernel', 'prepare', 'thread_limit', 'stein_row_blocks', 'stein_kernel_matrix',
            'standardize_pair', 'conditional_stein_kernel_matrix', 'conditional_stein_kernel_autograd']
 
 # %% ../nbs/00_stein.ipynb #b2868794
@@ -33,9 +33,14 @@ def _check_positive(name, value):
     if not _is_real(value) or not math.isfinite(value) or value <= 0:
         raise ValueError(f"`{name}` must be a positive finite number, got {value!r}")
 
+def _check_squarable(name, value):
+    "A positive number whose square is a positive finite float (the kernels use c² and ℓ²)."
+    _check_positive(name, value)
+    if not 0 < float(value) * float(value) < math.inf: raise ValueError(f"`{name}` = {value!r} overflows or underflows when squared; rescale the data instead")
+
 def _check_lengthscale(value):
     if value == "median": return
-    _check_positive("lengthscale", value)
+    _check_squarable("lengthscale", value)
 
 class RadialKernel:
     "Base class: k(x, y) = phi(||x - y||^2 / lengthscale^2); subclasses give phi and its first two derivatives."
@@ -48,7 +53,7 @@ class RadialKernel:
         if self.lengthscale == "median": raise ValueError("resolve `lengthscale='median'` first: kernel.resolve(x)")
         return self.profile(((x - y) ** 2).sum(-1) / self.lengthscale ** 2)[0]
     def stein_combine(self, q, ss, su, d):
-        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula, plainly (IMQ and RBF fuse it, below)."
+        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula, plainly (out of place; the fast build below rearranges it)."
         phi, phi1, phi2 = self.profile(q)
         ell2 = self.lengthscale ** 2
         return phi * ss + (2 / ell2) * phi1 * su - (2 / ell2) * (d * phi1 + 2 * q * phi2)
@@ -64,9 +69,11 @@ class IMQ(RadialKernel):
     beta: float = -0.5
     lengthscale: float | str = 1.0
     def __post_init__(self):
-        _check_positive("c", self.c); _check_lengthscale(self.lengthscale)
+        _check_squarable("c", self.c); _check_lengthscale(self.lengthscale)
         if not _is_real(self.beta) or not -math.inf < self.beta < 0:
             raise ValueError(f"`beta` must be a negative number (-1 < beta < 0 recommended), got {self.beta!r}")
+        if not math.isfinite(4 * float(self.beta) * (float(self.beta) - 1) * float(self.c) * float(self.c)):
+            raise ValueError(f"`beta` = {self.beta!r} with `c` = {self.c!r} makes the Stein kernel's constants overflow")
     def profile(self, q):
         b = q + self.c ** 2
         phi1 = self.beta * b ** (self.beta - 1)
@@ -103,10 +110,26 @@ def stein_kernel(kernel: RadialKernel, x, y, sx, sy):
             - 2 / ell2 * (d * phi1 + 2 * q * phi2))
 
 # %% ../nbs/00_stein.ipynb #b0f42155
+def _check_dtype(dtype):
+    if dtype is not None and not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+        raise TypeError(f"`dtype` must be a floating torch dtype such as torch.float64 or torch.float32, got {dtype!r}")
+
+def _check_device(device):
+    if device is None: return None
+    try: dev = torch.device(device)
+    except (RuntimeError, TypeError): raise ValueError(f"`device` must be a torch device such as 'cpu' or 'cuda', got {device!r}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available(): raise ValueError(f"`device` {device!r} is not available: no CUDA device on this machine")
+    if dev.type == "mps" and not torch.backends.mps.is_available(): raise ValueError(f"`device` {device!r} is not available on this machine")
+    return dev
+
 def as_points(name: str, a, dtype=None, device=None) -> torch.Tensor:
-    "`a` (numpy array or torch tensor) as a 2-D finite torch tensor; a clear error naming `name` otherwise."
+    "`a` (numpy array or torch tensor) as a 2-D finite torch tensor; a clear error naming `name` otherwise. numpy longdouble is computed in float64."
+    _check_dtype(dtype); device = _check_device(device)
     if isinstance(a, np.ndarray):
         if a.dtype.kind not in "fiu": raise TypeError(f"`{name}` must hold real numbers, got numpy dtype {a.dtype}")
+        if a.dtype == np.longdouble and np.longdouble != np.float64: a = a.astype(np.float64)
+        if not a.dtype.isnative: a = a.astype(a.dtype.newbyteorder("="))
+        if any(st < 0 for st in a.strides): a = np.ascontiguousarray(a)
         t = torch.from_numpy(a)
     elif torch.is_tensor(a): t = a
     else: raise TypeError(f"`{name}` must be a numpy array or torch tensor, got {type(a).__name__}")
@@ -124,14 +147,6 @@ def as_points_and_scores(x, score, dtype=torch.float64, device=None):
     if st.shape != xt.shape: raise ValueError(f"`score` must have the shape of `x` {tuple(xt.shape)}, got {tuple(st.shape)}")
     return xt, st
 
-# %% ../nbs/00_stein.ipynb #dea0b791
-def _stein_block(kernel, x, s, xs, nx, sxx, y, sy, sy_y, ny, syy):
-    "k0 between rows of (x, s) and rows of (y, sy); xs = [x s], sy_y = [sy y]ᵀ, n* = squared norms, s** = s.x by row."
-    q = torch.addmm(nx[:, None] + ny[None, :], x, y.T, alpha=-2).clamp_(min=0).div_(kernel.lengthscale ** 2)
-    su = torch.addmm(-(syy[None, :] + sxx[:, None]), xs, sy_y)  # (s_j - s_i) . (x_i - x_j)
-    return kernel.stein_combine(q, s @ sy.T, su, x.shape[1])
-
-# %% ../nbs/00_stein.ipynb #8973dc15
 def check_kernel(kernel):
     if not isinstance(kernel, RadialKernel): raise TypeError(f"`kernel` must be an IMQ or RBF kernel, got {type(kernel).__name__}")
 
@@ -142,20 +157,104 @@ def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=tor
     if standardize: xt, st = standardize_pair(xt, st, ref=xt)
     return xt, st, kernel.resolve(xt)
 
-# %% ../nbs/00_stein.ipynb #4264bdff
-def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22):
-    "Yield (start, block) with block = k0(x[start:start+b], y): row blocks whose temporaries fit `block_bytes`."
-    y, sy = (x, s) if y is None else (y, sy)
-    nx, sxx, xs = (x * x).sum(1), (s * x).sum(1), torch.cat([x, s], 1)      # computed once, not per block
-    ny, syy, sy_y = (y * y).sum(1), (sy * y).sum(1), torch.cat([sy, y], 1).T
-    rows = max(1, block_bytes // (len(y) * x.element_size()))  # one (rows, m) temporary ~ block_bytes
-    for i in range(0, len(x), rows):
-        b = slice(i, i + rows)
-        yield i, _stein_block(kernel, x[b], s[b], xs[b], nx[b], sxx[b], y, sy, sy_y, ny, syy)
+# %% ../nbs/00_stein.ipynb #dea0b791
+def _plain_block(kernel, x, s, y, sy):
+    "k0 between rows of (x, s) and rows of (y, sy), both already centred: three products and the boxed formula, out of place."
+    ell2 = kernel.lengthscale ** 2
+    q = ((x * x).sum(1)[:, None] + (y * y).sum(1)[None, :] - 2 * x @ y.T) / ell2
+    su = x @ sy.T + s @ y.T - (sy * y).sum(1)[None, :] - (s * x).sum(1)[:, None]   # (s_j - s_i) . (x_i - y_j)
+    return RadialKernel.stein_combine(kernel, q, s @ sy.T, su, x.shape[1])
 
-def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *,
-                        standardize: bool = False, dtype=torch.float64, device=None, block_bytes: int = 2**22):
-    "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch)."
+# %% ../nbs/00_stein.ipynb #8973dc15
+class _Factors:
+    "The product factors of one point set for the fast build: left (rows) or right (columns, transposed, contiguous)."
+    def __init__(self, kernel, x, s, right: bool):
+        one = torch.ones(len(x), 1, dtype=x.dtype, device=x.device)
+        nx, sx = (x * x).sum(1, keepdim=True), (s * x).sum(1, keepdim=True)
+        ell2, d = kernel.lengthscale ** 2, x.shape[1]
+        self.kind = "imq" if type(kernel) is IMQ else "rbf"
+        if not right:
+            self.q = torch.cat([x, nx, one], 1)
+            self.lin = torch.cat([x, s, -sx, one], 1) if self.kind == "imq" else torch.cat([s, x, s, sx, one], 1)
+            self.s = s
+            return
+        if self.kind == "imq":
+            be, c2 = kernel.beta, kernel.c ** 2
+            k1, k2 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2
+            self.q = torch.cat([-2 * x / ell2, one / ell2, nx / ell2 + c2], 1).T.contiguous()
+            self.lin = torch.cat([k1 * s, k1 * x, k1 * one, -k1 * sx + k2], 1).T.contiguous()
+            self.s = s.T.contiguous()
+        else:
+            self.q = torch.cat([x / ell2, -0.5 * one / ell2, -0.5 * nx / ell2], 1).T.contiguous()
+            self.lin = torch.cat([s, -s / ell2, -x / ell2, one / ell2, sx / ell2 + d / ell2], 1).T.contiguous()
+
+def _fast_block(kernel, L, R, i, j, B, T1, T2):
+    "k0 of left rows i:j against all right columns, written into B (rows j-i); T1, T2 scratch of B's shape."
+    if L.kind == "imq":
+        torch.mm(L.q[i:j], R.q, out=B)                    # b = c² + q
+        torch.mm(L.lin[i:j], R.lin, out=T1)               # κ1 (s_y - s_x).u + κ2
+        torch.mm(L.s[i:j], R.s, out=T2)                   # s_x . s_y
+        T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
+        k3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
+        torch.reciprocal(B, out=T1)                       # 1/b
+        T2.add_(T1, alpha=k3)                             # the bracket
+        if kernel.beta == -0.5: torch.sqrt(T1, out=B).mul_(T1)   # b^(-3/2) = sqrt(1/b)/b (cheaper than rsqrt in float64)
+        else: B.pow_(kernel.beta - 1)
+        B.mul_(T2)
+    else:
+        torch.mm(L.q[i:j], R.q, out=B)                    # h = -q/2
+        torch.mm(L.lin[i:j], R.lin, out=T1)               # s_x.s_y - (s_y - s_x).u/ℓ² + d/ℓ²
+        T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - q/ℓ²
+        B.exp_().mul_(T1)
+    return B
+
+# %% ../nbs/00_stein.ipynb #4264bdff
+THREADS = int(os.environ.get("KSRL_THREADS", "1"))
+
+@contextlib.contextmanager
+def thread_limit(n: int | None = None):
+    "Run the body on `n` torch threads (default `THREADS`), restoring the previous count afterwards."
+    n = THREADS if n is None else n
+    old = torch.get_num_threads()
+    if n == old: yield; return
+    torch.set_num_threads(n)
+    try: yield
+    finally: torch.set_num_threads(old)
+
+def _not_finite(what="Stein kernel values"):
+    return ValueError(f"{what} overflowed (not finite): the points or scores are too large for this dtype at this lengthscale; "
+                      "rescale `x` and `score`, use standardize=True or a larger lengthscale")
+
+def _needs_grad(*ts): return torch.is_grad_enabled() and any(t.requires_grad for t in ts)
+
+def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
+    "Yield (start, block): k0 of rows start:start+len(block) of x against all of y (y = x by default), centred; `block` may be a reused buffer (or rows of `out`)."
+    y, sy = (x, s) if y is None else (y, sy)
+    c = x.detach().mean(0)
+    xc, yc = x - c, y - c
+    rows = max(1, min(len(x), block_bytes // (len(y) * x.element_size())))
+    if _needs_grad(x, s, y, sy) or type(kernel) not in (IMQ, RBF):
+        for i in range(0, len(x), rows): yield i, _plain_block(kernel, xc[i:i + rows], s[i:i + rows], yc, sy)
+        return
+    L, R = _Factors(kernel, xc, s, right=False), _Factors(kernel, yc, sy, right=True)
+    T1, T2 = (torch.empty(rows, len(y), dtype=x.dtype, device=x.device) for _ in range(2))
+    buf = None if out is not None else torch.empty(rows, len(y), dtype=x.dtype, device=x.device)
+    for i in range(0, len(x), rows):
+        j = min(i + rows, len(x)); r = j - i
+        B = out[i:j] if out is not None else buf[:r]
+        yield i, _fast_block(kernel, L, R, i, j, B, T1[:r], T2[:r])
+
+def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *, standardize: bool = False,
+                        dtype=torch.float64, device=None, block_bytes: int = 2**22, out=None, threads: int | None = None):
+    "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch); `out`: a torch buffer to fill."
+    with thread_limit(threads):
+        K, _ = _stein_matrix(x, score, kernel, y, score_y, standardize=standardize, dtype=dtype, device=device,
+                             block_bytes=block_bytes, out=out)
+    return K.detach().cpu().numpy() if isinstance(x, np.ndarray) and not K.requires_grad else K
+
+def _stein_matrix(x, score, kernel, y=None, score_y=None, *, standardize=False, dtype=torch.float64, device=None,
+                  block_bytes=2**22, out=None, row_sums=False):
+    "(K, row sums of K or None): the engine behind `stein_kernel_matrix` (validated input, blocks, finite check)."
     if (y is None) != (score_y is None): raise ValueError("give both `y` and `score_y`, or neither")
     check_kernel(kernel)
     xt, st = as_points_and_scores(x, score, dtype, device)
@@ -163,9 +262,19 @@ def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=
     if yt.shape[1] != xt.shape[1]: raise ValueError(f"`y` must have {xt.shape[1]} columns like `x`, got {yt.shape[1]}")
     if standardize: (xt, st), (yt, syt) = standardize_pair(xt, st, ref=xt), standardize_pair(yt, syt, ref=xt)
     kern = kernel.resolve(xt)
-    out = torch.empty(len(xt), len(yt), dtype=dtype, device=xt.device)
-    for i, block in stein_row_blocks(kern, xt, st, yt, syt, block_bytes): out[i:i + len(block)] = block
-    return out.cpu().numpy() if isinstance(x, np.ndarray) else out
+    shape = (len(xt), len(yt))
+    if out is not None:
+        if not (torch.is_tensor(out) and out.shape == shape and out.dtype == xt.dtype and out.device == xt.device and out.is_contiguous()):
+            raise ValueError(f"`out` must be a contiguous torch tensor of shape {shape}, dtype {xt.dtype} on {xt.device}, got "
+                             f"{type(out).__name__ if not torch.is_tensor(out) else (tuple(out.shape), out.dtype, str(out.device))}")
+    grad = _needs_grad(xt, st, yt, syt)
+    if grad: blocks = [b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]; K = torch.cat(blocks)
+    else:
+        K = out if out is not None else torch.empty(shape, dtype=xt.dtype, device=xt.device)
+        blocks = [(i, b.sum(1)) for i, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)]
+    rs = K.sum(1) if grad else torch.cat([r for _, r in blocks])
+    if not torch.isfinite(rs.detach()).all(): raise _not_finite()
+    return K, (rs if row_sums else None)
 
 # %% ../nbs/00_stein.ipynb #2962b97d
 def standardize_pair(x: torch.Tensor, score: torch.Tensor, ref: torch.Tensor):
@@ -173,24 +282,6 @@ def standardize_pair(x: torch.Tensor, score: torch.Tensor, ref: torch.Tensor):
     scale = (ref - ref.mean(0)).abs().mean(0)
     if not (scale > 0).all(): raise ValueError("standardize=True needs every column of `x` to vary")
     return x / scale, score * scale
-
-# %% ../nbs/00_stein.ipynb #0a52e276
-def _imq_stein_combine(self, q, ss, su, d):
-    "Fused, in place (q, ss, su are overwritten): b^(β-1) [b ss + (2β/ℓ²) su - 2βd/ℓ² - 4β(β-1) q/(ℓ² b)], b = c² + q."
-    be, ell2 = self.beta, self.lengthscale ** 2
-    b = q + self.c ** 2
-    out = ss.mul_(b).add_(su, alpha=2 * be / ell2).sub_(2 * be * d / ell2)
-    out.add_(q.div_(b), alpha=-4 * be * (be - 1) / ell2)
-    if be == -0.5: return out.mul_(b.rsqrt_().pow_(3))  # b^(-3/2) without the slow general pow
-    return out.mul_(b.pow_(be - 1))
-
-def _rbf_stein_combine(self, q, ss, su, d):
-    "Fused, in place (q, ss, su are overwritten): exp(-q/2) [ss - su/ℓ² + (d - q)/ℓ²]."
-    ell2 = self.lengthscale ** 2
-    out = ss.add_(su, alpha=-1 / ell2).add_(q, alpha=-1 / ell2).add_(d / ell2)
-    return out.mul_(q.mul_(-0.5).exp_())
-
-IMQ.stein_combine, RBF.stein_combine = _imq_stein_combine, _rbf_stein_combine
 
 # %% ../nbs/00_stein.ipynb #18232195
 def _check_dims(dims, d):

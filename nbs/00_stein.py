@@ -13,7 +13,7 @@ from nbdev.showdoc import show_doc
 # %%
 #| export
 from __future__ import annotations
-import dataclasses, math, numbers
+import contextlib, dataclasses, math, numbers, os
 from dataclasses import dataclass
 import numpy as np
 import torch
@@ -178,9 +178,14 @@ def _check_positive(name, value):
     if not _is_real(value) or not math.isfinite(value) or value <= 0:
         raise ValueError(f"`{name}` must be a positive finite number, got {value!r}")
 
+def _check_squarable(name, value):
+    "A positive number whose square is a positive finite float (the kernels use c² and ℓ²)."
+    _check_positive(name, value)
+    if not 0 < float(value) * float(value) < math.inf: raise ValueError(f"`{name}` = {value!r} overflows or underflows when squared; rescale the data instead")
+
 def _check_lengthscale(value):
     if value == "median": return
-    _check_positive("lengthscale", value)
+    _check_squarable("lengthscale", value)
 
 class RadialKernel:
     "Base class: k(x, y) = phi(||x - y||^2 / lengthscale^2); subclasses give phi and its first two derivatives."
@@ -193,7 +198,7 @@ class RadialKernel:
         if self.lengthscale == "median": raise ValueError("resolve `lengthscale='median'` first: kernel.resolve(x)")
         return self.profile(((x - y) ** 2).sum(-1) / self.lengthscale ** 2)[0]
     def stein_combine(self, q, ss, su, d):
-        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula, plainly (IMQ and RBF fuse it, below)."
+        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula, plainly (out of place; the fast build below rearranges it)."
         phi, phi1, phi2 = self.profile(q)
         ell2 = self.lengthscale ** 2
         return phi * ss + (2 / ell2) * phi1 * su - (2 / ell2) * (d * phi1 + 2 * q * phi2)
@@ -209,9 +214,11 @@ class IMQ(RadialKernel):
     beta: float = -0.5
     lengthscale: float | str = 1.0
     def __post_init__(self):
-        _check_positive("c", self.c); _check_lengthscale(self.lengthscale)
+        _check_squarable("c", self.c); _check_lengthscale(self.lengthscale)
         if not _is_real(self.beta) or not -math.inf < self.beta < 0:
             raise ValueError(f"`beta` must be a negative number (-1 < beta < 0 recommended), got {self.beta!r}")
+        if not math.isfinite(4 * float(self.beta) * (float(self.beta) - 1) * float(self.c) * float(self.c)):
+            raise ValueError(f"`beta` = {self.beta!r} with `c` = {self.c!r} makes the Stein kernel's constants overflow")
     def profile(self, q):
         b = q + self.c ** 2
         phi1 = self.beta * b ** (self.beta - 1)
@@ -354,26 +361,48 @@ assert abs(true_vals.mean()) < 4 * se and abs(paper_vals.mean()) > 10 * se
 # %% [markdown]
 # ## The Stein kernel matrix, vectorised
 #
-# For $n$ points $X\in\mathbb{R}^{n\times d}$ with scores $S$, every term of the boxed formula is a matrix
-# product: $s_i^\top s_j = (SS^\top)_{ij}$, $\lVert x_i-x_j\rVert^2 = \lVert x_i\rVert^2+\lVert x_j\rVert^2-2(XX^\top)_{ij}$,
-# and with $u=x_i-x_j$,
+# For $n$ points $X\in\mathbb{R}^{n\times d}$ with scores $S$ against $m$ points $Y$ with scores $S_Y$, every term of the boxed
+# formula is a matrix product: $s_i^\top s_j = (SS_Y^\top)_{ij}$, $\lVert x_i-y_j\rVert^2 = \lVert x_i\rVert^2+\lVert y_j\rVert^2-2(XY^\top)_{ij}$,
+# and with $u=x_i-y_j$,
 #
-# $$ (s_j - s_i)^\top u = (SX^\top)_{ji} - (SX^\top)_{jj} - (SX^\top)_{ii} + (SX^\top)_{ij}.$$
+# $$ (s_j - s_i)^\top u = x_i^\top s_j + s_i^\top y_j - s_j^\top y_j - s_i^\top x_i .$$
 #
-# So the whole $n\times m$ block costs three BLAS products (one for $XY^\top$, one for the $SX^\top$ terms, stacked as $[X\ S][S_Y\ Y]^\top$, one for $SS_Y^\top$), $O(nmd)$, and no Python loop over pairs. The rest is
-# elementwise and memory-bound, so each kernel's `stein_combine` fuses the boxed formula into a few in-place passes
-# (IMQ: $k_0=b^{\beta-1}[b\,s_x^\top s_y + \tfrac{2\beta}{\ell^2}(s_y-s_x)^\top u - \tfrac{2\beta d}{\ell^2} - \tfrac{4\beta(\beta-1)}{\ell^2}\tfrac{q}{b}]$, $b=c^2+q$),
-# and rows are built in blocks small enough for the temporaries to stay in cache (the $n\times m$ result itself is kept).
-# The check below compares this fused block code with the plain per-pair `stein_kernel`.
+# So the whole $n\times m$ block costs three matrix products ($XY^\top$; $[X\ S][S_Y\ Y]^\top$ for the cross terms; $SS_Y^\top$),
+# $O(nmd)$, and no Python loop over pairs.
 #
-# Inputs are checked once here and reused by every public function of the package:
+# **Centre first.** The expansion $\lVert x\rVert^2+\lVert y\rVert^2-2x^\top y$ subtracts large numbers when the points sit far from
+# the origin: at a common shift of $10^8$ in float64 the squared norms are $\approx10^{16}$ and their difference keeps no digits of a
+# unit-scale $\lVert x-y\rVert^2$. Every term of $k_0$ depends on $x$ and $y$ only through differences and the scores (the cross term
+# above is $(s_j-s_i)^\top(x_i-y_j)$), so subtracting one common centre $c$ from both sets changes nothing mathematically and
+# removes the cancellation. The centre is the mean of $X$ (the first argument), used for $Y$ too.
+#
+# Inputs are checked once here and reused by every public function of the package. Numpy layouts that numpy users have —
+# reversed views, non-native byte order — are copied to a native contiguous array; `longdouble` is computed in float64
+# (torch has no wider type; the conversion is stated, not silent, in the docstring). An integer `dtype=` is refused: it would
+# round the data.
 
 # %%
 #| export
+def _check_dtype(dtype):
+    if dtype is not None and not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+        raise TypeError(f"`dtype` must be a floating torch dtype such as torch.float64 or torch.float32, got {dtype!r}")
+
+def _check_device(device):
+    if device is None: return None
+    try: dev = torch.device(device)
+    except (RuntimeError, TypeError): raise ValueError(f"`device` must be a torch device such as 'cpu' or 'cuda', got {device!r}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available(): raise ValueError(f"`device` {device!r} is not available: no CUDA device on this machine")
+    if dev.type == "mps" and not torch.backends.mps.is_available(): raise ValueError(f"`device` {device!r} is not available on this machine")
+    return dev
+
 def as_points(name: str, a, dtype=None, device=None) -> torch.Tensor:
-    "`a` (numpy array or torch tensor) as a 2-D finite torch tensor; a clear error naming `name` otherwise."
+    "`a` (numpy array or torch tensor) as a 2-D finite torch tensor; a clear error naming `name` otherwise. numpy longdouble is computed in float64."
+    _check_dtype(dtype); device = _check_device(device)
     if isinstance(a, np.ndarray):
         if a.dtype.kind not in "fiu": raise TypeError(f"`{name}` must hold real numbers, got numpy dtype {a.dtype}")
+        if a.dtype == np.longdouble and np.longdouble != np.float64: a = a.astype(np.float64)
+        if not a.dtype.isnative: a = a.astype(a.dtype.newbyteorder("="))
+        if any(st < 0 for st in a.strides): a = np.ascontiguousarray(a)
         t = torch.from_numpy(a)
     elif torch.is_tensor(a): t = a
     else: raise TypeError(f"`{name}` must be a numpy array or torch tensor, got {type(a).__name__}")
@@ -391,25 +420,6 @@ def as_points_and_scores(x, score, dtype=torch.float64, device=None):
     if st.shape != xt.shape: raise ValueError(f"`score` must have the shape of `x` {tuple(xt.shape)}, got {tuple(st.shape)}")
     return xt, st
 
-
-# %% [markdown]
-# The maths of one block — the three products and the combine:
-
-# %%
-#| export
-def _stein_block(kernel, x, s, xs, nx, sxx, y, sy, sy_y, ny, syy):
-    "k0 between rows of (x, s) and rows of (y, sy); xs = [x s], sy_y = [sy y]ᵀ, n* = squared norms, s** = s.x by row."
-    q = torch.addmm(nx[:, None] + ny[None, :], x, y.T, alpha=-2).clamp_(min=0).div_(kernel.lengthscale ** 2)
-    su = torch.addmm(-(syy[None, :] + sxx[:, None]), xs, sy_y)  # (s_j - s_i) . (x_i - x_j)
-    return kernel.stein_combine(q, s @ sy.T, su, x.shape[1])
-
-
-# %% [markdown]
-# Validation shared by the public functions (kernel type, points and scores, optional standardisation, the median
-# lengthscale resolved on the data):
-
-# %%
-#| export
 def check_kernel(kernel):
     if not isinstance(kernel, RadialKernel): raise TypeError(f"`kernel` must be an IMQ or RBF kernel, got {type(kernel).__name__}")
 
@@ -422,23 +432,139 @@ def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=tor
 
 
 # %% [markdown]
-# Blocking: rows are built in blocks whose temporaries fit `block_bytes`, with the per-point quantities computed once:
+# The plain vectorised block — centred, the three products, then the boxed formula as written (`RadialKernel.stein_combine`),
+# out of place. It is the reference for the fast build below, and the path autograd takes:
 
 # %%
 #| export
-def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22):
-    "Yield (start, block) with block = k0(x[start:start+b], y): row blocks whose temporaries fit `block_bytes`."
-    y, sy = (x, s) if y is None else (y, sy)
-    nx, sxx, xs = (x * x).sum(1), (s * x).sum(1), torch.cat([x, s], 1)      # computed once, not per block
-    ny, syy, sy_y = (y * y).sum(1), (sy * y).sum(1), torch.cat([sy, y], 1).T
-    rows = max(1, block_bytes // (len(y) * x.element_size()))  # one (rows, m) temporary ~ block_bytes
-    for i in range(0, len(x), rows):
-        b = slice(i, i + rows)
-        yield i, _stein_block(kernel, x[b], s[b], xs[b], nx[b], sxx[b], y, sy, sy_y, ny, syy)
+def _plain_block(kernel, x, s, y, sy):
+    "k0 between rows of (x, s) and rows of (y, sy), both already centred: three products and the boxed formula, out of place."
+    ell2 = kernel.lengthscale ** 2
+    q = ((x * x).sum(1)[:, None] + (y * y).sum(1)[None, :] - 2 * x @ y.T) / ell2
+    su = x @ sy.T + s @ y.T - (sy * y).sum(1)[None, :] - (s * x).sum(1)[:, None]   # (s_j - s_i) . (x_i - y_j)
+    return RadialKernel.stein_combine(kernel, q, s @ sy.T, su, x.shape[1])
 
-def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *,
-                        standardize: bool = False, dtype=torch.float64, device=None, block_bytes: int = 2**22):
-    "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch)."
+
+# %% [markdown]
+# ### The fast build: constants folded into the products, a few in-place passes
+#
+# The plain block writes five $n\times m$ temporaries and makes about a dozen elementwise passes; at $n=10{,}000$ each pass moves
+# 800 MB. Two rearrangements remove most of that traffic:
+#
+# * **Fold the affine parts into the products.** Append columns so that one product returns the affine combination directly:
+#   $[x_i,\ \lVert x_i\rVert^2,\ 1]\cdot[-2y_j/\ell^2,\ 1/\ell^2,\ \lVert y_j\rVert^2/\ell^2+c^2]$ is $b_{ij}=c^2+q_{ij}$ (IMQ), and
+#   $[x_i,\ s_i,\ -s_i^\top x_i,\ 1]\cdot\kappa_1[s_j,\ y_j,\ 1,\ -s_j^\top y_j+\kappa_2/\kappa_1]$ is $\kappa_1(s_j-s_i)^\top u+\kappa_2$.
+# * **Rewrite the combine for few passes.** With $q/b=1-c^2/b$, the IMQ line of the boxed formula is
+#   $$k_0=b^{\beta-1}\Big[b\,s_x^\top s_y+\kappa_1(s_y-s_x)^\top u+\kappa_2+\frac{\kappa_3}{b}\Big],\quad
+#   \kappa_1=\frac{2\beta}{\ell^2},\ \kappa_2=-\frac{2\beta d+4\beta(\beta-1)}{\ell^2},\ \kappa_3=\frac{4\beta(\beta-1)c^2}{\ell^2},$$
+#   which for $\beta=-\tfrac12$ is six cheap passes: bracket $\leftarrow$ ss$\cdot b$ $+$ lin, $1/b$, bracket $+=\kappa_3/b$,
+#   $b^{-3/2}=\sqrt{1/b}\cdot(1/b)$, out $=b^{-3/2}\cdot$bracket (measured: `rsqrt` and `addcmul` are slower in float64 than these). RBF: one product gives $h=-q/2$, another $s_x^\top s_y-(s_y-s_x)^\top u/\ell^2+d/\ell^2$, and
+#   $k_0=e^{h}\,[\,\cdot+2h/\ell^2]$ is three passes.
+#
+# Rows go in blocks of `block_bytes` (the temporaries stay in cache), each written straight into its rows of the output — no
+# block copy — and the output can be a caller's buffer (`out=`), so that repeated builds do not pay the page faults of a fresh
+# $n\times m$ allocation. Row sums are taken per block while it is in cache (KSD thinning needs them). Any non-finite entry
+# (overflow) is an error, not a silent NaN.
+
+# %%
+#| export
+class _Factors:
+    "The product factors of one point set for the fast build: left (rows) or right (columns, transposed, contiguous)."
+    def __init__(self, kernel, x, s, right: bool):
+        one = torch.ones(len(x), 1, dtype=x.dtype, device=x.device)
+        nx, sx = (x * x).sum(1, keepdim=True), (s * x).sum(1, keepdim=True)
+        ell2, d = kernel.lengthscale ** 2, x.shape[1]
+        self.kind = "imq" if type(kernel) is IMQ else "rbf"
+        if not right:
+            self.q = torch.cat([x, nx, one], 1)
+            self.lin = torch.cat([x, s, -sx, one], 1) if self.kind == "imq" else torch.cat([s, x, s, sx, one], 1)
+            self.s = s
+            return
+        if self.kind == "imq":
+            be, c2 = kernel.beta, kernel.c ** 2
+            k1, k2 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2
+            self.q = torch.cat([-2 * x / ell2, one / ell2, nx / ell2 + c2], 1).T.contiguous()
+            self.lin = torch.cat([k1 * s, k1 * x, k1 * one, -k1 * sx + k2], 1).T.contiguous()
+            self.s = s.T.contiguous()
+        else:
+            self.q = torch.cat([x / ell2, -0.5 * one / ell2, -0.5 * nx / ell2], 1).T.contiguous()
+            self.lin = torch.cat([s, -s / ell2, -x / ell2, one / ell2, sx / ell2 + d / ell2], 1).T.contiguous()
+
+def _fast_block(kernel, L, R, i, j, B, T1, T2):
+    "k0 of left rows i:j against all right columns, written into B (rows j-i); T1, T2 scratch of B's shape."
+    if L.kind == "imq":
+        torch.mm(L.q[i:j], R.q, out=B)                    # b = c² + q
+        torch.mm(L.lin[i:j], R.lin, out=T1)               # κ1 (s_y - s_x).u + κ2
+        torch.mm(L.s[i:j], R.s, out=T2)                   # s_x . s_y
+        T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
+        k3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
+        torch.reciprocal(B, out=T1)                       # 1/b
+        T2.add_(T1, alpha=k3)                             # the bracket
+        if kernel.beta == -0.5: torch.sqrt(T1, out=B).mul_(T1)   # b^(-3/2) = sqrt(1/b)/b (cheaper than rsqrt in float64)
+        else: B.pow_(kernel.beta - 1)
+        B.mul_(T2)
+    else:
+        torch.mm(L.q[i:j], R.q, out=B)                    # h = -q/2
+        torch.mm(L.lin[i:j], R.lin, out=T1)               # s_x.s_y - (s_y - s_x).u/ℓ² + d/ℓ²
+        T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - q/ℓ²
+        B.exp_().mul_(T1)
+    return B
+
+
+# %% [markdown]
+# Threads: small operations that fan out over two threads wait for each other whenever another process holds a core — on
+# a shared 2-core machine a 2-thread build measured 5–10× *slower* than a 1-thread one (issue 11). The engine therefore runs
+# on `THREADS` torch threads (1 unless the environment variable `KSRL_THREADS` says otherwise), restoring the caller's setting
+# afterwards; `python -m ksrl.bench core` measures both beside busy processes.
+
+# %%
+#| export
+THREADS = int(os.environ.get("KSRL_THREADS", "1"))
+
+@contextlib.contextmanager
+def thread_limit(n: int | None = None):
+    "Run the body on `n` torch threads (default `THREADS`), restoring the previous count afterwards."
+    n = THREADS if n is None else n
+    old = torch.get_num_threads()
+    if n == old: yield; return
+    torch.set_num_threads(n)
+    try: yield
+    finally: torch.set_num_threads(old)
+
+def _not_finite(what="Stein kernel values"):
+    return ValueError(f"{what} overflowed (not finite): the points or scores are too large for this dtype at this lengthscale; "
+                      "rescale `x` and `score`, use standardize=True or a larger lengthscale")
+
+def _needs_grad(*ts): return torch.is_grad_enabled() and any(t.requires_grad for t in ts)
+
+def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
+    "Yield (start, block): k0 of rows start:start+len(block) of x against all of y (y = x by default), centred; `block` may be a reused buffer (or rows of `out`)."
+    y, sy = (x, s) if y is None else (y, sy)
+    c = x.detach().mean(0)
+    xc, yc = x - c, y - c
+    rows = max(1, min(len(x), block_bytes // (len(y) * x.element_size())))
+    if _needs_grad(x, s, y, sy) or type(kernel) not in (IMQ, RBF):
+        for i in range(0, len(x), rows): yield i, _plain_block(kernel, xc[i:i + rows], s[i:i + rows], yc, sy)
+        return
+    L, R = _Factors(kernel, xc, s, right=False), _Factors(kernel, yc, sy, right=True)
+    T1, T2 = (torch.empty(rows, len(y), dtype=x.dtype, device=x.device) for _ in range(2))
+    buf = None if out is not None else torch.empty(rows, len(y), dtype=x.dtype, device=x.device)
+    for i in range(0, len(x), rows):
+        j = min(i + rows, len(x)); r = j - i
+        B = out[i:j] if out is not None else buf[:r]
+        yield i, _fast_block(kernel, L, R, i, j, B, T1[:r], T2[:r])
+
+def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *, standardize: bool = False,
+                        dtype=torch.float64, device=None, block_bytes: int = 2**22, out=None, threads: int | None = None):
+    "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch); `out`: a torch buffer to fill."
+    with thread_limit(threads):
+        K, _ = _stein_matrix(x, score, kernel, y, score_y, standardize=standardize, dtype=dtype, device=device,
+                             block_bytes=block_bytes, out=out)
+    return K.detach().cpu().numpy() if isinstance(x, np.ndarray) and not K.requires_grad else K
+
+def _stein_matrix(x, score, kernel, y=None, score_y=None, *, standardize=False, dtype=torch.float64, device=None,
+                  block_bytes=2**22, out=None, row_sums=False):
+    "(K, row sums of K or None): the engine behind `stein_kernel_matrix` (validated input, blocks, finite check)."
     if (y is None) != (score_y is None): raise ValueError("give both `y` and `score_y`, or neither")
     check_kernel(kernel)
     xt, st = as_points_and_scores(x, score, dtype, device)
@@ -446,9 +572,19 @@ def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=
     if yt.shape[1] != xt.shape[1]: raise ValueError(f"`y` must have {xt.shape[1]} columns like `x`, got {yt.shape[1]}")
     if standardize: (xt, st), (yt, syt) = standardize_pair(xt, st, ref=xt), standardize_pair(yt, syt, ref=xt)
     kern = kernel.resolve(xt)
-    out = torch.empty(len(xt), len(yt), dtype=dtype, device=xt.device)
-    for i, block in stein_row_blocks(kern, xt, st, yt, syt, block_bytes): out[i:i + len(block)] = block
-    return out.cpu().numpy() if isinstance(x, np.ndarray) else out
+    shape = (len(xt), len(yt))
+    if out is not None:
+        if not (torch.is_tensor(out) and out.shape == shape and out.dtype == xt.dtype and out.device == xt.device and out.is_contiguous()):
+            raise ValueError(f"`out` must be a contiguous torch tensor of shape {shape}, dtype {xt.dtype} on {xt.device}, got "
+                             f"{type(out).__name__ if not torch.is_tensor(out) else (tuple(out.shape), out.dtype, str(out.device))}")
+    grad = _needs_grad(xt, st, yt, syt)
+    if grad: blocks = [b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]; K = torch.cat(blocks)
+    else:
+        K = out if out is not None else torch.empty(shape, dtype=xt.dtype, device=xt.device)
+        blocks = [(i, b.sum(1)) for i, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)]
+    rs = K.sum(1) if grad else torch.cat([r for _, r in blocks])
+    if not torch.isfinite(rs.detach()).all(): raise _not_finite()
+    return K, (rs if row_sums else None)
 
 
 # %% [markdown]
@@ -488,44 +624,66 @@ check_matrix()
 
 
 # %% [markdown]
-# ### Fusing the elementwise part
+# ### Check: fast = plain, shifts change nothing, gradients are right
 #
-# The check above ran the plain boxed formula on the matrices `q`, `ss`, `su`. That part is memory-bound: each operation
-# reads and writes an $n\times m$ temporary. Folding the formula into a few in-place passes on the buffers it is given —
-# IMQ: $k_0=b^{\beta-1}\big[b\,s_x^\top s_y + \tfrac{2\beta}{\ell^2}(s_y-s_x)^\top u - \tfrac{2\beta d}{\ell^2} - \tfrac{4\beta(\beta-1)}{\ell^2}\tfrac{q}{b}\big]$
-# with $b=c^2+q$ (factor $b^{\beta-1}$ out of the boxed formula's IMQ line), RBF: $k_0=e^{-q/2}\big[s_x^\top s_y-\tfrac{(s_y-s_x)^\top u}{\ell^2}+\tfrac{d-q}{\ell^2}\big]$ —
-# saves most of that traffic. The fused versions overwrite their inputs, which the block code owns.
+# The fast build against the plain block on fresh random problems — both kernels, $\beta=-\tfrac12$ and the general power,
+# rectangular blocks, one-row blocks, float32 against float64:
 
 # %%
-#| export
-def _imq_stein_combine(self, q, ss, su, d):
-    "Fused, in place (q, ss, su are overwritten): b^(β-1) [b ss + (2β/ℓ²) su - 2βd/ℓ² - 4β(β-1) q/(ℓ² b)], b = c² + q."
-    be, ell2 = self.beta, self.lengthscale ** 2
-    b = q + self.c ** 2
-    out = ss.mul_(b).add_(su, alpha=2 * be / ell2).sub_(2 * be * d / ell2)
-    out.add_(q.div_(b), alpha=-4 * be * (be - 1) / ell2)
-    if be == -0.5: return out.mul_(b.rsqrt_().pow_(3))  # b^(-3/2) without the slow general pow
-    return out.mul_(b.pow_(be - 1))
+def plain_matrix(kern, x, s, y, sy):
+    c = x.mean(0)
+    return _plain_block(kern, x - c, s, y - c, sy)
 
-def _rbf_stein_combine(self, q, ss, su, d):
-    "Fused, in place (q, ss, su are overwritten): exp(-q/2) [ss - su/ℓ² + (d - q)/ℓ²]."
-    ell2 = self.lengthscale ** 2
-    out = ss.add_(su, alpha=-1 / ell2).add_(q, alpha=-1 / ell2).add_(d / ell2)
-    return out.mul_(q.mul_(-0.5).exp_())
-
-IMQ.stein_combine, RBF.stein_combine = _imq_stein_combine, _rbf_stein_combine
+gf = np.random.default_rng(5)
+for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), IMQ(beta=-0.9, lengthscale=0.3), RBF(), RBF(lengthscale=2.5)):
+    for n, m, d in ((40, 30, 4), (7, 50, 1), (33, 33, 9)):
+        X, S, Y, SY = (torch.from_numpy(gf.normal(size=(k, d)) * 1.3) for k in (n, n, m, m))
+        ref = plain_matrix(kern, X, S, Y, SY)
+        torch.testing.assert_close(stein_kernel_matrix(X, S, kern, Y, SY), ref, rtol=1e-11, atol=1e-12)
+        torch.testing.assert_close(stein_kernel_matrix(X, S, kern, Y, SY, block_bytes=1), ref, rtol=1e-11, atol=1e-12)
+        K32 = stein_kernel_matrix(X, S, kern, Y, SY, dtype=torch.float32)
+        assert K32.dtype == torch.float32 and (K32.double() - ref).abs().max() < 1e-4 * ref.abs().max()
+check_matrix()
 
 # %% [markdown]
-# **Check: fused = plain** on fresh random $q\ge0$, $s_x^\top s_y$, $(s_y-s_x)^\top u$, several kernels (including $\beta\ne-\tfrac12$,
-# which takes the general power), and the matrix still equals the double loop:
+# **Shifts.** A common shift of the points (scores unchanged) must not change $k_0$. Measured at shifts up to $10^8$ in float64 and
+# $10^3$ in float32, against the unshifted float64 matrix:
 
 # %%
-gf = torch.Generator().manual_seed(5)
-for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), IMQ(beta=-0.9, lengthscale=0.3), RBF(), RBF(lengthscale=2.5)):
-    q, ss, su = torch.rand(40, 30, generator=gf, dtype=torch.float64) * 9, *torch.randn(2, 40, 30, generator=gf, dtype=torch.float64)
-    plain = RadialKernel.stein_combine(kern, q, ss, su, 4)
-    torch.testing.assert_close(kern.stein_combine(q.clone(), ss.clone(), su.clone(), 4), plain, rtol=1e-12, atol=1e-13)
-check_matrix()
+gs = np.random.default_rng(6)
+x0 = gs.normal(size=(300, 5)); s0 = -x0
+K_ref = stein_kernel_matrix(x0, s0)
+shift_err = {}
+for dt, shifts in ((torch.float64, (1e2, 1e4, 1e6, 1e8)), (torch.float32, (0.0, 1e1, 1e2, 1e3))):
+    for sh in shifts:
+        K_sh = stein_kernel_matrix(torch.from_numpy(x0 + sh).to(dt), torch.from_numpy(s0).to(dt), dtype=dt).double().numpy()
+        shift_err[str(dt).split(".")[1], sh] = float(np.abs(K_sh - K_ref).max() / np.abs(K_ref).max())
+print("max |K(x + shift) - K(x)| / max |K(x)|:", {k: f"{v:.1e}" for k, v in shift_err.items()})
+assert all(v < 1e-8 for (dt, sh), v in shift_err.items() if dt == "float64" and sh <= 1e6)
+assert all(v < 1e-3 for (dt, sh), v in shift_err.items() if dt == "float32")
+
+# %% [markdown]
+# At a shift of $10^8$ the float64 input itself carries only about $10^{-8}$ of absolute resolution per coordinate, which bounds
+# what any method can recover; the remaining error is that of the input, not of the expansion.
+#
+# **Gradients.** With inputs that require grad the build takes the plain, out-of-place path, so $k_0$ (and the KSD of `01_core`)
+# can be a loss; `torch.autograd.gradcheck` compares its gradients in $x$, the scores and $y$ with finite differences:
+
+# %%
+gg = torch.Generator().manual_seed(7)
+for kern in (IMQ(), IMQ(beta=-0.3, lengthscale=1.4), RBF(lengthscale=0.8)):
+    X, S, Y, SY = (torch.randn(k, 3, generator=gg, dtype=torch.float64, requires_grad=True) for k in (5, 5, 4, 4))
+    assert torch.autograd.gradcheck(lambda a, b, c, e: stein_kernel_matrix(a, b, kern, c, e), (X, S, Y, SY))
+    assert torch.autograd.gradcheck(lambda a: stein_kernel_matrix(a, -a, kern).sum(), (X,))
+
+# %% [markdown]
+# **A reusable buffer.** A build into `out=` returns that buffer, filled; it must be a contiguous tensor of the right shape and dtype:
+
+# %%
+buf = torch.empty(300, 300, dtype=torch.float64)
+assert stein_kernel_matrix(torch.from_numpy(x0), torch.from_numpy(s0), out=buf) is buf
+np.testing.assert_array_equal(buf.numpy(), K_ref)
+with pytest.raises(ValueError, match="`out` must be a contiguous torch tensor of shape"): stein_kernel_matrix(torch.from_numpy(x0), torch.from_numpy(s0), out=buf[:10])
 
 # %% [markdown]
 # Bad input is refused with an error that names the argument; inputs are never modified:
@@ -547,6 +705,16 @@ with pytest.raises(ValueError, match="`lengthscale`"): IMQ(lengthscale=0.0)
 with pytest.raises(ValueError, match="`lengthscale`"): RBF(lengthscale=-1)
 with pytest.raises(ValueError, match="`beta`"): IMQ(beta=0.5)
 with pytest.raises(TypeError, match="`kernel`"): stein_kernel_matrix(x, -x, kernel="imq")
+with pytest.raises(TypeError, match="`dtype` must be a floating"): stein_kernel_matrix(x, -x, dtype=torch.int64)
+with pytest.raises(ValueError, match="`device` 'cuda' is not available") if not torch.cuda.is_available() else contextlib.nullcontext():
+    stein_kernel_matrix(x, -x, device="cuda")
+with pytest.raises(ValueError, match="`c`"): IMQ(c=1e200)
+with pytest.raises(ValueError, match="`beta`"): IMQ(beta=-1e200)
+with pytest.raises(ValueError, match="overflowed"): stein_kernel_matrix(x * 1e160, -x * 1e160)   # overflow is an error, never NaN
+# numpy layouts numpy users have: reversed views, big-endian, longdouble (computed in float64)
+np.testing.assert_allclose(stein_kernel_matrix(x[::-1], -x[::-1]), K[::-1, ::-1], rtol=1e-12)
+np.testing.assert_allclose(stein_kernel_matrix(x.astype(">f8"), (-x).astype(">f8")), K, rtol=1e-12)
+np.testing.assert_allclose(stein_kernel_matrix(x.astype(np.longdouble), (-x).astype(np.longdouble)), K, rtol=1e-12)
 
 # %% [markdown]
 # ## Pictures: $k_0$ for a 1-D target

@@ -9,53 +9,121 @@
 # with the target beside each. Peak memory is measured in a fresh subprocess (its `ru_maxrss`), so that nothing else
 # the parent process allocated counts against it.
 #
-# | target (issue "core maths") | measured by |
+# | target (issue "the Stein engine") | measured by |
 # |---|---|
-# | `ksd_thin`, $n=10{,}000$, $d=20$, removing about half: $\le 1.5\times$ one kernel-matrix build | `bench_thin` |
-# | `stein_thin`, $n=2{,}000$, $d=20$, $m=200$: $\ge 5\times$ faster than `stein_thinning.thin`, same indices | `bench_stein_thin` |
-# | $n=20{,}000$, $d=47$ thinned within 8 GB peak memory | `peak_memory_thin` |
+# | IMQ Stein matrix, $n=10{,}000$, $d=20$: $\le 3\times$ the machine's bound (max of flops / big-GEMM rate and bytes / write bandwidth, both measured in the same run), float64 and float32 | `bench_build` |
+# | `ksd_thin` removing about half: $\le 1.2\times$ one build | `bench_thin` |
+# | `stein_thin`, $n=2{,}000$ and $5{,}000$, $m=200$: $\ge 15\times$ faster than `stein_thinning.thin`, same indices | `bench_stein_thin` |
+# | beside two busy processes, the default threads no more than $1.3\times$ slower than one thread | `bench_threads_under_load` |
+# | `ksd_thin` at $n=100{,}000$, $d=20$ within 2 GB peak (lean path); $n=20{,}000$, $d=47$ (full matrix) reported | `peak_memory_thin` |
 
 # %%
 #| default_exp bench
 
 # %%
 #| export
-import argparse, json, os, subprocess, sys
-from ksrl.core import bench_thin, bench_stein_thin
+import argparse, json, math, os, subprocess, sys, time
+import torch
+from ksrl.stein import stein_kernel_matrix, thread_limit, THREADS
+from ksrl.core import bench_thin, bench_stein_thin, ksd_thin, time_call
 
 # %%
 #| export
 _MEM_SNIPPET = """
 import resource, sys, time, numpy as np, torch
 from ksrl.core import ksd_thin, ksd
-n, d = int(sys.argv[1]), int(sys.argv[2])
+n, d, removals, limit = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 x = torch.from_numpy(np.random.default_rng(0).normal(size=(n, d)))
 t0 = time.perf_counter()
-keep = ksd_thin(x, -x, eps=ksd(x, -x) ** 2)
+keep = ksd_thin(x, -x, eps=ksd(x, -x) ** 2, min_size=n - removals if removals else 1, max_matrix_bytes=None if limit == "auto" else int(limit))
 print(len(keep), time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 """
 
-def peak_memory_thin(n=20_000, d=47):
-    "Peak resident memory (GB) of a fresh process that thins n points in d dims; returns a dict."
-    out = subprocess.run([sys.executable, "-c", _MEM_SNIPPET, str(n), str(d)], capture_output=True, text=True, check=True)
+def peak_memory_thin(n=20_000, d=47, removals=0, max_matrix_bytes=None):
+    "Peak resident memory (GB) of a fresh process that thins n points in d dims (at most `removals` removals; 0: no limit)."
+    out = subprocess.run([sys.executable, "-c", _MEM_SNIPPET, str(n), str(d), str(removals),
+                          "auto" if max_matrix_bytes is None else str(max_matrix_bytes)], capture_output=True, text=True, check=True)
     kept, secs, kb = out.stdout.split()
-    return dict(n=n, d=d, kept=int(kept), seconds=float(secs), peak_gb=int(kb) / 2**20)
+    return dict(n=n, d=d, kept=int(kept), seconds=float(secs), peak_gb=int(kb) / 2**20, lean=max_matrix_bytes is not None or n * n * 8 > 2**34)
 
+def bench_build(n=10_000, d=20, repeat=3, seed=0):
+    "IMQ Stein-matrix build (into a reused buffer and fresh) against the measured bound, float64 and float32, one thread."
+    res = {}
+    with thread_limit(1):
+        for dt in (torch.float64, torch.float32):
+            g = torch.Generator().manual_seed(seed)
+            x = torch.randn(n, d, generator=g, dtype=dt); s = -x
+            out = torch.empty(n, n, dtype=dt); out.fill_(0)              # faulted in once
+            A = torch.randn(2048, 2048, generator=g, dtype=dt); C = torch.empty_like(A)
+            best = dict(gemm=math.inf, fill=math.inf, build=math.inf, fresh=math.inf)
+            for _ in range(repeat):                                       # interleaved: a burst of load hits all four
+                for key, f in [("gemm", lambda: torch.mm(A, A, out=C)), ("fill", lambda: out.fill_(1.0)),
+                               ("build", lambda: stein_kernel_matrix(x, s, dtype=dt, out=out)),
+                               ("fresh", lambda: stein_kernel_matrix(x, s, dtype=dt))]:
+                    best[key] = min(best[key], time_call(f, repeat=1)[0])
+            rate = 2 * 2048 ** 3 / best["gemm"]
+            flops = 2 * n * n * (4 * d + 4)                               # the three products: inner sizes d+2, 2d+2, d
+            bound = max(flops / rate, best["fill"])
+            res[str(dt).split(".")[1]] = dict(n=n, d=d, build_s=best["build"], fresh_s=best["fresh"], bound_s=bound,
+                                              gflops=rate / 1e9, write_gbs=n * n * out.element_size() / best["fill"] / 1e9,
+                                              ratio=best["build"] / bound, fresh_ratio=best["fresh"] / bound)
+    return res
 
-# %%
-#| export
+_BUSY = "import time\nt = time.time()\nwhile time.time() - t < 600: pass\n"
+
+def bench_threads_under_load(n=4_000, d=20, repeat=3, busy=2):
+    "Build time with the default threads, 1 thread and 2 threads, each beside `busy` spinning processes (interleaved)."
+    x = torch.randn(n, d, generator=torch.Generator().manual_seed(0), dtype=torch.float64); s = -x
+    procs = [subprocess.Popen([sys.executable, "-c", _BUSY]) for _ in range(busy)]
+    try:
+        time.sleep(0.5)
+        best = {"default": math.inf, "1": math.inf, "2": math.inf}
+        for _ in range(repeat):
+            for key, th in [("default", None), ("1", 1), ("2", 2)]:
+                best[key] = min(best[key], time_call(stein_kernel_matrix, x, s, threads=th, repeat=1)[0])
+    finally:
+        for p_ in procs: p_.kill()
+    return dict(n=n, d=d, busy=busy, default_threads=THREADS, default_s=best["default"], one_s=best["1"], two_s=best["2"],
+                ratio=best["default"] / best["1"], two_ratio=best["2"] / best["1"])
+
 def bench_core(quick=False):
     "Run the core benchmarks (small sizes when `quick`), print each against its target, return the results."
-    thin = bench_thin(n=2_000 if quick else 10_000, d=20, repeat=1 if quick else 2)
-    print(f"ksd_thin n={thin['n']} d={thin['d']}: kept {thin['kept']}, thin {thin['thin_s']:.2f} s / build "
-          f"{thin['build_s']:.2f} s = {thin['ratio']:.2f}x   (target <= 1.5x)")
-    st = bench_stein_thin(n=500 if quick else 2_000, d=20, m=50 if quick else 200, repeat=2 if quick else 5)
-    print(f"stein_thin n={st['n']} m={st['m']}: ours {st['ours_s'] * 1e3:.1f} ms, stein-thinning {st['ref_s'] * 1e3:.1f} ms, "
-          f"speed-up {st['speedup']:.1f}x, same indices: {st['same']}   (target >= 5x, same)")
-    mem = peak_memory_thin(n=2_000 if quick else 20_000, d=47)
-    print(f"ksd_thin n={mem['n']} d={mem['d']}: peak memory {mem['peak_gb']:.2f} GB in {mem['seconds']:.1f} s, "
-          f"kept {mem['kept']}   (target <= 8 GB)")
-    return dict(thin=thin, stein_thin=st, memory=mem)
+    res = dict(build=bench_build(n=2_000 if quick else 10_000, repeat=1 if quick else 3))
+    with thread_limit(1): res["thin"] = bench_thin(n=2_000 if quick else 10_000, d=20, repeat=1 if quick else 3)
+    with thread_limit(1):
+        res["stein_thin"] = [bench_stein_thin(n=n, d=20, m=50 if quick else 200, repeat=2 if quick else 3) for n in ((500,) if quick else (2_000, 5_000))]
+    res["load"] = bench_threads_under_load(n=1_000 if quick else 4_000, repeat=1 if quick else 3)
+    res["memory"] = peak_memory_thin(n=2_000 if quick else 20_000, d=47)
+    res["lean_memory"] = peak_memory_thin(n=5_000 if quick else 100_000, d=20, removals=200 if quick else 1_000, max_matrix_bytes=0)
+    report_core(res)
+    return res
+
+def core_targets(res) -> dict:
+    "Each target of the core benchmark: met or not."
+    return {"build <= 3x bound (float64, float32)": all(b["ratio"] <= 3 for b in res["build"].values()),
+            "ksd_thin <= 1.2x one build": res["thin"]["ratio"] <= 1.2,
+            "stein_thin >= 15x stein-thinning, same indices": all(st["speedup"] >= 15 and st["same"] for st in res["stein_thin"]),
+            "default threads under load <= 1.3x one thread": res["load"]["ratio"] <= 1.3,
+            "lean ksd_thin <= 2 GB": res["lean_memory"]["peak_gb"] <= 2}
+
+def report_core(res):
+    "Print the core benchmark's results against the targets."
+    for dt, b in res["build"].items():
+        print(f"build {dt} n={b['n']} d={b['d']}: {b['build_s']:.3f} s into a buffer ({b['fresh_s']:.3f} s fresh), bound {b['bound_s']:.3f} s "
+              f"({b['gflops']:.0f} GFLOP/s, {b['write_gbs']:.1f} GB/s) = {b['ratio']:.2f}x   (target <= 3x)")
+    t = res["thin"]
+    print(f"ksd_thin n={t['n']} d={t['d']}: kept {t['kept']}, thin {t['thin_s']:.2f} s / build {t['build_s']:.2f} s = {t['ratio']:.2f}x   (target <= 1.2x)")
+    for st in res["stein_thin"]:
+        print(f"stein_thin n={st['n']} m={st['m']}: ours {st['ours_s'] * 1e3:.1f} ms, stein-thinning {st['ref_s'] * 1e3:.1f} ms, "
+              f"speed-up {st['speedup']:.1f}x, same indices: {st['same']}   (target >= 15x, same)")
+    ld = res["load"]
+    print(f"beside {ld['busy']} busy processes, n={ld['n']}: default ({ld['default_threads']} thread) {ld['default_s']:.3f} s, "
+          f"1 thread {ld['one_s']:.3f} s, 2 threads {ld['two_s']:.3f} s: default/1 = {ld['ratio']:.2f}x (target <= 1.3x), 2/1 = {ld['two_ratio']:.2f}x")
+    m, lm = res["memory"], res["lean_memory"]
+    print(f"ksd_thin n={m['n']} d={m['d']} (full matrix): peak memory {m['peak_gb']:.2f} GB in {m['seconds']:.1f} s, kept {m['kept']}")
+    print(f"ksd_thin n={lm['n']} d={lm['d']} (lean path, {lm['n'] - lm['kept']} removals): peak memory {lm['peak_gb']:.2f} GB "
+          f"in {lm['seconds']:.1f} s   (target <= 2 GB)")
+    for k, ok in core_targets(res).items(): print(f"  {'met    ' if ok else 'NOT met'}  {k}")
 
 def git_commit() -> str:
     "The checkout's commit (with '+dirty' if it has uncommitted changes), or 'unknown' outside git."
@@ -89,7 +157,11 @@ if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.
 
 # %%
 res = bench_core(quick=True)
-assert res["stein_thin"]["same"] and res["memory"]["peak_gb"] < 8
+assert all(st["same"] for st in res["stein_thin"]) and res["lean_memory"]["peak_gb"] < 2
+
+# %% [markdown]
+# At these small sizes the ratios are not the targets' (fixed per-call costs weigh more when the work is small, and the
+# notebook runs beside whatever else the machine does); the targets are judged on the full sizes below.
 
 # %% [markdown]
 # ## Full-size results
@@ -107,11 +179,6 @@ import ksrl
 saved = Path(ksrl.__file__).resolve().parents[1] / "results" / "bench" / "core.json"  # from the repo root
 if saved.exists():
     saved_run = json.loads(saved.read_text())
-    res = saved_run["results"]
     print(f"saved by commit {saved_run['commit']}")
-    t, st_, m = res["thin"], res["stein_thin"], res["memory"]
-    print(f"ksd_thin   n={t['n']:>6} d={t['d']}: {t['ratio']:.2f}x one build ({t['thin_s']:.2f} s / {t['build_s']:.2f} s), kept {t['kept']}")
-    print(f"stein_thin n={st_['n']:>6} m={st_['m']}: {st_['speedup']:.1f}x faster than stein-thinning, same indices {st_['same']}")
-    print(f"memory     n={m['n']:>6} d={m['d']}: peak {m['peak_gb']:.2f} GB")
-    met = t["ratio"] <= 1.5 and st_["speedup"] >= 5 and st_["same"] and m["peak_gb"] <= 8
-    print("all targets met" if met else "NOT all targets met in this saved run")
+    if "build" in saved_run["results"]: report_core(saved_run["results"])
+    else: print("saved by an older version of this benchmark: rerun `python -m ksrl.bench core --json results/bench/core.json`")

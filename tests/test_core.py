@@ -119,3 +119,81 @@ def test_ties_go_to_the_lowest_index():
         x = base[r.integers(0, len(base), size=int(r.integers(4, 16)))]
         floor = int(r.integers(1, len(x) + 1))
         np.testing.assert_array_equal(ksd_thin(x, -x, 0.1, min_size=floor), ksd_thin_plain(x, -x, 0.1, min_size=floor))
+
+
+# --- the engine: shifts, overflow, dtypes and layouts, gradients, the lean path, threads -------------------------------
+@settings(**SETTINGS)
+@given(seed=st.integers(0, 2**31), d=st.integers(1, 6), kern=kernels, shift=st.sampled_from([1e3, 1e5, 1e6]))
+def test_common_shift_changes_nothing(seed, d, kern, shift):
+    x, s = problem(seed, 60, d)
+    K0 = stein_kernel_matrix(x, s, kern)
+    K1 = stein_kernel_matrix(x + shift, s, kern)
+    assert np.abs(K1 - K0).max() <= 1e-8 * np.abs(K0).max()
+    assert abs(ksd(x + shift, s, kern) - ksd(x, s, kern)) <= 1e-8 * ksd(x, s, kern)
+    eps = 0.05 * ksd(x, s, kern) ** 2
+    np.testing.assert_array_equal(ksd_thin(x + shift, s, eps, kern), ksd_thin(x, s, eps, kern))
+
+def test_float32_keeps_its_accuracy_under_a_shift():
+    x, s = problem(0, 300, 4)
+    ref = ksd(x, s)
+    got = ksd(torch.from_numpy(x + 1e3).float(), torch.from_numpy(s).float(), dtype=torch.float32)
+    assert abs(got - ref) <= 1e-3 * ref
+
+def test_fast_build_equals_the_plain_block():
+    from ksrl.stein import _plain_block
+    r = np.random.default_rng(3)
+    for kern in (IMQ(), IMQ(c=0.6, beta=-0.7, lengthscale=1.3), RBF(lengthscale=0.7)):
+        X, S, Y, SY = (torch.from_numpy(r.normal(size=(k, 5))) for k in (31, 31, 17, 17))
+        c = X.mean(0)
+        torch.testing.assert_close(stein_kernel_matrix(X, S, kern, Y, SY, block_bytes=64), _plain_block(kern, X - c, S, Y - c, SY),
+                                   rtol=1e-11, atol=1e-12)
+
+def test_overflow_is_an_error_not_a_short_selection():
+    x, s = problem(1, 40, 3)
+    with pytest.raises(ValueError, match="overflowed"): ksd_thin(x * 1e160, s * 1e160, 0.1, min_size=5)
+    with pytest.raises(ValueError, match="overflowed"): stein_kernel_matrix(x * 1e160, s * 1e160)
+    with pytest.raises(ValueError, match="overflowed"): stein_thin(x * 1e160, s * 1e160, 5)
+    with pytest.raises(ValueError, match="`c`"): IMQ(c=1e200)
+    with pytest.raises(ValueError, match="`lengthscale`"): RBF(lengthscale=1e-200)
+
+def test_dtypes_and_numpy_layouts():
+    x, s = problem(2, 30, 3)
+    K = stein_kernel_matrix(x, s)
+    with pytest.raises(TypeError, match="`dtype` must be a floating"): ksd_thin(x, s, 0.1, dtype=torch.int64)
+    with pytest.raises(TypeError, match="`dtype` must be a floating"): ksd(x, s, dtype=torch.int32)
+    np.testing.assert_allclose(stein_kernel_matrix(x[::-1], s[::-1]), K[::-1, ::-1], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(stein_kernel_matrix(x.astype(">f8"), s.astype(">f8")), K, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(stein_kernel_matrix(x.astype(np.longdouble), s.astype(np.longdouble)), K, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(ksd_thin(x[:, ::-1], s[:, ::-1], 0.1), ksd_thin(np.ascontiguousarray(x[:, ::-1]), np.ascontiguousarray(s[:, ::-1]), 0.1))
+
+def test_unavailable_device_is_a_clear_error():
+    x, s = problem(2, 10, 2)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="`device` 'cuda' is not available"): ksd(x, s, device="cuda")
+    with pytest.raises(ValueError, match="`device`"): ksd(x, s, device="nonsense")
+
+@pytest.mark.parametrize("kern", [IMQ(), IMQ(beta=-0.4, lengthscale=1.6), RBF(lengthscale=0.8)])
+def test_gradients(kern):
+    g = torch.Generator().manual_seed(4)
+    X, S, Y, SY = (torch.randn(k, 3, generator=g, dtype=torch.float64, requires_grad=True) for k in (5, 5, 4, 4))
+    assert torch.autograd.gradcheck(lambda a, b, c, e: stein_kernel_matrix(a, b, kern, c, e), (X, S, Y, SY))
+    assert torch.autograd.gradcheck(lambda a, b: ksd(a, b, kern), (X, S))
+    assert torch.autograd.gradcheck(lambda a, b: ksd_u(a, b, kern), (X, S))
+    assert torch.autograd.gradcheck(lambda a: ksd(a, -a, kern, standardize=True), (X,))
+
+@settings(**SETTINGS)
+@given(seed=st.integers(0, 2**31), n=st.integers(2, 60), d=st.integers(1, 5), kern=kernels,
+       eps_rel=st.sampled_from([0.0, 0.01, 0.3, 3.0]), floor_frac=st.floats(0.0, 1.0))
+def test_lean_path_equals_full_matrix(seed, n, d, kern, eps_rel, floor_frac):
+    x, s = problem(seed, n, d, shift=0.5, scale=1.4)
+    eps, floor = eps_rel * ksd(x, s, kern) ** 2, max(1, int(floor_frac * n))
+    np.testing.assert_array_equal(ksd_thin(x, s, eps, kern, floor, max_matrix_bytes=0), ksd_thin(x, s, eps, kern, floor))
+
+def test_thread_limit_restores_the_callers_setting():
+    from ksrl.stein import thread_limit
+    old = torch.get_num_threads()
+    with thread_limit(1): assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == old
+    x, s = problem(5, 50, 2)
+    np.testing.assert_array_equal(ksd_thin(x, s, 0.1, threads=2), ksd_thin(x, s, 0.1, threads=1))
+    assert torch.get_num_threads() == old
