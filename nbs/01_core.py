@@ -28,6 +28,7 @@ _all_ = ["IMQ", "RBF", "stein_kernel_matrix", "median_heuristic"]  # re-exported
 import matplotlib.pyplot as plt
 import pytest
 from scipy import integrate, special
+from goodpoints import kt as gp_kt, compress as gp_compress
 
 
 # %% [markdown]
@@ -670,10 +671,60 @@ print(f"n = 2,000, d = 20, 1 thread: build {small['build_s'] * 1e3:.1f} ms, ksd_
 print(f"stein_thin n = 500, m = 50: {small_st['speedup']:.1f}x faster than stein-thinning, same indices: {small_st['same']}")
 assert small_st["same"]
 
+
 # %% [markdown]
 # At this small size the ratio can exceed the 1.5 target, and that is expected: the build is $O(n^2d)$ but the removal loop
 # pays a fixed per-removal overhead (a few torch calls, tens of µs) about $n/2$ times, which the build does not amortise
 # until $n$ is large. The target is for $n=10{,}000$ and is measured by `python -m ksrl.bench core`.
+
+# %% [markdown]
+# ## Against kernel thinning and Compress++ (`goodpoints`)
+#
+# Kernel thinning (Dwivedi & Mackey) and Compress++ (Shetty, Dwivedi & Mackey) compress a sample with guarantees on the
+# kernel discrepancy of the result. Run with the Stein kernel $k_0$ as both the split and the swap kernel, and with the swap
+# step aimed at $p$ rather than at the sample (`meanK = 0`, because $\mathbb E_{y\sim p}k_0(x,y)=0$: the "target-directed"
+# variant), they minimise the same KSD as the two greedy methods above. The sample: a burn-in-biased chain for
+# $p=N(0,I_2)$ (an AR(1) chain with coefficient 0.95 started at $(6,-6)$), $n=2^{12}$, compressed to $\sqrt n=64$ points by
+# each method; i.i.d. random subsets of the same size for reference. Seed 0, one thread.
+
+# %%
+def burn_in_chain(n, d=2, rho=0.95, start=6.0, seed=0):
+    "An AR(1) chain with stationary law N(0, I_d), started far away at (start, -start, ...)."
+    r = np.random.default_rng(seed); x = np.empty((n, d)); x[0] = start * np.resize([1.0, -1.0], d)
+    for t in range(1, n): x[t] = rho * x[t - 1] + math.sqrt(1 - rho ** 2) * r.normal(size=d)
+    return x
+
+def compare_coresets(n=2**12, d=2, seed=0):
+    "KSD and time of stein_thin, ksd_thin, target-directed kernel thinning and Compress++ at size sqrt(n), and of random subsets."
+    x = burn_in_chain(n, d, seed=seed); s = -x; m = int(math.isqrt(n))
+    k0 = lambda y, X: stein_kernel(IMQ(), np.atleast_2d(y)[:, :d], X[:, :d], np.atleast_2d(y)[:, d:], X[:, d:])   # rows are [x, s]
+    XS = np.hstack([x, s])
+    runs = {"stein_thin": lambda: stein_thin(x, s, m),
+            "ksd_thin (floor m)": lambda: ksd_thin(x, s, 1e12, min_size=m),
+            "kernel thinning": lambda: gp_kt.thin(XS, int(math.log2(n // m)), k0, k0, seed=seed, meanK=np.zeros(n)),
+            "Compress++ (g=1)": lambda: gp_compress.compresspp(XS, lambda Y: gp_kt.thin(Y, 1, k0, k0, seed=seed + 1),
+                                                            lambda Y: gp_kt.thin(Y, 1, k0, k0, seed=seed + 2, meanK=np.zeros(len(Y))), 1)}
+    out = {}
+    with thread_limit(1):
+        for name, f in runs.items():
+            t, idx = time_call(f, repeat=1)
+            out[name] = dict(size=len(idx), ksd=ksd(x[idx], s[idx]), seconds=t)
+    r = np.random.default_rng(seed + 3)
+    out["random subsets (median of 50)"] = dict(size=m, ksd=float(np.median([ksd(x[j], s[j]) for j in (r.choice(n, m, replace=False) for _ in range(50))])), seconds=0.0)
+    out["the whole sample"] = dict(size=n, ksd=ksd(x, s), seconds=0.0)
+    return out
+
+cmp_ = compare_coresets()
+for name, v in cmp_.items(): print(f"{name:30s} {v['size']:5d} points  KSD {v['ksd']:.4f}  {v['seconds']:7.3f} s")
+assert all(v["size"] == 64 for k, v in cmp_.items() if k != "the whole sample")
+assert max(cmp_[k]["ksd"] for k in ("stein_thin", "ksd_thin (floor m)", "kernel thinning")) < cmp_["random subsets (median of 50)"]["ksd"]
+
+# %% [markdown]
+# What this run shows (numbers above): all four methods land far below random subsets of the same size (and below the
+# whole, biased sample). Target-directed kernel thinning reaches the lowest KSD, about 15% below greedy Stein thinning, at
+# about a thousand times its cost; Compress++ cuts kernel thinning's time but, at this $n$, lands near `ksd_thin`, between Stein thinning and the
+# random subsets. Greedy removal (`ksd_thin` forced down to the same size) is slightly worse than greedy selection here.
+# KSRL thins with `ksd_thin` because it needs a *budget* test (stop while the KSD stays within $\epsilon$), which the others do not have.
 
 # %% [markdown]
 # ## Summary
@@ -686,7 +737,7 @@ assert small_st["same"]
 #   transcription of the paper for $\epsilon>0$; at $\epsilon=0$ the literal algorithm does nothing and ours still thins.
 # * Greedy removal is herding: at equal size the thinned set beats i.i.d. samples from $p$ itself.
 # * Stein thinning selects instead of removing; its greedy bracket is the increment of $t^2\mathrm{KSD}^2$, and it matches
-#   `stein-thinning` index for index.
+#   `stein-thinning` index for index. Target-directed kernel thinning reaches a lower KSD at equal size, at a far higher cost.
 #
 # ## Exercises
 #
