@@ -753,7 +753,9 @@ for mu, ell in ((1.0, 1.0), (0.5, 0.3), (2.0, 3.0)):
     se = u2.std(ddof=1) / np.sqrt(len(u2))
     print(f"mu={mu}, ell={ell}: closed form KSD^2 = {ksd_shift(mu, ell) ** 2:.4f}, ksd_u {u2.mean():.4f} ± {se:.4f}")
     assert abs(u2.mean() - ksd_shift(mu, ell) ** 2) < 4 * se
-    np.testing.assert_allclose(v * v - bias, u2[0] * (1 - 1 / len(x)), rtol=1e-9)   # V² = (1 - 1/n) U + diag/n, exactly
+    # an identity on the same sums, V² = (1 - 1/n) U + mean diag / n: it checks only that `budget_scale` is the mean
+    # Stein-kernel diagonal, not the maths above (the U-statistic against the closed form is the check)
+    np.testing.assert_allclose(v * v - bias, u2[0] * (1 - 1 / len(x)), rtol=1e-9)
 
 # %% [markdown]
 # Now the grid: TV against KSD over $\mu$ and the lengthscale $\ell$ (and the paper's doubled TV). For $\mu\to0$ both are linear in
