@@ -40,6 +40,7 @@ d = { 'settings': {'branch': 'main', 'doc_baseurl': '/', 'doc_host': '', 'git_ur
                             'ksrl.agent.format_env_table': ('agent.html#format_env_table', 'ksrl/agent.py'),
                             'ksrl.agent.format_summary': ('agent.html#format_summary', 'ksrl/agent.py'),
                             'ksrl.agent.git_commit': ('agent.html#git_commit', 'ksrl/agent.py'),
+                            'ksrl.agent.learned_reward_probe': ('agent.html#learned_reward_probe', 'ksrl/agent.py'),
                             'ksrl.agent.load_agent': ('agent.html#load_agent', 'ksrl/agent.py'),
                             'ksrl.agent.load_runs': ('agent.html#load_runs', 'ksrl/agent.py'),
                             'ksrl.agent.nest': ('agent.html#nest', 'ksrl/agent.py'),

@@ -23,7 +23,8 @@ __all__ = ['ALGOS', 'SCORES', 'EPISODES', 'LAYERS', 'METRICS', 'LIGHT_CEM', 'RES
            'PSRLAgent', 'episode_seed', 'git_commit', 'prepare_run_dir', 'save_run', 'train', 'read_metrics',
            'u_statistic', 'score_bias', 'run_label', 'load_runs', 'plot_runs', 'summarize', 'format_summary',
            'run_finished', 'run_jobs', 'floor_sweep_jobs', 'agent_jobs', 'ablation_jobs', 'run_dirs',
-           'floor_sweep_table', 'plot_floor_sweep', 'env_table', 'format_env_table', 'load_agent', 'which_points']
+           'floor_sweep_table', 'plot_floor_sweep', 'env_table', 'format_env_table', 'load_agent', 'which_points',
+           'learned_reward_probe']
 
 # %% ../nbs/06_agent.ipynb #33df7047
 ALGOS = ("mpc-psrl", "ksrl", "random", "fifo")
@@ -666,7 +667,8 @@ def plot_floor_sweep(root, path=None, last: int = 3):
     return fig, tab
 
 # %% ../nbs/06_agent.ipynb #a361ded7
-TARGETS = {"cartpole": (3, 150.0), "cartpole-learned-reward": (3, 150.0), "pendulum": (3, -400.0), "reacher": (5, -60.0), "pusher": (5, None)}
+TARGETS = {"cartpole": (3, 150.0), "cartpole-learned-reward": (3, 150.0), "cartpole-learned-reward-r-in-h": (3, 150.0),
+           "pendulum": (3, -400.0), "pendulum-horizon-30": (3, -400.0), "reacher": (5, -60.0), "pusher": (5, None)}
 
 def env_table(roots) -> list[dict]:
     "One row per (task, algo) over the run folders under `roots`: last-episodes return vs target, size, time split."
@@ -727,3 +729,34 @@ def which_points(run_dir, size: int, seed: int = 0, tc: ThinConfig | None = None
         out[f"refit_error_{name}"] = float(np.sqrt((((mu.numpy() - D["S2"]) / ag.scale) ** 2).mean()))
     out["state_spread_all"] = (np.abs(D["S"] - D["S"].mean(0)) / D["S"].std(0)).mean(0).round(3).tolist()
     return out
+
+# %% ../nbs/06_agent.ipynb #3454f153
+def learned_reward_probe(run_dir, size: int, out=None, seeds=(0, 1, 2), steps: int = 4000) -> list:
+    """Plan one episode with models refitted on parts of a learned-reward run's data: dynamics and reward on all data, on a
+    KSD-thinned subset of `size`, or on a random subset. Every fresh network gets the same `steps` Adam steps (about what the
+    run's warm-started network had in total). Rows are appended to the JSON file `out` as they finish (resumable)."""
+    out = Path(out) if out is not None else None
+    rows = json.loads(out.read_text()) if out is not None and out.exists() else []
+    ag0 = load_agent(run_dir); D = ag0.data; n = len(D["S"])
+    if ag0.cfg.oracle_reward: raise ValueError(f"`run_dir` must hold a run with the learned reward, got oracle_reward=True in {run_dir}")
+    ag0.model.fit_posterior_transitions(D["S"], D["A"], D["S2"])
+    keep_ksd, *_ = thin(ag0.model, D["S"], D["A"], D["S2"], ag0.cfg.thin, k=len(ag0.rows), floor=size)
+    keep_rand = np.sort(np.random.default_rng(0).choice(n, len(keep_ksd), replace=False))
+    every = np.arange(n)
+    conditions = {"dynamics all, reward all": (every, every), "dynamics KSD, reward all": (keep_ksd, every),
+                  "dynamics all, reward KSD": (every, keep_ksd), "dynamics random, reward all": (keep_rand, every),
+                  "dynamics KSD, reward KSD": (keep_ksd, keep_ksd)}
+    done = {(r["condition"], r["seed"]) for r in rows}
+    for name, (i_dyn, i_rew) in tqdm(list(conditions.items()), desc="probe conditions", leave=False):
+        for seed in seeds:
+            if (name, seed) in done: continue
+            fixed = lambda m: dataclasses.replace(m, epochs=1, min_steps=steps)     # the same number of steps on any subset
+            ag = PSRLAgent(dataclasses.replace(ag0.cfg, seed=seed, model=fixed(ag0.cfg.model), reward_model=fixed(ag0.cfg.reward_model)))
+            g = torch.Generator().manual_seed(seed)
+            ag.model.fit_transitions(D["S"][i_dyn], D["A"][i_dyn], D["S2"][i_dyn], g)
+            ag.reward_model.fit_rewards(D["S"][i_rew], D["A"][i_rew], D["S2"][i_rew], D["R"][i_rew], g)
+            ep, _ = ag.rollout(k=len(ag0.rows))
+            rows.append(dict(condition=name, seed=seed, **{"return": float(ep["R"].sum())}, dynamics_points=len(i_dyn),
+                             reward_points=len(i_rew), reward_ones_share=float((D["R"][i_rew] > 0).mean())))
+            if out is not None: _atomic_write(out, lambda p: p.write_text(json.dumps(rows, indent=1)))
+    return rows

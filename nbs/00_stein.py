@@ -121,14 +121,18 @@ def stein_kernel_autograd(k, x, y, sx, sy):
 #
 # 1. **Reproducing property.** $f_l(x)=\langle f_l, k(x,\cdot)\rangle$, and for a differentiable kernel also
 #    $\partial_{x_l}f_l(x)=\langle f_l,\partial_{x_l}k(x,\cdot)\rangle$. So the Stein operator is an inner product,
-#    $$\mathcal A_pf(x)=\sum_l\big(s_{p,l}(x)f_l(x)+\partial_{x_l}f_l(x)\big)=\langle f,\xi(x)\rangle,\qquad
-#    \xi_l(x)=s_{p,l}(x)\,k(x,\cdot)+\partial_{x_l}k(x,\cdot)\in\mathcal H .$$
+#
+# $$\mathcal A_pf(x)=\sum_l\big(s_{p,l}(x)f_l(x)+\partial_{x_l}f_l(x)\big)=\langle f,\xi(x)\rangle,\qquad
+# \xi_l(x)=s_{p,l}(x)\,k(x,\cdot)+\partial_{x_l}k(x,\cdot)\in\mathcal H .$$
+#
 # 2. **Expectation inside.** If $\mathbb E_q\lVert\xi(x)\rVert<\infty$ the expectation passes into the inner product:
 #    $\mathbb E_q[\mathcal A_pf]=\langle f,\mathbb E_q\xi\rangle$.
 # 3. **Supremum over the unit ball.** By Cauchy–Schwarz, attained at $f^\star=\mathbb E_q\xi/\lVert\mathbb E_q\xi\rVert$,
-#    $$\mathrm{KSD}(q,p)=\sup_{\lVert f\rVert\le1}\mathbb E_q[\mathcal A_pf]=\lVert\mathbb E_q\xi\rVert,\qquad
-#    \mathrm{KSD}^2=\langle\mathbb E_{x\sim q}\xi(x),\mathbb E_{y\sim q}\xi(y)\rangle=\mathbb E_{x,y\sim q}\,k_0(x,y),\quad
-#    k_0(x,y)=\langle\xi(x),\xi(y)\rangle .$$
+#
+# $$\mathrm{KSD}(q,p)=\sup_{\lVert f\rVert\le1}\mathbb E_q[\mathcal A_pf]=\lVert\mathbb E_q\xi\rVert,\qquad
+# \mathrm{KSD}^2=\langle\mathbb E_{x\sim q}\xi(x),\mathbb E_{y\sim q}\xi(y)\rangle=\mathbb E_{x,y\sim q}\,k_0(x,y),\quad
+# k_0(x,y)=\langle\xi(x),\xi(y)\rangle .$$
+#
 #    Expanding $\langle\xi(x),\xi(y)\rangle$ with the reproducing property once more ($\langle k(x,\cdot),k(y,\cdot)\rangle=k(x,y)$,
 #    $\langle\partial_{x_l}k(x,\cdot),k(y,\cdot)\rangle=\partial_{x_l}k(x,y)$, $\langle\partial_{x_l}k(x,\cdot),\partial_{y_l}k(y,\cdot)\rangle=\partial_{x_l}\partial_{y_l}k(x,y)$)
 #    gives exactly the four terms of $k_0$ above.
@@ -162,11 +166,15 @@ def stein_kernel_autograd(k, x, y, sx, sy):
 # with $s_x=s_p(x)$, $s_y=s_p(y)$. Each kernel only has to supply $\varphi,\varphi',\varphi''$:
 #
 # * **IMQ** $k=(c^2+q)^\beta$: $\varphi'=\beta(c^2+q)^{\beta-1}$, $\varphi''=\beta(\beta-1)(c^2+q)^{\beta-2}$, so
-#   $$k_0^{\rm IMQ} = (c^2+q)^\beta s_x^\top s_y + \frac{2\beta(c^2+q)^{\beta-1}}{\ell^2}(s_y-s_x)^\top u - \frac{2\beta d}{\ell^2}(c^2+q)^{\beta-1} - \frac{4\beta(\beta-1)q}{\ell^2}(c^2+q)^{\beta-2}.$$
+#
+# $$k_0^{\rm IMQ} = (c^2+q)^\beta s_x^\top s_y + \frac{2\beta(c^2+q)^{\beta-1}}{\ell^2}(s_y-s_x)^\top u - \frac{2\beta d}{\ell^2}(c^2+q)^{\beta-1} - \frac{4\beta(\beta-1)q}{\ell^2}(c^2+q)^{\beta-2}.$$
+#
 #   Default $c=1,\beta=-\tfrac12$: Gorham & Mackey (2017) show that KSDs with a Gaussian kernel fail to detect
 #   non-convergence for $d\ge3$, while IMQ with $-1<\beta<0$ does detect it.
 # * **RBF** $k=e^{-q/2}$: $\varphi'=-\tfrac12 e^{-q/2}$, $\varphi''=\tfrac14e^{-q/2}$, so
-#   $$k_0^{\rm RBF} = e^{-q/2}\Big(s_x^\top s_y + \frac{(s_x-s_y)^\top u}{\ell^2} + \frac{d-q}{\ell^2}\Big).$$
+#
+# $$k_0^{\rm RBF} = e^{-q/2}\Big(s_x^\top s_y + \frac{(s_x-s_y)^\top u}{\ell^2} + \frac{d-q}{\ell^2}\Big).$$
+#
 
 # %%
 #| export
@@ -455,8 +463,10 @@ def _plain_block(kernel, x, s, y, sy):
 #   $[x_i,\ \lVert x_i\rVert^2,\ 1]\cdot[-2y_j/\ell^2,\ 1/\ell^2,\ \lVert y_j\rVert^2/\ell^2+c^2]$ is $b_{ij}=c^2+q_{ij}$ (IMQ), and
 #   $[x_i,\ s_i,\ -s_i^\top x_i,\ 1]\cdot\kappa_1[s_j,\ y_j,\ 1,\ -s_j^\top y_j+\kappa_2/\kappa_1]$ is $\kappa_1(s_j-s_i)^\top u+\kappa_2$.
 # * **Rewrite the combine for few passes.** With $q/b=1-c^2/b$, the IMQ line of the boxed formula is
-#   $$k_0=b^{\beta-1}\Big[b\,s_x^\top s_y+\kappa_1(s_y-s_x)^\top u+\kappa_2+\frac{\kappa_3}{b}\Big],\quad
-#   \kappa_1=\frac{2\beta}{\ell^2},\ \kappa_2=-\frac{2\beta d+4\beta(\beta-1)}{\ell^2},\ \kappa_3=\frac{4\beta(\beta-1)c^2}{\ell^2},$$
+#
+# $$k_0=b^{\beta-1}\Big[b\,s_x^\top s_y+\kappa_1(s_y-s_x)^\top u+\kappa_2+\frac{\kappa_3}{b}\Big],\quad
+# \kappa_1=\frac{2\beta}{\ell^2},\ \kappa_2=-\frac{2\beta d+4\beta(\beta-1)}{\ell^2},\ \kappa_3=\frac{4\beta(\beta-1)c^2}{\ell^2},$$
+#
 #   which for $\beta=-\tfrac12$ is six cheap passes: bracket $\leftarrow$ ss$\cdot b$ $+$ lin, $1/b$, bracket $+=\kappa_3/b$,
 #   $b^{-3/2}=\sqrt{1/b}\cdot(1/b)$, out $=b^{-3/2}\cdot$bracket (measured: `rsqrt` and `addcmul` are slower in float64 than these). RBF: one product gives $h=-q/2$, another $s_x^\top s_y-(s_y-s_x)^\top u/\ell^2+d/\ell^2$, and
 #   $k_0=e^{h}\,[\,\cdot+2h/\ell^2]$ is three passes.

@@ -79,7 +79,7 @@ mujoco, _GL_IMPORT_ERROR = _import_mujoco()
 #   *observations*; none depends on $s_t$, all on $s_{t+1}$; the pendulum, reacher and pusher rewards also depend on
 #   $a_t$ (their control cost), neither cart-pole reward does (balance nor planning reward).
 #   (Gymnasium's Pendulum-v1 and Pusher-v5 score the state *before* the step; MPC-PSRL's planner scores the current
-#   instead of the predicted state — DESIGN §4 lists that as a bug not to copy.)
+#   instead of the predicted state — a bug of the public MPC-PSRL code, not copied here.)
 # * **actions** outside the bounds are **clipped** to them (by `step` and by the reward functions alike); an action
 #   of the wrong shape, or containing NaN or inf, raises `ValueError`; one of bools, complex numbers or strings
 #   raises `TypeError`.
@@ -235,11 +235,13 @@ def _sas(s, a, s_next, d_s: int, d_a: int):
 #
 # **Rewards** (both functions of $s'$ only):
 # * the *environment* reward — what `step` returns and what the experiments report — is the balance reward with an
-#   **absorbing failure**, as in the classic task (DESIGN §4: "reward 1 while $|x|\le2.4$ and $|\theta|\le12^\circ$, 0
-#   after; 200 steps, no early reset"). Step $t$ *fails* when its next state leaves the bounds,
+#   **absorbing failure**, as in the classic task and in MPC-PSRL's public code (reward 1 while $|x|\le2.4$ and $|\theta|\le12^\circ$, 0
+#   after; 200 steps, no early reset). Step $t$ *fails* when its next state leaves the bounds,
 #   $|x_{t+1}|>2.4$ or $|\theta_{t+1}|>12^\circ$ (unwrapped angle, so a pole that has spun once around,
 #   $\theta\approx2\pi$, has not been balanced). The env keeps a flag `failed`, cleared by `reset()`, and
-#   $$r_t = \mathbb{1}\big[\text{no step } \le t \text{ has failed}\big].$$
+#
+# $$r_t = \mathbb{1}\big[\text{no step } \le t \text{ has failed}\big].$$
+#
 #   **Decision:** the step that first leaves the bounds scores **0** — the reward, like all rewards here, is scored on
 #   the next state, and that state is outside, so "1 while inside" gives 0. Every later step scores 0 as well, even if
 #   the cart and pole come back inside; the episode still runs its 200 steps (no early reset), and `info["failed"]`
@@ -1146,7 +1148,7 @@ assert moved > 0.01 and moved_ghost < 1e-9
 # ## Random policy: the order of the returns
 #
 # Uniform random actions within the bounds, five episodes per task. These are the floors the learning curves of
-# `1x_<env>` start from; `tests/test_envs.py` checks that they stay in the bands printed here. `episodes` must be at
+# `06_agent` start from; `tests/test_envs.py` checks that they stay in the bands printed here. `episodes` must be at
 # least 1: an empty array of returns has no mean, and a band check on it would compare NaN.
 
 # %%
@@ -1308,7 +1310,7 @@ assert (shares["cartpole"][1] == 0).all()                           # no control
 # ## Speed
 #
 # The planner evaluates the reward on `(popsize, horizon)` predicted transitions per CEM iteration — $500\times30$ for
-# the cart-pole, up to 5 iterations per step — and one planning step should cost about 50 ms (DESIGN §4). So a
+# the cart-pole, up to 5 iterations per step — and one planning step should cost about 50 ms (measured on a 2-core machine before this package existed). So a
 # reward call on $500\times30$ states must take a small fraction of that. `benchmark_envs` measures both the
 # environments (steps per second through `gymnasium.make`'s wrappers, random actions) and the batched rewards.
 #

@@ -148,6 +148,22 @@ def test_maths_marked_up_for_mathjax(site, manifest):
         assert "$$" not in _prose(text), f"{stem}.html: raw $$ in the page"
     assert (site / "stein.html").read_text().count('class="arithmatex"') > 20
 
+def _stray_dollars(page_html: str) -> list:
+    "Places where a `$` is left in the prose once code and the maths MathJax will typeset are taken out (a maths markup slip)."
+    text = re.sub(r'<(span|div) class="arithmatex">.*?</\1>', " ", page_html, flags=re.S)
+    text = html.unescape(_prose(text))
+    return [text[max(0, m.start() - 40):m.start() + 40] for m in re.finditer(r"\$", text)]
+
+def test_no_stray_dollar_in_rendered_prose(site, manifest):
+    "Display maths inside a list item once rendered as raw `$ ... $`; every page must be free of that."
+    for stem in manifest["pages"]:
+        stray = _stray_dollars((site / f"{stem}.html").read_text())
+        assert not stray, f"{stem}.html: stray $ in the prose: {stray[:3]}"
+
+def test_stray_dollar_check_catches_a_slip():
+    assert _stray_dollars('<p>a list item with $ <span class="arithmatex">\\(x\\)</span> $ left raw</p>')
+    assert not _stray_dollars('<p>fine <span class="arithmatex">\\(x\\)</span> and <code>$HOME</code></p>')
+
 def _page_text(site, stem):
     "A page's visible text (tags removed, entities decoded, whitespace collapsed): code, outputs and prose."
     text = (site / f"{stem}.html").read_text()

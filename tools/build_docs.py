@@ -3,7 +3,7 @@
     python3 dev.py docs                      # = .venv/bin/python tools/build_docs.py
     .venv/bin/python tools/build_docs.py --out /tmp/site --keep-src /tmp/site-src
 
-Pipeline (see shared DESIGN.md §1 — Quarto, which `nbdev-docs` uses, cannot be installed here):
+Pipeline (Quarto, which `nbdev-docs` uses, cannot be installed on the development machine):
 1. **nbdev's processors.** Every notebook `nbs/*.ipynb` (discovered, ordered by file name, `index` first) goes
    through `nbdev.processors.FilterDefaults` exactly as `nbdev-proc-nbs` runs it (`nbdev.serve_drv.main`):
    frontmatter from the H1 + `>` summary, `#| hide` / export cells removed, `show_doc` entries added and
