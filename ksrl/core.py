@@ -143,8 +143,10 @@ def _thin_lean(kern, xt, st, eps, min_size, block_bytes=2**26):
 def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1, *, standardize: bool = False,
              dtype=torch.float64, device=None, max_matrix_bytes: int | None = None, threads: int | None = None):
     """Indices (ascending int64) of the points KSD thinning keeps: remove least-influential points while KSD² < ρ² + eps.
-    The n×n matrix is built when it fits `max_matrix_bytes` (default: half the memory available now); otherwise the lean
-    path (row sums by blocks, rows recomputed) gives the same selection in O(n) memory."""
+    ρ² = ksd(x, score)**2 is the KSD² of all the points; `eps` >= 0 is an *absolute* amount of KSD² (take a fraction of
+    ρ², e.g. eps=0.05 * ksd(x, score)**2); at least `min_size` points are kept. The n×n matrix is built when it fits
+    `max_matrix_bytes` (default: half the memory available now); otherwise the lean path (row sums by blocks, rows
+    recomputed) gives the same selection in O(n) memory. `threads`: torch threads for the call (default `THREADS`, 1)."""
     with thread_limit(threads):
         xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
         _check_eps(eps); _check_int("min_size", min_size, 1, len(xt))

@@ -31,7 +31,9 @@
 # %% [markdown]
 # ## Quickstart
 #
-# Two commands, on a fresh machine with only Python ≥ 3.11 and git:
+# Two commands. `demo` needs only Python ≥ 3.11 and git. `test` also needs a C compiler (`goodpoints`, used in `01_core`,
+# installs from source), `npm` (the docs bundle MathJax from the npm registry on their first build) and Debian's
+# `chromium` for the browser checks of the docs (skipped, with a message saying so, when it is missing):
 #
 # ```bash
 # python3 dev.py demo   # sets up .venv (CPU torch first) and runs the main job, with progress
@@ -42,7 +44,8 @@
 # the package — a bare `torch` requirement would pull a multi-GB CUDA build — and runs `ksrl demo`: MPC-PSRL and KSRL
 # on cart-pole for 5 episodes each (a lighter planner than the paper's, so that it takes a few minutes on two cores),
 # with a progress bar, a comparison table and a figure in `results/demo/`. The second adds the `dev` extra and runs
-# all the checks (below). The installed commands live in `.venv/bin/` (`.venv/bin/ksrl --help`, `.venv/bin/python`).
+# all the checks (below). The installed commands live in `.venv/bin/`: call them as `.venv/bin/ksrl --help`,
+# `.venv/bin/python -m ksrl.bench core`, or first `source .venv/bin/activate` and then plainly `ksrl`, `python`.
 #
 # Training, plotting and the sweeps are commands too (defaults: the paper's settings per environment):
 #
@@ -85,11 +88,20 @@
 # import numpy as np
 # from ksrl.core import IMQ, ksd, ksd_thin
 #
-# x = np.random.default_rng(0).normal(size=(500, 2))   # a sample ...
-# score = -x                                           # ... and the score of the target N(0, I)
-# keep = ksd_thin(x, score, eps=1e-3)                  # indices of the points KSD thinning keeps
-# print(len(keep), ksd(x, score), ksd(x[keep], score[keep]))
+# r = np.random.default_rng(0)
+# Sig = np.array([[1.0, 0.8], [0.8, 1.0]])
+# x = r.multivariate_normal(np.zeros(2), Sig, size=5000)     # a sample of the target N(0, Sig) ...
+# x[:250] = r.normal(size=(250, 2)) * 0.4 + [3.0, -2.5]      # ... with 5% outliers
+# score = -x @ np.linalg.inv(Sig)                              # the target's score at every point
+# rho2 = ksd(x, score) ** 2                                    # the reference: KSD² of all the points
+# keep = ksd_thin(x, score, eps=0.05 * rho2, min_size=100)     # eps is an absolute amount of KSD²: a fraction of rho2
+# print(len(keep), ksd(x, score), ksd(x[keep], score[keep]), (keep < 250).sum())   # 100 0.871 0.069 0
 # ```
+#
+# `eps` is how much KSD² the kept points may exceed $\rho^2$, the KSD² of *all* the points, by — an absolute amount, so
+# a fixed number such as `1e-3` means nothing without knowing $\rho^2$ (on this sample it would keep 4 points). Take a
+# fraction of $\rho^2$ and a `min_size`, as above; without a floor a contaminated sample, whose $\rho^2$ is large, is thinned
+# to a handful of points (see `01_core`).
 
 # %% [markdown]
 # ## The library at a glance
@@ -113,8 +125,8 @@
 # | `ksrl/Reacher7DOF-v0` | `reacher` | 17 | 7 | 150 |
 # | `ksrl/Pusher7DOF-v0` | `pusher` | 20 | 7 | 150 |
 #
-# Benchmarks: `python -m ksrl.bench core` and `python -m ksrl.bench envs` print the speed and memory targets as ratios
-# measured in one run (saved results in `results/bench/`).
+# Benchmarks: `.venv/bin/python -m ksrl.bench core` and `.venv/bin/python -m ksrl.bench envs` print the speed and memory
+# targets as ratios measured in one run (saved results in `results/bench/`).
 
 # %%
 #| hide
@@ -171,7 +183,8 @@ for name, (env_id, d_s, d_a, H) in dict(cartpole=("ksrl/CartPole-v0", 4, 1, 200)
 #
 # **One notebook's tests:** `.venv/bin/nbdev-test nbs/01_core.ipynb`.
 # **The slow cells** (full sweeps, long training): `.venv/bin/nbdev-test --flags slow` (or `.venv/bin/nbdev-test --flags slow nbs/02_budget.ipynb` for one notebook).
-# **JupyterLab:** `.venv/bin/jupyter lab nbs/` — edits to either twin are synced by jupytext on save.
+# **JupyterLab:** `.venv/bin/jupyter lab nbs/` (add `--allow-root` when running as root, e.g. in a container) — edits to
+# either twin are synced by jupytext on save.
 #
 # **Docs.** `python3 dev.py docs` builds the site into `docs/` offline: nbdev's processors, then MkDocs Material with a
 # bundled MathJax (Quarto, which `nbdev-docs` uses, cannot be installed here; `nbs/_quarto.yml` stays valid for machines
