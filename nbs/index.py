@@ -188,7 +188,9 @@ for name, (env_id, d_s, d_a, H) in dict(cartpole=("ksrl/CartPole-v0", 4, 1, 200)
 #
 # **Docs.** `python3 dev.py docs` builds the site into `docs/` offline: nbdev's processors, then MkDocs Material with a
 # bundled MathJax (Quarto, which `nbdev-docs` uses, cannot be installed here; `nbs/_quarto.yml` stays valid for machines
-# that have it). `tests/test_docs.py` builds it and checks every page in headless Chromium.
+# that have it). `tests/test_docs.py` builds it and checks every page in headless Chromium. Open `docs/index.html`
+# directly, or serve it for search (which a browser will not run from disk): `python3 -m http.server -d docs 8000`,
+# then http://localhost:8000/index.html — each page says so when opened from disk.
 #
 # **README.** `README.md` is generated from this notebook (`nbs/index.ipynb`) with
 # `.venv/bin/python tools/make_readme.py`; a test fails when they drift. (`nbdev-readme` needs Quarto,

@@ -539,8 +539,17 @@ def test_nbdev_quarto_config_is_valid():
     listed = yaml.safe_load(buf.getvalue())["website"]["sidebar"]["contents"]
     assert listed == [p.name for p in NOTEBOOKS], listed
 
+def test_opened_from_disk_every_page_says_how_to_search(browser, site, manifest):
+    "From file:// the search worker cannot load its index; every page then says so and how to serve the site."
+    _, port = browser
+    for stem in manifest["pages"]:
+        c = open_page(port, (site / f"{stem}.html").resolve().as_uri())
+        try: note = c.js("(() => { const n = document.querySelector('.ksrl-file-note'); return n ? n.textContent : ''; })()")
+        finally: close_page(port, c)
+        assert "python3 -m http.server -d docs" in note, f"{stem}.html from disk: no note on how to search"
+
 def test_search_in_chromium(browser):
-    "The offline search (lunr in a web worker) finds the Stein-kernel page from the home page."
+    "The offline search (lunr in a web worker) finds the Stein-kernel page from the home page; no disk note over http."
     base, port = browser
     c = open_page(port, f"{base}/index.html")
     try:
@@ -554,10 +563,12 @@ def test_search_in_chromium(browser):
           return [...document.querySelectorAll('.md-search-result__item a')].map(a => a.getAttribute('href'));
         })()""", timeout=60)
         errors = console_errors(c)
+        disk_note = c.js("document.querySelector('.ksrl-file-note') !== null")
     finally:
         close_page(port, c)
     assert not errors, errors
     assert any("stein.html" in h for h in hrefs), f"search for 'Stein kernel' found {hrefs[:5]}"
+    assert not disk_note
 
 def test_cite_page_links_paper_and_each_erratum_to_its_notebook(site):
     "The cite page links the paper, has both BibTeX entries, and links each erratum to the page of a notebook that exists."

@@ -479,6 +479,7 @@ def build(out: Path, keep_src: Path | None = None, workers: int = 2, strict: boo
             (src / f"{stem}.md").write_text(site.rewrite_links(md, stem))
         (src / "css").mkdir(exist_ok=True); shutil.copy2(HERE / "ksrl.css", src / "css" / "ksrl.css")
         (src / "js").mkdir(exist_ok=True); shutil.copy2(HERE / "mathjax-config.js", src / "js" / "mathjax-config.js")
+        shutil.copy2(HERE / "file-note.js", src / "js" / "file-note.js")     # from disk, search needs a server: say so
         copy_mathjax(mathjax_dir(), src / "assets" / "mathjax")
         # mkdocs configuration: the template, plus the navigation in notebook order
         import yaml

@@ -40,6 +40,7 @@ extra_css:
   - css/ksrl.css
 extra_javascript:
   - js/mathjax-config.js
+  - js/file-note.js
   - assets/mathjax/tex-chtml.js
 extra:
   generator: false
