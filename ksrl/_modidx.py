@@ -87,6 +87,7 @@ d = { 'settings': {'branch': 'main', 'doc_baseurl': '/', 'doc_host': '', 'git_ur
                              'ksrl.budget.regret_sum_bound': ('budget.html#regret_sum_bound', 'ksrl/budget.py'),
                              'ksrl.budget.thinning_budget': ('budget.html#thinning_budget', 'ksrl/budget.py')},
             'ksrl.cli': { 'ksrl.cli._check_out': ('cli.html#_check_out', 'ksrl/cli.py'),
+                          'ksrl.cli._cross_sum': ('cli.html#_cross_sum', 'ksrl/cli.py'),
                           'ksrl.cli._nonneg_int': ('cli.html#_nonneg_int', 'ksrl/cli.py'),
                           'ksrl.cli._positive_int': ('cli.html#_positive_int', 'ksrl/cli.py'),
                           'ksrl.cli.main': ('cli.html#main', 'ksrl/cli.py'),

@@ -4,16 +4,17 @@
 
 # %% ../nbs/90_cli.ipynb #89fdb94e
 from __future__ import annotations
-import argparse, csv, os, sys
+import argparse, csv, math, numbers, os, sys
 from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 from .core import ksd, ksd_thin
+from .stein import IMQ, prepare, as_points_and_scores, stein_row_blocks
 from .budget import thinning_budget, coreset_floor, budget_scale
 
 # %% auto #0
-__all__ = ['MIX_MEANS', 'MIX_STD', 'DEMO_SETTINGS', 'mixture_sample', 'mixture_score', 'run_demo', 'plot_demo', 'run_rl_demo',
-           'main']
+__all__ = ['MIX_MEANS', 'MIX_STD', 'MAX_DEMO_POINTS', 'MAX_DEMO_HORIZON', 'DEMO_SETTINGS', 'mixture_sample', 'mixture_score',
+           'run_demo', 'plot_demo', 'run_rl_demo', 'main']
 
 # %% ../nbs/90_cli.ipynb #434905a2
 MIX_MEANS = np.array([[-2.0, 0.0], [2.0, 0.0]])
@@ -32,15 +33,44 @@ def mixture_score(x: np.ndarray) -> np.ndarray:
     return -(resp[..., None] * diff).sum(1) / MIX_STD ** 2
 
 # %% ../nbs/90_cli.ipynb #e88ae469
+def _check_out(out) -> Path:
+    "`out` as a folder we can write (created); ValueError naming `out` otherwise, before any work."
+    if not isinstance(out, (str, os.PathLike)) or str(out).strip() == "": raise ValueError(f"`out` must be a folder path, got {out!r}")
+    out = Path(out)
+    if out.exists() and not out.is_dir(): raise ValueError(f"`out` {str(out)!r} exists and is not a folder")
+    try: out.mkdir(parents=True, exist_ok=True)
+    except OSError as e: raise ValueError(f"cannot create `out` {str(out)!r}: {e}") from None
+    if not os.access(out, os.W_OK): raise ValueError(f"`out` {str(out)!r} is not writable")
+    return out
+
+def _cross_sum(x, sx, y, sy) -> float:
+    "Σ_ij k0(x_i, y_j) (IMQ) over row blocks: never more than a block of the (len(x), len(y)) matrix in memory."
+    xt, st, kern = prepare(x, sx, IMQ())
+    yt, syt = as_points_and_scores(y, sy)
+    return sum(b.sum().item() for _, b in stein_row_blocks(kern, xt, st, yt, syt))
+
+MAX_DEMO_POINTS, MAX_DEMO_HORIZON = 200_000, 5_000
+
 def run_demo(episodes=30, horizon=50, alpha=0.5, seed=0, out="results/thin-demo", progress=True):
     "Thin a stream of `episodes` × `horizon` mixture points; write steps.csv and demo.png to `out`; return the rows."
-    if episodes < 1 or horizon < 1: raise ValueError(f"`episodes` and `horizon` must be >= 1, got {episodes}, {horizon}")
-    out = Path(out); out.mkdir(parents=True, exist_ok=True)
+    for name, v in [("episodes", episodes), ("horizon", horizon)]:
+        if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1: raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
+    if horizon > MAX_DEMO_HORIZON:   # each episode thins (kept + horizon) candidates: a (kept + horizon)² Stein matrix
+        raise ValueError(f"`horizon` must be at most {MAX_DEMO_HORIZON:,} (its thinning builds a (kept + horizon)² matrix), got {horizon:,}")
+    if episodes * horizon > MAX_DEMO_POINTS:
+        raise ValueError(f"`episodes` × `horizon` = {episodes * horizon:,} points; the demo allows at most {MAX_DEMO_POINTS:,}")
+    if not isinstance(seed, numbers.Integral) or isinstance(seed, bool) or seed < 0: raise ValueError(f"`seed` must be an integer >= 0, got {seed!r}")
+    thinning_budget(1, alpha, 1.0)                         # checks `alpha` before any work or progress bar
+    out = _check_out(out)
     rng = np.random.default_rng(seed)
     stream, keep, rows, eps0 = np.empty((0, 2)), np.empty(0, dtype=np.int64), [], None
+    stream_sum = 0.0                                       # Σ_ij k0 over the stream, updated per episode: O((kH) H), not O((kH)²)
     bar = tqdm(range(1, episodes + 1), desc="demo episodes", disable=not progress)
     for k in bar:
-        stream = np.vstack([stream, mixture_sample(rng, horizon)])
+        new = mixture_sample(rng, horizon); s_new = mixture_score(new)
+        if len(stream): stream_sum += 2 * _cross_sum(stream, mixture_score(stream), new, s_new)
+        stream_sum += _cross_sum(new, s_new, new, s_new)
+        stream = np.vstack([stream, new])
         cand = np.concatenate([keep, np.arange(len(stream) - horizon, len(stream))])  # D_{k-1} ∪ C_k
         x, s = stream[cand], mixture_score(stream[cand])
         if eps0 is None: eps0 = budget_scale(x, s)  # mean k0(x, x) of the first episode
@@ -48,7 +78,7 @@ def run_demo(episodes=30, horizon=50, alpha=0.5, seed=0, out="results/thin-demo"
         keep = cand[ksd_thin(x, s, eps, min_size=floor)]
         row = dict(episode=k, stream=len(stream), candidates=len(cand), kept=len(keep), floor=floor, eps=eps,
                    ksd_dictionary=ksd(stream[keep], mixture_score(stream[keep])),
-                   ksd_stream=ksd(stream, mixture_score(stream)))
+                   ksd_stream=math.sqrt(max(stream_sum, 0.0)) / len(stream))
         rows.append(row)
         bar.set_postfix(kept=row["kept"], ksd=f"{row['ksd_dictionary']:.3f}")
         if progress: tqdm.write(f"episode {k:3d}: stream {row['stream']:5d}  dictionary {row['kept']:4d} (floor {floor:3d})  "
@@ -101,15 +131,7 @@ def run_rl_demo(episodes: int = 5, seed: int = 0, out="results/demo", progress: 
     if progress: print(text)
     return summary
 
-def _check_out(out) -> Path:
-    "`out` as a folder we can write (created); ValueError naming `out` otherwise, before any work."
-    if not isinstance(out, (str, os.PathLike)) or str(out).strip() == "": raise ValueError(f"`out` must be a folder path, got {out!r}")
-    out = Path(out)
-    if out.exists() and not out.is_dir(): raise ValueError(f"`out` {str(out)!r} exists and is not a folder")
-    try: out.mkdir(parents=True, exist_ok=True)
-    except OSError as e: raise ValueError(f"cannot create `out` {str(out)!r}: {e}") from None
-    if not os.access(out, os.W_OK): raise ValueError(f"`out` {str(out)!r} is not writable")
-    return out
+
 
 # %% ../nbs/90_cli.ipynb #2029ccf8
 def _positive_int(text):

@@ -21,3 +21,8 @@ done; done
 for a in mpc-psrl ksrl; do
   run results/agents/envs-paper-cem/reacher/$a/s0 --env reacher --algo $a --seed 0
 done
+# 4. cart-pole, learned reward: the network on all data, the BLR on the dictionary (thin.net_data=all), KSRL, 3 seeds
+#    (the probe in 06_agent found KSRL's KSD-thinned dynamics dictionary, not the reward model, breaks planning)
+for s in 0 1 2; do
+  run results/agents/envs/cartpole-learned-reward-net-on-all-data/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.net_data=all
+done
