@@ -937,7 +937,8 @@ else: print(f"no runs under {sweep_root} yet: run the sweep command above")
 
 # %%
 #| export
-TARGETS = {"cartpole": (3, 150.0), "cartpole-learned-reward": (3, 150.0), "pendulum": (3, -400.0), "reacher": (5, -60.0), "pusher": (5, None)}
+TARGETS = {"cartpole": (3, 150.0), "cartpole-learned-reward": (3, 150.0), "cartpole-learned-reward-r-in-h": (3, 150.0),
+           "pendulum": (3, -400.0), "pendulum-horizon-30": (3, -400.0), "reacher": (5, -60.0), "pusher": (5, None)}
 
 def env_table(roots) -> list[dict]:
     "One row per (task, algo) over the run folders under `roots`: last-episodes return vs target, size, time split."
@@ -960,13 +961,13 @@ def env_table(roots) -> list[dict]:
     return out
 
 def format_env_table(rows) -> str:
-    head = (f"{'task':24} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
+    head = (f"{'task':31} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
             f"{'final |D|':>9} {'plan s':>7} {'train s':>7} {'thin s':>6} {'wall min':>8}")
     lines = [head]
     for r in rows:
         tgt = "" if r["target"] is None else f"{r['target']:g}"
         met = "" if r["met"] is None else ("yes" if r["met"] else "NO")
-        lines.append(f"{r['task']:24} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
+        lines.append(f"{r['task']:31} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
                      f"{tgt:>7} {met:>4} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
     return "\n".join(lines)
 
@@ -1011,8 +1012,8 @@ print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 # returns ≈ 10, table below).
 
 # %%
-paper_pend = [r for r in env_table([RESULTS / "envs-paper-cem"]) if r["task"] == "pendulum"]
-if paper_pend: print("pendulum with the paper's CEM (100/5/20/5):"); print(format_env_table(paper_pend))
+paper_cem = env_table([RESULTS / "envs-paper-cem"])
+if paper_cem: print("with the paper's CEM (pendulum 100/5/20/5, reacher 400/40/25/5):"); print(format_env_table(paper_cem))
 for name in ["cartpole-conditional-score", "cartpole-net-on-all-data", "cartpole-learned-reward-on-all-data"]:
     rows = summarize(run_dirs(RESULTS / "envs" / name))
     if rows: print(name); print(format_summary(rows))
@@ -1096,3 +1097,52 @@ for algo in ("ksrl", "mpc-psrl"):
         print(f"{algo:9} {d.name}: share of zero-reward transitions — all data {np.mean(R == 0):.3f}, "
               f"dictionary {np.mean(R[ag.dictionary] == 0):.3f} ({len(ag.dictionary)} points)")
         if algo == "ksrl": assert np.mean(R[ag.dictionary] == 0) >= np.mean(R == 0)
+
+# %% [markdown]
+# **Which dictionary breaks planning with the learned reward?** A controlled probe on the data of a finished MPC-PSRL run
+# with the learned reward (seed 0, 3,200 transitions; its policy balances): refit fresh models on parts of those data and
+# plan one episode with each, 3 seeds per condition. KSD thinning of all the data to the KSRL dictionary's size (363)
+# with the agent's `thin`, against all the data and against a random subset of the same size:
+
+# %%
+#| export
+def learned_reward_probe(run_dir, size: int, out=None, seeds=(0, 1, 2), steps: int = 4000) -> list:
+    """Plan one episode with models refitted on parts of a learned-reward run's data: dynamics and reward on all data, on a
+    KSD-thinned subset of `size`, or on a random subset. Every fresh network gets the same `steps` Adam steps (about what the
+    run's warm-started network had in total). Rows are appended to the JSON file `out` as they finish (resumable)."""
+    out = Path(out) if out is not None else None
+    rows = json.loads(out.read_text()) if out is not None and out.exists() else []
+    ag0 = load_agent(run_dir); D = ag0.data; n = len(D["S"])
+    if ag0.cfg.oracle_reward: raise ValueError(f"`run_dir` must hold a run with the learned reward, got oracle_reward=True in {run_dir}")
+    ag0.model.fit_posterior_transitions(D["S"], D["A"], D["S2"])
+    keep_ksd, *_ = thin(ag0.model, D["S"], D["A"], D["S2"], ag0.cfg.thin, k=len(ag0.rows), floor=size)
+    keep_rand = np.sort(np.random.default_rng(0).choice(n, len(keep_ksd), replace=False))
+    every = np.arange(n)
+    conditions = {"dynamics all, reward all": (every, every), "dynamics KSD, reward all": (keep_ksd, every),
+                  "dynamics all, reward KSD": (every, keep_ksd), "dynamics random, reward all": (keep_rand, every),
+                  "dynamics KSD, reward KSD": (keep_ksd, keep_ksd)}
+    done = {(r["condition"], r["seed"]) for r in rows}
+    for name, (i_dyn, i_rew) in tqdm(list(conditions.items()), desc="probe conditions", leave=False):
+        for seed in seeds:
+            if (name, seed) in done: continue
+            fixed = lambda m: dataclasses.replace(m, epochs=1, min_steps=steps)     # the same number of steps on any subset
+            ag = PSRLAgent(dataclasses.replace(ag0.cfg, seed=seed, model=fixed(ag0.cfg.model), reward_model=fixed(ag0.cfg.reward_model)))
+            g = torch.Generator().manual_seed(seed)
+            ag.model.fit_transitions(D["S"][i_dyn], D["A"][i_dyn], D["S2"][i_dyn], g)
+            ag.reward_model.fit_rewards(D["S"][i_rew], D["A"][i_rew], D["S2"][i_rew], D["R"][i_rew], g)
+            ep, _ = ag.rollout(k=len(ag0.rows))
+            rows.append(dict(condition=name, seed=seed, **{"return": float(ep["R"].sum())}, dynamics_points=len(i_dyn),
+                             reward_points=len(i_rew), reward_ones_share=float((D["R"][i_rew] > 0).mean())))
+            if out is not None: _atomic_write(out, lambda p: p.write_text(json.dumps(rows, indent=1)))
+    return rows
+
+# %%
+probe_file = RESULTS / "envs" / "cartpole-learned-reward" / "probe.json"
+probe_run = RESULTS / "envs" / "cartpole-learned-reward" / "mpc-psrl" / "s0"
+if (probe_run / "checkpoint.pt").exists():
+    probe = learned_reward_probe(probe_run, 363, out=probe_file)   # loads the committed rows; computes only what is missing
+    by = {}
+    for r in probe: by.setdefault(r["condition"], []).append(r["return"])
+    print(f"{'condition':30} {'returns (3 seeds)':>22} {'mean':>6}")
+    for name, v in by.items(): print(f"{name:30} {str([round(x) for x in v]):>22} {np.mean(v):6.1f}")
+else: print(f"{probe_run}/checkpoint.pt is not there: run `ksrl sweep agents` first")
