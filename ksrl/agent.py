@@ -668,6 +668,7 @@ def plot_floor_sweep(root, path=None, last: int = 3):
 
 # %% ../nbs/06_agent.ipynb #a361ded7
 TARGETS = {"cartpole": (3, 150.0), "cartpole-learned-reward": (3, 150.0), "cartpole-learned-reward-r-in-h": (3, 150.0),
+           "cartpole-learned-reward-net-on-all-data": (3, 150.0),
            "pendulum": (3, -400.0), "pendulum-horizon-30": (3, -400.0), "reacher": (5, -60.0), "pusher": (5, None)}
 
 def env_table(roots) -> list[dict]:
@@ -691,13 +692,13 @@ def env_table(roots) -> list[dict]:
     return out
 
 def format_env_table(rows) -> str:
-    head = (f"{'task':24} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
+    head = (f"{'task':40} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
             f"{'final |D|':>9} {'plan s':>7} {'train s':>7} {'thin s':>6} {'wall min':>8}")
     lines = [head]
     for r in rows:
         tgt = "" if r["target"] is None else f"{r['target']:g}"
         met = "" if r["met"] is None else ("yes" if r["met"] else "NO")
-        lines.append(f"{r['task']:24} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
+        lines.append(f"{r['task']:40} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
                      f"{tgt:>7} {met:>4} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
     return "\n".join(lines)
 
@@ -737,16 +738,17 @@ def learned_reward_probe(run_dir, size: int, out=None, seeds=(0, 1, 2), steps: i
     run's warm-started network had in total). Rows are appended to the JSON file `out` as they finish (resumable)."""
     out = Path(out) if out is not None else None
     rows = json.loads(out.read_text()) if out is not None and out.exists() else []
+    names = ["dynamics all, reward all", "dynamics KSD, reward all", "dynamics all, reward KSD", "dynamics random, reward all",
+             "dynamics KSD, reward KSD"]
+    done = {(r["condition"], r["seed"]) for r in rows}
+    if all((c, sd) in done for c in names for sd in seeds): return rows      # nothing left to compute
     ag0 = load_agent(run_dir); D = ag0.data; n = len(D["S"])
     if ag0.cfg.oracle_reward: raise ValueError(f"`run_dir` must hold a run with the learned reward, got oracle_reward=True in {run_dir}")
     ag0.model.fit_posterior_transitions(D["S"], D["A"], D["S2"])
     keep_ksd, *_ = thin(ag0.model, D["S"], D["A"], D["S2"], ag0.cfg.thin, k=len(ag0.rows), floor=size)
     keep_rand = np.sort(np.random.default_rng(0).choice(n, len(keep_ksd), replace=False))
     every = np.arange(n)
-    conditions = {"dynamics all, reward all": (every, every), "dynamics KSD, reward all": (keep_ksd, every),
-                  "dynamics all, reward KSD": (every, keep_ksd), "dynamics random, reward all": (keep_rand, every),
-                  "dynamics KSD, reward KSD": (keep_ksd, keep_ksd)}
-    done = {(r["condition"], r["seed"]) for r in rows}
+    conditions = dict(zip(names, [(every, every), (keep_ksd, every), (every, keep_ksd), (keep_rand, every), (keep_ksd, keep_ksd)]))
     for name, (i_dyn, i_rew) in tqdm(list(conditions.items()), desc="probe conditions", leave=False):
         for seed in seeds:
             if (name, seed) in done: continue

@@ -829,6 +829,7 @@ def ablation_jobs(root, seeds=(0, 1, 2), **overrides) -> list:
 # ```bash
 # .venv/bin/ksrl sweep floor  --out results/agents/cartpole-floor --workers 2   # cart-pole, oracle reward: the floor sweep
 # .venv/bin/ksrl sweep agents --out results/agents/envs --workers 2             # the other environments, the learned reward
+# bash results/agents/fixes.sh                                                   # the fixes tried for the targets first missed
 # ```
 #
 # Both use a lighter planner than the paper's (`LIGHT_CEM`: popsize 100, 10 elites, horizon 20, 3 iterations, against
@@ -938,6 +939,7 @@ else: print(f"no runs under {sweep_root} yet: run the sweep command above")
 # %%
 #| export
 TARGETS = {"cartpole": (3, 150.0), "cartpole-learned-reward": (3, 150.0), "cartpole-learned-reward-r-in-h": (3, 150.0),
+           "cartpole-learned-reward-net-on-all-data": (3, 150.0),
            "pendulum": (3, -400.0), "pendulum-horizon-30": (3, -400.0), "reacher": (5, -60.0), "pusher": (5, None)}
 
 def env_table(roots) -> list[dict]:
@@ -961,13 +963,13 @@ def env_table(roots) -> list[dict]:
     return out
 
 def format_env_table(rows) -> str:
-    head = (f"{'task':31} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
+    head = (f"{'task':40} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
             f"{'final |D|':>9} {'plan s':>7} {'train s':>7} {'thin s':>6} {'wall min':>8}")
     lines = [head]
     for r in rows:
         tgt = "" if r["target"] is None else f"{r['target']:g}"
         met = "" if r["met"] is None else ("yes" if r["met"] else "NO")
-        lines.append(f"{r['task']:31} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
+        lines.append(f"{r['task']:40} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
                      f"{tgt:>7} {met:>4} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
     return "\n".join(lines)
 
@@ -977,49 +979,53 @@ tab = env_table([RESULTS, RESULTS / "envs"])
 print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 
 # %% [markdown]
-# **What the table shows** (3 seeds, the pusher 1; `LIGHT_CEM` planner; the table above is recomputed from the committed
-# runs each time this notebook runs):
+# **What the table shows** (3 seeds, the pusher and the paper-CEM reacher 1; `LIGHT_CEM` planner unless said; the
+# tables are recomputed from the committed runs each time this notebook runs):
 #
 # * **Cart-pole, oracle reward: both targets met.** KSRL 200 over the last 3 episodes on every seed with 363 of 3,200
 #   transitions (11%; target ≤ 25%), MPC-PSRL 200.
-# * **Cart-pole, learned reward: MPC-PSRL 150 (just at the target; worst seed 113), KSRL 16 — not met.** KSRL's
-#   dictionary is 98–100% zero-reward transitions (the data: ≈ 90%; cell below), so its reward model barely sees a
-#   success — but that is not the whole cause: fitting the learned reward on *all* data (`reward_data="all"`, an
-#   ablation below) did not help (≈ 10 over the last 3 episodes). The dynamics dictionary itself, full of post-failure
-#   drift, is the next suspect; putting $r$ into $h$, or a floor on balancing-region points, are the next things to try.
-# * **Pendulum: neither reaches −400** (MPC-PSRL −615, KSRL −770 over the last 3). Individual episodes still swing up
-#   (best ≈ −350), but the sampled models and the 1-second look-ahead (20 steps × 0.05 s) leave many episodes that never
-#   do (≈ −1,500). The paper's own pendulum CEM (100/5/20/5, `results/agents/envs-paper-cem`, same command with no
-#   `cem` override) did not do better: −942 and −881. MPC-PSRL's public code planned 30 steps ahead; that, and longer
-#   runs, are the next things to try.
-# * **Reacher: neither reaches −60** (MPC-PSRL −136, KSRL −142 over the last 5 of 30; MPC-PSRL's public log: −30.5).
-#   Both plateau from episode ≈ 3 (MPC-PSRL) or ≈ 11 (KSRL: its small early dictionaries, 70 points for a 24-dimensional
-#   input at episode 2, are too few). The planner is the likely limit: 100 samples in a 7 × 20-dimensional action space
-#   against the paper's 400 × 25 with 5 iterations, whose cost (≈ 0.37 s a step here) puts one 30-episode run at ≈ 30
-#   minutes. KSRL again keeps ≈ 11% of the data (491 of 4,650) for nearly the same return.
+# * **Pendulum: met with a 30-step look-ahead.** With MPC-PSRL's public horizon of 30 (`pendulum-horizon-30`, `fixes.sh`
+#   item 2) MPC-PSRL reaches −362 and KSRL −379 over the last 3 (worst seeds −366 and −395), KSRL with 363 of 3,200
+#   transitions. With 20 steps (1 s of look-ahead) neither did (−615 and −770), nor with the paper's pendulum CEM
+#   (100/5/20/5: −942 and −881): a swing-up needs more than a second of planning, whatever the population.
+# * **Reacher: met with the paper's CEM** (400/40/25/5, seed 0, `envs-paper-cem/reacher`, `fixes.sh` item 3): MPC-PSRL
+#   −40.6 and KSRL −43.1 over the last 5 of 30 (MPC-PSRL's public log: −30.5 over its last 10), KSRL with 491 of 4,650
+#   transitions (11%). With `LIGHT_CEM` (100 samples for a 7 × 20-dimensional plan) both plateaued at −136 and −142: the
+#   planner was the limit. One seed only: a 30-episode run at the paper's CEM costs 28–42 minutes on one core.
+# * **Cart-pole, learned reward: MPC-PSRL 150 (just at the target; worst seed 113), KSRL not met** — 16 at the defaults, 35
+#   with the reward residual in $h$ (`thin.reward_in_h`, `fixes.sh` item 1), ≈ 10 with the reward model on all data
+#   (`reward_data="all"`), and the network on all data (`fixes.sh` item 4) in the table above. The probe at the end of
+#   this notebook locates the cause: refitting on a finished MPC-PSRL run's data, planning with dynamics *and* reward fitted
+#   on a KSD-thinned subset of 363 returns 23 (KSRL's own level), dynamics on the subset and the reward on all data 53, the
+#   reward on the subset 97, and a *random* subset of the same size for the dynamics 138, against 158 with everything. KSD
+#   thinning (joint score) keeps the spread-out, post-failure states: 1.1% of its points carry reward 1 against 43% of
+#   the data. So both halves of the model suffer, the dynamics most: a coreset chosen for the dynamics' KSD is a bad
+#   coreset for finding the reward.
 # * **Pusher (20 episodes, 1 seed):** both learn (−280 random to −117 MPC-PSRL, −138 KSRL, mean of the last 5); KSRL
 #   starts learning later (episode ≈ 11), as on the reacher.
 # * **Wall-clock: KSRL is not faster.** Planning is 85–90% of every run and costs the same whatever the dictionary.
-#   KSRL's training is cheaper (reacher: 18 s against 33 s in total), its thinning costs ≈ 1 s per run, and the totals
-#   come out equal (reacher 3.92 against 3.93 minutes) or slower (cart-pole 1.57 against 1.27 minutes, where KSRL's planning took
-#   longer — in an interleaved measurement on the same states its step took 26–29 ms against 20–22 ms with the same 3
-#   CEM iterations; the cause is not identified). The paper's "up to 50% less wall-clock" does not hold here.
+#   KSRL's training is cheaper (reacher: 18 s against 33 s in total), its thinning costs 1–2 s per run, and the totals
+#   come out about equal (reacher 3.92 against 3.93 minutes; pendulum, horizon 30: 1.97 against 2.14). Where KSRL's
+#   planning looked slower (cart-pole 1.57 against 1.27 minutes in the sweep; the paper-CEM reacher 2,459 s against 1,616 s),
+#   the runs shared the machine with other work: within one sweep KSRL's step varied from 15 to 57 ms between episodes and
+#   seeds, and on the same states, interleaved, KSRL's and MPC-PSRL's sampled models plan in the same time (47 against
+#   49 ms a step on the learned-reward checkpoints). The paper's "up to 50% less wall-clock" does not hold here: the
+#   model's size is not what the time is spent on.
 #
 # Two ablations of KSRL on cart-pole at the defaults (`ksrl sweep ablations`, 3 seeds): the conditional score instead of
 # the joint one returned 156 (worst seed 119) against 200; training the network on all data, the BLR on the dictionary
 # (`net_data="all"`), returned 177 (worst 159) — it did not help, so the results use the dictionary for both, as the paper does.
-# With the learned reward, fitting the reward model on all data (`reward_data="all"`) left KSRL where it was (last-3
-# returns ≈ 10, table below).
 
 # %%
 paper_cem = env_table([RESULTS / "envs-paper-cem"])
 if paper_cem: print("with the paper's CEM (pendulum 100/5/20/5, reacher 400/40/25/5):"); print(format_env_table(paper_cem))
-for name in ["cartpole-conditional-score", "cartpole-net-on-all-data", "cartpole-learned-reward-on-all-data"]:
+for name in ["cartpole-conditional-score", "cartpole-net-on-all-data", "cartpole-learned-reward-on-all-data",
+             "cartpole-learned-reward-r-in-h", "cartpole-learned-reward-net-on-all-data"]:
     rows = summarize(run_dirs(RESULTS / "envs" / name))
     if rows: print(name); print(format_summary(rows))
 
 # %%
-for task in ["cartpole-learned-reward", "pendulum", "reacher", "pusher"]:
+for task in ["cartpole-learned-reward", "pendulum", "pendulum-horizon-30", "reacher", "pusher", "../envs-paper-cem/reacher"]:
     dirs = run_dirs(RESULTS / "envs" / task)
     if dirs: plot_runs(dirs, title=f"{task} (commands above; mean ± std over seeds)"); plt.show()
 
@@ -1112,16 +1118,17 @@ def learned_reward_probe(run_dir, size: int, out=None, seeds=(0, 1, 2), steps: i
     run's warm-started network had in total). Rows are appended to the JSON file `out` as they finish (resumable)."""
     out = Path(out) if out is not None else None
     rows = json.loads(out.read_text()) if out is not None and out.exists() else []
+    names = ["dynamics all, reward all", "dynamics KSD, reward all", "dynamics all, reward KSD", "dynamics random, reward all",
+             "dynamics KSD, reward KSD"]
+    done = {(r["condition"], r["seed"]) for r in rows}
+    if all((c, sd) in done for c in names for sd in seeds): return rows      # nothing left to compute
     ag0 = load_agent(run_dir); D = ag0.data; n = len(D["S"])
     if ag0.cfg.oracle_reward: raise ValueError(f"`run_dir` must hold a run with the learned reward, got oracle_reward=True in {run_dir}")
     ag0.model.fit_posterior_transitions(D["S"], D["A"], D["S2"])
     keep_ksd, *_ = thin(ag0.model, D["S"], D["A"], D["S2"], ag0.cfg.thin, k=len(ag0.rows), floor=size)
     keep_rand = np.sort(np.random.default_rng(0).choice(n, len(keep_ksd), replace=False))
     every = np.arange(n)
-    conditions = {"dynamics all, reward all": (every, every), "dynamics KSD, reward all": (keep_ksd, every),
-                  "dynamics all, reward KSD": (every, keep_ksd), "dynamics random, reward all": (keep_rand, every),
-                  "dynamics KSD, reward KSD": (keep_ksd, keep_ksd)}
-    done = {(r["condition"], r["seed"]) for r in rows}
+    conditions = dict(zip(names, [(every, every), (keep_ksd, every), (every, keep_ksd), (keep_rand, every), (keep_ksd, keep_ksd)]))
     for name, (i_dyn, i_rew) in tqdm(list(conditions.items()), desc="probe conditions", leave=False):
         for seed in seeds:
             if (name, seed) in done: continue

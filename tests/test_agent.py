@@ -135,3 +135,19 @@ def test_conditional_score_with_reward_is_unbiased():
         vals.append(u_statistic(stein_matrix(*points_and_scores(m, S, A, S2s, "conditional", (rm, Rs)), 4, ThinConfig(score="conditional"))))
     c = np.array(vals)
     assert abs(c.mean()) < 3 * c.std(ddof=1) / np.sqrt(12) + 1e-3
+
+def test_learned_reward_probe_runs_and_resumes(tmp_path):
+    from ksrl.agent import learned_reward_probe
+    run = tmp_path / "run"
+    train("cartpole", "mpc-psrl", episodes=2, oracle_reward=False, out=run, progress=False, **TINY)
+    out = tmp_path / "probe.json"
+    rows = learned_reward_probe(run, 6, out=out, seeds=(0,), steps=5)
+    assert [r["condition"] for r in rows] == ["dynamics all, reward all", "dynamics KSD, reward all", "dynamics all, reward KSD",
+                                              "dynamics random, reward all", "dynamics KSD, reward KSD"]
+    assert all(math.isfinite(r["return"]) for r in rows) and rows[0]["dynamics_points"] == rows[0]["reward_points"] == 60
+    assert 6 <= rows[1]["dynamics_points"] < 60 and rows[1]["reward_points"] == 60
+    before = out.read_text()
+    assert learned_reward_probe(run, 6, out=out, seeds=(0,), steps=5) == rows and out.read_text() == before   # nothing recomputed
+    with pytest.raises(ValueError, match="learned reward"):
+        train("cartpole", "mpc-psrl", episodes=1, out=tmp_path / "oracle", progress=False, **TINY)
+        learned_reward_probe(tmp_path / "oracle", 6, seeds=(0,), steps=5)
