@@ -994,7 +994,7 @@ print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 #   planner was the limit. One seed only: a 30-episode run at the paper's CEM costs 28–42 minutes on one core.
 # * **Cart-pole, learned reward: MPC-PSRL 150 (just at the target; worst seed 113), KSRL not met** — 16 at the defaults, 35
 #   with the reward residual in $h$ (`thin.reward_in_h`, `fixes.sh` item 1), ≈ 10 with the reward model on all data
-#   (`reward_data="all"`), and the network on all data (`fixes.sh` item 4) in the table above. The probe at the end of
+#   (`reward_data="all"`), 46 with the dynamics network on all data (`thin.net_data="all"`, `fixes.sh` item 4). The probe at the end of
 #   this notebook locates the cause: refitting on a finished MPC-PSRL run's data, planning with dynamics *and* reward fitted
 #   on a KSD-thinned subset of 363 returns 23 (KSRL's own level), dynamics on the subset and the reward on all data 53, the
 #   reward on the subset 97, and a *random* subset of the same size for the dynamics 138, against 158 with everything. KSD
@@ -1104,6 +1104,7 @@ for algo in ("ksrl", "mpc-psrl"):
               f"dictionary {np.mean(R[ag.dictionary] == 0):.3f} ({len(ag.dictionary)} points)")
         if algo == "ksrl": assert np.mean(R[ag.dictionary] == 0) >= np.mean(R == 0)
 
+
 # %% [markdown]
 # **Which dictionary breaks planning with the learned reward?** A controlled probe on the data of a finished MPC-PSRL run
 # with the learned reward (seed 0, 3,200 transitions; its policy balances): refit fresh models on parts of those data and
@@ -1142,6 +1143,7 @@ def learned_reward_probe(run_dir, size: int, out=None, seeds=(0, 1, 2), steps: i
                              reward_points=len(i_rew), reward_ones_share=float((D["R"][i_rew] > 0).mean())))
             if out is not None: _atomic_write(out, lambda p: p.write_text(json.dumps(rows, indent=1)))
     return rows
+
 
 # %%
 probe_file = RESULTS / "envs" / "cartpole-learned-reward" / "probe.json"

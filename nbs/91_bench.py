@@ -166,10 +166,21 @@ assert all(st["same"] for st in res["stein_thin"]) and res["lean_memory"]["peak_
 # %% [markdown]
 # ## Full-size results
 #
-# Saved by `python -m ksrl.bench core --json results/bench/core.json` (and `envs`) on the 2-core development machine;
-# rerun the command to refresh them. The targets are met: `ksd_thin` costs about 1.2× one kernel-matrix build (removing
-# 5,872 of 10,000 points), `stein_thin` is about 6× faster than `stein-thinning` with the same indices, and thinning the
-# pusher-sized problem peaks at about 3.3 GB.
+# Saved by `.venv/bin/python -m ksrl.bench core --json results/bench/core.json` (and `envs`) on the 2-core development
+# machine, quiet, one thread; rerun the command to refresh them. What they say (the numbers are printed below):
+#
+# * **Met:** `ksd_thin` costs 1.13× one kernel-matrix build; the default thread count (1) beside two busy processes is 1.02×
+#   a one-thread run, while 2 threads are 1.93× slower; the lean path thins $n=100{,}000$, $d=20$ within 1.82 GB (the full
+#   matrix would need 80 GB).
+# * **Not met:** the build is 4.2× (float64) and 3.7× (float32) the bound, against a target of 3×. Against the engine before
+#   centring and folding (commit aca391f's `ksrl/stein.py`, timed in one run beside this one, fresh outputs, one thread),
+#   it is 1.78× faster in float64 and 1.64× in float32. The rest is the elementwise
+#   passes (six after three products, each over an $n\times m$ block) and the products themselves, whose small inner
+#   sizes ($d+2$, $2d+2$, $d$) run below the big-GEMM rate the bound assumes. A single fused loop (a compiled extension)
+#   would be the next step.
+# * **Not met:** `stein_thin` is 9.6× (n = 2,000) and 8.6× (n = 5,000) faster than `stein-thinning`, with the same
+#   indices, against a target of 15×. Each step recomputes one kernel row: three thin matrix products over the whole set,
+#   memory-bound at $O(nd)$ bytes, which caching repeated rows does not change.
 
 # %%
 from pathlib import Path
