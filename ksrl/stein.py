@@ -10,9 +10,10 @@ import numpy as np
 import torch
 
 # %% auto #0
-__all__ = ['THREADS', 'stein_kernel_autograd', 'RadialKernel', 'IMQ', 'RBF', 'median_heuristic', 'stein_kernel', 'as_points',
-           'as_points_and_scores', 'check_kernel', 'prepare', 'thread_limit', 'stein_row_blocks', 'stein_kernel_matrix',
-           'standardize_pair', 'conditional_stein_kernel_matrix', 'conditional_stein_kernel_autograd']
+__all__ = ['USE_NUMBA', 'THREADS', 'stein_kernel_autograd', 'RadialKernel', 'IMQ', 'RBF', 'median_heuristic', 'stein_kernel',
+           'as_points', 'as_points_and_scores', 'check_kernel', 'prepare', 'thread_limit', 'stein_row_blocks',
+           'stein_kernel_matrix', 'standardize_pair', 'conditional_stein_kernel_matrix',
+           'conditional_stein_kernel_autograd']
 
 # %% ../nbs/00_stein.ipynb #b2868794
 def stein_kernel_autograd(k, x, y, sx, sy):
@@ -166,6 +167,30 @@ def _plain_block(kernel, x, s, y, sy):
     return RadialKernel.stein_combine(kernel, q, s @ sy.T, su, x.shape[1])
 
 # %% ../nbs/00_stein.ipynb #8973dc15
+try:
+    import numba
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _imq_combine_loop(B, T1, T2, k3, beta):
+        "In place: B <- b^(β-1) [b ss + lin + κ3/b] with b = B, lin = T1, ss = T2 (one pass)."
+        for i in range(B.shape[0]):
+            for j in range(B.shape[1]):
+                b = B[i, j]; rb = 1.0 / b
+                br = T2[i, j] * b + T1[i, j] + k3 * rb
+                B[i, j] = math.sqrt(rb) * rb * br if beta == -0.5 else b ** (beta - 1) * br
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _rbf_combine_loop(B, T1, two_over_ell2):
+        "In place: B <- exp(h) [lin + 2h/ℓ²] with h = -q/2 = B, lin = T1 (one pass)."
+        for i in range(B.shape[0]):
+            for j in range(B.shape[1]):
+                h = B[i, j]
+                B[i, j] = math.exp(h) * (T1[i, j] + two_over_ell2 * h)
+    HAVE_NUMBA = True
+except ImportError:                                        # numba missing: the torch passes do the same work
+    HAVE_NUMBA = False
+USE_NUMBA = HAVE_NUMBA and os.environ.get("KSRL_NUMBA", "1") != "0"
+
+# %% ../nbs/00_stein.ipynb #bc3baa7d
 class _Factors:
     "The product factors of one point set for the fast build: left (rows) or right (columns, transposed, contiguous)."
     def __init__(self, kernel, x, s, right: bool):
@@ -190,12 +215,14 @@ class _Factors:
 
 def _fast_block(kernel, L, R, i, j, B, T1, T2):
     "k0 of left rows i:j against all right columns, written into B (rows j-i); T1, T2 scratch of B's shape."
+    fused = USE_NUMBA and B.device.type == "cpu"
     if L.kind == "imq":
         torch.mm(L.q[i:j], R.q, out=B)                    # b = c² + q
         torch.mm(L.lin[i:j], R.lin, out=T1)               # κ1 (s_y - s_x).u + κ2
         torch.mm(L.s[i:j], R.s, out=T2)                   # s_x . s_y
-        T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
         k3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
+        if fused: _imq_combine_loop(B.numpy(), T1.numpy(), T2.numpy(), k3, float(kernel.beta)); return B
+        T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
         torch.reciprocal(B, out=T1)                       # 1/b
         T2.add_(T1, alpha=k3)                             # the bracket
         if kernel.beta == -0.5: torch.sqrt(T1, out=B).mul_(T1)   # b^(-3/2) = sqrt(1/b)/b (cheaper than rsqrt in float64)
@@ -204,6 +231,7 @@ def _fast_block(kernel, L, R, i, j, B, T1, T2):
     else:
         torch.mm(L.q[i:j], R.q, out=B)                    # h = -q/2
         torch.mm(L.lin[i:j], R.lin, out=T1)               # s_x.s_y - (s_y - s_x).u/ℓ² + d/ℓ²
+        if fused: _rbf_combine_loop(B.numpy(), T1.numpy(), 2 / kernel.lengthscale ** 2); return B
         T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - q/ℓ²
         B.exp_().mul_(T1)
     return B

@@ -476,6 +476,38 @@ def _plain_block(kernel, x, s, y, sy):
 # $n\times m$ allocation. Row sums are taken per block while it is in cache (KSD thinning needs them). Any non-finite entry
 # (overflow) is an error, not a silent NaN.
 
+# %% [markdown]
+# **One compiled loop for the elementwise part.** Even six passes move each $n\times m$ block through memory six times. When
+# `numba` is installed (a dependency of the package; wheels exist for the usual platforms), the combine after the products
+# is a single compiled loop that reads the three product blocks once and writes $k_0$ in place; without it (or with
+# `KSRL_NUMBA=0`, or on a GPU) the six torch passes run instead. Both are checked against the plain block below.
+
+# %%
+#| export
+try:
+    import numba
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _imq_combine_loop(B, T1, T2, k3, beta):
+        "In place: B <- b^(β-1) [b ss + lin + κ3/b] with b = B, lin = T1, ss = T2 (one pass)."
+        for i in range(B.shape[0]):
+            for j in range(B.shape[1]):
+                b = B[i, j]; rb = 1.0 / b
+                br = T2[i, j] * b + T1[i, j] + k3 * rb
+                B[i, j] = math.sqrt(rb) * rb * br if beta == -0.5 else b ** (beta - 1) * br
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _rbf_combine_loop(B, T1, two_over_ell2):
+        "In place: B <- exp(h) [lin + 2h/ℓ²] with h = -q/2 = B, lin = T1 (one pass)."
+        for i in range(B.shape[0]):
+            for j in range(B.shape[1]):
+                h = B[i, j]
+                B[i, j] = math.exp(h) * (T1[i, j] + two_over_ell2 * h)
+    HAVE_NUMBA = True
+except ImportError:                                        # numba missing: the torch passes do the same work
+    HAVE_NUMBA = False
+USE_NUMBA = HAVE_NUMBA and os.environ.get("KSRL_NUMBA", "1") != "0"
+
+
 # %%
 #| export
 class _Factors:
@@ -502,12 +534,14 @@ class _Factors:
 
 def _fast_block(kernel, L, R, i, j, B, T1, T2):
     "k0 of left rows i:j against all right columns, written into B (rows j-i); T1, T2 scratch of B's shape."
+    fused = USE_NUMBA and B.device.type == "cpu"
     if L.kind == "imq":
         torch.mm(L.q[i:j], R.q, out=B)                    # b = c² + q
         torch.mm(L.lin[i:j], R.lin, out=T1)               # κ1 (s_y - s_x).u + κ2
         torch.mm(L.s[i:j], R.s, out=T2)                   # s_x . s_y
-        T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
         k3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
+        if fused: _imq_combine_loop(B.numpy(), T1.numpy(), T2.numpy(), k3, float(kernel.beta)); return B
+        T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
         torch.reciprocal(B, out=T1)                       # 1/b
         T2.add_(T1, alpha=k3)                             # the bracket
         if kernel.beta == -0.5: torch.sqrt(T1, out=B).mul_(T1)   # b^(-3/2) = sqrt(1/b)/b (cheaper than rsqrt in float64)
@@ -516,6 +550,7 @@ def _fast_block(kernel, L, R, i, j, B, T1, T2):
     else:
         torch.mm(L.q[i:j], R.q, out=B)                    # h = -q/2
         torch.mm(L.lin[i:j], R.lin, out=T1)               # s_x.s_y - (s_y - s_x).u/ℓ² + d/ℓ²
+        if fused: _rbf_combine_loop(B.numpy(), T1.numpy(), 2 / kernel.lengthscale ** 2); return B
         T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - q/ℓ²
         B.exp_().mul_(T1)
     return B
@@ -654,6 +689,16 @@ for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), IMQ(beta=-0.9, lengt
         K32 = stein_kernel_matrix(X, S, kern, Y, SY, dtype=torch.float32)
         assert K32.dtype == torch.float32 and (K32.double() - ref).abs().max() < 1e-4 * ref.abs().max()
 check_matrix()
+if HAVE_NUMBA:                                             # the compiled loop and the torch passes agree
+    import ksrl.stein as _ks
+    X, S = (torch.from_numpy(gf.normal(size=(40, 3))) for _ in range(2))
+    for kern in (IMQ(), IMQ(beta=-0.3, lengthscale=0.8), RBF(lengthscale=1.2)):
+        for dt in (torch.float64, torch.float32):
+            _ks.USE_NUMBA = USE_NUMBA = True; K_loop = stein_kernel_matrix(X, S, kern, dtype=dt)
+            _ks.USE_NUMBA = USE_NUMBA = False; K_torch = stein_kernel_matrix(X, S, kern, dtype=dt)
+            _ks.USE_NUMBA = USE_NUMBA = HAVE_NUMBA and os.environ.get("KSRL_NUMBA", "1") != "0"
+            torch.testing.assert_close(K_loop, K_torch, rtol=1e-10 if dt == torch.float64 else 1e-5, atol=1e-6 if dt == torch.float32 else 1e-12)
+print("compiled loop (numba):", "used" if USE_NUMBA else "not available: the torch passes are used")
 
 # %% [markdown]
 # **Shifts.** A common shift of the points (scores unchanged) must not change $k_0$. Measured at shifts up to $10^8$ in float64 and

@@ -169,16 +169,16 @@ assert all(st["same"] for st in res["stein_thin"]) and res["lean_memory"]["peak_
 # Saved by `.venv/bin/python -m ksrl.bench core --json results/bench/core.json` (and `envs`) on the 2-core development
 # machine, quiet, one thread; rerun the command to refresh them. What they say (the numbers are printed below):
 #
-# * **Met:** `ksd_thin` costs 1.13× one kernel-matrix build; the default thread count (1) beside two busy processes is 1.02×
-#   a one-thread run, while 2 threads are 1.93× slower; the lean path thins $n=100{,}000$, $d=20$ within 1.82 GB (the full
+# * **Met:** the float64 build is 2.68× the bound (0.966 s into a reused buffer, 1.287 s into a fresh one); `ksd_thin` costs
+#   1.15× one kernel-matrix build; the default thread count (1) beside two busy processes is no slower than a one-thread run
+#   (0.82×, noise), while 2 threads are 3.3× slower; the lean path thins $n=100{,}000$, $d=20$ within 1.97 GB (the full
 #   matrix would need 80 GB).
-# * **Not met:** the build is 4.2× (float64) and 3.7× (float32) the bound, against a target of 3×. Against the engine before
-#   centring and folding (commit aca391f's `ksrl/stein.py`, timed in one run beside this one, fresh outputs, one thread),
-#   it is 1.78× faster in float64 and 1.64× in float32. The rest is the elementwise
-#   passes (six after three products, each over an $n\times m$ block) and the products themselves, whose small inner
-#   sizes ($d+2$, $2d+2$, $d$) run below the big-GEMM rate the bound assumes. A single fused loop (a compiled extension)
-#   would be the next step.
-# * **Not met:** `stein_thin` is 9.6× (n = 2,000) and 8.6× (n = 5,000) faster than `stein-thinning`, with the same
+# * **Not met:** the float32 build is 3.5× the bound (target 3×). There the three products, whose small inner sizes
+#   ($d+2$, $2d+2$, $d$) run below the big-GEMM rate the bound assumes, are most of the time; the elementwise part is
+#   already one compiled loop (numba). Against the engine before centring, folding and the loop (commit aca391f's
+#   `ksrl/stein.py`, timed in one run beside the torch-pass version of this one, fresh outputs, one thread) the torch
+#   passes alone were 1.78× (float64) and 1.64× (float32) faster; the compiled loop then took float64 from 1.36 s to 0.97 s (the saved runs before and after it).
+# * **Not met:** `stein_thin` is 9.8× (n = 2,000) and 8.7× (n = 5,000) faster than `stein-thinning`, with the same
 #   indices, against a target of 15×. Each step recomputes one kernel row: three thin matrix products over the whole set,
 #   memory-bound at $O(nd)$ bytes, which caching repeated rows does not change.
 

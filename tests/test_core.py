@@ -197,3 +197,13 @@ def test_thread_limit_restores_the_callers_setting():
     x, s = problem(5, 50, 2)
     np.testing.assert_array_equal(ksd_thin(x, s, 0.1, threads=2), ksd_thin(x, s, 0.1, threads=1))
     assert torch.get_num_threads() == old
+
+@pytest.mark.parametrize("kern", [IMQ(), IMQ(beta=-0.3, lengthscale=0.8), RBF(lengthscale=1.2)])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_compiled_loop_equals_torch_passes(kern, dtype, monkeypatch):
+    import ksrl.stein as ks
+    if not ks.HAVE_NUMBA: pytest.skip("numba is not installed: only the torch passes exist")
+    x, s = problem(7, 45, 4)
+    monkeypatch.setattr(ks, "USE_NUMBA", True); loop = stein_kernel_matrix(x, s, kern, dtype=dtype)
+    monkeypatch.setattr(ks, "USE_NUMBA", False); passes = stein_kernel_matrix(x, s, kern, dtype=dtype)
+    np.testing.assert_allclose(loop, passes, rtol=1e-10 if dtype == torch.float64 else 1e-5, atol=1e-12 if dtype == torch.float64 else 1e-5)
