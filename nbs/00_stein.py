@@ -21,6 +21,7 @@ import torch
 # %%
 import matplotlib.pyplot as plt
 import pytest
+import ksrl.stein as _ks
 
 # %% [markdown]
 # ## Why
@@ -690,7 +691,6 @@ for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), IMQ(beta=-0.9, lengt
         assert K32.dtype == torch.float32 and (K32.double() - ref).abs().max() < 1e-4 * ref.abs().max()
 check_matrix()
 if HAVE_NUMBA:                                             # the compiled loop and the torch passes agree
-    import ksrl.stein as _ks
     X, S = (torch.from_numpy(gf.normal(size=(40, 3))) for _ in range(2))
     for kern in (IMQ(), IMQ(beta=-0.3, lengthscale=0.8), RBF(lengthscale=1.2)):
         for dt in (torch.float64, torch.float32):
