@@ -147,14 +147,6 @@ def size_floor(tc: ThinConfig, k: int, transitions: int) -> int:
     "The dictionary's minimum size after episode index k with `transitions` seen: ceil(c f(.)) in the configured unit."
     return int(coreset_floor(max(2, transitions if tc.floor_unit == "transitions" else k), tc.alpha, tc.floor_c))
 
-def _predictive_torch(m, X):
-    "Predictive (mean, var) of a NeuralBLR at X (float64 tensor), differentiable in X through the network and the BLR."
-    z = m.net.features(X.float()).double()
-    F = torch.cat([z, torch.ones(len(z), 1, dtype=z.dtype, device=z.device)], 1)
-    b = m.blr
-    sd, mean = m.net.y_std.double(), m.net.y_mean.double()
-    return (F @ b.mean) * sd + mean, (b.noise + ((F @ b.V) ** 2) @ b.cdiag) * sd ** 2
-
 def points_and_scores(model: DynamicsModel, S, A, S2, score: str, reward=None):
     """h = (s, a, e), e = (s' - mean(s, a)) / σ the model's scaled residual, and the score of p(e | s, a): e block or all of h.
     `reward=(reward_model, R)` appends e_r = (r - mean(s, a, s')) / σ_r, the reward model's scaled residual, to h; the
@@ -175,7 +167,7 @@ def points_and_scores(model: DynamicsModel, S, A, S2, score: str, reward=None):
     R = torch.as_tensor(np.asarray(R, dtype=np.float64)).reshape(-1, 1)
     Et = E.clone().requires_grad_(True)
     S2t = mu + sig * Et if score == "joint" else torch.from_numpy(S2)     # s' as a function of (s, a, e)
-    mr, vr = _predictive_torch(rm, torch.cat([St, At, S2t], 1))
+    mr, vr = rm.predictive_torch(torch.cat([St, At, S2t], 1))
     sr = vr.detach().mean(0).sqrt()
     Er = (R - mr.detach()) / sr
     H = np.hstack([S, A, E.numpy(), Er.numpy()])

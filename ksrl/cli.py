@@ -10,7 +10,7 @@ import numpy as np
 from tqdm import tqdm
 from .core import ksd, ksd_thin
 from .stein import IMQ, prepare, as_points_and_scores, stein_row_blocks
-from .budget import thinning_budget, coreset_floor, budget_scale
+from .budget import thinning_budget, coreset_floor, budget_scale, _check_alpha
 
 # %% auto #0
 __all__ = ['MIX_MEANS', 'MIX_STD', 'MAX_DEMO_POINTS', 'MAX_DEMO_HORIZON', 'DEMO_SETTINGS', 'mixture_sample', 'mixture_score',
@@ -60,7 +60,7 @@ def run_demo(episodes=30, horizon=50, alpha=0.5, seed=0, out="results/thin-demo"
     if episodes * horizon > MAX_DEMO_POINTS:
         raise ValueError(f"`episodes` × `horizon` = {episodes * horizon:,} points; the demo allows at most {MAX_DEMO_POINTS:,}")
     if not isinstance(seed, numbers.Integral) or isinstance(seed, bool) or seed < 0: raise ValueError(f"`seed` must be an integer >= 0, got {seed!r}")
-    thinning_budget(1, alpha, 1.0)                         # checks `alpha` before any work or progress bar
+    _check_alpha(alpha)                                    # before any work or progress bar
     out = _check_out(out)
     rng = np.random.default_rng(seed)
     stream, keep, rows, eps0 = np.empty((0, 2)), np.empty(0, dtype=np.int64), [], None

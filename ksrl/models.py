@@ -238,6 +238,14 @@ class NeuralBLR:
         sd, m = self.net.y_std.double(), self.net.y_mean.double()
         return mu * sd + m, var * sd ** 2
 
+    def predictive_torch(self, X):
+        "Predictive (mean, var) of y at X (float64 tensor) in original units, differentiable in X through the network and the BLR."
+        z = self.net.features(X.float()).double()                        # autograd flows through the casts
+        F = torch.cat([z, torch.ones(len(z), 1, dtype=z.dtype, device=z.device)], 1)
+        b = self.blr
+        sd, m = self.net.y_std.double(), self.net.y_mean.double()
+        return (F @ b.mean) * sd + m, (b.noise + ((F @ b.V) ** 2) @ b.cdiag) * sd ** 2
+
     def epistemic_var(self, X) -> torch.Tensor:
         "Epistemic predictive variance zᵀΣz at X in original units, (n, d_out)."
         return self.blr.epistemic_var(self.feats(self._x(X))) * self.net.y_std.double() ** 2
@@ -293,12 +301,8 @@ class DynamicsModel(NeuralBLR):
 
     def predict_torch(self, S, A):
         "Predictive (mean, var) of s', differentiable in S and A (float64 tensors) through the network and the BLR."
-        z = self.net.features(torch.cat([S, A], -1).float()).double()   # autograd flows through the casts
-        F = torch.cat([z, torch.ones(len(z), 1, dtype=z.dtype, device=z.device)], 1)
-        b = self.blr
-        mu_n = F @ b.mean; var_n = b.noise + ((F @ b.V) ** 2) @ b.cdiag
-        sd, m = self.net.y_std.double(), self.net.y_mean.double()
-        return S + mu_n * sd + m, var_n * sd ** 2
+        mu, var = self.predictive_torch(torch.cat([S, A], -1))
+        return S + mu, var
 
     def log_prob(self, S, A, S2) -> torch.Tensor:
         "log p(s' | s, a) per row, differentiable in S, A, S2 (float64 tensors)."

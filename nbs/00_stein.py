@@ -623,12 +623,11 @@ def _stein_matrix(x, score, kernel, y=None, score_y=None, *, standardize=False, 
         if not (torch.is_tensor(out) and out.shape == shape and out.dtype == xt.dtype and out.device == xt.device and out.is_contiguous()):
             raise ValueError(f"`out` must be a contiguous torch tensor of shape {shape}, dtype {xt.dtype} on {xt.device}, got "
                              f"{type(out).__name__ if not torch.is_tensor(out) else (tuple(out.shape), out.dtype, str(out.device))}")
-    grad = _needs_grad(xt, st, yt, syt)
-    if grad: blocks = [b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]; K = torch.cat(blocks)
-    else:
+    if _needs_grad(xt, st, yt, syt):
+        K = torch.cat([b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]); rs = K.sum(1)
+    else:                                                  # row sums per block, while it is in cache
         K = out if out is not None else torch.empty(shape, dtype=xt.dtype, device=xt.device)
-        blocks = [(i, b.sum(1)) for i, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)]
-    rs = K.sum(1) if grad else torch.cat([r for _, r in blocks])
+        rs = torch.cat([b.sum(1) for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
     if not torch.isfinite(rs.detach()).all(): raise _not_finite()
     return K, (rs if row_sums else None)
 

@@ -220,8 +220,8 @@ def _removals(gain, total, n, row, eps, min_size, tol):
     if gain.device.type == "cpu":                          # numpy: a few µs per step instead of torch's per-op overhead
         g = gain.numpy()
         while size > min_size:
-            j = int(g.argmax()); cut = g[j] - tol          # ties (up to rounding) -> lowest index:
-            if j and g[0] >= cut or j > 1 and (g[:j] >= cut).any(): j = int(np.argmax(g[:j] >= cut))
+            j = int(g.argmax()); cut = g[j] - tol          # ties (up to rounding) -> lowest index
+            if j: first = int(np.argmax(g[:j] >= cut)); j = first if g[first] >= cut else j
             new_total = total - g[j]
             if not new_total / (size - 1) ** 2 < rho2 + eps: break
             rj = row(j)
@@ -247,9 +247,13 @@ def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1, row_sums=
         if not torch.isfinite(gain).all(): raise _not_finite("Stein kernel matrix entries")
         Kn = K.numpy() if K.device.type == "cpu" else None         # numpy rows: no per-step torch indexing
         gain, total, size = _removals(gain, r.sum().item(), n, (lambda j: Kn[j]) if Kn is not None else (lambda j: K[j]), eps, min_size, tie_tolerance(K))
+    return _kept(gain, min_size), total / size ** 2
+
+def _kept(gain, min_size) -> np.ndarray:
+    "Ascending int64 indices of the points not removed (finite gain); an error if fewer than `min_size` survive."
     keep = torch.isfinite(gain).nonzero().flatten().cpu().numpy().astype(np.int64)
-    if len(keep) < min(min_size, n): raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
-    return keep, total / size ** 2
+    if len(keep) < min(min_size, len(gain)): raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
+    return keep
 
 def _row_function(kern, xt, st):
     "j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call)."
@@ -278,9 +282,7 @@ def _thin_lean(kern, xt, st, eps, min_size, block_bytes=2**26):
         gain = 2 * r - diag
         if not torch.isfinite(gain).all(): raise _not_finite()
         gain, total, size = _removals(gain, r.sum().item(), n, _row_function(kern, xt, st), eps, min_size, 1e-9 * float(diag.abs().max()))
-    keep = torch.isfinite(gain).nonzero().flatten().cpu().numpy().astype(np.int64)
-    if len(keep) < min(min_size, n): raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
-    return keep, total / size ** 2
+    return _kept(gain, min_size), total / size ** 2
 
 def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1, *, standardize: bool = False,
              dtype=torch.float64, device=None, max_matrix_bytes: int | None = None, threads: int | None = None):

@@ -245,14 +245,6 @@ def size_floor(tc: ThinConfig, k: int, transitions: int) -> int:
     "The dictionary's minimum size after episode index k with `transitions` seen: ceil(c f(.)) in the configured unit."
     return int(coreset_floor(max(2, transitions if tc.floor_unit == "transitions" else k), tc.alpha, tc.floor_c))
 
-def _predictive_torch(m, X):
-    "Predictive (mean, var) of a NeuralBLR at X (float64 tensor), differentiable in X through the network and the BLR."
-    z = m.net.features(X.float()).double()
-    F = torch.cat([z, torch.ones(len(z), 1, dtype=z.dtype, device=z.device)], 1)
-    b = m.blr
-    sd, mean = m.net.y_std.double(), m.net.y_mean.double()
-    return (F @ b.mean) * sd + mean, (b.noise + ((F @ b.V) ** 2) @ b.cdiag) * sd ** 2
-
 def points_and_scores(model: DynamicsModel, S, A, S2, score: str, reward=None):
     """h = (s, a, e), e = (s' - mean(s, a)) / σ the model's scaled residual, and the score of p(e | s, a): e block or all of h.
     `reward=(reward_model, R)` appends e_r = (r - mean(s, a, s')) / σ_r, the reward model's scaled residual, to h; the
@@ -273,7 +265,7 @@ def points_and_scores(model: DynamicsModel, S, A, S2, score: str, reward=None):
     R = torch.as_tensor(np.asarray(R, dtype=np.float64)).reshape(-1, 1)
     Et = E.clone().requires_grad_(True)
     S2t = mu + sig * Et if score == "joint" else torch.from_numpy(S2)     # s' as a function of (s, a, e)
-    mr, vr = _predictive_torch(rm, torch.cat([St, At, S2t], 1))
+    mr, vr = rm.predictive_torch(torch.cat([St, At, S2t], 1))
     sr = vr.detach().mean(0).sqrt()
     Er = (R - mr.detach()) / sr
     H = np.hstack([S, A, E.numpy(), Er.numpy()])
@@ -1008,8 +1000,9 @@ print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 #   come out about equal (reacher 3.92 against 3.93 minutes; pendulum, horizon 30: 1.97 against 2.14). Where KSRL's
 #   planning looked slower (cart-pole 1.57 against 1.27 minutes in the sweep; the paper-CEM reacher 2,459 s against 1,616 s),
 #   the runs shared the machine with other work: within one sweep KSRL's step varied from 15 to 57 ms between episodes and
-#   seeds, and on the same states, interleaved, KSRL's and MPC-PSRL's sampled models plan in the same time (47 against
-#   49 ms a step on the learned-reward checkpoints). The paper's "up to 50% less wall-clock" does not hold here: the
+#   seeds, and on the same states, interleaved, KSRL's and MPC-PSRL's sampled models plan in the same time
+#   (`tools/plan_step_probe.py` on the learned-reward checkpoints: 15.6 against 16.4 ms a step on a quiet machine, 47 against
+#   49 beside other work). The paper's "up to 50% less wall-clock" does not hold here: the
 #   model's size is not what the time is spent on.
 #
 # Two ablations of KSRL on cart-pole at the defaults (`ksrl sweep ablations`, 3 seeds): the conditional score instead of

@@ -176,8 +176,8 @@ assert all(st["same"] for st in res["stein_thin"]) and res["lean_memory"]["peak_
 # * **Not met:** the float32 build is 3.5× the bound (target 3×). There the three products, whose small inner sizes
 #   ($d+2$, $2d+2$, $d$) run below the big-GEMM rate the bound assumes, are most of the time; the elementwise part is
 #   already one compiled loop (numba). Against the engine before centring, folding and the loop (commit aca391f's
-#   `ksrl/stein.py`, timed in one run beside the torch-pass version of this one, fresh outputs, one thread) the torch
-#   passes alone were 1.78× (float64) and 1.64× (float32) faster; the compiled loop then took float64 from 1.36 s to 0.97 s (the saved runs before and after it).
+#   `ksrl/stein.py`, timed in one run beside this one by `tools/compare_previous_engine.py`, fresh outputs, one thread)
+#   this build is 2.2× (float64) and 2.1× (float32) faster; with `KSRL_NUMBA=0` (the torch passes) 1.8× and 1.6×.
 # * **Not met:** `stein_thin` is 9.8× (n = 2,000) and 8.7× (n = 5,000) faster than `stein-thinning`, with the same
 #   indices, against a target of 15×. Each step recomputes one kernel row: three thin matrix products over the whole set,
 #   memory-bound at $O(nd)$ bytes, which caching repeated rows does not change.

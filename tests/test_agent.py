@@ -148,6 +148,5 @@ def test_learned_reward_probe_runs_and_resumes(tmp_path):
     assert 6 <= rows[1]["dynamics_points"] < 60 and rows[1]["reward_points"] == 60
     before = out.read_text()
     assert learned_reward_probe(run, 6, out=out, seeds=(0,), steps=5) == rows and out.read_text() == before   # nothing recomputed
-    with pytest.raises(ValueError, match="learned reward"):
-        train("cartpole", "mpc-psrl", episodes=1, out=tmp_path / "oracle", progress=False, **TINY)
-        learned_reward_probe(tmp_path / "oracle", 6, seeds=(0,), steps=5)
+    train("cartpole", "mpc-psrl", episodes=1, out=tmp_path / "oracle", progress=False, **TINY)
+    with pytest.raises(ValueError, match="learned reward"): learned_reward_probe(tmp_path / "oracle", 6, seeds=(0,), steps=5)
