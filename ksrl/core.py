@@ -9,7 +9,9 @@ import numpy as np
 import torch
 from .stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
                         stein_row_blocks, prepare, as_points_and_scores, _is_real, thread_limit, _needs_grad, _not_finite,
-                        _stein_matrix, _Factors, _fast_block, _plain_block)
+                        _stein_matrix, _Factors, _fast_block, _plain_block, HAVE_NUMBA)
+from . import stein as _stein                  # read `_stein.USE_NUMBA` at call time (KSRL_NUMBA=0, tests)
+if HAVE_NUMBA: import numba
 
 # %% auto #0
 __all__ = ['stein_kernel_sum', 'ksd', 'ksd_u', 'tie_tolerance', 'ksd_thin_plain', 'thin_kernel_matrix', 'ksd_thin', 'stein_thin',
@@ -113,10 +115,47 @@ def _kept(gain, min_size) -> np.ndarray:
     if len(keep) < min(min_size, len(gain)): raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
     return keep
 
+if HAVE_NUMBA:
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _row_sums3(XT, ST, j, Q, SS, LIN):
+        "Q_i = |x_j - x_i|², SS_i = s_j.s_i, LIN_i = (s_i - s_j).(x_j - x_i) from transposed (d, n) points and scores."
+        Q[:] = 0; SS[:] = 0; LIN[:] = 0
+        for t in range(XT.shape[0]):                     # coordinate outer, points inner: the inner loop vectorises
+            xj, sj, xr, sr = XT[t, j], ST[t, j], XT[t], ST[t]
+            for i in range(XT.shape[1]):
+                u = xj - xr[i]
+                Q[i] += u * u; SS[i] += sr[i] * sj; LIN[i] += (sr[i] - sj) * u
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _imq_row_loop(XT, ST, j, out, Q, SS, LIN, c2, beta, ell2, k1, k2, k3):
+        "out <- row j of the IMQ Stein kernel matrix: b^(β-1) [b s_j.s_i + κ1 lin + κ2 + κ3/b], b = c² + q/ℓ²."
+        _row_sums3(XT, ST, j, Q, SS, LIN)
+        for i in range(out.shape[0]):
+            b = c2 + Q[i] / ell2; rb = 1.0 / b
+            br = SS[i] * b + k1 * LIN[i] + k2 + k3 * rb
+            out[i] = math.sqrt(rb) * rb * br if beta == -0.5 else b ** (beta - 1) * br
+        return out
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _rbf_row_loop(XT, ST, j, out, Q, SS, LIN, ell2, d):
+        "out <- row j of the RBF Stein kernel matrix: e^(-q/2ℓ²) [s_j.s_i - lin/ℓ² + d/ℓ² - q/ℓ⁴]."
+        _row_sums3(XT, ST, j, Q, SS, LIN)
+        for i in range(out.shape[0]):
+            out[i] = math.exp(-0.5 * Q[i] / ell2) * (SS[i] - LIN[i] / ell2 + d / ell2 - Q[i] / ell2 ** 2)
+        return out
+
 def _row_function(kern, xt, st):
     "j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call)."
     c = xt.mean(0); xc = xt - c
     if type(kern) not in (IMQ, RBF): return lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
+    if _stein.USE_NUMBA and xt.device.type == "cpu":     # one compiled pass over (x, s): no product factors, no per-op overhead
+        XT, ST = xc.T.contiguous().numpy(), st.T.contiguous().numpy()
+        out, Q, SS, LIN = (np.empty(len(xt), dtype=XT.dtype) for _ in range(4))
+        ell2, d = float(kern.lengthscale) ** 2, xt.shape[1]
+        if type(kern) is RBF: return lambda j: torch.from_numpy(_rbf_row_loop(XT, ST, j, out, Q, SS, LIN, ell2, d))
+        be, c2 = float(kern.beta), float(kern.c) ** 2
+        k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
+        return lambda j: torch.from_numpy(_imq_row_loop(XT, ST, j, out, Q, SS, LIN, c2, be, ell2, k1, k2, k3))
     L, R = _Factors(kern, xc, st, right=False), _Factors(kern, xc, st, right=True)
     B, T1, T2 = (torch.empty(1, len(xt), dtype=xt.dtype, device=xt.device) for _ in range(3))
     return lambda j: _fast_block(kern, L, R, j, j + 1, B, T1, T2)[0]
@@ -168,23 +207,27 @@ def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: b
         # a full matrix pays off when the steps revisit many rows; rows on demand cost O(nd) each and are cached
         full = m > n // 4 and n * n * xt.element_size() <= max_matrix_bytes
         with torch.inference_mode():
-            if full: K = _stein_matrix(xt, st, kern)[0]; row = lambda j: K[j]
+            cpu = xt.device.type == "cpu"                     # CPU: numpy rows, a few µs of overhead per step
+            if full:
+                K = _stein_matrix(xt, st, kern)[0]; Kn = K.numpy() if cpu else None
+                row = (lambda j: Kn[j]) if cpu else (lambda j: K[j])
             else:
-                fresh, cache = _row_function(kern, xt, st), {}
+                f, cache = _row_function(kern, xt, st), {}
+                fresh = (lambda j: f(j).numpy()) if cpu else f
                 cap = max(1, max_matrix_bytes // (n * xt.element_size()))
                 def row(j):
                     if j not in cache:
                         if len(cache) >= cap: return fresh(j)
-                        cache[j] = fresh(j).clone()
+                        cache[j] = fresh(j).copy() if cpu else fresh(j).clone()
                     return cache[j]
             acc = stein_kernel(kern, xt, xt, st, st).double()  # the diagonal k0(x_i, x_i)
             if not torch.isfinite(acc).all(): raise _not_finite()
             idx = np.empty(m, dtype=np.int64)
-            if acc.device.type == "cpu":
-                a = acc.numpy()
+            if cpu:
+                a, two_row = acc.numpy(), np.empty(n)
                 for t in range(m):
-                    idx[t] = j = int(np.argmin(a))           # first minimum: ties -> lowest index
-                    a += 2 * row(j).numpy()
+                    idx[t] = j = int(a.argmin())             # first minimum: ties -> lowest index
+                    np.multiply(row(j), 2, out=two_row); a += two_row   # a + 2 k0(x_j, .), one rounding as in the reference
             else:
                 for t in range(m):
                     idx[t] = j = int(torch.argmin(acc)); acc.add_(row(j).double(), alpha=2)

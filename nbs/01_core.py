@@ -18,7 +18,9 @@ import numpy as np
 import torch
 from ksrl.stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
                         stein_row_blocks, prepare, as_points_and_scores, _is_real, thread_limit, _needs_grad, _not_finite,
-                        _stein_matrix, _Factors, _fast_block, _plain_block)
+                        _stein_matrix, _Factors, _fast_block, _plain_block, HAVE_NUMBA)
+from ksrl import stein as _stein                  # read `_stein.USE_NUMBA` at call time (KSRL_NUMBA=0, tests)
+if HAVE_NUMBA: import numba
 
 # %%
 #| export
@@ -255,10 +257,47 @@ def _kept(gain, min_size) -> np.ndarray:
     if len(keep) < min(min_size, len(gain)): raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
     return keep
 
+if HAVE_NUMBA:
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _row_sums3(XT, ST, j, Q, SS, LIN):
+        "Q_i = |x_j - x_i|², SS_i = s_j.s_i, LIN_i = (s_i - s_j).(x_j - x_i) from transposed (d, n) points and scores."
+        Q[:] = 0; SS[:] = 0; LIN[:] = 0
+        for t in range(XT.shape[0]):                     # coordinate outer, points inner: the inner loop vectorises
+            xj, sj, xr, sr = XT[t, j], ST[t, j], XT[t], ST[t]
+            for i in range(XT.shape[1]):
+                u = xj - xr[i]
+                Q[i] += u * u; SS[i] += sr[i] * sj; LIN[i] += (sr[i] - sj) * u
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _imq_row_loop(XT, ST, j, out, Q, SS, LIN, c2, beta, ell2, k1, k2, k3):
+        "out <- row j of the IMQ Stein kernel matrix: b^(β-1) [b s_j.s_i + κ1 lin + κ2 + κ3/b], b = c² + q/ℓ²."
+        _row_sums3(XT, ST, j, Q, SS, LIN)
+        for i in range(out.shape[0]):
+            b = c2 + Q[i] / ell2; rb = 1.0 / b
+            br = SS[i] * b + k1 * LIN[i] + k2 + k3 * rb
+            out[i] = math.sqrt(rb) * rb * br if beta == -0.5 else b ** (beta - 1) * br
+        return out
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _rbf_row_loop(XT, ST, j, out, Q, SS, LIN, ell2, d):
+        "out <- row j of the RBF Stein kernel matrix: e^(-q/2ℓ²) [s_j.s_i - lin/ℓ² + d/ℓ² - q/ℓ⁴]."
+        _row_sums3(XT, ST, j, Q, SS, LIN)
+        for i in range(out.shape[0]):
+            out[i] = math.exp(-0.5 * Q[i] / ell2) * (SS[i] - LIN[i] / ell2 + d / ell2 - Q[i] / ell2 ** 2)
+        return out
+
 def _row_function(kern, xt, st):
     "j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call)."
     c = xt.mean(0); xc = xt - c
     if type(kern) not in (IMQ, RBF): return lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
+    if _stein.USE_NUMBA and xt.device.type == "cpu":     # one compiled pass over (x, s): no product factors, no per-op overhead
+        XT, ST = xc.T.contiguous().numpy(), st.T.contiguous().numpy()
+        out, Q, SS, LIN = (np.empty(len(xt), dtype=XT.dtype) for _ in range(4))
+        ell2, d = float(kern.lengthscale) ** 2, xt.shape[1]
+        if type(kern) is RBF: return lambda j: torch.from_numpy(_rbf_row_loop(XT, ST, j, out, Q, SS, LIN, ell2, d))
+        be, c2 = float(kern.beta), float(kern.c) ** 2
+        k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
+        return lambda j: torch.from_numpy(_imq_row_loop(XT, ST, j, out, Q, SS, LIN, c2, be, ell2, k1, k2, k3))
     L, R = _Factors(kern, xc, st, right=False), _Factors(kern, xc, st, right=True)
     B, T1, T2 = (torch.empty(1, len(xt), dtype=xt.dtype, device=xt.device) for _ in range(3))
     return lambda j: _fast_block(kern, L, R, j, j + 1, B, T1, T2)[0]
@@ -459,6 +498,49 @@ for dt in (torch.float64, torch.float32):
 print(f"lean = full on 40 random problems and on n = 3,000 (float64 and float32; kept {len(full_keep)})")
 
 # %% [markdown]
+# ### Check: the compiled row equals the product-factor row
+#
+# A removed point's row (lean path) and each greedy step's row (`stein_thin` below) are one row of $K$: three dot products per
+# column and the boxed formula. With numba, `_row_function` computes them in one compiled pass over the transposed points
+# and scores — no product factors, no per-operation overhead — instead of three products against the factors of the fast
+# build. Both must give the same row up to rounding, for IMQ with any $\beta$ and $c$, for RBF, in float64 and float32, and
+# `ksd_thin`'s lean path must select the same points either way (`KSRL_NUMBA=0` selects the factor row; `stein_thin`'s check
+# below does the same). The compiled row takes the differences $x_j-x_i$ directly, so in float32 it is also far more accurate
+# than the factor row, whose expanded $|x|^2+|y|^2-2x\cdot y$ cancels (measured below):
+
+# %%
+from ksrl import stein as ks_mod
+r = np.random.default_rng(21)
+worst = {(dt, fl): 0.0 for dt in (torch.float64, torch.float32) for fl in ("compiled", "factors")}
+for trial in range(30):
+    n, d = int(r.integers(2, 400)), int(r.integers(1, 12))
+    kern = (IMQ(c=float(r.uniform(0.3, 2)), beta=float(r.choice([-0.5, -0.3, -0.8])), lengthscale=float(r.uniform(0.5, 3)))
+            if trial % 3 else RBF(lengthscale=float(r.uniform(0.5, 3))))
+    x = r.normal(size=(n, d)) * r.uniform(0.5, 2) + r.normal(size=d); s = -x + 0.3 * r.normal(size=(n, d))
+    for dt in (torch.float64, torch.float32):
+        xt, st = torch.from_numpy(x).to(dt), torch.from_numpy(s).to(dt)
+        rows = {}
+        for flag in (True, False):
+            ks_mod.USE_NUMBA = flag and ks_mod.HAVE_NUMBA
+            f = _row_function(kern, xt, st); rows["compiled" if flag else "factors"] = torch.stack([f(j).clone() for j in range(0, n, max(1, n // 7))])
+        ks_mod.USE_NUMBA = ks_mod.HAVE_NUMBA
+        ref = stein_kernel_matrix(xt.double(), st.double(), kern)[::max(1, n // 7)]   # float64 build as the reference
+        for fl in rows: worst[dt, fl] = max(worst[dt, fl], float((rows[fl].double() - ref).abs().max() / ref.abs().max()))
+assert max(worst[torch.float64, fl] for fl in ("compiled", "factors")) < 1e-12, worst
+assert max(worst[torch.float32, fl] for fl in ("compiled", "factors")) < 1e-3, worst
+for trial in range(10):
+    x, s, eps, kern, floor = random_problem(r)
+    picks = {}
+    for flag in (True, False):
+        ks_mod.USE_NUMBA = flag and ks_mod.HAVE_NUMBA
+        picks[flag] = ksd_thin(x, s, eps, kern, floor, max_matrix_bytes=0)
+    ks_mod.USE_NUMBA = ks_mod.HAVE_NUMBA
+    np.testing.assert_array_equal(picks[True], picks[False])
+print("worst error against the float64 build, relative to the row's largest entry: " +
+      ", ".join(f"{fl} {str(dt)[6:]} {v:.1e}" for (dt, fl), v in worst.items()))
+print("the compiled and the factor rows agree; the lean path selects the same points with either on 10 problems")
+
+# %% [markdown]
 # ### Check: shifts, overflow and gradients
 #
 # A common shift of the points changes neither the KSD nor the selection; overflow is an error, never an empty or short
@@ -497,7 +579,7 @@ assert isinstance(ksd(gx.detach(), gsc.detach()), float)      # no grad wanted: 
 # is the algorithm whose convergence Riabiz et al. prove.
 #
 # Keeping the bracket as a running vector, each step adds one row of $K$. Rows are computed on demand, $O(nd)$ per
-# step with the squared norms and $s_i^\top x_i$ precomputed, which beats building the $n\times n$ matrix unless $m$ is a
+# step (the compiled row above, or three products against the build's factors), which beats building the $n\times n$ matrix unless $m$ is a
 # sizeable fraction of $n$ (then the matrix is built once, if it fits `max_matrix_bytes`).
 
 # %%
@@ -512,23 +594,27 @@ def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: b
         # a full matrix pays off when the steps revisit many rows; rows on demand cost O(nd) each and are cached
         full = m > n // 4 and n * n * xt.element_size() <= max_matrix_bytes
         with torch.inference_mode():
-            if full: K = _stein_matrix(xt, st, kern)[0]; row = lambda j: K[j]
+            cpu = xt.device.type == "cpu"                     # CPU: numpy rows, a few µs of overhead per step
+            if full:
+                K = _stein_matrix(xt, st, kern)[0]; Kn = K.numpy() if cpu else None
+                row = (lambda j: Kn[j]) if cpu else (lambda j: K[j])
             else:
-                fresh, cache = _row_function(kern, xt, st), {}
+                f, cache = _row_function(kern, xt, st), {}
+                fresh = (lambda j: f(j).numpy()) if cpu else f
                 cap = max(1, max_matrix_bytes // (n * xt.element_size()))
                 def row(j):
                     if j not in cache:
                         if len(cache) >= cap: return fresh(j)
-                        cache[j] = fresh(j).clone()
+                        cache[j] = fresh(j).copy() if cpu else fresh(j).clone()
                     return cache[j]
             acc = stein_kernel(kern, xt, xt, st, st).double()  # the diagonal k0(x_i, x_i)
             if not torch.isfinite(acc).all(): raise _not_finite()
             idx = np.empty(m, dtype=np.int64)
-            if acc.device.type == "cpu":
-                a = acc.numpy()
+            if cpu:
+                a, two_row = acc.numpy(), np.empty(n)
                 for t in range(m):
-                    idx[t] = j = int(np.argmin(a))           # first minimum: ties -> lowest index
-                    a += 2 * row(j).numpy()
+                    idx[t] = j = int(a.argmin())             # first minimum: ties -> lowest index
+                    np.multiply(row(j), 2, out=two_row); a += two_row   # a + 2 k0(x_j, .), one rounding as in the reference
             else:
                 for t in range(m):
                     idx[t] = j = int(torch.argmin(acc)); acc.add_(row(j).double(), alpha=2)
@@ -539,7 +625,7 @@ def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: b
 # ### Check: the same indices as `stein_thinning.thin`
 #
 # With IMQ($c=1,\beta=-\frac12,\ell=1$), no standardisation and the identity preconditioner, our selection must equal the
-# package's, index for index, on several random problems — both the full-matrix and the on-demand path:
+# package's, index for index, on several random problems — the full-matrix path and the on-demand rows, compiled and (`KSRL_NUMBA=0`) from the product factors:
 
 # %%
 from stein_thinning.thinning import thin as st_thin
@@ -551,6 +637,9 @@ for seed in range(5):
     ref = st_thin(x, s, m, standardize=False, preconditioner="id").astype(np.int64)
     np.testing.assert_array_equal(stein_thin(x, s, m), ref)
     np.testing.assert_array_equal(stein_thin(x, s, m, max_matrix_bytes=0), ref)
+    ks_mod.USE_NUMBA = False                           # the product-factor rows (KSRL_NUMBA=0) select the same
+    np.testing.assert_array_equal(stein_thin(x, s, m, max_matrix_bytes=0), ref)
+    ks_mod.USE_NUMBA = ks_mod.HAVE_NUMBA
     np.testing.assert_array_equal(stein_thin(x, s, n // 3 + 1), st_thin(x, s, n // 3 + 1, standardize=False, preconditioner="id"))
     np.testing.assert_array_equal(stein_thin(x, s, m, standardize=True),
                                   st_thin(x, s, m, standardize=True, preconditioner="id").astype(np.int64))

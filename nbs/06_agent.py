@@ -554,8 +554,12 @@ def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None
         if out is not None:
             if resume and (out / "checkpoint.pt").exists():
                 agent.load_state_dict(torch.load(out / "checkpoint.pt", weights_only=False))
-            meta = dict(config=asdict(cfg), commit=git_commit(), python=platform.python_version(), torch=torch.__version__,
-                        machine=platform.machine(), written=time.strftime("%Y-%m-%d %H:%M:%S"))
+            now = dict(commit=git_commit(), python=platform.python_version(), torch=torch.__version__,
+                       machine=platform.machine(), written=time.strftime("%Y-%m-%d %H:%M:%S"))
+            if not resume: meta = dict(config=asdict(cfg), **now)
+            else:                          # the run's first commit stays; each resume that has work left is recorded
+                meta = {**json.loads((out / "config.json").read_text()), "config": asdict(cfg)}   # `episodes` may have grown
+                if agent.episode < cfg.episodes: meta.setdefault("resumed", []).append(dict(from_episode=agent.episode + 1, **now))
             _atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
         bar = tqdm(total=cfg.episodes + 1, initial=agent.episode + 1, desc=f"{cfg.algo} {cfg.env} seed {cfg.seed}", disable=not progress)
         while agent.episode < cfg.episodes:

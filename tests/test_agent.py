@@ -60,8 +60,14 @@ def test_existing_folder_needs_resume_or_force_and_loses_nothing(tmp_path):
         train("cartpole", "mpc-psrl", episodes=2, out=tmp_path, resume=True, progress=False, **TINY)
     with pytest.raises(ValueError, match="not both"): train("cartpole", "ksrl", out=tmp_path, resume=True, force=True, **TINY)
     assert (tmp_path / "metrics.csv").read_text() == before
+    meta = json.loads((tmp_path / "config.json").read_text())
+    train("cartpole", "ksrl", episodes=1, out=tmp_path, resume=True, progress=False, **TINY)   # finished: nothing to do
+    assert json.loads((tmp_path / "config.json").read_text()) == meta                          # and nothing rewritten
     rows = train("cartpole", "ksrl", episodes=2, out=tmp_path, resume=True, progress=False, **TINY)   # episodes may grow
     assert len(rows) == 3 and (tmp_path / "metrics.csv").read_text().startswith(before.splitlines()[0])
+    after = json.loads((tmp_path / "config.json").read_text())
+    assert after["commit"] == meta["commit"] and after["written"] == meta["written"] and after["config"]["episodes"] == 2
+    assert [r["from_episode"] for r in after["resumed"]] == [2]                                 # the resume is recorded
 
 @pytest.mark.parametrize("kw,exc,match", [
     (dict(env="mountaincar"), ValueError, "`env`"), (dict(algo="sac"), ValueError, "`algo`"),

@@ -26,3 +26,16 @@ done
 for s in 0 1 2; do
   run results/agents/envs/cartpole-learned-reward-net-on-all-data/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.net_data=all
 done
+# 5. cart-pole, learned reward: the conditional score (s' block only; thin.score=conditional), KSRL, 3 seeds
+#    (06's state-spread check: the conditional score keeps less spread-out states than the joint one)
+for s in 0 1 2; do
+  run results/agents/envs/cartpole-learned-reward-conditional/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.score=conditional
+done
+# 6. cart-pole, learned reward: is it the dictionary's size or its choice? KSRL at larger floors (c = 0.5: 605 of 3,200,
+#    c = 1: 1,209) and a random dictionary of KSRL's default size (363), 3 seeds each
+for s in 0 1 2; do
+  for c in 0.5 1; do
+    run results/agents/envs/cartpole-learned-reward-floor/ksrl-c$c/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.floor_c=$c
+  done
+  run results/agents/envs/cartpole-learned-reward-floor/random-c0.3/s$s --env cartpole --algo random --seed $s --no-oracle-reward $LIGHT
+done
