@@ -167,16 +167,18 @@ def _plain_block(kernel, x, s, y, sy):
     return RadialKernel.stein_combine(kernel, q, s @ sy.T, su, x.shape[1])
 
 # %% ../nbs/00_stein.ipynb #8973dc15
+# Every constant reaches the loops as an argument of the arrays' type (`one` = 1 as a float32 for float32 arrays): a literal
+# such as 1.0 is a float64 in numba and would promote every float32 operation to float64.
 try:
     import numba
     @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def _imq_combine_loop(B, T1, T2, k3, beta):
-        "In place: B <- b^(β-1) [b ss + lin + κ3/b] with b = B, lin = T1, ss = T2 (one pass)."
+    def _imq_combine_loop(B, T1, T2, k3, beta, one, root):
+        "In place: B <- b^(β-1) [b ss + lin + κ3/b] with b = B, lin = T1, ss = T2 (one pass); `root`: β = -1/2."
         for i in range(B.shape[0]):
             for j in range(B.shape[1]):
-                b = B[i, j]; rb = 1.0 / b
+                b = B[i, j]; rb = one / b
                 br = T2[i, j] * b + T1[i, j] + k3 * rb
-                B[i, j] = math.sqrt(rb) * rb * br if beta == -0.5 else b ** (beta - 1) * br
+                B[i, j] = math.sqrt(rb) * rb * br if root else b ** (beta - one) * br
 
     @numba.njit(cache=True, nogil=True, error_model="numpy")
     def _rbf_combine_loop(B, T1, two_over_ell2):
@@ -188,6 +190,7 @@ try:
     HAVE_NUMBA = True
 except ImportError:                                        # numba missing: the torch passes do the same work
     HAVE_NUMBA = False
+_NP_FLOAT = {torch.float64: np.float64, torch.float32: np.float32}
 USE_NUMBA = HAVE_NUMBA and os.environ.get("KSRL_NUMBA", "1") != "0"
 
 # %% ../nbs/00_stein.ipynb #bc3baa7d
@@ -215,13 +218,15 @@ class _Factors:
 
 def _fast_block(kernel, L, R, i, j, B, T1, T2):
     "k0 of left rows i:j against all right columns, written into B (rows j-i); T1, T2 scratch of B's shape."
-    fused = USE_NUMBA and B.device.type == "cpu"
+    fused = USE_NUMBA and B.device.type == "cpu" and B.dtype in _NP_FLOAT
     if L.kind == "imq":
         torch.mm(L.q[i:j], R.q, out=B)                    # b = c² + q
         torch.mm(L.lin[i:j], R.lin, out=T1)               # κ1 (s_y - s_x).u + κ2
         torch.mm(L.s[i:j], R.s, out=T2)                   # s_x . s_y
         k3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
-        if fused: _imq_combine_loop(B.numpy(), T1.numpy(), T2.numpy(), k3, float(kernel.beta)); return B
+        if fused:
+            dt = _NP_FLOAT[B.dtype]
+            _imq_combine_loop(B.numpy(), T1.numpy(), T2.numpy(), dt(k3), dt(kernel.beta), dt(1), kernel.beta == -0.5); return B
         T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
         torch.reciprocal(B, out=T1)                       # 1/b
         T2.add_(T1, alpha=k3)                             # the bracket
@@ -231,7 +236,7 @@ def _fast_block(kernel, L, R, i, j, B, T1, T2):
     else:
         torch.mm(L.q[i:j], R.q, out=B)                    # h = -q/2
         torch.mm(L.lin[i:j], R.lin, out=T1)               # s_x.s_y - (s_y - s_x).u/ℓ² + d/ℓ²
-        if fused: _rbf_combine_loop(B.numpy(), T1.numpy(), 2 / kernel.lengthscale ** 2); return B
+        if fused: _rbf_combine_loop(B.numpy(), T1.numpy(), _NP_FLOAT[B.dtype](2 / kernel.lengthscale ** 2)); return B
         T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - q/ℓ²
         B.exp_().mul_(T1)
     return B
