@@ -69,6 +69,8 @@ class AgentConfig:
     planning_reward: bool = True     # cart-pole only: plan with cos(theta) - 0.01 x^2 (MPC-PSRL's), not the 0/1 env reward
     max_steps: int | None = None     # cut episodes to this many steps (tiny test runs); None: the task's horizon H
     reward_data: str = "dictionary"  # fit the learned reward on the "dictionary" (paper) or on "all" transitions seen
+    reward_target: str = "planning"  # learned reward only: learn the reward the oracle planner is given ("planning": cart-pole's
+                                     # cos(theta) - 0.01 x^2 with planning_reward, else the env's), or the env's reward ("env")
     threads: int = 1                 # torch threads (1: small ops on 2 loaded cores collapse with 2, see 03_envs)
     device: str = "cpu"
     model: ModelConfig = ModelConfig()
@@ -85,6 +87,7 @@ class AgentConfig:
         if self.max_steps is not None and not (_is_int(self.max_steps) and self.max_steps >= 1):
             raise ValueError(f"`max_steps` must be None or a positive integer, got {self.max_steps!r}")
         if self.reward_data not in ("dictionary", "all"): raise ValueError(f"`reward_data` must be 'dictionary' or 'all', got {self.reward_data!r}")
+        if self.reward_target not in ("planning", "env"): raise ValueError(f"`reward_target` must be 'planning' or 'env', got {self.reward_target!r}")
         for k in ["oracle_reward", "planning_reward"]:
             if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
         for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("thin", ThinConfig)]:
@@ -222,9 +225,22 @@ class PSRLAgent:
         "Line 4: one dynamics model (and reward model) from the posterior, as batched functions."
         step = self.model.step_sampler(self.gen)
         if self.cfg.oracle_reward:
-            rew = reward_fn(self.cfg.env, planning=self.cfg.planning_reward and self.cfg.env == "cartpole")
+            rew = reward_fn(self.cfg.env, planning=self.plans_shaped())
         else: rew = self.reward_model.reward_sampler(self.gen)
         return step, rew
+
+    def plans_shaped(self) -> bool:
+        "Whether the planner's reward is cart-pole's shaped cos(theta) - 0.01 x^2 instead of the env's 0/1 reward."
+        return self.cfg.planning_reward and self.cfg.env == "cartpole"
+
+    def reward_signal(self, idx) -> np.ndarray:
+        """The rewards a learned reward model fits for transitions `idx`: the reward the oracle planner would be given
+        (`reward_target="planning"`, as observed on each transition), or the env's reward ("env"). Returns are always the env's."""
+        D = self.data
+        if self.cfg.reward_target == "env" or not self.plans_shaped(): return D["R"][idx]
+        f = reward_fn(self.cfg.env, planning=True)
+        with torch.inference_mode():
+            return f(*(torch.from_numpy(D[k][idx]) for k in ("S", "A", "S2"))).numpy().reshape(-1, 1)
 
     def act(self, obs, step, rew):
         "Lines 6-7: plan from `obs` with CEM on the sampled model; the first action of the plan."
@@ -262,7 +278,7 @@ class PSRLAgent:
         if cfg.algo == "random": return np.sort(self.rng.choice(cand, size=min(floor, len(cand)), replace=False)), info
         if cfg.algo == "fifo": return cand[-floor:], info
         D = self.data
-        reward = (self.reward_model, D["R"][cand]) if cfg.thin.reward_in_h else None
+        reward = (self.reward_model, self.reward_signal(cand)) if cfg.thin.reward_in_h else None
         keep, info["ksd"], info["ksd_candidates"], info["eps"] = thin(self.model, D["S"][cand], D["A"][cand], D["S2"][cand],
                                                                       cfg.thin, k + 1, floor, reward)
         return cand[keep], info
@@ -276,7 +292,7 @@ class PSRLAgent:
         else: self.model.fit_transitions(D["S"][idx], D["A"][idx], D["S2"][idx], self.gen)
         if self.reward_model is not None:
             r = idx if self.cfg.reward_data == "dictionary" else slice(None)
-            self.reward_model.fit_rewards(D["S"][r], D["A"][r], D["S2"][r], D["R"][r], self.gen)
+            self.reward_model.fit_rewards(D["S"][r], D["A"][r], D["S2"][r], self.reward_signal(r), self.gen)
 
     # -- metrics ----------------------------------------------------------------------------------------------------
     def model_error(self, ep) -> float:
@@ -600,8 +616,10 @@ def agent_jobs(root, seeds=(0, 1, 2), envs=("cartpole", "pendulum", "reacher", "
             for algo in ("mpc-psrl", "ksrl"):
                 if env != "cartpole":   # cart-pole with the oracle reward: the floor sweep's runs (its defaults are one point)
                     jobs.append((root / f"{env}/{algo}/s{seed}", dict(env=env, algo=algo, seed=seed, **extra, **overrides)))
-                else:
+                else:   # the learned reward fitting the env's 0/1 reward, and fitting the planner's reward (the default)
                     jobs.append((root / f"{env}-learned-reward/{algo}/s{seed}",
+                                 dict(env=env, algo=algo, seed=seed, oracle_reward=False, reward_target="env", **overrides)))
+                    jobs.append((root / f"{env}-learned-planning-reward/{algo}/s{seed}",
                                  dict(env=env, algo=algo, seed=seed, oracle_reward=False, **overrides)))
     return jobs
 
@@ -611,7 +629,8 @@ def ablation_jobs(root, seeds=(0, 1, 2), **overrides) -> list:
     jobs = [(root / f"cartpole-{name}/ksrl/s{seed}", dict(env="cartpole", algo="ksrl", seed=seed, thin=th, **overrides))
             for seed in seeds for name, th in [("conditional-score", dict(score="conditional")), ("net-on-all-data", dict(net_data="all"))]]
     return jobs + [(root / f"cartpole-learned-reward-on-all-data/ksrl/s{seed}",   # the learned reward fitted on all data
-                    dict(env="cartpole", algo="ksrl", seed=seed, oracle_reward=False, reward_data="all", **overrides)) for seed in seeds]
+                    dict(env="cartpole", algo="ksrl", seed=seed, oracle_reward=False, reward_data="all", reward_target="env", **overrides))
+                   for seed in seeds]
 
 # %% ../nbs/06_agent.ipynb #efc00363
 import ksrl as _ksrl
@@ -752,7 +771,7 @@ def learned_reward_probe(run_dir, size: int, out=None, seeds=(0, 1, 2), steps: i
             ag = PSRLAgent(dataclasses.replace(ag0.cfg, seed=seed, model=fixed(ag0.cfg.model), reward_model=fixed(ag0.cfg.reward_model)))
             g = torch.Generator().manual_seed(seed)
             ag.model.fit_transitions(D["S"][i_dyn], D["A"][i_dyn], D["S2"][i_dyn], g)
-            ag.reward_model.fit_rewards(D["S"][i_rew], D["A"][i_rew], D["S2"][i_rew], D["R"][i_rew], g)
+            ag.reward_model.fit_rewards(D["S"][i_rew], D["A"][i_rew], D["S2"][i_rew], ag0.reward_signal(i_rew), g)
             ep, _ = ag.rollout(k=len(ag0.rows))
             rows.append(dict(condition=name, seed=seed, **{"return": float(ep["R"].sum())}, dynamics_points=len(i_dyn),
                              reward_points=len(i_rew), reward_ones_share=float((D["R"][i_rew] > 0).mean())))

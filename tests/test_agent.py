@@ -74,6 +74,7 @@ def test_existing_folder_needs_resume_or_force_and_loses_nothing(tmp_path):
     (dict(episodes=0), ValueError, "`episodes`"), (dict(episodes=1.5), TypeError, "`episodes`"),
     (dict(thin=dict(alpha=2.0)), ValueError, "`alpha`"), (dict(thin=dict(bogus=1)), ValueError, "unknown setting `bogus`"),
     (dict(cem=dict(popsize="many")), TypeError, "`popsize`"), (dict(oracle_reward=1), TypeError, "`oracle_reward`"),
+    (dict(reward_target="shaped"), ValueError, "`reward_target`"),
     (dict(device="gpu0"), ValueError, "`device`"), (dict(reward_data="some"), ValueError, "`reward_data`"),
     (dict(thin=dict(reward_in_h=True)), ValueError, "needs a learned reward"), (dict(thin=dict(reward_in_h=1)), TypeError, "`reward_in_h`")])
 def test_bad_config_is_refused_before_any_work(kw, exc, match, tmp_path):
@@ -156,3 +157,17 @@ def test_learned_reward_probe_runs_and_resumes(tmp_path):
     assert learned_reward_probe(run, 6, out=out, seeds=(0,), steps=5) == rows and out.read_text() == before   # nothing recomputed
     train("cartpole", "mpc-psrl", episodes=1, out=tmp_path / "oracle", progress=False, **TINY)
     with pytest.raises(ValueError, match="learned reward"): learned_reward_probe(tmp_path / "oracle", 6, seeds=(0,), steps=5)
+
+def test_learned_reward_fits_the_planners_reward_or_the_envs():
+    from ksrl.agent import PSRLAgent, default_config
+    from ksrl.envs import reward_fn
+    for env, target in [("cartpole", "planning"), ("cartpole", "env"), ("pendulum", "planning")]:
+        ag = PSRLAgent(default_config(env, "ksrl", oracle_reward=False, reward_target=target, max_steps=30))
+        ep, _ = ag.rollout(0); ag.append(ep)
+        D, got = ag.data, ag.reward_signal(slice(None))
+        if env == "cartpole" and target == "planning":   # cos(theta) - 0.01 x^2 on each observed transition, not the 0/1 reward
+            want = reward_fn(env, planning=True)(*(torch.from_numpy(D[k]) for k in ("S", "A", "S2"))).numpy().reshape(-1, 1)
+            assert not np.array_equal(got, D["R"])
+        else: want = D["R"]                               # elsewhere the planner's reward is the env's
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+        assert got.shape == (len(D["S"]), 1)

@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # The three proposed fixes of the targets that 06_agent's first runs missed (issue 9). Rerun: bash results/agents/fixes.sh
 # Each run resumes where it stopped; finished runs are skipped. One run at a time (1 torch thread each).
+# The learned-reward runs here fit the env's 0/1 reward (reward_target=env, the package's behaviour until commit a498413);
+# planning_reward.sh has the runs whose reward model learns the reward the oracle planner is given (the default since).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 KSRL=${KSRL:-.venv/bin/ksrl}
@@ -11,7 +13,7 @@ run() {   # run OUT ARGS...: train into OUT, resuming an unfinished run
 }
 # 1. cart-pole, learned reward: the reward model's residual of r in h (thin.reward_in_h), KSRL, 3 seeds
 for s in 0 1 2; do
-  run results/agents/envs/cartpole-learned-reward-r-in-h/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.reward_in_h=true
+  run results/agents/envs/cartpole-learned-reward-r-in-h/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.reward_in_h=true
 done
 # 2. pendulum: a 30-step look-ahead (MPC-PSRL's public code), both algorithms, 3 seeds
 for s in 0 1 2; do for a in mpc-psrl ksrl; do
@@ -24,23 +26,23 @@ done
 # 4. cart-pole, learned reward: the network on all data, the BLR on the dictionary (thin.net_data=all), KSRL, 3 seeds
 #    (the probe in 06_agent found KSRL's KSD-thinned dynamics dictionary, not the reward model, breaks planning)
 for s in 0 1 2; do
-  run results/agents/envs/cartpole-learned-reward-net-on-all-data/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.net_data=all
+  run results/agents/envs/cartpole-learned-reward-net-on-all-data/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.net_data=all
 done
 # 5. cart-pole, learned reward: the conditional score (s' block only; thin.score=conditional), KSRL, 3 seeds
 #    (06's state-spread check: the conditional score keeps less spread-out states than the joint one)
 for s in 0 1 2; do
-  run results/agents/envs/cartpole-learned-reward-conditional/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.score=conditional
+  run results/agents/envs/cartpole-learned-reward-conditional/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.score=conditional
 done
 # 6. cart-pole, learned reward: is it the dictionary's size or its choice? KSRL at larger floors (c = 0.5: 605 of 3,200,
 #    c = 1: 1,209) and a random dictionary of KSRL's default size (363), 3 seeds each
 for s in 0 1 2; do
   for c in 0.5 1; do
-    run results/agents/envs/cartpole-learned-reward-floor/ksrl-c$c/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.floor_c=$c
+    run results/agents/envs/cartpole-learned-reward-floor/ksrl-c$c/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.floor_c=$c
   done
-  run results/agents/envs/cartpole-learned-reward-floor/random-c0.3/s$s --env cartpole --algo random --seed $s --no-oracle-reward $LIGHT
+  run results/agents/envs/cartpole-learned-reward-floor/random-c0.3/s$s --env cartpole --algo random --seed $s --no-oracle-reward --set reward_target=env $LIGHT
 done
 # 7. cart-pole, learned reward, the conditional score (item 5) with the reward model on all data, and at the floor c = 1
 for s in 0 1 2; do
-  run results/agents/envs/cartpole-learned-reward-conditional-reward-on-all-data/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.score=conditional --set reward_data=all
-  run results/agents/envs/cartpole-learned-reward-floor/ksrl-conditional-c1/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward $LIGHT --set thin.score=conditional --set thin.floor_c=1
+  run results/agents/envs/cartpole-learned-reward-conditional-reward-on-all-data/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.score=conditional --set reward_data=all
+  run results/agents/envs/cartpole-learned-reward-floor/ksrl-conditional-c1/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.score=conditional --set thin.floor_c=1
 done
