@@ -69,8 +69,8 @@ class AgentConfig:
     planning_reward: bool = True     # cart-pole only: plan with cos(theta) - 0.01 x^2 (MPC-PSRL's), not the 0/1 env reward
     max_steps: int | None = None     # cut episodes to this many steps (tiny test runs); None: the task's horizon H
     reward_data: str = "dictionary"  # fit the learned reward on the "dictionary" (paper) or on "all" transitions seen
-    reward_target: str = "planning"  # learned reward only: learn the reward the oracle planner is given ("planning": cart-pole's
-                                     # cos(theta) - 0.01 x^2 with planning_reward, else the env's), or the env's reward ("env")
+    reward_target: str = "env"       # learned reward only: fit the env's reward ("env", the paper's r ~ R*(s, a)) or the reward the
+                                     # oracle planner is given ("planning": cart-pole's cos(theta) - 0.01 x^2; elsewhere the same)
     threads: int = 1                 # torch threads (1: small ops on 2 loaded cores collapse with 2, see 03_envs)
     device: str = "cpu"
     model: ModelConfig = ModelConfig()
@@ -350,6 +350,7 @@ class PSRLAgent:
 
     # -- resume -----------------------------------------------------------------------------------------------------
     def state_dict(self) -> dict:
+        "Everything a run needs to continue: episode, rows, data, dictionary, both models (network, optimiser, BLR), every RNG state."
         return dict(episode=self.episode, rows=self.rows, data=self.data, dictionary=self.dictionary,
                     scale=getattr(self, "scale", None), dvar=getattr(self, "dvar", None),
                     model=self.model.state_dict(), reward_model=None if self.reward_model is None else self.reward_model.state_dict(),
@@ -616,11 +617,11 @@ def agent_jobs(root, seeds=(0, 1, 2), envs=("cartpole", "pendulum", "reacher", "
             for algo in ("mpc-psrl", "ksrl"):
                 if env != "cartpole":   # cart-pole with the oracle reward: the floor sweep's runs (its defaults are one point)
                     jobs.append((root / f"{env}/{algo}/s{seed}", dict(env=env, algo=algo, seed=seed, **extra, **overrides)))
-                else:   # the learned reward fitting the env's 0/1 reward, and fitting the planner's reward (the default)
+                else:   # the learned reward fitting the env's 0/1 reward (the default), and fitting the planner's reward
                     jobs.append((root / f"{env}-learned-reward/{algo}/s{seed}",
-                                 dict(env=env, algo=algo, seed=seed, oracle_reward=False, reward_target="env", **overrides)))
-                    jobs.append((root / f"{env}-learned-planning-reward/{algo}/s{seed}",
                                  dict(env=env, algo=algo, seed=seed, oracle_reward=False, **overrides)))
+                    jobs.append((root / f"{env}-learned-planning-reward/{algo}/s{seed}",
+                                 dict(env=env, algo=algo, seed=seed, oracle_reward=False, reward_target="planning", **overrides)))
     return jobs
 
 def ablation_jobs(root, seeds=(0, 1, 2), **overrides) -> list:
@@ -629,8 +630,7 @@ def ablation_jobs(root, seeds=(0, 1, 2), **overrides) -> list:
     jobs = [(root / f"cartpole-{name}/ksrl/s{seed}", dict(env="cartpole", algo="ksrl", seed=seed, thin=th, **overrides))
             for seed in seeds for name, th in [("conditional-score", dict(score="conditional")), ("net-on-all-data", dict(net_data="all"))]]
     return jobs + [(root / f"cartpole-learned-reward-on-all-data/ksrl/s{seed}",   # the learned reward fitted on all data
-                    dict(env="cartpole", algo="ksrl", seed=seed, oracle_reward=False, reward_data="all", reward_target="env", **overrides))
-                   for seed in seeds]
+                    dict(env="cartpole", algo="ksrl", seed=seed, oracle_reward=False, reward_data="all", **overrides)) for seed in seeds]
 
 # %% ../nbs/06_agent.ipynb #efc00363
 import ksrl as _ksrl

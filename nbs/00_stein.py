@@ -262,6 +262,9 @@ def median_heuristic(x, max_points: int = 1000) -> float:
 # %%
 show_doc(IMQ)
 
+# %%
+show_doc(RadialKernel.stein_combine)
+
 
 # %% [markdown]
 # The closed form for one pair of points, straight from the boxed formula:

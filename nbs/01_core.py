@@ -29,6 +29,7 @@ _all_ = ["IMQ", "RBF", "stein_kernel_matrix", "median_heuristic"]  # re-exported
 # %%
 import matplotlib.pyplot as plt
 import pytest
+from ksrl import stein as ks_mod                   # the checks switch ks_mod.USE_NUMBA (the compiled loops or the torch passes)
 from scipy import integrate, special
 from goodpoints import kt as gp_kt, compress as gp_compress
 
@@ -509,7 +510,6 @@ print(f"lean = full on 40 random problems and on n = 3,000 (float64 and float32;
 # than the factor row, whose expanded $|x|^2+|y|^2-2x\cdot y$ cancels (measured below):
 
 # %%
-from ksrl import stein as ks_mod
 r = np.random.default_rng(21)
 worst = {(dt, fl): 0.0 for dt in (torch.float64, torch.float32) for fl in ("compiled", "factors")}
 for trial in range(30):

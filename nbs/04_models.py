@@ -461,6 +461,9 @@ class NeuralBLR:
         return self
 
 
+# %%
+show_doc(NeuralBLR.predict)
+
 # %% [markdown]
 # `noise_scale` multiplies the noise variance and the posterior is recomputed with it (the BLR's posterior depends on
 # $\sigma^2$), so a scaled model is the exact conjugate posterior for the scaled noise. Check: `NeuralBLR.predict` is the

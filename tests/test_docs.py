@@ -63,6 +63,10 @@ def test_a_page_for_every_notebook_in_map_order(site, manifest):
     assert [h for h in order if h in want] == want, f"navigation order {order} != {want}"
     assert (site / "cite.html").exists()
 
+def test_every_doc_link_has_a_target(manifest):
+    "The build reports no nbdev doc link without a target (a public name mentioned in prose but never documented)."
+    assert not [w for w in manifest["warnings"] if "no target" in w], manifest["warnings"]
+
 def test_search_index_covers_every_page(site, manifest):
     idx = json.loads((site / "search" / "search_index.json").read_text())
     locs = {d["location"].split("#")[0] for d in idx["docs"]}
@@ -229,6 +233,10 @@ def test_markdown_conversion_units():
     out = s.rewrite_links("[`IMQ`](https://ksrl-dev.github.io/ksrl/stein.html#imq) [`x`](https://ksrl-dev.github.io/ksrl/stein.html#nope) "
                           "[nb](00_stein.ipynb#imq)", "index")
     assert out == "[`IMQ`](stein.md#imq) `x` [nb](stein.md#imq)", out
+    assert len(s.warnings) == 1 and "#nope" in s.warnings[0]                 # a public name with no target is reported
+    out = s.rewrite_links("[`_raster`](https://ksrl-dev.github.io/ksrl/stein.html#_raster) "
+                          "[`A._b`](https://ksrl-dev.github.io/ksrl/stein.html#a._b)", "index")
+    assert out == "`_raster` `A._b`" and len(s.warnings) == 1, (out, s.warnings)  # private ones: plain code, no warning
     assert s.rewrite_links("see `00_stein` and `01_core`; [`00_stein`](x.md)", "index") == \
         "see [`00_stein`](stein.md) and `01_core`; [`00_stein`](x.md)"
 

@@ -225,7 +225,8 @@ class Site:
             stem = Path(page).stem if page else "index"
             if stem in self.pages and (not anchor or anchor[1:] in self.anchors(stem)):
                 return f"[{text}]({stem}.md{anchor})"
-            self.warnings.append(f"{here}: nbdev doc link to {page}{anchor} has no target here; shown as plain text")
+            if not anchor.lstrip("#").split(".")[-1].startswith("_"):   # private names are never documented: code, no link
+                self.warnings.append(f"{here}: nbdev doc link to {page}{anchor} has no target here; shown as plain text")
             return text
         def ipynb(m):
             text, nb, anchor = m.group(1), m.group(2), m.group(3) or ""

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The three proposed fixes of the targets that 06_agent's first runs missed (issue 9). Rerun: bash results/agents/fixes.sh
 # Each run resumes where it stopped; finished runs are skipped. One run at a time (1 torch thread each).
-# The learned-reward runs here fit the env's 0/1 reward (reward_target=env, the package's behaviour until commit a498413);
-# planning_reward.sh has the runs whose reward model learns the reward the oracle planner is given (the default since).
+# The learned-reward runs here fit the env's 0/1 reward (reward_target=env, the default; said explicitly);
+# planning_reward.sh has the runs whose reward model learns the reward the oracle planner is given.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 KSRL=${KSRL:-.venv/bin/ksrl}
