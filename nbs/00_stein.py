@@ -53,8 +53,8 @@ import ksrl.stein as _ks
 #
 # so integrating over a ball $B_R$ and applying the divergence theorem,
 #
-# $$\int_{B_R} p\,\mathcal A_p f\,dx = \oint_{\partial B_R} p\,f^\top n\,dS \;\xrightarrow[R\to\infty]{}\; 0
-# \qquad\text{whenever } p\,f\to0 \text{ fast enough } \big(R^{d-1}\sup_{|x|=R} p|f| \to 0\big)\text{ and } \mathbb E_p|\mathcal A_pf|<\infty .$$
+# $$\begin{gathered}\int_{B_R} p\,\mathcal A_p f\,dx = \oint_{\partial B_R} p\,f^\top n\,dS \;\xrightarrow[R\to\infty]{}\; 0\\
+# \text{whenever } p\,f\to0 \text{ fast enough } \big(R^{d-1}\sup_{|x|=R} p|f| \to 0\big)\text{ and } \mathbb E_p|\mathcal A_pf|<\infty .\end{gathered}$$
 #
 # Hence $\mathbb{E}_{x\sim p}[\mathcal A_p f(x)] = 0$. Under any other distribution $q$ the expectation is generally not
 # zero. A Monte Carlo check for a standard normal target ($s_p(x)=-x$), $f(x)=\sin(x)$ coordinate-wise and $d=3$, under
@@ -81,7 +81,7 @@ assert abs(vp.mean().item()) < 4 * se_p and abs(vq.mean().item() - exact_q) < 4 
 #
 # Applying the operator to both arguments of a base kernel $k$ gives (Liu, Lee & Jordan 2016)
 #
-# $$k_0(x,y) = s_p(x)^\top s_p(y)\,k(x,y) + s_p(x)^\top \nabla_y k(x,y) + s_p(y)^\top \nabla_x k(x,y) + \sum_{l=1}^d \frac{\partial^2 k(x,y)}{\partial x_l\,\partial y_l}.$$
+# $$\begin{aligned}k_0(x,y) = {}& s_p(x)^\top s_p(y)\,k(x,y) + s_p(x)^\top \nabla_y k(x,y)\\ &+ s_p(y)^\top \nabla_x k(x,y) + \sum_{l=1}^d \frac{\partial^2 k(x,y)}{\partial x_l\,\partial y_l}.\end{aligned}$$
 #
 # Side by side, the paper's typeset formula (§"Posterior Coreset Construction via KSD", eq. `stein kernel`) and the
 # corrected one this package implements:
@@ -123,16 +123,16 @@ def stein_kernel_autograd(k, x, y, sx, sy):
 # 1. **Reproducing property.** $f_l(x)=\langle f_l, k(x,\cdot)\rangle$, and for a differentiable kernel also
 #    $\partial_{x_l}f_l(x)=\langle f_l,\partial_{x_l}k(x,\cdot)\rangle$. So the Stein operator is an inner product,
 #
-# $$\mathcal A_pf(x)=\sum_l\big(s_{p,l}(x)f_l(x)+\partial_{x_l}f_l(x)\big)=\langle f,\xi(x)\rangle,\qquad
-# \xi_l(x)=s_{p,l}(x)\,k(x,\cdot)+\partial_{x_l}k(x,\cdot)\in\mathcal H .$$
+# $$\begin{gathered}\mathcal A_pf(x)=\sum_l\big(s_{p,l}(x)f_l(x)+\partial_{x_l}f_l(x)\big)=\langle f,\xi(x)\rangle,\\
+# \xi_l(x)=s_{p,l}(x)\,k(x,\cdot)+\partial_{x_l}k(x,\cdot)\in\mathcal H .\end{gathered}$$
 #
 # 2. **Expectation inside.** If $\mathbb E_q\lVert\xi(x)\rVert<\infty$ the expectation passes into the inner product:
 #    $\mathbb E_q[\mathcal A_pf]=\langle f,\mathbb E_q\xi\rangle$.
 # 3. **Supremum over the unit ball.** By Cauchy–Schwarz, attained at $f^\star=\mathbb E_q\xi/\lVert\mathbb E_q\xi\rVert$,
 #
-# $$\mathrm{KSD}(q,p)=\sup_{\lVert f\rVert\le1}\mathbb E_q[\mathcal A_pf]=\lVert\mathbb E_q\xi\rVert,\qquad
-# \mathrm{KSD}^2=\langle\mathbb E_{x\sim q}\xi(x),\mathbb E_{y\sim q}\xi(y)\rangle=\mathbb E_{x,y\sim q}\,k_0(x,y),\quad
-# k_0(x,y)=\langle\xi(x),\xi(y)\rangle .$$
+# $$\begin{gathered}\mathrm{KSD}(q,p)=\sup_{\lVert f\rVert\le1}\mathbb E_q[\mathcal A_pf]=\lVert\mathbb E_q\xi\rVert,\\
+# \mathrm{KSD}^2=\langle\mathbb E_{x\sim q}\xi(x),\mathbb E_{y\sim q}\xi(y)\rangle=\mathbb E_{x,y\sim q}\,k_0(x,y),\qquad
+# k_0(x,y)=\langle\xi(x),\xi(y)\rangle .\end{gathered}$$
 #
 #    Expanding $\langle\xi(x),\xi(y)\rangle$ with the reproducing property once more ($\langle k(x,\cdot),k(y,\cdot)\rangle=k(x,y)$,
 #    $\langle\partial_{x_l}k(x,\cdot),k(y,\cdot)\rangle=\partial_{x_l}k(x,y)$, $\langle\partial_{x_l}k(x,\cdot),\partial_{y_l}k(y,\cdot)\rangle=\partial_{x_l}\partial_{y_l}k(x,y)$)
@@ -168,7 +168,7 @@ def stein_kernel_autograd(k, x, y, sx, sy):
 #
 # * **IMQ** $k=(c^2+q)^\beta$: $\varphi'=\beta(c^2+q)^{\beta-1}$, $\varphi''=\beta(\beta-1)(c^2+q)^{\beta-2}$, so
 #
-# $$k_0^{\rm IMQ} = (c^2+q)^\beta s_x^\top s_y + \frac{2\beta(c^2+q)^{\beta-1}}{\ell^2}(s_y-s_x)^\top u - \frac{2\beta d}{\ell^2}(c^2+q)^{\beta-1} - \frac{4\beta(\beta-1)q}{\ell^2}(c^2+q)^{\beta-2}.$$
+# $$\begin{aligned}k_0^{\rm IMQ} = {}&(c^2+q)^\beta s_x^\top s_y + \frac{2\beta(c^2+q)^{\beta-1}}{\ell^2}(s_y-s_x)^\top u\\ &- \frac{2\beta d}{\ell^2}(c^2+q)^{\beta-1} - \frac{4\beta(\beta-1)q}{\ell^2}(c^2+q)^{\beta-2}.\end{aligned}$$
 #
 #   Default $c=1,\beta=-\tfrac12$: Gorham & Mackey (2017) show that KSDs with a Gaussian kernel fail to detect
 #   non-convergence for $d\ge3$, while IMQ with $-1<\beta<0$ does detect it.
@@ -468,8 +468,8 @@ def _plain_block(kernel, x, s, y, sy):
 #   $[x_i,\ s_i,\ -s_i^\top x_i,\ 1]\cdot\kappa_1[s_j,\ y_j,\ 1,\ -s_j^\top y_j+\kappa_2/\kappa_1]$ is $\kappa_1(s_j-s_i)^\top u+\kappa_2$.
 # * **Rewrite the combine for few passes.** With $q/b=1-c^2/b$, the IMQ line of the boxed formula is
 #
-# $$k_0=b^{\beta-1}\Big[b\,s_x^\top s_y+\kappa_1(s_y-s_x)^\top u+\kappa_2+\frac{\kappa_3}{b}\Big],\quad
-# \kappa_1=\frac{2\beta}{\ell^2},\ \kappa_2=-\frac{2\beta d+4\beta(\beta-1)}{\ell^2},\ \kappa_3=\frac{4\beta(\beta-1)c^2}{\ell^2},$$
+# $$\begin{gathered}k_0=b^{\beta-1}\Big[b\,s_x^\top s_y+\kappa_1(s_y-s_x)^\top u+\kappa_2+\frac{\kappa_3}{b}\Big],\\
+# \kappa_1=\frac{2\beta}{\ell^2},\quad \kappa_2=-\frac{2\beta d+4\beta(\beta-1)}{\ell^2},\quad \kappa_3=\frac{4\beta(\beta-1)c^2}{\ell^2},\end{gathered}$$
 #
 #   which for $\beta=-\tfrac12$ is six cheap passes: bracket $\leftarrow$ ss$\cdot b$ $+$ lin, $1/b$, bracket $+=\kappa_3/b$,
 #   $b^{-3/2}=\sqrt{1/b}\cdot(1/b)$, out $=b^{-3/2}\cdot$bracket (measured: `rsqrt` and `addcmul` are slower in float64 than these). RBF: one product gives $h=-q/2$, another $s_x^\top s_y-(s_y-s_x)^\top u/\ell^2+d/\ell^2$, and
@@ -828,7 +828,7 @@ plt.tight_layout(); plt.show()
 # the RL dictionary needs (its $(s,a)$ come from a changing policy). Taking the supremum over $g$ in the unit ball of the
 # RKHS of $k$ gives, with the same steps as for the full kernel, the **conditional Stein kernel**
 #
-# $$k_0^Y(h,h') = s_Y(h)^\top s_Y(h')\,k(h,h') + s_Y(h)^\top\nabla_{y'}k(h,h') + s_Y(h')^\top\nabla_{y}k(h,h') + \sum_{l\in Y}\frac{\partial^2 k(h,h')}{\partial y_l\,\partial y'_l}.$$
+# $$\begin{aligned}k_0^Y(h,h') = {}& s_Y(h)^\top s_Y(h')\,k(h,h') + s_Y(h)^\top\nabla_{y'}k(h,h')\\ &+ s_Y(h')^\top\nabla_{y}k(h,h') + \sum_{l\in Y}\frac{\partial^2 k(h,h')}{\partial y_l\,\partial y'_l}.\end{aligned}$$
 #
 # The base kernel still sees all of $h$ (so the discrepancy compares transitions from similar state-actions); only the
 # derivatives are restricted. For a radial kernel $k=\varphi(q)$, $q=\lVert h-h'\rVert^2/\ell^2$, the first three terms are the

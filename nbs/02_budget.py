@@ -294,8 +294,8 @@ for k in (10, 100, 1000, 10_000):
 # The proof of Theorem 1 (appendix) runs: Lemma 1 bounds the value error by KSD; Lemma 2 bounds
 # $\mathbb{E}\,\mathrm{KSD}(\mathcal{D}_k)\le\mathcal{O}(\sqrt{k\log k}/f(k))$; summing over $K=\lceil T/H\rceil$ episodes,
 #
-# $$\mathbb{E}[\mathrm{Regret}_T]\le dH^2R_{\max}\sum_{k=1}^{K}\frac{\sqrt{k\log k}}{f(k)}=dH^2R_{\max}\sum_{k=1}^{K}k^{-\alpha/2}
-#   \le dH^2R_{\max}\frac{K^{1-\alpha/2}}{1-\alpha/2}.$$
+# $$\begin{aligned}\mathbb{E}[\mathrm{Regret}_T]&\le dH^2R_{\max}\sum_{k=1}^{K}\frac{\sqrt{k\log k}}{f(k)}=dH^2R_{\max}\sum_{k=1}^{K}k^{-\alpha/2}\\
+#   &\le dH^2R_{\max}\frac{K^{1-\alpha/2}}{1-\alpha/2}.\end{aligned}$$
 #
 # We check each step numerically on a grid of $K$, $H$ and $\alpha$, starting inside Lemma 2. First what the paper states, and
 # what its proofs assume.
@@ -342,7 +342,7 @@ for k in (10, 100, 1000, 10_000):
 # Adding episode $k$'s $q$ points and thinning with budget $\epsilon_k$ gives the proof's one-episode recursion (its eq. *recursion*)
 # for $x_k:=\mathrm{KSD}^2(\Lambda_{\mathcal{D}_k})$:
 #
-# $$x_k\le a_k\,x_{k-1}+c_k+\epsilon_k,\qquad a_k=\Big(\frac{n_{k-1}}{n_{k-1}+q}\Big)^2\Big(1+\frac q{r_k}\Big),\qquad c_k=\frac{q\,(S_k^2+r_k\lVert f_k\rVert^2_{\mathcal{K}_0})}{(n_{k-1}+q)^2}.$$
+# $$\begin{gathered}x_k\le a_k\,x_{k-1}+c_k+\epsilon_k,\\ a_k=\Big(\frac{n_{k-1}}{n_{k-1}+q}\Big)^2\Big(1+\frac q{r_k}\Big),\qquad c_k=\frac{q\,(S_k^2+r_k\lVert f_k\rVert^2_{\mathcal{K}_0})}{(n_{k-1}+q)^2}.\end{gathered}$$
 #
 # Unrolled from $x_0=0$ (induction on $k$: substitute the bound for $x_{k-1}$ into the one for $x_k$),
 #
@@ -350,8 +350,8 @@ for k in (10, 100, 1000, 10_000):
 #
 # With $1+u\le e^u$, every product of the $(1+q/r_{j+1})$ is at most $\exp\big(q\sum_{j\le k}1/r_j\big)$, which comes out of the sum:
 #
-# $$\mathbb{E}\,x_k\le e^{\,q\sum_{j\le k}1/r_j}\,(T_1+T_2),\qquad T_1=\mathbb{E}\sum_{i=1}^{k}c_i\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+q}\Big)^2,\qquad
-#   T_2=\mathbb{E}\sum_{i=1}^{k}\epsilon_i\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+q}\Big)^2.$$
+# $$\begin{gathered}\mathbb{E}\,x_k\le e^{\,q\sum_{j\le k}1/r_j}\,(T_1+T_2),\\ T_1=\mathbb{E}\sum_{i=1}^{k}c_i\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+q}\Big)^2,\qquad
+#   T_2=\mathbb{E}\sum_{i=1}^{k}\epsilon_i\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+q}\Big)^2.\end{gathered}$$
 #
 # $T_1$ is the sampling term, $T_2$ the price of thinning. Check of the unrolling: iterate the recursion with equality on random
 # coefficients and compare with the closed sum (an off-by-one in the product's range would fail), then the exponential bound:
@@ -502,8 +502,8 @@ print("sum / integral bound at K = 10^6:", {a: round(r, 5) for a, K, r in rows i
 # **Any $K$, in bounded memory.** Adding $K$ terms one by one in one array needs $16K$ bytes ($K=10^9$: 16 GB). So
 # `regret_sum` adds the first $N=10^6$ terms that way and the rest by the Euler–Maclaurin formula with $f(x)=x^{-s}$, $s=\alpha/2$:
 #
-# $$\sum_{k=N+1}^{K}f(k)=\int_N^K f+\frac{f(K)-f(N)}2+\frac{f'(K)-f'(N)}{12}-\frac{f'''(K)-f'''(N)}{720}+R,\qquad
-#   |R|\le\frac{1}{720}\int_N^K|f^{(4)}|\le\frac{s(s+1)(s+2)}{720\,N^{s+3}}$$
+# $$\begin{aligned}\sum_{k=N+1}^{K}f(k)&=\int_N^K f+\frac{f(K)-f(N)}2+\frac{f'(K)-f'(N)}{12}\\ &\quad-\frac{f'''(K)-f'''(N)}{720}+R,\\
+#   |R|&\le\frac{1}{720}\int_N^K|f^{(4)}|\le\frac{s(s+1)(s+2)}{720\,N^{s+3}}\end{aligned}$$
 #
 # (the periodic Bernoulli function $\tilde B_4$ is bounded by $|B_4|=1/30$), below $10^{-22}$ for every $\alpha$ — far below the float
 # rounding of a sum that exceeds $10^3$. Checked against the exact sum (added in blocks of $10^6$, `math.fsum` over the blocks) at
@@ -562,7 +562,7 @@ assert violations > 0 and regret_sum(2, 0) > (1 + 1 / 7) / 1   # T = H + 1, H = 
 #
 # Multiplying by $dH^2R_{\max}$: $dH^2R_{\max}\frac{(T/H)^{1-\alpha/2}}{1-\alpha/2}=\frac{dR_{\max}}{1-\alpha/2}T^{1-\alpha/2}H^{1+\alpha/2}$, so
 #
-# $$\mathbb{E}[\mathrm{Regret}_T]=\mathcal{O}\big(dH^{1+\alpha/2}T^{1-\alpha/2}\big),\qquad M(T)\ge f(K)=\Big(\frac TH\Big)^{\frac{1+\alpha}{2}}\sqrt{\log\tfrac TH}=\tilde\Omega\big(T^{\frac{1+\alpha}2}\big).$$
+# $$\begin{gathered}\mathbb{E}[\mathrm{Regret}_T]=\mathcal{O}\big(dH^{1+\alpha/2}T^{1-\alpha/2}\big),\\ M(T)\ge f(K)=\Big(\frac TH\Big)^{\frac{1+\alpha}{2}}\sqrt{\log\tfrac TH}=\tilde\Omega\big(T^{\frac{1+\alpha}2}\big).\end{gathered}$$
 #
 # No logarithm survives in the regret for any $\alpha\in[0,1]$ (the $\log k$ of $f$ cancels against Lemma 2's); the coreset
 # order keeps $\sqrt{\log}$, hence the tilde, and hides $H^{-(1+\alpha)/2}$. Exact exponents come back as fractions for

@@ -548,8 +548,8 @@ np.testing.assert_allclose(d.site("fingertip").xpos, [0.1 + 0.4 + 0.321 + 0.1, 0
 # restate. Each body $b$ has a fixed offset $(\mathbf{t}_b, R_b)$ in its parent's frame; a hinge joint with axis
 # $\mathbf{n}$ through anchor $\mathbf{c}$ (body frame) and angle $q-q_0$ rotates the body about that anchor:
 #
-# $$p_b = p_{\rm parent} + R_{\rm parent}\mathbf{t}_b,\quad R \leftarrow R_{\rm parent}R_b,\qquad
-#   \text{per joint: } p_b \leftarrow p_b + R\,(\mathbf{c} - J\mathbf{c}),\ R\leftarrow R J,$$
+# $$\begin{gathered}p_b = p_{\rm parent} + R_{\rm parent}\mathbf{t}_b,\quad R \leftarrow R_{\rm parent}R_b,\\
+#   \text{per joint: } p_b \leftarrow p_b + R\,(\mathbf{c} - J\mathbf{c}),\ R\leftarrow R J,\end{gathered}$$
 #
 # with Rodrigues' formula $J = I + \sin\phi\,[\mathbf{n}]_\times + (1-\cos\phi)[\mathbf{n}]_\times^2$, $\phi = q-q_0$; the site
 # is at $p_b + R\,\mathbf{t}_{\rm site}$. All offsets, axes, anchors and reference angles are **read from the compiled

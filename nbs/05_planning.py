@@ -549,7 +549,7 @@ assert lag["truncnorm"] <= 1 < lag["pets"]
 #
 # and the objective is minus the quadratic cost scored on the next state, as `rollout_return` scores rewards:
 #
-# $$J(u_{0:T-1}) = -\sum_{t=0}^{T-1}\big(x_{t+1}^\top Q x_{t+1} + u_t^\top R u_t\big),\qquad Q = \mathrm{diag}(1, 0.1),\ R = 0.1,\ T = 10 .$$
+# $$\begin{gathered}J(u_{0:T-1}) = -\sum_{t=0}^{T-1}\big(x_{t+1}^\top Q x_{t+1} + u_t^\top R u_t\big),\\ Q = \mathrm{diag}(1, 0.1),\quad R = 0.1,\quad T = 10 .\end{gathered}$$
 #
 # **Riccati recursion.** Let $V_t(x) = x^\top P_t x$ be the optimal cost still to come from $x$ at step $t$, with $P_T = 0$
 # (no terminal cost). Writing $x' = Ax + Bu$ and $S_t = Q + P_{t+1}$,

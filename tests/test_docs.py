@@ -471,6 +471,15 @@ PAGE_STATE = r"""(async () => {
     raw_tex: (prose.textContent.match(/\\\(|\\\[|\\begin\{/g) || []).length,
     figures: imgs.filter(i => i.naturalWidth > 0 && i.closest('.ksrl-figure')).length,
     broken_images: imgs.filter(i => !(i.naturalWidth > 0)).map(i => i.getAttribute('src')),
+    // at 1280 px nothing may be cut off: the page does not scroll sideways, signatures and tables fit their column, and a
+    // display equation wider than its column scrolls (overflow-x auto) instead of being clipped
+    page_overflow: document.documentElement.scrollWidth - document.documentElement.clientWidth,
+    cut_off: [...document.querySelectorAll('article .ksrl-output-md pre, article table, article mjx-container[display="true"]')]
+      .filter(e => e.scrollWidth > e.clientWidth + 1 &&
+                   (e.tagName !== 'MJX-CONTAINER' || !['auto', 'scroll'].includes(getComputedStyle(e).overflowX)))
+      .map(e => e.tagName.toLowerCase() + ': ' + e.textContent.trim().slice(0, 60)),
+    wide_maths: [...document.querySelectorAll('article mjx-container[display="true"]')]
+      .filter(e => e.scrollWidth > e.clientWidth + 1).map(e => e.textContent.trim().slice(0, 60)),
     nav_links: document.querySelectorAll('.md-nav--primary a.md-nav__link').length,
     search: document.querySelector('input.md-search__input') !== null,
   };
@@ -516,6 +525,8 @@ def test_page_in_chromium(browser, nb, stem, title):
     assert not st["raw_dollars"], f"{stem}.html: raw $$ left in the rendered page"
     assert not st["raw_tex"], f"{stem}.html: {st['raw_tex']} pieces of untypeset TeX (\\( \\[ \\begin) left in the page"
     assert not st["broken_images"], f"{stem}.html: images that did not load: {st['broken_images']}"
+    assert st["page_overflow"] <= 0 and not st["cut_off"], f"{stem}.html at 1280 px: page {st['page_overflow']} px too wide; cut off: {st['cut_off']}"
+    assert not st["wide_maths"], f"{stem}.html at 1280 px: display maths wider than the column (split it into lines): {st['wide_maths']}"
     if st["arithmatex"]:
         assert st["mathjax"] == "done", f"{stem}.html: MathJax did not finish"
         assert st["mjx"] >= st["arithmatex"], f"{stem}.html: {st['arithmatex']} maths, only {st['mjx']} typeset"
