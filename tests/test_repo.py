@@ -40,3 +40,12 @@ def test_no_settings_ini_and_nbdev_config_in_pyproject():
 def test_ci_calls_the_readme_test_command():
     ci, readme = (ROOT / ".ci" / "run").read_text(), (ROOT / "README.md").read_text()
     assert "python3 dev.py test" in ci and "python3 dev.py test" in readme
+
+@pytest.mark.parametrize("nb_path", NBS, ids=lambda p: p.name)
+def test_saved_outputs_carry_no_local_paths_or_progress_bars(nb_path):
+    "What the docs show from saved outputs: no machine-specific paths (warnings' file names) and no tqdm redraws."
+    import json, re
+    bad = re.compile(r"/work/|/root/|/home/|site-packages|\d+(\.\d+)?(it/s|s/it)\]")
+    hits = [(i, bad.search(json.dumps(o)).group(0)) for i, c in enumerate(json.loads(nb_path.read_text())["cells"])
+            for o in c.get("outputs", []) if bad.search(json.dumps(o))]
+    assert not hits, f"{nb_path.name}: outputs of cells {hits} (rerun with progress bars off and warnings handled)"
