@@ -445,10 +445,11 @@ def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None
             now = dict(commit=git_commit(), python=platform.python_version(), torch=torch.__version__,
                        machine=platform.machine(), written=time.strftime("%Y-%m-%d %H:%M:%S"))
             if not resume: meta = dict(config=asdict(cfg), **now)
-            else:                          # the run's first commit stays; each resume that has work left is recorded
+            elif agent.episode < cfg.episodes:   # the run's first commit stays; each resume that has work left is recorded
                 meta = {**json.loads((out / "config.json").read_text()), "config": asdict(cfg)}   # `episodes` may have grown
-                if agent.episode < cfg.episodes: meta.setdefault("resumed", []).append(dict(from_episode=agent.episode + 1, **now))
-            _atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
+                meta.setdefault("resumed", []).append(dict(from_episode=agent.episode + 1, **now))
+            else: meta = None                    # a finished run: its config.json is left as it is
+            if meta is not None: _atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
         bar = tqdm(total=cfg.episodes + 1, initial=agent.episode + 1, desc=f"{cfg.algo} {cfg.env} seed {cfg.seed}", disable=not progress)
         while agent.episode < cfg.episodes:
             row = agent.run_episode(progress)
@@ -683,7 +684,8 @@ def plot_floor_sweep(root, path=None, last: int = 3):
 
 # %% ../nbs/06_agent.ipynb #a361ded7
 TARGETS = {"cartpole": (3, 150.0), "cartpole-learned-reward": (3, 150.0), "cartpole-learned-reward-r-in-h": (3, 150.0),
-           "cartpole-learned-reward-net-on-all-data": (3, 150.0),
+           "cartpole-learned-reward-net-on-all-data": (3, 150.0), "cartpole-learned-reward-conditional": (3, 150.0),
+           "cartpole-learned-planning-reward": (3, 150.0),
            "pendulum": (3, -400.0), "pendulum-horizon-30": (3, -400.0), "reacher": (5, -60.0), "pusher": (5, None)}
 
 def env_table(roots) -> list[dict]:

@@ -578,10 +578,11 @@ def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None
             now = dict(commit=git_commit(), python=platform.python_version(), torch=torch.__version__,
                        machine=platform.machine(), written=time.strftime("%Y-%m-%d %H:%M:%S"))
             if not resume: meta = dict(config=asdict(cfg), **now)
-            else:                          # the run's first commit stays; each resume that has work left is recorded
+            elif agent.episode < cfg.episodes:   # the run's first commit stays; each resume that has work left is recorded
                 meta = {**json.loads((out / "config.json").read_text()), "config": asdict(cfg)}   # `episodes` may have grown
-                if agent.episode < cfg.episodes: meta.setdefault("resumed", []).append(dict(from_episode=agent.episode + 1, **now))
-            _atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
+                meta.setdefault("resumed", []).append(dict(from_episode=agent.episode + 1, **now))
+            else: meta = None                    # a finished run: its config.json is left as it is
+            if meta is not None: _atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
         bar = tqdm(total=cfg.episodes + 1, initial=agent.episode + 1, desc=f"{cfg.algo} {cfg.env} seed {cfg.seed}", disable=not progress)
         while agent.episode < cfg.episodes:
             row = agent.run_episode(progress)
@@ -958,7 +959,8 @@ else: print(f"no runs under {sweep_root} yet: run the sweep command above")
 # %%
 #| export
 TARGETS = {"cartpole": (3, 150.0), "cartpole-learned-reward": (3, 150.0), "cartpole-learned-reward-r-in-h": (3, 150.0),
-           "cartpole-learned-reward-net-on-all-data": (3, 150.0),
+           "cartpole-learned-reward-net-on-all-data": (3, 150.0), "cartpole-learned-reward-conditional": (3, 150.0),
+           "cartpole-learned-planning-reward": (3, 150.0),
            "pendulum": (3, -400.0), "pendulum-horizon-30": (3, -400.0), "reacher": (5, -60.0), "pusher": (5, None)}
 
 def env_table(roots) -> list[dict]:
@@ -1175,3 +1177,54 @@ if (probe_run / "checkpoint.pt").exists():
     print(f"{'condition':30} {'returns (3 seeds)':>22} {'mean':>6}")
     for name, v in by.items(): print(f"{name:30} {str([round(x) for x in v]):>22} {np.mean(v):6.1f}")
 else: print(f"{probe_run}/checkpoint.pt is not there: run `ksrl sweep agents` first")
+
+# %% [markdown]
+# **Every fix tried for the learned reward, in one figure.** Each point is one configuration on cart-pole with the learned
+# reward (3 seeds, `LIGHT_CEM`): the mean over seeds of the return over the last 3 episodes (bar: min–max over seeds)
+# against the final dictionary size. The commands: `ksrl sweep agents` (the defaults), `results/agents/fixes.sh` (items 1 and
+# 4–7) and `results/agents/planning_reward.sh` (the reward model fitting the planner's cos θ − 0.01x² instead of the env's
+# 0/1 reward). Configurations with fewer than 3 finished seeds are drawn hollow.
+
+# %%
+LEARNED_VARIANTS = [   # (label, folder under results/agents/envs)
+    ("MPC-PSRL", "cartpole-learned-reward/mpc-psrl"), ("KSRL (defaults)", "cartpole-learned-reward/ksrl"),
+    ("KSRL, reward residual in h", "cartpole-learned-reward-r-in-h/ksrl"),
+    ("KSRL, network on all data", "cartpole-learned-reward-net-on-all-data/ksrl"),
+    ("KSRL, reward model on all data", "cartpole-learned-reward-on-all-data/ksrl"),
+    ("KSRL, conditional score", "cartpole-learned-reward-conditional/ksrl"),
+    ("KSRL, conditional, reward on all data", "cartpole-learned-reward-conditional-reward-on-all-data/ksrl"),
+    ("KSRL, floor c = 0.5", "cartpole-learned-reward-floor/ksrl-c0.5"), ("KSRL, floor c = 1", "cartpole-learned-reward-floor/ksrl-c1"),
+    ("random dictionary, KSRL's size", "cartpole-learned-reward-floor/random-c0.3"),
+    ("MPC-PSRL, planner's reward learned", "cartpole-learned-planning-reward/mpc-psrl"),
+    ("KSRL, planner's reward learned", "cartpole-learned-planning-reward/ksrl")]
+
+def variant_rows(root, last=3, episodes=15):
+    out = []
+    for label, sub in LEARNED_VARIANTS:
+        runs = [read_metrics(d) for d in run_dirs(Path(root) / sub)]
+        runs = [rows for rows in runs if len(rows) == episodes + 1]          # finished runs only
+        if not runs: continue
+        ret = [float(np.mean([r["return"] for r in rows[-last:]])) for rows in runs]
+        out.append(dict(label=label, seeds=len(runs), size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
+                        ret=float(np.mean(ret)), lo=min(ret), hi=max(ret)))
+    return out
+
+vrows = variant_rows(RESULTS / "envs")
+print(f"{'configuration':40} {'seeds':>5} {'size':>6} {'last-3 return':>13} {'min':>5} {'max':>5}")
+for v in vrows: print(f"{v['label']:40} {v['seeds']:5d} {v['size']:6.0f} {v['ret']:13.1f} {v['lo']:5.0f} {v['hi']:5.0f}")
+if vrows:
+    fig, ax = plt.subplots(figsize=(8.5, 5))
+    for i, v in enumerate(vrows):
+        c = "C1" if v["label"].startswith("MPC") else ("C2" if v["label"].startswith("random") else "C0")
+        ax.errorbar(v["size"], v["ret"], yerr=[[v["ret"] - v["lo"]], [v["hi"] - v["ret"]]], fmt="o", color=c, capsize=3,
+                    mfc=c if v["seeds"] >= 3 else "white")
+        ax.annotate(v["label"], (v["size"], v["ret"]), textcoords="offset points", xytext=(6, 3 - 9 * (i % 2)), fontsize=7)
+    ax.axhline(150, color="k", ls=":", lw=1); ax.text(ax.get_xlim()[0], 153, " target 150", fontsize=8)
+    ax.set_xscale("log"); ax.set_xlabel("final dictionary size (transitions; all data = 3,200)")
+    ax.set_ylabel("return, mean of the last 3 episodes"); ax.set_ylim(0, 210)
+    ax.set_title("cart-pole, learned reward: every configuration tried (marker: mean over seeds; bar: min–max)")
+    plt.show()
+    mpc = next(v for v in vrows if v["label"] == "MPC-PSRL")
+    ksrl_best = max((v for v in vrows if v["label"].startswith("KSRL") and v["seeds"] >= 3), key=lambda v: v["ret"])
+    print(f"best KSRL configuration: {ksrl_best['label']} ({ksrl_best['ret']:.0f} at {ksrl_best['size']:.0f} points); MPC-PSRL {mpc['ret']:.0f}")
+    assert ksrl_best["ret"] < 150   # what the text below says: no KSRL configuration reached the target

@@ -190,7 +190,11 @@ for name, (env_id, d_s, d_a, H) in dict(cartpole=("ksrl/CartPole-v0", 4, 1, 200)
 # bundled MathJax (Quarto, which `nbdev-docs` uses, cannot be installed here; `nbs/_quarto.yml` stays valid for machines
 # that have it). `tests/test_docs.py` builds it and checks every page in headless Chromium. Open `docs/index.html`
 # directly, or serve it for search (which a browser will not run from disk): `python3 -m http.server -d docs 8000`,
-# then http://localhost:8000/index.html — each page says so when opened from disk.
+# then http://localhost:8000/index.html — each page says so when opened from disk. The notebook → Markdown step is this
+# repo's own (`tools/build_docs.py`): nbconvert's Markdown exporter was tried on nbdev's processed notebooks and leaves what
+# Quarto would handle undone — 34 `#|` option lines in `00_stein`'s code and 74 in `06_agent`'s, the frontmatter as text,
+# outputs as unlabelled indented blocks, and it rejects nbdev's execution metadata — so the glue it would need is the
+# converter itself; the converter's maths, link and layout handling are tested on the built pages instead.
 #
 # **README.** `README.md` is generated from this notebook (`nbs/index.ipynb`) with
 # `.venv/bin/python tools/make_readme.py`; a test fails when they drift. (`nbdev-readme` needs Quarto,

@@ -61,8 +61,10 @@ def test_existing_folder_needs_resume_or_force_and_loses_nothing(tmp_path):
     with pytest.raises(ValueError, match="not both"): train("cartpole", "ksrl", out=tmp_path, resume=True, force=True, **TINY)
     assert (tmp_path / "metrics.csv").read_text() == before
     meta = json.loads((tmp_path / "config.json").read_text())
+    (tmp_path / "config.json").write_text(json.dumps(meta))         # a run saved before a field existed, say: other bytes
+    saved = (tmp_path / "config.json").read_bytes()
     train("cartpole", "ksrl", episodes=1, out=tmp_path, resume=True, progress=False, **TINY)   # finished: nothing to do
-    assert json.loads((tmp_path / "config.json").read_text()) == meta                          # and nothing rewritten
+    assert (tmp_path / "config.json").read_bytes() == saved                                     # and nothing rewritten
     rows = train("cartpole", "ksrl", episodes=2, out=tmp_path, resume=True, progress=False, **TINY)   # episodes may grow
     assert len(rows) == 3 and (tmp_path / "metrics.csv").read_text().startswith(before.splitlines()[0])
     after = json.loads((tmp_path / "config.json").read_text())
