@@ -41,8 +41,11 @@ for s in 0 1 2; do
   done
   run results/agents/envs/cartpole-learned-reward-floor/random-c0.3/s$s --env cartpole --algo random --seed $s --no-oracle-reward --set reward_target=env $LIGHT
 done
-# 7. cart-pole, learned reward, the conditional score (item 5) with the reward model on all data, and at the floor c = 1
+# 7. cart-pole, learned reward, the conditional score (item 5) with the reward model on all data
 for s in 0 1 2; do
   run results/agents/envs/cartpole-learned-reward-conditional-reward-on-all-data/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.score=conditional --set reward_data=all
+done
+# 8. cart-pole, learned reward: the conditional score (item 5) at the floor c = 1 (1,209 of 3,200): size or choice?
+for s in 0 1 2; do
   run results/agents/envs/cartpole-learned-reward-floor/ksrl-conditional-c1/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.score=conditional --set thin.floor_c=1
 done
