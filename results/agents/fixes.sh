@@ -49,3 +49,7 @@ done
 for s in 0 1 2; do
   run results/agents/envs/cartpole-learned-reward-floor/ksrl-conditional-c1/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.score=conditional --set thin.floor_c=1
 done
+# 9. cart-pole, learned reward: the conditional score with the reward's residual in h (the paper thins for P and R together)
+for s in 0 1 2; do
+  run results/agents/envs/cartpole-learned-reward-conditional-r-in-h/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.score=conditional --set thin.reward_in_h=true
+done
