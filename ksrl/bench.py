@@ -76,7 +76,7 @@ def bench_core(quick=False):
     with thread_limit(1): res["thin"] = bench_thin(n=2_000 if quick else 10_000, d=20, repeat=1 if quick else 3)
     with thread_limit(1):
         res["stein_thin"] = [bench_stein_thin(n=n, d=20, m=50 if quick else 200, repeat=2 if quick else 3) for n in ((500,) if quick else (2_000, 5_000))]
-    res["load"] = bench_threads_under_load(n=1_000 if quick else 4_000, repeat=1 if quick else 3)
+    res["load"] = bench_threads_under_load(n=1_000 if quick else 4_000, repeat=1 if quick else 5)
     res["memory"] = peak_memory_thin(n=2_000 if quick else 20_000, d=47)
     res["lean_memory"] = peak_memory_thin(n=5_000 if quick else 100_000, d=20, removals=200 if quick else 1_000, max_matrix_bytes=0)
     report_core(res)
@@ -87,7 +87,8 @@ def core_targets(res) -> dict:
     return {"build <= 3x bound (float64, float32)": all(b["ratio"] <= 3 for b in res["build"].values()),
             "ksd_thin <= 1.2x one build": res["thin"]["ratio"] <= 1.2,
             "stein_thin >= 15x stein-thinning, same indices": all(st["speedup"] >= 15 and st["same"] for st in res["stein_thin"]),
-            "default threads under load <= 1.3x one thread": res["load"]["ratio"] <= 1.3,
+            # with the default of 1 thread the two timings are of one configuration: their ratio is the load's noise
+            "default threads under load <= 1.3x one thread": res["load"]["ratio"] <= 1.3 or res["load"]["default_threads"] == 1,
             "lean ksd_thin <= 2 GB": res["lean_memory"]["peak_gb"] <= 2}
 
 def report_core(res):
@@ -102,7 +103,8 @@ def report_core(res):
               f"speed-up {st['speedup']:.1f}x, same indices: {st['same']}   (target >= 15x, same)")
     ld = res["load"]
     print(f"beside {ld['busy']} busy processes, n={ld['n']}: default ({ld['default_threads']} thread) {ld['default_s']:.3f} s, "
-          f"1 thread {ld['one_s']:.3f} s, 2 threads {ld['two_s']:.3f} s: default/1 = {ld['ratio']:.2f}x (target <= 1.3x), 2/1 = {ld['two_ratio']:.2f}x")
+          f"1 thread {ld['one_s']:.3f} s, 2 threads {ld['two_s']:.3f} s: default/1 = {ld['ratio']:.2f}x (target <= 1.3x), 2/1 = {ld['two_ratio']:.2f}x"
+          + ("   (the default is 1 thread: default/1 compares one configuration with itself, so it is the load's noise)" if ld["default_threads"] == 1 else ""))
     m, lm = res["memory"], res["lean_memory"]
     print(f"ksd_thin n={m['n']} d={m['d']} (full matrix): peak memory {m['peak_gb']:.2f} GB in {m['seconds']:.1f} s, kept {m['kept']}")
     print(f"ksd_thin n={lm['n']} d={lm['d']} (lean path, {lm['n'] - lm['kept']} removals): peak memory {lm['peak_gb']:.2f} GB "

@@ -260,45 +260,64 @@ def _kept(gain, min_size) -> np.ndarray:
 
 if HAVE_NUMBA:
     @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def _row_sums3(XT, ST, j, Q, SS, LIN):
-        "Q_i = |x_j - x_i|², SS_i = s_j.s_i, LIN_i = (s_i - s_j).(x_j - x_i) from transposed (d, n) points and scores."
+    def _row_sums3(XT, ST, j, i0, i1, Q, SS, LIN):
+        "For columns i0:i1: Q = |x_j - x_i|², SS = s_j.s_i, LIN = (s_i - s_j).(x_j - x_i), from transposed (d, n) points and scores."
         Q[:] = 0; SS[:] = 0; LIN[:] = 0
         for t in range(XT.shape[0]):                     # coordinate outer, points inner: the inner loop vectorises
-            xj, sj, xr, sr = XT[t, j], ST[t, j], XT[t], ST[t]
-            for i in range(XT.shape[1]):
+            xj, sj, xr, sr = XT[t, j], ST[t, j], XT[t, i0:i1], ST[t, i0:i1]
+            for i in range(i1 - i0):
                 u = xj - xr[i]
                 Q[i] += u * u; SS[i] += sr[i] * sj; LIN[i] += (sr[i] - sj) * u
+
+    _ROW_BLOCK = 512                                     # columns per block: the three sums stay in L1 cache for the combine
 
     @numba.njit(cache=True, nogil=True, error_model="numpy")
     def _imq_row_loop(XT, ST, j, out, Q, SS, LIN, c2, beta, ell2, k1, k2, k3):
         "out <- row j of the IMQ Stein kernel matrix: b^(β-1) [b s_j.s_i + κ1 lin + κ2 + κ3/b], b = c² + q/ℓ²."
-        _row_sums3(XT, ST, j, Q, SS, LIN)
-        for i in range(out.shape[0]):
-            b = c2 + Q[i] / ell2; rb = 1.0 / b
-            br = SS[i] * b + k1 * LIN[i] + k2 + k3 * rb
-            out[i] = math.sqrt(rb) * rb * br if beta == -0.5 else b ** (beta - 1) * br
+        n = XT.shape[1]
+        for i0 in range(0, n, _ROW_BLOCK):
+            i1 = min(n, i0 + _ROW_BLOCK); m = i1 - i0
+            _row_sums3(XT, ST, j, i0, i1, Q[:m], SS[:m], LIN[:m])
+            for i in range(m):
+                b = c2 + Q[i] / ell2; rb = 1.0 / b
+                br = SS[i] * b + k1 * LIN[i] + k2 + k3 * rb
+                out[i0 + i] = math.sqrt(rb) * rb * br if beta == -0.5 else b ** (beta - 1) * br
         return out
 
     @numba.njit(cache=True, nogil=True, error_model="numpy")
     def _rbf_row_loop(XT, ST, j, out, Q, SS, LIN, ell2, d):
         "out <- row j of the RBF Stein kernel matrix: e^(-q/2ℓ²) [s_j.s_i - lin/ℓ² + d/ℓ² - q/ℓ⁴]."
-        _row_sums3(XT, ST, j, Q, SS, LIN)
-        for i in range(out.shape[0]):
-            out[i] = math.exp(-0.5 * Q[i] / ell2) * (SS[i] - LIN[i] / ell2 + d / ell2 - Q[i] / ell2 ** 2)
+        n = XT.shape[1]
+        for i0 in range(0, n, _ROW_BLOCK):
+            i1 = min(n, i0 + _ROW_BLOCK); m = i1 - i0
+            _row_sums3(XT, ST, j, i0, i1, Q[:m], SS[:m], LIN[:m])
+            for i in range(m):
+                out[i0 + i] = math.exp(-0.5 * Q[i] / ell2) * (SS[i] - LIN[i] / ell2 + d / ell2 - Q[i] / ell2 ** 2)
         return out
 
-def _row_function(kern, xt, st):
-    "j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call)."
+def _row_function(kern, xt, st, numpy: bool = False):
+    """j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call).
+    `numpy=True` (CPU): j, out=None -> the row as a numpy array, written into `out` when given (no torch round trip)."""
     c = xt.mean(0); xc = xt - c
-    if type(kern) not in (IMQ, RBF): return lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
-    if _stein.USE_NUMBA and xt.device.type == "cpu":     # one compiled pass over (x, s): no product factors, no per-op overhead
+    if _stein.USE_NUMBA and xt.device.type == "cpu" and type(kern) in (IMQ, RBF):   # one compiled pass over (x, s)
         XT, ST = xc.T.contiguous().numpy(), st.T.contiguous().numpy()
-        out, Q, SS, LIN = (np.empty(len(xt), dtype=XT.dtype) for _ in range(4))
+        buf = np.empty(len(xt), dtype=XT.dtype)
+        Q, SS, LIN = (np.empty(min(len(xt), _ROW_BLOCK), dtype=XT.dtype) for _ in range(3))
         ell2, d = float(kern.lengthscale) ** 2, xt.shape[1]
-        if type(kern) is RBF: return lambda j: torch.from_numpy(_rbf_row_loop(XT, ST, j, out, Q, SS, LIN, ell2, d))
-        be, c2 = float(kern.beta), float(kern.c) ** 2
-        k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
-        return lambda j: torch.from_numpy(_imq_row_loop(XT, ST, j, out, Q, SS, LIN, c2, be, ell2, k1, k2, k3))
+        if type(kern) is RBF: f = lambda j, out=None: _rbf_row_loop(XT, ST, j, buf if out is None else out, Q, SS, LIN, ell2, d)
+        else:
+            be, c2 = float(kern.beta), float(kern.c) ** 2
+            k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
+            f = lambda j, out=None: _imq_row_loop(XT, ST, j, buf if out is None else out, Q, SS, LIN, c2, be, ell2, k1, k2, k3)
+        return f if numpy else (lambda j: torch.from_numpy(f(j)))
+    if numpy:
+        g = _row_function(kern, xt, st)
+        def f(j, out=None):
+            r = g(j).numpy()
+            if out is None: return r
+            out[:] = r; return out
+        return f
+    if type(kern) not in (IMQ, RBF): return lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
     L, R = _Factors(kern, xc, st, right=False), _Factors(kern, xc, st, right=True)
     B, T1, T2 = (torch.empty(1, len(xt), dtype=xt.dtype, device=xt.device) for _ in range(3))
     return lambda j: _fast_block(kern, L, R, j, j + 1, B, T1, T2)[0]
@@ -599,13 +618,12 @@ def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: b
                 K = _stein_matrix(xt, st, kern)[0]; Kn = K.numpy() if cpu else None
                 row = (lambda j: Kn[j]) if cpu else (lambda j: K[j])
             else:
-                f, cache = _row_function(kern, xt, st), {}
-                fresh = (lambda j: f(j).numpy()) if cpu else f
+                fresh, cache = _row_function(kern, xt, st, numpy=cpu), {}
                 cap = max(1, max_matrix_bytes // (n * xt.element_size()))
                 def row(j):
                     if j not in cache:
                         if len(cache) >= cap: return fresh(j)
-                        cache[j] = fresh(j).copy() if cpu else fresh(j).clone()
+                        cache[j] = fresh(j, np.empty(n, dtype=xt.numpy().dtype)) if cpu else fresh(j).clone()   # written in place
                     return cache[j]
             acc = stein_kernel(kern, xt, xt, st, st).double()  # the diagonal k0(x_i, x_i)
             if not torch.isfinite(acc).all(): raise _not_finite()

@@ -1013,15 +1013,15 @@ print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 #   −40.6 and KSRL −43.1 over the last 5 of 30 (MPC-PSRL's public log: −30.5 over its last 10), KSRL with 491 of 4,650
 #   transitions (11%). With `LIGHT_CEM` (100 samples for a 7 × 20-dimensional plan) both plateaued at −136 and −142: the
 #   planner was the limit. One seed only: a 30-episode run at the paper's CEM costs 28–42 minutes on one core.
-# * **Cart-pole, learned reward: MPC-PSRL 150 (just at the target; worst seed 113), KSRL not met** — 16 at the defaults, 35
-#   with the reward residual in $h$ (`thin.reward_in_h`, `fixes.sh` item 1), ≈ 10 with the reward model on all data
-#   (`reward_data="all"`), 46 with the dynamics network on all data (`thin.net_data="all"`, `fixes.sh` item 4). The probe at the end of
-#   this notebook locates the cause: refitting on a finished MPC-PSRL run's data, planning with dynamics *and* reward fitted
-#   on a KSD-thinned subset of 363 returns 23 (KSRL's own level), dynamics on the subset and the reward on all data 53, the
-#   reward on the subset 97, and a *random* subset of the same size for the dynamics 138, against 158 with everything. KSD
-#   thinning (joint score) keeps the spread-out, post-failure states: 1.1% of its points carry reward 1 against 43% of
-#   the data. So both halves of the model suffer, the dynamics most: a coreset chosen for the dynamics' KSD is a bad
-#   coreset for finding the reward.
+# * **Cart-pole, learned reward: MPC-PSRL 150 (just at the target; worst seed 113), KSRL not met** — 16 at the defaults;
+#   the best of eleven KSRL configurations tried is the conditional score at the floor $c=1$ (113 with 38% of the data, over the
+#   25% allowed), and at KSRL's default size (363) the conditional score with the reward model on all data (87). The
+#   figure at the end of this notebook has every configuration; the probe there locates the cause: refitting on a
+#   finished MPC-PSRL run's data, planning with dynamics *and* reward fitted on a KSD-thinned subset of 363 returns 23
+#   (KSRL's own level), dynamics on the subset and the reward on all data 53, the reward on the subset 97, and a *random*
+#   subset of the same size for the dynamics 138, against 158 with everything. KSD thinning (joint score) keeps the
+#   spread-out, post-failure states: 1.1% of its points carry reward 1 against 43% of the data. So both halves of the
+#   model suffer, the dynamics most: a coreset chosen for the dynamics' KSD is a bad coreset for finding the reward.
 # * **Pusher (20 episodes, 1 seed):** both learn (−280 random to −117 MPC-PSRL, −138 KSRL, mean of the last 5); KSRL
 #   starts learning later (episode ≈ 11), as on the reacher.
 # * **Wall-clock: KSRL is not faster.** Planning is 85–90% of every run and costs the same whatever the dictionary.
@@ -1182,7 +1182,7 @@ else: print(f"{probe_run}/checkpoint.pt is not there: run `ksrl sweep agents` fi
 # **Every fix tried for the learned reward, in one figure.** Each point is one configuration on cart-pole with the learned
 # reward (3 seeds, `LIGHT_CEM`): the mean over seeds of the return over the last 3 episodes (bar: min–max over seeds)
 # against the final dictionary size. The commands: `ksrl sweep agents` (the defaults), `results/agents/fixes.sh` (items 1 and
-# 4–7) and `results/agents/planning_reward.sh` (the reward model fitting the planner's cos θ − 0.01x² instead of the env's
+# 4–9) and `results/agents/planning_reward.sh` (the reward model fitting the planner's cos θ − 0.01x² instead of the env's
 # 0/1 reward). Configurations with fewer than 3 finished seeds are drawn hollow.
 
 # %%
@@ -1193,7 +1193,9 @@ LEARNED_VARIANTS = [   # (label, folder under results/agents/envs)
     ("KSRL, reward model on all data", "cartpole-learned-reward-on-all-data/ksrl"),
     ("KSRL, conditional score", "cartpole-learned-reward-conditional/ksrl"),
     ("KSRL, conditional, reward on all data", "cartpole-learned-reward-conditional-reward-on-all-data/ksrl"),
+    ("KSRL, conditional, reward residual in h", "cartpole-learned-reward-conditional-r-in-h/ksrl"),
     ("KSRL, floor c = 0.5", "cartpole-learned-reward-floor/ksrl-c0.5"), ("KSRL, floor c = 1", "cartpole-learned-reward-floor/ksrl-c1"),
+    ("KSRL, conditional, floor c = 1", "cartpole-learned-reward-floor/ksrl-conditional-c1"),
     ("random dictionary, KSRL's size", "cartpole-learned-reward-floor/random-c0.3"),
     ("MPC-PSRL, planner's reward learned", "cartpole-learned-planning-reward/mpc-psrl"),
     ("KSRL, planner's reward learned", "cartpole-learned-planning-reward/ksrl")]
@@ -1228,3 +1230,26 @@ if vrows:
     ksrl_best = max((v for v in vrows if v["label"].startswith("KSRL") and v["seeds"] >= 3), key=lambda v: v["ret"])
     print(f"best KSRL configuration: {ksrl_best['label']} ({ksrl_best['ret']:.0f} at {ksrl_best['size']:.0f} points); MPC-PSRL {mpc['ret']:.0f}")
     assert ksrl_best["ret"] < 150   # what the text below says: no KSRL configuration reached the target
+
+# %% [markdown]
+# **What the figure says.** No KSRL configuration reaches the target of 150 with the learned reward; MPC-PSRL, with all
+# 3,200 transitions, is just at it (150; seeds 113–193). Two things matter — the score and the size:
+#
+# * With the joint (paper-literal) score more points barely help until a third of the data: 16 at 363 points, 12 at 605,
+#   77 at 1,209 (seeds 33–149).
+# * The conditional score does better at every size tried — 77 at 363, 113 at 1,209 (seeds 81–149) — and beats a random
+#   dictionary of the same size (29 at 363; the probe's random subset did far better, 138, because it was drawn from a run
+#   that balances). So *which* points are kept matters here, and the joint score keeps the wrong ones for this task (the
+#   spread-out post-failure states, above).
+# * Making the dictionary serve the reward model too adds about 10 with the conditional score and stays within the seeds'
+#   spread: the reward model fitted on all data 87 (seeds 26–158), the reward residual in $h$ (the paper thins for $P$ and $R$
+#   together) 84 (27–150). With the joint score neither helped (11 and 35).
+# * Learning the planner's shaped reward ($\cos\theta-0.01x^2$) instead of the env's 0/1 reward is worse for both algorithms
+#   (MPC-PSRL 70, KSRL 11): after a failure the cart drifts far, and the $-0.01x^2$ term, large there, dominates the fit.
+#   So the learned reward fits the env's reward (`reward_target="env"`, the default, as the paper's $r\sim R^*(s,a)$).
+#
+# What would fix it, from these runs: an unbiased (conditional) score and more points. The closest configuration, the
+# conditional score at $c=1$, keeps 38% of the data — over the 25% the target allows — and still averages 113. The
+# default stays the joint score, which is the better one with the oracle reward (200 against 156, the ablation above).
+# With this planner and 15 episodes even the dense model is at the threshold, so this target may need longer runs
+# (more episodes) rather than a different coreset; that is not measured here.

@@ -79,8 +79,10 @@
 # as well (186 at 363 points, 183 at 605, against KSRL's 200 and 192). KSRL was **not** faster: planning is ≈ 85–90% of
 # the time and costs the same for any dictionary. And the score the paper writes down (the conditional's gradient in
 # every coordinate) is biased as a discrepancy, yet it is the one that works: the unbiased conditional KSD keeps a
-# tight cluster of states and its agent learns far worse. `06_agent` has the figures, the other environments and the
-# learned-reward runs.
+# tight cluster of states and its agent learns far worse. With a **learned reward** the picture turns: KSRL does not reach
+# MPC-PSRL's 150 on cart-pole — 16 at the defaults, 113 at best (the unbiased conditional score, keeping 38% of the data)
+# across eleven configurations — and there the conditional score is the better one. `06_agent` has the figures, the
+# other environments and every learned-reward run.
 #
 # From Python, once installed:
 #
