@@ -152,6 +152,15 @@ if HAVE_NUMBA:
                 out[i0 + i] = math.exp(-0.5 * Q[i] / ell2) * (SS[i] - LIN[i] / ell2 + d / ell2 - Q[i] / ell2 ** 2)
         return out
 
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _add_twice_argmin(a, r):
+        "a <- a + 2 r (2 r is exact: one rounding, as numpy's a + 2 * r), and the first index of the new minimum."
+        best, at = math.inf, 0
+        for i in range(a.shape[0]):
+            a[i] += 2.0 * r[i]
+            if a[i] < best: best, at = a[i], i
+        return at
+
 def _row_function(kern, xt, st, numpy: bool = False):
     """j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call).
     `numpy=True` (CPU): j, out=None -> the row as a numpy array, written into `out` when given (no torch round trip)."""
@@ -239,9 +248,14 @@ def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: b
                         cache[j] = fresh(j, np.empty(n, dtype=xt.numpy().dtype)) if cpu else fresh(j).clone()   # written in place
                     return cache[j]
             acc = stein_kernel(kern, xt, xt, st, st).double()  # the diagonal k0(x_i, x_i)
-            if not torch.isfinite(acc).all(): raise _not_finite()
+            if not math.isfinite(acc.sum().item()): raise _not_finite()   # a finite sum: every entry finite (no overflow in float64)
             idx = np.empty(m, dtype=np.int64)
-            if cpu:
+            if cpu and _stein.USE_NUMBA:                    # the update and the next argmin in one compiled pass
+                a = acc.numpy(); j = int(a.argmin())
+                for t in range(m):
+                    idx[t] = j
+                    j = _add_twice_argmin(a, row(j))
+            elif cpu:
                 a, two_row = acc.numpy(), np.empty(n)
                 for t in range(m):
                     idx[t] = j = int(a.argmin())             # first minimum: ties -> lowest index

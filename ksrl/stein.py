@@ -138,7 +138,8 @@ def as_points(name: str, a, dtype=None, device=None) -> torch.Tensor:
     if t.ndim != 2: raise ValueError(f"`{name}` must be 2-D (n points, d dims), got shape {tuple(t.shape)}")
     if t.shape[0] == 0 or t.shape[1] == 0: raise ValueError(f"`{name}` must have n >= 1 points and d >= 1 dims, got shape {tuple(t.shape)}")
     t = t.to(device=device if device is not None else t.device, dtype=dtype or (t.dtype if t.is_floating_point() else torch.float64))
-    if not torch.isfinite(t).all(): raise ValueError(f"`{name}` contains NaN or inf")
+    # a finite sum means no NaN and no inf (either would make the sum non-finite): one cheap pass; else the exact check
+    if not math.isfinite(t.detach().sum().item()) and not torch.isfinite(t).all(): raise ValueError(f"`{name}` contains NaN or inf")
     return t
 
 def as_points_and_scores(x, score, dtype=torch.float64, device=None):
