@@ -207,3 +207,16 @@ def test_compiled_loop_equals_torch_passes(kern, dtype, monkeypatch):
     monkeypatch.setattr(ks, "USE_NUMBA", True); loop = stein_kernel_matrix(x, s, kern, dtype=dtype)
     monkeypatch.setattr(ks, "USE_NUMBA", False); passes = stein_kernel_matrix(x, s, kern, dtype=dtype)
     np.testing.assert_allclose(loop, passes, rtol=1e-10 if dtype == torch.float64 else 1e-5, atol=1e-12 if dtype == torch.float64 else 1e-5)
+
+def test_finite_check_is_exact_when_the_sum_overflows():
+    "The finite check first tries one sum; a finite array whose sum overflows must still pass, and any NaN/inf fail."
+    from ksrl.stein import as_points_and_scores
+    big = np.full((4, 3), 1e308)                       # every entry finite, the sum is inf
+    xt, st_ = as_points_and_scores(big, -big)
+    assert torch.isfinite(xt).all() and xt.shape == (4, 3)
+    for bad in (np.nan, np.inf, -np.inf):
+        x = big.copy(); x[2, 1] = bad
+        with pytest.raises(ValueError, match="`x` contains NaN or inf"): as_points_and_scores(x, -big)
+        with pytest.raises(ValueError, match="`score` contains NaN or inf"): as_points_and_scores(big, x)
+    one = np.ones((4, 3)); one[0, 0] = 1e308; one[1, 0] = -1e308; one[3, 2] = np.nan   # inf - inf cancels nothing: NaN found
+    with pytest.raises(ValueError, match="NaN or inf"): as_points_and_scores(one, one)
