@@ -1215,14 +1215,20 @@ vrows = variant_rows(RESULTS / "envs")
 print(f"{'configuration':40} {'seeds':>5} {'size':>6} {'last-3 return':>13} {'min':>5} {'max':>5}")
 for v in vrows: print(f"{v['label']:40} {v['seeds']:5d} {v['size']:6.0f} {v['ret']:13.1f} {v['lo']:5.0f} {v['hi']:5.0f}")
 if vrows:
-    fig, ax = plt.subplots(figsize=(8.5, 5))
-    for i, v in enumerate(vrows):
+    fig, ax = plt.subplots(figsize=(12, 6))
+    same = {}
+    for v in sorted(vrows, key=lambda v: v["ret"]):            # configurations of one size side by side, lowest return first
+        k = same[round(v["size"])] = same.get(round(v["size"]), -1) + 1
+        x = v["size"] * 1.045 ** k
         c = "C1" if v["label"].startswith("MPC") else ("C2" if v["label"].startswith("random") else "C0")
-        ax.errorbar(v["size"], v["ret"], yerr=[[v["ret"] - v["lo"]], [v["hi"] - v["ret"]]], fmt="o", color=c, capsize=3,
-                    mfc=c if v["seeds"] >= 3 else "white")
-        ax.annotate(v["label"], (v["size"], v["ret"]), textcoords="offset points", xytext=(6, 3 - 9 * (i % 2)), fontsize=7)
-    ax.axhline(150, color="k", ls=":", lw=1); ax.text(ax.get_xlim()[0], 153, " target 150", fontsize=8)
-    ax.set_xscale("log"); ax.set_xlabel("final dictionary size (transitions; all data = 3,200)")
+        ax.errorbar(x, v["ret"], yerr=[[v["ret"] - v["lo"]], [v["hi"] - v["ret"]]], fmt="o", color=c, capsize=2, elinewidth=0.8,
+                    alpha=0.9, mfc=c if v["seeds"] >= 3 else "white")
+        ax.annotate(str(vrows.index(v) + 1), (x, v["ret"]), textcoords="offset points", xytext=(-3, 6), fontsize=8, color=c)
+    key = "\n".join(f"{i + 1:2d}  {v['label']} ({v['ret']:.0f})" for i, v in enumerate(vrows))
+    fig.text(0.70, 0.5, key, fontsize=8, va="center", family="monospace"); fig.subplots_adjust(right=0.68)
+    ax.axhline(150, color="k", ls=":", lw=1, label="target: 150")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_xscale("log"); ax.set_xlim(300, 6000); ax.set_xlabel("final dictionary size (transitions; all data = 3,200)")
     ax.set_ylabel("return, mean of the last 3 episodes"); ax.set_ylim(0, 210)
     ax.set_title("cart-pole, learned reward: every configuration tried (marker: mean over seeds; bar: min–max)")
     plt.show()

@@ -171,18 +171,23 @@ assert all(st["same"] for st in res["stein_thin"]) and res["lean_memory"]["peak_
 # Saved by `.venv/bin/python -m ksrl.bench core --json results/bench/core.json` (and `envs`) on the 2-core development
 # machine, quiet, one thread; rerun the command to refresh them. What they say (the numbers are printed below):
 #
-# * **Met:** the float64 build is 2.68× the bound (0.966 s into a reused buffer, 1.287 s into a fresh one); `ksd_thin` costs
-#   1.15× one kernel-matrix build; the default thread count (1) beside two busy processes is no slower than a one-thread run
-#   (0.82×, noise), while 2 threads are 3.3× slower; the lean path thins $n=100{,}000$, $d=20$ within 1.97 GB (the full
-#   matrix would need 80 GB).
-# * **Not met:** the float32 build is 3.5× the bound (target 3×). There the three products, whose small inner sizes
-#   ($d+2$, $2d+2$, $d$) run below the big-GEMM rate the bound assumes, are most of the time; the elementwise part is
-#   already one compiled loop (numba). Against the engine before centring, folding and the loop (commit aca391f's
-#   `ksrl/stein.py`, timed in one run beside this one by `tools/compare_previous_engine.py`, fresh outputs, one thread)
-#   this build is 2.2× (float64) and 2.1× (float32) faster; with `KSRL_NUMBA=0` (the torch passes) 1.8× and 1.6×.
-# * **Not met:** `stein_thin` is 9.8× (n = 2,000) and 8.7× (n = 5,000) faster than `stein-thinning`, with the same
-#   indices, against a target of 15×. Each step recomputes one kernel row: three thin matrix products over the whole set,
-#   memory-bound at $O(nd)$ bytes, which caching repeated rows does not change.
+# * **All five targets met in the saved run** (commit 56a4272). The float64 build is 2.76× the bound (0.866 s into
+#   a reused buffer, 1.066 s into a fresh one) and the float32 build 2.17× (0.356 s). `ksd_thin` costs 1.18× one
+#   kernel-matrix build. `stein_thin` is 16.7× (n = 2,000) and 16.1× (n = 5,000) faster than `stein-thinning`, with the same
+#   indices. The default thread count (1) beside two busy processes is 1.04× a one-thread run; that compares one configuration
+#   with itself, so it is the load's noise, while 2 threads are 3.8× slower. The lean path thins $n=100{,}000$, $d=20$ within
+#   1.94 GB (the full matrix would need 80 GB).
+# * **How, and how close.**
+#   * The float32 build met its target once the compiled combine loop took its constants as float32: a float64 literal had
+#     promoted every operation, and the build was 3.5× the bound.
+#   * `stein_thin` met its target with the on-demand row as one compiled pass over the transposed points and scores. The
+#     pass runs in blocks of 512 columns, so the three sums stay in cache for the combine. The update of the running
+#     bracket and the next argmin are one more compiled pass.
+#   * Its margin is thin against this machine's noise: the run before the last two changes gave 14.0× and 14.9×, and single
+#     timings of the same code spread 13.5–24×.
+# * **Against the engine before centring, folding and the compiled loops** (commit aca391f's `ksrl/stein.py`), timed in one
+#   run beside this one by `tools/compare_previous_engine.py` (fresh outputs, one thread): this build is 2.2× (float64) and
+#   2.3× (float32) faster.
 
 # %%
 from pathlib import Path
