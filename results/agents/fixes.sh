@@ -53,3 +53,9 @@ done
 for s in 0 1 2; do
   run results/agents/envs/cartpole-learned-reward-conditional-r-in-h/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.score=conditional --set thin.reward_in_h=true
 done
+# 10. cart-pole, learned reward, 30 episodes instead of 15 (does the learned reward need longer runs?): MPC-PSRL and KSRL
+#     with the conditional score, seed 0 (the two ran side by side, one core each)
+for a in mpc-psrl ksrl; do
+  extra=""; [ $a = ksrl ] && extra="--set thin.score=conditional"
+  run results/agents/envs/cartpole-learned-reward-30-episodes/$a/s0 --env cartpole --algo $a --seed 0 --episodes 30 --no-oracle-reward --set reward_target=env $LIGHT $extra
+done
