@@ -1,16 +1,11 @@
 #!/usr/bin/env bash
-# The three proposed fixes of the targets that 06_agent's first runs missed (issue 9). Rerun: bash results/agents/fixes.sh
+# The fixes tried for the targets that 06_agent's first runs missed (issue 9). Rerun: bash results/agents/fixes.sh
 # Each run resumes where it stopped; finished runs are skipped. One run at a time (1 torch thread each).
 # The learned-reward runs here fit the env's 0/1 reward (reward_target=env, the default; said explicitly);
 # planning_reward.sh has the runs whose reward model learns the reward the oracle planner is given.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-KSRL=${KSRL:-.venv/bin/ksrl}
-LIGHT="--set cem.popsize=100 --set cem.elites=10 --set cem.horizon=20 --set cem.iterations=3"   # LIGHT_CEM
-run() {   # run OUT ARGS...: train into OUT, resuming an unfinished run
-  local out=$1; shift
-  if [ -f "$out/config.json" ]; then "$KSRL" train --out "$out" --resume "$@"; else "$KSRL" train --out "$out" "$@"; fi
-}
+source results/agents/run_lib.sh     # KSRL, LIGHT, run
 # 1. cart-pole, learned reward: the reward model's residual of r in h (thin.reward_in_h), KSRL, 3 seeds
 for s in 0 1 2; do
   run results/agents/envs/cartpole-learned-reward-r-in-h/ksrl/s$s --env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.reward_in_h=true

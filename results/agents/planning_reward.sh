@@ -5,12 +5,7 @@
 # Rerun: bash results/agents/planning_reward.sh (resumes; finished runs are skipped; one run at a time, 1 torch thread).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-KSRL=${KSRL:-.venv/bin/ksrl}
-LIGHT="--set cem.popsize=100 --set cem.elites=10 --set cem.horizon=20 --set cem.iterations=3"   # LIGHT_CEM
-run() {   # run OUT ARGS...: train into OUT, resuming an unfinished run
-  local out=$1; shift
-  if [ -f "$out/config.json" ]; then "$KSRL" train --out "$out" --resume "$@"; else "$KSRL" train --out "$out" "$@"; fi
-}
+source results/agents/run_lib.sh     # KSRL, LIGHT, run
 for s in 0 1 2; do for a in ksrl mpc-psrl; do
   run results/agents/envs/cartpole-learned-planning-reward/$a/s$s --env cartpole --algo $a --seed $s --no-oracle-reward --set reward_target=planning $LIGHT
 done; done
