@@ -1259,3 +1259,21 @@ if vrows:
 # default stays the joint score, which is the better one with the oracle reward (200 against 156, the ablation above).
 # With this planner and 15 episodes even the dense model is at the threshold, so this target may need longer runs
 # (more episodes) rather than a different coreset; that is not measured here.
+
+# %% [markdown]
+# **Longer runs?** One seed of each over 30 episodes instead of 15 (`fixes.sh` item 10: MPC-PSRL, and KSRL with the
+# conditional score at the default floor), to test the guess above:
+
+# %%
+long = RESULTS / "envs" / "cartpole-learned-reward-30-episodes"
+for algo in ("mpc-psrl", "ksrl"):
+    for d in run_dirs(long / algo):
+        rows = read_metrics(d); ret = [r["return"] for r in rows]
+        print(f"{algo:9} {d.name}: {len(rows) - 1} episodes; mean return over episodes 13-15 {np.mean(ret[13:16]):5.1f}, "
+              f"over the last 3 {np.mean(ret[-3:]):5.1f}, the last 10 {np.mean(ret[-10:]):5.1f}; "
+              f"final dictionary {rows[-1]['dictionary_size']} of {rows[-1]['transitions']}")
+
+# %% [markdown]
+# With twice the episodes KSRL (conditional score) keeps learning but stays below MPC-PSRL. The dense model returns 200 in
+# 5 of its last 6 episodes and averages 191 over the last 10. KSRL averages 98 over the last 10, ranging from 24 to 189,
+# with 620 of 6,200 transitions. One seed only: more episodes help KSRL here but do not close the gap.
