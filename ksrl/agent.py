@@ -21,8 +21,8 @@ from .planning import CEMConfig, CEM_DEFAULTS, CEMPlanner, rollout_return
 __all__ = ['ALGOS', 'SCORES', 'EPISODES', 'LAYERS', 'METRICS', 'LIGHT_CEM', 'RESULTS', 'TARGETS', 'ThinConfig', 'AgentConfig',
            'default_config', 'parse_setting', 'nest', 'size_floor', 'points_and_scores', 'stein_matrix', 'thin',
            'PSRLAgent', 'episode_seed', 'git_commit', 'prepare_run_dir', 'save_run', 'train', 'read_metrics',
-           'u_statistic', 'score_bias', 'run_label', 'load_runs', 'plot_runs', 'summarize', 'format_summary',
-           'run_finished', 'run_jobs', 'floor_sweep_jobs', 'agent_jobs', 'ablation_jobs', 'run_dirs',
+           'last_return', 'u_statistic', 'score_bias', 'run_label', 'load_runs', 'plot_runs', 'summarize',
+           'format_summary', 'run_finished', 'run_jobs', 'floor_sweep_jobs', 'agent_jobs', 'ablation_jobs', 'run_dirs',
            'floor_sweep_table', 'plot_floor_sweep', 'env_table', 'format_env_table', 'load_agent', 'which_points',
            'learned_reward_probe']
 
@@ -464,6 +464,10 @@ def read_metrics(path) -> list[dict]:
     p = Path(path); p = p / "metrics.csv" if p.is_dir() else p
     with open(p) as f: return [{k: (float(v) if v not in ("", None) else math.nan) for k, v in r.items()} for r in csv.DictReader(f)]
 
+def last_return(rows, last: int = 3) -> float:
+    "Mean return of a run's last `last` episodes (`rows` as `read_metrics` gives them)."
+    return float(np.mean([r["return"] for r in rows[-last:]]))
+
 # %% ../nbs/06_agent.ipynb #fbc5b11d
 def u_statistic(K) -> float:
     "Σ_{i≠j} K_ij / (n(n-1)): the unbiased estimate of KSD²."
@@ -540,7 +544,7 @@ def summarize(dirs, last: int = 3) -> list[dict]:
     "Per label: seeds, mean return of the last `last` episodes (mean and min over seeds), final size, total wall-clock."
     out = []
     for label, runs in sorted(load_runs(dirs).items()):
-        lastret = [np.mean([r["return"] for r in rows[-last:]]) for rows in runs]
+        lastret = [last_return(rows, last) for rows in runs]
         out.append(dict(label=label, seeds=len(runs), episodes=min(len(r) for r in runs) - 1,
                         last_return=float(np.mean(lastret)), last_return_min=float(np.min(lastret)),
                         final_size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
@@ -647,7 +651,7 @@ def floor_sweep_table(root, last: int = 3) -> list[dict]:
     for d in run_dirs(root):
         cfg, rows = json.loads((d / "config.json").read_text())["config"], read_metrics(d)
         key = (cfg["algo"], cfg["thin"]["floor_c"] if cfg["algo"] != "mpc-psrl" else None, cfg["thin"]["alpha"] if cfg["algo"] != "mpc-psrl" else None)
-        groups.setdefault(key, []).append(dict(size=rows[-1]["dictionary_size"], ret=float(np.mean([r["return"] for r in rows[-last:]])),
+        groups.setdefault(key, []).append(dict(size=rows[-1]["dictionary_size"], ret=last_return(rows, last),
                                                episodes=len(rows) - 1, wall=sum(r["wall_s"] for r in rows)))
     return [dict(algo=a, c=c, alpha=al, seeds=len(v), size=float(np.mean([x["size"] for x in v])), ret=float(np.mean([x["ret"] for x in v])),
                  ret_min=float(min(x["ret"] for x in v)), ret_max=float(max(x["ret"] for x in v)),
@@ -699,7 +703,7 @@ def env_table(roots) -> list[dict]:
                         if algo == "mpc-psrl" or d.parent.name == f"c{ThinConfig().floor_c:g}_a{ThinConfig().alpha:g}"]  # the defaults
             if not dirs: continue
             runs = [read_metrics(d) for d in dirs]
-            lastret = [float(np.mean([r["return"] for r in rows[-last:]])) for rows in runs]
+            lastret = [last_return(rows, last) for rows in runs]
             tot = lambda key: float(np.mean([sum(r[key] for r in rows) for rows in runs]))
             out.append(dict(task=task, algo=algo, seeds=len(runs), episodes=min(len(r) for r in runs) - 1, last=last,
                             ret=float(np.mean(lastret)), ret_min=min(lastret), target=target,

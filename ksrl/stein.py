@@ -194,6 +194,14 @@ except ImportError:                                        # numba missing: the 
 _NP_FLOAT = {torch.float64: np.float64, torch.float32: np.float32}
 USE_NUMBA = HAVE_NUMBA and os.environ.get("KSRL_NUMBA", "1") != "0"
 
+@contextlib.contextmanager
+def _numba_switch(on: bool):
+    "Within the block the compiled loops are used if `on` (and numba is installed), else the torch passes; restored after."
+    global USE_NUMBA
+    old, USE_NUMBA = USE_NUMBA, bool(on) and HAVE_NUMBA
+    try: yield
+    finally: USE_NUMBA = old
+
 # %% ../nbs/00_stein.ipynb #bc3baa7d
 class _Factors:
     "The product factors of one point set for the fast build: left (rows) or right (columns, transposed, contiguous)."

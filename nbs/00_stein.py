@@ -21,7 +21,6 @@ import torch
 # %%
 import matplotlib.pyplot as plt
 import pytest
-import ksrl.stein as _ks
 
 # %% [markdown]
 # ## Why
@@ -515,6 +514,14 @@ except ImportError:                                        # numba missing: the 
 _NP_FLOAT = {torch.float64: np.float64, torch.float32: np.float32}
 USE_NUMBA = HAVE_NUMBA and os.environ.get("KSRL_NUMBA", "1") != "0"
 
+@contextlib.contextmanager
+def _numba_switch(on: bool):
+    "Within the block the compiled loops are used if `on` (and numba is installed), else the torch passes; restored after."
+    global USE_NUMBA
+    old, USE_NUMBA = USE_NUMBA, bool(on) and HAVE_NUMBA
+    try: yield
+    finally: USE_NUMBA = old
+
 
 # %%
 #| export
@@ -702,9 +709,8 @@ if HAVE_NUMBA:                                             # the compiled loop a
     X, S = (torch.from_numpy(gf.normal(size=(40, 3))) for _ in range(2))
     for kern in (IMQ(), IMQ(beta=-0.3, lengthscale=0.8), RBF(lengthscale=1.2)):
         for dt in (torch.float64, torch.float32):
-            _ks.USE_NUMBA = USE_NUMBA = True; K_loop = stein_kernel_matrix(X, S, kern, dtype=dt)
-            _ks.USE_NUMBA = USE_NUMBA = False; K_torch = stein_kernel_matrix(X, S, kern, dtype=dt)
-            _ks.USE_NUMBA = USE_NUMBA = HAVE_NUMBA and os.environ.get("KSRL_NUMBA", "1") != "0"
+            with _numba_switch(True): K_loop = stein_kernel_matrix(X, S, kern, dtype=dt)
+            with _numba_switch(False): K_torch = stein_kernel_matrix(X, S, kern, dtype=dt)
             torch.testing.assert_close(K_loop, K_torch, rtol=1e-10 if dt == torch.float64 else 1e-5, atol=1e-6 if dt == torch.float32 else 1e-12)
 print("compiled loop (numba):", "used" if USE_NUMBA else "not available: the torch passes are used")
 

@@ -29,7 +29,7 @@ _all_ = ["IMQ", "RBF", "stein_kernel_matrix", "median_heuristic"]  # re-exported
 # %%
 import matplotlib.pyplot as plt
 import pytest
-from ksrl import stein as ks_mod                   # the checks switch ks_mod.USE_NUMBA (the compiled loops or the torch passes)
+from ksrl.stein import _numba_switch                # the checks compare the compiled loops with the torch passes
 from scipy import integrate, special
 from goodpoints import kt as gp_kt, compress as gp_compress
 
@@ -304,6 +304,11 @@ if HAVE_NUMBA:
             if a[i] < best: best, at = a[i], i
         return at
 
+def _add_twice_argmin_numpy(a, r):
+    "What `_add_twice_argmin` computes, with numpy (numba missing or KSRL_NUMBA=0)."
+    a += 2 * r
+    return int(a.argmin())
+
 def _row_function(kern, xt, st, numpy: bool = False):
     """j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call).
     `numpy=True` (CPU): j, out=None -> the row as a numpy array, written into `out` when given (no torch round trip)."""
@@ -319,17 +324,13 @@ def _row_function(kern, xt, st, numpy: bool = False):
             k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
             f = lambda j, out=None: _imq_row_loop(XT, ST, j, buf if out is None else out, Q, SS, LIN, c2, be, ell2, k1, k2, k3)
         return f if numpy else (lambda j: torch.from_numpy(f(j)))
-    if numpy:
-        g = _row_function(kern, xt, st)
-        def f(j, out=None):
-            r = g(j).numpy()
-            if out is None: return r
-            out[:] = r; return out
-        return f
-    if type(kern) not in (IMQ, RBF): return lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
-    L, R = _Factors(kern, xc, st, right=False), _Factors(kern, xc, st, right=True)
-    B, T1, T2 = (torch.empty(1, len(xt), dtype=xt.dtype, device=xt.device) for _ in range(3))
-    return lambda j: _fast_block(kern, L, R, j, j + 1, B, T1, T2)[0]
+    if type(kern) not in (IMQ, RBF): g = lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
+    else:
+        L, R = _Factors(kern, xc, st, right=False), _Factors(kern, xc, st, right=True)
+        B, T1, T2 = (torch.empty(1, len(xt), dtype=xt.dtype, device=xt.device) for _ in range(3))
+        g = lambda j: _fast_block(kern, L, R, j, j + 1, B, T1, T2)[0]
+    if not numpy: return g
+    return lambda j, out=None: g(j).numpy() if out is None else np.copyto(out, g(j).numpy()) or out
 
 def _available_bytes() -> int:
     "Memory available to this process now (Linux MemAvailable; else half the physical memory)."
@@ -549,9 +550,8 @@ for trial in range(30):
         xt, st = torch.from_numpy(x).to(dt), torch.from_numpy(s).to(dt)
         rows = {}
         for flag in (True, False):
-            ks_mod.USE_NUMBA = flag and ks_mod.HAVE_NUMBA
-            f = _row_function(kern, xt, st); rows["compiled" if flag else "factors"] = torch.stack([f(j).clone() for j in range(0, n, max(1, n // 7))])
-        ks_mod.USE_NUMBA = ks_mod.HAVE_NUMBA
+            with _numba_switch(flag):
+                f = _row_function(kern, xt, st); rows["compiled" if flag else "factors"] = torch.stack([f(j).clone() for j in range(0, n, max(1, n // 7))])
         ref = stein_kernel_matrix(xt.double(), st.double(), kern)[::max(1, n // 7)]   # float64 build as the reference
         for fl in rows: worst[dt, fl] = max(worst[dt, fl], float((rows[fl].double() - ref).abs().max() / ref.abs().max()))
 assert max(worst[torch.float64, fl] for fl in ("compiled", "factors")) < 1e-12, worst
@@ -560,9 +560,7 @@ for trial in range(10):
     x, s, eps, kern, floor = random_problem(r)
     picks = {}
     for flag in (True, False):
-        ks_mod.USE_NUMBA = flag and ks_mod.HAVE_NUMBA
-        picks[flag] = ksd_thin(x, s, eps, kern, floor, max_matrix_bytes=0)
-    ks_mod.USE_NUMBA = ks_mod.HAVE_NUMBA
+        with _numba_switch(flag): picks[flag] = ksd_thin(x, s, eps, kern, floor, max_matrix_bytes=0)
     np.testing.assert_array_equal(picks[True], picks[False])
 print("worst error against the float64 build, relative to the row's largest entry: " +
       ", ".join(f"{fl} {str(dt)[6:]} {v:.1e}" for (dt, fl), v in worst.items()))
@@ -629,24 +627,21 @@ def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: b
             else:
                 fresh, cache = _row_function(kern, xt, st, numpy=cpu), {}
                 cap = max(1, max_matrix_bytes // (n * xt.element_size()))
+                np_dtype = xt.numpy().dtype if cpu else None
                 def row(j):
                     if j not in cache:
                         if len(cache) >= cap: return fresh(j)
-                        cache[j] = fresh(j, np.empty(n, dtype=xt.numpy().dtype)) if cpu else fresh(j).clone()   # written in place
+                        cache[j] = fresh(j, np.empty(n, dtype=np_dtype)) if cpu else fresh(j).clone()   # written in place
                     return cache[j]
             acc = stein_kernel(kern, xt, xt, st, st).double()  # the diagonal k0(x_i, x_i)
             if not math.isfinite(acc.sum().item()): raise _not_finite()   # a finite sum: every entry finite (no overflow in float64)
             idx = np.empty(m, dtype=np.int64)
-            if cpu and _stein.USE_NUMBA:                    # the update and the next argmin in one compiled pass
+            if cpu:                                          # first minimum: ties -> lowest index
+                step = _add_twice_argmin if _stein.USE_NUMBA else _add_twice_argmin_numpy
                 a = acc.numpy(); j = int(a.argmin())
                 for t in range(m):
                     idx[t] = j
-                    j = _add_twice_argmin(a, row(j))
-            elif cpu:
-                a, two_row = acc.numpy(), np.empty(n)
-                for t in range(m):
-                    idx[t] = j = int(a.argmin())             # first minimum: ties -> lowest index
-                    np.multiply(row(j), 2, out=two_row); a += two_row   # a + 2 k0(x_j, .), one rounding as in the reference
+                    j = step(a, row(j))                      # a + 2 k0(x_j, .), one rounding as in the reference; next argmin
             else:
                 for t in range(m):
                     idx[t] = j = int(torch.argmin(acc)); acc.add_(row(j).double(), alpha=2)
@@ -669,9 +664,8 @@ for seed in range(5):
     ref = st_thin(x, s, m, standardize=False, preconditioner="id").astype(np.int64)
     np.testing.assert_array_equal(stein_thin(x, s, m), ref)
     np.testing.assert_array_equal(stein_thin(x, s, m, max_matrix_bytes=0), ref)
-    ks_mod.USE_NUMBA = False                           # the product-factor rows (KSRL_NUMBA=0) select the same
-    np.testing.assert_array_equal(stein_thin(x, s, m, max_matrix_bytes=0), ref)
-    ks_mod.USE_NUMBA = ks_mod.HAVE_NUMBA
+    with _numba_switch(False):                         # the product-factor rows (KSRL_NUMBA=0) select the same
+        np.testing.assert_array_equal(stein_thin(x, s, m, max_matrix_bytes=0), ref)
     np.testing.assert_array_equal(stein_thin(x, s, n // 3 + 1), st_thin(x, s, n // 3 + 1, standardize=False, preconditioner="id"))
     np.testing.assert_array_equal(stein_thin(x, s, m, standardize=True),
                                   st_thin(x, s, m, standardize=True, preconditioner="id").astype(np.int64))

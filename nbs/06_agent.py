@@ -597,6 +597,10 @@ def read_metrics(path) -> list[dict]:
     p = Path(path); p = p / "metrics.csv" if p.is_dir() else p
     with open(p) as f: return [{k: (float(v) if v not in ("", None) else math.nan) for k, v in r.items()} for r in csv.DictReader(f)]
 
+def last_return(rows, last: int = 3) -> float:
+    "Mean return of a run's last `last` episodes (`rows` as `read_metrics` gives them)."
+    return float(np.mean([r["return"] for r in rows[-last:]]))
+
 
 # %% [markdown]
 # ### Checks of the machinery (tiny budgets)
@@ -737,7 +741,7 @@ def summarize(dirs, last: int = 3) -> list[dict]:
     "Per label: seeds, mean return of the last `last` episodes (mean and min over seeds), final size, total wall-clock."
     out = []
     for label, runs in sorted(load_runs(dirs).items()):
-        lastret = [np.mean([r["return"] for r in rows[-last:]]) for rows in runs]
+        lastret = [last_return(rows, last) for rows in runs]
         out.append(dict(label=label, seeds=len(runs), episodes=min(len(r) for r in runs) - 1,
                         last_return=float(np.mean(lastret)), last_return_min=float(np.min(lastret)),
                         final_size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
@@ -871,7 +875,7 @@ def floor_sweep_table(root, last: int = 3) -> list[dict]:
     for d in run_dirs(root):
         cfg, rows = json.loads((d / "config.json").read_text())["config"], read_metrics(d)
         key = (cfg["algo"], cfg["thin"]["floor_c"] if cfg["algo"] != "mpc-psrl" else None, cfg["thin"]["alpha"] if cfg["algo"] != "mpc-psrl" else None)
-        groups.setdefault(key, []).append(dict(size=rows[-1]["dictionary_size"], ret=float(np.mean([r["return"] for r in rows[-last:]])),
+        groups.setdefault(key, []).append(dict(size=rows[-1]["dictionary_size"], ret=last_return(rows, last),
                                                episodes=len(rows) - 1, wall=sum(r["wall_s"] for r in rows)))
     return [dict(algo=a, c=c, alpha=al, seeds=len(v), size=float(np.mean([x["size"] for x in v])), ret=float(np.mean([x["ret"] for x in v])),
                  ret_min=float(min(x["ret"] for x in v)), ret_max=float(max(x["ret"] for x in v)),
@@ -974,7 +978,7 @@ def env_table(roots) -> list[dict]:
                         if algo == "mpc-psrl" or d.parent.name == f"c{ThinConfig().floor_c:g}_a{ThinConfig().alpha:g}"]  # the defaults
             if not dirs: continue
             runs = [read_metrics(d) for d in dirs]
-            lastret = [float(np.mean([r["return"] for r in rows[-last:]])) for rows in runs]
+            lastret = [last_return(rows, last) for rows in runs]
             tot = lambda key: float(np.mean([sum(r[key] for r in rows) for rows in runs]))
             out.append(dict(task=task, algo=algo, seeds=len(runs), episodes=min(len(r) for r in runs) - 1, last=last,
                             ret=float(np.mean(lastret)), ret_min=min(lastret), target=target,
@@ -1206,7 +1210,7 @@ def variant_rows(root, last=3, episodes=15):
         runs = [read_metrics(d) for d in run_dirs(Path(root) / sub)]
         runs = [rows for rows in runs if len(rows) == episodes + 1]          # finished runs only
         if not runs: continue
-        ret = [float(np.mean([r["return"] for r in rows[-last:]])) for rows in runs]
+        ret = [last_return(rows, last) for rows in runs]
         out.append(dict(label=label, seeds=len(runs), size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
                         ret=float(np.mean(ret)), lo=min(ret), hi=max(ret)))
     return out
