@@ -71,6 +71,7 @@ class AgentConfig:
     reward_data: str = "dictionary"  # fit the learned reward on the "dictionary" (paper) or on "all" transitions seen
     reward_target: str = "env"       # learned reward only: fit the env's reward ("env", the paper's r ~ R*(s, a)) or the reward the
                                      # oracle planner is given ("planning": cart-pole's cos(theta) - 0.01 x^2; elsewhere the same)
+    reward_clip: bool = False        # learned reward only: clip each sampled reward function to the range of the rewards seen so far
     threads: int = 1                 # torch threads (1: small ops on 2 loaded cores collapse with 2, see 03_envs)
     device: str = "cpu"
     model: ModelConfig = ModelConfig()
@@ -88,7 +89,7 @@ class AgentConfig:
             raise ValueError(f"`max_steps` must be None or a positive integer, got {self.max_steps!r}")
         if self.reward_data not in ("dictionary", "all"): raise ValueError(f"`reward_data` must be 'dictionary' or 'all', got {self.reward_data!r}")
         if self.reward_target not in ("planning", "env"): raise ValueError(f"`reward_target` must be 'planning' or 'env', got {self.reward_target!r}")
-        for k in ["oracle_reward", "planning_reward"]:
+        for k in ["oracle_reward", "planning_reward", "reward_clip"]:
             if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
         for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("thin", ThinConfig)]:
             if not isinstance(getattr(self, k), cls): raise TypeError(f"`{k}` must be a {cls.__name__}, got {type(getattr(self, k)).__name__}")
@@ -226,7 +227,10 @@ class PSRLAgent:
         step = self.model.step_sampler(self.gen)
         if self.cfg.oracle_reward:
             rew = reward_fn(self.cfg.env, planning=self.plans_shaped())
-        else: rew = self.reward_model.reward_sampler(self.gen)
+        else:
+            seen = self.reward_signal(slice(None))     # every reward observed so far (two numbers kept, whatever the dictionary)
+            bounds = (float(seen.min()), float(seen.max())) if self.cfg.reward_clip else None
+            rew = self.reward_model.reward_sampler(self.gen, bounds=bounds)
         return step, rew
 
     def plans_shaped(self) -> bool:

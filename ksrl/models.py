@@ -323,10 +323,16 @@ class RewardModel(NeuralBLR):
         X = torch.cat([torch.as_tensor(np.asarray(v) if not torch.is_tensor(v) else v).float() for v in (S, A, S2)], -1)
         return self.fit(X, torch.as_tensor(np.asarray(R), dtype=torch.float32).reshape(-1, 1), generator)
 
-    def reward_sampler(self, generator=None, mean: bool = False):
-        "One posterior draw as a batched reward function r(s, a, s') -> (...,)."
+    def reward_sampler(self, generator=None, mean: bool = False, bounds: tuple[float, float] | None = None):
+        """One posterior draw as a batched reward function r(s, a, s') -> (...,). `bounds=(lo, hi)` clips it to [lo, hi]
+        (the range of the rewards seen): a linear draw on features far from the data is unbounded, and a planner chases it."""
         f = self.sampler(generator, mean)
-        return lambda s, a, s2: f(torch.cat([s, a, s2], -1))[..., 0]
+        if bounds is None: return lambda s, a, s2: f(torch.cat([s, a, s2], -1))[..., 0]
+        try: lo, hi = (float(b) for b in bounds)
+        except (TypeError, ValueError): raise TypeError(f"`bounds` must be None or a pair (lo, hi) of numbers, got {bounds!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise ValueError(f"`bounds` must be finite with lo <= hi, got {bounds!r}")
+        return lambda s, a, s2: f(torch.cat([s, a, s2], -1))[..., 0].clamp(lo, hi)
 
 # %% ../nbs/04_models.ipynb #4f03ef7b
 def random_transitions(name: str, steps: int, seed: int = 0):

@@ -553,10 +553,16 @@ class RewardModel(NeuralBLR):
         X = torch.cat([torch.as_tensor(np.asarray(v) if not torch.is_tensor(v) else v).float() for v in (S, A, S2)], -1)
         return self.fit(X, torch.as_tensor(np.asarray(R), dtype=torch.float32).reshape(-1, 1), generator)
 
-    def reward_sampler(self, generator=None, mean: bool = False):
-        "One posterior draw as a batched reward function r(s, a, s') -> (...,)."
+    def reward_sampler(self, generator=None, mean: bool = False, bounds: tuple[float, float] | None = None):
+        """One posterior draw as a batched reward function r(s, a, s') -> (...,). `bounds=(lo, hi)` clips it to [lo, hi]
+        (the range of the rewards seen): a linear draw on features far from the data is unbounded, and a planner chases it."""
         f = self.sampler(generator, mean)
-        return lambda s, a, s2: f(torch.cat([s, a, s2], -1))[..., 0]
+        if bounds is None: return lambda s, a, s2: f(torch.cat([s, a, s2], -1))[..., 0]
+        try: lo, hi = (float(b) for b in bounds)
+        except (TypeError, ValueError): raise TypeError(f"`bounds` must be None or a pair (lo, hi) of numbers, got {bounds!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise ValueError(f"`bounds` must be finite with lo <= hi, got {bounds!r}")
+        return lambda s, a, s2: f(torch.cat([s, a, s2], -1))[..., 0].clamp(lo, hi)
 
 
 # %% [markdown]
@@ -603,6 +609,15 @@ rhat = rm.reward_sampler(mean=True)(*(torch.from_numpy(v).float() for v in (S, A
 rel = float(((rhat - rp.float()) ** 2).mean() / rp.float().var())
 print(f"learned reward: MSE / Var(r) = {rel:.4f}")
 assert rel < 0.05
+# bounds: the same draw (same generator state), clipped, equals the unclipped draw clamped; bad bounds are refused
+X3 = [torch.from_numpy(v).float() * 3 for v in (S, A, S2)]       # far from the data too: where a linear draw runs off
+r_free = rm.reward_sampler(torch.Generator().manual_seed(5))(*X3)
+r_clip = rm.reward_sampler(torch.Generator().manual_seed(5), bounds=(-0.5, 0.8))(*X3)
+torch.testing.assert_close(r_clip, r_free.clamp(-0.5, 0.8), rtol=0, atol=0)
+assert (r_free < -0.5).any() and (r_free > 0.8).any() and r_clip.min() >= -0.5 and r_clip.max() <= 0.8
+for bad in [(1.0, 0.0), (0.0, math.inf), "ab", 3]:
+    try: rm.reward_sampler(bounds=bad); raise AssertionError(bad)
+    except (TypeError, ValueError) as e: assert "bounds" in str(e)
 
 
 # %% [markdown]

@@ -77,6 +77,7 @@ def test_existing_folder_needs_resume_or_force_and_loses_nothing(tmp_path):
     (dict(thin=dict(alpha=2.0)), ValueError, "`alpha`"), (dict(thin=dict(bogus=1)), ValueError, "unknown setting `bogus`"),
     (dict(cem=dict(popsize="many")), TypeError, "`popsize`"), (dict(oracle_reward=1), TypeError, "`oracle_reward`"),
     (dict(reward_target="shaped"), ValueError, "`reward_target`"),
+    (dict(reward_clip=1), TypeError, "`reward_clip`"),
     (dict(device="gpu0"), ValueError, "`device`"), (dict(reward_data="some"), ValueError, "`reward_data`"),
     (dict(thin=dict(reward_in_h=True)), ValueError, "needs a learned reward"), (dict(thin=dict(reward_in_h=1)), TypeError, "`reward_in_h`")])
 def test_bad_config_is_refused_before_any_work(kw, exc, match, tmp_path):
@@ -173,3 +174,20 @@ def test_learned_reward_fits_the_planners_reward_or_the_envs():
         else: want = D["R"]                               # elsewhere the planner's reward is the env's
         np.testing.assert_allclose(got, want, rtol=1e-12)
         assert got.shape == (len(D["S"]), 1)
+
+
+def test_reward_clip_bounds_the_sampled_reward_by_the_rewards_seen():
+    "reward_clip=True: the planner's sampled reward lies in [min, max] of the rewards observed; the same draw unclipped leaves it."
+    from ksrl.agent import PSRLAgent, default_config
+    outs = {}
+    for clip in (False, True):
+        ag = PSRLAgent(default_config("pendulum", "mpc-psrl", oracle_reward=False, reward_clip=clip, max_steps=40))
+        ep, _ = ag.rollout(0); ag.dictionary = ag.append(ep); ag.fit()
+        _, rew = ag.sample_models()
+        g = torch.Generator().manual_seed(1)
+        S = torch.randn(500, 3, generator=g) * 5; A = torch.randn(500, 1, generator=g) * 5; S2 = torch.randn(500, 3, generator=g) * 5
+        with torch.inference_mode(): outs[clip] = rew(S, A, S2)
+        seen = ag.reward_signal(slice(None))
+    lo, hi = float(seen.min()), float(seen.max())
+    assert ((outs[False] < lo) | (outs[False] > hi)).any()          # far from the data the free draw leaves the range...
+    torch.testing.assert_close(outs[True], outs[False].clamp(lo, hi))   # ...and the clipped one is that draw, clamped
