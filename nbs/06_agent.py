@@ -1021,9 +1021,10 @@ print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 #   −40.6 and KSRL −43.1 over the last 5 of 30 (MPC-PSRL's public log: −30.5 over its last 10), KSRL with 491 of 4,650
 #   transitions (11%). With `LIGHT_CEM` (100 samples for a 7 × 20-dimensional plan) both plateaued at −136 and −142: the
 #   planner was the limit. One seed only: a 30-episode run at the paper's CEM costs 28–42 minutes on one core.
-# * **Cart-pole, learned reward: MPC-PSRL 150 (just at the target; worst seed 113), KSRL not met** — 16 at the defaults;
-#   the best of eleven KSRL configurations tried is the conditional score at the floor $c=1$ (113 with 38% of the data, over the
-#   25% allowed), and at KSRL's default size (363) the conditional score with the reward model on all data (87). The
+# * **Cart-pole, learned reward: MPC-PSRL 150 (just at the target; worst seed 113); KSRL met only with its networks trained
+#   on all data** — 174 (seeds 121–200) with the conditional score, 363 of 3,200 transitions (11%) holding the dynamics
+#   posterior. With every model on the dictionary, as the paper defines KSRL, not met: 16 at the defaults, at best 113 (the
+#   conditional score at the floor $c=1$, 38% of the data, over the 25% allowed). The
 #   figure at the end of this notebook has every configuration; the probe there locates the cause: refitting on a
 #   finished MPC-PSRL run's data, planning with dynamics *and* reward fitted on a KSD-thinned subset of 363 returns 23
 #   (KSRL's own level), dynamics on the subset and the reward on all data 53, the reward on the subset 97, and a *random*
@@ -1186,12 +1187,61 @@ if (probe_run / "checkpoint.pt").exists():
     for name, v in by.items(): print(f"{name:30} {str([round(x) for x in v]):>22} {np.mean(v):6.1f}")
 else: print(f"{probe_run}/checkpoint.pt is not there: run `ksrl sweep agents` first")
 
+
 # %% [markdown]
-# **Every fix tried for the learned reward, in one figure.** Each point is one configuration on cart-pole with the learned
-# reward (3 seeds, `LIGHT_CEM`): the mean over seeds of the return over the last 3 episodes (bar: min–max over seeds)
-# against the final dictionary size. The commands: `ksrl sweep agents` (the defaults), `results/agents/fixes.sh` (items 1 and
-# 4–9) and `results/agents/planning_reward.sh` (the reward model fitting the planner's cos θ − 0.01x² instead of the env's
-# 0/1 reward). Configurations with fewer than 3 finished seeds are drawn hollow.
+# **What the learned reward tells the planner.** Each run's reward model as its last episode left it, five posterior
+# draws evaluated on every transition of that run: the mean draw where the env's reward was 1, and the 99th percentile
+# where the next state had left the bounds (true reward 0); also the share of reward-1 transitions in the dictionary the
+# reward model is fitted on. The planner keeps the action sequence whose predicted states score highest, so a draw that
+# scores failure states above balancing ones steers the pole over.
+
+# %%
+def reward_draws(run_dir, draws: int = 5, seed: int = 0, prior_var: float | None = None) -> dict:
+    """A learned-reward run's final reward model: the mean draw on its reward-1 transitions, the 99th percentile on those that
+    left the bounds. `prior_var`: first refit the reward BLR (network kept) on the same data with this prior variance."""
+    ag = load_agent(run_dir); D = ag.data; R = D["R"].ravel()
+    X = [torch.from_numpy(D[k]).float() for k in ("S", "A", "S2")]
+    if prior_var is not None:
+        idx = ag.dictionary if ag.cfg.reward_data == "dictionary" else np.arange(len(R))
+        ag.reward_model.blr.prior_var = prior_var
+        ag.reward_model.fit_posterior(torch.cat([x[idx] for x in X], -1), torch.from_numpy(ag.reward_signal(idx)).float())
+    with torch.inference_mode():
+        outside = reward_fn("cartpole")(*X).numpy() == 0             # the Markov 0/1 reward of s': 0 once out of bounds
+        g = torch.Generator().manual_seed(seed)
+        P = np.stack([ag.reward_model.reward_sampler(g)(*X).numpy() for _ in range(draws)])
+    return dict(size=len(ag.dictionary), ones_share=float(R[ag.dictionary].mean()), on_ones=float(P[:, R == 1].mean()),
+                outside_99=float(np.percentile(P[:, outside], 99)))
+
+print(f"{'run (learned reward, LIGHT_CEM)':30} {'seed':>4} {'dictionary':>10} {'r = 1 in it':>11} {'draw on r = 1':>13} "
+      f"{'outside, 99%':>12} | {'refit, prior var 1 / 0.01: r = 1, outside 99%':>45}")
+for label, sub in [("MPC-PSRL", "cartpole-learned-reward/mpc-psrl"), ("KSRL, joint score (default)", "cartpole-learned-reward/ksrl"),
+                   ("KSRL, conditional score", "cartpole-learned-reward-conditional/ksrl")]:
+    for d in run_dirs(RESULTS / "envs" / sub):
+        if not (d / "checkpoint.pt").exists(): continue
+        r, r1, r01 = reward_draws(d), reward_draws(d, prior_var=1.0), reward_draws(d, prior_var=0.01)
+        assert all(np.isclose(r[k], r1[k], rtol=1e-6, atol=1e-6) for k in r)    # refitting with the run's own prior changes nothing
+        print(f"{label:30} {d.name:>4} {r['size']:10d} {r['ones_share']:11.1%} {r['on_ones']:13.2f} {r['outside_99']:12.2f} | "
+              f"{r1['on_ones']:13.2f} {r1['outside_99']:6.2f} / {r01['on_ones']:6.2f} {r01['outside_99']:6.2f}")
+
+# %% [markdown]
+# On MPC-PSRL's 3,200 transitions every draw scores the failure states (99th percentile 0.68–0.80) below the states
+# it should keep (0.89–0.95). The joint score's dictionaries hold 0–2% reward-1 transitions, so their reward model has
+# hardly seen a reward and its draws stay near 0 everywhere: the planner has nothing to aim at. The conditional score keeps
+# 11–24%, but on 363 points its draws reach 0.92–2.60 on failure states, at or above what they give the states to keep.
+# That looked like the cause, and it is not: a reward prior variance of 0.01 instead of 1 brings those draws below the
+# reward-1 ones (last column), yet the runs with that prior (and each draw clipped to the range of the rewards seen)
+# returned *less* (29 against 77, the figure below), and clipping alone did not help either.
+
+# %% [markdown]
+# **Every fix tried for the learned reward, in one figure.** Each row is one configuration on cart-pole with the learned
+# reward (3 seeds, `LIGHT_CEM` unless the label says "paper's planner"): the mean over seeds of the return over the last 3
+# episodes (bar: min–max over seeds), best on top, the final dictionary size in brackets. The commands: `ksrl sweep agents` (the defaults),
+# `results/agents/fixes.sh` (items 1 and 4–9), `planning_reward.sh` (the reward model fitting the planner's cos θ − 0.01x²
+# instead of the env's 0/1 reward), `paper_cem_learned.sh` (CEM 500/50/30/5, seed 0 only), `reward_clip.sh`,
+# `reward_prior.sh`, `conditional_more.sh` and `all_data_networks.sh`, all in `results/agents/`. Configurations with fewer
+# than 3 finished seeds are drawn hollow. "Networks on all data": both networks (dynamics and reward) and the reward BLR are
+# fitted on every transition seen; only the dynamics BLR — the posterior that Thompson sampling draws from — is on the
+# dictionary.
 
 # %%
 LEARNED_VARIANTS = [   # (label, folder under results/agents/envs)
@@ -1206,7 +1256,17 @@ LEARNED_VARIANTS = [   # (label, folder under results/agents/envs)
     ("KSRL, conditional, floor c = 1", "cartpole-learned-reward-floor/ksrl-conditional-c1"),
     ("random dictionary, KSRL's size", "cartpole-learned-reward-floor/random-c0.3"),
     ("MPC-PSRL, planner's reward learned", "cartpole-learned-planning-reward/mpc-psrl"),
-    ("KSRL, planner's reward learned", "cartpole-learned-planning-reward/ksrl")]
+    ("KSRL, planner's reward learned", "cartpole-learned-planning-reward/ksrl"),
+    ("MPC-PSRL, paper's planner", "../envs-paper-cem/cartpole-learned-reward/mpc-psrl"),
+    ("KSRL, conditional, paper's planner", "../envs-paper-cem/cartpole-learned-reward/ksrl-conditional"),
+    ("MPC-PSRL, reward clipped", "cartpole-learned-reward-clip/mpc-psrl"),
+    ("KSRL, conditional, reward clipped", "cartpole-learned-reward-clip/ksrl-conditional"),
+    ("KSRL, conditional, reward prior 0.01, clipped", "cartpole-learned-reward-prior/ksrl-conditional"),
+    ("KSRL, conditional, floor c = 0.6", "cartpole-learned-reward-conditional-more/c0.6"),
+    ("KSRL, conditional, networks on all data", "cartpole-learned-reward-conditional-more/net-all"),
+    ("KSRL, conditional, dynamics network on all data", "cartpole-learned-reward-all-data-networks/cond-net-all"),
+    ("KSRL, joint, networks on all data", "cartpole-learned-reward-all-data-networks/joint-all"),
+    ("KSRL, conditional, 500 steps per fit", "cartpole-learned-reward-all-data-networks/cond-steps")]
 
 def variant_rows(root, last=3, episodes=15):
     out = []
@@ -1215,58 +1275,87 @@ def variant_rows(root, last=3, episodes=15):
         runs = [rows for rows in runs if len(rows) == episodes + 1]          # finished runs only
         if not runs: continue
         ret = [last_return(rows, last) for rows in runs]
+        total = lambda key: float(np.mean([sum(r[key] for r in rows) for rows in runs]))    # seconds over the run, mean over seeds
         out.append(dict(label=label, seeds=len(runs), size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
-                        ret=float(np.mean(ret)), lo=min(ret), hi=max(ret)))
+                        ret=float(np.mean(ret)), lo=min(ret), hi=max(ret), train_s=total("train_s"), wall_s=total("wall_s")))
     return out
 
 vrows = variant_rows(RESULTS / "envs")
-print(f"{'configuration':40} {'seeds':>5} {'size':>6} {'last-3 return':>13} {'min':>5} {'max':>5}")
-for v in vrows: print(f"{v['label']:40} {v['seeds']:5d} {v['size']:6.0f} {v['ret']:13.1f} {v['lo']:5.0f} {v['hi']:5.0f}")
-if vrows:
-    fig, ax = plt.subplots(figsize=(12, 6))
-    same = {}
-    for v in sorted(vrows, key=lambda v: v["ret"]):            # configurations of one size side by side, lowest return first
-        k = same[round(v["size"])] = same.get(round(v["size"]), -1) + 1
-        x = v["size"] * 1.045 ** k
+print(f"{'configuration':48} {'seeds':>5} {'size':>6} {'last-3 return':>13} {'min':>5} {'max':>5} {'train s':>8} {'wall s':>7}")
+for v in vrows: print(f"{v['label']:48} {v['seeds']:5d} {v['size']:6.0f} {v['ret']:13.1f} {v['lo']:5.0f} {v['hi']:5.0f} "
+                      f"{v['train_s']:8.1f} {v['wall_s']:7.0f}")
+if vrows:   # one row per configuration, best return on top; the final dictionary size is in the label
+    order = sorted(vrows, key=lambda v: v["ret"])
+    fig, ax = plt.subplots(figsize=(11, 0.32 * len(order) + 1.2))
+    for y, v in enumerate(order):
         c = "C1" if v["label"].startswith("MPC") else ("C2" if v["label"].startswith("random") else "C0")
-        ax.errorbar(x, v["ret"], yerr=[[v["ret"] - v["lo"]], [v["hi"] - v["ret"]]], fmt="o", color=c, capsize=2, elinewidth=0.8,
-                    alpha=0.9, mfc=c if v["seeds"] >= 3 else "white")
-        ax.annotate(str(vrows.index(v) + 1), (x, v["ret"]), textcoords="offset points", xytext=(-3, 6), fontsize=8, color=c)
-    key = "\n".join(f"{i + 1:2d}  {v['label']} ({v['ret']:.0f})" for i, v in enumerate(vrows))
-    fig.text(0.70, 0.5, key, fontsize=8, va="center", family="monospace"); fig.subplots_adjust(right=0.68)
-    ax.axhline(150, color="k", ls=":", lw=1, label="target: 150")
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_xscale("log"); ax.set_xlim(300, 6000); ax.set_xlabel("final dictionary size (transitions; all data = 3,200)")
-    ax.set_ylabel("return, mean of the last 3 episodes"); ax.set_ylim(0, 210)
-    ax.set_title("cart-pole, learned reward: every configuration tried (marker: mean over seeds; bar: min–max)")
-    plt.show()
+        ax.errorbar(v["ret"], y, xerr=[[v["ret"] - v["lo"]], [v["hi"] - v["ret"]]], fmt="o", color=c, capsize=2,
+                    elinewidth=0.8, mfc=c if v["seeds"] >= 3 else "white")
+    tick = lambda v: f"{v['label']}  [{v['size']:,.0f} pts" + ("" if v["seeds"] >= 3 else f", {v['seeds']} seed") + "]"
+    ax.set_yticks(range(len(order)), [tick(v) for v in order], fontsize=8)
+    ax.axvline(150, color="k", ls=":", lw=1, label="target: 150")
+    ax.legend(loc="lower right", fontsize=8); ax.set_xlim(0, 210); ax.set_ylim(-0.7, len(order) - 0.3)
+    ax.set_xlabel("return, mean of the last 3 episodes (marker: mean over seeds; bar: min–max; hollow: < 3 seeds)", fontsize=9)
+    ax.set_title("cart-pole, learned reward: every configuration tried [final dictionary size; all data = 3,200]", fontsize=10)
+    fig.tight_layout(); plt.show()
     mpc = next(v for v in vrows if v["label"] == "MPC-PSRL")
-    ksrl_best = max((v for v in vrows if v["label"].startswith("KSRL") and v["seeds"] >= 3), key=lambda v: v["ret"])
-    print(f"best KSRL configuration: {ksrl_best['label']} ({ksrl_best['ret']:.0f} at {ksrl_best['size']:.0f} points); MPC-PSRL {mpc['ret']:.0f}")
-    assert ksrl_best["ret"] < 150   # what the text below says: no KSRL configuration reached the target
+    full = [v for v in vrows if v["label"].startswith("KSRL") and v["seeds"] >= 3]
+    on_dict = [v for v in full if "on all data" not in v["label"]]      # every model fitted on the dictionary (the paper's KSRL)
+    best, best_dict = max(full, key=lambda v: v["ret"]), max(on_dict, key=lambda v: v["ret"])
+    print(f"best KSRL configuration: {best['label']} ({best['ret']:.0f} at {best['size']:.0f} points); "
+          f"with every model on the dictionary: {best_dict['label']} ({best_dict['ret']:.0f}); MPC-PSRL {mpc['ret']:.0f}")
+    # what the text below says: only the networks-on-all-data configuration reaches the target, under 25% of MPC-PSRL's size
+    assert best_dict["ret"] < 150 <= best["ret"] and best["label"] == "KSRL, conditional, networks on all data"
+    assert best["size"] <= 0.25 * mpc["size"]
 
 # %% [markdown]
-# **What the figure says.** No KSRL configuration reaches the target of 150 with the learned reward; MPC-PSRL, with all
-# 3,200 transitions, is just at it (150; seeds 113–193). Two things matter — the score and the size:
+# **What the figure says.** With everything fitted on the dictionary, as the paper's model complexity $|\mathcal D_k|$
+# asks, no KSRL configuration reaches the target of 150 with the learned reward; MPC-PSRL, with all 3,200 transitions, is
+# just at it (150; seeds 113–193). One configuration does reach it: **the conditional score with both networks trained on
+# all the data**, the dictionary (363 of 3,200 transitions, 11%) holding only the dynamics posterior — 174 (seeds 121–200).
+# Three more seeds (below) temper it: 122 on seeds 3–5 (35–194), against MPC-PSRL's 152 there, so over six seeds this KSRL
+# averages 148 and MPC-PSRL 151 — it matches the dense model, and both sit at the threshold.
 #
-# * With the joint (paper-literal) score more points barely help until a third of the data: 16 at 363 points, 12 at 605,
-#   77 at 1,209 (seeds 33–149).
-# * The conditional score does better at every size tried — 77 at 363, 113 at 1,209 (seeds 81–149) — and beats a random
-#   dictionary of the same size (29 at 363; the probe's random subset did far better, 138, because it was drawn from a run
-#   that balances). So *which* points are kept matters here, and the joint score keeps the wrong ones for this task (the
-#   spread-out post-failure states, above).
-# * Making the dictionary serve the reward model too adds about 10 with the conditional score and stays within the seeds'
-#   spread: the reward model fitted on all data 87 (seeds 26–158), the reward residual in $h$ (the paper thins for $P$ and $R$
-#   together) 84 (27–150). With the joint score neither helped (11 and 35).
+# * **The data the networks learn from is what the learned reward needs, and both networks need it.** The dynamics network
+#   on all data alone gives 68, the reward model on all data alone 87; together 174. Giving the dictionary-trained networks
+#   the same number of Adam steps instead (500 an episode, what the all-data networks get at the end) does not help (see
+#   "500 steps per fit"): it is the data, not the optimisation. With the joint score the same change gives 96 (seeds 20–146).
+# * **The score matters next.** The conditional score does better than the joint one at every size tried — 77 at 363 points,
+#   113 at 1,209 — and beats a random dictionary of the same size (29 at 363). The joint score's dictionaries hold almost no
+#   reward-1 transitions (the table above), so its reward model learns next to nothing.
+# * **More points on the dictionary alone are not enough within the 25% the target allows**: the conditional score at
+#   $c=0.6$ (726 points, 23%) gives 72; at $c=1$ (1,209, 38%) 113.
+# * **Not the planner, not the reward's extrapolation.** The paper's planner (CEM 500/50/30/5, seed 0) was worse than the
+#   light one for both algorithms (MPC-PSRL 76 against 193, KSRL 17 against 42) at about 7× the planning time. Bounding
+#   the reward draws (clipping, a smaller prior) did not help, above.
 # * Learning the planner's shaped reward ($\cos\theta-0.01x^2$) instead of the env's 0/1 reward is worse for both algorithms
 #   (MPC-PSRL 70, KSRL 11): after a failure the cart drifts far, and the $-0.01x^2$ term, large there, dominates the fit.
 #   So the learned reward fits the env's reward (`reward_target="env"`, the default, as the paper's $r\sim R^*(s,a)$).
 #
-# What would fix it, from these runs: an unbiased (conditional) score and more points. The closest configuration, the
-# conditional score at $c=1$, keeps 38% of the data — over the 25% the target allows — and still averages 113. The
-# default stays the joint score, which is the better one with the oracle reward (200 against 156, the ablation above).
-# With this planner and 15 episodes even the dense model is at the threshold, so this target may need longer runs
-# (more episodes) rather than a different coreset; that is not measured here.
+# So the coreset carries the *posterior* well — a BLR on 11% of the transitions matches the dense model — but not the
+# *representation*: networks trained on 363 points do not learn features a planner can use with a sparse learned reward.
+# (With the oracle reward they do, above.) The defaults stay as the issue and the paper define KSRL — every model on the
+# dictionary, the joint score — and the learned-reward recipe that works is
+# `--set thin.score=conditional --set thin.net_data=all --set reward_data=all`. Its networks cost what MPC-PSRL's do to
+# train (19.5 s a run against 19.5 s; 14.0 s at KSRL's defaults; the table's "train s"), so it gives up the paper's compute
+# argument — which planning, ~85% of the wall-clock, dominates anyway (above) — but not its model-size one. The clipped
+# reward (`reward_clip=True`) stays an option, off by default: it left MPC-PSRL where it was (157 against 150, within the
+# seeds' spread) and KSRL lower (45 against 77).
+
+# %% [markdown]
+# **Three more seeds** (3–5, `results/agents/extra_seeds.sh`) of MPC-PSRL and of the configuration that reached the target,
+# to check that seeds 0–2 were not lucky (reported beside them; the figure and the target use seeds 0–2). They were, in
+# part: seed 5 is KSRL's worst run (35), while MPC-PSRL's three stay above 100.
+
+# %%
+extra = RESULTS / "envs" / "cartpole-learned-reward-extra-seeds"
+for label, sub in [("MPC-PSRL", "mpc-psrl"), ("KSRL, conditional, networks on all data", "ksrl-net-all")]:
+    runs = [(d.name, read_metrics(d)) for d in run_dirs(extra / sub)]
+    runs = [(n, rows) for n, rows in runs if len(rows) == 16]                   # finished runs only
+    if runs:
+        ret = [last_return(rows) for _, rows in runs]
+        print(f"{label:40} seeds {', '.join(n for n, _ in runs)}: last-3 returns {[round(r) for r in ret]}, mean {np.mean(ret):.1f}; "
+              f"final dictionary {runs[0][1][-1]['dictionary_size']:.0f}")
 
 # %% [markdown]
 # **Longer runs?** One seed of each over 30 episodes instead of 15 (`fixes.sh` item 10: MPC-PSRL, and KSRL with the

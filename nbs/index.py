@@ -79,10 +79,13 @@
 # as well (186 at 363 points, 183 at 605, against KSRL's 200 and 192). KSRL was **not** faster: planning is ≈ 85–90% of
 # the time and costs the same for any dictionary. And the score the paper writes down (the conditional's gradient in
 # every coordinate) is biased as a discrepancy, yet it is the one that works: the unbiased conditional KSD keeps a
-# tight cluster of states and its agent learns far worse. With a **learned reward** the picture turns: KSRL does not reach
-# MPC-PSRL's 150 on cart-pole — 16 at the defaults, 113 at best (the unbiased conditional score, keeping 38% of the data)
-# across eleven configurations — and there the conditional score is the better one. `06_agent` has the figures, the
-# other environments and every learned-reward run.
+# tight cluster of states and its agent learns far worse. With a **learned reward** the picture turns: KSRL with every
+# model on its dictionary does not reach MPC-PSRL's 150 on cart-pole — 16 at the defaults, 113 at best (the unbiased
+# conditional score, keeping 38% of the data) — and there the conditional score is the better one. It reaches it (174 on
+# seeds 0–2 with 11% of the data; 148 over six seeds, against MPC-PSRL's 151) only when its networks are trained on all
+# the data and the dictionary holds just the dynamics posterior: the coreset carries the posterior, not the
+# representation. `06_agent` has the figures, the
+# other environments and all 24 learned-reward configurations.
 #
 # From Python, once installed:
 #
