@@ -228,8 +228,9 @@ class PSRLAgent:
         if self.cfg.oracle_reward:
             rew = reward_fn(self.cfg.env, planning=self.plans_shaped())
         else:
-            seen = self.reward_signal(slice(None))     # every reward observed so far (two numbers kept, whatever the dictionary)
-            bounds = (float(seen.min()), float(seen.max())) if self.cfg.reward_clip else None
+            bounds = None
+            if self.cfg.reward_clip:                   # the range of every reward observed so far (two numbers, whatever the dictionary)
+                seen = self.reward_signal(slice(None)); bounds = (float(seen.min()), float(seen.max()))
             rew = self.reward_model.reward_sampler(self.gen, bounds=bounds)
         return step, rew
 
