@@ -1327,8 +1327,8 @@ if vrows:   # one row per configuration, best return on top; the final dictionar
 # * **More points on the dictionary alone are not enough within the 25% the target allows**: the conditional score at
 #   $c=0.6$ (726 points, 23%) gives 72; at $c=1$ (1,209, 38%) 113.
 # * **Not the planner, not the reward's extrapolation.** The paper's planner (CEM 500/50/30/5, seed 0) was worse than the
-#   light one for both algorithms (MPC-PSRL 76 against 193, KSRL 17 against 42) at about 7× the planning time. Bounding
-#   the reward draws (clipping, a smaller prior) did not help, above.
+#   light one for both algorithms (MPC-PSRL 76 against 193, KSRL 17 against 42) at 8× and 18× the planning time (below).
+#   Bounding the reward draws (clipping, a smaller prior) did not help, above.
 # * Learning the planner's shaped reward ($\cos\theta-0.01x^2$) instead of the env's 0/1 reward is worse for both algorithms
 #   (MPC-PSRL 70, KSRL 11): after a failure the cart drifts far, and the $-0.01x^2$ term, large there, dominates the fit.
 #   So the learned reward fits the env's reward (`reward_target="env"`, the default, as the paper's $r\sim R^*(s,a)$).
@@ -1355,8 +1355,22 @@ for label, sub in [("MPC-PSRL", "mpc-psrl"), ("KSRL, conditional, networks on al
     runs = [(n, rows) for n, rows in runs if len(rows) == 16]                   # finished runs only
     if runs:
         ret = [last_return(rows) for _, rows in runs]
+        first = next(v for v in vrows if v["label"] == label)                    # seeds 0-2, from the figure's table
         print(f"{label:40} seeds {', '.join(n for n, _ in runs)}: last-3 returns {[round(r) for r in ret]}, mean {np.mean(ret):.1f}; "
-              f"final dictionary {runs[0][1][-1]['dictionary_size']:.0f}")
+              f"final dictionary {runs[0][1][-1]['dictionary_size']:.0f}; over seeds 0-2 and these: "
+              f"{(3 * first['ret'] + sum(ret)) / (3 + len(ret)):.1f}")
+
+# %% [markdown]
+# The paper's planner against the light one, seed 0, both with the learned reward (`paper_cem_learned.sh` against
+# `ksrl sweep agents` and `fixes.sh` item 5): the return over the last 3 episodes and the planning time of the run.
+
+# %%
+for label, paper, light in [("MPC-PSRL", "cartpole-learned-reward/mpc-psrl/s0", "cartpole-learned-reward/mpc-psrl/s0"),
+                            ("KSRL, conditional", "cartpole-learned-reward/ksrl-conditional/s0", "cartpole-learned-reward-conditional/ksrl/s0")]:
+    a, b = read_metrics(RESULTS / "envs-paper-cem" / paper), read_metrics(RESULTS / "envs" / light)
+    pa, pb = sum(r["plan_s"] for r in a), sum(r["plan_s"] for r in b)
+    print(f"{label:18} paper's CEM 500/50/30/5: {last_return(a):5.1f} ({pa:5.0f} s planning); "
+          f"LIGHT_CEM 100/10/20/3: {last_return(b):5.1f} ({pb:4.0f} s); planning time x{pa / pb:.1f}")
 
 # %% [markdown]
 # **Longer runs?** One seed of each over 30 episodes instead of 15 (`fixes.sh` item 10: MPC-PSRL, and KSRL with the

@@ -11,12 +11,10 @@
 # STREAM 0 or 1 runs half the jobs, so two streams can run side by side on two cores; no argument runs all of them.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-source results/agents/run_lib.sh     # KSRL, LIGHT, run
+source results/agents/run_lib.sh     # KSRL, LIGHT, run, mine
 root=results/agents/envs/cartpole-learned-reward-all-data-networks
-i=0
 for s in 0 1 2; do for v in cond-net-all joint-all cond-steps; do
-  if [ -n "${1:-}" ] && [ $((i % 2)) -ne "$1" ]; then i=$((i + 1)); continue; fi
-  i=$((i + 1))
+  mine "${1:-}" || continue
   common="--env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT"
   case $v in
     cond-net-all) run $root/$v/s$s $common --set thin.net_data=all --set thin.score=conditional ;;

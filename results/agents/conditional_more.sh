@@ -7,12 +7,10 @@
 # STREAM 0 or 1 runs half the jobs, so two streams can run side by side on two cores; no argument runs all of them.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-source results/agents/run_lib.sh     # KSRL, LIGHT, run
+source results/agents/run_lib.sh     # KSRL, LIGHT, run, mine
 root=results/agents/envs/cartpole-learned-reward-conditional-more
-i=0
 for s in 0 1 2; do for v in c0.6 net-all; do
-  if [ -n "${1:-}" ] && [ $((i % 2)) -ne "$1" ]; then i=$((i + 1)); continue; fi
-  i=$((i + 1))
+  mine "${1:-}" || continue
   common="--env cartpole --algo ksrl --seed $s --no-oracle-reward --set reward_target=env $LIGHT --set thin.score=conditional"
   case $v in
     c0.6) run $root/$v/s$s $common --set thin.floor_c=0.6 ;;

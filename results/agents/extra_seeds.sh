@@ -6,11 +6,9 @@
 # LIGHT_CEM. Rerun: bash results/agents/extra_seeds.sh [STREAM]  (resumes; finished runs are skipped).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-source results/agents/run_lib.sh     # KSRL, LIGHT, run
-i=0
+source results/agents/run_lib.sh     # KSRL, LIGHT, run, mine
 for s in 3 4 5; do for v in mpc-psrl net-all; do
-  if [ -n "${1:-}" ] && [ $((i % 2)) -ne "$1" ]; then i=$((i + 1)); continue; fi
-  i=$((i + 1))
+  mine "${1:-}" || continue
   common="--env cartpole --seed $s --no-oracle-reward --set reward_target=env $LIGHT"
   case $v in
     mpc-psrl) run results/agents/envs/cartpole-learned-reward-extra-seeds/mpc-psrl/s$s $common --algo mpc-psrl ;;

@@ -8,12 +8,10 @@
 # STREAM 0 or 1 runs half the jobs, so two streams can run side by side on two cores; no argument runs all of them.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-source results/agents/run_lib.sh     # KSRL, LIGHT, run
+source results/agents/run_lib.sh     # KSRL, LIGHT, run, mine
 root=results/agents/envs/cartpole-learned-reward-clip
-i=0
 for s in 0 1 2; do for v in ksrl-conditional mpc-psrl; do
-  if [ -n "${1:-}" ] && [ $((i % 2)) -ne "$1" ]; then i=$((i + 1)); continue; fi
-  i=$((i + 1))
+  mine "${1:-}" || continue
   common="--seed $s --no-oracle-reward --set reward_target=env --set reward_clip=true $LIGHT"
   case $v in
     mpc-psrl) run $root/$v/s$s --env cartpole --algo mpc-psrl $common ;;
