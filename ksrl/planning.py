@@ -12,12 +12,31 @@ import torch
 from .stein import _is_real
 
 # %% auto #0
-__all__ = ['SAMPLERS', 'CEM_DEFAULTS', 'CEMConfig', 'CEMPlanner', 'rollout_return', 'bench_planning']
+__all__ = ['SAMPLERS', 'MAX_HORIZON', 'MAX_ITERATIONS', 'MAX_SAMPLE_ELEMENTS', 'CEM_DEFAULTS', 'check_sizes', 'CEMConfig',
+           'CEMPlanner', 'rollout_return', 'bench_planning']
 
 # %% ../nbs/05_planning.ipynb #d537824c
 def _is_int(v) -> bool: return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
 
 SAMPLERS = ("pets", "truncnorm")
+MAX_HORIZON = 1000             # steps; the longest episode of the four tasks is 200
+MAX_ITERATIONS = 1000          # planning iterations per step; the paper runs 5
+MAX_SAMPLE_ELEMENTS = 2 ** 24  # popsize * horizon * act_dim: 64 MB per float32 tensor, 160x the paper's largest
+
+def check_sizes(config, act_dim: int = 1, max_horizon: int | None = None, prefix: str = ""):
+    "ValueError naming the field when a planner config's sizes exceed the documented maxima (or `max_horizon`)."
+    if max_horizon is not None and (not _is_int(max_horizon) or max_horizon < 1):
+        raise ValueError(f"`max_horizon` must be None or a positive integer, got {max_horizon!r}")
+    limit = MAX_HORIZON if max_horizon is None else min(MAX_HORIZON, max_horizon)
+    why = "the task's episode length" if max_horizon is not None and max_horizon < MAX_HORIZON else "MAX_HORIZON"
+    if config.horizon > limit:
+        raise ValueError(f"`{prefix}horizon` must be <= {limit} ({why}), got {config.horizon}")
+    if config.iterations > MAX_ITERATIONS:
+        raise ValueError(f"`{prefix}iterations` must be <= {MAX_ITERATIONS} (MAX_ITERATIONS), got {config.iterations}")
+    n = config.popsize * config.horizon * act_dim
+    if n > MAX_SAMPLE_ELEMENTS:
+        raise ValueError(f"`{prefix}popsize` * `{prefix}horizon` * act_dim = {config.popsize} * {config.horizon} * {act_dim} "
+                         f"= {n:,} must be <= {MAX_SAMPLE_ELEMENTS:,} (MAX_SAMPLE_ELEMENTS): one tensor of samples")
 
 @dataclass(frozen=True)
 class CEMConfig:
@@ -43,6 +62,7 @@ class CEMConfig:
         if not _is_real(self.min_var) or not (math.isfinite(self.min_var) and self.min_var >= 0):
             raise ValueError(f"`min_var` must be a finite number >= 0, got {self.min_var!r}")
         if self.sampler not in SAMPLERS: raise ValueError(f"`sampler` must be one of {SAMPLERS}, got {self.sampler!r}")
+        check_sizes(self)
 
 CEM_DEFAULTS = {"cartpole": CEMConfig(500, 50, 30, 5), "pendulum": CEMConfig(100, 5, 20, 5),
                 "reacher": CEMConfig(400, 40, 25, 5), "pusher": CEMConfig(500, 50, 25, 5)}
@@ -57,6 +77,27 @@ def _inward(x: np.ndarray, dtype, device, up: bool) -> torch.Tensor:
     outside = t.double() < x64 if up else t.double() > x64
     t = torch.where(outside, torch.nextafter(t, torch.full_like(t, math.inf if up else -math.inf)), t)
     return t.to(device)
+
+def _check_returns(r, n: int, device) -> torch.Tensor:
+    "The objective's `n` returns as a real tensor in their own precision, NaN and -inf as -inf (ranked last); errors say what is wrong."
+    if r is None: raise TypeError(f"`objective` must return {n} returns (a tensor or array), got None")
+    if not isinstance(r, torch.Tensor):
+        a = np.asarray(r)  # numpy keeps float64 (torch.as_tensor of a list would make float32)
+        if a.dtype.kind not in "biufc": raise TypeError(f"`objective` must return {n} numbers, got {type(r).__name__} of {a.dtype}")
+        r = torch.from_numpy(a)
+    if r.shape != (n,):
+        raise ValueError(f"`objective` must return one return per sequence, shape ({n},), got shape {tuple(r.shape)}")
+    if r.is_complex(): raise TypeError(f"`objective` must return real returns, got {r.dtype}")
+    if r.dtype == torch.bool: raise TypeError("`objective` must return numbers, got torch.bool")
+    r = r.to(device)
+    if not r.is_floating_point(): return r  # integers rank exactly as they are
+    if (r == math.inf).any():
+        raise ValueError(f"`objective` returned +inf for {int((r == math.inf).sum())} of {n} sequences: "
+                         "a return must be finite (NaN or -inf rank last)")
+    r = torch.where(torch.isnan(r), -math.inf, r)  # a NaN return ranks last
+    if not torch.isfinite(r).any():
+        raise ValueError(f"`objective` returned no finite return: all {n} are NaN or -inf, so no sequence can be ranked")
+    return r
 
 def _bound(name: str, v, act_dim: int) -> np.ndarray:
     "`v` (a number or `act_dim` numbers) as a float64 array of shape (act_dim,); errors name the argument."
@@ -75,6 +116,7 @@ class CEMPlanner:
         if not isinstance(config, CEMConfig): raise TypeError(f"`config` must be a CEMConfig, got {type(config).__name__}")
         if not _is_int(act_dim) or act_dim < 1: raise ValueError(f"`act_dim` must be a positive integer, got {act_dim!r}")
         if dtype not in (torch.float32, torch.float64): raise ValueError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")
+        check_sizes(config, act_dim)
         lo, hi = _bound("low", low, act_dim), _bound("high", high, act_dim)
         if not (lo < hi).all(): raise ValueError(f"`low` must be < `high` in every dimension, got low={lo.tolist()}, high={hi.tolist()}")
         self.config, self.act_dim, self.device, self.dtype = config, act_dim, torch.device(device), dtype
@@ -106,12 +148,7 @@ class CEMPlanner:
         return x.clamp_(self.low, self.high)  # moves a sample only where rounding put it an ulp outside
 
     def _returns(self, r) -> torch.Tensor:
-        P = self.config.popsize
-        if not isinstance(r, torch.Tensor): r = torch.as_tensor(r)
-        if r.shape != (P,):
-            raise ValueError(f"`objective` must return one return per sequence, shape ({P},), got shape {tuple(r.shape)}")
-        r = r.to(device=self.device, dtype=self.dtype)
-        return torch.where(torch.isnan(r), -math.inf, r)  # a NaN return ranks last
+        return _check_returns(r, self.config.popsize, self.device)
 
     def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
         "First action (act_dim,) of the final CEM mean for `objective` (actions -> returns, higher is better); then warm-start shift."
@@ -129,7 +166,7 @@ class CEMPlanner:
                 mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
                 var = c.smoothing * var + (1 - c.smoothing) * elites.var(0, unbiased=False)
                 if (var / self.scale ** 2).max().item() < c.min_var: break
-            info = dict(iterations=it, best_return=r[top[0]].item(), elite_return=r[top].mean().item())
+            info = dict(iterations=it, best_return=r[top[0]].item(), elite_return=r[top].double().mean().item())
             self.mean = torch.cat([mean[1:], self.mid[None]])  # warm start; the variance restarts from init_var
         self.last_plan, self.last_info = mean.clone(), info   # clones outside inference mode: ordinary tensors
         return mean[0].clamp(self.low, self.high).clone()

@@ -78,7 +78,9 @@ torch.set_num_threads(1)  # small kernels: a second thread gains little and coll
 # * **Smoothing** ($\alpha$ in PETS): the new mean and variance keep a fraction `smoothing` of the old ones, which
 #   damps the jump of the first iterations.
 # * **Elites and ties.** The returns are sorted with a *stable* descending sort and the first `elites` taken: among
-#   equal returns the sequence sampled first wins; a NaN return ranks last. (Selecting the elites by looking up
+#   equal returns the sequence sampled first wins; a NaN (or $-\infty$) return ranks last, and they are ranked in the precision
+#   the objective returns them in, whatever the planner's dtype. An objective that returns $+\infty$, no finite return at
+#   all, complex numbers or `None` is an error. (Selecting the elites by looking up
 #   each of the largest returns' first occurrence, as `list.index` after `heapq.nlargest` does, picks a repeated
 #   return's sequence twice.)
 # * **The elites' mean is executed, not the best sample.** The objective is a model's prediction; the single best
@@ -116,6 +118,24 @@ torch.set_num_threads(1)  # small kernels: a second thread gains little and coll
 def _is_int(v) -> bool: return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
 
 SAMPLERS = ("pets", "truncnorm")
+MAX_HORIZON = 1000             # steps; the longest episode of the four tasks is 200
+MAX_ITERATIONS = 1000          # planning iterations per step; the paper runs 5
+MAX_SAMPLE_ELEMENTS = 2 ** 24  # popsize * horizon * act_dim: 64 MB per float32 tensor, 160x the paper's largest
+
+def check_sizes(config, act_dim: int = 1, max_horizon: int | None = None, prefix: str = ""):
+    "ValueError naming the field when a planner config's sizes exceed the documented maxima (or `max_horizon`)."
+    if max_horizon is not None and (not _is_int(max_horizon) or max_horizon < 1):
+        raise ValueError(f"`max_horizon` must be None or a positive integer, got {max_horizon!r}")
+    limit = MAX_HORIZON if max_horizon is None else min(MAX_HORIZON, max_horizon)
+    why = "the task's episode length" if max_horizon is not None and max_horizon < MAX_HORIZON else "MAX_HORIZON"
+    if config.horizon > limit:
+        raise ValueError(f"`{prefix}horizon` must be <= {limit} ({why}), got {config.horizon}")
+    if config.iterations > MAX_ITERATIONS:
+        raise ValueError(f"`{prefix}iterations` must be <= {MAX_ITERATIONS} (MAX_ITERATIONS), got {config.iterations}")
+    n = config.popsize * config.horizon * act_dim
+    if n > MAX_SAMPLE_ELEMENTS:
+        raise ValueError(f"`{prefix}popsize` * `{prefix}horizon` * act_dim = {config.popsize} * {config.horizon} * {act_dim} "
+                         f"= {n:,} must be <= {MAX_SAMPLE_ELEMENTS:,} (MAX_SAMPLE_ELEMENTS): one tensor of samples")
 
 @dataclass(frozen=True)
 class CEMConfig:
@@ -141,6 +161,7 @@ class CEMConfig:
         if not _is_real(self.min_var) or not (math.isfinite(self.min_var) and self.min_var >= 0):
             raise ValueError(f"`min_var` must be a finite number >= 0, got {self.min_var!r}")
         if self.sampler not in SAMPLERS: raise ValueError(f"`sampler` must be one of {SAMPLERS}, got {self.sampler!r}")
+        check_sizes(self)
 
 CEM_DEFAULTS = {"cartpole": CEMConfig(500, 50, 30, 5), "pendulum": CEMConfig(100, 5, 20, 5),
                 "reacher": CEMConfig(400, 40, 25, 5), "pusher": CEMConfig(500, 50, 25, 5)}
@@ -181,6 +202,27 @@ def _inward(x: np.ndarray, dtype, device, up: bool) -> torch.Tensor:
     t = torch.where(outside, torch.nextafter(t, torch.full_like(t, math.inf if up else -math.inf)), t)
     return t.to(device)
 
+def _check_returns(r, n: int, device) -> torch.Tensor:
+    "The objective's `n` returns as a real tensor in their own precision, NaN and -inf as -inf (ranked last); errors say what is wrong."
+    if r is None: raise TypeError(f"`objective` must return {n} returns (a tensor or array), got None")
+    if not isinstance(r, torch.Tensor):
+        a = np.asarray(r)  # numpy keeps float64 (torch.as_tensor of a list would make float32)
+        if a.dtype.kind not in "biufc": raise TypeError(f"`objective` must return {n} numbers, got {type(r).__name__} of {a.dtype}")
+        r = torch.from_numpy(a)
+    if r.shape != (n,):
+        raise ValueError(f"`objective` must return one return per sequence, shape ({n},), got shape {tuple(r.shape)}")
+    if r.is_complex(): raise TypeError(f"`objective` must return real returns, got {r.dtype}")
+    if r.dtype == torch.bool: raise TypeError("`objective` must return numbers, got torch.bool")
+    r = r.to(device)
+    if not r.is_floating_point(): return r  # integers rank exactly as they are
+    if (r == math.inf).any():
+        raise ValueError(f"`objective` returned +inf for {int((r == math.inf).sum())} of {n} sequences: "
+                         "a return must be finite (NaN or -inf rank last)")
+    r = torch.where(torch.isnan(r), -math.inf, r)  # a NaN return ranks last
+    if not torch.isfinite(r).any():
+        raise ValueError(f"`objective` returned no finite return: all {n} are NaN or -inf, so no sequence can be ranked")
+    return r
+
 def _bound(name: str, v, act_dim: int) -> np.ndarray:
     "`v` (a number or `act_dim` numbers) as a float64 array of shape (act_dim,); errors name the argument."
     if isinstance(v, torch.Tensor): v = v.detach().cpu()
@@ -200,6 +242,7 @@ class CEMPlanner:
         if not isinstance(config, CEMConfig): raise TypeError(f"`config` must be a CEMConfig, got {type(config).__name__}")
         if not _is_int(act_dim) or act_dim < 1: raise ValueError(f"`act_dim` must be a positive integer, got {act_dim!r}")
         if dtype not in (torch.float32, torch.float64): raise ValueError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")
+        check_sizes(config, act_dim)
         lo, hi = _bound("low", low, act_dim), _bound("high", high, act_dim)
         if not (lo < hi).all(): raise ValueError(f"`low` must be < `high` in every dimension, got low={lo.tolist()}, high={hi.tolist()}")
         self.config, self.act_dim, self.device, self.dtype = config, act_dim, torch.device(device), dtype
@@ -231,12 +274,7 @@ class CEMPlanner:
         return x.clamp_(self.low, self.high)  # moves a sample only where rounding put it an ulp outside
 
     def _returns(self, r) -> torch.Tensor:
-        P = self.config.popsize
-        if not isinstance(r, torch.Tensor): r = torch.as_tensor(r)
-        if r.shape != (P,):
-            raise ValueError(f"`objective` must return one return per sequence, shape ({P},), got shape {tuple(r.shape)}")
-        r = r.to(device=self.device, dtype=self.dtype)
-        return torch.where(torch.isnan(r), -math.inf, r)  # a NaN return ranks last
+        return _check_returns(r, self.config.popsize, self.device)
 
     def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
         "First action (act_dim,) of the final CEM mean for `objective` (actions -> returns, higher is better); then warm-start shift."
@@ -254,7 +292,7 @@ class CEMPlanner:
                 mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
                 var = c.smoothing * var + (1 - c.smoothing) * elites.var(0, unbiased=False)
                 if (var / self.scale ** 2).max().item() < c.min_var: break
-            info = dict(iterations=it, best_return=r[top[0]].item(), elite_return=r[top].mean().item())
+            info = dict(iterations=it, best_return=r[top[0]].item(), elite_return=r[top].double().mean().item())
             self.mean = torch.cat([mean[1:], self.mid[None]])  # warm start; the variance restarts from init_var
         self.last_plan, self.last_info = mean.clone(), info   # clones outside inference mode: ordinary tensors
         return mean[0].clamp(self.low, self.high).clone()
@@ -688,8 +726,49 @@ with pytest.raises(ValueError, match=r"`objective` must return one return per se
     pl.plan(lambda U: U.sum(), g)
 with pytest.raises(TypeError, match="`objective` must be callable"): pl.plan(None, g)
 with pytest.raises(TypeError, match="`generator` must be a torch.Generator"): pl.plan(lambda U: U.sum((1, 2)), 0)
-act = pl.plan(lambda U: torch.full((20,), float("nan")), g)  # all-NaN returns: ranks are ties, the action is still inside
-assert act.shape == (1,) and -1 <= act.item() <= 1
+with pytest.raises(TypeError, match="`objective` must return 20 returns .* got None"): pl.plan(lambda U: None, g)
+with pytest.raises(TypeError, match="`objective` must return real returns, got torch.complex64"):
+    pl.plan(lambda U: U.sum((1, 2)) * (1 + 1j), g)
+with pytest.raises(TypeError, match="`objective` must return 20 numbers"): pl.plan(lambda U: ["a"] * 20, g)
+with pytest.raises(ValueError, match="`objective` returned no finite return: all 20 are NaN or -inf"):
+    pl.plan(lambda U: torch.full((20,), float("nan")), g)
+with pytest.raises(ValueError, match=r"`objective` returned \+inf for 1 of 20 sequences"):
+    pl.plan(lambda U: torch.where(torch.arange(20) == 3, math.inf, 0.0), g)
+one_nan = lambda U: torch.where(torch.arange(20) == 0, math.nan, -(U ** 2).sum((1, 2)))  # some NaN: they rank last
+assert pl.plan(one_nan, g).abs().item() < 1
+
+# %% [markdown]
+# The sizes a setting can make explode are bounded before any work: the horizon by `MAX_HORIZON` (or, through
+# `check_sizes(config, act_dim, max_horizon=...)`, by a task's episode length, which the agent passes), the iterations by
+# `MAX_ITERATIONS`, and one tensor of samples, popsize × horizon × act_dim numbers, by `MAX_SAMPLE_ELEMENTS`:
+
+# %%
+print(f"MAX_HORIZON = {MAX_HORIZON}, MAX_ITERATIONS = {MAX_ITERATIONS}, MAX_SAMPLE_ELEMENTS = {MAX_SAMPLE_ELEMENTS:,} "
+      f"(the paper's largest plan: {max(c.popsize * c.horizon for c in CEM_DEFAULTS.values()) * 7:,})")
+with pytest.raises(ValueError, match=r"`horizon` must be <= 1000 \(MAX_HORIZON\), got 1000000000"): CEMConfig(horizon=10 ** 9)
+with pytest.raises(ValueError, match=r"`iterations` must be <= 1000"): CEMConfig(iterations=10 ** 6)
+with pytest.raises(ValueError, match=r"`popsize` \* `horizon` \* act_dim = 1000000 \* 30 \* 1"): CEMConfig(popsize=10 ** 6)
+with pytest.raises(ValueError, match=r"= 100000 \* 30 \* 7 = 21,000,000 must be <= 16,777,216"): CEMPlanner(CEMConfig(100_000), 7, -1, 1)
+with pytest.raises(ValueError, match=r"`cem.horizon` must be <= 200 \(the task's episode length\), got 300"):
+    check_sizes(CEMConfig(horizon=300), 1, max_horizon=200, prefix="cem.")
+check_sizes(CEMConfig(horizon=200), 1, max_horizon=200)
+with pytest.raises(ValueError, match="`max_horizon` must be None or a positive integer"): check_sizes(CEMConfig(), 1, max_horizon=0)
+
+# %% [markdown]
+# ### Check: returns are ranked in their own precision
+#
+# The planner's dtype is that of the actions; the objective may compute its returns in another. They are ranked as
+# they come: float32 has 24 bits, so near $10^8$ it cannot tell returns apart that differ by less than 8, and casting
+# float64 returns of $10^8 - \sum_t (a_t - 0.5)^2$ to float32 would make every sequence tie (the planner then acts on
+# the first samples drawn). Ranked in float64, the float32 planner finds the optimum $0.5$ as well as without the offset:
+
+# %%
+offset_obj = lambda U, c: c - ((U.double() - 0.5) ** 2).sum((1, 2))  # float64 returns from float32 actions
+for c in (0.0, 1e8):
+    u = CEMPlanner(CEMConfig(500, 50, 5, 5), 1, -1.0, 1.0).plan(lambda U: offset_obj(U, c), torch.Generator().manual_seed(0))
+    print(f"return offset {c:.0e}: executed action {u.item():+.4f} (optimum +0.5)")
+    assert abs(u.item() - 0.5) < 0.02
+assert torch.tensor(1e8 - 0.25, dtype=torch.float32) == torch.tensor(1e8, dtype=torch.float32)  # why a cast would fail
 
 # %% [markdown]
 # ## Speed

@@ -1,7 +1,9 @@
 "Tests of ksrl.planning: the CEM planner's bounds, determinism, warm start, LQR optimum and input validation."
 from dataclasses import replace
 import numpy as np, pytest, torch
-from ksrl.planning import CEMConfig, CEMPlanner, CEM_DEFAULTS, SAMPLERS, rollout_return
+import math
+from ksrl.planning import (CEMConfig, CEMPlanner, CEM_DEFAULTS, SAMPLERS, MAX_HORIZON, MAX_ITERATIONS,
+                           MAX_SAMPLE_ELEMENTS, check_sizes, rollout_return)
 
 torch.set_num_threads(1)
 
@@ -107,3 +109,81 @@ def test_planner_errors_name_the_argument():
         rollout_return(lambda s, a: s, lambda s, a, s2: s2.sum(-1), torch.zeros(1), torch.zeros(4, 2))
     with pytest.raises(ValueError, match=r"`reward` must return shape \(4, 2\)"):
         rollout_return(lambda s, a: s, lambda s, a, s2: s2, torch.zeros(1), torch.zeros(4, 2, 1))
+
+
+# ------------------------------------------------------------------ faults and bad input: the objective's returns
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_float64_returns_ranked_in_float64_not_cast_to_the_planner_dtype(dtype):
+    "A return offset of 1e8 made a float32 planner tie every sequence (it picked 0.029 where the optimum is 0.5)."
+    obj = lambda U: 1e8 - ((U.double() - 0.5) ** 2).sum((1, 2))
+    u = CEMPlanner(CEMConfig(500, 50, 5, 5), 1, -1.0, 1.0, dtype=dtype).plan(obj, torch.Generator().manual_seed(0))
+    assert abs(u.item() - 0.5) < 0.02, u
+    np_obj = lambda U: 1e8 - ((U.double().numpy() - 0.5) ** 2).sum((1, 2))   # a numpy float64 array, too
+    u = CEMPlanner(CEMConfig(500, 50, 5, 5), 1, -1.0, 1.0, dtype=dtype).plan(np_obj, torch.Generator().manual_seed(0))
+    assert abs(u.item() - 0.5) < 0.02, u
+
+def test_all_nan_returns_raise_instead_of_acting():
+    pl, g = CEMPlanner(CEMConfig(10, 2, 3, 1), 1, -1, 1), torch.Generator()
+    for bad in (torch.full((10,), math.nan), torch.full((10,), -math.inf), torch.tensor([math.nan] * 5 + [-math.inf] * 5)):
+        with pytest.raises(ValueError, match="`objective` returned no finite return: all 10 are NaN or -inf"):
+            pl.plan(lambda U: bad, g)
+
+def test_some_nan_returns_rank_last():
+    pl = CEMPlanner(CEMConfig(10, 9, 1, 1, smoothing=0.0), 1, -1, 1)
+    seen = []
+    def obj(U):
+        seen.append(U.clone()); return torch.where(torch.arange(10) == 9, math.nan, torch.zeros(10, dtype=torch.float64))
+    act = pl.plan(obj, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(act, seen[0][:9, 0].mean(0))   # the NaN sequence (the last) is the one left out
+
+def test_plus_inf_return_is_an_error():
+    pl, g = CEMPlanner(CEMConfig(10, 2, 3, 1), 1, -1, 1), torch.Generator()
+    with pytest.raises(ValueError, match=r"`objective` returned \+inf for 2 of 10 sequences"):
+        pl.plan(lambda U: torch.tensor([math.inf, math.inf] + [0.0] * 8), g)
+
+@pytest.mark.parametrize("dtype", [torch.complex64, torch.complex128])
+def test_complex_returns_refused(dtype):
+    pl, g = CEMPlanner(CEMConfig(10, 2, 3, 1), 1, -1, 1), torch.Generator()
+    with pytest.raises(TypeError, match="`objective` must return real returns, got torch.complex"):
+        pl.plan(lambda U: torch.zeros(10, dtype=dtype), g)
+    with pytest.raises(TypeError, match="`objective` must return real returns"):
+        pl.plan(lambda U: np.zeros(10, dtype=complex), g)
+
+def test_objective_returning_none_is_a_clear_error():
+    pl, g = CEMPlanner(CEMConfig(10, 2, 3, 1), 1, -1, 1), torch.Generator()
+    with pytest.raises(TypeError, match="`objective` must return 10 returns \\(a tensor or array\\), got None"):
+        pl.plan(lambda U: None, g)
+    with pytest.raises(TypeError, match="`objective` must return 10 numbers, got list of <U"):
+        pl.plan(lambda U: ["x"] * 10, g)
+    with pytest.raises(TypeError, match="`objective` must return numbers, got torch.bool"):
+        pl.plan(lambda U: torch.ones(10, dtype=torch.bool), g)
+
+def test_integer_returns_rank_exactly():
+    pl = CEMPlanner(CEMConfig(10, 1, 1, 1, smoothing=0.0), 1, -1, 1)
+    seen = []
+    def obj(U): seen.append(U.clone()); return torch.arange(10) + 2 ** 60   # distinct only in int64, not in float64
+    act = pl.plan(obj, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(act, seen[0][9, 0])
+
+# ------------------------------------------------------------------ sizes a setting can make explode
+@pytest.mark.parametrize("kw, match", [
+    (dict(horizon=10 ** 9), r"`horizon` must be <= 1000 \(MAX_HORIZON\), got 1000000000"),
+    (dict(iterations=10 ** 9), r"`iterations` must be <= 1000 \(MAX_ITERATIONS\)"),
+    (dict(popsize=10 ** 9, elites=5), r"`popsize` \* `horizon` \* act_dim = 1000000000 \* 30 \* 1"),
+    (dict(popsize=600_000, horizon=30, elites=5), r"must be <= 16,777,216 \(MAX_SAMPLE_ELEMENTS\)")])
+def test_huge_sizes_refused_before_any_work(kw, match):
+    with pytest.raises(ValueError, match=match): CEMConfig(**kw)
+
+def test_sample_tensor_cap_counts_the_action_dimension():
+    cfg = CEMConfig(popsize=100_000, elites=10, horizon=30)    # 3M elements for one action dimension: allowed
+    assert cfg.popsize * cfg.horizon <= MAX_SAMPLE_ELEMENTS
+    with pytest.raises(ValueError, match=r"100000 \* 30 \* 7 = 21,000,000 must be <= 16,777,216"): CEMPlanner(cfg, 7, -1, 1)
+    CEMPlanner(cfg, 5, -1, 1)   # 15M: allowed
+
+def test_horizon_bounded_by_the_tasks_episode_length():
+    with pytest.raises(ValueError, match=r"`cem.horizon` must be <= 150 \(the task's episode length\), got 200"):
+        check_sizes(CEMConfig(horizon=200), 1, max_horizon=150, prefix="cem.")
+    check_sizes(CEMConfig(horizon=150), 1, max_horizon=150)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="`max_horizon` must be None or a positive integer"): check_sizes(CEMConfig(), 1, max_horizon=bad)
+    assert MAX_HORIZON >= 200 and MAX_ITERATIONS >= 20   # every task's episode and the LQR check's iterations fit
