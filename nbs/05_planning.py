@@ -695,6 +695,68 @@ for ax, k, name in zip(axes, (0, 1), ("position", "velocity")):
     np.testing.assert_allclose(u_cem, [-(K0 @ x0).item() for x0 in X0], atol=tol)
 axes[0].set_ylabel("first action $u_0$"); axes[0].legend(); plt.tight_layout(); plt.show()
 
+
+# %% [markdown]
+# ### At the settings the runs use
+#
+# Twenty iterations with a tiny `min_var` show that CEM converges to the optimum; the agents run far fewer. So the same
+# problem, now with the planner's horizon as the LQR horizon ($T = 20$ or $30$), the default `min_var` and smoothing, at
+# the three settings the runs use (popsize / elites / horizon / iterations): the sweeps' light planner 100/10/20/3, the
+# pendulum's 100/10/30/3 of MPC-PSRL's code, and the paper's 500/50/30/5. Each runs as the agent runs it, as
+# model-predictive control: 10 steps from each of the 6 start states on the true linear system, warm-started from step
+# to step, 3 seeds. At every step the executed action is compared with the optimal first action $u^\star = -K_0 x_t$ at
+# the state reached. The first step starts cold (the mean in the middle of the box), the 9 others warm. Over the 10
+# steps, the cost of the closed loop is also compared with that of the optimal controller run the same way,
+# $u_t = -K_0 x_t$.
+
+# %%
+def mpc_errors(cfg, seeds=range(3), steps=10, box=5.0):
+    "|u_t - u*(x_t)| at the cold first step and the warm later ones, and closed-loop cost / optimal cost, over `starts`."
+    K = riccati_gains(cfg.horizon)[0]
+    cost = lambda x, u: (x2 := A_ @ x + B_[:, 0] * u) @ Q_ @ x2 + R_[0, 0] * u * u
+    cold, warm, ratio = [], [], []
+    for seed in seeds:
+        for x0 in starts:
+            pl, g = CEMPlanner(cfg, 1, -box, box), torch.Generator().manual_seed(seed)
+            x, x_opt, c, c_opt = x0.copy(), x0.copy(), 0.0, 0.0
+            for k in range(steps):
+                xt = torch.tensor(x, dtype=torch.float32)
+                u = pl.plan(lambda U: rollout_return(lin_step, lqr_reward, xt, U), g).item()
+                (cold if k == 0 else warm).append(abs(u + (K @ x).item()))
+                c, x = c + cost(x, u), A_ @ x + B_[:, 0] * u
+                u_opt = -(K @ x_opt).item()
+                c_opt, x_opt = c_opt + cost(x_opt, u_opt), A_ @ x_opt + B_[:, 0] * u_opt
+            ratio.append(c / c_opt)
+    return np.array(cold), np.array(warm), np.array(ratio)
+
+run_settings = {"light 100/10/20/3": CEMConfig(100, 10, 20, 3), "pendulum 100/10/30/3": CEMConfig(100, 10, 30, 3),
+                "paper 500/50/30/5": CEMConfig(500, 50, 30, 5)}
+mpc = {name: mpc_errors(cfg) for name, cfg in run_settings.items()}
+print(f"{'setting':21} {'|u0 - u*| cold: median':>23} {'max':>6} {'warm: median':>13} {'max':>6} {'cost / optimal: median':>23} {'max':>6}")
+for name, (cold, warm, ratio) in mpc.items():
+    print(f"{name:21} {np.median(cold):23.3f} {cold.max():6.3f} {np.median(warm):13.3f} {warm.max():6.3f} "
+          f"{np.median(ratio):23.3f} {ratio.max():6.3f}")
+print(f"for scale: |u*| at the start states is {min(abs((riccati_gains(20)[0] @ x).item()) for x in starts):.2f} to "
+      f"{max(abs((riccati_gains(20)[0] @ x).item()) for x in starts):.2f}; the box is [-5, 5]")
+med = {name: np.median(w) for name, (_, w, _) in mpc.items()}
+cost_med = {name: np.median(r) for name, (_, _, r) in mpc.items()}
+assert 0.15 < med["light 100/10/20/3"] < 0.4 and 0.2 < med["pendulum 100/10/30/3"] < 0.6 and med["paper 500/50/30/5"] < 0.2
+assert med["paper 500/50/30/5"] < 0.6 * min(med["light 100/10/20/3"], med["pendulum 100/10/30/3"])
+assert cost_med["paper 500/50/30/5"] < 1.03 and cost_med["light 100/10/20/3"] < 1.15 and cost_med["pendulum 100/10/30/3"] < 1.3
+
+# %% [markdown]
+# None of the three settings reaches the optimum, unlike the 20-iteration check above. Measured over 4 sets of 3 seeds
+# (seeds 0–11), the warm-started light planner executes actions a median 0.25–0.29 away from the optimal action, the
+# pendulum's 0.33–0.46 (its 30-step horizon is more to search with the same 100 samples), and the paper's 0.11–0.14,
+# against optimal actions of 1.4 to 2.8. Started cold, the first action is off by 0.2 to 0.6. What this costs the
+# controller is smaller: over 10 steps its cost is a median 5–7% above the optimal controller's with the light
+# planner, 8–19% with the pendulum's and about 1% with the paper's. The bounds asserted above (warm median error —
+# light: 0.15 to 0.4; pendulum: 0.2 to 0.6; paper: below 0.2 and below 0.6 times the other two; cost ratios below
+# 1.15, 1.3 and 1.03) put the upper bounds at 1.3 to 1.5 times the largest of those 12 seeds' medians (for the cost
+# ratios, 1.6 to 2.5 times the largest excess over 1), so a planner that got worse at these settings fails them, and
+# the lower bounds fail if the light settings were suddenly converged — a sign that the check no longer runs what the
+# agents run. A sampled model's own errors come on top of this planning error.
+
 # %% [markdown]
 # ## Check: early stop and bad input
 #

@@ -77,6 +77,26 @@ def test_lqr_first_action():
     u = pl.plan(lambda U: rollout_return(step, reward, torch.tensor(x0, dtype=torch.float32), U), torch.Generator().manual_seed(0))
     assert abs(u.item() - u_star) < 0.01, (u.item(), u_star)
 
+def test_lqr_first_action_at_the_light_setting():
+    "The sweeps' planner 100/10/20/3, warm-started over 10 MPC steps: off the optimum by a median 0.25-0.29 (seeds 0-11)."
+    dt, T = 0.1, 20
+    A = np.array([[1.0, dt], [0.0, 1.0]]); B = np.array([[dt * dt / 2], [dt]]); Q = np.diag([1.0, 0.1]); R = np.array([[0.1]])
+    P = np.zeros((2, 2))
+    for _ in range(T):
+        S = Q + P; K = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A); P = A.T @ S @ (A - B @ K)
+    At, Bt, Qt, Rt = (torch.tensor(m, dtype=torch.float32) for m in (A, B, Q, R))
+    step = lambda s, a: s @ At.T + a @ Bt.T
+    reward = lambda s, a, s2: -((s2 @ Qt) * s2).sum(-1) - ((a @ Rt) * a).sum(-1)
+    errors = []
+    for seed, x0 in [(s, x) for s in range(3) for x in [(1.0, 0.0), (-0.8, 0.3), (0.3, -1.0), (0.0, 1.0), (-0.5, -0.5), (0.4, 0.4)]]:
+        pl, g, x = CEMPlanner(CEMConfig(100, 10, 20, 3), 1, -5.0, 5.0), torch.Generator().manual_seed(seed), np.array(x0)
+        for k in range(10):
+            xt = torch.tensor(x, dtype=torch.float32)
+            u = pl.plan(lambda U: rollout_return(step, reward, xt, U), g).item()
+            if k: errors.append(abs(u + (K @ x).item()))
+            x = A @ x + B[:, 0] * u
+    assert 0.15 < np.median(errors) < 0.4, np.median(errors)
+
 def test_rollout_scores_the_next_state():
     U = torch.tensor([[[1.0], [2.0]]])
     for batched in (True, False):
