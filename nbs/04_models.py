@@ -102,12 +102,19 @@ class BayesianLinearRegression:
         _check_positive("prior_var", prior_var); _check_positive("noise_var", noise_var, allow_none=True)
         _check_positive("min_noise_var", min_noise_var)
         self.prior_var, self.noise_var, self.min_noise_var, self.max_iter, self.tol = prior_var, noise_var, min_noise_var, max_iter, tol
-        self.fitted = False
+        self.fitted, self.constant = False, None
 
-    def fit(self, Z, Y):
-        "Posterior given features `Z` (n, p) and targets `Y` (n, m), in float64; returns self."
+    def fit(self, Z, Y, constant=None):
+        """Posterior given features `Z` (n, p) and targets `Y` (n, m), in float64; returns self. `constant`: a bool mask (m,)
+        of outputs known to be constant (zero after standardisation): their weights are pinned to exactly 0, no posterior spread."""
         Z = _check_matrix("Z", Z); Y = _check_matrix("Y", Y, rows=len(Z), device=Z.device)
         n, m = Y.shape
+        if constant is not None:
+            constant = torch.as_tensor(constant, device=Z.device)
+            if constant.dtype != torch.bool or constant.shape != (m,):
+                raise ValueError(f"`constant` must be a bool mask of shape ({m},), got {constant.dtype} {tuple(constant.shape)}")
+            constant = constant if bool(constant.any()) else None
+        self.constant = constant
         lam, V = torch.linalg.eigh(Z.T @ Z)
         lam = lam.clamp(min=0)
         B = V.T @ (Z.T @ Y)                                   # (p, m): Vᵀ Zᵀ y_j, one column per output
@@ -135,6 +142,8 @@ class BayesianLinearRegression:
         self.noise = s2
         self.cdiag = 1 / (lam / s2 + 1 / tau2)                      # (p, m): eigenvalues of Σ_j in the basis V
         self.mean = self.V @ (self.B / (lam + s2 / tau2))         # (p, m): posterior means μ_j
+        c = getattr(self, "constant", None)
+        if c is not None: self.cdiag[:, c] = 0; self.mean[:, c] = 0   # constant outputs: predicted exactly, no spread
         return self
 
     def _need_fit(self):
@@ -176,7 +185,7 @@ class BayesianLinearRegression:
         return -0.5 * (logdet + quad + n * math.log(2 * math.pi))
 
     def state_dict(self) -> dict:
-        keys = ["V", "lam", "B", "noise", "cdiag", "mean", "n"] if self.fitted else []
+        keys = ["V", "lam", "B", "noise", "cdiag", "mean", "n", "constant"] if self.fitted else []
         return dict(prior_var=self.prior_var, noise_var=self.noise_var, fitted=self.fitted, **{k: getattr(self, k) for k in keys})
 
     def load_state_dict(self, d: dict):
@@ -410,16 +419,22 @@ class NeuralBLR:
         c = self.config
         self.net.set_normalization(X, Y)
         self.train_loss = train_net(self.net, X, Y, self.opt, c.epochs, c.batch_size, c.min_steps, generator)
-        self.blr.fit(self.feats(X), ((Y - self.net.y_mean) / self.net.y_std).double())
-        if c.noise_scale != 1: self.blr.set_noise(self.blr.noise * c.noise_scale)
-        return self
+        return self.fit_posterior(X, Y)
 
     def fit_posterior(self, X, Y):
         "Refit only the BLR on (X, Y) with the network and its normalisation as they are (the posterior given other data)."
         X = self._x(X); Y = _check_matrix("Y", Y, rows=len(X), dtype=torch.float32, device=self.device)
-        self.blr.fit(self.feats(X), ((Y - self.net.y_mean) / self.net.y_std).double())
+        if Y.shape[1] != self.d_out: raise ValueError(f"`Y` must have {self.d_out} columns, got {Y.shape[1]}")
+        self.blr.fit(self.feats(X), ((Y - self.net.y_mean) / self.net.y_std).double(), constant=self.constant_outputs(Y))
         if self.config.noise_scale != 1: self.blr.set_noise(self.blr.noise * self.config.noise_scale)
         return self
+
+    def constant_outputs(self, Y) -> torch.Tensor:
+        """Outputs that do not move in `Y` (std <= 1e-8, the rule that gives them `y_std = 1`): predicted as the constant they
+        are. Without this, their weights keep the N(0, prior_var) prior in *original* units wherever the data do not pin them
+        (fewer points than features): a reacher's goal would drift in every sampled model."""
+        if len(Y) < 2: return torch.zeros(Y.shape[1], dtype=torch.bool, device=Y.device)
+        return Y.double().std(0, unbiased=False) <= 1e-8
 
     def predict(self, X):
         "Posterior predictive (mean, var) of y at X in original units, float64, each (n, d_out)."

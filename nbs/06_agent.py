@@ -13,7 +13,7 @@ from nbdev.showdoc import show_doc
 # %%
 #| export
 from __future__ import annotations
-import csv, dataclasses, json, math, numbers, os, platform, subprocess, sys, time, types, warnings
+import csv, dataclasses, hashlib, json, math, numbers, os, platform, subprocess, sys, time, types, warnings
 from dataclasses import dataclass, field, asdict
 from pathlib import Path
 import numpy as np
@@ -89,10 +89,20 @@ torch.set_num_threads(1)  # small ops on a loaded 2-core machine collapse with 2
 
 # %%
 #| export
-ALGOS = ("mpc-psrl", "ksrl", "random", "fifo")
-SCORES = ("conditional", "joint")
+ALGOS = ("mpc-psrl", "ksrl", "random", "fifo", "kcenter")
+SCORES = ("conditional", "joint", "zero_sa")
 EPISODES = {"cartpole": 15, "pendulum": 15, "reacher": 30, "pusher": 200}
 LAYERS = {"cartpole": 2, "pendulum": 2, "reacher": 4, "pusher": 4}
+# Training schedules: "light" (this package's default: 5 epochs, at least 200 Adam steps, per episode, network carried over)
+# and "public" (MPC-PSRL's public run scripts: 100 epochs over the training set after every episode on cart-pole, 50 on the
+# reacher; pendulum and pusher take their sibling's number, an assumption: the public code has no script for them)
+PUBLIC_EPOCHS = {"cartpole": 100, "pendulum": 100, "reacher": 50, "pusher": 50}
+SCHEDULES = ("light", "public")
+def schedule_epochs(schedule: str, env: str) -> dict:
+    "The network-training fields (`epochs`, `min_steps`) that `schedule` sets for task `env`."
+    if schedule not in SCHEDULES: raise ValueError(f"`schedule` must be one of {SCHEDULES}, got {schedule!r}")
+    if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
+    return dict(epochs=5, min_steps=200) if schedule == "light" else dict(epochs=PUBLIC_EPOCHS[env], min_steps=0)
 
 def _is_int(v): return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
 def _is_real(v): return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
@@ -108,6 +118,8 @@ class ThinConfig:
     lengthscale: float | str = "median"
     net_data: str = "dictionary"  # train the network on the "dictionary" (paper) or on "all" transitions seen
     reward_in_h: bool = False     # learned reward only: add the reward model's scaled residual of r to h (below)
+    feature_floor: bool = True    # the floor is never below the dynamics model's feature count (hidden + 1): fewer points
+                                  # than features leave the posterior at its prior in the directions the data do not pin
 
     def __post_init__(self):
         if not (_is_real(self.alpha) and 0 <= self.alpha <= 1): raise ValueError(f"`alpha` must be in [0, 1], got {self.alpha!r}")
@@ -116,7 +128,8 @@ class ThinConfig:
             if not (_is_real(v) and math.isfinite(v) and v > 0): raise ValueError(f"`{k}` must be a positive number, got {v!r}")
         for k, allowed in [("floor_unit", ("transitions", "episodes")), ("score", SCORES), ("net_data", ("dictionary", "all"))]:
             if getattr(self, k) not in allowed: raise ValueError(f"`{k}` must be one of {allowed}, got {getattr(self, k)!r}")
-        if not isinstance(self.reward_in_h, bool): raise TypeError(f"`reward_in_h` must be True or False, got {self.reward_in_h!r}")
+        for k in ["reward_in_h", "feature_floor"]:
+            if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
         if self.lengthscale != "median" and not (_is_real(self.lengthscale) and self.lengthscale > 0):
             raise ValueError(f"`lengthscale` must be 'median' or a positive number, got {self.lengthscale!r}")
 
@@ -134,6 +147,7 @@ class AgentConfig:
     reward_target: str = "env"       # learned reward only: fit the env's reward ("env", the paper's r ~ R*(s, a)) or the reward the
                                      # oracle planner is given ("planning": cart-pole's cos(theta) - 0.01 x^2; elsewhere the same)
     reward_clip: bool = False        # learned reward only: clip each sampled reward function to the range of the rewards seen so far
+    schedule: str = "light"          # network training per episode: "light" or "public" (MPC-PSRL's; `SCHEDULES`)
     threads: int = 1                 # torch threads (1: small ops on 2 loaded cores collapse with 2, see 03_envs)
     device: str = "cpu"
     model: ModelConfig = ModelConfig()
@@ -156,6 +170,13 @@ class AgentConfig:
         for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("thin", ThinConfig)]:
             if not isinstance(getattr(self, k), cls): raise TypeError(f"`{k}` must be a {cls.__name__}, got {type(getattr(self, k)).__name__}")
         if self.thin.reward_in_h and self.oracle_reward: raise ValueError("`thin.reward_in_h` needs a learned reward: set `oracle_reward=False`")
+        if self.cem.horizon > ENVS[self.env].horizon:
+            raise ValueError(f"`cem.horizon` must be at most the task's episode length {ENVS[self.env].horizon} on {self.env}, got {self.cem.horizon}")
+        for k in ["model", "reward_model"]:     # the schedule is a decision stated once: the networks' fields must agree with it
+            want, m = schedule_epochs(self.schedule, self.env), getattr(self, k)
+            if self.schedule == "public" and (m.epochs, m.min_steps) != (want["epochs"], want["min_steps"]):
+                raise ValueError(f"`schedule='public'` trains {want['epochs']} epochs (min_steps 0) on {self.env}, but `{k}` has "
+                                 f"epochs={m.epochs}, min_steps={m.min_steps}: drop the `{k}.epochs`/`{k}.min_steps` settings")
         try: torch.device(self.device)
         except (RuntimeError, TypeError): raise ValueError(f"`device` must be a torch device such as 'cpu' or 'cuda', got {self.device!r}") from None
 
@@ -194,8 +215,10 @@ def _replace(obj, updates: dict):
 def default_config(env: str = "cartpole", algo: str = "ksrl", **overrides) -> AgentConfig:
     "The paper's settings for `env` (episodes, network, CEM), then `overrides` (type-checked)."
     if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
-    base = AgentConfig(env=env, algo=algo, episodes=EPISODES[env], model=ModelConfig(layers=LAYERS[env]),
-                       reward_model=ModelConfig(layers=LAYERS[env]), cem=CEM_DEFAULTS[env])
+    sched = schedule_epochs(overrides.get("schedule", "light"), env)
+    base = AgentConfig(env=env, algo=algo, episodes=EPISODES[env], model=ModelConfig(layers=LAYERS[env], **sched),
+                       reward_model=ModelConfig(layers=LAYERS[env], **sched), cem=CEM_DEFAULTS[env],
+                       schedule=overrides.get("schedule", "light"))
     return _replace(base, overrides)
 
 def parse_setting(text: str) -> tuple[str, object]:
@@ -245,14 +268,35 @@ assert default_config(thin=dict(alpha=1)).thin.alpha == 1  # an int is a fine fl
 
 # %%
 #| export
-def size_floor(tc: ThinConfig, k: int, transitions: int) -> int:
-    "The dictionary's minimum size after episode index k with `transitions` seen: ceil(c f(.)) in the configured unit."
-    return int(coreset_floor(max(2, transitions if tc.floor_unit == "transitions" else k), tc.alpha, tc.floor_c))
+def size_floor(tc: ThinConfig, k: int, transitions: int, features: int = 0) -> int:
+    """The dictionary's minimum size after episode index k with `transitions` seen: ceil(c f(.)) in the configured unit, and
+    never below `features` (the BLR's feature count) when `tc.feature_floor`."""
+    f = int(coreset_floor(max(2, transitions if tc.floor_unit == "transitions" else k), tc.alpha, tc.floor_c))
+    return max(f, int(features)) if tc.feature_floor else f
+
+def k_center(X, m: int) -> np.ndarray:
+    """Farthest-point (k-center) selection of `m` rows of X, columns standardised: start at the row nearest the mean, then
+    repeatedly add the row farthest from those chosen (ties: the lowest index). Sorted positions."""
+    X = np.asarray(X, dtype=np.float64)
+    if not (_is_int(m) and 1 <= m): raise ValueError(f"`m` must be a positive integer, got {m!r}")
+    n = len(X)
+    if m >= n: return np.arange(n)
+    sd = X.std(0); Xs = (X - X.mean(0)) / np.where(sd > 1e-12, sd, 1.0)
+    first = int(np.argmin((Xs ** 2).sum(1)))
+    chosen, d = [first], ((Xs - Xs[first]) ** 2).sum(1)
+    for _ in range(m - 1):
+        j = int(np.argmax(d)); chosen.append(j)
+        d = np.minimum(d, ((Xs - Xs[j]) ** 2).sum(1))
+    return np.sort(np.array(chosen))
 
 def points_and_scores(model: DynamicsModel, S, A, S2, score: str, reward=None):
     """h = (s, a, e), e = (s' - mean(s, a)) / σ the model's scaled residual, and the score of p(e | s, a): e block or all of h.
     `reward=(reward_model, R)` appends e_r = (r - mean(s, a, s')) / σ_r, the reward model's scaled residual, to h; the
     score is then that of p(e, e_r | s, a) = p(e | s, a) p(e_r | s, a, s'(s, a, e))."""
+    if score not in SCORES: raise ValueError(f"`score` must be one of {SCORES}, got {score!r}")
+    if score == "zero_sa":       # the joint kernel's form with an exactly-zero (s, a) score: what is left when that block is ~0
+        H, sc = points_and_scores(model, S, A, S2, "conditional", reward)
+        return H, np.hstack([np.zeros((len(S), S.shape[1] + A.shape[1])), sc])
     St, At = torch.from_numpy(S), torch.from_numpy(A)
     if score == "joint": St.requires_grad_(True); At.requires_grad_(True)
     mu, var = model.predict_torch(St, At)                # predictive of s' given (s, a)
@@ -280,13 +324,19 @@ def points_and_scores(model: DynamicsModel, S, A, S2, score: str, reward=None):
     gS, gA, gE = torch.autograd.grad(logp, (St, At, Et))
     return H, np.hstack([gS.numpy(), gA.numpy(), gE.numpy(), sEr.numpy()])
 
-def stein_matrix(H, score, d_next: int, tc: ThinConfig) -> torch.Tensor:
-    "Stein kernel matrix of standardised points H (the last `d_next` columns are s') with scores `score`."
+def standardisation(H) -> np.ndarray:
+    "Per-column scale of points H: the mean absolute deviation (1 for a column that does not move)."
     scale = np.abs(H - H.mean(0)).mean(0)
-    scale = np.where(scale > 1e-12, scale, 1.0)
+    return np.where(scale > 1e-12, scale, 1.0)
+
+def stein_matrix(H, score, d_next: int, tc: ThinConfig, scale=None, lengthscale=None) -> torch.Tensor:
+    """Stein kernel matrix of standardised points H (the last `d_next` columns are s') with scores `score`. `scale` and
+    `lengthscale` default to H's own (standardisation, median heuristic of `tc.lengthscale`); pass a reference's to compare sets."""
+    scale = standardisation(H) if scale is None else np.asarray(scale, dtype=np.float64)
     Hs = H / scale
     dims = np.arange(H.shape[1] - d_next, H.shape[1])
-    kern = IMQ(lengthscale=median_heuristic(Hs) if tc.lengthscale == "median" else tc.lengthscale)
+    if lengthscale is None: lengthscale = median_heuristic(Hs) if tc.lengthscale == "median" else tc.lengthscale
+    kern = IMQ(lengthscale=lengthscale)
     if tc.score == "conditional":
         return conditional_stein_kernel_matrix(Hs, score * scale[dims], dims, kern)
     return stein_kernel_matrix(torch.from_numpy(Hs), torch.from_numpy(score * scale), kern)
@@ -392,15 +442,16 @@ class PSRLAgent:
     def thin(self, cand, k):
         "Line 11: the new dictionary from the candidates (all of them for MPC-PSRL); (dictionary, info dict)."
         cfg, n = self.cfg, len(self.data["S"])
-        floor = size_floor(cfg.thin, k + 1, n)
-        info = dict(floor=floor, eps=math.nan, ksd=math.nan, ksd_candidates=math.nan)
+        floor = size_floor(cfg.thin, k + 1, n, features=cfg.model.hidden + 1)
+        info = dict(floor=floor, eps=math.nan, ksd_kept=math.nan, ksd_candidates=math.nan)
         if cfg.algo == "mpc-psrl" or k == 0: return cand, info
         if cfg.algo == "random": return np.sort(self.rng.choice(cand, size=min(floor, len(cand)), replace=False)), info
         if cfg.algo == "fifo": return cand[-floor:], info
         D = self.data
+        if cfg.algo == "kcenter": return cand[k_center(np.hstack([D["S"][cand], D["A"][cand]]), min(floor, len(cand)))], info
         reward = (self.reward_model, self.reward_signal(cand)) if cfg.thin.reward_in_h else None
-        keep, info["ksd"], info["ksd_candidates"], info["eps"] = thin(self.model, D["S"][cand], D["A"][cand], D["S2"][cand],
-                                                                      cfg.thin, k + 1, floor, reward)
+        keep, info["ksd_kept"], info["ksd_candidates"], info["eps"] = thin(self.model, D["S"][cand], D["A"][cand], D["S2"][cand],
+                                                                           cfg.thin, k + 1, floor, reward)
         return cand[keep], info
 
     def fit(self):
@@ -420,20 +471,32 @@ class PSRLAgent:
         mu, _ = self.model.predict_next(ep["S"], ep["A"])
         return float(np.sqrt((((mu.numpy() - ep["S2"]) / self.scale) ** 2).mean()))
 
-    def posterior_var(self, ep) -> float:
-        "Mean epistemic variance of Δs on the episode's state-actions, relative to Var(Δs) over all data."
+    def posterior_var(self, ep) -> tuple[float, float]:
+        """(post_var, epistemic_to_noise) on the episode's state-actions, averaged over the outputs that move in the random
+        episode: the epistemic variance of Δs relative to Var(Δs) of the random episode (the same reference for every
+        algorithm of a seed), and relative to the model's own noise variance."""
         v = self.model.epistemic_var(torch.from_numpy(np.hstack([ep["S"], ep["A"]])).float()).numpy()
-        return float((v / self.dvar).mean())
+        moving = self.dvar > 1e-12            # outputs constant in the random episode (a goal, an untouched object): left out
+        noise = (self.model.blr.noise * self.model.net.y_std.double() ** 2).numpy()
+        return float((v[:, moving] / self.dvar[moving]).mean()), float((v[:, moving] / noise[moving]).mean())
 
-    def dictionary_ksd(self, max_points: int = 4000) -> float:
-        "KSD of the dictionary under the posterior given it (metric for the algorithms that do not thin by KSD)."
-        idx = self.dictionary
-        if len(idx) > max_points: idx = np.sort(np.random.default_rng(0).choice(idx, max_points, replace=False))
-        D = self.data
-        self.model.fit_posterior_transitions(D["S"][idx], D["A"][idx], D["S2"][idx])
-        K = stein_matrix(*points_and_scores(self.model, D["S"][idx], D["A"][idx], D["S2"][idx], self.cfg.thin.score),
-                         self.task.obs_dim, self.cfg.thin)
-        self.fit_blr_only()
+    def dense_ksd(self, max_points: int = 2000) -> float:
+        """Like-for-like KSD of the dictionary, the same for every algorithm: its points (a fixed-seed subsample of at most
+        `max_points`) under the posterior given *all* transitions seen (this episode's network), the conditional score, and
+        the standardisation and median lengthscale of all transitions. The BLR is refitted on the dictionary afterwards."""
+        D, n = self.data, len(self.data["S"])
+        sub = lambda idx: np.sort(np.random.default_rng(self.episode + 1).choice(idx, max_points, replace=False)) if len(idx) > max_points else idx
+        tc = dataclasses.replace(self.cfg.thin, score="conditional")
+        try:
+            self.model.fit_posterior_transitions(D["S"], D["A"], D["S2"])
+            ref = sub(np.arange(n))
+            Href, _ = points_and_scores(self.model, D["S"][ref], D["A"][ref], D["S2"][ref], "conditional")
+            scale = standardisation(Href)
+            ell = median_heuristic(Href / scale) if tc.lengthscale == "median" else tc.lengthscale
+            idx = sub(self.dictionary)
+            H, sc = points_and_scores(self.model, D["S"][idx], D["A"][idx], D["S2"][idx], "conditional")
+            K = stein_matrix(H, sc, self.task.obs_dim, tc, scale=scale, lengthscale=ell)
+        finally: self.fit_blr_only()
         return math.sqrt(max(K.sum().item(), 0.0)) / len(K)
 
     def fit_blr_only(self):
@@ -448,7 +511,7 @@ class PSRLAgent:
         ep, plan_s = self.rollout(k, progress)
         if k == 0:
             self.scale = np.maximum(ep["S2"].std(0), 1e-8)
-            self.dvar = np.maximum((ep["S2"] - ep["S"]).var(0), 1e-12)
+            self.dvar = (ep["S2"] - ep["S"]).var(0)         # 0 for outputs that do not move: left out of post_var
         t0 = time.perf_counter()
         model_error = self.model_error(ep) if k > 0 else math.nan
         metric_s = time.perf_counter() - t0
@@ -457,14 +520,15 @@ class PSRLAgent:
         t0 = time.perf_counter(); self.fit(); train_s = time.perf_counter() - t0
         wall_s = time.perf_counter() - t_start - metric_s
         t0 = time.perf_counter()
-        if k > 0 and math.isnan(info["ksd"]) and self.cfg.algo != "ksrl": info["ksd"] = self.dictionary_ksd()
-        post = self.posterior_var(ep)
+        ksd_dense = self.dense_ksd() if k > 0 else math.nan
+        post, epi_noise = self.posterior_var(ep)
         metric_s += time.perf_counter() - t0
         noise_sd = float((self.model.blr.noise.sqrt() * self.model.net.y_std.double()).mean())
-        row = dict(episode=k, **{"return": float(ep["R"].sum())}, dictionary_size=len(self.dictionary), ksd=info["ksd"],
-                   posterior_var=post, model_error=model_error, plan_s=plan_s, train_s=train_s, thin_s=thin_s, wall_s=wall_s,
-                   transitions=len(self.data["S"]), floor=info["floor"], eps=info["eps"], ksd_candidates=info["ksd_candidates"],
-                   noise_sd=noise_sd, train_loss=self.model.train_loss, metric_s=metric_s, steps=len(ep["S"]))
+        row = dict(episode=k, **{"return": float(ep["R"].sum())}, dictionary_size=len(self.dictionary), ksd_kept=info["ksd_kept"],
+                   ksd_dense=ksd_dense, post_var=post, epistemic_to_noise=epi_noise, model_error=model_error, plan_s=plan_s,
+                   train_s=train_s, thin_s=thin_s, wall_s=wall_s, transitions=len(self.data["S"]), floor=info["floor"],
+                   eps=info["eps"], ksd_candidates=info["ksd_candidates"], noise_sd=noise_sd, train_loss=self.model.train_loss,
+                   metric_s=metric_s, steps=len(ep["S"]))
         self.rows.append(row); self.episode = k
         return row
 
@@ -507,8 +571,15 @@ show_doc(PSRLAgent.state_dict)
 
 # %%
 #| export
-METRICS = ["episode", "return", "dictionary_size", "ksd", "posterior_var", "model_error", "plan_s", "train_s", "thin_s",
-           "wall_s", "transitions", "floor", "eps", "ksd_candidates", "noise_sd", "train_loss", "metric_s", "steps"]
+METRICS = ["episode", "return", "dictionary_size", "ksd_kept", "ksd_dense", "post_var", "epistemic_to_noise", "model_error",
+           "plan_s", "train_s", "thin_s", "wall_s", "transitions", "floor", "eps", "ksd_candidates", "noise_sd", "train_loss",
+           "metric_s", "steps"]
+# Columns of runs written before these definitions: `ksd` (KSRL: the kept subset under the candidates' kernel and
+# posterior, now `ksd_kept`; the other algorithms: a subsample of the dictionary under its own posterior, not comparable)
+# and `posterior_var` (epistemic variance over Var(Δs) floored at 1e-12, which reads 1e10 and more for outputs that never
+# move; equal to `post_var` on cart-pole and pendulum, where every output moves). `read_metrics` maps them (below).
+OLD_METRICS = ["episode", "return", "dictionary_size", "ksd", "posterior_var", "model_error", "plan_s", "train_s", "thin_s",
+               "wall_s", "transitions", "floor", "eps", "ksd_candidates", "noise_sd", "train_loss", "metric_s", "steps"]
 
 def git_commit() -> str:
     "The package's git commit (with '+dirty' if the tree has changes), or 'unknown'."
@@ -519,6 +590,30 @@ def git_commit() -> str:
                                text=True, timeout=10).stdout.strip()
         return (h + ("+dirty" if dirty else "")) if h else "unknown"
     except (OSError, subprocess.SubprocessError): return "unknown"
+
+def _package_dir() -> Path:
+    import ksrl
+    return Path(ksrl.__file__).resolve().parent
+
+def code_hash() -> str:
+    "sha256 (first 16 hex digits) of the package's modules `ksrl/*.py` as they are on disk: the code that runs, whatever git says."
+    h = hashlib.sha256()
+    for f in sorted(_package_dir().glob("*.py")): h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+def code_differs_from_head() -> bool | None:
+    "Whether `ksrl/` differs from the git HEAD it sits in (changed, added or removed files); None outside a git checkout."
+    pkg = _package_dir()
+    try:
+        r = subprocess.run(["git", "status", "--porcelain", "--", "."], cwd=pkg, capture_output=True, text=True, timeout=10)
+        return bool(r.stdout.strip()) if r.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError): return None
+
+def provenance() -> dict:
+    "What a run records about the code and machine that made it."
+    return dict(commit=git_commit(), code_hash=code_hash(), code_differs_from_head=code_differs_from_head(),
+                python=platform.python_version(), torch=torch.__version__, machine=platform.machine(),
+                written=time.strftime("%Y-%m-%d %H:%M:%S"))
 
 def _atomic_write(path: Path, write):
     tmp = path.with_name(path.name + ".tmp")
@@ -580,8 +675,11 @@ def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None
         if out is not None:
             if resume and (out / "checkpoint.pt").exists():
                 agent.load_state_dict(torch.load(out / "checkpoint.pt", weights_only=False))
-            now = dict(commit=git_commit(), python=platform.python_version(), torch=torch.__version__,
-                       machine=platform.machine(), written=time.strftime("%Y-%m-%d %H:%M:%S"))
+            now = provenance()
+            if now["code_differs_from_head"]:
+                msg = (f"WARNING: ksrl/ differs from git HEAD {now['commit']}: run {str(out)!r} is made by uncommitted code "
+                       f"(code hash {now['code_hash']}, recorded in config.json); commit first for runs others can rerun")
+                warnings.warn(msg, stacklevel=2); print(msg, file=sys.stderr, flush=True)
             if not resume: meta = dict(config=asdict(cfg), **now)
             elif agent.episode < cfg.episodes:   # the run's first commit stays; each resume that has work left is recorded
                 meta = {**json.loads((out / "config.json").read_text()), "config": asdict(cfg)}   # `episodes` may have grown
@@ -598,9 +696,46 @@ def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None
     finally: torch.set_num_threads(old_threads)
 
 def read_metrics(path) -> list[dict]:
-    "Rows of a run's metrics.csv (`path`: the file or its folder), numbers parsed."
+    """Rows of a run's metrics.csv (`path`: the file or its folder), numbers parsed. Runs written with the old columns
+    (`OLD_METRICS`) get the new ones where they mean the same: `ksd_kept` from KSRL's `ksd`, `post_var` from `posterior_var`
+    on cart-pole and pendulum (no constant outputs there); otherwise NaN (`ksd_dense` needs the run's models)."""
     p = Path(path); p = p / "metrics.csv" if p.is_dir() else p
-    with open(p) as f: return [{k: (float(v) if v not in ("", None) else math.nan) for k, v in r.items()} for r in csv.DictReader(f)]
+    with open(p) as f: rows = [{k: (float(v) if v not in ("", None) else math.nan) for k, v in r.items()} for r in csv.DictReader(f)]
+    if rows and "ksd" in rows[0] and "ksd_kept" not in rows[0]:
+        cf = p.parent / "config.json"
+        cfg = json.loads(cf.read_text()).get("config", {}) if cf.exists() else {}
+        for r in rows:
+            r["ksd_kept"] = r["ksd"] if cfg.get("algo") == "ksrl" else math.nan
+            r["ksd_dense"], r["epistemic_to_noise"] = math.nan, math.nan
+            r["post_var"] = r["posterior_var"] if cfg.get("env") in ("cartpole", "pendulum") else math.nan
+    return rows
+
+# The return a task counts as solved (first episode at threshold, in tables): cart-pole balances 150 of 200 steps; the
+# pendulum's -400 is about 20 steps of swing-up then holding; the 7-DOF tasks' thresholds sit near where the paper's
+# MPC-PSRL curves flatten (reacher -150 with the light planner's reach; pusher -150)
+THRESHOLDS = {"cartpole": 150.0, "pendulum": -400.0, "reacher": -150.0, "pusher": -150.0}
+
+def mean_return(rows) -> float:
+    "Mean return over the planned episodes (1..K): the per-episode regret the theory bounds, up to the optimum's return."
+    return float(np.mean([r["return"] for r in rows[1:]])) if len(rows) > 1 else math.nan
+
+def first_at(rows, threshold: float) -> float:
+    "The first planned episode whose return reaches `threshold` (NaN if none)."
+    hit = [int(r["episode"]) for r in rows[1:] if r["return"] >= threshold]
+    return float(hit[0]) if hit else math.nan
+
+def paired_difference(a, b, level: float = 0.95) -> dict:
+    """Mean of the paired differences a_i - b_i (runs that share a seed: the same env seeds and random first episode) with
+    its Student-t `level` interval."""
+    from scipy import stats
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if d.ndim != 1 or len(d) < 2: raise ValueError(f"`a` and `b` must be two equal-length lists of at least 2 values, got {len(d)}")
+    m, se = float(d.mean()), float(d.std(ddof=1) / math.sqrt(len(d)))
+    h = float(stats.t.ppf(0.5 + level / 2, len(d) - 1) * se)
+    return dict(n=len(d), mean=m, lo=m - h, hi=m + h)
+
+TUNING_SEEDS = (0, 1, 2)                  # every choice (floor, recipe, planner) was made on these
+EVAL_SEEDS = (100, 101, 102, 103, 104)    # headline numbers are reported on these, on which nothing was tuned
 
 def last_return(rows, last: int = 3) -> float:
     "Mean return of a run's last `last` episodes (`rows` as `read_metrics` gives them)."
@@ -626,7 +761,7 @@ with tempfile.TemporaryDirectory() as tmp:
         assert [r["episode"] for r in rows] == [0, 1, 2, 3] and len(read_metrics(f"{tmp}/{algo}")) == 4
         sizes = [r["dictionary_size"] for r in rows]
         if algo == "mpc-psrl": assert sizes == [25, 50, 75, 100]
-        else: assert all(r["floor"] <= r["dictionary_size"] <= r["transitions"] for r in rows) and sizes[-1] < 100
+        else: assert all(min(r["floor"], r["transitions"]) <= r["dictionary_size"] <= r["transitions"] for r in rows) and sizes[-1] < 100
     straight = read_metrics(f"{tmp}/ksrl")
     train("cartpole", "ksrl", episodes=1, out=f"{tmp}/resumed", progress=False, **tiny)
     rows = train("cartpole", "ksrl", episodes=3, out=f"{tmp}/resumed", resume=True, progress=False, **tiny)
@@ -700,14 +835,15 @@ def run_label(cfg: dict) -> str:
     base = cfg["algo"] + ("" if cfg["oracle_reward"] else " (learned r)")
     return base if cfg["algo"] == "mpc-psrl" else f"{base} c={t['floor_c']:g} α={t['alpha']:g}"
 
-def load_runs(dirs) -> dict:
-    "{label: [rows of each run]} for run folders `dirs` (label from each config.json)."
+def load_runs(dirs, envs: dict | None = None) -> dict:
+    "{label: [rows of each run]} for run folders `dirs` (label from each config.json); `envs`, if given, gets {label: task}."
     groups = {}
     for d in dirs:
         d = Path(d)
         if not (d / "metrics.csv").exists(): continue
         cfg = json.loads((d / "config.json").read_text())["config"]
         groups.setdefault(run_label(cfg), []).append(read_metrics(d))
+        if envs is not None: envs[run_label(cfg)] = cfg["env"]
     return groups
 
 def _curve(runs, key, cumulative=False):
@@ -728,7 +864,8 @@ def plot_runs(dirs, path=None, title: str = ""):
     for i, (label, runs) in enumerate(sorted(groups.items())):
         col = f"C{i % 10}"
         for a, key, ylabel in [(ax[0], "return", "return"), (ax[1], "dictionary_size", "dictionary size"),
-                               (ax[3], "ksd", "KSD of the dictionary"), (ax[4], "posterior_var", "posterior variance (rel.)")]:
+                               (ax[3], "ksd_dense", "KSD of the dictionary, all-data posterior"),
+                               (ax[4], "post_var", "epistemic var. of Δs / Var(Δs), random ep.")]:
             x, y = _curve(runs, key)
             with warnings.catch_warnings():   # episode 0 has no KSD: an all-NaN column is expected
                 warnings.simplefilter("ignore", RuntimeWarning); m, s = np.nanmean(y, 0), np.nanstd(y, 0)
@@ -736,8 +873,11 @@ def plot_runs(dirs, path=None, title: str = ""):
             a.set(xlabel="episode", ylabel=ylabel)
         _, w = _curve(runs, "wall_s", cumulative=True); _, r = _curve(runs, "return")
         ax[2].plot(w.mean(0) / 60, r.mean(0), color=col); ax[2].set(xlabel="wall-clock (min, mean over seeds)", ylabel="return")
-    for a in ax[3:]: a.set_yscale("log")
-    ax[1].set_yscale("log"); ax[0].legend(fontsize=7)
+    for a in ax[1:2].tolist() + ax[3:].tolist():   # log scale where there is something positive to show (old runs: NaN columns)
+        ys = np.concatenate([np.asarray(l.get_ydata(), dtype=float) for l in a.get_lines()] or [np.zeros(0)])
+        if (np.isfinite(ys) & (ys > 0)).any(): a.set_yscale("log")
+        else: a.text(0.5, 0.5, "not recorded by these runs", ha="center", va="center", transform=a.transAxes, color="gray")
+    ax[0].legend(fontsize=7)
     fig.suptitle(title); fig.tight_layout()
     if path is not None: fig.savefig(path, dpi=90)
     return fig
@@ -745,10 +885,14 @@ def plot_runs(dirs, path=None, title: str = ""):
 def summarize(dirs, last: int = 3) -> list[dict]:
     "Per label: seeds, mean return of the last `last` episodes (mean and min over seeds), final size, total wall-clock."
     out = []
-    for label, runs in sorted(load_runs(dirs).items()):
+    envs = {}
+    for label, runs in sorted(load_runs(dirs, envs).items()):
         lastret = [last_return(rows, last) for rows in runs]
+        firsts = [first_at(rows, THRESHOLDS[envs[label]]) for rows in runs]
         out.append(dict(label=label, seeds=len(runs), episodes=min(len(r) for r in runs) - 1,
                         last_return=float(np.mean(lastret)), last_return_min=float(np.min(lastret)),
+                        mean_return=float(np.mean([mean_return(rows) for rows in runs])),
+                        first_at=float(np.nanmean(firsts)) if not all(map(math.isnan, firsts)) else math.nan,
                         final_size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
                         wall_min=float(np.mean([sum(r["wall_s"] for r in rows) for rows in runs]) / 60),
                         plan_s=float(np.mean([sum(r["plan_s"] for r in rows) for rows in runs])),
@@ -757,8 +901,10 @@ def summarize(dirs, last: int = 3) -> list[dict]:
     return out
 
 def format_summary(rows) -> str:
-    head = f"{'run':34} {'seeds':>5} {'ep':>3} {'last-3 return':>14} {'(min)':>7} {'final |D|':>9} {'wall min':>8} {'plan s':>7} {'train s':>7} {'thin s':>6}"
+    head = (f"{'run':34} {'seeds':>5} {'ep':>3} {'last-3 return':>14} {'(min)':>7} {'mean, all ep.':>13} {'first at thr.':>13} "
+            f"{'final |D|':>9} {'wall min':>8} {'plan s':>7} {'train s':>7} {'thin s':>6}")
     return "\n".join([head] + [f"{r['label']:34} {r['seeds']:5d} {r['episodes']:3d} {r['last_return']:14.1f} {r['last_return_min']:7.1f} "
+                               f"{r['mean_return']:13.1f} {r['first_at']:13.1f} "
                                f"{r['final_size']:9.0f} {r['wall_min']:8.2f} {r['plan_s']:7.1f} {r['train_s']:7.1f} {r['thin_s']:6.1f}" for r in rows])
 
 
@@ -1220,7 +1366,11 @@ for label, sub in [("MPC-PSRL", "cartpole-learned-reward/mpc-psrl"), ("KSRL, joi
     for d in run_dirs(RESULTS / "envs" / sub):
         if not (d / "checkpoint.pt").exists(): continue
         r, r1, r01 = reward_draws(d), reward_draws(d, prior_var=1.0), reward_draws(d, prior_var=0.01)
-        assert all(np.isclose(r[k], r1[k], rtol=1e-6, atol=1e-6) for k in r)    # refitting with the run's own prior changes nothing
+        # refitting with the run's own prior changes nothing, up to the arithmetic's precision: the draws go through float32
+        # features (a sum of 200 float32 products per entry, whose rounding differs between CPUs' vector units) and an
+        # iterated noise estimate stopped at a relative change of 1e-8; the 99th percentile of a heavy tail amplifies both.
+        # Measured on two x86-64 machines: at most 8e-5; a wrong prior or the wrong data moves these numbers by 1e-2 or more.
+        assert all(np.isclose(r[k], r1[k], rtol=1e-3, atol=1e-3) for k in r), (r, r1)
         print(f"{label:30} {d.name:>4} {r['size']:10d} {r['ones_share']:11.1%} {r['on_ones']:13.2f} {r['outside_99']:12.2f} | "
               f"{r1['on_ones']:13.2f} {r1['outside_99']:6.2f} / {r01['on_ones']:6.2f} {r01['outside_99']:6.2f}")
 

@@ -21,7 +21,7 @@ def test_every_env_and_algo_runs(env, algo, tmp_path):
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
     assert cfg["config"]["env"] == env and "commit" in cfg
     if algo == "mpc-psrl": assert [r["dictionary_size"] for r in rows] == [8, 16, 24]
-    else: assert all(r["floor"] <= r["dictionary_size"] <= r["transitions"] for r in rows)
+    else: assert all(min(r["floor"], r["transitions"]) <= r["dictionary_size"] <= r["transitions"] for r in rows)
 
 @pytest.mark.parametrize("algo", ["random", "fifo"])
 def test_same_size_ablations_follow_the_floor(algo):
