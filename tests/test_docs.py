@@ -1,6 +1,7 @@
 """The documentation site: built from the notebooks (`tools/build_docs.py`), its links checked, then opened in
 headless Chromium (Debian's `chromium`, driven over the DevTools protocol) to see that every page loads without
-console errors and that maths and figures render. Screenshots go to artifacts/docs/."""
+console errors, that maths and figures render, and that search works served and from disk (file://).
+Screenshots go to artifacts/docs/."""
 import base64, functools, html, html.parser, http.server, json, os, re, shutil, socketserver, subprocess, sys, tempfile
 import threading, time
 from pathlib import Path
@@ -558,36 +559,66 @@ def test_nbdev_quarto_config_is_valid():
     listed = yaml.safe_load(buf.getvalue())["website"]["sidebar"]["contents"]
     assert listed == [p.name for p in NOTEBOOKS], listed
 
-def test_opened_from_disk_every_page_says_how_to_search(browser, site, manifest):
-    "From file:// the search worker cannot load its index; every page then says so and how to serve the site."
+def search_results(c, query: str, wait_s: float = 20) -> list[str]:
+    "Type `query` into the page's search box (key events, as a person types) and return the result links' hrefs."
+    c.js("document.querySelector('input.md-search__input').focus()")
+    c.send("Input.insertText", text=query)
+    return c.js("""(async () => {
+      const end = Date.now() + %d;""" % (1000 * wait_s) + """
+      while (Date.now() < end && !document.querySelector('.md-search-result__item')) await new Promise(r => setTimeout(r, 100));
+      await new Promise(r => setTimeout(r, 300));  // let late console messages arrive
+      return [...document.querySelectorAll('.md-search-result__item a')].map(a => a.getAttribute('href'));
+    })()""", timeout=60)
+
+def test_site_carries_its_search_index_and_worker_shim(site):
+    "Search from disk needs the index inlined as a script and iframe-worker's shim on the site, named by every page."
+    index_js = (site / "search" / "search_index.js").read_text()
+    assert index_js.startswith("var __index = {") and '"location":"stein.html' in index_js.replace(" ", "")
+    shim = site / build_docs.SHIM
+    assert "IFrameWorker" in shim.read_text() and (shim.parent / "iframe-worker-LICENSE").exists()
+    for p in site.glob("*.html"):   # 404.html too, whose links are site-absolute (a server shows it)
+        text = p.read_text()
+        assert re.search(r'src="/?' + re.escape(build_docs.SHIM) + '"', text), f"{p.name} does not load the local iframe-worker shim"
+        assert "unpkg.com" not in text and "ksrl-file-note" not in text, p.name
+
+@pytest.mark.parametrize("page", ["index", "stein"])
+def test_search_from_disk_in_chromium(browser, site, page):
+    "Opened from disk (file://), typing in the search box lists the matching pages, with no console errors."
     _, port = browser
-    for stem in manifest["pages"]:
-        c = open_page(port, (site / f"{stem}.html").resolve().as_uri())
-        try: note = c.js("(() => { const n = document.querySelector('.ksrl-file-note'); return n ? n.textContent : ''; })()")
-        finally: close_page(port, c)
-        assert "python3 -m http.server -d docs" in note, f"{stem}.html from disk: no note on how to search"
+    c = open_page(port, (site / f"{page}.html").resolve().as_uri())
+    try:
+        hrefs = search_results(c, "Stein kernel")
+        more = c.js("[...document.querySelectorAll('.md-search-result__item a')].length")
+        errors = console_errors(c)
+    finally:
+        close_page(port, c)
+    assert not errors, f"{page}.html from disk: console errors {errors}"
+    paths = [Path(unquote(urlsplit(h).path)) for h in hrefs]   # file:///.../stein.html?h=stein+kernel#...
+    assert site.resolve() / "stein.html" in paths, f"search for 'Stein kernel' from disk found {hrefs[:5]}"
+    assert more >= 2 and all(p.is_file() and site.resolve() in p.parents for p in paths), hrefs[:5]
+
+def test_search_from_disk_check_fails_without_the_shim(browser, site, tmp_path):
+    "The disk test can fail: the same site with the iframe-worker shim emptied finds nothing from file://."
+    _, port = browser
+    broken = tmp_path / "site"
+    shutil.copytree(site, broken)
+    (broken / build_docs.SHIM).write_text("")
+    c = open_page(port, (broken / "index.html").resolve().as_uri())
+    try: hrefs = search_results(c, "Stein kernel", wait_s=5)
+    finally: close_page(port, c)
+    assert hrefs == []
 
 def test_search_in_chromium(browser):
-    "The offline search (lunr in a web worker) finds the Stein-kernel page from the home page; no disk note over http."
+    "Served over http, the search (lunr in a web worker) finds the Stein-kernel page from the home page."
     base, port = browser
     c = open_page(port, f"{base}/index.html")
     try:
-        hrefs = c.js("""(async () => {
-          const i = document.querySelector('input.md-search__input');
-          i.focus(); i.value = 'Stein kernel';
-          i.dispatchEvent(new Event('input', {bubbles: true}));
-          i.dispatchEvent(new KeyboardEvent('keyup', {key: 'l', bubbles: true}));
-          const end = Date.now() + 20000;
-          while (Date.now() < end && !document.querySelector('.md-search-result__item')) await new Promise(r => setTimeout(r, 100));
-          return [...document.querySelectorAll('.md-search-result__item a')].map(a => a.getAttribute('href'));
-        })()""", timeout=60)
+        hrefs = search_results(c, "Stein kernel")
         errors = console_errors(c)
-        disk_note = c.js("document.querySelector('.ksrl-file-note') !== null")
     finally:
         close_page(port, c)
     assert not errors, errors
     assert any("stein.html" in h for h in hrefs), f"search for 'Stein kernel' found {hrefs[:5]}"
-    assert not disk_note
 
 def test_cite_page_links_paper_and_each_erratum_to_its_notebook(site):
     "The cite page links the paper, has both BibTeX entries, and links each erratum to the page of a notebook that exists."

@@ -16,9 +16,12 @@ Pipeline (Quarto, which `nbdev-docs` uses, cannot be installed on the developmen
    (text, markdown such as `show_doc`, HTML, PNG/JPEG/SVG figures written next to the page). Links that
    nbdev points at the published site become relative links; `*.ipynb` links become the page they render to.
 3. **MkDocs + Material** (`tools/docs/mkdocs.yml`) renders the pages with navigation (notebook order), search
-   (lunr, offline) and `pymdownx.arithmatex`; maths is typeset in the browser by **MathJax 3**, bundled from
-   the npm registry (`npm pack mathjax@3.2.2`, cached in `.venv/share/ksrl-docs/` or `$KSRL_DOCS_CACHE`), never
-   from a CDN.
+   and `pymdownx.arithmatex`; maths is typeset in the browser by **MathJax 3**, bundled from the npm registry
+   (`npm pack mathjax@3.2.2`, cached in `.venv/share/ksrl-docs/` or `$KSRL_DOCS_CACHE`), never from a CDN.
+   Search works opened from disk (`file://`): Material's `offline` plugin inlines the search index as a script, and
+   the search worker, which a browser will not start from a `file://` URL, runs through the `iframe-worker` shim,
+   bundled from the npm registry the same way (`npm pack iframe-worker@1.0.4`, file `shim/index.js`) and named in
+   `extra.polyfills` so that the plugin does not add its CDN copy.
 4. Extra pages from `tools/docs/` (the "How to cite / paper" page with the paper's errata, each linking to
    the page and section that shows it), then a check that no built page loads a script, style or image from
    off the site.
@@ -34,7 +37,9 @@ ROOT = Path(__file__).resolve().parents[1]
 NBS = ROOT / "nbs"
 HERE = ROOT / "tools" / "docs"
 MATHJAX_VERSION = "3.2.2"
+IFRAME_WORKER_VERSION = "1.0.4"
 MATHJAX_CACHE = Path(os.environ.get("KSRL_DOCS_CACHE", ROOT / ".venv" / "share" / "ksrl-docs"))
+SHIM = "assets/javascripts/iframe-worker-shim.js"   # where the site carries iframe-worker's shim/index.js
 
 # ---------------------------------------------------------------------------------------------- notebooks
 def discover(nbs: Path = NBS) -> list[Path]:
@@ -365,22 +370,34 @@ def build_year() -> str:
     return r.stdout.strip() or time.strftime("%Y")
 
 # ---------------------------------------------------------------------------------------------- MathJax
-def mathjax_dir() -> Path:
-    "MathJax's `es5/` folder from the npm registry (`npm pack mathjax@VERSION`), cached outside git."
-    dest = MATHJAX_CACHE / f"mathjax-{MATHJAX_VERSION}"
-    es5 = dest / "package" / "es5"
-    if (es5 / "tex-chtml.js").exists(): return es5
+def npm_package(name: str, version: str, needed: str) -> Path:
+    "The `package/` folder of `name@version` from the npm registry (`npm pack`), cached outside git; `needed` must be in it."
+    dest = MATHJAX_CACHE / f"{name}-{version}"
+    pkg = dest / "package"
+    if (pkg / needed).exists(): return pkg
     npm = shutil.which("npm")
-    if not npm: raise SystemExit("npm not found: the docs bundle MathJax from the npm registry (install Node.js/npm, "
+    if not npm: raise SystemExit(f"npm not found: the docs bundle {name} from the npm registry (install Node.js/npm, "
                                  "e.g. Debian's `npm` package)")
     dest.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        print(f"fetching mathjax@{MATHJAX_VERSION} from the npm registry", flush=True)
-        subprocess.run([npm, "pack", f"mathjax@{MATHJAX_VERSION}", "--silent", "--pack-destination", tmp], check=True,
+        print(f"fetching {name}@{version} from the npm registry", flush=True)
+        subprocess.run([npm, "pack", f"{name}@{version}", "--silent", "--pack-destination", tmp], check=True,
                        stdout=subprocess.DEVNULL)
-        tgz = next(Path(tmp).glob("mathjax-*.tgz"))
+        tgz = next(Path(tmp).glob(f"{name}-*.tgz"))
         with tarfile.open(tgz) as tf: safe_extract(tf, dest)
-    return es5
+    if not (pkg / needed).exists(): raise SystemExit(f"{name}@{version} from npm has no {needed}")
+    return pkg
+
+def mathjax_dir() -> Path:
+    "MathJax's `es5/` folder from the npm registry (`npm pack mathjax@VERSION`), cached outside git."
+    return npm_package("mathjax", MATHJAX_VERSION, "es5/tex-chtml.js") / "es5"
+
+def copy_iframe_worker(dest: Path):
+    "iframe-worker's shim (runs the search worker in an iframe, so search works from file://) and its licence."
+    pkg = npm_package("iframe-worker", IFRAME_WORKER_VERSION, "shim/index.js")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(pkg / "shim" / "index.js", dest)
+    shutil.copy2(pkg / "LICENSE", dest.with_name("iframe-worker-LICENSE"))
 
 HAS_DATA_FILTER = hasattr(tarfile, "data_filter")  # Python >= 3.11.4 (and 3.12+); Debian 12's python3 is 3.11.2
 
@@ -480,8 +497,8 @@ def build(out: Path, keep_src: Path | None = None, workers: int = 2, strict: boo
             (src / f"{stem}.md").write_text(site.rewrite_links(md, stem))
         (src / "css").mkdir(exist_ok=True); shutil.copy2(HERE / "ksrl.css", src / "css" / "ksrl.css")
         (src / "js").mkdir(exist_ok=True); shutil.copy2(HERE / "mathjax-config.js", src / "js" / "mathjax-config.js")
-        shutil.copy2(HERE / "file-note.js", src / "js" / "file-note.js")     # from disk, search needs a server: say so
         copy_mathjax(mathjax_dir(), src / "assets" / "mathjax")
+        copy_iframe_worker(src / SHIM)
         # mkdocs configuration: the template, plus the navigation in notebook order
         import yaml
         mk = yaml.safe_load((HERE / "mkdocs.yml").read_text())
@@ -490,6 +507,7 @@ def build(out: Path, keep_src: Path | None = None, workers: int = 2, strict: boo
                   site_url=site_url if host else None, docs_dir=str(src), site_dir=str(work / "site"),
                   nav=nav + [{"How to cite / paper": "cite.md"}])
         mk.setdefault("extra", {})["version"] = version()
+        mk["extra"]["polyfills"] = [SHIM]   # the offline plugin adds its CDN copy unless a polyfill names iframe-worker
         (work / "mkdocs.yml").write_text(yaml.safe_dump(mk, sort_keys=False, allow_unicode=True))
         import logging
         log = logging.getLogger("mkdocs")
@@ -513,7 +531,7 @@ def build(out: Path, keep_src: Path | None = None, workers: int = 2, strict: boo
         for p in site_dir.iterdir():
             (shutil.copytree if p.is_dir() else shutil.copy2)(p, out / p.name)
         manifest = dict(pages={s: dict(notebook=pg["nb"], title=pg["title"], html=f"{s}.html") for s, pg in site.pages.items()},
-                        warnings=site.warnings, mathjax=MATHJAX_VERSION)
+                        warnings=site.warnings, mathjax=MATHJAX_VERSION, iframe_worker=IFRAME_WORKER_VERSION)
         (out / "ksrl-docs.json").write_text(json.dumps(manifest, indent=1))
         for w in site.warnings: print("warning:", w)
         print(f"built {len(site.pages)} pages ({', '.join(f'{s}.html' for s in site.pages)}) into {out} "

@@ -15,9 +15,10 @@ theme:
   palette:
     primary: indigo
     accent: indigo
-use_directory_urls: false    # stein.html, as nbdev/Quarto name the pages; works from file:// too
+use_directory_urls: false    # stein.html, as nbdev/Quarto name the pages; works from file:// too (offline sets it too)
 plugins:
   - search
+  - offline                  # search from disk (file://): the index inlined as a script, the worker via iframe-worker
 markdown_extensions:
   - abbr
   - admonition
@@ -40,7 +41,6 @@ extra_css:
   - css/ksrl.css
 extra_javascript:
   - js/mathjax-config.js
-  - js/file-note.js
   - assets/mathjax/tex-chtml.js
 extra:
   generator: false
