@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from tqdm import tqdm
-from .stein import IMQ, conditional_stein_kernel_matrix, stein_kernel_matrix, median_heuristic
+from .stein import IMQ, conditional_stein_kernel_matrix, stein_kernel_matrix, median_heuristic, _check_device
 from .core import thin_kernel_matrix
 from .budget import thinning_budget, coreset_floor
 from .envs import ENVS, make_env, reward_fn
@@ -18,15 +18,16 @@ from .models import ModelConfig, DynamicsModel, RewardModel
 from .planning import CEMConfig, CEM_DEFAULTS, CEMPlanner, rollout_return
 
 # %% auto #0
-__all__ = ['ALGOS', 'SCORES', 'EPISODES', 'LAYERS', 'PUBLIC_EPOCHS', 'SCHEDULES', 'METRICS', 'OLD_METRICS', 'THRESHOLDS',
-           'TUNING_SEEDS', 'EVAL_SEEDS', 'LIGHT_CEM', 'RESULTS', 'TARGETS', 'schedule_epochs', 'ThinConfig',
-           'AgentConfig', 'default_config', 'parse_setting', 'nest', 'size_floor', 'k_center', 'points_and_scores',
-           'standardisation', 'stein_matrix', 'thin', 'PSRLAgent', 'episode_seed', 'git_commit', 'code_hash',
-           'code_differs_from_head', 'provenance', 'prepare_run_dir', 'save_run', 'train', 'read_metrics',
-           'mean_return', 'first_at', 'paired_difference', 'last_return', 'u_statistic', 'score_bias', 'run_label',
-           'load_runs', 'plot_runs', 'summarize', 'format_summary', 'run_finished', 'run_jobs', 'floor_sweep_jobs',
-           'agent_jobs', 'ablation_jobs', 'run_dirs', 'floor_sweep_table', 'plot_floor_sweep', 'env_table',
-           'format_env_table', 'load_agent', 'which_points', 'learned_reward_probe']
+__all__ = ['ALGOS', 'SCORES', 'EPISODES', 'LAYERS', 'PUBLIC_EPOCHS', 'SCHEDULES', 'OBS_LIMIT', 'METRICS', 'OLD_METRICS',
+           'THRESHOLDS', 'TUNING_SEEDS', 'EVAL_SEEDS', 'LIGHT_CEM', 'RESULTS', 'TARGETS', 'schedule_epochs',
+           'ThinConfig', 'AgentConfig', 'default_config', 'parse_setting', 'nest', 'size_floor', 'k_center',
+           'points_and_scores', 'standardisation', 'stein_matrix', 'thin', 'PSRLAgent', 'EnvironmentError_',
+           'check_step', 'episode_seed', 'git_commit', 'code_hash', 'code_differs_from_head', 'provenance',
+           'read_config', 'read_checkpoint', 'prepare_run_dir', 'metrics_text', 'write_metrics', 'save_run', 'train',
+           'read_metrics', 'mean_return', 'first_at', 'paired_difference', 'last_return', 'u_statistic', 'score_bias',
+           'run_label', 'load_runs', 'plot_runs', 'summarize', 'format_summary', 'run_finished', 'run_jobs',
+           'floor_sweep_jobs', 'agent_jobs', 'ablation_jobs', 'run_dirs', 'floor_sweep_table', 'plot_floor_sweep',
+           'env_table', 'format_env_table', 'load_agent', 'which_points', 'learned_reward_probe']
 
 # %% ../nbs/06_agent.ipynb #33df7047
 ALGOS = ("mpc-psrl", "ksrl", "random", "fifo", "kcenter")
@@ -70,8 +71,8 @@ class ThinConfig:
             if getattr(self, k) not in allowed: raise ValueError(f"`{k}` must be one of {allowed}, got {getattr(self, k)!r}")
         for k in ["reward_in_h", "feature_floor"]:
             if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
-        if self.lengthscale != "median" and not (_is_real(self.lengthscale) and self.lengthscale > 0):
-            raise ValueError(f"`lengthscale` must be 'median' or a positive number, got {self.lengthscale!r}")
+        if self.lengthscale != "median" and not (_is_real(self.lengthscale) and 1e-6 <= self.lengthscale <= 1e6):
+            raise ValueError(f"`lengthscale` must be 'median' or a number in [1e-6, 1e6] (standardised units), got {self.lengthscale!r}")
 
 @dataclass(frozen=True)
 class AgentConfig:
@@ -96,11 +97,15 @@ class AgentConfig:
     thin: ThinConfig = ThinConfig()
 
     def __post_init__(self):
+        for k in ["episodes", "threads", "seed", "max_steps"]:   # numpy integers are integers: stored as Python ints (JSON, torch)
+            v = getattr(self, k)
+            if isinstance(v, np.integer): object.__setattr__(self, k, int(v))
         if self.env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {self.env!r}")
         if self.algo not in ALGOS: raise ValueError(f"`algo` must be one of {ALGOS}, got {self.algo!r}")
+        if self.schedule not in SCHEDULES: raise ValueError(f"`schedule` must be one of {SCHEDULES}, got {self.schedule!r}")
         for k in ["episodes", "threads"]:
             if not (_is_int(getattr(self, k)) and getattr(self, k) >= 1): raise ValueError(f"`{k}` must be a positive integer, got {getattr(self, k)!r}")
-        if not (_is_int(self.seed) and self.seed >= 0): raise ValueError(f"`seed` must be an integer >= 0, got {self.seed!r}")
+        if not (_is_int(self.seed) and 0 <= self.seed < 2 ** 32): raise ValueError(f"`seed` must be an integer in [0, 2**32), got {self.seed!r}")
         if self.max_steps is not None and not (_is_int(self.max_steps) and self.max_steps >= 1):
             raise ValueError(f"`max_steps` must be None or a positive integer, got {self.max_steps!r}")
         if self.reward_data not in ("dictionary", "all"): raise ValueError(f"`reward_data` must be 'dictionary' or 'all', got {self.reward_data!r}")
@@ -117,8 +122,9 @@ class AgentConfig:
             if self.schedule == "public" and (m.epochs, m.min_steps) != (want["epochs"], want["min_steps"]):
                 raise ValueError(f"`schedule='public'` trains {want['epochs']} epochs (min_steps 0) on {self.env}, but `{k}` has "
                                  f"epochs={m.epochs}, min_steps={m.min_steps}: drop the `{k}.epochs`/`{k}.min_steps` settings")
-        try: torch.device(self.device)
-        except (RuntimeError, TypeError): raise ValueError(f"`device` must be a torch device such as 'cpu' or 'cuda', got {self.device!r}") from None
+        if not isinstance(self.device, str): raise TypeError(f"`device` must be a string such as 'cpu' or 'cuda', got {self.device!r}")
+        dev = _check_device(self.device)          # the Stein engine's check: a torch device, and one this machine has
+        if dev.type not in ("cpu", "cuda", "mps"): raise ValueError(f"`device` must be 'cpu', 'cuda' or 'mps', got {self.device!r}")
 
 # %% ../nbs/06_agent.ipynb #7ac5a4f7
 def _check_type(cls, name, value):
@@ -310,11 +316,12 @@ class PSRLAgent:
         obs, _ = env.reset(seed=episode_seed(self.cfg.seed, k))
         out, plan_s = [], 0.0
         if k > 0: step, rew = self.sample_models(); self.planner.reset()
-        for _ in tqdm(range(self.H), desc=f"episode {k} steps", leave=False, disable=not progress):
+        for i in tqdm(range(self.H), desc=f"episode {k} steps", leave=False, disable=not progress):
             if k == 0: a = self.rng.uniform(t.action_low, t.action_high, t.act_dim)
             else:
                 t0 = time.perf_counter(); a = self.act(obs, step, rew); plan_s += time.perf_counter() - t0
             obs2, r, term, trunc, _ = env.step(a)
+            check_step(self.cfg.env, k, i, obs2, r)
             out.append((obs, a, obs2, [r])); obs = obs2
             if term: break
         env.close()
@@ -435,6 +442,20 @@ class PSRLAgent:
         self.gen.set_state(d["gen"]); self.rng.bit_generator.state = d["rng"]; torch.set_rng_state(d["torch_rng"])
         return self
 
+OBS_LIMIT = 1e6   # no task's state comes near this (cart-pole O(10), the 7-DOF joint velocities O(100)): beyond it, a diverged simulation
+
+class EnvironmentError_(ValueError):
+    "The environment returned a non-finite or diverged observation or reward."
+
+def check_step(env: str, k: int, i: int, obs, r):
+    "Stop the run at the first step whose observation or reward is NaN, infinite or beyond `OBS_LIMIT`, naming where."
+    obs = np.asarray(obs, dtype=np.float64)
+    where = f"task {env!r}, episode {k}, step {i}"
+    if not np.isfinite(obs).all(): raise EnvironmentError_(f"{where}: the observation holds NaN or inf ({obs.tolist()}); the run stops, its last checkpoint (the last finished episode) is kept")
+    if np.abs(obs).max() > OBS_LIMIT: raise EnvironmentError_(f"{where}: the observation reaches {np.abs(obs).max():.3g} > {OBS_LIMIT:g}, a diverged simulation; the run stops, its last checkpoint is kept")
+    if not (isinstance(r, numbers.Real) and not isinstance(r, bool) or (isinstance(r, np.ndarray) and r.size == 1)) or not math.isfinite(float(r)):
+        raise EnvironmentError_(f"{where}: the reward is {r!r}, not a finite number; the run stops, its last checkpoint is kept")
+
 def episode_seed(seed: int, k: int) -> int:
     "The environment seed of episode k of run `seed` (distinct across runs and episodes)."
     return 1_000_003 * seed + k
@@ -484,6 +505,28 @@ def provenance() -> dict:
                 python=platform.python_version(), torch=torch.__version__, machine=platform.machine(),
                 written=time.strftime("%Y-%m-%d %H:%M:%S"))
 
+_FORCE = "`force` (--force) starts the run over, deleting its checkpoint.pt, metrics.csv and config.json"
+
+def read_config(run_dir) -> dict:
+    "A run folder's config.json as a dict with its `config`; a clear error naming the file when it is missing or broken."
+    f = Path(run_dir) / "config.json"
+    try: meta = json.loads(f.read_text())
+    except FileNotFoundError: raise ValueError(f"{str(f)!r} is missing: {str(run_dir)!r} holds no run") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{str(f)!r} is broken ({type(e).__name__}: {e}); {_FORCE}") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+        raise ValueError(f"{str(f)!r} is broken: it holds no `config` object; {_FORCE}")
+    return meta
+
+def read_checkpoint(run_dir) -> dict:
+    "A run folder's checkpoint.pt; a clear error naming the file when it is broken."
+    f = Path(run_dir) / "checkpoint.pt"
+    try: d = torch.load(f, weights_only=False)
+    except FileNotFoundError: raise ValueError(f"{str(f)!r} is missing") from None
+    except Exception as e: raise ValueError(f"{str(f)!r} is broken ({type(e).__name__}: {str(e)[:200]}); {_FORCE}") from None
+    if not isinstance(d, dict): raise ValueError(f"{str(f)!r} is broken: not a checkpoint dict; {_FORCE}")
+    return d
+
 def _atomic_write(path: Path, write):
     tmp = path.with_name(path.name + ".tmp")
     write(tmp); os.replace(tmp, path)
@@ -509,7 +552,7 @@ def prepare_run_dir(cfg: AgentConfig, out, resume: bool = False, force: bool = F
     cfg_file = out / "config.json"
     if resume:
         if not cfg_file.exists(): raise ValueError(f"cannot resume: {str(out)!r} holds no run (no config.json)")
-        saved = json.loads(cfg_file.read_text())["config"]
+        saved = read_config(out)["config"]
         if _comparable(saved) != _comparable(asdict(cfg)):
             diff = sorted(k for k in set(saved) | set(asdict(cfg)) if k != "episodes" and json.dumps(saved.get(k)) != json.dumps(asdict(cfg).get(k)))
             raise ValueError(f"cannot resume {str(out)!r}: it was made with another config (differs in {diff}); use a new `out` or `force`")
@@ -523,13 +566,33 @@ def prepare_run_dir(cfg: AgentConfig, out, resume: bool = False, force: bool = F
         for f in ["checkpoint.pt", "metrics.csv", "config.json"]: (out / f).unlink(missing_ok=True)
     return out
 
+def metrics_text(rows) -> str:
+    "metrics.csv's text for `rows` (the columns of their own definitions: `METRICS`, or `OLD_METRICS` for older runs)."
+    import io
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=METRICS if not rows or "ksd_kept" in rows[0] else OLD_METRICS, lineterminator="\r\n")
+    w.writeheader(); w.writerows(rows)
+    return buf.getvalue()
+
+def write_metrics(rows, out: Path) -> bool:
+    "Rewrite `out`/metrics.csv from `rows` (atomic) unless it already holds exactly that; whether it was written."
+    f, text = Path(out) / "metrics.csv", metrics_text(rows)
+    try:
+        if f.read_bytes().decode() == text: return False
+    except (OSError, UnicodeDecodeError): pass
+    _atomic_write(f, lambda p: p.write_bytes(text.encode()))
+    return True
+
 def save_run(agent: PSRLAgent, out: Path):
     "Checkpoint first (atomic), then metrics.csv rewritten from the checkpoint's rows (atomic)."
     _atomic_write(out / "checkpoint.pt", lambda p: torch.save(agent.state_dict(), p))
-    def write_csv(p):
-        with open(p, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=METRICS); w.writeheader(); w.writerows(agent.rows)
-    _atomic_write(out / "metrics.csv", write_csv)
+    write_metrics(agent.rows, out)
+
+def _load_agent_state(agent: PSRLAgent, out: Path):
+    try: agent.load_state_dict(read_checkpoint(out))
+    except ValueError: raise
+    except Exception as e:
+        raise ValueError(f"{str(out / 'checkpoint.pt')!r} does not fit this run's config ({type(e).__name__}: {str(e)[:200]}); {_FORCE}") from None
 
 def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None, seed: int = 0, oracle_reward: bool = True,
           out=None, resume: bool = False, force: bool = False, progress: bool = True, **overrides) -> list[dict]:
@@ -543,7 +606,19 @@ def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None
         agent = PSRLAgent(cfg)
         if out is not None:
             if resume and (out / "checkpoint.pt").exists():
-                agent.load_state_dict(torch.load(out / "checkpoint.pt", weights_only=False))
+                _load_agent_state(agent, out)
+                if agent.rows and "ksd_kept" not in agent.rows[0] and agent.episode < cfg.episodes:
+                    raise ValueError(f"cannot resume {str(out)!r}: its rows use the old metric definitions (`OLD_METRICS`); "
+                                     f"continuing would mix two definitions in one file. Start a new run folder")
+                if write_metrics(agent.rows, out) and progress:     # the checkpoint's rows are the truth: a short or garbled csv is repaired
+                    print(f"repaired {out / 'metrics.csv'} from the checkpoint ({len(agent.rows)} episodes)", file=sys.stderr)
+            elif resume:
+                try: done = read_metrics(out) if (out / "metrics.csv").exists() else []
+                except Exception as e: raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing and metrics.csv is unreadable ({e}); {_FORCE}") from None
+                if done and len(done) >= cfg.episodes + 1 and [int(r["episode"]) for r in done] == list(range(len(done))):
+                    return done[:cfg.episodes + 1]                 # a finished run whose checkpoint was removed: nothing to do
+                if done: raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing while metrics.csv holds {len(done)} "
+                                          f"episodes (of {cfg.episodes + 1}); {_FORCE}")
             now = provenance()
             if now["code_differs_from_head"]:
                 msg = (f"WARNING: ksrl/ differs from git HEAD {now['commit']}: run {str(out)!r} is made by uncommitted code "
@@ -551,7 +626,7 @@ def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None
                 warnings.warn(msg, stacklevel=2); print(msg, file=sys.stderr, flush=True)
             if not resume: meta = dict(config=asdict(cfg), **now)
             elif agent.episode < cfg.episodes:   # the run's first commit stays; each resume that has work left is recorded
-                meta = {**json.loads((out / "config.json").read_text()), "config": asdict(cfg)}   # `episodes` may have grown
+                meta = {**read_config(out), "config": asdict(cfg)}   # `episodes` may have grown
                 meta.setdefault("resumed", []).append(dict(from_episode=agent.episode + 1, **now))
             else: meta = None                    # a finished run: its config.json is left as it is
             if meta is not None: _atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
@@ -569,7 +644,12 @@ def read_metrics(path) -> list[dict]:
     (`OLD_METRICS`) get the new ones where they mean the same: `ksd_kept` from KSRL's `ksd`, `post_var` from `posterior_var`
     on cart-pole and pendulum (no constant outputs there); otherwise NaN (`ksd_dense` needs the run's models)."""
     p = Path(path); p = p / "metrics.csv" if p.is_dir() else p
-    with open(p) as f: rows = [{k: (float(v) if v not in ("", None) else math.nan) for k, v in r.items()} for r in csv.DictReader(f)]
+    def num(v, i, k):
+        try: return float(v) if v not in ("", None) else math.nan
+        except (TypeError, ValueError): raise ValueError(f"{str(p)!r}: row {i + 1}, column {k!r} holds {v!r}, not a number") from None
+    try:
+        with open(p, newline="") as f: rows = [{k: num(v, i, k) for k, v in r.items()} for i, r in enumerate(csv.DictReader(f))]
+    except (OSError, UnicodeDecodeError, csv.Error) as e: raise ValueError(f"{str(p)!r} is unreadable ({type(e).__name__}: {e})") from None
     if rows and "ksd" in rows[0] and "ksd_kept" not in rows[0]:
         cf = p.parent / "config.json"
         cfg = json.loads(cf.read_text()).get("config", {}) if cf.exists() else {}
@@ -646,8 +726,9 @@ def load_runs(dirs, envs: dict | None = None) -> dict:
     for d in dirs:
         d = Path(d)
         if not (d / "metrics.csv").exists(): continue
-        cfg = json.loads((d / "config.json").read_text())["config"]
-        groups.setdefault(run_label(cfg), []).append(read_metrics(d))
+        cfg, rows = read_config(d)["config"], read_metrics(d)
+        if not rows: continue                               # a header-only file: no episode finished yet
+        groups.setdefault(run_label(cfg), []).append(rows)
         if envs is not None: envs[run_label(cfg)] = cfg["env"]
     return groups
 
@@ -880,9 +961,10 @@ def format_env_table(rows) -> str:
 def load_agent(run_dir) -> PSRLAgent:
     "The agent of a run folder as its checkpoint left it."
     run_dir = Path(run_dir)
-    meta = json.loads((run_dir / "config.json").read_text())["config"]
+    meta = read_config(run_dir)["config"]
     cfg = default_config(meta["env"], meta["algo"], **{k: v for k, v in meta.items() if k not in ("env", "algo")})
-    return PSRLAgent(cfg).load_state_dict(torch.load(run_dir / "checkpoint.pt", weights_only=False))
+    agent = PSRLAgent(cfg); _load_agent_state(agent, run_dir)
+    return agent
 
 def which_points(run_dir, size: int, seed: int = 0, tc: ThinConfig | None = None) -> dict:
     "KSD thinning vs a random subset of `size` points of a run's data: residuals, states, and refitted models' errors."

@@ -21,13 +21,19 @@ def _check_positive(name, v, allow_none=False):
     ok = isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) and math.isfinite(v) and v > 0
     if not ok: raise ValueError(f"`{name}` must be a positive finite number{' or None' if allow_none else ''}, got {v!r}")
 
-def _check_matrix(name, a, rows=None, dtype=torch.float64, device=None):
-    "`a` as a finite 2-D float tensor (numpy accepted); clear error naming `name` otherwise."
+def _check_int(name, v, lo=1):
+    if not (isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_)) and v >= lo):
+        raise ValueError(f"`{name}` must be an integer >= {lo}, got {v!r}")
+
+def _check_matrix(name, a, rows=None, dtype=torch.float64, device=None, cols=None):
+    "`a` as a finite 2-D float tensor with at least one row (numpy accepted); clear error naming `name` otherwise."
     if isinstance(a, np.ndarray): a = torch.from_numpy(np.ascontiguousarray(a))
     if not torch.is_tensor(a): raise TypeError(f"`{name}` must be a numpy array or torch tensor, got {type(a).__name__}")
     if not a.is_floating_point(): raise TypeError(f"`{name}` must hold floating-point numbers, got dtype {a.dtype}")
-    if a.ndim != 2: raise ValueError(f"`{name}` must be 2-D, got shape {tuple(a.shape)}")
+    if a.ndim != 2: raise ValueError(f"`{name}` must be 2-D (rows, columns), got shape {tuple(a.shape)}")
+    if len(a) == 0: raise ValueError(f"`{name}` must have at least one row, got shape {tuple(a.shape)}")
     if rows is not None and len(a) != rows: raise ValueError(f"`{name}` must have {rows} rows, got {len(a)}")
+    if cols is not None and a.shape[1] != cols: raise ValueError(f"`{name}` must have {cols} columns, got {a.shape[1]}")
     if not torch.isfinite(a).all(): raise ValueError(f"`{name}` contains NaN or inf")
     return a.to(dtype=dtype, device=device if device is not None else a.device)
 
@@ -36,7 +42,7 @@ class BayesianLinearRegression:
     def __init__(self, prior_var: float = 1.0, noise_var: float | None = None, min_noise_var: float = 1e-10,
                  max_iter: int = 100, tol: float = 1e-8):
         _check_positive("prior_var", prior_var); _check_positive("noise_var", noise_var, allow_none=True)
-        _check_positive("min_noise_var", min_noise_var)
+        _check_positive("min_noise_var", min_noise_var); _check_int("max_iter", max_iter); _check_positive("tol", tol)
         self.prior_var, self.noise_var, self.min_noise_var, self.max_iter, self.tol = prior_var, noise_var, min_noise_var, max_iter, tol
         self.fitted, self.constant = False, None
 
@@ -72,7 +78,10 @@ class BayesianLinearRegression:
     def set_noise(self, noise):
         "The posterior for per-output noise variances `noise` (m,) on the data last fitted; returns self."
         self._need_fit()
-        s2 = torch.as_tensor(noise, dtype=self.B.dtype, device=self.B.device).expand(self.B.shape[1]).clone()
+        s2 = torch.as_tensor(noise, dtype=self.B.dtype, device=self.B.device)
+        if s2.ndim > 1 or (s2.ndim == 1 and len(s2) not in (1, self.B.shape[1])):
+            raise ValueError(f"`noise` must be a number or {self.B.shape[1]} values (one per output), got shape {tuple(s2.shape)}")
+        s2 = s2.expand(self.B.shape[1]).clone()
         if not (torch.isfinite(s2).all() and (s2 > 0).all()): raise ValueError(f"`noise` must be positive and finite, got {s2}")
         tau2, lam = self.prior_var, self.lam[:, None]
         self.noise = s2
@@ -93,7 +102,7 @@ class BayesianLinearRegression:
     def epistemic_var(self, Z) -> torch.Tensor:
         "zᵀ Σ_j z for each row of `Z` and output j, shape (n, m): the posterior's own uncertainty."
         self._need_fit()
-        ZV = _check_matrix("Z", Z, device=self.V.device) @ self.V
+        ZV = _check_matrix("Z", Z, device=self.V.device, cols=self.V.shape[0]) @ self.V
         return (ZV ** 2) @ self.cdiag
 
     def predict(self, Z):
@@ -106,12 +115,17 @@ class BayesianLinearRegression:
     def sample(self, generator: torch.Generator | None = None, n: int | None = None) -> torch.Tensor:
         "One weight draw β ~ posterior, shape (p, m) (or `n` draws, (n, p, m)): Thompson sampling."
         self._need_fit()
+        if n is not None: _check_int("n", n)
         shape = (n,) + tuple(self.mean.shape) if n is not None else tuple(self.mean.shape)
         xi = torch.randn(shape, generator=generator, dtype=self.mean.dtype, device="cpu").to(self.mean.device)
         return self.mean + self.V @ (self.cdiag.sqrt() * xi)
 
     def log_evidence(self, Z, Y, noise_var) -> torch.Tensor:
         "log p(Y | Z, prior_var, noise_var) per output (m,), differentiable in `noise_var` (a tensor (m,))."
+        Z = _check_matrix("Z", Z); Y = _check_matrix("Y", Y, rows=len(Z), device=Z.device)
+        noise_var = torch.as_tensor(noise_var, dtype=Z.dtype, device=Z.device)
+        if not (torch.isfinite(noise_var.detach()).all() and (noise_var.detach() > 0).all()):
+            raise ValueError(f"`noise_var` must be positive and finite, got {noise_var.detach().tolist()}")
         n = len(Z)
         lam, V = torch.linalg.eigh(Z.T @ Z); lam = lam.clamp(min=0)
         B = V.T @ (Z.T @ Y); tau2 = self.prior_var
@@ -125,6 +139,8 @@ class BayesianLinearRegression:
         return dict(prior_var=self.prior_var, noise_var=self.noise_var, fitted=self.fitted, **{k: getattr(self, k) for k in keys})
 
     def load_state_dict(self, d: dict):
+        need = {"prior_var", "noise_var", "fitted"} | ({"V", "lam", "B", "noise", "cdiag", "mean", "n"} if d.get("fitted") else set())
+        if not isinstance(d, dict) or need - set(d): raise ValueError(f"`d` must be a BLR state dict; missing {sorted(need - set(d)) if isinstance(d, dict) else need}")
         for k, v in d.items(): setattr(self, k, v)
         return self
 
@@ -197,8 +213,8 @@ class ModelConfig:
         if self.activation not in ACTIVATIONS: raise ValueError(f"`activation` must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         for k in ["lr", "prior_var", "noise_scale"]: _check_positive(k, getattr(self, k))
         _check_positive("noise_var", self.noise_var, allow_none=True)
-        if not isinstance(self.weight_decay, numbers.Real) or isinstance(self.weight_decay, bool) or not self.weight_decay >= 0:
-            raise ValueError(f"`weight_decay` must be a number >= 0, got {self.weight_decay!r}")
+        if not isinstance(self.weight_decay, numbers.Real) or isinstance(self.weight_decay, bool) or not 0 <= self.weight_decay < math.inf:
+            raise ValueError(f"`weight_decay` must be a finite number >= 0, got {self.weight_decay!r}")
 
 class NeuralBLR:
     "A FeatureNet x -> y and a BLR on its features [z(x), 1]: fit, predict (mean, var), sample one model."
@@ -273,6 +289,7 @@ class NeuralBLR:
         net = self.net
         @torch.no_grad()
         def f(x):
+            if x.dtype != torch.float32: raise TypeError(f"the sampled model takes float32 inputs, got {x.dtype}")
             z = net.features(x)
             return torch.addmm(b, z, Wz) if z.ndim == 2 else z @ Wz + b
         return f
@@ -281,6 +298,8 @@ class NeuralBLR:
         return dict(net=self.net.state_dict(), opt=self.opt.state_dict(), blr=self.blr.state_dict(), train_loss=self.train_loss)
 
     def load_state_dict(self, d: dict):
+        if not isinstance(d, dict) or {"net", "opt", "blr", "train_loss"} - set(d):
+            raise ValueError(f"`d` must be a model state dict with net, opt, blr and train_loss; got keys {sorted(d) if isinstance(d, dict) else type(d).__name__}")
         self.net.load_state_dict(d["net"]); self.opt.load_state_dict(d["opt"]); self.blr.load_state_dict(d["blr"])
         self.train_loss = d["train_loss"]
         return self
@@ -289,19 +308,30 @@ class NeuralBLR:
 class DynamicsModel(NeuralBLR):
     "NeuralBLR on (s, a) -> Δs = s' - s: predictive N(s + μ(s,a), v(s,a)), its score in s', one sampled step function."
     def __init__(self, obs_dim: int, act_dim: int, config: ModelConfig = ModelConfig(), seed: int = 0, device="cpu"):
+        _check_int("obs_dim", obs_dim); _check_int("act_dim", act_dim)
         super().__init__(obs_dim + act_dim, obs_dim, config, seed, device)
         self.obs_dim, self.act_dim = obs_dim, act_dim
 
-    def _sa(self, S, A): return torch.cat([torch.as_tensor(S), torch.as_tensor(A)], -1)
+    def _sa(self, S, A):
+        S = torch.as_tensor(S); A = torch.as_tensor(A)
+        for name, v, d in [("S", S, self.obs_dim), ("A", A, self.act_dim)]:
+            if v.ndim != 2 or v.shape[1] != d: raise ValueError(f"`{name}` must be 2-D with {d} columns (rows, {d}), got shape {tuple(v.shape)}")
+        if len(S) != len(A): raise ValueError(f"`S` and `A` must have the same number of rows, got {len(S)} and {len(A)}")
+        return torch.cat([S, A], -1)
 
     def fit_transitions(self, S, A, S2, generator=None):
         "Fit on transitions (s, a, s'), each (n, ·)."
-        S, A, S2 = (torch.as_tensor(np.asarray(v) if not torch.is_tensor(v) else v) for v in (S, A, S2))
+        S, A, S2 = self._transitions(S, A, S2)
         return self.fit(self._sa(S, A), S2 - S, generator)
+
+    def _transitions(self, S, A, S2):
+        S, A, S2 = (torch.as_tensor(np.asarray(v) if not torch.is_tensor(v) else v) for v in (S, A, S2))
+        if S2.shape != S.shape: raise ValueError(f"`S2` must have the shape of `S` {tuple(S.shape)}, got {tuple(S2.shape)}")
+        return S, A, S2
 
     def fit_posterior_transitions(self, S, A, S2):
         "Refit only the BLR on transitions (s, a, s'), keeping the network: the posterior given these transitions."
-        S, A, S2 = (torch.as_tensor(np.asarray(v) if not torch.is_tensor(v) else v) for v in (S, A, S2))
+        S, A, S2 = self._transitions(S, A, S2)
         return self.fit_posterior(self._sa(S, A), S2 - S)
 
     def predict_next(self, S, A):
@@ -332,6 +362,7 @@ class DynamicsModel(NeuralBLR):
 class RewardModel(NeuralBLR):
     "NeuralBLR on (s, a, s') -> r: the learned reward of the runs without oracle rewards."
     def __init__(self, obs_dim: int, act_dim: int, config: ModelConfig = ModelConfig(), seed: int = 0, device="cpu"):
+        _check_int("obs_dim", obs_dim); _check_int("act_dim", act_dim)
         super().__init__(2 * obs_dim + act_dim, 1, config, seed, device)
 
     def fit_rewards(self, S, A, S2, R, generator=None):

@@ -9,7 +9,7 @@
 # %%
 #| export
 from __future__ import annotations
-import argparse, csv, math, numbers, os, sys
+import argparse, csv, json, math, numbers, os, sys
 from pathlib import Path
 import numpy as np
 from tqdm import tqdm
@@ -179,10 +179,14 @@ def run_rl_demo(episodes: int = 5, seed: int = 0, out="results/demo", progress: 
     "KSRL and MPC-PSRL on cart-pole for `episodes` episodes each; writes runs, summary and figure under `out`; returns the summary."
     from ksrl.agent import train, summarize, format_summary, plot_runs
     out = _check_out(out)
-    dirs = []
-    for algo in ("mpc-psrl", "ksrl"):
-        d = out / algo; dirs.append(d)
-        train("cartpole", algo, episodes=episodes, seed=seed, out=d, force=True, progress=progress, **{**DEMO_SETTINGS, **overrides})
+    dirs, marker = [out / algo for algo in ("mpc-psrl", "ksrl")], out / "demo.json"
+    ours = set(json.loads(marker.read_text()).get("runs", [])) if marker.exists() else set()
+    for d in dirs:    # the demo starts its own runs over, and never deletes a run it did not write
+        if d.exists() and any((d / f).exists() for f in ("config.json", "metrics.csv", "checkpoint.pt")) and d.name not in ours:
+            raise ValueError(f"`out` {str(out)!r}: {str(d)!r} holds a run the demo did not write; give the demo another `out` folder")
+    marker.write_text(json.dumps(dict(runs=[d.name for d in dirs])))
+    for d in dirs:
+        train("cartpole", d.name, episodes=episodes, seed=seed, out=d, force=True, progress=progress, **{**DEMO_SETTINGS, **overrides})
     summary = summarize(dirs, last=min(3, episodes))
     text = format_summary(summary)
     (out / "summary.txt").write_text(text + "\n")
@@ -203,6 +207,10 @@ with tempfile.TemporaryDirectory() as tmp:
     assert {r["label"].split()[0] for r in summ} == {"ksrl", "mpc-psrl"} and (Path(tmp) / "demo.png").exists()
     assert (Path(tmp) / "mpc-psrl" / "metrics.csv").exists() and (Path(tmp) / "summary.txt").read_text().startswith("run")
 with pytest.raises(ValueError, match="`out`"): run_rl_demo(out="", progress=False)
+with tempfile.TemporaryDirectory() as tmp:      # a run the demo did not write is never deleted
+    (Path(tmp) / "ksrl").mkdir(); (Path(tmp) / "ksrl" / "metrics.csv").write_text("precious")
+    with pytest.raises(ValueError, match="holds a run the demo did not write"): run_rl_demo(out=tmp, progress=False)
+    assert (Path(tmp) / "ksrl" / "metrics.csv").read_text() == "precious"
 
 
 # %% [markdown]
@@ -222,6 +230,31 @@ def _nonneg_int(text):
     if v < 0: raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
     return v
 
+TRAIN_ARGS = {"seed", "episodes", "env", "algo", "oracle_reward", "device", "out", "resume", "force", "progress"}
+
+def _settings(items, reserved) -> dict:
+    "`--set KEY=VALUE` items as a dict; a key that has its own option (or is the sweep's) is refused, naming the option."
+    from ksrl.agent import parse_setting
+    out = dict(parse_setting(s) for s in items)
+    for k in out:
+        if k in reserved:
+            opt = "--no-oracle-reward" if k == "oracle_reward" else f"--{k.replace('_', '-')}"
+            raise ValueError(f"`--set {k}=...`: `{k}` has its own option, use {opt} instead")
+    return out
+
+def _figure_path(path) -> str:
+    "A figure path whose extension matplotlib writes, in a folder that exists and is writable; ValueError otherwise."
+    import matplotlib; matplotlib.use("Agg") if "ipykernel" not in sys.modules else None
+    from matplotlib.figure import Figure
+    kinds = sorted(Figure().canvas.get_supported_filetypes())
+    p = Path(path)
+    if p.suffix.lstrip(".").lower() not in kinds:
+        raise ValueError(f"`--out` {str(p)!r} must end in a figure extension matplotlib writes ({', '.join('.' + k for k in kinds)})")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir(): raise ValueError(f"`--out` {str(p)!r}: folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK): raise ValueError(f"`--out` {str(p)!r}: folder {str(parent)!r} is not writable")
+    return str(p)
+
 def main(argv=None):
     "Entry point of the `ksrl` command (and of `python -m ksrl.cli`)."
     from ksrl.envs import ENVS
@@ -233,7 +266,8 @@ def main(argv=None):
     dm.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
     t = sub.add_parser("train", help="train one agent; one row per episode in OUT/metrics.csv, resumable")
     t.add_argument("--env", required=True, choices=sorted(ENVS))
-    t.add_argument("--algo", required=True, choices=["ksrl", "mpc-psrl", "random", "fifo"])
+    from ksrl.agent import ALGOS
+    t.add_argument("--algo", required=True, choices=list(ALGOS))
     t.add_argument("--episodes", type=_positive_int, default=None, help="planned episodes after the random one (default: the paper's)")
     t.add_argument("--seed", type=_nonneg_int, default=0)
     t.add_argument("--no-oracle-reward", action="store_true", help="learn the reward (a second network + BLR)")
@@ -274,7 +308,7 @@ def main(argv=None):
             print(f"wrote {a.out}/summary.txt and {a.out}/demo.png")
         elif a.cmd == "train":
             from ksrl.agent import train, nest, parse_setting
-            over = nest(dict(parse_setting(s) for s in a.set))
+            over = nest(_settings(a.set, TRAIN_ARGS))
             rows = train(a.env, a.algo, a.episodes, a.seed, not a.no_oracle_reward, a.out, a.resume, a.force,
                          device=a.device, **over)
             print(f"wrote {a.out}/metrics.csv: {len(rows)} episodes, last return {rows[-1]['return']:.1f}, "
@@ -283,16 +317,16 @@ def main(argv=None):
             from ksrl.agent import plot_runs, summarize, format_summary
             dirs = [q.parent for d in a.dirs for q in sorted(Path(d).rglob("metrics.csv"))]
             if not dirs: raise ValueError(f"no run folders (with metrics.csv) under {a.dirs}")
-            path = a.out or str(Path(a.dirs[0]) / "runs.png")
+            path = _figure_path(a.out or str(Path(a.dirs[0]) / "runs.png"))
             plot_runs(dirs, path); print(format_summary(summarize(dirs))); print(f"wrote {path}")
         elif a.cmd == "plot-sweep":
             from ksrl.agent import plot_floor_sweep, run_dirs
             if not run_dirs(a.dir): raise ValueError(f"no run folders (with metrics.csv) under {a.dir!r}")
-            path = a.out or str(Path(a.dir) / "floor_sweep.png")
+            path = _figure_path(a.out or str(Path(a.dir) / "floor_sweep.png"))
             plot_floor_sweep(a.dir, path); print(f"wrote {path}")
         elif a.cmd == "sweep":
             from ksrl.agent import floor_sweep_jobs, agent_jobs, ablation_jobs, run_jobs, nest, parse_setting
-            over, seeds = nest(dict(parse_setting(s) for s in a.set)), tuple(range(a.seeds))
+            over, seeds = nest(_settings(a.set, TRAIN_ARGS | {"seeds", "workers", "out"})), tuple(range(a.seeds))
             jobs = (floor_sweep_jobs(a.out, a.env, seeds=seeds, **over) if a.name == "floor" else
                     agent_jobs(a.out, seeds=seeds, **over) if a.name == "agents" else ablation_jobs(a.out, seeds=seeds, **over))
             run_jobs(jobs, workers=a.workers)

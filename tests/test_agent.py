@@ -191,3 +191,114 @@ def test_reward_clip_bounds_the_sampled_reward_by_the_rewards_seen():
     lo, hi = float(seen.min()), float(seen.max())
     assert ((outs[False] < lo) | (outs[False] > hi)).any()          # far from the data the free draw leaves the range...
     torch.testing.assert_close(outs[True], outs[False].clamp(lo, hi))   # ...and the clipped one is that draw, clamped
+
+
+# -- faults review: nothing lost, nothing silent (a test per finding) ------------------------------------------------------
+import gymnasium as gym
+from ksrl import agent as _agent
+
+def test_resume_repairs_a_finished_runs_short_or_garbled_metrics(tmp_path):
+    train("cartpole", "ksrl", episodes=2, out=tmp_path, progress=False, **TINY)
+    good = (tmp_path / "metrics.csv").read_text()
+    for broken in [good.splitlines(True)[0] + good.splitlines(True)[1], "garbage,,\n1,2", ""]:
+        (tmp_path / "metrics.csv").write_text(broken)           # as a kill between checkpoint and csv would leave it, or worse
+        rows = train("cartpole", "ksrl", episodes=2, out=tmp_path, resume=True, progress=False, **TINY)
+        assert len(rows) == 3 and (tmp_path / "metrics.csv").read_text() == good
+
+def test_resume_without_checkpoint_refuses_unless_the_run_is_finished(tmp_path):
+    train("cartpole", "ksrl", episodes=2, out=tmp_path, progress=False, **TINY)
+    (tmp_path / "checkpoint.pt").unlink()
+    rows = train("cartpole", "ksrl", episodes=2, out=tmp_path, resume=True, progress=False, **TINY)   # finished: nothing to do
+    assert len(rows) == 3
+    with pytest.raises(ValueError, match="checkpoint.pt is missing while metrics.csv holds 3 episodes"):
+        train("cartpole", "ksrl", episodes=3, out=tmp_path, resume=True, progress=False, **TINY)
+    assert len(read_metrics(tmp_path)) == 3
+
+@pytest.mark.parametrize("what", ["config.json", "checkpoint.pt", "checkpoint-mismatch"])
+def test_a_broken_run_file_is_named_with_what_force_would_do(what, tmp_path):
+    train("cartpole", "ksrl", episodes=1, out=tmp_path, progress=False, **TINY)
+    if what == "config.json": (tmp_path / "config.json").write_text("{not json")
+    elif what == "checkpoint.pt": (tmp_path / "checkpoint.pt").write_bytes(b"\x00garbage")
+    else:
+        d = torch.load(tmp_path / "checkpoint.pt", weights_only=False); del d["model"]; torch.save(d, tmp_path / "checkpoint.pt")
+    name = "config.json" if what == "config.json" else "checkpoint.pt"
+    with pytest.raises(ValueError, match=rf"{name}.*`force`"):
+        train("cartpole", "ksrl", episodes=2, out=tmp_path, resume=True, progress=False, **TINY)
+
+class _Poisoned(gym.Wrapper):
+    def __init__(self, env, what, at=3): super().__init__(env); self.what, self.at, self.i = what, at, 0
+    def reset(self, **kw): self.i = 0; return self.env.reset(**kw)
+    def step(self, a):
+        obs, r, term, trunc, info = self.env.step(a); self.i += 1
+        if self.i == self.at:
+            if self.what == "nan-obs": obs = obs * np.nan
+            elif self.what == "huge-obs": obs = obs + 1e30
+            elif self.what == "inf-reward": r = math.inf
+            else: r = math.nan
+        return obs, r, term, trunc, info
+
+@pytest.mark.parametrize("what", ["nan-obs", "huge-obs", "inf-reward", "nan-reward"])
+def test_non_finite_environment_output_stops_the_run_naming_the_step(what, tmp_path, monkeypatch):
+    train("cartpole", "ksrl", episodes=1, out=tmp_path, progress=False, **TINY)
+    before = (tmp_path / "metrics.csv").read_text(); ck = (tmp_path / "checkpoint.pt").read_bytes()
+    make = _agent.make_env
+    monkeypatch.setattr(_agent, "make_env", lambda name: _Poisoned(make(name), what))
+    with pytest.raises(ValueError, match=r"task 'cartpole', episode 2, step 2"):
+        train("cartpole", "ksrl", episodes=2, out=tmp_path, resume=True, progress=False, **TINY)
+    assert (tmp_path / "metrics.csv").read_text() == before and (tmp_path / "checkpoint.pt").read_bytes() == ck
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(seed=2 ** 64), "`seed` must be an integer in"), (dict(seed=-1), "`seed`"),
+    (dict(model=dict(weight_decay=math.inf)), "`weight_decay` must be a finite"),
+    (dict(thin=dict(lengthscale=1e-200)), "`lengthscale` must be 'median' or a number in"),
+    (dict(cem=dict(horizon=1_000_000_000)), "horizon"),
+    (dict(device="meta"), "`device`"), (dict(schedule="fast"), "`schedule`"),
+    (dict(schedule="public", model=dict(epochs=7)), "schedule='public'"),
+    (dict(thin=dict(feature_floor="yes")), "`feature_floor`"), (dict(thin=dict(score="zero")), "`score`")])
+def test_settings_that_would_fail_later_are_refused_up_front(kw, match, tmp_path):
+    with pytest.raises((ValueError, TypeError), match=match): train("cartpole", "ksrl", out=tmp_path / "x", progress=False, **kw)
+    assert not (tmp_path / "x").exists()
+
+def test_numpy_integer_seed_is_a_seed():
+    rows = train("cartpole", "ksrl", episodes=1, seed=np.int64(1), progress=False, **TINY)
+    assert rows == train("cartpole", "ksrl", episodes=1, seed=1, progress=False, **TINY) or \
+        json.dumps([{k: v for k, v in r.items() if k not in TIMING} for r in rows]) == \
+        json.dumps([{k: v for k, v in r.items() if k not in TIMING} for r in train("cartpole", "ksrl", episodes=1, seed=1, progress=False, **TINY)])
+
+def test_cuda_without_cuda_is_refused():
+    if torch.cuda.is_available(): pytest.skip("this machine has CUDA")
+    with pytest.raises(ValueError, match="no CUDA device"): default_config(device="cuda")
+
+def _cli(*a):
+    return subprocess.run([sys.executable, "-m", "ksrl.cli", *a], capture_output=True, text=True, env={**os.environ, "MPLBACKEND": "Agg"})
+
+@pytest.mark.parametrize("key", ["seed", "episodes", "env", "algo", "oracle_reward", "device"])
+def test_cli_set_of_a_key_with_its_own_option_names_the_option(key, tmp_path):
+    r = _cli("train", "--env", "cartpole", "--algo", "ksrl", "--out", str(tmp_path / "x"), "--set", f"{key}=1")
+    assert r.returncode == 2 and f"`{key}` has its own option" in r.stderr and "multiple values" not in r.stderr
+
+def test_cli_plot_writes_where_it_says_and_refuses_bad_paths_and_runs(tmp_path):
+    run = tmp_path / "run"
+    train("cartpole", "ksrl", episodes=1, out=run, progress=False, **TINY)
+    r = _cli("plot", str(run), "--out", str(tmp_path / "figure"))
+    assert r.returncode == 2 and "figure extension" in r.stderr and not list(tmp_path.glob("figure*"))
+    r = _cli("plot", str(run), "--out", str(tmp_path / "fig.png"))
+    assert r.returncode == 0 and f"wrote {tmp_path / 'fig.png'}" in r.stdout and (tmp_path / "fig.png").exists()
+    r = _cli("plot", str(run), "--out", str(tmp_path / "nowhere" / "fig.png"))
+    assert r.returncode == 2 and "does not exist" in r.stderr
+    only0 = tmp_path / "only0"; train("cartpole", "ksrl", episodes=1, out=only0, progress=False, **TINY)
+    text = (only0 / "metrics.csv").read_text().splitlines(True); (only0 / "metrics.csv").write_text("".join(text[:2]))
+    assert _cli("plot", str(only0), "--out", str(tmp_path / "o.png")).returncode == 0        # just the random episode: drawn
+    (only0 / "metrics.csv").write_text(text[0])                                               # header only: nothing to draw
+    r = _cli("plot", str(only0), "--out", str(tmp_path / "h.png")); assert r.returncode == 2 and "nothing to plot" in r.stderr
+    (only0 / "metrics.csv").write_text(text[0] + text[1].replace(text[1].split(",")[1], "abc", 1))
+    r = _cli("plot", str(only0), "--out", str(tmp_path / "n.png")); assert r.returncode == 2 and "not a number" in r.stderr
+    (only0 / "config.json").unlink()
+    r = _cli("plot", str(only0), "--out", str(tmp_path / "c.png")); assert r.returncode == 2 and "config.json" in r.stderr and "missing" in r.stderr
+
+def test_demo_never_deletes_a_run_it_did_not_write(tmp_path):
+    from ksrl.cli import run_rl_demo
+    train("cartpole", "ksrl", episodes=1, out=tmp_path / "ksrl", progress=False, **TINY)
+    before = (tmp_path / "ksrl" / "metrics.csv").read_bytes()
+    with pytest.raises(ValueError, match="holds a run the demo did not write"): run_rl_demo(episodes=1, out=tmp_path, progress=False, **TINY)
+    assert (tmp_path / "ksrl" / "metrics.csv").read_bytes() == before and not (tmp_path / "mpc-psrl").exists()

@@ -71,3 +71,55 @@ def test_bad_data():
     with pytest.raises(ValueError, match="`X` must have 3 columns"): m.fit(torch.zeros(10, 2), torch.zeros(10, 1))
     with pytest.raises(ValueError, match="`Y` must have 10 rows"): m.fit(torch.zeros(10, 3), torch.zeros(9, 1))
     with pytest.raises(ValueError, match="NaN"): m.fit(torch.full((10, 3), math.nan), torch.zeros(10, 1))
+
+
+# -- bad input to the models: each call gives one sentence naming the argument (faults review, item 14) -------------------
+import math as _math
+
+def _fitted():
+    g = torch.Generator().manual_seed(0)
+    Z, Y = torch.randn(20, 5, dtype=torch.float64, generator=g), torch.randn(20, 2, dtype=torch.float64, generator=g)
+    dm = DynamicsModel(3, 1, ModelConfig(hidden=8, epochs=1, min_steps=1))
+    S = np.random.default_rng(0).normal(size=(30, 3)); A = np.random.default_rng(1).normal(size=(30, 1))
+    dm.fit_transitions(S, A, S + 0.1)
+    return BayesianLinearRegression().fit(Z, Y), Z, Y, dm, S, A
+
+BAD_MODEL_CALLS = {
+    "empty data": (lambda b, Z, Y, dm, S, A: BayesianLinearRegression().fit(Z[:0], Y[:0]), "`Z` must have at least one row"),
+    "1-D actions": (lambda b, Z, Y, dm, S, A: dm.fit_transitions(S, A[:, 0], S), "`A` must be 2-D"),
+    "wrong next-state columns": (lambda b, Z, Y, dm, S, A: dm.fit_transitions(S, A, S[:, :2]), "`S2` must have the shape"),
+    "wrong state columns": (lambda b, Z, Y, dm, S, A: dm.fit_transitions(S[:, :2], A, S[:, :2]), "`S` must be 2-D with 3 columns"),
+    "wrong row counts": (lambda b, Z, Y, dm, S, A: dm.fit_transitions(S, A[:20], S), "same number of rows"),
+    "float64 into the float32 sampler": (lambda b, Z, Y, dm, S, A: dm.sampler()(torch.zeros(4, 4, dtype=torch.float64)), "float32 inputs"),
+    "epistemic_var of the wrong width": (lambda b, Z, Y, dm, S, A: b.epistemic_var(torch.zeros(3, 4, dtype=torch.float64)), "`Z` must have 5 columns"),
+    "sample(n=-1)": (lambda b, Z, Y, dm, S, A: b.sample(n=-1), "`n` must be an integer >= 1"),
+    "set_noise of the wrong length": (lambda b, Z, Y, dm, S, A: b.set_noise(torch.ones(3)), "`noise` must be a number or 2 values"),
+    "DynamicsModel(2.5, 1)": (lambda b, Z, Y, dm, S, A: DynamicsModel(2.5, 1), "`obs_dim` must be an integer"),
+    "RewardModel(3, 0)": (lambda b, Z, Y, dm, S, A: RewardModel(3, 0), "`act_dim` must be an integer"),
+    "max_iter=0": (lambda b, Z, Y, dm, S, A: BayesianLinearRegression(max_iter=0), "`max_iter`"),
+    "max_iter=2.5": (lambda b, Z, Y, dm, S, A: BayesianLinearRegression(max_iter=2.5), "`max_iter`"),
+    "max_iter=-1": (lambda b, Z, Y, dm, S, A: BayesianLinearRegression(max_iter=-1), "`max_iter`"),
+    "tol=nan": (lambda b, Z, Y, dm, S, A: BayesianLinearRegression(tol=float("nan")), "`tol`"),
+    "log_evidence with zero noise": (lambda b, Z, Y, dm, S, A: b.log_evidence(Z, Y, torch.zeros(2, dtype=torch.float64)), "`noise_var` must be positive"),
+    "partial model state dict": (lambda b, Z, Y, dm, S, A: dm.load_state_dict({"net": dm.net.state_dict()}), "`d` must be a model state dict"),
+    "partial BLR state dict": (lambda b, Z, Y, dm, S, A: BayesianLinearRegression().load_state_dict({"fitted": True}), "`d` must be a BLR state dict"),
+    "infinite weight decay": (lambda b, Z, Y, dm, S, A: ModelConfig(weight_decay=_math.inf), "`weight_decay` must be a finite"),
+}
+
+@pytest.mark.parametrize("case", sorted(BAD_MODEL_CALLS))
+def test_bad_model_input_names_the_argument(case):
+    call, match = BAD_MODEL_CALLS[case]
+    with pytest.raises((ValueError, TypeError), match=match): call(*_fitted())
+
+def test_constant_outputs_are_predicted_as_constant():
+    "An output that never moves in the data (a reacher's goal) is pinned: no draw moves it, even off the data, with p > n."
+    rng = np.random.default_rng(0)
+    S = rng.normal(size=(40, 3)); S[:, 2] = 0.7; A = rng.normal(size=(40, 1))
+    S2 = S + np.c_[0.1 * S[:, :1] + A, 0.05 * S[:, 1:2], np.zeros(40)]
+    dm = DynamicsModel(3, 1, ModelConfig(hidden=64, epochs=2, min_steps=20)).fit_transitions(S, A, S2)   # 65 features, 40 points
+    assert dm.blr.constant.tolist() == [False, False, True]
+    far = torch.from_numpy(rng.normal(size=(50, 4)) * 5).float()
+    for seed in range(5):
+        f = dm.sampler(torch.Generator().manual_seed(seed))
+        assert torch.equal(f(far)[:, 2], torch.zeros(50))
+    assert (dm.epistemic_var(far)[:, 2] == 0).all() and (dm.epistemic_var(far)[:, :2] > 0).all()
