@@ -12,8 +12,9 @@ import torch
 from .stein import _is_real
 
 # %% auto #0
-__all__ = ['SAMPLERS', 'MAX_HORIZON', 'MAX_ITERATIONS', 'MAX_SAMPLE_ELEMENTS', 'CEM_DEFAULTS', 'check_sizes', 'CEMConfig',
-           'CEMPlanner', 'rollout_return', 'bench_planning']
+__all__ = ['SAMPLERS', 'MAX_HORIZON', 'MAX_ITERATIONS', 'MAX_SAMPLE_ELEMENTS', 'CEM_DEFAULTS', 'EXECUTE', 'PLANNERS',
+           'check_sizes', 'CEMConfig', 'CEMPlanner', 'rollout_return', 'colored_noise', 'ICEMConfig',
+           'evaluations_per_step', 'ICEMPlanner', 'make_planner', 'bench_planning', 'bench_forward']
 
 # %% ../nbs/05_planning.ipynb #d537824c
 def _is_int(v) -> bool: return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
@@ -110,10 +111,12 @@ def _bound(name: str, v, act_dim: int) -> np.ndarray:
     return np.broadcast_to(a, (act_dim,)).copy()
 
 # %% ../nbs/05_planning.ipynb #79d873bf
-class CEMPlanner:
-    "CEM model-predictive control over action sequences in the box [low, high], warm-started from the previous step."
-    def __init__(self, config: CEMConfig, act_dim: int, low, high, device="cpu", dtype=torch.float32):
-        if not isinstance(config, CEMConfig): raise TypeError(f"`config` must be a CEMConfig, got {type(config).__name__}")
+class _BoxPlanner:
+    "What every planner here shares: its config, the box [low, high] rounded inwards, the initial std, the warm-start mean."
+    config_class = None
+    def __init__(self, config, act_dim: int, low, high, device="cpu", dtype=torch.float32):
+        name = self.config_class.__name__
+        if not isinstance(config, self.config_class): raise TypeError(f"`config` must be a {name}, got {type(config).__name__}")
         if not _is_int(act_dim) or act_dim < 1: raise ValueError(f"`act_dim` must be a positive integer, got {act_dim!r}")
         if dtype not in (torch.float32, torch.float64): raise ValueError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")
         check_sizes(config, act_dim)
@@ -124,13 +127,39 @@ class CEMPlanner:
         self.mid = ((self.low.double() + self.high.double()) / 2).to(dtype)
         self.scale = (self.high - self.low) / 4  # the default initial std, and the unit of `min_var`
         std = self.scale if config.init_std is None else torch.full_like(self.scale, config.init_std)
-        self.init_var = (std ** 2).expand(config.horizon, act_dim).clone()
+        self.init_std = std.expand(config.horizon, act_dim).clone()
         self.last_plan, self.last_info = None, {}
         self.reset()
 
     def reset(self):
         "Forget the warm start: the mean is the middle of the box at every horizon step."
         self.mean = self.mid.expand(self.config.horizon, self.act_dim).clone()
+
+    @property
+    def evaluations_per_step(self) -> int:
+        "Sequences the objective scores in one (warm-started, full) planning step: `evaluations_per_step(config)`."
+        return evaluations_per_step(self.config)
+
+    def _check_plan_args(self, objective, generator):
+        if not callable(objective): raise TypeError(f"`objective` must be callable, got {type(objective).__name__}")
+        if not isinstance(generator, torch.Generator):
+            raise TypeError(f"`generator` must be a torch.Generator, got {type(generator).__name__}")
+
+    def _load_mean(self, d: dict, key: str = "mean", shape=None) -> torch.Tensor:
+        "`d[key]` checked: present, of `shape` (default the mean's), finite and inside the box."
+        m = torch.as_tensor(d[key]).to(self.device, self.dtype)
+        shape = tuple(self.mean.shape) if shape is None else shape
+        if tuple(m.shape) != shape: raise ValueError(f"`d['{key}']` must have shape {shape}, got {tuple(m.shape)}")
+        if not (torch.isfinite(m).all() and (m >= self.low).all() and (m <= self.high).all()):
+            raise ValueError(f"`d['{key}']` must be finite and inside [low, high]")
+        return m.clone()
+
+class CEMPlanner(_BoxPlanner):
+    "CEM model-predictive control over action sequences in the box [low, high], warm-started from the previous step."
+    config_class = CEMConfig
+    def __init__(self, config: CEMConfig, act_dim: int, low, high, device="cpu", dtype=torch.float32):
+        super().__init__(config, act_dim, low, high, device, dtype)
+        self.init_var = self.init_std ** 2
 
     def _sample(self, mean: torch.Tensor, var: torch.Tensor, g: torch.Generator) -> torch.Tensor:
         "popsize sequences (popsize, horizon, act_dim), every action inside [low, high]."
@@ -152,9 +181,7 @@ class CEMPlanner:
 
     def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
         "First action (act_dim,) of the final CEM mean for `objective` (actions -> returns, higher is better); then warm-start shift."
-        if not callable(objective): raise TypeError(f"`objective` must be callable, got {type(objective).__name__}")
-        if not isinstance(generator, torch.Generator):
-            raise TypeError(f"`generator` must be a torch.Generator, got {type(generator).__name__}")
+        self._check_plan_args(objective, generator)
         c = self.config
         with torch.inference_mode():
             mean, var = self.mean.clone(), self.init_var.clone()
@@ -166,7 +193,8 @@ class CEMPlanner:
                 mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
                 var = c.smoothing * var + (1 - c.smoothing) * elites.var(0, unbiased=False)
                 if (var / self.scale ** 2).max().item() < c.min_var: break
-            info = dict(iterations=it, best_return=r[top[0]].item(), elite_return=r[top].double().mean().item())
+            info = dict(iterations=it, evaluations=it * c.popsize, best_return=r[top[0]].item(),
+                        elite_return=r[top].double().mean().item())
             self.mean = torch.cat([mean[1:], self.mid[None]])  # warm start; the variance restarts from init_var
         self.last_plan, self.last_info = mean.clone(), info   # clones outside inference mode: ordinary tensors
         return mean[0].clamp(self.low, self.high).clone()
@@ -178,11 +206,7 @@ class CEMPlanner:
     def load_state_dict(self, d: dict):
         "Restore the warm-start mean saved by `state_dict` (checked: shape, finite, inside the bounds)."
         if not isinstance(d, dict) or "mean" not in d: raise ValueError("`d` must be a dict with key 'mean', as state_dict() returns")
-        m = torch.as_tensor(d["mean"]).to(self.device, self.dtype)
-        if m.shape != self.mean.shape: raise ValueError(f"`d['mean']` must have shape {tuple(self.mean.shape)}, got {tuple(m.shape)}")
-        if not (torch.isfinite(m).all() and (m >= self.low).all() and (m <= self.high).all()):
-            raise ValueError("`d['mean']` must be finite and inside [low, high]")
-        self.mean = m.clone()
+        self.mean = self._load_mean(d)
 
 # %% ../nbs/05_planning.ipynb #0eb10ad3
 def rollout_return(step: Callable, reward: Callable, s0, actions, batched_reward: bool = True) -> torch.Tensor:
@@ -210,6 +234,139 @@ def rollout_return(step: Callable, reward: Callable, s0, actions, batched_reward
         raise ValueError(f"`reward` must return shape ({P}, {T}) on (P, T, d) inputs, got {tuple(r.shape)} "
                          "(batched_reward=False calls it per step on (P, d) inputs)")
     return r.sum(1)
+
+# %% ../nbs/05_planning.ipynb #b7bd9781
+def colored_noise(beta: float, n: int, horizon: int, act_dim: int, generator: torch.Generator) -> torch.Tensor:
+    "n sequences (n, horizon, act_dim) of Gaussian noise, power spectrum ~ 1/f^beta along time, unit variance (float64)."
+    T, F = horizon, horizon // 2 + 1
+    k = torch.arange(F, dtype=torch.float64).clamp_(min=1)      # the constant term weighted as the lowest frequency
+    s = k ** (-beta / 2)
+    w = torch.randn((2, n, act_dim, F), generator=generator, dtype=torch.float64, device=generator.device)
+    real, imag = w[0] * s, w[1] * s
+    real_only = [0, F - 1] if T % 2 == 0 else [0]              # f = 0 and, for even T, the Nyquist frequency
+    real[..., real_only] *= math.sqrt(2)
+    imag[..., real_only] = 0
+    x = torch.fft.irfft(torch.complex(real, imag), n=T)          # (n, act_dim, T)
+    pairs = torch.full((F,), 2.0, dtype=torch.float64)
+    pairs[real_only] = 1.0
+    var = 2 / T ** 2 * (pairs * s ** 2).sum()
+    return (x / var.sqrt()).transpose(1, 2)
+
+# %% ../nbs/05_planning.ipynb #fb372813
+EXECUTE = ("best", "mean")
+
+@dataclass(frozen=True)
+class ICEMConfig:
+    "Settings of one iCEM planning step (Pinneri et al. 2020); validated on construction (ValueError naming the field)."
+    popsize: int = 100             # N: sequences sampled in the first iteration
+    elites: int = 10               # K: best sequences the mean and std are refitted to
+    horizon: int = 30              # planning horizon T (steps)
+    iterations: int = 3            # iterations per planning step
+    smoothing: float = 0.1         # mean <- smoothing*old + (1-smoothing)*elite mean; the same for the std
+    init_std: float | None = None  # initial std per action dim; None -> (high - low) / 4
+    noise_beta: float = 2.0        # power spectrum of the sampling noise ~ 1/f^noise_beta along time (0: white)
+    decay: float = 1.25            # gamma: iteration i samples max(popsize * decay^-i, 2 * elites) sequences
+    keep_elites: float = 0.3       # xi: floor(keep_elites * elites) elites carried to the next iteration and step
+    execute: str = "best"          # "best": first action of the best elite (iCEM); "mean": of the mean (as CEM)
+
+    def __post_init__(self):
+        for f in ("popsize", "elites", "horizon", "iterations"):
+            v = getattr(self, f)
+            if not _is_int(v) or v < 1: raise ValueError(f"`{f}` must be a positive integer, got {v!r}")
+        if self.elites > self.popsize: raise ValueError(f"`elites` must be <= `popsize` ({self.popsize}), got {self.elites}")
+        if not _is_real(self.smoothing) or not 0 <= self.smoothing < 1:
+            raise ValueError(f"`smoothing` must be a number in [0, 1), got {self.smoothing!r}")
+        if self.init_std is not None and not (_is_real(self.init_std) and math.isfinite(self.init_std) and self.init_std > 0):
+            raise ValueError(f"`init_std` must be None or a finite number > 0, got {self.init_std!r}")
+        if not _is_real(self.noise_beta) or not (math.isfinite(self.noise_beta) and self.noise_beta >= 0):
+            raise ValueError(f"`noise_beta` must be a finite number >= 0, got {self.noise_beta!r}")
+        if not _is_real(self.decay) or not (math.isfinite(self.decay) and self.decay >= 1):
+            raise ValueError(f"`decay` must be a finite number >= 1, got {self.decay!r}")
+        if not _is_real(self.keep_elites) or not 0 <= self.keep_elites <= 1:
+            raise ValueError(f"`keep_elites` must be a fraction in [0, 1], got {self.keep_elites!r}")
+        if self.execute not in EXECUTE: raise ValueError(f"`execute` must be one of {EXECUTE}, got {self.execute!r}")
+        check_sizes(self)
+
+    def population(self, i: int) -> int:
+        "Sequences sampled in iteration i: max(popsize * decay^-i, 2 * elites), at most popsize."
+        return min(self.popsize, max(round(self.popsize * self.decay ** -i), 2 * self.elites))
+
+    @property
+    def kept(self) -> int:
+        "Elites carried to the next iteration (and, shifted, to the next step)."
+        return math.floor(self.keep_elites * self.elites)
+
+def evaluations_per_step(config) -> int:
+    "Sequences the objective scores in one warm-started planning step run to its last iteration (CEM or iCEM)."
+    if isinstance(config, CEMConfig): return config.popsize * config.iterations
+    if isinstance(config, ICEMConfig):
+        return sum(config.population(i) for i in range(config.iterations)) + config.kept * config.iterations + 1
+    raise TypeError(f"`config` must be a CEMConfig or an ICEMConfig, got {type(config).__name__}")
+
+# %% ../nbs/05_planning.ipynb #1b5ead8f
+class ICEMPlanner(_BoxPlanner):
+    "iCEM model-predictive control in the box [low, high]: coloured noise, elites kept and shifted, a shrinking population."
+    config_class = ICEMConfig
+    def reset(self):
+        "Forget the warm start: the mean is the middle of the box, and no elites are carried."
+        super().reset()
+        self.kept = self.mean.new_zeros((0, self.config.horizon, self.act_dim))
+
+    def _shift(self, x: torch.Tensor) -> torch.Tensor:
+        "Sequences (..., T, d) moved one step earlier, the middle of the box appended."
+        return torch.cat([x[..., 1:, :], self.mid.expand(*x.shape[:-2], 1, self.act_dim)], -2)
+
+    def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
+        "First action (act_dim,) of the best elite (or of the mean) for `objective` (actions -> returns); then warm-start shift."
+        self._check_plan_args(objective, generator)
+        c, evaluations = self.config, 0
+        with torch.inference_mode():
+            mean, std, carried = self.mean.clone(), self.init_std.clone(), self.kept
+            for i in range(c.iterations):
+                noise = colored_noise(c.noise_beta, c.population(i), c.horizon, self.act_dim, generator)
+                x = (mean + std * noise.to(self.device, self.dtype)).clamp_(self.low, self.high)
+                parts = [x, carried] + ([mean[None]] if i == c.iterations - 1 else [])
+                x = torch.cat(parts)
+                r = _check_returns(objective(x), len(x), self.device)
+                evaluations += len(x)
+                top = torch.sort(r, descending=True, stable=True).indices[:c.elites]   # ties: the earlier sample first
+                elites = x[top]
+                carried = elites[:c.kept]
+                mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
+                std = c.smoothing * std + (1 - c.smoothing) * elites.std(0, unbiased=False)
+            plan = elites[0] if c.execute == "best" else mean
+            info = dict(iterations=c.iterations, evaluations=evaluations, best_return=r[top[0]].item(),
+                        elite_return=r[top].double().mean().item())
+            self.mean, self.kept = self._shift(mean), self._shift(carried)
+        self.last_plan, self.last_info = plan.clone(), info   # clones outside inference mode: ordinary tensors
+        return plan[0].clone()
+
+    def state_dict(self) -> dict:
+        "The warm-start mean (horizon, act_dim) and the carried elites (kept, horizon, act_dim), to resume a run."
+        return {"mean": self.mean.clone(), "kept": self.kept.clone()}
+
+    def load_state_dict(self, d: dict):
+        "Restore what `state_dict` saved (checked: shapes, finite, inside the bounds)."
+        if not isinstance(d, dict) or not {"mean", "kept"} <= set(d):
+            raise ValueError("`d` must be a dict with keys 'mean' and 'kept', as state_dict() returns")
+        kept = torch.as_tensor(d["kept"])
+        if kept.ndim != 3 or len(kept) not in (0, self.config.kept):
+            raise ValueError(f"`d['kept']` must hold 0 or {self.config.kept} sequences of shape "
+                             f"({self.config.horizon}, {self.act_dim}), got shape {tuple(kept.shape)}")
+        mean, kept = self._load_mean(d), self._load_mean(d, "kept", (len(kept), self.config.horizon, self.act_dim))
+        self.mean, self.kept = mean, kept
+
+# %% ../nbs/05_planning.ipynb #acf4555b
+PLANNERS = {"cem": (CEMConfig, CEMPlanner), "icem": (ICEMConfig, ICEMPlanner)}
+
+def make_planner(name: str, config, act_dim: int, low, high, device="cpu", dtype=torch.float32):
+    "The planner `name` ('cem' or 'icem') with `config` (its config class, or a dict of its fields)."
+    if name not in PLANNERS: raise ValueError(f"`planner` must be one of {tuple(PLANNERS)}, got {name!r}")
+    config_class, planner_class = PLANNERS[name]
+    if isinstance(config, dict): config = config_class(**config)
+    if not isinstance(config, config_class):
+        raise TypeError(f"planner {name!r} needs a {config_class.__name__} (or a dict of its fields), got {type(config).__name__}")
+    return planner_class(config, act_dim, low, high, device=device, dtype=dtype)
 
 # %% ../nbs/05_planning.ipynb #c15e206f
 _MLP_LAYERS = {"cartpole": 2, "pendulum": 2, "reacher": 4, "pusher": 4}  # hidden layers of the paper's networks
@@ -270,3 +427,43 @@ def bench_planning(env="cartpole", steps: int = 20, threads=(1, 2), busy: bool =
         print(f"{r['env']:9} {r['load']:5} {r['threads']:7} {r['popsize']:>8} x {r['horizon']} x {r['iterations']} "
               f"{r['plan_ms']:10.1f} {r['bare_ms']:10.1f} {r['ratio']:6.2f}")
     return rows
+
+# %% ../nbs/05_planning.ipynb #e4703ac4
+def _median_time(f, repeats: int, number: int) -> float:
+    "Median over `repeats` of the time of one call of `f` (averaged over `number` calls)."
+    f()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(number): f()
+        times.append((time.perf_counter() - t0) / number)
+    return statistics.median(times)
+
+def bench_forward(popsize: int = 500, d_in: int = 5, d_out: int = 4, hidden: int = 200, layers: int = 2,
+                  repeats: int = 7, number: int = 20, square: int = 1024) -> dict:
+    "GFLOP/s of an MLP forward pass on popsize rows, of its bare matrix products, and of a square product; ratios printed."
+    for name, v in dict(popsize=popsize, d_in=d_in, d_out=d_out, hidden=hidden, layers=layers, repeats=repeats,
+                        number=number, square=square).items():
+        if not _is_int(v) or v < 1: raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
+    net = _bench_mlp(d_in, d_out, hidden, layers)
+    weights = [m.weight.detach().T.contiguous() for m in net if isinstance(m, torch.nn.Linear)]
+    x = torch.randn(popsize, d_in, generator=torch.Generator().manual_seed(0))
+    outs = [torch.empty(popsize, w.shape[1]) for w in weights]
+    def bare():
+        h = x
+        for w, o in zip(weights, outs): h = torch.mm(h, w, out=o)
+    big = torch.randn(square, square, generator=torch.Generator().manual_seed(1))
+    big_out = torch.empty(square, square)
+    flops = 2 * popsize * sum(w.shape[0] * w.shape[1] for w in weights)
+    with torch.inference_mode():
+        t_net = _median_time(lambda: net(x), repeats, number)
+        t_mm = _median_time(bare, repeats, number)
+        t_big = _median_time(lambda: torch.mm(big, big, out=big_out), repeats, max(1, number // 10))
+    res = dict(popsize=popsize, d_in=d_in, layers=layers, threads=torch.get_num_threads(), net_gflops=flops / t_net / 1e9,
+               bare_gflops=flops / t_mm / 1e9, square_gflops=2 * square ** 3 / t_big / 1e9, net_us=1e6 * t_net, bare_us=1e6 * t_mm)
+    res.update(net_over_bare=t_net / t_mm, square_over_bare=res["square_gflops"] / res["bare_gflops"])
+    print(f"popsize {popsize} x {d_in} -> {layers} x {hidden} -> {d_out}, {res['threads']} thread(s): forward {res['net_us']:.0f} µs "
+          f"({res['net_gflops']:.1f} GFLOP/s), bare products {res['bare_us']:.0f} µs ({res['bare_gflops']:.1f}), "
+          f"{square}^3 product {res['square_gflops']:.1f} GFLOP/s; forward / bare {res['net_over_bare']:.2f}, "
+          f"square rate / bare rate {res['square_over_bare']:.2f}")
+    return res

@@ -236,10 +236,12 @@ def _bound(name: str, v, act_dim: int) -> np.ndarray:
 
 # %%
 #| export
-class CEMPlanner:
-    "CEM model-predictive control over action sequences in the box [low, high], warm-started from the previous step."
-    def __init__(self, config: CEMConfig, act_dim: int, low, high, device="cpu", dtype=torch.float32):
-        if not isinstance(config, CEMConfig): raise TypeError(f"`config` must be a CEMConfig, got {type(config).__name__}")
+class _BoxPlanner:
+    "What every planner here shares: its config, the box [low, high] rounded inwards, the initial std, the warm-start mean."
+    config_class = None
+    def __init__(self, config, act_dim: int, low, high, device="cpu", dtype=torch.float32):
+        name = self.config_class.__name__
+        if not isinstance(config, self.config_class): raise TypeError(f"`config` must be a {name}, got {type(config).__name__}")
         if not _is_int(act_dim) or act_dim < 1: raise ValueError(f"`act_dim` must be a positive integer, got {act_dim!r}")
         if dtype not in (torch.float32, torch.float64): raise ValueError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")
         check_sizes(config, act_dim)
@@ -250,13 +252,39 @@ class CEMPlanner:
         self.mid = ((self.low.double() + self.high.double()) / 2).to(dtype)
         self.scale = (self.high - self.low) / 4  # the default initial std, and the unit of `min_var`
         std = self.scale if config.init_std is None else torch.full_like(self.scale, config.init_std)
-        self.init_var = (std ** 2).expand(config.horizon, act_dim).clone()
+        self.init_std = std.expand(config.horizon, act_dim).clone()
         self.last_plan, self.last_info = None, {}
         self.reset()
 
     def reset(self):
         "Forget the warm start: the mean is the middle of the box at every horizon step."
         self.mean = self.mid.expand(self.config.horizon, self.act_dim).clone()
+
+    @property
+    def evaluations_per_step(self) -> int:
+        "Sequences the objective scores in one (warm-started, full) planning step: `evaluations_per_step(config)`."
+        return evaluations_per_step(self.config)
+
+    def _check_plan_args(self, objective, generator):
+        if not callable(objective): raise TypeError(f"`objective` must be callable, got {type(objective).__name__}")
+        if not isinstance(generator, torch.Generator):
+            raise TypeError(f"`generator` must be a torch.Generator, got {type(generator).__name__}")
+
+    def _load_mean(self, d: dict, key: str = "mean", shape=None) -> torch.Tensor:
+        "`d[key]` checked: present, of `shape` (default the mean's), finite and inside the box."
+        m = torch.as_tensor(d[key]).to(self.device, self.dtype)
+        shape = tuple(self.mean.shape) if shape is None else shape
+        if tuple(m.shape) != shape: raise ValueError(f"`d['{key}']` must have shape {shape}, got {tuple(m.shape)}")
+        if not (torch.isfinite(m).all() and (m >= self.low).all() and (m <= self.high).all()):
+            raise ValueError(f"`d['{key}']` must be finite and inside [low, high]")
+        return m.clone()
+
+class CEMPlanner(_BoxPlanner):
+    "CEM model-predictive control over action sequences in the box [low, high], warm-started from the previous step."
+    config_class = CEMConfig
+    def __init__(self, config: CEMConfig, act_dim: int, low, high, device="cpu", dtype=torch.float32):
+        super().__init__(config, act_dim, low, high, device, dtype)
+        self.init_var = self.init_std ** 2
 
     def _sample(self, mean: torch.Tensor, var: torch.Tensor, g: torch.Generator) -> torch.Tensor:
         "popsize sequences (popsize, horizon, act_dim), every action inside [low, high]."
@@ -278,9 +306,7 @@ class CEMPlanner:
 
     def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
         "First action (act_dim,) of the final CEM mean for `objective` (actions -> returns, higher is better); then warm-start shift."
-        if not callable(objective): raise TypeError(f"`objective` must be callable, got {type(objective).__name__}")
-        if not isinstance(generator, torch.Generator):
-            raise TypeError(f"`generator` must be a torch.Generator, got {type(generator).__name__}")
+        self._check_plan_args(objective, generator)
         c = self.config
         with torch.inference_mode():
             mean, var = self.mean.clone(), self.init_var.clone()
@@ -292,7 +318,8 @@ class CEMPlanner:
                 mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
                 var = c.smoothing * var + (1 - c.smoothing) * elites.var(0, unbiased=False)
                 if (var / self.scale ** 2).max().item() < c.min_var: break
-            info = dict(iterations=it, best_return=r[top[0]].item(), elite_return=r[top].double().mean().item())
+            info = dict(iterations=it, evaluations=it * c.popsize, best_return=r[top[0]].item(),
+                        elite_return=r[top].double().mean().item())
             self.mean = torch.cat([mean[1:], self.mid[None]])  # warm start; the variance restarts from init_var
         self.last_plan, self.last_info = mean.clone(), info   # clones outside inference mode: ordinary tensors
         return mean[0].clamp(self.low, self.high).clone()
@@ -304,11 +331,7 @@ class CEMPlanner:
     def load_state_dict(self, d: dict):
         "Restore the warm-start mean saved by `state_dict` (checked: shape, finite, inside the bounds)."
         if not isinstance(d, dict) or "mean" not in d: raise ValueError("`d` must be a dict with key 'mean', as state_dict() returns")
-        m = torch.as_tensor(d["mean"]).to(self.device, self.dtype)
-        if m.shape != self.mean.shape: raise ValueError(f"`d['mean']` must have shape {tuple(self.mean.shape)}, got {tuple(m.shape)}")
-        if not (torch.isfinite(m).all() and (m >= self.low).all() and (m <= self.high).all()):
-            raise ValueError("`d['mean']` must be finite and inside [low, high]")
-        self.mean = m.clone()
+        self.mean = self._load_mean(d)
 
 
 # %%
@@ -710,14 +733,14 @@ axes[0].set_ylabel("first action $u_0$"); axes[0].legend(); plt.tight_layout(); 
 # $u_t = -K_0 x_t$.
 
 # %%
-def mpc_errors(cfg, seeds=range(3), steps=10, box=5.0):
+def mpc_errors(cfg, seeds=range(3), steps=10, box=5.0, planner=CEMPlanner):
     "|u_t - u*(x_t)| at the cold first step and the warm later ones, and closed-loop cost / optimal cost, over `starts`."
     K = riccati_gains(cfg.horizon)[0]
     cost = lambda x, u: (x2 := A_ @ x + B_[:, 0] * u) @ Q_ @ x2 + R_[0, 0] * u * u
     cold, warm, ratio = [], [], []
     for seed in seeds:
         for x0 in starts:
-            pl, g = CEMPlanner(cfg, 1, -box, box), torch.Generator().manual_seed(seed)
+            pl, g = planner(cfg, 1, -box, box), torch.Generator().manual_seed(seed)
             x, x_opt, c, c_opt = x0.copy(), x0.copy(), 0.0, 0.0
             for k in range(steps):
                 xt = torch.tensor(x, dtype=torch.float32)
@@ -832,6 +855,481 @@ for c in (0.0, 1e8):
     assert abs(u.item() - 0.5) < 0.02
 assert torch.tensor(1e8 - 0.25, dtype=torch.float32) == torch.tensor(1e8, dtype=torch.float32)  # why a cast would fail
 
+
+# %% [markdown]
+# ## iCEM: the same search with fewer samples
+#
+# A planning step costs `popsize` × `iterations` model rollouts, and planning is almost all of an agent's wall-clock
+# (see Speed below: a step already costs little more than its bare forward passes). So the only way to plan faster is
+# to score fewer sequences. The *improved* cross-entropy method (iCEM; Pinneri et al., "Sample-efficient
+# Cross-Entropy Method for Real-time Planning", CoRL 2020) keeps CEM's loop and changes what is sampled:
+#
+# 1. **Coloured noise.** CEM draws every action of a sequence independently, so its samples are white noise around
+#    the mean: they jitter from step to step, and a jittering force moves a mechanical system little. iCEM draws
+#    noise whose power spectrum falls as $1/f^\beta$ along the time axis ($\beta = 0$: white; $\beta = 2$: "brown",
+#    a random walk's spectrum), so that a sample explores slow, coherent deviations of the plan.
+# 2. **Elites kept.** A fraction $\xi$ of the elites of one iteration is added to the next iteration's samples, so a
+#    good sequence once found is not lost to sampling noise; after acting, the last step's elites, shifted by one
+#    step like the mean, seed the first iteration of the next step.
+# 3. **A shrinking population.** Iteration $i$ samples $N_i = \max(N\gamma^{-i}, 2K)$ sequences: the later iterations,
+#    which refine a distribution that has already narrowed, need fewer.
+# 4. **The mean tried.** In the last iteration the mean itself is one of the samples.
+# 5. **The best sequence executed.** iCEM executes the first action of the best elite sequence, not of the mean
+#    (with elites kept, the best sequence is never lost); `execute="mean"` acts with the mean as CEM does.
+#
+# | symbol | field | meaning | default |
+# |---|---|---|---|
+# | $N$ | `popsize` | sequences sampled in the first iteration | 100 |
+# | $K$ | `elites` | elites per iteration | 10 |
+# | $T$ | `horizon` | planning horizon | 30 |
+# | | `iterations` | iterations per planning step | 3 |
+# | $\beta$ | `noise_beta` | exponent of the noise's power spectrum $1/f^\beta$ | 2.0 |
+# | $\gamma$ | `decay` | population decay per iteration, $\gamma \ge 1$ | 1.25 |
+# | $\xi$ | `keep_elites` | fraction of the elites carried to the next iteration, $\lfloor\xi K\rfloor$ of them | 0.3 |
+# | $\alpha$ | `smoothing` | mean and **std** keep a fraction $\alpha$ of their old value | 0.1 |
+#
+# ```text
+# mu <- the warm-start mean (the last step's, shifted); sigma <- sigma_init; C <- the last step's kept elites, shifted
+# for i = 0 .. iterations-1:
+#     X <- clip(mu + sigma * coloured_noise(beta, N_i sequences), low, high)
+#     X <- X + C                                  (the kept elites: the last step's at i = 0, the last iteration's after)
+#     if i is the last iteration: X <- X + {mu}
+#     E <- the K best of X (stable sort, NaN last);  C <- the floor(xi K) best of E
+#     mu    <- alpha * mu    + (1 - alpha) * mean(E)
+#     sigma <- alpha * sigma + (1 - alpha) * std(E)
+# execute the first action of E's best (or of mu); shift mu and C by one step, the middle of the box appended
+# ```
+#
+# Samples are clipped to the box (as iCEM does), not truncated: the clip puts mass exactly on a bound, where an
+# optimal bang-bang action lies. With the default 100/10/30/3 the population is 100, 80, 64, so a warm step scores
+# $100 + 80 + 64$ samples, $3\times 3$ kept elites and the mean: 254 sequences, a tenth of the paper's cart-pole CEM
+# (500 × 5 = 2,500).
+#
+# ### Coloured noise
+#
+# A stationary Gaussian sequence $x_0, \dots, x_{T-1}$ is built from its discrete Fourier transform: draw independent
+# coefficients $X_k = s_k (a_k + i b_k)$, $a_k, b_k \sim N(0, 1)$, for the frequencies $f_k = k/T$, $k = 0, \dots,
+# \lfloor T/2\rfloor$, with amplitude $s_k = (k_\ast)^{-\beta/2}$ (power $|X_k|^2 \propto f^{-\beta}$; $k_\ast = \max(k,
+# 1)$ gives the constant term the weight of the lowest frequency), and invert the transform,
+#
+# $$x_t = \frac1T\sum_{k=0}^{T-1} X_k e^{2\pi i k t/T},\qquad X_{T-k} = \overline{X_k}.$$
+#
+# $X_0$ (and $X_{T/2}$ for even $T$) must be real: their imaginary part is dropped and their real part scaled by
+# $\sqrt2$, so that every coefficient carries the same expected power $2s_k^2$. A pair $k, T-k$ contributes
+# $\tfrac2T\mathrm{Re}(X_k e^{2\pi i kt/T})$, of variance $\tfrac{4 s_k^2}{T^2}$ whatever $t$, so
+#
+# $$\mathrm{Var}\,x_t = \frac{2}{T^2}\Big(s_0^2 + 2\!\!\sum_{0<k<T/2}\!\! s_k^2 + [T \text{ even}]\, s_{T/2}^2\Big)$$
+#
+# at every step; dividing by its square root gives unit variance. `torch.fft.irfft` is the inverse transform.
+
+# %%
+#| export
+def colored_noise(beta: float, n: int, horizon: int, act_dim: int, generator: torch.Generator) -> torch.Tensor:
+    "n sequences (n, horizon, act_dim) of Gaussian noise, power spectrum ~ 1/f^beta along time, unit variance (float64)."
+    T, F = horizon, horizon // 2 + 1
+    k = torch.arange(F, dtype=torch.float64).clamp_(min=1)      # the constant term weighted as the lowest frequency
+    s = k ** (-beta / 2)
+    w = torch.randn((2, n, act_dim, F), generator=generator, dtype=torch.float64, device=generator.device)
+    real, imag = w[0] * s, w[1] * s
+    real_only = [0, F - 1] if T % 2 == 0 else [0]              # f = 0 and, for even T, the Nyquist frequency
+    real[..., real_only] *= math.sqrt(2)
+    imag[..., real_only] = 0
+    x = torch.fft.irfft(torch.complex(real, imag), n=T)          # (n, act_dim, T)
+    pairs = torch.full((F,), 2.0, dtype=torch.float64)
+    pairs[real_only] = 1.0
+    var = 2 / T ** 2 * (pairs * s ** 2).sum()
+    return (x / var.sqrt()).transpose(1, 2)
+
+
+# %% [markdown]
+# Check: the power spectrum. For $\beta = 0, 1, 2, 2.5$, 4,000 sequences of length 64: the mean periodogram
+# $|\mathrm{DFT}(x)_k|^2$ against $k$ on log-log axes has slope $-\beta$ (fitted over $k = 1, \dots, 31$), every time step
+# has mean 0 and variance 1, and $\beta = 0$ is white noise (neighbouring steps uncorrelated). A short horizon
+# ($T = 5$ and $T = 6$, odd and even) keeps unit variance too.
+
+# %%
+g_noise = torch.Generator().manual_seed(0)
+fig, ax = plt.subplots(figsize=(6, 3.4))
+for beta in (0.0, 1.0, 2.0, 2.5):
+    x = colored_noise(beta, 4000, 64, 1, g_noise)[..., 0]           # (4000, 64)
+    power = (torch.fft.rfft(x, dim=1).abs() ** 2).mean(0)[1:32]     # k = 1 .. 31
+    k = np.arange(1, 32)
+    slope = np.polyfit(np.log(k), np.log(power.numpy()), 1)[0]
+    lag1 = (x[:, 1:] * x[:, :-1]).mean().item()
+    print(f"beta {beta}: fitted slope {slope:+.3f}, per-step mean within {x.mean(0).abs().max():.3f} of 0, "
+          f"variance {x.var(0).min():.3f} to {x.var(0).max():.3f}, lag-1 correlation {lag1:+.3f}")
+    assert abs(slope + beta) < 0.05 and x.mean(0).abs().max() < 0.1 and (x.var(0) - 1).abs().max() < 0.1
+    if beta == 0: assert abs(lag1) < 0.02
+    else: assert lag1 > 0.3                                         # coloured: neighbouring steps move together
+    ax.loglog(k, power.numpy(), ".-", label=f"β = {beta}: slope {slope:+.2f}")
+ax.set(xlabel="frequency index k", ylabel="mean |DFT|²", title="coloured noise, T = 64"); ax.legend(); plt.tight_layout(); plt.show()
+for T in (5, 6, 1):
+    x = colored_noise(2.0, 20000, T, 2, g_noise)
+    assert x.shape == (20000, T, 2) and (x.var(0) - 1).abs().max() < 0.05, (T, x.var(0))
+
+# %% [markdown]
+# ### The configuration
+
+# %%
+#| export
+EXECUTE = ("best", "mean")
+
+@dataclass(frozen=True)
+class ICEMConfig:
+    "Settings of one iCEM planning step (Pinneri et al. 2020); validated on construction (ValueError naming the field)."
+    popsize: int = 100             # N: sequences sampled in the first iteration
+    elites: int = 10               # K: best sequences the mean and std are refitted to
+    horizon: int = 30              # planning horizon T (steps)
+    iterations: int = 3            # iterations per planning step
+    smoothing: float = 0.1         # mean <- smoothing*old + (1-smoothing)*elite mean; the same for the std
+    init_std: float | None = None  # initial std per action dim; None -> (high - low) / 4
+    noise_beta: float = 2.0        # power spectrum of the sampling noise ~ 1/f^noise_beta along time (0: white)
+    decay: float = 1.25            # gamma: iteration i samples max(popsize * decay^-i, 2 * elites) sequences
+    keep_elites: float = 0.3       # xi: floor(keep_elites * elites) elites carried to the next iteration and step
+    execute: str = "best"          # "best": first action of the best elite (iCEM); "mean": of the mean (as CEM)
+
+    def __post_init__(self):
+        for f in ("popsize", "elites", "horizon", "iterations"):
+            v = getattr(self, f)
+            if not _is_int(v) or v < 1: raise ValueError(f"`{f}` must be a positive integer, got {v!r}")
+        if self.elites > self.popsize: raise ValueError(f"`elites` must be <= `popsize` ({self.popsize}), got {self.elites}")
+        if not _is_real(self.smoothing) or not 0 <= self.smoothing < 1:
+            raise ValueError(f"`smoothing` must be a number in [0, 1), got {self.smoothing!r}")
+        if self.init_std is not None and not (_is_real(self.init_std) and math.isfinite(self.init_std) and self.init_std > 0):
+            raise ValueError(f"`init_std` must be None or a finite number > 0, got {self.init_std!r}")
+        if not _is_real(self.noise_beta) or not (math.isfinite(self.noise_beta) and self.noise_beta >= 0):
+            raise ValueError(f"`noise_beta` must be a finite number >= 0, got {self.noise_beta!r}")
+        if not _is_real(self.decay) or not (math.isfinite(self.decay) and self.decay >= 1):
+            raise ValueError(f"`decay` must be a finite number >= 1, got {self.decay!r}")
+        if not _is_real(self.keep_elites) or not 0 <= self.keep_elites <= 1:
+            raise ValueError(f"`keep_elites` must be a fraction in [0, 1], got {self.keep_elites!r}")
+        if self.execute not in EXECUTE: raise ValueError(f"`execute` must be one of {EXECUTE}, got {self.execute!r}")
+        check_sizes(self)
+
+    def population(self, i: int) -> int:
+        "Sequences sampled in iteration i: max(popsize * decay^-i, 2 * elites), at most popsize."
+        return min(self.popsize, max(round(self.popsize * self.decay ** -i), 2 * self.elites))
+
+    @property
+    def kept(self) -> int:
+        "Elites carried to the next iteration (and, shifted, to the next step)."
+        return math.floor(self.keep_elites * self.elites)
+
+def evaluations_per_step(config) -> int:
+    "Sequences the objective scores in one warm-started planning step run to its last iteration (CEM or iCEM)."
+    if isinstance(config, CEMConfig): return config.popsize * config.iterations
+    if isinstance(config, ICEMConfig):
+        return sum(config.population(i) for i in range(config.iterations)) + config.kept * config.iterations + 1
+    raise TypeError(f"`config` must be a CEMConfig or an ICEMConfig, got {type(config).__name__}")
+
+
+# %%
+show_doc(ICEMConfig)
+
+# %%
+c = ICEMConfig()
+assert [c.population(i) for i in range(3)] == [100, 80, 64] and c.kept == 3
+assert evaluations_per_step(c) == 100 + 80 + 64 + 3 * 3 + 1 == 254
+assert evaluations_per_step(CEM_DEFAULTS["cartpole"]) == 2500 and evaluations_per_step(CEMConfig(100, 10, 20, 3)) == 300
+assert [ICEMConfig(50, 20, 5, 4).population(i) for i in range(4)] == [50, 40, 40, 40]   # never below 2K (nor above N)
+print({f"iCEM {n}/{k}/{it}": evaluations_per_step(ICEMConfig(n, k, 30, it)) for n, k, it in [(100, 10, 3), (200, 20, 3), (50, 5, 3)]})
+for field, bad in [("popsize", 0), ("elites", 2.5), ("horizon", True), ("iterations", -1)]:
+    with pytest.raises(ValueError, match=f"`{field}` must be a positive integer"): ICEMConfig(**{field: bad})
+with pytest.raises(ValueError, match=r"`elites` must be <= `popsize` \(8\), got 10"): ICEMConfig(popsize=8)
+for field, bad, match in [("smoothing", 1.0, r"in \[0, 1\)"), ("keep_elites", 1.5, r"a fraction in \[0, 1\]"),
+                          ("keep_elites", -0.1, "a fraction"), ("keep_elites", float("nan"), "a fraction"),
+                          ("decay", 0.9, ">= 1"), ("decay", float("inf"), ">= 1"), ("noise_beta", -1.0, ">= 0"),
+                          ("noise_beta", float("nan"), ">= 0"), ("noise_beta", "2", ">= 0"), ("init_std", 0.0, "> 0"),
+                          ("execute", "first", "one of")]:
+    with pytest.raises(ValueError, match=f"`{field}` must be .*{match}"): ICEMConfig(**{field: bad})
+with pytest.raises(ValueError, match=r"`horizon` must be <= 1000"): ICEMConfig(horizon=10 ** 9)
+with pytest.raises(TypeError, match="must be a CEMConfig or an ICEMConfig"): evaluations_per_step({"popsize": 5})
+
+
+# %% [markdown]
+# ### The planner
+
+# %%
+#| export
+class ICEMPlanner(_BoxPlanner):
+    "iCEM model-predictive control in the box [low, high]: coloured noise, elites kept and shifted, a shrinking population."
+    config_class = ICEMConfig
+    def reset(self):
+        "Forget the warm start: the mean is the middle of the box, and no elites are carried."
+        super().reset()
+        self.kept = self.mean.new_zeros((0, self.config.horizon, self.act_dim))
+
+    def _shift(self, x: torch.Tensor) -> torch.Tensor:
+        "Sequences (..., T, d) moved one step earlier, the middle of the box appended."
+        return torch.cat([x[..., 1:, :], self.mid.expand(*x.shape[:-2], 1, self.act_dim)], -2)
+
+    def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
+        "First action (act_dim,) of the best elite (or of the mean) for `objective` (actions -> returns); then warm-start shift."
+        self._check_plan_args(objective, generator)
+        c, evaluations = self.config, 0
+        with torch.inference_mode():
+            mean, std, carried = self.mean.clone(), self.init_std.clone(), self.kept
+            for i in range(c.iterations):
+                noise = colored_noise(c.noise_beta, c.population(i), c.horizon, self.act_dim, generator)
+                x = (mean + std * noise.to(self.device, self.dtype)).clamp_(self.low, self.high)
+                parts = [x, carried] + ([mean[None]] if i == c.iterations - 1 else [])
+                x = torch.cat(parts)
+                r = _check_returns(objective(x), len(x), self.device)
+                evaluations += len(x)
+                top = torch.sort(r, descending=True, stable=True).indices[:c.elites]   # ties: the earlier sample first
+                elites = x[top]
+                carried = elites[:c.kept]
+                mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
+                std = c.smoothing * std + (1 - c.smoothing) * elites.std(0, unbiased=False)
+            plan = elites[0] if c.execute == "best" else mean
+            info = dict(iterations=c.iterations, evaluations=evaluations, best_return=r[top[0]].item(),
+                        elite_return=r[top].double().mean().item())
+            self.mean, self.kept = self._shift(mean), self._shift(carried)
+        self.last_plan, self.last_info = plan.clone(), info   # clones outside inference mode: ordinary tensors
+        return plan[0].clone()
+
+    def state_dict(self) -> dict:
+        "The warm-start mean (horizon, act_dim) and the carried elites (kept, horizon, act_dim), to resume a run."
+        return {"mean": self.mean.clone(), "kept": self.kept.clone()}
+
+    def load_state_dict(self, d: dict):
+        "Restore what `state_dict` saved (checked: shapes, finite, inside the bounds)."
+        if not isinstance(d, dict) or not {"mean", "kept"} <= set(d):
+            raise ValueError("`d` must be a dict with keys 'mean' and 'kept', as state_dict() returns")
+        kept = torch.as_tensor(d["kept"])
+        if kept.ndim != 3 or len(kept) not in (0, self.config.kept):
+            raise ValueError(f"`d['kept']` must hold 0 or {self.config.kept} sequences of shape "
+                             f"({self.config.horizon}, {self.act_dim}), got shape {tuple(kept.shape)}")
+        mean, kept = self._load_mean(d), self._load_mean(d, "kept", (len(kept), self.config.horizon, self.act_dim))
+        self.mean, self.kept = mean, kept
+
+
+# %%
+show_doc(ICEMPlanner.plan)
+
+# %% [markdown]
+# For the agent, `make_planner(name, config, act_dim, low, high)` builds either planner by its name, `"cem"` or
+# `"icem"`, from its config or from a dict of the config's fields:
+
+# %%
+#| export
+PLANNERS = {"cem": (CEMConfig, CEMPlanner), "icem": (ICEMConfig, ICEMPlanner)}
+
+def make_planner(name: str, config, act_dim: int, low, high, device="cpu", dtype=torch.float32):
+    "The planner `name` ('cem' or 'icem') with `config` (its config class, or a dict of its fields)."
+    if name not in PLANNERS: raise ValueError(f"`planner` must be one of {tuple(PLANNERS)}, got {name!r}")
+    config_class, planner_class = PLANNERS[name]
+    if isinstance(config, dict): config = config_class(**config)
+    if not isinstance(config, config_class):
+        raise TypeError(f"planner {name!r} needs a {config_class.__name__} (or a dict of its fields), got {type(config).__name__}")
+    return planner_class(config, act_dim, low, high, device=device, dtype=dtype)
+
+
+# %%
+assert isinstance(make_planner("icem", {"popsize": 20, "elites": 4}, 2, -1, 1), ICEMPlanner)
+assert isinstance(make_planner("cem", CEMConfig(20, 4, 3, 2), 1, -1, 1), CEMPlanner)
+with pytest.raises(ValueError, match="`planner` must be one of \\('cem', 'icem'\\), got 'mppi'"): make_planner("mppi", {}, 1, -1, 1)
+with pytest.raises(TypeError, match="planner 'icem' needs a ICEMConfig"): make_planner("icem", CEMConfig(), 1, -1, 1)
+with pytest.raises(TypeError, match="unexpected keyword argument 'sampler'"): make_planner("icem", {"sampler": "pets"}, 1, -1, 1)
+
+
+# %% [markdown]
+# ### Check: the same algorithm written plainly
+#
+# A reference read from the pseudo-code above, in numpy float64: the noise by the inverse transform written out as a sum
+# of cosines and sines (no FFT), from the same normal draws of the same generator; `np.argsort(kind="stable")` for
+# the elites; its own shifts of the mean and of the kept elites. With a float64 planner both must execute the same
+# actions over several planning steps, for both execution rules, white and coloured noise, an even and an odd horizon,
+# and an objective whose optimum is partly outside the box.
+
+# %%
+def reference_noise(beta, n, T, d, g):
+    "Coloured noise read from its definition: x_t = (1/T) sum_k X_k exp(2 pi i k t / T), normalised to unit variance."
+    F = T // 2 + 1
+    w = torch.randn((2, n, d, F), generator=g, dtype=torch.float64).numpy()
+    s = np.maximum(np.arange(F), 1.0) ** (-beta / 2)
+    X = (w[0] + 1j * w[1]) * s
+    real_only = [0, F - 1] if T % 2 == 0 else [0]
+    X[..., real_only] = np.sqrt(2) * X[..., real_only].real
+    x = np.zeros((n, d, T))
+    for t in range(T):
+        for k in range(F):
+            term = X[..., k] * np.exp(2j * np.pi * k * t / T)
+            x[..., t] += (term.real if k in real_only else 2 * term.real) / T   # k and T - k together: twice the real part
+    var = 2 / T ** 2 * sum((1 if k in real_only else 2) * s[k] ** 2 for k in range(F))
+    return (x / np.sqrt(var)).transpose(0, 2, 1)
+
+def reference_icem(cfg, low, high, objective, seed, steps):
+    "iCEM read literally (numpy float64), on the same normal draws as the planner; returns the actions it executes."
+    g, T, d = torch.Generator().manual_seed(seed), cfg.horizon, len(low)
+    low, high = np.asarray(low, float), np.asarray(high, float)
+    mid = (low + high) / 2
+    sd0 = np.tile((high - low) / 4 if cfg.init_std is None else np.full(d, cfg.init_std), (T, 1))
+    mean, kept, acts = np.tile(mid, (T, 1)), np.zeros((0, T, d)), []
+    keep = int(np.floor(cfg.keep_elites * cfg.elites))
+    for _ in range(steps):
+        sd = sd0.copy()
+        for i in range(cfg.iterations):
+            n = min(cfg.popsize, max(round(cfg.popsize * cfg.decay ** -i), 2 * cfg.elites))
+            x = np.clip(mean + sd * reference_noise(cfg.noise_beta, n, T, d, g), low, high)
+            x = np.concatenate([x, kept] + ([mean[None]] if i == cfg.iterations - 1 else []))
+            r = objective(torch.from_numpy(x)).numpy()
+            elites = x[np.argsort(-r, kind="stable")[:cfg.elites]]
+            kept = elites[:keep]
+            mean = cfg.smoothing * mean + (1 - cfg.smoothing) * elites.mean(0)
+            sd = cfg.smoothing * sd + (1 - cfg.smoothing) * elites.std(0)
+        acts.append((elites[0] if cfg.execute == "best" else mean)[0].copy())
+        mean = np.concatenate([mean[1:], mid[None]])
+        kept = np.concatenate([kept[:, 1:], np.tile(mid, (len(kept), 1, 1))], 1)
+    return np.array(acts)
+
+bumpy5 = lambda U: bumpy(U[:, :4]) - U[:, 4].square().sum(1)   # the same landscape, one step longer (odd horizon)
+for cfg in [ICEMConfig(40, 6, 4, 3, smoothing=0.25), ICEMConfig(40, 6, 5, 4, execute="mean", noise_beta=0.0),
+            ICEMConfig(30, 5, 4, 3, init_std=0.3, keep_elites=1.0, decay=2.0, noise_beta=2.5)]:
+    obj = bumpy if cfg.horizon == 4 else bumpy5
+    pl, g = ICEMPlanner(cfg, 2, [-1.0, -0.5], [1.0, 1.0], dtype=torch.float64), torch.Generator().manual_seed(7)
+    ours = np.array([pl.plan(obj, g).numpy() for _ in range(5)])
+    ref = reference_icem(cfg, [-1.0, -0.5], [1.0, 1.0], obj, 7, 5)
+    np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-9)
+    print(f"execute={cfg.execute} beta={cfg.noise_beta} T={cfg.horizon} kept={cfg.kept}: 5 actions equal to the reference, "
+          f"max |diff| {np.abs(ours - ref).max():.1e}")
+
+# %% [markdown]
+# ### Check: what each ingredient does
+#
+# Every call of the objective is recorded during two planning steps with the default 100/10/30/3: the batch sizes
+# follow the shrinking population plus the kept elites (none in the very first iteration, three after), the mean is
+# the last sequence of the last iteration, the kept elites are the previous iteration's best, shifted by one step
+# across planning steps, and, since they are scored again, the best return never falls from one iteration to the next
+# (the objective is deterministic). The executed action is the first action of the best sequence scored.
+
+# %%
+calls = []
+def recorded(U):
+    r = bumpy5(U[:, :5]) - 0.1 * U[:, 5:].square().sum((1, 2))
+    calls.append((U.clone(), r.clone())); return r
+pl, g = ICEMPlanner(ICEMConfig(), 2, [-1.0, -0.5], [1.0, 1.0]), torch.Generator().manual_seed(0)
+a1 = pl.plan(recorded, g); info1 = pl.last_info; kept1, mean1 = pl.kept.clone(), pl.mean.clone()
+a2 = pl.plan(recorded, g)
+assert [len(U) for U, _ in calls] == [100, 80 + 3, 64 + 3 + 1, 100 + 3, 80 + 3, 64 + 3 + 1]
+assert info1["evaluations"] == 100 + 83 + 68 and pl.last_info["evaluations"] == pl.evaluations_per_step == 254
+best = [r.max().item() for _, r in calls]
+assert best[0] <= best[1] <= best[2] and best[3] <= best[4] <= best[5], best
+for i in (1, 2, 4, 5):   # the kept elites: the previous iteration's three best, in order, after the fresh samples
+    prev_U, prev_r = calls[i - 1]
+    n_fresh = [100, 80, 64][i % 3]
+    torch.testing.assert_close(calls[i][0][n_fresh:n_fresh + 3], prev_U[torch.sort(prev_r, descending=True, stable=True).indices[:3]])
+torch.testing.assert_close(calls[3][0][100:], kept1)    # the next step starts from the last elites, shifted:
+torch.testing.assert_close(kept1[:, :-1], calls[2][0][torch.sort(calls[2][1], descending=True, stable=True).indices[:3], 1:])
+torch.testing.assert_close(kept1[:, -1], pl.mid.expand(3, 2))
+U2, r2 = calls[2]
+torch.testing.assert_close(a1, U2[r2.argmax()][0])      # executed: the best sequence's first action
+assert (U2[-1] - U2[:-1]).abs().amax((1, 2)).min() > 0  # the mean is a sample of its own, distinct from the others
+print(f"batch sizes {[len(U) for U, _ in calls]}; best return per iteration {np.round(best, 3).tolist()}")
+
+# %% [markdown]
+# ### Check: warm start, state_dict, determinism, bad input
+
+# %%
+pl, g = ICEMPlanner(ICEMConfig(40, 6, 5, 3), 2, [-1.0, -0.5], [1.0, 1.0]), torch.Generator().manual_seed(3)
+pl.plan(bumpy5, g)
+pl2 = ICEMPlanner(ICEMConfig(40, 6, 5, 3), 2, [-1.0, -0.5], [1.0, 1.0]); pl2.load_state_dict(pl.state_dict())
+g2 = torch.Generator().set_state(g.get_state())
+assert torch.equal(pl2.plan(bumpy5, g2), pl.plan(bumpy5, g))   # a resumed run = the original run
+pl.reset(); assert pl.kept.shape == (0, 5, 2) and torch.equal(pl.mean, pl.mid.expand(5, 2))
+def icem_actions(seed):
+    pl, g = ICEMPlanner(ICEMConfig(40, 6, 5, 3), 2, [-1.0, -0.5], [1.0, 1.0]), torch.Generator().manual_seed(seed)
+    return torch.stack([pl.plan(bumpy5, g) for _ in range(3)])
+assert torch.equal(icem_actions(0), icem_actions(0)) and not torch.equal(icem_actions(0), icem_actions(1))
+with pytest.raises(ValueError, match=r"`d\['kept'\]` must hold 0 or 1 sequences"): pl.load_state_dict({"mean": pl.mean, "kept": torch.zeros(4, 5, 2)})
+with pytest.raises(ValueError, match=r"`d\['kept'\]` must be finite and inside"): pl.load_state_dict({"mean": pl.mean, "kept": torch.full((1, 5, 2), 9.0)})
+with pytest.raises(ValueError, match="`d` must be a dict with keys 'mean' and 'kept'"): pl.load_state_dict({"mean": pl.mean})
+with pytest.raises(TypeError, match="`config` must be a ICEMConfig, got CEMConfig"): ICEMPlanner(CEMConfig(), 1, -1, 1)
+with pytest.raises(ValueError, match=r"100000 \* 30 \* 7 = 21,000,000"): ICEMPlanner(ICEMConfig(100_000), 7, -1, 1)
+with pytest.raises(ValueError, match="`low` must be < `high`"): ICEMPlanner(ICEMConfig(), 1, 1, -1)
+for bad, err, match in [(lambda U: None, TypeError, "got None"), (lambda U: torch.full((len(U),), math.nan), ValueError, "no finite return"),
+                        (lambda U: U.sum((1, 2)).to(torch.complex64), TypeError, "real returns"),
+                        (lambda U: U.sum(1), ValueError, r"one return per sequence, shape \(40,\)")]:
+    with pytest.raises(err, match=match): pl.plan(bad, g)
+
+
+# %% [markdown]
+# ### Check: no action ever leaves the box
+#
+# The tight box of the CEM check (dimension 2 in $[0.1, 0.1001]$, neither end representable in float32), pushed up for
+# 30 steps and down for 30, in float32 and float64, for both execution rules: every proposed sequence, the mean, the
+# kept elites and every executed action lie inside the bounds as given. Clipping puts samples exactly on the bound, so
+# the best sequence's actions in dimension 1 reach it exactly, and the mean comes within a few hundredths of it.
+
+# %%
+def icem_push_run(dtype, execute, steps=60, flip=30, seed=0):
+    pl = ICEMPlanner(ICEMConfig(60, 6, 8, 3, execute=execute), 2, low, high, dtype=dtype)
+    g, seen, sign, acts = torch.Generator().manual_seed(seed), [], [1.0], []
+    def obj(U): seen.append(U.clone()); return sign[0] * U.sum((1, 2))
+    for k in range(steps):
+        if k == flip: sign[0] = -1.0
+        acts.append(pl.plan(obj, g))
+        seen += [pl.mean[None], pl.kept]
+    return pl, torch.cat(seen), torch.stack(acts)
+
+for dtype in (torch.float32, torch.float64):
+    for execute in EXECUTE:
+        pl, X, A = icem_push_run(dtype, execute)
+        lo, hi = torch.from_numpy(low), torch.from_numpy(high)
+        for Z in (X, A):
+            assert Z.dtype == dtype and ((Z >= pl.low) & (Z <= pl.high)).all()
+            assert ((Z.double() >= lo) & (Z.double() <= hi)).all()
+        gap = pl.high[0] - A[20:30, 0]   # dimension 1, pushed up for 30 steps
+        assert (gap == 0).all() if execute == "best" else gap.max() < 0.05
+        print(f"{str(dtype):13} execute={execute}: {len(X):,} sequences inside; steps 20-29 within "
+              f"{(pl.high - A[20:30]).max().item():.1e} of high, steps 50-59 within {(A[50:] - pl.low).max().item():.1e} of low")
+
+# %% [markdown]
+# ### Check: the LQR optimum
+#
+# The LQR problem of the CEM checks, run the same way (model-predictive control, 10 warm-started steps from the 6
+# start states, 3 seeds), at iCEM's default 100/10/30/3 and with the light planner's horizon, 100/10/20/3: 254
+# sequences per step each, against CEM's 300 at 100/10/·/3 and 2,500 at the paper's setting.
+
+# %%
+icem_settings = {"iCEM 100/10/30/3": ICEMConfig(100, 10, 30, 3), "iCEM 100/10/20/3": ICEMConfig(100, 10, 20, 3)}
+mpc_icem = {name: mpc_errors(cfg, planner=ICEMPlanner) for name, cfg in icem_settings.items()}
+print(f"{'setting':21} {'evals':>5} {'|u0 - u*| cold: median':>23} {'warm: median':>13} {'max':>6} {'cost / optimal: median':>23}")
+for name, (cold, warm, ratio) in {**mpc_icem, **mpc}.items():
+    cfg = {**icem_settings, **run_settings}[name]
+    print(f"{name:21} {evaluations_per_step(cfg):5} {np.median(cold):23.3f} {np.median(warm):13.3f} {warm.max():6.3f} {np.median(ratio):23.3f}")
+med_i = {name: np.median(w) for name, (_, w, _) in mpc_icem.items()}
+cold_i = {name: np.median(c) for name, (c, _, _) in mpc_icem.items()}
+cost_i = {name: np.median(r) for name, (_, _, r) in mpc_icem.items()}
+assert 0.15 < med_i["iCEM 100/10/30/3"] < 0.55 and 0.1 < med_i["iCEM 100/10/20/3"] < 0.4
+assert cost_i["iCEM 100/10/30/3"] < 1.25 and cost_i["iCEM 100/10/20/3"] < 1.15
+assert min(cold_i.values()) > 0.6   # started cold, coloured noise misses the optimum's sharp first steps (below)
+
+# %% [markdown]
+# Warm-started, as the agent runs it, iCEM with 254 sequences a step plans about as well as CEM with 300: over the 4
+# sets of 3 seeds (seeds 0–11) its executed actions are a median 0.30–0.40 off the optimum at horizon 30 (CEM
+# 100/10/30/3: 0.33–0.46) and 0.21–0.27 at horizon 20 (CEM 100/10/20/3: 0.25–0.29), and the closed loop costs 8–15% and
+# 5–7% more than the optimal controller (CEM: 8–19% and 5–7%). The bounds asserted above are 1.3 to 1.5 times the
+# largest of those medians. Started cold, though, its first action is off by about 1 (0.9 to 1.3 over the 12 seeds;
+# CEM's 0.3 to 0.6). The optimal sequence here starts with a sharp step, $u^\star_{0:4} = (-2.76, -2.03, -1.42, -0.91,
+# -0.50)$ from $x_0 = (1, 0)$, and noise with a $1/f^2$ spectrum has little power at the high frequencies such a step needs:
+# even with 500 samples and 20 iterations (below) the coloured search settles on a smoother sequence whose first action
+# is $-1.55$, and white noise ($\beta = 0$) gets closer. The warm start supplies the shape that the noise cannot, which is
+# why the warm steps recover. So $\beta$ is a setting to choose per task, as Pinneri et al. did; a task whose good
+# actions change quickly wants a smaller $\beta$.
+
+# %%
+x0 = np.array([1.0, 0.0])
+lqr_objective = lambda U: rollout_return(lin_step, lqr_reward, torch.tensor(x0, dtype=torch.float32), U)
+u_star = -(riccati_gains(30)[0] @ x0).item()
+first = {}
+for beta in (2.0, 0.0):
+    pl = ICEMPlanner(ICEMConfig(500, 50, 30, 20, noise_beta=beta), 1, -5.0, 5.0)
+    first[beta] = pl.plan(lqr_objective, torch.Generator().manual_seed(0)).item()
+    print(f"iCEM 500/50/30/20, beta {beta}: first action {first[beta]:+.3f} (optimum {u_star:+.3f}), best return "
+          f"{pl.last_info['best_return']:.3f}")
+assert abs(first[2.0] - u_star) > 0.5 > abs(first[0.0] - u_star)
+
 # %% [markdown]
 # ## Speed
 #
@@ -917,6 +1415,86 @@ rows = bench_planning("cartpole", steps=2, threads=(1,))
 assert [(r["threads"], r["load"], r["iterations"]) for r in rows] == [(1, "idle", 5)]
 assert all(r["plan_ms"] > 0 and r["bare_ms"] > 0 for r in rows)
 with pytest.raises(ValueError, match="`env` must be 'all' or among"): bench_planning("acrobot")
+
+
+# %% [markdown]
+# ### How far from this CPU's limit
+#
+# A bare forward pass is itself a few matrix products: `popsize` rows of $d_s + d_a$ inputs into 200 units, then
+# 200 × 200 per further hidden layer, then into $d_s$ outputs, $2P\,(d_{in}\cdot 200 + (L-1)\cdot 200^2 + 200\,d_s)$
+# floating-point operations. `bench_forward` times the network's forward pass, the same matrix products alone (no bias,
+# no activation, into preallocated outputs), and one large square product (1024 × 1024 × 1024), this machine's
+# matrix-product rate when nothing but arithmetic limits it, all in one run, and reports their rates and ratios: the
+# forward pass over the bare products is the cost of biases, activations and allocation; the bare products over the
+# large one is what the small shapes cost in arithmetic efficiency.
+
+# %%
+#| export
+def _median_time(f, repeats: int, number: int) -> float:
+    "Median over `repeats` of the time of one call of `f` (averaged over `number` calls)."
+    f()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(number): f()
+        times.append((time.perf_counter() - t0) / number)
+    return statistics.median(times)
+
+def bench_forward(popsize: int = 500, d_in: int = 5, d_out: int = 4, hidden: int = 200, layers: int = 2,
+                  repeats: int = 7, number: int = 20, square: int = 1024) -> dict:
+    "GFLOP/s of an MLP forward pass on popsize rows, of its bare matrix products, and of a square product; ratios printed."
+    for name, v in dict(popsize=popsize, d_in=d_in, d_out=d_out, hidden=hidden, layers=layers, repeats=repeats,
+                        number=number, square=square).items():
+        if not _is_int(v) or v < 1: raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
+    net = _bench_mlp(d_in, d_out, hidden, layers)
+    weights = [m.weight.detach().T.contiguous() for m in net if isinstance(m, torch.nn.Linear)]
+    x = torch.randn(popsize, d_in, generator=torch.Generator().manual_seed(0))
+    outs = [torch.empty(popsize, w.shape[1]) for w in weights]
+    def bare():
+        h = x
+        for w, o in zip(weights, outs): h = torch.mm(h, w, out=o)
+    big = torch.randn(square, square, generator=torch.Generator().manual_seed(1))
+    big_out = torch.empty(square, square)
+    flops = 2 * popsize * sum(w.shape[0] * w.shape[1] for w in weights)
+    with torch.inference_mode():
+        t_net = _median_time(lambda: net(x), repeats, number)
+        t_mm = _median_time(bare, repeats, number)
+        t_big = _median_time(lambda: torch.mm(big, big, out=big_out), repeats, max(1, number // 10))
+    res = dict(popsize=popsize, d_in=d_in, layers=layers, threads=torch.get_num_threads(), net_gflops=flops / t_net / 1e9,
+               bare_gflops=flops / t_mm / 1e9, square_gflops=2 * square ** 3 / t_big / 1e9, net_us=1e6 * t_net, bare_us=1e6 * t_mm)
+    res.update(net_over_bare=t_net / t_mm, square_over_bare=res["square_gflops"] / res["bare_gflops"])
+    print(f"popsize {popsize} x {d_in} -> {layers} x {hidden} -> {d_out}, {res['threads']} thread(s): forward {res['net_us']:.0f} µs "
+          f"({res['net_gflops']:.1f} GFLOP/s), bare products {res['bare_us']:.0f} µs ({res['bare_gflops']:.1f}), "
+          f"{square}^3 product {res['square_gflops']:.1f} GFLOP/s; forward / bare {res['net_over_bare']:.2f}, "
+          f"square rate / bare rate {res['square_over_bare']:.2f}")
+    return res
+
+
+# %% [markdown]
+# At the light planner's population (100 rows) and the paper's cart-pole population (500 rows), cart-pole's input
+# $d_s + d_a = 5$ and 2 hidden layers; small repeat counts, so the numbers are printed, not asserted — only that the
+# measurement ran:
+
+# %%
+fw = [bench_forward(P, repeats=3, number=10, square=512) for P in (100, 500)]
+assert all(r["net_gflops"] > 0 and r["bare_gflops"] > 0 and r["square_gflops"] > 0 for r in fw)
+with pytest.raises(ValueError, match="`popsize` must be a positive integer"): bench_forward(0)
+
+# %% [markdown]
+# The full measurement (every task's shapes, more repeats) is
+# `.venv/bin/python -c "from ksrl.planning import bench_forward; [bench_forward(P, d, o, layers=L, repeats=21) for P, d, o, L in [(500, 5, 4, 2), (100, 4, 3, 2), (400, 24, 17, 4), (500, 27, 20, 4)]]"`.
+# Run once with 11 repeats on the 2-core development machine (1 thread, other sessions' jobs running), it gave:
+#
+# | shapes (popsize × input → layers × 200 → output) | forward pass | bare products | 1024³ product | forward / bare | square / bare |
+# |---|---|---|---|---|---|
+# | cart-pole 500 × 5 → 2 → 4 | 796 µs, 53 GFLOP/s | 656 µs, 64 GFLOP/s | 79 GFLOP/s | 1.21 | 1.24 |
+# | pendulum 100 × 4 → 2 → 3 | 218 µs, 38 GFLOP/s | 153 µs, 54 GFLOP/s | 80 GFLOP/s | 1.42 | 1.47 |
+# | reacher 400 × 24 → 4 → 17 | 1,785 µs, 57 GFLOP/s | 1,279 µs, 80 GFLOP/s | 84 GFLOP/s | 1.40 | 1.05 |
+# | pusher 500 × 27 → 4 → 20 | 2,144 µs, 60 GFLOP/s | 1,603 µs, 81 GFLOP/s | 83 GFLOP/s | 1.34 | 1.02 |
+#
+# So at these shapes the matrix products already run at 65–98% of the rate of a large product; biases, activations
+# and allocation add 21–42%; and the planner adds its 3–39% (Speed, above) on top. A planning step is within about a
+# factor 2 of what this CPU's arithmetic allows for the samples it scores: fewer samples (iCEM) is the remaining lever.
 
 # %% [markdown]
 # The full measurement, not run by the tests:
