@@ -3,7 +3,8 @@ from dataclasses import replace
 import numpy as np, pytest, torch
 import math
 from ksrl.planning import (CEMConfig, CEMPlanner, CEM_DEFAULTS, SAMPLERS, MAX_HORIZON, MAX_ITERATIONS,
-                           MAX_SAMPLE_ELEMENTS, check_sizes, rollout_return)
+                           MAX_SAMPLE_ELEMENTS, check_sizes, rollout_return, ICEMConfig, ICEMPlanner, colored_noise,
+                           evaluations_per_step, make_planner, PLANNERS, bench_forward)
 
 torch.set_num_threads(1)
 
@@ -207,3 +208,130 @@ def test_horizon_bounded_by_the_tasks_episode_length():
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="`max_horizon` must be None or a positive integer"): check_sizes(CEMConfig(), 1, max_horizon=bad)
     assert MAX_HORIZON >= 200 and MAX_ITERATIONS >= 20   # every task's episode and the LQR check's iterations fit
+
+
+# ------------------------------------------------------------------ iCEM
+@pytest.mark.parametrize("beta", [0.0, 1.0, 2.0, 2.5])
+def test_colored_noise_power_spectrum_and_unit_variance(beta):
+    x = colored_noise(beta, 3000, 64, 1, torch.Generator().manual_seed(1))[..., 0]
+    power = (torch.fft.rfft(x, dim=1).abs() ** 2).mean(0)[1:32]
+    slope = np.polyfit(np.log(np.arange(1, 32)), np.log(power.numpy()), 1)[0]
+    assert abs(slope + beta) < 0.06, slope
+    assert (x.var(0) - 1).abs().max() < 0.1 and x.mean(0).abs().max() < 0.1
+
+@pytest.mark.parametrize("T", [1, 2, 5, 6])
+def test_colored_noise_short_horizons(T):
+    x = colored_noise(2.0, 20000, T, 3, torch.Generator().manual_seed(0))
+    assert x.shape == (20000, T, 3) and x.dtype == torch.float64
+    assert (x.var(0) - 1).abs().max() < 0.05
+
+def icem_random_case(seed):
+    r = np.random.default_rng(100 + seed)
+    pop = int(r.integers(5, 60)); k = int(r.integers(1, pop + 1))
+    cfg = ICEMConfig(pop, k, int(r.integers(1, 8)), int(r.integers(1, 5)), smoothing=float(r.uniform(0, 0.9)),
+                     noise_beta=float(r.uniform(0, 3)), decay=float(r.uniform(1, 2)), keep_elites=float(r.uniform(0, 1)),
+                     execute=("best", "mean")[seed % 2], init_std=None if seed % 3 else float(r.uniform(0.01, 5)))
+    d = int(r.integers(1, 4))
+    low = r.uniform(-3, 3, d); high = low + 10.0 ** r.uniform(-5, 1, d)
+    return cfg, d, low, high, r
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("seed", range(6))
+def test_icem_bounds_never_violated(seed, dtype):
+    cfg, d, low, high, r = icem_random_case(seed)
+    pl, g, seen = ICEMPlanner(cfg, d, low, high, dtype=dtype), torch.Generator().manual_seed(seed), []
+    w = torch.from_numpy(r.normal(size=d)).to(dtype) * 10
+    def obj(U):
+        seen.append(U.clone()); return (U * w).sum((1, 2)) + torch.sin(50 * U).sum((1, 2))
+    acts = torch.stack([pl.plan(obj, g) for _ in range(12)])
+    lo64, hi64 = torch.from_numpy(low), torch.from_numpy(high)
+    for Z in (torch.cat(seen), acts, pl.mean, pl.kept):
+        assert Z.dtype == dtype and ((Z >= pl.low) & (Z <= pl.high)).all()
+        assert ((Z.double() >= lo64) & (Z.double() <= hi64)).all()
+
+def test_icem_evaluations_counted_as_the_objective_sees_them():
+    for cfg in [ICEMConfig(), ICEMConfig(50, 20, 5, 4), ICEMConfig(30, 7, 4, 2, keep_elites=0.0)]:
+        sizes = []
+        pl, g = ICEMPlanner(cfg, 2, -1, 1), torch.Generator().manual_seed(0)
+        obj = lambda U: (sizes.append(len(U)), -(U ** 2).sum((1, 2)))[1]
+        pl.plan(obj, g); first = sum(sizes); sizes.clear()
+        pl.plan(obj, g)
+        assert sum(sizes) == pl.last_info["evaluations"] == evaluations_per_step(cfg) == pl.evaluations_per_step
+        assert first == evaluations_per_step(cfg) - cfg.kept      # the very first step has no elites of a previous step
+    pl = CEMPlanner(CEMConfig(20, 4, 3, 4, min_var=0.0), 1, -1, 1)
+    pl.plan(lambda U: -(U ** 2).sum((1, 2)), torch.Generator())
+    assert pl.last_info["evaluations"] == evaluations_per_step(pl.config) == pl.evaluations_per_step == 80
+
+def test_icem_keeps_elites_and_never_loses_the_best():
+    best = []
+    def obj(U):
+        r = -((U - 0.3) ** 2).sum((1, 2)); best.append(r.max().item()); return r
+    pl, g = ICEMPlanner(ICEMConfig(40, 8, 6, 5), 1, -1, 1), torch.Generator().manual_seed(0)
+    for _ in range(3): pl.plan(obj, g)
+    for step in range(3):
+        b = best[5 * step:5 * step + 5]
+        assert all(b[i] <= b[i + 1] for i in range(4)), b
+    assert pl.kept.shape == (2, 6, 1) and torch.equal(pl.kept[:, -1], torch.zeros(2, 1))
+
+def test_icem_same_seed_same_actions_and_resume():
+    obj = lambda U: -((U - 0.4) ** 2).sum((1, 2)) + torch.cos(3 * U).sum((1, 2))
+    def run(seed):
+        pl, g = ICEMPlanner(ICEMConfig(30, 5, 5, 3), 1, -2.0, 2.0), torch.Generator().manual_seed(seed)
+        return torch.stack([pl.plan(obj, g) for _ in range(3)])
+    assert torch.equal(run(0), run(0)) and not torch.equal(run(0), run(1))
+    pl, g = ICEMPlanner(ICEMConfig(30, 5, 5, 3), 1, -2.0, 2.0), torch.Generator().manual_seed(2)
+    pl.plan(obj, g)
+    other = ICEMPlanner(ICEMConfig(30, 5, 5, 3), 1, -2.0, 2.0); other.load_state_dict(pl.state_dict())
+    g2 = torch.Generator().set_state(g.get_state())
+    assert torch.equal(other.plan(obj, g2), pl.plan(obj, g))
+
+def test_icem_lqr_warm_started_at_its_default():
+    "iCEM 100/10/30/3 as MPC on the double integrator: warm median |u0 - u*| 0.30-0.40 over seeds 0-11."
+    dt, T = 0.1, 30
+    A = np.array([[1.0, dt], [0.0, 1.0]]); B = np.array([[dt * dt / 2], [dt]]); Q = np.diag([1.0, 0.1]); R = np.array([[0.1]])
+    P = np.zeros((2, 2))
+    for _ in range(T):
+        S = Q + P; K = np.linalg.solve(R + B.T @ S @ B, B.T @ S @ A); P = A.T @ S @ (A - B @ K)
+    At, Bt, Qt, Rt = (torch.tensor(m, dtype=torch.float32) for m in (A, B, Q, R))
+    step = lambda s, a: s @ At.T + a @ Bt.T
+    reward = lambda s, a, s2: -((s2 @ Qt) * s2).sum(-1) - ((a @ Rt) * a).sum(-1)
+    errors = []
+    for seed, x0 in [(s, x) for s in range(3) for x in [(1.0, 0.0), (-0.8, 0.3), (0.3, -1.0), (0.0, 1.0), (-0.5, -0.5), (0.4, 0.4)]]:
+        pl, g, x = ICEMPlanner(ICEMConfig(), 1, -5.0, 5.0), torch.Generator().manual_seed(seed), np.array(x0)
+        for k in range(10):
+            xt = torch.tensor(x, dtype=torch.float32)
+            u = pl.plan(lambda U: rollout_return(step, reward, xt, U), g).item()
+            if k: errors.append(abs(u + (K @ x).item()))
+            x = A @ x + B[:, 0] * u
+    assert 0.15 < np.median(errors) < 0.55, np.median(errors)
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(popsize=5, elites=6), r"`elites` must be <= `popsize` \(5\)"), (dict(elites=0), "`elites` must be a positive integer"),
+    (dict(keep_elites=1.01), r"`keep_elites` must be a fraction in \[0, 1\]"), (dict(keep_elites=None), "`keep_elites` must be a fraction"),
+    (dict(decay=0.5), "`decay` must be a finite number >= 1"), (dict(decay=math.nan), "`decay` must be a finite number >= 1"),
+    (dict(noise_beta=-0.1), "`noise_beta` must be a finite number >= 0"), (dict(noise_beta=math.inf), "`noise_beta` must be"),
+    (dict(smoothing=1.0), r"`smoothing` must be a number in \[0, 1\)"), (dict(execute="median"), "`execute` must be one of"),
+    (dict(horizon=2000), r"`horizon` must be <= 1000"), (dict(iterations=5000), r"`iterations` must be <= 1000")])
+def test_icem_config_errors_name_the_field(kw, match):
+    with pytest.raises(ValueError, match=match): ICEMConfig(**kw)
+
+def test_icem_non_finite_objective_is_an_error_before_acting():
+    pl, g = ICEMPlanner(ICEMConfig(20, 4, 3, 2), 1, -1, 1), torch.Generator()
+    with pytest.raises(ValueError, match="no finite return: all 20 are NaN or -inf"): pl.plan(lambda U: torch.full((len(U),), math.nan), g)
+    with pytest.raises(ValueError, match=r"\+inf for 1 of 20"): pl.plan(lambda U: torch.where(torch.arange(len(U)) == 0, math.inf, 0.0), g)
+    with pytest.raises(TypeError, match="got None"): pl.plan(lambda U: None, g)
+    with pytest.raises(TypeError, match="`objective` must be callable"): pl.plan(3, g)
+    torch.testing.assert_close(pl.mean, torch.zeros(3, 1))   # nothing was planned: the warm start is untouched
+
+def test_make_planner_by_name():
+    assert set(PLANNERS) == {"cem", "icem"}
+    pl = make_planner("icem", dict(popsize=30, elites=3, horizon=4, iterations=2), 2, [-1, 0], [1, 2], dtype=torch.float64)
+    assert isinstance(pl, ICEMPlanner) and pl.config == ICEMConfig(30, 3, 4, 2) and pl.dtype == torch.float64
+    assert isinstance(make_planner("cem", CEM_DEFAULTS["pendulum"], 1, -2, 2), CEMPlanner)
+    with pytest.raises(ValueError, match="`planner` must be one of"): make_planner("CEM", {}, 1, -1, 1)
+    with pytest.raises(TypeError, match="planner 'cem' needs a CEMConfig"): make_planner("cem", ICEMConfig(), 1, -1, 1)
+
+def test_bench_forward_reports_rates():
+    r = bench_forward(20, 3, 2, hidden=16, layers=2, repeats=1, number=2, square=32)
+    assert r["net_gflops"] > 0 and r["bare_gflops"] > 0 and r["square_gflops"] > 0 and r["net_over_bare"] > 0
+    with pytest.raises(ValueError, match="`layers` must be a positive integer"): bench_forward(layers=0)
