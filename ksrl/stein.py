@@ -4,7 +4,7 @@
 
 # %% ../nbs/00_stein.ipynb #66753d24
 from __future__ import annotations
-import contextlib, dataclasses, math, numbers, os
+import concurrent.futures, contextlib, dataclasses, math, numbers, os
 from dataclasses import dataclass
 import numpy as np
 import torch
@@ -172,27 +172,15 @@ def _plain_block(kernel, x, s, y, sy):
 # such as 1.0 is a float64 in numba and would promote every float32 operation to float64.
 try:
     import numba
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def _imq_combine_loop(B, T1, T2, k3, beta, one, root):
-        "In place: B <- b^(β-1) [b ss + lin + κ3/b] with b = B, lin = T1, ss = T2 (one pass); `root`: β = -1/2."
-        for i in range(B.shape[0]):
-            for j in range(B.shape[1]):
-                b = B[i, j]; rb = one / b
-                br = T2[i, j] * b + T1[i, j] + k3 * rb
-                B[i, j] = math.sqrt(rb) * rb * br if root else b ** (beta - one) * br
-
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def _rbf_combine_loop(B, T1, two_over_ell2):
-        "In place: B <- exp(h) [lin + 2h/ℓ²] with h = -q/2 = B, lin = T1 (one pass)."
-        for i in range(B.shape[0]):
-            for j in range(B.shape[1]):
-                h = B[i, j]
-                B[i, j] = math.exp(h) * (T1[i, j] + two_over_ell2 * h)
+    from numba.core import types as _nbtypes
+    from numba.core.extending import intrinsic as _intrinsic, overload as _overload
+    from llvmlite import ir as _llvm_ir
     HAVE_NUMBA = True
 except ImportError:                                        # numba missing: the torch passes do the same work
     HAVE_NUMBA = False
 _NP_FLOAT = {torch.float64: np.float64, torch.float32: np.float32}
 USE_NUMBA = HAVE_NUMBA and os.environ.get("KSRL_NUMBA", "1") != "0"
+_PANEL = {torch.float64: 256, torch.float32: 512}          # columns per panel: 2·d·W values stay in L1/L2 cache
 
 @contextlib.contextmanager
 def _numba_switch(on: bool):
@@ -203,6 +191,161 @@ def _numba_switch(on: bool):
     finally: USE_NUMBA = old
 
 # %% ../nbs/00_stein.ipynb #bc3baa7d
+if HAVE_NUMBA:
+    _JIT = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})   # contract: a*b+c may be one FMA
+
+    @_intrinsic
+    def _f64_from_bits(typingctx, i):
+        "The float64 whose IEEE-754 bits are the int64 `i` (an LLVM bitcast: free, and it vectorises)."
+        return _nbtypes.float64(_nbtypes.int64), lambda context, builder, sig, args: builder.bitcast(args[0], _llvm_ir.DoubleType())
+
+    @_intrinsic
+    def _f32_from_bits(typingctx, i):
+        "The float32 whose IEEE-754 bits are the int32 `i`."
+        return _nbtypes.float32(_nbtypes.int32), lambda context, builder, sig, args: builder.bitcast(args[0], _llvm_ir.FloatType())
+
+    @numba.njit(inline="always", **_JIT)
+    def _exp64(h):
+        "exp(h) for h <= 0 in float64 (0 below -745.5, NaN taken as -745.5): 2^k p(r), |r| <= ln2/2, vectorisable."
+        hc = h if h > -745.5 else -745.5
+        kf = np.floor(hc * 1.4426950408889634 + 0.5)         # np.floor stays a float (math.floor gives an int)
+        r = (hc - kf * 0.6931471803691238) - kf * 1.9082149292705877e-10     # ln 2 in two parts: r is exact
+        p = 1.6059043836821613e-10                          # Horner: 1/13!, 1/12!, ..., 1/1!, 1/0!
+        p = p * r + 2.08767569878681e-09
+        p = p * r + 2.505210838544172e-08
+        p = p * r + 2.755731922398589e-07
+        p = p * r + 2.7557319223985893e-06
+        p = p * r + 2.48015873015873e-05
+        p = p * r + 0.0001984126984126984
+        p = p * r + 0.001388888888888889
+        p = p * r + 0.008333333333333333
+        p = p * r + 0.041666666666666664
+        p = p * r + 0.16666666666666666
+        p = p * r + 0.5
+        p = p * r + 1.0
+        p = p * r + 1.0
+        k = np.int64(np.int32(kf))                         # via int32: AVX2 converts doubles to int32 in vectors only
+        k1 = k >> 1                                        # 2^k = 2^k1 · 2^(k-k1): both normal down to k = -1076
+        return p * _f64_from_bits((k1 + 1023) << 52) * _f64_from_bits((k - k1 + 1023) << 52)
+
+    @numba.njit(inline="always", **_JIT)
+    def _exp32(h):
+        "exp(h) for h <= 0 in float32 (0 below -104): 2^k p(r), degree 7."
+        lo = np.float32(-104.0)
+        hc = h if h > lo else lo
+        kf = np.floor(hc * np.float32(1.442695) + np.float32(0.5))
+        r = (hc - kf * np.float32(0.693359375)) + kf * np.float32(2.12194440e-4)
+        p = np.float32(1.9875691e-4)
+        p = p * r + np.float32(1.3981999e-3)
+        p = p * r + np.float32(8.3334519e-3)
+        p = p * r + np.float32(4.1665795e-2)
+        p = p * r + np.float32(1.6666665e-1)
+        p = p * r + np.float32(5.0000001e-1)
+        p = p * r + np.float32(1.0)
+        p = p * r + np.float32(1.0)
+        k = np.int32(kf)
+        k1 = k >> np.int32(1)
+        return p * _f32_from_bits((k1 + np.int32(127)) << np.int32(23)) * _f32_from_bits((k - k1 + np.int32(127)) << np.int32(23))
+
+    def _vexp(h): return math.exp(h)                       # typed below: _exp64 or _exp32 by the argument's type
+
+    @_overload(_vexp, jit_options=dict(inline="always", **_JIT))
+    def _vexp_typed(h):
+        if isinstance(h, _nbtypes.Float) and h.bitwidth == 32: return lambda h: _exp32(h)
+        return lambda h: _exp64(h)
+
+    @numba.njit(**_JIT)
+    def _panel_sums(X, S, P, i, Q, A, B):
+        "For row i against one panel P (d, 2, W) of transposed points (P[:, 0]) and scores (P[:, 1]): Q = |u|², A = s_i.s_j, B = (s_j - s_i).u, u = x_i - y_j."
+        d, W = X.shape[1], P.shape[2]
+        for j in range(W):
+            Q[j] = 0
+            A[j] = 0
+            B[j] = 0
+        t = 0
+        while t + 3 < d:                                   # four coordinates per pass over the sums
+            xa, xb, xc, xd = X[i, t], X[i, t + 1], X[i, t + 2], X[i, t + 3]
+            sa, sb, sc, sd = S[i, t], S[i, t + 1], S[i, t + 2], S[i, t + 3]
+            for j in range(W):
+                ua, ub, uc, ud = xa - P[t, 0, j], xb - P[t + 1, 0, j], xc - P[t + 2, 0, j], xd - P[t + 3, 0, j]
+                za, zb, zc, zd = P[t, 1, j], P[t + 1, 1, j], P[t + 2, 1, j], P[t + 3, 1, j]
+                q = Q[j] + ua * ua                         # chains of fused multiply-adds
+                q += ub * ub
+                q += uc * uc
+                Q[j] = q + ud * ud
+                a = A[j] + sa * za
+                a += sb * zb
+                a += sc * zc
+                A[j] = a + sd * zd
+                b = B[j] + (za - sa) * ua
+                b += (zb - sb) * ub
+                b += (zc - sc) * uc
+                B[j] = b + (zd - sd) * ud
+            t += 4
+        while t < d:
+            xa, sa = X[i, t], S[i, t]
+            for j in range(W):
+                ua, za = xa - P[t, 0, j], P[t, 1, j]
+                Q[j] += ua * ua
+                A[j] += sa * za
+                B[j] += (za - sa) * ua
+            t += 1
+
+    @numba.njit(nogil=True, error_model="numpy", fastmath=True)
+    def _sum64(R, w):
+        "Σ R[:w] in float64 (reassociated, so it vectorises; the order is fixed by w, so the result is reproducible)."
+        acc = 0.0
+        for j in range(w): acc += R[j]
+        return acc
+
+    @numba.njit(**_JIT)
+    def _imq_combine(Q, A, B, o, R, w, write, c2, inv_ell2, k1, k2, k3, beta, one, root):
+        "R[:w] (and o[:w] if `write`) <- b^(β-1) [b A + κ1 B + κ2 + κ3/b], b = c² + Q/ℓ² (the fast build's bracket)."
+        if root:                                           # β = -1/2: b^(-3/2) = sqrt(1/b)/b; one loop per case, so each vectorises
+            for j in range(w):
+                b = c2 + Q[j] * inv_ell2
+                rb = one / b
+                R[j] = math.sqrt(rb) * rb * (A[j] * b + k1 * B[j] + k2 + k3 * rb)
+        else:
+            for j in range(w):
+                b = c2 + Q[j] * inv_ell2
+                R[j] = b ** (beta - one) * (A[j] * b + k1 * B[j] + k2 + k3 / b)
+        if write:
+            for j in range(w): o[j] = R[j]
+
+    @numba.njit(**_JIT)
+    def _rbf_combine(Q, A, B, o, R, w, write, inv_ell2, dl, half):
+        "R[:w] (and o[:w] if `write`) <- e^h [A - B/ℓ² + d/ℓ² + 2h/ℓ²], h = -Q/(2ℓ²)."
+        for j in range(w):
+            h = -(Q[j] * inv_ell2) * half
+            R[j] = _vexp(h) * (A[j] - B[j] * inv_ell2 + dl + (h + h) * inv_ell2)
+        if write:
+            for j in range(w): o[j] = R[j]
+
+    @numba.njit(**_JIT)
+    def _tiles(X, S, PAN, out, rs, i0, i1, imq, consts, mode):
+        """Rows i0:i1 of the Stein kernel matrix into out[i - i0] and their float64 sums into rs[i - i0] (added); `consts`:
+        (c², 1/ℓ², κ1, κ2, κ3, β, 1, β == -1/2) for IMQ, (1/ℓ², d/ℓ², 1/2, 0, 0, 0, 1, False) for RBF (one tuple type for both).
+        `mode` (the benchmark's split): 0 the build; 1 only the sums; 2 only the combine (no sums, no writes); 3 only the writes."""
+        W, m = PAN.shape[3], out.shape[1]
+        Q, A, B = np.ones(W, X.dtype), np.ones(W, X.dtype), np.ones(W, X.dtype)
+        R = np.zeros(W, X.dtype)
+        for p in range(PAN.shape[0]):
+            j0 = p * W
+            w = min(m, j0 + W) - j0
+            for i in range(i0, i1):
+                o = out[i - i0, j0:j0 + w]
+                if mode == 0 or mode == 1: _panel_sums(X, S, PAN[p], i, Q, A, B)
+                if mode == 1:
+                    rs[i - i0] += Q[0] + A[0] + B[0]      # keeps the sums alive
+                    continue
+                if mode == 3:
+                    for j in range(w): o[j] = R[j]
+                elif imq: _imq_combine(Q, A, B, o, R, w, mode == 0, *consts)
+                else: _rbf_combine(Q, A, B, o, R, w, mode == 0, consts[0], consts[1], consts[2])
+                rs[i - i0] += _sum64(R, w)
+
+# %% ../nbs/00_stein.ipynb #0adce3d5
 class _Factors:
     "The product factors of one point set for the fast build: left (rows) or right (columns, transposed, contiguous)."
     def __init__(self, kernel, x, s, right: bool):
@@ -227,15 +370,11 @@ class _Factors:
 
 def _fast_block(kernel, L, R, i, j, B, T1, T2):
     "k0 of left rows i:j against all right columns, written into B (rows j-i); T1, T2 scratch of B's shape."
-    fused = USE_NUMBA and B.device.type == "cpu" and B.dtype in _NP_FLOAT
     if L.kind == "imq":
         torch.mm(L.q[i:j], R.q, out=B)                    # b = c² + q
         torch.mm(L.lin[i:j], R.lin, out=T1)               # κ1 (s_y - s_x).u + κ2
         torch.mm(L.s[i:j], R.s, out=T2)                   # s_x . s_y
         k3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
-        if fused:
-            dt = _NP_FLOAT[B.dtype]
-            _imq_combine_loop(B.numpy(), T1.numpy(), T2.numpy(), dt(k3), dt(kernel.beta), dt(1), kernel.beta == -0.5); return B
         T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
         torch.reciprocal(B, out=T1)                       # 1/b
         T2.add_(T1, alpha=k3)                             # the bracket
@@ -245,10 +384,47 @@ def _fast_block(kernel, L, R, i, j, B, T1, T2):
     else:
         torch.mm(L.q[i:j], R.q, out=B)                    # h = -q/2
         torch.mm(L.lin[i:j], R.lin, out=T1)               # s_x.s_y - (s_y - s_x).u/ℓ² + d/ℓ²
-        if fused: _rbf_combine_loop(B.numpy(), T1.numpy(), _NP_FLOAT[B.dtype](2 / kernel.lengthscale ** 2)); return B
         T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - q/ℓ²
         B.exp_().mul_(T1)
     return B
+
+# %% ../nbs/00_stein.ipynb #6549e67a
+def _fused_ok(*ts) -> bool:
+    "Whether the fused compiled build applies: numba on, CPU float64/float32 tensors, no gradient wanted."
+    return USE_NUMBA and all(t.device.type == "cpu" and t.dtype in _NP_FLOAT for t in ts) and not _needs_grad(*ts)
+
+def _panels(y, sy, width=None):
+    "The panels of the fused build: (ceil(m/W), d, 2, W) with [p, :, 0] = y[pW:(p+1)W].T and [p, :, 1] the scores, zero-padded."
+    m, d = y.shape
+    W = width or _PANEL[y.dtype]
+    P = -(-m // W)
+    pad = torch.zeros(P * W, 2, d, dtype=y.dtype)
+    pad[:m, 0], pad[:m, 1] = y, sy
+    return pad.view(P, W, 2, d).permute(0, 3, 2, 1).contiguous().numpy()
+
+def _fused_rows(kernel, X, S, pan, out, rs, i0, i1, mode=0):
+    "Rows i0:i1 of k0 into out (numpy, row i at out[i - i0]) and their sums added into rs (float64): one compiled pass."
+    dt = X.dtype.type                                      # np.float64 or np.float32: the constants' type
+    ell2, d = float(kernel.lengthscale) ** 2, X.shape[1]
+    if type(kernel) is IMQ:
+        be, c2 = float(kernel.beta), float(kernel.c) ** 2
+        k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
+        consts = tuple(dt(v) for v in (c2, 1 / ell2, k1, k2, k3, be, 1.0)) + (be == -0.5,)
+    else: consts = tuple(dt(v) for v in (1 / ell2, d / ell2, 0.5, 0, 0, 0, 1.0)) + (False,)
+    _tiles(X, S, pan, out, rs, i0, i1, type(kernel) is IMQ, consts, mode)
+
+def _fused_matrix(kernel, xc, s, yc, sy, out, threads=1, mode=0):
+    "k0 of all rows of (xc, s) against (yc, sy), centred, into `out` (torch); float64 row sums. `threads` split the rows."
+    X, S, O = xc.contiguous().numpy(), s.contiguous().numpy(), out.numpy()
+    pan = _panels(yc, sy)
+    rs = np.zeros(len(X))
+    if threads <= 1 or len(X) < 2 * 64:
+        _fused_rows(kernel, X, S, pan, O, rs, 0, len(X), mode)
+    else:                                                  # the loops release the GIL: threads take 64-row tiles
+        starts = range(0, len(X), 64)
+        def tile(i): _fused_rows(kernel, X, S, pan, O[i:i + 64], rs[i:i + 64], i, min(i + 64, len(X)), mode)
+        with concurrent.futures.ThreadPoolExecutor(threads) as pool: list(pool.map(tile, starts))
+    return torch.from_numpy(rs)
 
 # %% ../nbs/00_stein.ipynb #4264bdff
 THREADS = int(os.environ.get("KSRL_THREADS", "1"))
@@ -271,20 +447,33 @@ def _needs_grad(*ts): return torch.is_grad_enabled() and any(t.requires_grad for
 
 def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
     "Yield (start, block): k0 of rows start:start+len(block) of x against all of y (y = x by default), centred; `block` may be a reused buffer (or rows of `out`)."
+    for i, block, _ in _row_blocks(kernel, x, s, y, sy, block_bytes, out): yield i, block
+
+def _row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
+    "As `stein_row_blocks`, yielding (start, block, float64 row sums of the block or None): the fused pass sums rows as it writes them."
     y, sy = (x, s) if y is None else (y, sy)
     c = x.detach().mean(0)
     xc, yc = x - c, y - c
     rows = max(1, min(len(x), block_bytes // (len(y) * x.element_size())))
     if _needs_grad(x, s, y, sy) or type(kernel) not in (IMQ, RBF):
-        for i in range(0, len(x), rows): yield i, _plain_block(kernel, xc[i:i + rows], s[i:i + rows], yc, sy)
+        for i in range(0, len(x), rows): yield i, _plain_block(kernel, xc[i:i + rows], s[i:i + rows], yc, sy), None
+        return
+    buf = None if out is not None else torch.empty(rows, len(y), dtype=x.dtype, device=x.device)
+    if _fused_ok(x, s, y, sy):                             # one compiled pass per block
+        X, S, pan = xc.contiguous().numpy(), s.contiguous().numpy(), _panels(yc, sy)
+        for i in range(0, len(x), rows):
+            j = min(i + rows, len(x))
+            B = out[i:j] if out is not None else buf[:j - i]
+            rs = np.zeros(j - i)
+            _fused_rows(kernel, X, S, pan, B.numpy(), rs, i, j)
+            yield i, B, torch.from_numpy(rs)
         return
     L, R = _Factors(kernel, xc, s, right=False), _Factors(kernel, yc, sy, right=True)
     T1, T2 = (torch.empty(rows, len(y), dtype=x.dtype, device=x.device) for _ in range(2))
-    buf = None if out is not None else torch.empty(rows, len(y), dtype=x.dtype, device=x.device)
     for i in range(0, len(x), rows):
-        j = min(i + rows, len(x)); r = j - i
-        B = out[i:j] if out is not None else buf[:r]
-        yield i, _fast_block(kernel, L, R, i, j, B, T1[:r], T2[:r])
+        j = min(i + rows, len(x))
+        B = out[i:j] if out is not None else buf[:j - i]
+        yield i, _fast_block(kernel, L, R, i, j, B, T1[:j - i], T2[:j - i]), None
 
 def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *, standardize: bool = False,
                         dtype=torch.float64, device=None, block_bytes: int = 2**22, out=None, threads: int | None = None):
@@ -313,7 +502,10 @@ def _stein_matrix(x, score, kernel, y=None, score_y=None, *, standardize=False, 
         K = torch.cat([b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]); rs = K.sum(1)
     else:                                                  # row sums per block, while it is in cache
         K = out if out is not None else torch.empty(shape, dtype=xt.dtype, device=xt.device)
-        rs = torch.cat([b.sum(1) for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
+        if _fused_ok(xt, st, yt, syt) and type(kern) in (IMQ, RBF):   # the whole matrix in one call: threads split its rows
+            c = xt.mean(0)
+            rs = _fused_matrix(kern, xt - c, st, yt - c, syt, K, threads=torch.get_num_threads())
+        else: rs = torch.cat([b.sum(1) if r is None else r for _, b, r in _row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
     if not torch.isfinite(rs.detach()).all(): raise _not_finite()
     return K, (rs if row_sums else None)
 

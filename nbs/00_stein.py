@@ -13,7 +13,7 @@ from nbdev.showdoc import show_doc
 # %%
 #| export
 from __future__ import annotations
-import contextlib, dataclasses, math, numbers, os
+import concurrent.futures, contextlib, dataclasses, math, numbers, os
 from dataclasses import dataclass
 import numpy as np
 import torch
@@ -481,10 +481,23 @@ def _plain_block(kernel, x, s, y, sy):
 # (overflow) is an error, not a silent NaN.
 
 # %% [markdown]
-# **One compiled loop for the elementwise part.** Even six passes move each $n\times m$ block through memory six times. When
-# `numba` is installed (a dependency of the package; wheels exist for the usual platforms), the combine after the products
-# is a single compiled loop that reads the three product blocks once and writes $k_0$ in place; without it (or with
-# `KSRL_NUMBA=0`, or on a GPU) the six torch passes run instead. Both are checked against the plain block below.
+# **Fused: one compiled pass per tile.** The products above have an inner dimension of only $d$ (20 in the benchmark), so
+# each of them is bound by *writing* its $n\times m$ result, and the build writes three such blocks before combining them.
+# When `numba` is installed (a dependency of the package; wheels exist for the usual platforms), the CPU build instead
+# forms the three sums of the boxed formula for each entry while the data for it is in cache, combines them and writes
+# $k_0$ once:
+#
+# $$\lVert x_i-y_j\rVert^2=\sum_l u_l^2,\qquad s_i^\top s_j=\sum_l s_{il}s_{jl},\qquad (s_j-s_i)^\top u=\sum_l (s_{jl}-s_{il})\,u_l,\qquad u=x_i-y_j .$$
+#
+# The columns go in *panels* of $W$ points (the points and scores of a panel transposed into one small contiguous block,
+# so that the loop over the panel's columns is one vector loop); for each row $i$ the loop over coordinates $l$ keeps the
+# three running sums of the panel in L1 cache, four coordinates per pass. Then the combine (the IMQ bracket of the fast
+# build above, or the RBF line) writes the panel's entries of row $i$ and adds them to the row sum in float64. The squared
+# distance is summed from the differences $u=x_i-y_j$, so it has no cancellation at all, even before centring.
+# RBF needs $e^{h}$ for every entry; a library `exp` is a scalar call per entry, so the pass uses its own: $e^h=2^k\,p(r)$ with
+# $k=\mathrm{round}(h/\ln2)$, $r=h-k\ln2$ and $p$ the Taylor polynomial (degree 13 in float64, 7 in float32; checked below
+# against `numpy.exp` to about one ulp). Without numba (or with `KSRL_NUMBA=0`, or on a GPU) the three products and the torch
+# passes above run instead. Both are checked against the plain block below.
 
 # %%
 #| export
@@ -492,27 +505,15 @@ def _plain_block(kernel, x, s, y, sy):
 # such as 1.0 is a float64 in numba and would promote every float32 operation to float64.
 try:
     import numba
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def _imq_combine_loop(B, T1, T2, k3, beta, one, root):
-        "In place: B <- b^(β-1) [b ss + lin + κ3/b] with b = B, lin = T1, ss = T2 (one pass); `root`: β = -1/2."
-        for i in range(B.shape[0]):
-            for j in range(B.shape[1]):
-                b = B[i, j]; rb = one / b
-                br = T2[i, j] * b + T1[i, j] + k3 * rb
-                B[i, j] = math.sqrt(rb) * rb * br if root else b ** (beta - one) * br
-
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def _rbf_combine_loop(B, T1, two_over_ell2):
-        "In place: B <- exp(h) [lin + 2h/ℓ²] with h = -q/2 = B, lin = T1 (one pass)."
-        for i in range(B.shape[0]):
-            for j in range(B.shape[1]):
-                h = B[i, j]
-                B[i, j] = math.exp(h) * (T1[i, j] + two_over_ell2 * h)
+    from numba.core import types as _nbtypes
+    from numba.core.extending import intrinsic as _intrinsic, overload as _overload
+    from llvmlite import ir as _llvm_ir
     HAVE_NUMBA = True
 except ImportError:                                        # numba missing: the torch passes do the same work
     HAVE_NUMBA = False
 _NP_FLOAT = {torch.float64: np.float64, torch.float32: np.float32}
 USE_NUMBA = HAVE_NUMBA and os.environ.get("KSRL_NUMBA", "1") != "0"
+_PANEL = {torch.float64: 256, torch.float32: 512}          # columns per panel: 2·d·W values stay in L1/L2 cache
 
 @contextlib.contextmanager
 def _numba_switch(on: bool):
@@ -521,6 +522,163 @@ def _numba_switch(on: bool):
     old, USE_NUMBA = USE_NUMBA, bool(on) and HAVE_NUMBA
     try: yield
     finally: USE_NUMBA = old
+
+
+# %%
+#| export
+if HAVE_NUMBA:
+    _JIT = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})   # contract: a*b+c may be one FMA
+
+    @_intrinsic
+    def _f64_from_bits(typingctx, i):
+        "The float64 whose IEEE-754 bits are the int64 `i` (an LLVM bitcast: free, and it vectorises)."
+        return _nbtypes.float64(_nbtypes.int64), lambda context, builder, sig, args: builder.bitcast(args[0], _llvm_ir.DoubleType())
+
+    @_intrinsic
+    def _f32_from_bits(typingctx, i):
+        "The float32 whose IEEE-754 bits are the int32 `i`."
+        return _nbtypes.float32(_nbtypes.int32), lambda context, builder, sig, args: builder.bitcast(args[0], _llvm_ir.FloatType())
+
+    @numba.njit(inline="always", **_JIT)
+    def _exp64(h):
+        "exp(h) for h <= 0 in float64 (0 below -745.5, NaN taken as -745.5): 2^k p(r), |r| <= ln2/2, vectorisable."
+        hc = h if h > -745.5 else -745.5
+        kf = np.floor(hc * 1.4426950408889634 + 0.5)         # np.floor stays a float (math.floor gives an int)
+        r = (hc - kf * 0.6931471803691238) - kf * 1.9082149292705877e-10     # ln 2 in two parts: r is exact
+        p = 1.6059043836821613e-10                          # Horner: 1/13!, 1/12!, ..., 1/1!, 1/0!
+        p = p * r + 2.08767569878681e-09
+        p = p * r + 2.505210838544172e-08
+        p = p * r + 2.755731922398589e-07
+        p = p * r + 2.7557319223985893e-06
+        p = p * r + 2.48015873015873e-05
+        p = p * r + 0.0001984126984126984
+        p = p * r + 0.001388888888888889
+        p = p * r + 0.008333333333333333
+        p = p * r + 0.041666666666666664
+        p = p * r + 0.16666666666666666
+        p = p * r + 0.5
+        p = p * r + 1.0
+        p = p * r + 1.0
+        k = np.int64(np.int32(kf))                         # via int32: AVX2 converts doubles to int32 in vectors only
+        k1 = k >> 1                                        # 2^k = 2^k1 · 2^(k-k1): both normal down to k = -1076
+        return p * _f64_from_bits((k1 + 1023) << 52) * _f64_from_bits((k - k1 + 1023) << 52)
+
+    @numba.njit(inline="always", **_JIT)
+    def _exp32(h):
+        "exp(h) for h <= 0 in float32 (0 below -104): 2^k p(r), degree 7."
+        lo = np.float32(-104.0)
+        hc = h if h > lo else lo
+        kf = np.floor(hc * np.float32(1.442695) + np.float32(0.5))
+        r = (hc - kf * np.float32(0.693359375)) + kf * np.float32(2.12194440e-4)
+        p = np.float32(1.9875691e-4)
+        p = p * r + np.float32(1.3981999e-3)
+        p = p * r + np.float32(8.3334519e-3)
+        p = p * r + np.float32(4.1665795e-2)
+        p = p * r + np.float32(1.6666665e-1)
+        p = p * r + np.float32(5.0000001e-1)
+        p = p * r + np.float32(1.0)
+        p = p * r + np.float32(1.0)
+        k = np.int32(kf)
+        k1 = k >> np.int32(1)
+        return p * _f32_from_bits((k1 + np.int32(127)) << np.int32(23)) * _f32_from_bits((k - k1 + np.int32(127)) << np.int32(23))
+
+    def _vexp(h): return math.exp(h)                       # typed below: _exp64 or _exp32 by the argument's type
+
+    @_overload(_vexp, jit_options=dict(inline="always", **_JIT))
+    def _vexp_typed(h):
+        if isinstance(h, _nbtypes.Float) and h.bitwidth == 32: return lambda h: _exp32(h)
+        return lambda h: _exp64(h)
+
+    @numba.njit(**_JIT)
+    def _panel_sums(X, S, P, i, Q, A, B):
+        "For row i against one panel P (d, 2, W) of transposed points (P[:, 0]) and scores (P[:, 1]): Q = |u|², A = s_i.s_j, B = (s_j - s_i).u, u = x_i - y_j."
+        d, W = X.shape[1], P.shape[2]
+        for j in range(W):
+            Q[j] = 0
+            A[j] = 0
+            B[j] = 0
+        t = 0
+        while t + 3 < d:                                   # four coordinates per pass over the sums
+            xa, xb, xc, xd = X[i, t], X[i, t + 1], X[i, t + 2], X[i, t + 3]
+            sa, sb, sc, sd = S[i, t], S[i, t + 1], S[i, t + 2], S[i, t + 3]
+            for j in range(W):
+                ua, ub, uc, ud = xa - P[t, 0, j], xb - P[t + 1, 0, j], xc - P[t + 2, 0, j], xd - P[t + 3, 0, j]
+                za, zb, zc, zd = P[t, 1, j], P[t + 1, 1, j], P[t + 2, 1, j], P[t + 3, 1, j]
+                q = Q[j] + ua * ua                         # chains of fused multiply-adds
+                q += ub * ub
+                q += uc * uc
+                Q[j] = q + ud * ud
+                a = A[j] + sa * za
+                a += sb * zb
+                a += sc * zc
+                A[j] = a + sd * zd
+                b = B[j] + (za - sa) * ua
+                b += (zb - sb) * ub
+                b += (zc - sc) * uc
+                B[j] = b + (zd - sd) * ud
+            t += 4
+        while t < d:
+            xa, sa = X[i, t], S[i, t]
+            for j in range(W):
+                ua, za = xa - P[t, 0, j], P[t, 1, j]
+                Q[j] += ua * ua
+                A[j] += sa * za
+                B[j] += (za - sa) * ua
+            t += 1
+
+    @numba.njit(nogil=True, error_model="numpy", fastmath=True)
+    def _sum64(R, w):
+        "Σ R[:w] in float64 (reassociated, so it vectorises; the order is fixed by w, so the result is reproducible)."
+        acc = 0.0
+        for j in range(w): acc += R[j]
+        return acc
+
+    @numba.njit(**_JIT)
+    def _imq_combine(Q, A, B, o, R, w, write, c2, inv_ell2, k1, k2, k3, beta, one, root):
+        "R[:w] (and o[:w] if `write`) <- b^(β-1) [b A + κ1 B + κ2 + κ3/b], b = c² + Q/ℓ² (the fast build's bracket)."
+        if root:                                           # β = -1/2: b^(-3/2) = sqrt(1/b)/b; one loop per case, so each vectorises
+            for j in range(w):
+                b = c2 + Q[j] * inv_ell2
+                rb = one / b
+                R[j] = math.sqrt(rb) * rb * (A[j] * b + k1 * B[j] + k2 + k3 * rb)
+        else:
+            for j in range(w):
+                b = c2 + Q[j] * inv_ell2
+                R[j] = b ** (beta - one) * (A[j] * b + k1 * B[j] + k2 + k3 / b)
+        if write:
+            for j in range(w): o[j] = R[j]
+
+    @numba.njit(**_JIT)
+    def _rbf_combine(Q, A, B, o, R, w, write, inv_ell2, dl, half):
+        "R[:w] (and o[:w] if `write`) <- e^h [A - B/ℓ² + d/ℓ² + 2h/ℓ²], h = -Q/(2ℓ²)."
+        for j in range(w):
+            h = -(Q[j] * inv_ell2) * half
+            R[j] = _vexp(h) * (A[j] - B[j] * inv_ell2 + dl + (h + h) * inv_ell2)
+        if write:
+            for j in range(w): o[j] = R[j]
+
+    @numba.njit(**_JIT)
+    def _tiles(X, S, PAN, out, rs, i0, i1, imq, consts, mode):
+        """Rows i0:i1 of the Stein kernel matrix into out[i - i0] and their float64 sums into rs[i - i0] (added); `consts`:
+        (c², 1/ℓ², κ1, κ2, κ3, β, 1, β == -1/2) for IMQ, (1/ℓ², d/ℓ², 1/2, 0, 0, 0, 1, False) for RBF (one tuple type for both).
+        `mode` (the benchmark's split): 0 the build; 1 only the sums; 2 only the combine (no sums, no writes); 3 only the writes."""
+        W, m = PAN.shape[3], out.shape[1]
+        Q, A, B = np.ones(W, X.dtype), np.ones(W, X.dtype), np.ones(W, X.dtype)
+        R = np.zeros(W, X.dtype)
+        for p in range(PAN.shape[0]):
+            j0 = p * W
+            w = min(m, j0 + W) - j0
+            for i in range(i0, i1):
+                o = out[i - i0, j0:j0 + w]
+                if mode == 0 or mode == 1: _panel_sums(X, S, PAN[p], i, Q, A, B)
+                if mode == 1:
+                    rs[i - i0] += Q[0] + A[0] + B[0]      # keeps the sums alive
+                    continue
+                if mode == 3:
+                    for j in range(w): o[j] = R[j]
+                elif imq: _imq_combine(Q, A, B, o, R, w, mode == 0, *consts)
+                else: _rbf_combine(Q, A, B, o, R, w, mode == 0, consts[0], consts[1], consts[2])
+                rs[i - i0] += _sum64(R, w)
 
 
 # %%
@@ -549,15 +707,11 @@ class _Factors:
 
 def _fast_block(kernel, L, R, i, j, B, T1, T2):
     "k0 of left rows i:j against all right columns, written into B (rows j-i); T1, T2 scratch of B's shape."
-    fused = USE_NUMBA and B.device.type == "cpu" and B.dtype in _NP_FLOAT
     if L.kind == "imq":
         torch.mm(L.q[i:j], R.q, out=B)                    # b = c² + q
         torch.mm(L.lin[i:j], R.lin, out=T1)               # κ1 (s_y - s_x).u + κ2
         torch.mm(L.s[i:j], R.s, out=T2)                   # s_x . s_y
         k3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
-        if fused:
-            dt = _NP_FLOAT[B.dtype]
-            _imq_combine_loop(B.numpy(), T1.numpy(), T2.numpy(), dt(k3), dt(kernel.beta), dt(1), kernel.beta == -0.5); return B
         T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
         torch.reciprocal(B, out=T1)                       # 1/b
         T2.add_(T1, alpha=k3)                             # the bracket
@@ -567,10 +721,49 @@ def _fast_block(kernel, L, R, i, j, B, T1, T2):
     else:
         torch.mm(L.q[i:j], R.q, out=B)                    # h = -q/2
         torch.mm(L.lin[i:j], R.lin, out=T1)               # s_x.s_y - (s_y - s_x).u/ℓ² + d/ℓ²
-        if fused: _rbf_combine_loop(B.numpy(), T1.numpy(), _NP_FLOAT[B.dtype](2 / kernel.lengthscale ** 2)); return B
         T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - q/ℓ²
         B.exp_().mul_(T1)
     return B
+
+
+# %%
+#| export
+def _fused_ok(*ts) -> bool:
+    "Whether the fused compiled build applies: numba on, CPU float64/float32 tensors, no gradient wanted."
+    return USE_NUMBA and all(t.device.type == "cpu" and t.dtype in _NP_FLOAT for t in ts) and not _needs_grad(*ts)
+
+def _panels(y, sy, width=None):
+    "The panels of the fused build: (ceil(m/W), d, 2, W) with [p, :, 0] = y[pW:(p+1)W].T and [p, :, 1] the scores, zero-padded."
+    m, d = y.shape
+    W = width or _PANEL[y.dtype]
+    P = -(-m // W)
+    pad = torch.zeros(P * W, 2, d, dtype=y.dtype)
+    pad[:m, 0], pad[:m, 1] = y, sy
+    return pad.view(P, W, 2, d).permute(0, 3, 2, 1).contiguous().numpy()
+
+def _fused_rows(kernel, X, S, pan, out, rs, i0, i1, mode=0):
+    "Rows i0:i1 of k0 into out (numpy, row i at out[i - i0]) and their sums added into rs (float64): one compiled pass."
+    dt = X.dtype.type                                      # np.float64 or np.float32: the constants' type
+    ell2, d = float(kernel.lengthscale) ** 2, X.shape[1]
+    if type(kernel) is IMQ:
+        be, c2 = float(kernel.beta), float(kernel.c) ** 2
+        k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
+        consts = tuple(dt(v) for v in (c2, 1 / ell2, k1, k2, k3, be, 1.0)) + (be == -0.5,)
+    else: consts = tuple(dt(v) for v in (1 / ell2, d / ell2, 0.5, 0, 0, 0, 1.0)) + (False,)
+    _tiles(X, S, pan, out, rs, i0, i1, type(kernel) is IMQ, consts, mode)
+
+def _fused_matrix(kernel, xc, s, yc, sy, out, threads=1, mode=0):
+    "k0 of all rows of (xc, s) against (yc, sy), centred, into `out` (torch); float64 row sums. `threads` split the rows."
+    X, S, O = xc.contiguous().numpy(), s.contiguous().numpy(), out.numpy()
+    pan = _panels(yc, sy)
+    rs = np.zeros(len(X))
+    if threads <= 1 or len(X) < 2 * 64:
+        _fused_rows(kernel, X, S, pan, O, rs, 0, len(X), mode)
+    else:                                                  # the loops release the GIL: threads take 64-row tiles
+        starts = range(0, len(X), 64)
+        def tile(i): _fused_rows(kernel, X, S, pan, O[i:i + 64], rs[i:i + 64], i, min(i + 64, len(X)), mode)
+        with concurrent.futures.ThreadPoolExecutor(threads) as pool: list(pool.map(tile, starts))
+    return torch.from_numpy(rs)
 
 
 # %% [markdown]
@@ -601,20 +794,33 @@ def _needs_grad(*ts): return torch.is_grad_enabled() and any(t.requires_grad for
 
 def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
     "Yield (start, block): k0 of rows start:start+len(block) of x against all of y (y = x by default), centred; `block` may be a reused buffer (or rows of `out`)."
+    for i, block, _ in _row_blocks(kernel, x, s, y, sy, block_bytes, out): yield i, block
+
+def _row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
+    "As `stein_row_blocks`, yielding (start, block, float64 row sums of the block or None): the fused pass sums rows as it writes them."
     y, sy = (x, s) if y is None else (y, sy)
     c = x.detach().mean(0)
     xc, yc = x - c, y - c
     rows = max(1, min(len(x), block_bytes // (len(y) * x.element_size())))
     if _needs_grad(x, s, y, sy) or type(kernel) not in (IMQ, RBF):
-        for i in range(0, len(x), rows): yield i, _plain_block(kernel, xc[i:i + rows], s[i:i + rows], yc, sy)
+        for i in range(0, len(x), rows): yield i, _plain_block(kernel, xc[i:i + rows], s[i:i + rows], yc, sy), None
+        return
+    buf = None if out is not None else torch.empty(rows, len(y), dtype=x.dtype, device=x.device)
+    if _fused_ok(x, s, y, sy):                             # one compiled pass per block
+        X, S, pan = xc.contiguous().numpy(), s.contiguous().numpy(), _panels(yc, sy)
+        for i in range(0, len(x), rows):
+            j = min(i + rows, len(x))
+            B = out[i:j] if out is not None else buf[:j - i]
+            rs = np.zeros(j - i)
+            _fused_rows(kernel, X, S, pan, B.numpy(), rs, i, j)
+            yield i, B, torch.from_numpy(rs)
         return
     L, R = _Factors(kernel, xc, s, right=False), _Factors(kernel, yc, sy, right=True)
     T1, T2 = (torch.empty(rows, len(y), dtype=x.dtype, device=x.device) for _ in range(2))
-    buf = None if out is not None else torch.empty(rows, len(y), dtype=x.dtype, device=x.device)
     for i in range(0, len(x), rows):
-        j = min(i + rows, len(x)); r = j - i
-        B = out[i:j] if out is not None else buf[:r]
-        yield i, _fast_block(kernel, L, R, i, j, B, T1[:r], T2[:r])
+        j = min(i + rows, len(x))
+        B = out[i:j] if out is not None else buf[:j - i]
+        yield i, _fast_block(kernel, L, R, i, j, B, T1[:j - i], T2[:j - i]), None
 
 def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *, standardize: bool = False,
                         dtype=torch.float64, device=None, block_bytes: int = 2**22, out=None, threads: int | None = None):
@@ -643,7 +849,10 @@ def _stein_matrix(x, score, kernel, y=None, score_y=None, *, standardize=False, 
         K = torch.cat([b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]); rs = K.sum(1)
     else:                                                  # row sums per block, while it is in cache
         K = out if out is not None else torch.empty(shape, dtype=xt.dtype, device=xt.device)
-        rs = torch.cat([b.sum(1) for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
+        if _fused_ok(xt, st, yt, syt) and type(kern) in (IMQ, RBF):   # the whole matrix in one call: threads split its rows
+            c = xt.mean(0)
+            rs = _fused_matrix(kern, xt - c, st, yt - c, syt, K, threads=torch.get_num_threads())
+        else: rs = torch.cat([b.sum(1) if r is None else r for _, b, r in _row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
     if not torch.isfinite(rs.detach()).all(): raise _not_finite()
     return K, (rs if row_sums else None)
 
@@ -705,35 +914,95 @@ for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), IMQ(beta=-0.9, lengt
         K32 = stein_kernel_matrix(X, S, kern, Y, SY, dtype=torch.float32)
         assert K32.dtype == torch.float32 and (K32.double() - ref).abs().max() < 1e-4 * ref.abs().max()
 check_matrix()
-if HAVE_NUMBA:                                             # the compiled loop and the torch passes agree
-    X, S = (torch.from_numpy(gf.normal(size=(40, 3))) for _ in range(2))
-    for kern in (IMQ(), IMQ(beta=-0.3, lengthscale=0.8), RBF(lengthscale=1.2)):
-        for dt in (torch.float64, torch.float32):
-            with _numba_switch(True): K_loop = stein_kernel_matrix(X, S, kern, dtype=dt)
-            with _numba_switch(False): K_torch = stein_kernel_matrix(X, S, kern, dtype=dt)
-            torch.testing.assert_close(K_loop, K_torch, rtol=1e-10 if dt == torch.float64 else 1e-5, atol=1e-6 if dt == torch.float32 else 1e-12)
-print("compiled loop (numba):", "used" if USE_NUMBA else "not available: the torch passes are used")
+
 
 # %% [markdown]
-# **Shifts.** A common shift of the points (scores unchanged) must not change $k_0$. Measured at shifts up to $10^8$ in float64 and
-# $10^3$ in float32, against the unshifted float64 matrix:
+# **The fused pass against the textbook formula.** The same kind of check for the compiled pass, against the boxed formula
+# evaluated pair by pair with broadcasting (`stein_kernel`: differences, no products, no rearrangement), with the compiled
+# pass on and off (`_numba_switch`, as `KSRL_NUMBA=0` does): every kernel setting, float64 and float32 (float32 against the
+# formula evaluated in float64 on the same float32 inputs), column counts below, at and above a panel's width and
+# dimensions that are not a multiple of four (the remainder loop), and the float64 row sums the pass returns:
+
+# %%
+def textbook(kern, x, s, y, sy):
+    "The boxed formula for every pair, by broadcasting, in float64."
+    x, s, y, sy = (t.double() for t in (x, s, y, sy))
+    return stein_kernel(kern, x[:, None], y[None], s[:, None], sy[None])
+
+gf2 = np.random.default_rng(15)
+settings = [IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), IMQ(c=2.0, beta=-0.9, lengthscale=0.3), IMQ(beta=-0.5, lengthscale=3.0),
+            RBF(), RBF(lengthscale=0.4), RBF(lengthscale=2.5)]
+worst = {}
+for kern in settings:
+    for n, m, d in ((5, 3, 1), (9, 256, 3), (17, 513, 6), (6, 1100, 23)):
+        X, S, Y, SY = (torch.from_numpy(gf2.normal(size=(k, d)) * 1.3 + 0.5) for k in (n, n, m, m))
+        for dt in (torch.float64, torch.float32):
+            Xd, Sd, Yd, SYd = (t.to(dt) for t in (X, S, Y, SY))
+            ref = textbook(kern, Xd, Sd, Yd, SYd)
+            for on in (True, False):
+                with _numba_switch(on):
+                    K, rs = _stein_matrix(Xd, Sd, kern, Yd, SYd, dtype=dt, row_sums=True)
+                    blocks = torch.cat([b.clone() for _, b in stein_row_blocks(kern, Xd, Sd, Yd, SYd, block_bytes=1)])
+                err = float((K.double() - ref).abs().max() / ref.abs().max())
+                worst[str(dt)[6:], on] = max(worst.get((str(dt)[6:], on), 0.0), err)
+                tol = 1e-12 if dt == torch.float64 else 2e-5
+                assert K.dtype == dt and err < tol, (kern, n, m, d, dt, on, err)
+                torch.testing.assert_close(blocks, K, rtol=0, atol=tol * float(ref.abs().max()))
+                torch.testing.assert_close(rs.double(), K.double().sum(1), rtol=1e-6 if dt == torch.float32 else 1e-12, atol=1e-9)
+print("compiled pass (numba):", "used" if USE_NUMBA else "not available: the torch passes are used")
+print("worst |K - formula| / max |formula|:", {f"{dt}, {'compiled' if on else 'torch passes'}": f"{v:.1e}" for (dt, on), v in worst.items()})
+
+# %% [markdown]
+# The pass's own `exp` against `numpy.exp`, over the whole range it meets ($h=-q/2\le0$, down to underflow), in units of
+# the result's last place:
+
+# %%
+if HAVE_NUMBA:
+    @numba.njit
+    def _exp_all(h, out):
+        for i in range(len(h)): out[i] = _vexp(h[i])
+        return out
+    hs = -np.concatenate([np.linspace(0, 1, 1001), np.geomspace(1e-300, 800.0, 20001), [np.inf]])
+    for dt, lo in ((np.float64, 1e-300), (np.float32, 1e-37)):
+        h = hs.astype(dt)
+        got, ref = _exp_all(h, np.empty_like(h)).astype(np.float64), np.exp(h.astype(np.float64))
+        normal = ref > lo
+        ulps = np.abs(got - ref)[normal] / (np.spacing(ref[normal].astype(dt)).astype(np.float64))
+        print(f"{dt.__name__}: largest error {ulps.max():.2f} ulp; below the normal range {np.abs(got - ref)[~normal].max():.1e} absolute")
+        assert ulps.max() < 2 and np.abs(got - ref)[~normal].max() < 2 * lo
+
+# %% [markdown]
+# **Shifts.** A common shift of the points (scores unchanged) must not change $k_0$. Measured for both kernels, with the
+# compiled pass and with the torch passes, on a square matrix and on a cross block against 200 other points, at shifts up
+# to $10^8$ in float64 and $10^3$ in float32, against the unshifted float64 matrix:
 
 # %%
 gs = np.random.default_rng(6)
 x0 = gs.normal(size=(300, 5)); s0 = -x0
-K_ref = stein_kernel_matrix(x0, s0)
+y0 = gs.normal(size=(200, 5)) * 1.5; sy0 = -y0
 shift_err = {}
-for dt, shifts in ((torch.float64, (1e2, 1e4, 1e6, 1e8)), (torch.float32, (0.0, 1e1, 1e2, 1e3))):
-    for sh in shifts:
-        K_sh = stein_kernel_matrix(torch.from_numpy(x0 + sh).to(dt), torch.from_numpy(s0).to(dt), dtype=dt).double().numpy()
-        shift_err[str(dt).split(".")[1], sh] = float(np.abs(K_sh - K_ref).max() / np.abs(K_ref).max())
-print("max |K(x + shift) - K(x)| / max |K(x)|:", {k: f"{v:.1e}" for k, v in shift_err.items()})
-assert all(v < 1e-8 for (dt, sh), v in shift_err.items() if dt == "float64" and sh <= 1e6)
-assert all(v < 1e-3 for (dt, sh), v in shift_err.items() if dt == "float32")
+for kern in (IMQ(), RBF(lengthscale=1.5)):
+    K_ref, C_ref = stein_kernel_matrix(x0, s0, kern), stein_kernel_matrix(x0, s0, kern, y0, sy0)
+    for on in (True, False):
+        for dt, shifts in ((torch.float64, (1e2, 1e4, 1e6, 1e8)), (torch.float32, (0.0, 1e1, 1e2, 1e3))):
+            T = lambda a: torch.from_numpy(a).to(dt)
+            for sh in shifts:
+                with _numba_switch(on):
+                    K_sh = stein_kernel_matrix(T(x0 + sh), T(s0), kern, dtype=dt).double().numpy()
+                    C_sh = stein_kernel_matrix(T(x0 + sh), T(s0), kern, T(y0 + sh), T(sy0), dtype=dt).double().numpy()
+                key = (type(kern).__name__, "compiled" if on else "torch", str(dt)[6:], sh)
+                shift_err[key] = max(float(np.abs(K_sh - K_ref).max() / np.abs(K_ref).max()),
+                                     float(np.abs(C_sh - C_ref).max() / np.abs(C_ref).max()))
+for kern_name in ("IMQ", "RBF"):
+    print(f"{kern_name}: max |K(x + shift) - K(x)| / max |K(x)|:",
+          {f"{p} {dt} {sh:g}": f"{v:.0e}" for (k, p, dt, sh), v in shift_err.items() if k == kern_name})
+assert all(v < 1e-8 for (k, p, dt, sh), v in shift_err.items() if dt == "float64" and sh <= 1e6)
+assert all(v < 1e-3 for (k, p, dt, sh), v in shift_err.items() if dt == "float32")
 
 # %% [markdown]
 # At a shift of $10^8$ the float64 input itself carries only about $10^{-8}$ of absolute resolution per coordinate, which bounds
-# what any method can recover; the remaining error is that of the input, not of the expansion.
+# what any method can recover; the remaining error is that of the input, not of the expansion (or of the compiled pass,
+# which needs no centring for its distances but keeps it, so that both paths see the same inputs).
 #
 # **Gradients.** With inputs that require grad the build takes the plain, out-of-place path, so $k_0$ (and the KSD of `01_core`)
 # can be a loss; `torch.autograd.gradcheck` compares its gradients in $x$, the scores and $y$ with finite differences:
@@ -751,7 +1020,7 @@ for kern in (IMQ(), IMQ(beta=-0.3, lengthscale=1.4), RBF(lengthscale=0.8)):
 # %%
 buf = torch.empty(300, 300, dtype=torch.float64)
 assert stein_kernel_matrix(torch.from_numpy(x0), torch.from_numpy(s0), out=buf) is buf
-np.testing.assert_array_equal(buf.numpy(), K_ref)
+np.testing.assert_array_equal(buf.numpy(), stein_kernel_matrix(x0, s0))
 with pytest.raises(ValueError, match="`out` must be a contiguous torch tensor of shape"): stein_kernel_matrix(torch.from_numpy(x0), torch.from_numpy(s0), out=buf[:10])
 
 # %% [markdown]
@@ -779,7 +1048,12 @@ with pytest.raises(ValueError, match="`device` 'cuda' is not available") if not 
     stein_kernel_matrix(x, -x, device="cuda")
 with pytest.raises(ValueError, match="`c`"): IMQ(c=1e200)
 with pytest.raises(ValueError, match="`beta`"): IMQ(beta=-1e200)
-with pytest.raises(ValueError, match="overflowed"): stein_kernel_matrix(x * 1e160, -x * 1e160)   # overflow is an error, never NaN
+for on in (True, False):                                   # overflow is an error, never NaN: compiled pass and torch passes
+    for kern in (IMQ(), IMQ(beta=-0.3), RBF()):
+        with _numba_switch(on):
+            with pytest.raises(ValueError, match="overflowed"): stein_kernel_matrix(x * 1e160, -x * 1e160, kern)
+            with pytest.raises(ValueError, match="overflowed"): stein_kernel_matrix(x * 1e20, -x * 1e20, kern, dtype=torch.float32)
+            with pytest.raises(ValueError, match="overflowed"): stein_kernel_matrix(x, -x * 1e300, kern, x * 1e160, -x)
 # numpy layouts numpy users have: reversed views, big-endian, longdouble (computed in float64)
 np.testing.assert_allclose(stein_kernel_matrix(x[::-1], -x[::-1]), K[::-1, ::-1], rtol=1e-12)
 np.testing.assert_allclose(stein_kernel_matrix(x.astype(">f8"), (-x).astype(">f8")), K, rtol=1e-12)

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from ksrl.stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
                         stein_row_blocks, prepare, as_points_and_scores, _is_real, thread_limit, _needs_grad, _not_finite,
-                        _stein_matrix, _Factors, _fast_block, _plain_block, HAVE_NUMBA)
+                        _stein_matrix, _row_blocks, _Factors, _fast_block, _plain_block, HAVE_NUMBA)
 from ksrl import stein as _stein                  # read `_stein.USE_NUMBA` at call time (KSRL_NUMBA=0, tests)
 if HAVE_NUMBA: import numba
 
@@ -346,8 +346,9 @@ def _thin_lean(kern, xt, st, eps, min_size, block_bytes=2**26):
     n = len(xt)
     r, diag = torch.empty(n, dtype=torch.float64), torch.empty(n, dtype=torch.float64)
     with torch.inference_mode():
-        for i, block in stein_row_blocks(kern, xt, st, block_bytes=block_bytes):
-            r[i:i + len(block)] = block.sum(1); diag[i:i + len(block)] = block.diagonal(offset=i)
+        for i, block, rs in _row_blocks(kern, xt, st, block_bytes=block_bytes):   # the full build's row sums, exactly
+            r[i:i + len(block)] = block.sum(1) if rs is None else rs
+            diag[i:i + len(block)] = block.diagonal(offset=i)
         gain = 2 * r - diag
         if not torch.isfinite(gain).all(): raise _not_finite()
         gain, total, size = _removals(gain, r.sum().item(), n, _row_function(kern, xt, st), eps, min_size, 1e-9 * float(diag.abs().max()))
