@@ -886,8 +886,11 @@ def floor_sweep_table(root, last: int = 3) -> list[dict]:
         cfg, rows = json.loads((d / "config.json").read_text())["config"], read_metrics(d)
         key = (cfg["algo"], cfg["thin"]["floor_c"] if cfg["algo"] != "mpc-psrl" else None, cfg["thin"]["alpha"] if cfg["algo"] != "mpc-psrl" else None)
         groups.setdefault(key, []).append(dict(size=rows[-1]["dictionary_size"], ret=last_return(rows, last),
-                                               episodes=len(rows) - 1, wall=sum(r["wall_s"] for r in rows)))
+                                               episodes=len(rows) - 1, wall=sum(r["wall_s"] for r in rows),
+                                               mean_ret=mean_return(rows), first=first_at(rows, THRESHOLDS[cfg["env"]])))
     return [dict(algo=a, c=c, alpha=al, seeds=len(v), size=float(np.mean([x["size"] for x in v])), ret=float(np.mean([x["ret"] for x in v])),
+                 mean_ret=float(np.mean([x["mean_ret"] for x in v])),
+                 first_at=float(np.nanmean([x["first"] for x in v])) if any(not math.isnan(x["first"]) for x in v) else math.nan,
                  ret_min=float(min(x["ret"] for x in v)), ret_max=float(max(x["ret"] for x in v)),
                  episodes=min(x["episodes"] for x in v), wall=float(np.mean([x["wall"] for x in v])))
             for (a, c, al), v in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0, kv[0][2] or 0))]
@@ -939,8 +942,12 @@ def env_table(roots) -> list[dict]:
             runs = [read_metrics(d) for d in dirs]
             lastret = [last_return(rows, last) for rows in runs]
             tot = lambda key: float(np.mean([sum(r[key] for r in rows) for rows in runs]))
+            env_ = task.split("-")[0]
             out.append(dict(task=task, algo=algo, seeds=len(runs), episodes=min(len(r) for r in runs) - 1, last=last,
                             ret=float(np.mean(lastret)), ret_min=min(lastret), target=target,
+                            mean_ret=float(np.mean([mean_return(r) for r in runs])),
+                            first_at=float(np.nanmean([first_at(r, THRESHOLDS[env_]) for r in runs]))
+                            if any(not math.isnan(first_at(r, THRESHOLDS[env_])) for r in runs) else math.nan,
                             met=None if target is None else bool(np.mean(lastret) >= target),
                             size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
                             plan_s=tot("plan_s"), train_s=tot("train_s"), thin_s=tot("thin_s"), wall_s=tot("wall_s")))
@@ -948,13 +955,13 @@ def env_table(roots) -> list[dict]:
 
 def format_env_table(rows) -> str:
     head = (f"{'task':40} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
-            f"{'final |D|':>9} {'plan s':>7} {'train s':>7} {'thin s':>6} {'wall min':>8}")
+            f"{'mean, all':>9} {'first at':>8} {'final |D|':>9} {'plan s':>7} {'train s':>7} {'thin s':>6} {'wall min':>8}")
     lines = [head]
     for r in rows:
         tgt = "" if r["target"] is None else f"{r['target']:g}"
         met = "" if r["met"] is None else ("yes" if r["met"] else "NO")
         lines.append(f"{r['task']:40} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
-                     f"{tgt:>7} {met:>4} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
+                     f"{tgt:>7} {met:>4} {r['mean_ret']:9.1f} {r['first_at']:8.1f} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
     return "\n".join(lines)
 
 # %% ../nbs/06_agent.ipynb #6fea9277

@@ -45,7 +45,8 @@ from ksrl.envs import ENVS, make_env
 #
 # This notebook builds, in order: the conjugate BLR (checked against the closed form, against least squares, against
 # its own samples), the network (normalised inputs and outputs, minibatch Adam), the two together as `NeuralBLR`,
-# and `NeuralBLR` as a dynamics model and as a learned reward model; then measures the one-step and 30-step prediction
+# and `NeuralBLR` as a dynamics model and as a learned reward model; shows what the BLR draws with fewer points than
+# features; then measures the one-step and 30-step prediction
 # error of the dynamics model on held-out transitions of each of the four environments.
 
 # %% [markdown]
@@ -67,8 +68,10 @@ from ksrl.envs import ENVS, make_env
 # $\mu_j = V\operatorname{diag}\big(1/(\lambda_i+\sigma_j^2/\tau^2)\big)V^\top Z^\top y_j$: $O(np^2 + p^3)$ once, then $O(p^2)$ per output,
 # and a posterior sample is $\mu_j + V\operatorname{diag}(\sqrt{c_{ij}})\,\xi$, $\xi\sim N(0,I)$.
 #
-# **The noise variance.** MPC-PSRL fixed $\sigma^2$ at $10^{-6}$–$10^{-8}$ while the environments' true noise std is
-# $0.01$: a posterior that sure of itself hardly explores. Here $\sigma^2$ is a hyperparameter, and `noise_var=None`
+# **The noise variance.** MPC-PSRL's public run scripts fix it per task: on the reacher $\sigma^2=10^{-8}$ (prior variance
+# $10^{-6}$), a posterior that sure of itself hardly explores; on cart-pole $\sigma^2=0.01^2$ on the raw $\Delta s$ — the
+# environments' true noise, $N(0,0.01^2)$ per state component (the paper writes $N(0, 0.01)$; its code uses 0.01 as the
+# standard deviation) — and its `predict` adds that noise to the rollouts. Here $\sigma^2$ is a hyperparameter, and `noise_var=None`
 # estimates it per output from the data by the **evidence (type-II maximum likelihood) fixed point** for the noise with
 # the prior held fixed (MacKay 1992; Bishop, *PRML* §3.5.2):
 #
@@ -498,6 +501,9 @@ class NeuralBLR:
 # %%
 show_doc(NeuralBLR.predict)
 
+# %%
+show_doc(NeuralBLR.constant_outputs)
+
 # %% [markdown]
 # `noise_scale` multiplies the noise variance and the posterior is recomputed with it (the BLR's posterior depends on
 # $\sigma^2$), so a scaled model is the exact conjugate posterior for the scaled noise. Check: `NeuralBLR.predict` is the
@@ -528,9 +534,11 @@ assert mdl.train_loss < 0.1
 # (`06_agent`). `log_prob` is the same density as a differentiable torch function of $(s,a,s')$, for the paper-literal
 # score in every coordinate of $h=(s,a,s')$ by autograd.
 #
-# The **learned reward** (the paper's runs "without oracle rewards") is a `NeuralBLR` on $x=(s,a,s')\mapsto r$. The four
-# rewards of `03_envs` are functions of $(a, s')$, so a model that sees $s'$ can represent them exactly; the agent
-# samples it once per episode like the dynamics (MPC-PSRL learned $r(s,a)$ instead; with a reward on the next state that
+# The **learned reward** (the paper's runs "without oracle rewards") is a `NeuralBLR` on $x=(s,a,s')\mapsto r$. The
+# pendulum's, the reacher's and the pusher's rewards, and cart-pole's shaped planning reward, are smooth functions of
+# $(a, s')$, so a model that sees $s'$ can represent them; cart-pole's *environment* reward is not: it is 1 until the pole
+# first leaves its bounds and 0 for the rest of the episode (absorbing), which depends on the history, not on $s'$ alone, and
+# jumps at the bounds. The agent samples the reward model once per episode like the dynamics (MPC-PSRL learned $r(s,a)$ instead; with a reward on the next state that
 # would have to average over the transition noise).
 
 # %%
@@ -664,6 +672,80 @@ assert (r_free < -0.5).any() and (r_free > 0.8).any() and r_clip.min() >= -0.5 a
 for bad in [(1.0, 0.0), (0.0, math.inf), "ab", 3]:
     try: rm.reward_sampler(bounds=bad); raise AssertionError(bad)
     except (TypeError, ValueError) as e: assert "bounds" in str(e)
+
+# %% [markdown]
+# ## Fewer points than features
+#
+# A network of 200 hidden units gives $p=201$ features (with the bias). Early in a run — and for a small dictionary — the BLR
+# sees fewer points than that. What does its posterior draw then?
+#
+# With $n<p$, $Z^\top Z=V\Lambda V^\top$ has at least $p-n$ zero eigenvalues. In those directions
+# $c_i=1/(\lambda_i/\sigma^2+1/\tau^2)=\tau^2$ and $\mu$ has no component: **the posterior is the prior** on the null space of $Z$.
+# A draw $\beta=\mu+V\operatorname{diag}(\sqrt c)\,\xi$ therefore predicts, at a new input with features $z$,
+#
+# $$z^\top\beta \;=\; z_\parallel^\top\beta + z_\perp^\top\beta,\qquad \operatorname{Var}(z_\perp^\top\beta)=\tau^2\lVert z_\perp\rVert^2,$$
+#
+# where $z_\perp$ is the part of $z$ outside the span of the data's features. Two more things happen at the same time:
+#
+# * *the noise estimate loses its footing.* The fixed point divides the residual by $n-\gamma$, the degrees of freedom the
+#   fit leaves; with more parameters than points the features can nearly interpolate, $\gamma\to n$ and the estimate rests on
+#   almost nothing. For an output the features fit exactly — one that does not move at all — the residual is 0 and the
+#   estimate runs down to its floor (`min_noise_var` $=10^{-10}$): the posterior is then certain in the spanned directions and
+#   as wide as the prior in the others;
+# * *an output that never moves* (a reacher's goal coordinates, a pusher's object before the arm touches it) has
+#   $\operatorname{std}=0$, so its standardisation keeps $y_{\rm std}=1$ and the prior $N(0,\tau^2)$ acts in **original units**:
+#   each sampled model moves the goal by $\tau\lVert z_\perp\rVert$ per step.
+#
+# The fixes, used by the agents: an output that is constant in the data is **predicted as the constant it is** (its weights
+# pinned to exactly 0, `NeuralBLR.constant_outputs`); and KSRL's dictionary is never smaller than the feature count
+# (`ThinConfig.feature_floor`, `06_agent`), so that every sampled model is conditioned on at least as many points as it has
+# weights. Checks on random features: the posterior on the null space equals the prior, the noise estimate hits its floor,
+# and the epistemic variance at a new input is $\tau^2\lVert z_\perp\rVert^2$ up to the pinned part:
+
+# %%
+gq = np.random.default_rng(11)
+n_few, p_many = 30, 64
+Zf = torch.from_numpy(gq.normal(size=(n_few, p_many)) / math.sqrt(p_many))
+Yf = torch.from_numpy(np.c_[gq.normal(size=(n_few, 2)), np.zeros(n_few)])       # two outputs that move, one that does not
+few = BayesianLinearRegression(prior_var=1.0).fit(Zf, Yf)
+null = few.lam < 1e-9 * few.lam.max()
+print(f"n = {n_few} points, p = {p_many} features: {int(null.sum())} null directions; "
+      f"estimated noise variances {[f'{v:.3g}' for v in few.noise.tolist()]}")
+assert int(null.sum()) == p_many - n_few and few.noise[2] == few.min_noise_var          # the constant output: at the floor
+torch.testing.assert_close(few.cdiag[null], torch.ones_like(few.cdiag[null]), rtol=1e-4, atol=0)            # prior variance τ² = 1 there
+znew = torch.from_numpy(gq.normal(size=(200, p_many)) / math.sqrt(p_many))
+P = Zf.T @ torch.linalg.pinv(Zf.T)                                                                         # projector on the data's span
+perp2 = ((znew - znew @ P) ** 2).sum(1)
+torch.testing.assert_close(few.epistemic_var(znew)[:, 2], perp2, rtol=1e-4, atol=1e-8)   # the output whose noise hit the floor
+print(f"epistemic variance at new inputs = ||z_perp||^2 (prior variance 1): mean {perp2.mean():.3f}; "
+      f"at the data points themselves: {float(few.epistemic_var(Zf)[:, 2].max()):.1e}")
+
+# %% [markdown]
+# The same on the reacher, with the network's own features: a model fitted on 52 random transitions (KSRL's dictionary
+# after its first thinning, before the fixes) against one fitted on 600, and the goal coordinate (constant in the data)
+# with and without pinning. The spread is the standard deviation over 20 posterior draws of the predicted $\Delta s$ at
+# held-out state-actions, in units of the data's standard deviation of $\Delta s$ (for the goal, in original units):
+
+# %%
+Sr, Ar, S2r, _ = random_transitions("reacher", 800, seed=3)
+held = slice(600, 800)
+def draw_spread(n, pin=True, seed=0):
+    m = DynamicsModel(17, 7, ModelConfig(layers=4, epochs=5, min_steps=200), seed=seed)
+    m.fit_transitions(Sr[:n], Ar[:n], S2r[:n], torch.Generator().manual_seed(seed))
+    if not pin: m.blr.constant = None; m.blr.set_noise(m.blr.noise)        # what the BLR did before: the goal keeps its prior
+    X = torch.from_numpy(np.hstack([Sr[held], Ar[held]])).float()
+    g_ = torch.Generator().manual_seed(1)
+    D = torch.stack([m.sampler(g_)(X) for _ in range(20)]).double()        # (draws, points, 17) predicted Δs
+    sd = D.std(0).mean(0).numpy()
+    dsd = np.maximum((S2r[:n] - Sr[:n]).std(0), 1e-12)
+    moving = (S2r[:n] - Sr[:n]).std(0) > 1e-8
+    return float((sd[moving] / dsd[moving]).mean()), float(sd[~moving].max()), float(m.blr.noise[moving].sqrt().mean())
+spreads = {(n, pin): draw_spread(n, pin) for n in (52, 600) for pin in (False, True)}
+print(f"{'points':>6} {'pinned':>6} {'spread of moving outputs (sd units)':>36} {'goal drift per step':>20} {'noise sd (std. units)':>22}")
+for (n, pin), (mv, goal, nsd) in spreads.items(): print(f"{n:6d} {str(pin):>6} {mv:36.3f} {goal:20.3g} {nsd:22.2e}")
+assert spreads[52, False][1] > 1e-2 and spreads[52, True][1] == 0 and spreads[600, True][1] == 0   # the goal moves only unpinned
+assert spreads[52, True][0] > 3 * spreads[600, True][0]           # with fewer points than features the draws spread far wider
+assert spreads[52, True][2] < spreads[600, True][2] / 5         # and the noise estimate shrinks with the degrees of freedom left
 
 
 # %% [markdown]

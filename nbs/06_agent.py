@@ -79,6 +79,28 @@ torch.set_num_threads(1)  # small ops on a loaded 2-core machine collapse with 2
 # * *Fitted on what.* KSRL's network and BLR are trained on the dictionary only — the paper's model complexity is
 #   $|\mathcal D_k|$. `net_data="all"` trains the network on everything seen and keeps only the BLR on the dictionary.
 # * *Noise and prior* of the BLR are hyperparameters (`04_models`); the noise variance is estimated from the data.
+# * *Never fewer points than features.* With a dictionary smaller than the BLR's $p$ = hidden + 1 features, the posterior
+#   is the prior in every direction the data leave free (`04_models`, "Fewer points than features"): on the reacher and
+#   the pusher, KSRL's first thinned dictionaries (52 points against 201 features) made every sampled model drift, and
+#   KSRL did as badly as random actions until its dictionary passed 201 points. So the floor is
+#   $\max(\lceil c\,f(\cdot)\rceil,\ p)$ (`ThinConfig.feature_floor`, on by default), and outputs that never move in the
+#   data (a goal, an untouched object) are predicted as the constants they are. Cart-pole's longer runs never showed it:
+#   with $c=0.3$ its floor passes 201 points from the second episode on (363 at the end).
+# * *The training schedule* is a stated decision. `schedule="light"` (the default, every result here unless it says
+#   otherwise): the network is carried over and trained 5 epochs (at least 200 Adam steps) after each episode.
+#   `schedule="public"`: MPC-PSRL's public scripts, 100 epochs over the training set after every episode on cart-pole
+#   and 50 on the reacher (the pendulum and pusher take their siblings' numbers: the public code has no script for them).
+#   Under the public schedule training cost grows with the dictionary, which is where a smaller dictionary can save time.
+# * *Metrics that compare.* `ksd_dense` is the like-for-like KSD: every algorithm's dictionary under the same kernel,
+#   posterior and reference — the posterior given *all* transitions seen, the conditional score, the standardisation and
+#   lengthscale of all transitions. `ksd_kept` is KSRL's own thinning value (the kept subset under the candidates' kernel and
+#   posterior), a different number. `post_var` is the epistemic variance of $\Delta s$ at the episode's state-actions
+#   relative to $\operatorname{Var}(\Delta s)$ in the random first episode (the same reference for every algorithm of a
+#   seed), averaged over the outputs that move; `epistemic_to_noise` divides by the model's own noise variance instead.
+# * *Seeds.* Choices (the floor, the learned-reward recipe, the planner) are made on the tuning seeds 0–2
+#   (`TUNING_SEEDS`); headline numbers are reported on seeds nobody tuned on (`EVAL_SEEDS`, 100–104), with paired
+#   differences and 95% intervals (`paired_difference`: the runs of one seed share the env seeds and the random first
+#   episode, so they pair). Tuning runs stay, labelled as tuning.
 
 # %% [markdown]
 # ## Configuration
@@ -898,6 +920,77 @@ for k, (mean, se) in bias.items(): print(f"{k:12s} U-statistic KSD² = {mean:+.4
 assert abs(bias["conditional"][0]) < 3 * bias["conditional"][1] + 1e-3       # mean zero: the model is right
 assert bias["joint"][0] > 3 * bias["joint"][1]                              # biased although the model is right
 
+# %% [markdown]
+# ### What the joint score is, in $(s,a,e)$ coordinates
+#
+# Hold the scaled residual $e$ fixed and write $s'=m(s,a)+\sigma\odot e$. The density of $e$ given $(s,a)$ is that of
+# $s'$ times the constant Jacobian $\prod_j\sigma_j$, so
+#
+# $$\log p(e\mid s,a)=\sum_j\Big[-\frac{\sigma_j^2e_j^2}{2\,v_j(s,a)}-\tfrac12\log v_j(s,a)\Big]+\text{const}.$$
+#
+# The predictive mean $m(s,a)$ has dropped out: with $e$ fixed, $s'$ moves with it. Differentiating,
+#
+# $$\nabla_{(s,a)}\log p(e\mid s,a)=\sum_j\tfrac12\Big(\frac{\sigma_j^2e_j^2}{v_j}-1\Big)\nabla_{(s,a)}\log v_j(s,a).$$
+#
+# Two facts follow. Under the model $\sigma_je_j/\sqrt{v_j}\sim N(0,1)$, so the bracket has mean zero at every $(s,a)$; and
+# inside the data the predictive variance $v_j$ is nearly the noise, flat in $(s,a)$, so $\nabla\log v_j\approx0$. The
+# $(s,a)$ block of the joint score is therefore close to zero where the data are, and large only at the data's edge where
+# the epistemic part of $v$ grows. A Stein kernel whose score vanishes on a block keeps, on that block, only the base
+# kernel's own terms ($\sum_l\partial^2k/\partial x_l\partial y_l$ and the cross terms with $e$); they reward points that are
+# far apart, so thinning by this KSD acts as a **space-filling criterion on $(s,a)$**, not as a test of the model's fit.
+# Nor is it the paper-literal KSD in raw $(s,a,s')$: there $s'$ is held fixed, and the $(s,a)$ score carries the mean's
+# gradient, $\sum_j (s'_j-m_j)/v_j\,\nabla m_j$ — large, because $v$ is tiny.
+#
+# Checked: the $(s,a)$ block that `points_and_scores` computes by autograd equals the formula, and its size against the
+# $e$ block and against the raw-coordinate score:
+
+# %%
+from ksrl.models import random_transitions
+S_, A_, S2_, _ = random_transitions("cartpole", 400, seed=0)
+m_ = DynamicsModel(4, 1, ModelConfig(hidden=64, epochs=10), seed=0).fit_transitions(S_, A_, S2_, torch.Generator().manual_seed(0))
+H_, sc_ = points_and_scores(m_, S_, A_, S2_, "joint")
+St_, At_ = torch.from_numpy(S_).requires_grad_(True), torch.from_numpy(A_).requires_grad_(True)
+mu_, v_ = m_.predict_torch(St_, At_)
+sig_ = v_.detach().mean(0).sqrt(); e_ = torch.from_numpy(H_[:, -4:])
+w_ = 0.5 * (sig_ ** 2 * e_ ** 2 / v_.detach() - 1)                 # the bracket, held fixed: its gradient is Σ_j w_j ∇ log v_j
+gS_, gA_ = torch.autograd.grad((w_ * torch.log(v_)).sum(), (St_, At_))
+np.testing.assert_allclose(sc_[:, :5], np.hstack([gS_.numpy(), gA_.numpy()]), rtol=1e-6, atol=1e-9)
+raw = m_.log_prob(St_, At_, torch.from_numpy(S2_))                    # the score in raw (s, a, s'), s' held fixed
+gS_raw, gA_raw = torch.autograd.grad(raw.sum(), (St_, At_))
+size = lambda a: float(np.abs(a).mean())
+sa_block, e_block, raw_block = size(sc_[:, :5]), size(sc_[:, 5:]), size(np.hstack([gS_raw.numpy(), gA_raw.numpy()]) * H_[:, :5].std(0))
+print(f"mean |score|, (s, a) block in (s, a, e): {sa_block:.3f};  e block: {e_block:.3f};  "
+      f"(s, a) block in raw (s, a, s') (times the data's sd): {raw_block:.1f}")
+assert sa_block < e_block / 3 and raw_block > 10 * e_block
+
+
+# %% [markdown]
+# So in these coordinates the "joint" score is almost the conditional one with a zero $(s,a)$ block, plus a kernel that
+# spreads points over $(s,a)$. Two dictionary rules of the same size isolate those two parts: `score="zero_sa"` (the joint
+# kernel's form with an exactly-zero $(s,a)$ score) and `algo="kcenter"` (farthest-point selection on standardised
+# $(s,a)$, no Stein kernel at all); the runs are in the results below (`results/agents/corrected.sh`, item 3). If they do
+# as well as the joint score, the paper's score works as a *design* criterion — keep a spread of state-actions — not as a
+# Stein discrepancy.
+#
+# **Selection by residuals.** Both scores select on $e$, the response. The BLR fitted on the kept set is then not the
+# posterior of a random subsample: KSD removal keeps the points whose residuals cancel each other and drops the typical
+# ones, which moves the noise estimate. The committed cart-pole runs (oracle reward, floor $c=0.3$, 3 seeds) show it in
+# the final noise standard deviation the BLR estimates (the true one is 0.01):
+
+# %%
+def final_noise_sd(sub):    # the committed runs, from the notebook's folder nbs/
+    runs = [read_metrics(f.parent) for f in sorted((Path("..") / "results" / "agents" / sub).rglob("metrics.csv"))]
+    return float(np.mean([r[-1]["noise_sd"] for r in runs])), len(runs)
+nsd = {name: final_noise_sd(sub) for name, sub in [("KSRL (joint)", "cartpole-floor/ksrl/c0.3_a0.5"), ("MPC-PSRL", "cartpole-floor/mpc-psrl"),
+                                                   ("random, same size", "cartpole-floor/random/c0.3_a0.5")]}
+for name, (v, n) in nsd.items(): print(f"{name:18} final noise sd {v:.4f} ({n} seeds)")
+assert nsd["KSRL (joint)"][0] > 1.3 * max(nsd["MPC-PSRL"][0], nsd["random, same size"][0])
+
+
+# %% [markdown]
+# KSRL's dictionary over-states the noise by half again against the dense and the random dictionary of the same size, whose
+# estimates are near the truth: its posterior is a posterior of a *selected* sample. A simple variant would estimate the
+# noise on all transitions and keep only the posterior on the dictionary; it is not run here.
 
 # %% [markdown]
 # ## Figures and summaries of runs
@@ -1107,8 +1200,11 @@ def floor_sweep_table(root, last: int = 3) -> list[dict]:
         cfg, rows = json.loads((d / "config.json").read_text())["config"], read_metrics(d)
         key = (cfg["algo"], cfg["thin"]["floor_c"] if cfg["algo"] != "mpc-psrl" else None, cfg["thin"]["alpha"] if cfg["algo"] != "mpc-psrl" else None)
         groups.setdefault(key, []).append(dict(size=rows[-1]["dictionary_size"], ret=last_return(rows, last),
-                                               episodes=len(rows) - 1, wall=sum(r["wall_s"] for r in rows)))
+                                               episodes=len(rows) - 1, wall=sum(r["wall_s"] for r in rows),
+                                               mean_ret=mean_return(rows), first=first_at(rows, THRESHOLDS[cfg["env"]])))
     return [dict(algo=a, c=c, alpha=al, seeds=len(v), size=float(np.mean([x["size"] for x in v])), ret=float(np.mean([x["ret"] for x in v])),
+                 mean_ret=float(np.mean([x["mean_ret"] for x in v])),
+                 first_at=float(np.nanmean([x["first"] for x in v])) if any(not math.isnan(x["first"]) for x in v) else math.nan,
                  ret_min=float(min(x["ret"] for x in v)), ret_max=float(max(x["ret"] for x in v)),
                  episodes=min(x["episodes"] for x in v), wall=float(np.mean([x["wall"] for x in v])))
             for (a, c, al), v in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0, kv[0][2] or 0))]
@@ -1146,10 +1242,12 @@ def plot_floor_sweep(root, path=None, last: int = 3):
 sweep_root = RESULTS / "cartpole-floor"
 if run_dirs(sweep_root):
     fig, tab = plot_floor_sweep(sweep_root)
-    print(f"{'algo':9} {'c':>5} {'α':>4} {'seeds':>5} {'ep':>3} {'final |D|':>9} {'last-3 return (min..max)':>26} {'wall min':>8}")
+    print(f"{'algo':9} {'c':>5} {'α':>4} {'seeds':>5} {'ep':>3} {'final |D|':>9} {'last-3 return (min..max)':>26} "
+          f"{'mean, all ep.':>13} {'first ≥ 150':>11} {'wall min':>8}")
     for r in tab:
         print(f"{r['algo']:9} {r['c'] if r['c'] is not None else '':>5} {r['alpha'] if r['alpha'] is not None else '':>4} {r['seeds']:5d} "
-              f"{r['episodes']:3d} {r['size']:9.0f} {r['ret']:10.1f} ({r['ret_min']:5.1f}..{r['ret_max']:5.1f}) {r['wall'] / 60:8.2f}")
+              f"{r['episodes']:3d} {r['size']:9.0f} {r['ret']:10.1f} ({r['ret_min']:5.1f}..{r['ret_max']:5.1f}) "
+              f"{r['mean_ret']:13.1f} {r['first_at']:11.1f} {r['wall'] / 60:8.2f}")
     on = [(r["dictionary_size"] == min(r["floor"], r["transitions"])) for d in run_dirs(sweep_root / "ksrl") for r in read_metrics(d)[1:]]
     print(f"KSRL episodes that ended on the size floor: {sum(on)} of {len(on)}")
 else: print(f"no runs under {sweep_root} yet: run the sweep command above")
@@ -1164,8 +1262,8 @@ else: print(f"no runs under {sweep_root} yet: run the sweep command above")
 # * **KSRL reaches MPC-PSRL's return with 11% of its data**: $c=0.3$, $\alpha=\tfrac12$ keeps 363 transitions and returned
 #   200 over the last 3 episodes on all 3 seeds, as MPC-PSRL did. That is the default (`ThinConfig`): the smallest
 #   dictionary in the sweep whose every seed matched MPC-PSRL. The paper's "≈ 80% smaller model at equal return"
-#   holds here, and more — *if* the floor is set for it; the theory's own floor ($c=1$ with $f$ in episodes, 13 points
-#   after 15 episodes) is far too small to learn from.
+#   holds here, and more — *if* the floor is set for it; the theory's own floor ($c=1$ with $f$ in episodes, evaluated at
+#   $k+1=16$: 14 points after 15 episodes) is far too small to learn from.
 # * **Which points KSD keeps matters, a little, at and above ≈ 360 points**: at the same sizes, a random subset returned
 #   186 (min 157 over seeds) at 363 points and 183 (min 149) at 605, against KSRL's 200 and 192. At 121 points
 #   random did better (145 vs 114): there KSRL's seeds split (24 to 164).
@@ -1189,7 +1287,11 @@ else: print(f"no runs under {sweep_root} yet: run the sweep command above")
 # The targets of this package's agents issue, each over the last episodes of 3 seeds (mean over seeds): cart-pole
 # ≥ 150 over the last 3 with the oracle and with the learned reward; pendulum better than −400 over the last 3; reacher
 # better than −60 over the last 5 (30 episodes); the pusher's learning curve over 20 episodes (one seed; its 200 episodes
-# belong to the experiments). The time split is the total over a run, mean over seeds.
+# belong to the experiments). The time split is the total over a run, mean over seeds. Beside last-$k$, every table
+# reports the mean return over all planned episodes (cart-pole's oracle return saturates at 200, so last-3 cannot rank
+# methods; the mean over episodes is the regret the theory bounds) and the first episode at the task's threshold
+# (`THRESHOLDS`). On cart-pole, **oracle and learned rewards are not the same task**: the oracle planner is given the
+# shaped $\cos\theta-0.01x^2$, the learned reward model fits the sparse 0/1 env reward; returns are always the env's.
 
 # %%
 #| export
@@ -1211,8 +1313,12 @@ def env_table(roots) -> list[dict]:
             runs = [read_metrics(d) for d in dirs]
             lastret = [last_return(rows, last) for rows in runs]
             tot = lambda key: float(np.mean([sum(r[key] for r in rows) for rows in runs]))
+            env_ = task.split("-")[0]
             out.append(dict(task=task, algo=algo, seeds=len(runs), episodes=min(len(r) for r in runs) - 1, last=last,
                             ret=float(np.mean(lastret)), ret_min=min(lastret), target=target,
+                            mean_ret=float(np.mean([mean_return(r) for r in runs])),
+                            first_at=float(np.nanmean([first_at(r, THRESHOLDS[env_]) for r in runs]))
+                            if any(not math.isnan(first_at(r, THRESHOLDS[env_])) for r in runs) else math.nan,
                             met=None if target is None else bool(np.mean(lastret) >= target),
                             size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
                             plan_s=tot("plan_s"), train_s=tot("train_s"), thin_s=tot("thin_s"), wall_s=tot("wall_s")))
@@ -1220,13 +1326,13 @@ def env_table(roots) -> list[dict]:
 
 def format_env_table(rows) -> str:
     head = (f"{'task':40} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
-            f"{'final |D|':>9} {'plan s':>7} {'train s':>7} {'thin s':>6} {'wall min':>8}")
+            f"{'mean, all':>9} {'first at':>8} {'final |D|':>9} {'plan s':>7} {'train s':>7} {'thin s':>6} {'wall min':>8}")
     lines = [head]
     for r in rows:
         tgt = "" if r["target"] is None else f"{r['target']:g}"
         met = "" if r["met"] is None else ("yes" if r["met"] else "NO")
         lines.append(f"{r['task']:40} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
-                     f"{tgt:>7} {met:>4} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
+                     f"{tgt:>7} {met:>4} {r['mean_ret']:9.1f} {r['first_at']:8.1f} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
     return "\n".join(lines)
 
 
@@ -1266,8 +1372,7 @@ print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 #   planning looked slower (cart-pole 1.57 against 1.27 minutes in the sweep; the paper-CEM reacher 2,459 s against 1,616 s),
 #   the runs shared the machine with other work: within one sweep KSRL's step varied from 15 to 57 ms between episodes and
 #   seeds, and on the same states, interleaved, KSRL's and MPC-PSRL's sampled models plan in the same time
-#   (`tools/plan_step_probe.py` on the learned-reward checkpoints: 15.6 against 16.4 ms a step on a quiet machine, 47 against
-#   49 beside other work). The paper's "up to 50% less wall-clock" does not hold here: the
+#   (`tools/plan_step_probe.py` on the learned-reward checkpoints prints the per-step times; no cell here reruns it). The paper's "up to 50% less wall-clock" does not hold here: the
 #   model's size is not what the time is spent on.
 #
 # Two ablations of KSRL on cart-pole at the defaults (`ksrl sweep ablations`, 3 seeds): the conditional score instead of

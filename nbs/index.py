@@ -75,7 +75,7 @@
 # 15 episodes, 3 seeds, a planner lighter than the paper's; `06_agent`).* On cart-pole **KSRL matches MPC-PSRL's return
 # (200 over the last 3 episodes, every seed) with 363 of the 3,200 transitions (11%)** — the paper's "≈ 80% smaller
 # model" holds — but only because the size floor is set for it: every KSRL episode ended exactly on its floor, the KSD
-# budget never bound, and the theory's own floor would keep 13 points. At the same sizes a random subset does almost
+# budget never bound, and the theory's own floor would keep 14 points. At the same sizes a random subset does almost
 # as well (186 at 363 points, 183 at 605, against KSRL's 200 and 192). KSRL was **not** faster: planning is ≈ 85–90% of
 # the time and costs the same for any dictionary. And the score the paper writes down (the conditional's gradient in
 # every coordinate) is biased as a discrepancy, yet it is the one that works: the unbiased conditional KSD keeps a
@@ -194,8 +194,9 @@ for name, (env_id, d_s, d_a, H) in dict(cartpole=("ksrl/CartPole-v0", 4, 1, 200)
 # **Docs.** `python3 dev.py docs` builds the site into `docs/` offline: nbdev's processors, then MkDocs Material with a
 # bundled MathJax (Quarto, which `nbdev-docs` uses, cannot be installed here; `nbs/_quarto.yml` stays valid for machines
 # that have it). `tests/test_docs.py` builds it and checks every page in headless Chromium. Open `docs/index.html`
-# directly, or serve it for search (which a browser will not run from disk): `python3 -m http.server -d docs 8000`,
-# then http://localhost:8000/index.html — each page says so when opened from disk. The notebook → Markdown step is this
+# directly — search works from disk too (Material's offline plugin and a bundled copy of its `iframe-worker` shim; the
+# browser test types a word into the search box over `file://`) — or serve it: `python3 -m http.server -d docs 8000`,
+# then http://localhost:8000/index.html. The notebook → Markdown step is this
 # repo's own (`tools/build_docs.py`): nbconvert's Markdown exporter was tried on nbdev's processed notebooks and leaves what
 # Quarto would handle undone — 34 `#|` option lines in `00_stein`'s code and 74 in `06_agent`'s, the frontmatter as text,
 # outputs as unlabelled indented blocks, and it rejects nbdev's execution metadata — so the glue it would need is the
