@@ -24,7 +24,7 @@ from ksrl.core import thin_kernel_matrix
 from ksrl.budget import thinning_budget, coreset_floor
 from ksrl.envs import ENVS, make_env, reward_fn
 from ksrl.models import ModelConfig, DynamicsModel, RewardModel
-from ksrl.planning import CEMConfig, CEM_DEFAULTS, CEMPlanner, rollout_return
+from ksrl.planning import CEMConfig, CEM_DEFAULTS, CEMPlanner, ICEMConfig, PLANNERS, make_planner, evaluations_per_step, rollout_return
 
 # %%
 import tempfile
@@ -175,6 +175,8 @@ class AgentConfig:
     model: ModelConfig = ModelConfig()
     reward_model: ModelConfig = ModelConfig()
     cem: CEMConfig = CEMConfig()
+    planner: str = "cem"             # "cem" (settings in `cem`) or "icem" (settings in `icem`, 05_planning)
+    icem: ICEMConfig = ICEMConfig()
     thin: ThinConfig = ThinConfig()
 
     def __post_init__(self):
@@ -193,11 +195,13 @@ class AgentConfig:
         if self.reward_target not in ("planning", "env"): raise ValueError(f"`reward_target` must be 'planning' or 'env', got {self.reward_target!r}")
         for k in ["oracle_reward", "planning_reward", "reward_clip"]:
             if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
-        for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("thin", ThinConfig)]:
+        if self.planner not in PLANNERS: raise ValueError(f"`planner` must be one of {tuple(PLANNERS)}, got {self.planner!r}")
+        for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("icem", ICEMConfig), ("thin", ThinConfig)]:
             if not isinstance(getattr(self, k), cls): raise TypeError(f"`{k}` must be a {cls.__name__}, got {type(getattr(self, k)).__name__}")
         if self.thin.reward_in_h and self.oracle_reward: raise ValueError("`thin.reward_in_h` needs a learned reward: set `oracle_reward=False`")
-        if self.cem.horizon > ENVS[self.env].horizon:
-            raise ValueError(f"`cem.horizon` must be at most the task's episode length {ENVS[self.env].horizon} on {self.env}, got {self.cem.horizon}")
+        for k in ("cem", "icem"):
+            if getattr(self, k).horizon > ENVS[self.env].horizon:
+                raise ValueError(f"`{k}.horizon` must be at most the task's episode length {ENVS[self.env].horizon} on {self.env}, got {getattr(self, k).horizon}")
         for k in ["model", "reward_model"]:     # the schedule is a decision stated once: the networks' fields must agree with it
             want, m = schedule_epochs(self.schedule, self.env), getattr(self, k)
             if self.schedule == "public" and (m.epochs, m.min_steps) != (want["epochs"], want["min_steps"]):
@@ -408,7 +412,7 @@ class PSRLAgent:
         self.rng = np.random.default_rng(cfg.seed)
         self.model = DynamicsModel(t.obs_dim, t.act_dim, cfg.model, seed=cfg.seed, device=self.device)
         self.reward_model = None if cfg.oracle_reward else RewardModel(t.obs_dim, t.act_dim, cfg.reward_model, seed=cfg.seed + 1, device=self.device)
-        self.planner = CEMPlanner(cfg.cem, t.act_dim, t.action_low, t.action_high, device=self.device)
+        self.planner = make_planner(cfg.planner, getattr(cfg, cfg.planner), t.act_dim, t.action_low, t.action_high, device=self.device)
         self.data = {k: np.zeros((0, d)) for k, d in [("S", t.obs_dim), ("A", t.act_dim), ("S2", t.obs_dim), ("R", 1)]}
         self.dictionary = np.zeros(0, dtype=np.int64)
         self.rows, self.episode = [], -1                      # episode 0 is the random one
@@ -449,11 +453,13 @@ class PSRLAgent:
         t, env = self.task, make_env(self.cfg.env)
         obs, _ = env.reset(seed=episode_seed(self.cfg.seed, k))
         out, plan_s = [], 0.0
+        self.evaluations = 0                                   # sequences the planner scored this episode
         if k > 0: step, rew = self.sample_models(); self.planner.reset()
         for i in tqdm(range(self.H), desc=f"episode {k} steps", leave=False, disable=not progress):
             if k == 0: a = self.rng.uniform(t.action_low, t.action_high, t.act_dim)
             else:
                 t0 = time.perf_counter(); a = self.act(obs, step, rew); plan_s += time.perf_counter() - t0
+                self.evaluations += self.planner.last_info.get("evaluations", 0)
             obs2, r, term, trunc, _ = env.step(a)
             check_step(self.cfg.env, k, i, obs2, r)
             out.append((obs, a, obs2, [r])); obs = obs2
@@ -556,7 +562,7 @@ class PSRLAgent:
                    ksd_dense=ksd_dense, post_var=post, epistemic_to_noise=epi_noise, model_error=model_error, plan_s=plan_s,
                    train_s=train_s, thin_s=thin_s, wall_s=wall_s, transitions=len(self.data["S"]), floor=info["floor"],
                    eps=info["eps"], ksd_candidates=info["ksd_candidates"], noise_sd=noise_sd, train_loss=self.model.train_loss,
-                   metric_s=metric_s, steps=len(ep["S"]))
+                   metric_s=metric_s, steps=len(ep["S"]), evaluations=self.evaluations / len(ep["S"]) if k > 0 else 0.0)
         self.rows.append(row); self.episode = k
         return row
 
@@ -615,7 +621,8 @@ show_doc(PSRLAgent.state_dict)
 #| export
 METRICS = ["episode", "return", "dictionary_size", "ksd_kept", "ksd_dense", "post_var", "epistemic_to_noise", "model_error",
            "plan_s", "train_s", "thin_s", "wall_s", "transitions", "floor", "eps", "ksd_candidates", "noise_sd", "train_loss",
-           "metric_s", "steps"]
+           "metric_s", "steps", "evaluations"]
+# `evaluations`: model rollouts (action sequences scored) per planning step, mean over the episode.
 # Columns of runs written before these definitions: `ksd` (KSRL: the kept subset under the candidates' kernel and
 # posterior, now `ksd_kept`; the other algorithms: a subsample of the dictionary under its own posterior, not comparable)
 # and `posterior_var` (epistemic variance over Var(Δs) floored at 1e-12, which reads 1e10 and more for outputs that never

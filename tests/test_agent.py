@@ -302,3 +302,15 @@ def test_demo_never_deletes_a_run_it_did_not_write(tmp_path):
     before = (tmp_path / "ksrl" / "metrics.csv").read_bytes()
     with pytest.raises(ValueError, match="holds a run the demo did not write"): run_rl_demo(episodes=1, out=tmp_path, progress=False, **TINY)
     assert (tmp_path / "ksrl" / "metrics.csv").read_bytes() == before and not (tmp_path / "mpc-psrl").exists()
+
+@pytest.mark.parametrize("planner", ["cem", "icem"])
+def test_planner_setting_chooses_the_planner_and_counts_its_evaluations(planner):
+    tiny = {**TINY, "icem": dict(popsize=20, elites=4, horizon=5, iterations=2)}
+    rows = train("cartpole", "mpc-psrl", episodes=1, planner=planner, progress=False, **tiny)
+    from ksrl.planning import evaluations_per_step, CEMConfig, ICEMConfig
+    cfg = CEMConfig(**TINY["cem"]) if planner == "cem" else ICEMConfig(**tiny["icem"])
+    assert rows[0]["evaluations"] == 0 and 0 < rows[1]["evaluations"] <= evaluations_per_step(cfg)
+
+def test_unknown_planner_is_refused():
+    with pytest.raises(ValueError, match="`planner` must be one of"): default_config(planner="mppi")
+    with pytest.raises(ValueError, match="`icem.horizon` must be at most"): default_config(icem=dict(horizon=500))
