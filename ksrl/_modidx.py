@@ -344,6 +344,7 @@ d = { 'settings': {'branch': 'main', 'doc_baseurl': '/', 'doc_host': '', 'git_ur
                             'ksrl.stein._plain_block': ('stein.html#_plain_block', 'ksrl/stein.py'),
                             'ksrl.stein._row_blocks': ('stein.html#_row_blocks', 'ksrl/stein.py'),
                             'ksrl.stein._stein_matrix': ('stein.html#_stein_matrix', 'ksrl/stein.py'),
+                            'ksrl.stein._tile_args': ('stein.html#_tile_args', 'ksrl/stein.py'),
                             'ksrl.stein.as_points': ('stein.html#as_points', 'ksrl/stein.py'),
                             'ksrl.stein.as_points_and_scores': ('stein.html#as_points_and_scores', 'ksrl/stein.py'),
                             'ksrl.stein.check_kernel': ('stein.html#check_kernel', 'ksrl/stein.py'),

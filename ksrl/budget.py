@@ -20,6 +20,10 @@ def _check_alpha(alpha):
 
 
 def _check_k(k):
+    if isinstance(k, numbers.Integral) and not isinstance(k, (bool, np.bool_)) and np.ndim(k) == 0:
+        if k < 1: raise ValueError(f"`k` must be >= 1 (episodes are counted from 1), got {k!r}")
+        if k >= 2 ** 1024: raise OverflowError(f"`k` (an integer of {len(str(k))} digits) is beyond the float range: f(k) cannot be represented")
+        return np.float64(k)                               # a Python int of any size (numpy would make it an object array)
     a = np.asarray(k)
     if a.dtype == bool or not np.issubdtype(a.dtype, np.integer):
         raise TypeError(f"`k` must be an integer episode index >= 1 (or an integer array), got {k!r}")

@@ -9,7 +9,8 @@ import numpy as np
 import torch
 from .stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
                         stein_row_blocks, prepare, as_points_and_scores, _is_real, thread_limit, _needs_grad, _not_finite,
-                        _stein_matrix, _row_blocks, _Factors, _fast_block, _plain_block, HAVE_NUMBA)
+                        _stein_matrix, _row_blocks, _Factors, _fast_block, _plain_block, _fused_ok, _panels, _tile_args,
+                        HAVE_NUMBA)
 from . import stein as _stein                  # read `_stein.USE_NUMBA` at call time (KSRL_NUMBA=0, tests)
 if HAVE_NUMBA: import numba
 
@@ -117,42 +118,6 @@ def _kept(gain, min_size) -> np.ndarray:
 
 if HAVE_NUMBA:
     @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def _row_sums3(XT, ST, j, i0, i1, Q, SS, LIN):
-        "For columns i0:i1: Q = |x_j - x_i|², SS = s_j.s_i, LIN = (s_i - s_j).(x_j - x_i), from transposed (d, n) points and scores."
-        Q[:] = 0; SS[:] = 0; LIN[:] = 0
-        for t in range(XT.shape[0]):                     # coordinate outer, points inner: the inner loop vectorises
-            xj, sj, xr, sr = XT[t, j], ST[t, j], XT[t, i0:i1], ST[t, i0:i1]
-            for i in range(i1 - i0):
-                u = xj - xr[i]
-                Q[i] += u * u; SS[i] += sr[i] * sj; LIN[i] += (sr[i] - sj) * u
-
-    _ROW_BLOCK = 512                                     # columns per block: the three sums stay in L1 cache for the combine
-
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def _imq_row_loop(XT, ST, j, out, Q, SS, LIN, c2, beta, ell2, k1, k2, k3):
-        "out <- row j of the IMQ Stein kernel matrix: b^(β-1) [b s_j.s_i + κ1 lin + κ2 + κ3/b], b = c² + q/ℓ²."
-        n = XT.shape[1]
-        for i0 in range(0, n, _ROW_BLOCK):
-            i1 = min(n, i0 + _ROW_BLOCK); m = i1 - i0
-            _row_sums3(XT, ST, j, i0, i1, Q[:m], SS[:m], LIN[:m])
-            for i in range(m):
-                b = c2 + Q[i] / ell2; rb = 1.0 / b
-                br = SS[i] * b + k1 * LIN[i] + k2 + k3 * rb
-                out[i0 + i] = math.sqrt(rb) * rb * br if beta == -0.5 else b ** (beta - 1) * br
-        return out
-
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def _rbf_row_loop(XT, ST, j, out, Q, SS, LIN, ell2, d):
-        "out <- row j of the RBF Stein kernel matrix: e^(-q/2ℓ²) [s_j.s_i - lin/ℓ² + d/ℓ² - q/ℓ⁴]."
-        n = XT.shape[1]
-        for i0 in range(0, n, _ROW_BLOCK):
-            i1 = min(n, i0 + _ROW_BLOCK); m = i1 - i0
-            _row_sums3(XT, ST, j, i0, i1, Q[:m], SS[:m], LIN[:m])
-            for i in range(m):
-                out[i0 + i] = math.exp(-0.5 * Q[i] / ell2) * (SS[i] - LIN[i] / ell2 + d / ell2 - Q[i] / ell2 ** 2)
-        return out
-
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
     def _add_twice_argmin(a, r):
         "a <- a + 2 r (2 r is exact: one rounding, as numpy's a + 2 * r), and the first index of the new minimum."
         best, at = math.inf, 0
@@ -170,22 +135,26 @@ def _row_function(kern, xt, st, numpy: bool = False):
     """j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call).
     `numpy=True` (CPU): j, out=None -> the row as a numpy array, written into `out` when given (no torch round trip)."""
     c = xt.mean(0); xc = xt - c
-    if _stein.USE_NUMBA and xt.device.type == "cpu" and type(kern) in (IMQ, RBF):   # one compiled pass over (x, s)
-        XT, ST = xc.T.contiguous().numpy(), st.T.contiguous().numpy()
-        buf = np.empty(len(xt), dtype=XT.dtype)
-        Q, SS, LIN = (np.empty(min(len(xt), _ROW_BLOCK), dtype=XT.dtype) for _ in range(3))
-        ell2, d = float(kern.lengthscale) ** 2, xt.shape[1]
-        if type(kern) is RBF: f = lambda j, out=None: _rbf_row_loop(XT, ST, j, buf if out is None else out, Q, SS, LIN, ell2, d)
-        else:
-            be, c2 = float(kern.beta), float(kern.c) ** 2
-            k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
-            f = lambda j, out=None: _imq_row_loop(XT, ST, j, buf if out is None else out, Q, SS, LIN, c2, be, ell2, k1, k2, k3)
+    if _fused_ok(xt, st) and type(kern) in (IMQ, RBF):    # the fused pass of the matrix build, for one row
+        X, S, pan = xc.contiguous().numpy(), st.contiguous().numpy(), _panels(xc, st)
+        imq, consts = _tile_args(kern, X.shape[1], X.dtype.type)
+        buf, rs = np.empty(len(xt), dtype=X.dtype), np.zeros(1)
+        def f(j, out=None):
+            o = buf if out is None else out
+            rs[0] = 0.0
+            _stein._tiles(X, S, pan, o.reshape(1, -1), rs, j, j + 1, imq, consts, 0)
+            if not math.isfinite(rs[0]): raise _not_finite()   # the row's sum: finite iff every entry is (up to overflow of the sum)
+            return o
         return f if numpy else (lambda j: torch.from_numpy(f(j)))
     if type(kern) not in (IMQ, RBF): g = lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
     else:
         L, R = _Factors(kern, xc, st, right=False), _Factors(kern, xc, st, right=True)
         B, T1, T2 = (torch.empty(1, len(xt), dtype=xt.dtype, device=xt.device) for _ in range(3))
-        g = lambda j: _fast_block(kern, L, R, j, j + 1, B, T1, T2)[0]
+        g0 = lambda j: _fast_block(kern, L, R, j, j + 1, B, T1, T2)[0]
+        def g(j):
+            row = g0(j)
+            if not math.isfinite(row.sum().item()): raise _not_finite()
+            return row
     if not numpy: return g
     return lambda j, out=None: g(j).numpy() if out is None else np.copyto(out, g(j).numpy()) or out
 

@@ -91,8 +91,8 @@ class RBF(RadialKernel):
 
 # %% ../nbs/00_stein.ipynb #44c1bf05
 def median_heuristic(x, max_points: int = 1000) -> float:
-    "Median pairwise Euclidean distance of the rows of `x` (on at most `max_points` evenly spaced rows)."
-    x = torch.as_tensor(x, dtype=torch.float64) if not torch.is_tensor(x) else x.to(torch.float64)
+    "Median pairwise Euclidean distance of the rows of `x` (on at most `max_points` evenly spaced rows); a float, constant for autograd."
+    x = torch.as_tensor(x, dtype=torch.float64) if not torch.is_tensor(x) else x.detach().to(torch.float64)   # a constant for autograd
     if x.ndim != 2 or len(x) < 2: raise ValueError(f"`x` must be 2-D with at least 2 rows, got shape {tuple(x.shape)}")
     if len(x) > max_points: x = x[torch.linspace(0, len(x) - 1, max_points).long()]
     med = float(np.median(torch.pdist(x).cpu().numpy()))
@@ -402,16 +402,19 @@ def _panels(y, sy, width=None):
     pad[:m, 0], pad[:m, 1] = y, sy
     return pad.view(P, W, 2, d).permute(0, 3, 2, 1).contiguous().numpy()
 
-def _fused_rows(kernel, X, S, pan, out, rs, i0, i1, mode=0):
-    "Rows i0:i1 of k0 into out (numpy, row i at out[i - i0]) and their sums added into rs (float64): one compiled pass."
-    dt = X.dtype.type                                      # np.float64 or np.float32: the constants' type
-    ell2, d = float(kernel.lengthscale) ** 2, X.shape[1]
+def _tile_args(kernel, d: int, dt):
+    "(is IMQ, the constants tuple) that `_tiles` takes for this kernel in dimension d, typed as numpy `dt`."
+    ell2 = float(kernel.lengthscale) ** 2
     if type(kernel) is IMQ:
         be, c2 = float(kernel.beta), float(kernel.c) ** 2
         k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
-        consts = tuple(dt(v) for v in (c2, 1 / ell2, k1, k2, k3, be, 1.0)) + (be == -0.5,)
-    else: consts = tuple(dt(v) for v in (1 / ell2, d / ell2, 0.5, 0, 0, 0, 1.0)) + (False,)
-    _tiles(X, S, pan, out, rs, i0, i1, type(kernel) is IMQ, consts, mode)
+        return True, tuple(dt(v) for v in (c2, 1 / ell2, k1, k2, k3, be, 1.0)) + (be == -0.5,)
+    return False, tuple(dt(v) for v in (1 / ell2, d / ell2, 0.5, 0, 0, 0, 1.0)) + (False,)
+
+def _fused_rows(kernel, X, S, pan, out, rs, i0, i1, mode=0):
+    "Rows i0:i1 of k0 into out (numpy, row i at out[i - i0]) and their sums added into rs (float64): one compiled pass."
+    imq, consts = _tile_args(kernel, X.shape[1], X.dtype.type)   # np.float64 or np.float32: the constants' type
+    _tiles(X, S, pan, out, rs, i0, i1, imq, consts, mode)
 
 def _fused_matrix(kernel, xc, s, yc, sy, out, threads=1, mode=0):
     "k0 of all rows of (xc, s) against (yc, sy), centred, into `out` (torch); float64 row sums. `threads` split the rows."

@@ -244,13 +244,17 @@ class RBF(RadialKernel):
 
 # %% [markdown]
 # The median heuristic (a common default when the data's scale is unknown) sets $\ell$ to the median
-# pairwise distance, computed on at most `max_points` evenly spaced points as `stein-thinning` does:
+# pairwise distance, computed on at most `max_points` evenly spaced points as `stein-thinning` does. It is a *choice of
+# lengthscale* made from the data, like picking $\ell$ by hand after looking at them, so gradients treat it as a constant:
+# the median is computed from detached points, and the gradient of a kernel built with `lengthscale='median'` is the
+# gradient at that fixed $\ell$ (checked with `gradcheck` below). Differentiating through it would not give a smoother
+# loss either: the median is one particular pairwise distance, and which one jumps as the points move.
 
 # %%
 #| export
 def median_heuristic(x, max_points: int = 1000) -> float:
-    "Median pairwise Euclidean distance of the rows of `x` (on at most `max_points` evenly spaced rows)."
-    x = torch.as_tensor(x, dtype=torch.float64) if not torch.is_tensor(x) else x.to(torch.float64)
+    "Median pairwise Euclidean distance of the rows of `x` (on at most `max_points` evenly spaced rows); a float, constant for autograd."
+    x = torch.as_tensor(x, dtype=torch.float64) if not torch.is_tensor(x) else x.detach().to(torch.float64)   # a constant for autograd
     if x.ndim != 2 or len(x) < 2: raise ValueError(f"`x` must be 2-D with at least 2 rows, got shape {tuple(x.shape)}")
     if len(x) > max_points: x = x[torch.linspace(0, len(x) - 1, max_points).long()]
     med = float(np.median(torch.pdist(x).cpu().numpy()))
@@ -741,16 +745,19 @@ def _panels(y, sy, width=None):
     pad[:m, 0], pad[:m, 1] = y, sy
     return pad.view(P, W, 2, d).permute(0, 3, 2, 1).contiguous().numpy()
 
-def _fused_rows(kernel, X, S, pan, out, rs, i0, i1, mode=0):
-    "Rows i0:i1 of k0 into out (numpy, row i at out[i - i0]) and their sums added into rs (float64): one compiled pass."
-    dt = X.dtype.type                                      # np.float64 or np.float32: the constants' type
-    ell2, d = float(kernel.lengthscale) ** 2, X.shape[1]
+def _tile_args(kernel, d: int, dt):
+    "(is IMQ, the constants tuple) that `_tiles` takes for this kernel in dimension d, typed as numpy `dt`."
+    ell2 = float(kernel.lengthscale) ** 2
     if type(kernel) is IMQ:
         be, c2 = float(kernel.beta), float(kernel.c) ** 2
         k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
-        consts = tuple(dt(v) for v in (c2, 1 / ell2, k1, k2, k3, be, 1.0)) + (be == -0.5,)
-    else: consts = tuple(dt(v) for v in (1 / ell2, d / ell2, 0.5, 0, 0, 0, 1.0)) + (False,)
-    _tiles(X, S, pan, out, rs, i0, i1, type(kernel) is IMQ, consts, mode)
+        return True, tuple(dt(v) for v in (c2, 1 / ell2, k1, k2, k3, be, 1.0)) + (be == -0.5,)
+    return False, tuple(dt(v) for v in (1 / ell2, d / ell2, 0.5, 0, 0, 0, 1.0)) + (False,)
+
+def _fused_rows(kernel, X, S, pan, out, rs, i0, i1, mode=0):
+    "Rows i0:i1 of k0 into out (numpy, row i at out[i - i0]) and their sums added into rs (float64): one compiled pass."
+    imq, consts = _tile_args(kernel, X.shape[1], X.dtype.type)   # np.float64 or np.float32: the constants' type
+    _tiles(X, S, pan, out, rs, i0, i1, imq, consts, mode)
 
 def _fused_matrix(kernel, xc, s, yc, sy, out, threads=1, mode=0):
     "k0 of all rows of (xc, s) against (yc, sy), centred, into `out` (torch); float64 row sums. `threads` split the rows."
@@ -1013,6 +1020,21 @@ for kern in (IMQ(), IMQ(beta=-0.3, lengthscale=1.4), RBF(lengthscale=0.8)):
     X, S, Y, SY = (torch.randn(k, 3, generator=gg, dtype=torch.float64, requires_grad=True) for k in (5, 5, 4, 4))
     assert torch.autograd.gradcheck(lambda a, b, c, e: stein_kernel_matrix(a, b, kern, c, e), (X, S, Y, SY))
     assert torch.autograd.gradcheck(lambda a: stein_kernel_matrix(a, -a, kern).sum(), (X,))
+
+# %% [markdown]
+# With `lengthscale='median'` the lengthscale is computed from the detached points, so the gradient is that of the kernel
+# at the fixed $\ell$ the median gave: `gradcheck` in the scores and in $y$ (with $x$ requiring grad, so the median is taken
+# from a tensor in the graph), and the gradient in $x$ equal to the gradient at that numeric $\ell$:
+
+# %%
+for kern_m in (IMQ(lengthscale="median"), RBF(lengthscale="median")):
+    X, S, Y, SY = (torch.randn(k, 3, generator=gg, dtype=torch.float64, requires_grad=True) for k in (6, 6, 4, 4))
+    assert torch.autograd.gradcheck(lambda b, c, e: stein_kernel_matrix(X, b, kern_m, c, e), (S, Y, SY))
+    fixed = dataclasses.replace(kern_m, lengthscale=median_heuristic(X))
+    g_median = torch.autograd.grad(stein_kernel_matrix(X, S, kern_m, Y, SY).sum(), X)[0]
+    g_fixed = torch.autograd.grad(stein_kernel_matrix(X, S, fixed, Y, SY).sum(), X)[0]
+    torch.testing.assert_close(g_median, g_fixed, rtol=0, atol=0)
+    assert torch.autograd.gradcheck(lambda a: stein_kernel_matrix(a, S, fixed, Y, SY), (X,))
 
 # %% [markdown]
 # **A reusable buffer.** A build into `out=` returns that buffer, filled; it must be a contiguous tensor of the right shape and dtype:

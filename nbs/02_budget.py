@@ -84,6 +84,10 @@ def _check_alpha(alpha):
 
 
 def _check_k(k):
+    if isinstance(k, numbers.Integral) and not isinstance(k, (bool, np.bool_)) and np.ndim(k) == 0:
+        if k < 1: raise ValueError(f"`k` must be >= 1 (episodes are counted from 1), got {k!r}")
+        if k >= 2 ** 1024: raise OverflowError(f"`k` (an integer of {len(str(k))} digits) is beyond the float range: f(k) cannot be represented")
+        return np.float64(k)                               # a Python int of any size (numpy would make it an object array)
     a = np.asarray(k)
     if a.dtype == bool or not np.issubdtype(a.dtype, np.integer):
         raise TypeError(f"`k` must be an integer episode index >= 1 (or an integer array), got {k!r}")
@@ -1268,6 +1272,10 @@ for bad in (0, -1.0, float("inf"), False, np.bool_(True), np.float64("nan")):
     with pytest.raises(ValueError, match="`c` must be a positive"): coreset_floor(3, 0.5, c=bad)
 with pytest.raises(ValueError, match="`alpha` must be a number"): thinning_budget(3, np.bool_(False))
 with pytest.raises(TypeError, match="`k` must be an integer"): thinning_budget(np.float64(3.0), 0.5)
+# a Python int of any size is an integer (numpy alone would hold 10**30 as an object array); beyond floats: OverflowError
+n30 = coreset_floor(10**30, 0.5)
+assert type(n30) is int and floor_ok(n30, 10**30, 0.5, 1.0) and coreset_floor(10**18, 0.5) == coreset_floor(np.int64(10**18), 0.5)
+with pytest.raises(OverflowError, match="`k`"): coreset_floor(10**400, 0.5)
 # numpy scalars (np.float64, np.float32, np.int64) are accepted wherever Python numbers are:
 assert thinning_budget(np.int64(10), np.float64(0.5), eps0=np.float32(4.0)) == pytest.approx(4 * 10 ** -1.5, rel=1e-7)
 assert coreset_floor(np.int64(100), np.float32(0.5), c=np.int64(1)) == coreset_floor(100, 0.5) == 68

@@ -158,3 +158,21 @@ def test_coreset_floor_is_exact_for_large_k():
     assert coreset_floor(np.array([[2, 3], [4, 1]]), 0.5).shape == (2, 2)
     with pytest.raises(OverflowError, match="`k` up to 1000000000000000000 .* beyond int64"): coreset_floor(big, 1.0, c=2.0)
     with pytest.raises(OverflowError, match="overflows a float"): coreset_floor(10 ** 18, 1.0, c=1e300)
+
+def test_coreset_floor_takes_python_ints_beyond_int64():
+    "A Python int k (any size) is an integer episode index, as the docstring says: 10**30 is not refused as a non-integer."
+    import decimal
+    D = decimal.Decimal
+    for k in (10 ** 19, 10 ** 30, 3 ** 70):
+        for a in (0, 0.5, 1):
+            n = coreset_floor(k, a)
+            with decimal.localcontext() as ctx:
+                ctx.prec = 80
+                v = D(k) ** (1 + D(a)) * D(k).ln()
+                assert type(n) is int and D(n - 1) ** 2 < v <= D(n) ** 2, (k, a, n)
+        assert growth(k, 0.5) == pytest.approx(math.sqrt(float(k) ** 1.5 * math.log(k)), rel=1e-12)
+        assert thinning_budget(k, 0.5) == pytest.approx(float(k) ** -1.5, rel=1e-12)
+    assert coreset_floor(10 ** 18, 0.5) == coreset_floor(np.int64(10 ** 18), 0.5)
+    with pytest.raises(OverflowError, match="`k`"): coreset_floor(10 ** 400, 0.5)
+    with pytest.raises(ValueError, match="`k` must be >= 1"): coreset_floor(-10 ** 30, 0.5)
+    with pytest.raises(TypeError, match="`k` must be an integer"): coreset_floor(1e30, 0.5)

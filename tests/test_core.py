@@ -220,3 +220,82 @@ def test_finite_check_is_exact_when_the_sum_overflows():
         with pytest.raises(ValueError, match="`score` contains NaN or inf"): as_points_and_scores(big, x)
     one = np.ones((4, 3)); one[0, 0] = 1e308; one[1, 0] = -1e308; one[3, 2] = np.nan   # inf - inf cancels nothing: NaN found
     with pytest.raises(ValueError, match="NaN or inf"): as_points_and_scores(one, one)
+
+
+# --- the fused compiled build (one pass per tile) ---------------------------------------------------------------------
+def _textbook(kern, x, s, y, sy):
+    "The boxed formula pair by pair (broadcast differences), in float64: the reference the fused pass must equal."
+    T = lambda a: torch.as_tensor(a).double()
+    x, s, y, sy = map(T, (x, s, y, sy))
+    return stein_kernel(kern, x[:, None], y[None], s[:, None], sy[None]).numpy()
+
+@settings(**SETTINGS)
+@given(seed=st.integers(0, 2**31), n=st.integers(1, 40), m=st.integers(1, 700), d=st.integers(1, 11), kern=kernels,
+       dtype=st.sampled_from([torch.float64, torch.float32]), shift=st.sampled_from([0.0, 1e3]), on=st.booleans())
+def test_fused_build_equals_the_textbook_formula(seed, n, m, d, kern, dtype, shift, on):
+    from ksrl.stein import _numba_switch, _stein_matrix
+    r = np.random.default_rng(seed)
+    x, s, y, sy = (r.normal(size=(k, d)) * 1.4 for k in (n, n, m, m))
+    x, y = x + shift, y + shift                             # far from the origin: the squared distance must not cancel
+    T = lambda a: torch.from_numpy(a).to(dtype)
+    with _numba_switch(on): K, rs = _stein_matrix(T(x), T(s), kern, T(y), T(sy), dtype=dtype, row_sums=True)
+    ref = _textbook(kern, *(T(a) for a in (x, s, y, sy)))   # the same (rounded) inputs, in float64
+    tol = (1e-11 if shift == 0 else 1e-9) if dtype == torch.float64 else (2e-5 if shift == 0 else 2e-3)
+    assert K.dtype == dtype and np.abs(K.double().numpy() - ref).max() <= tol * np.abs(ref).max()
+    np.testing.assert_allclose(rs.double().numpy(), K.double().numpy().sum(1), rtol=1e-5, atol=1e-6 * np.abs(ref).max() * m)
+
+@pytest.mark.parametrize("kern", [IMQ(), IMQ(beta=-0.3), RBF(lengthscale=0.7)])
+@pytest.mark.parametrize("dtype, scale", [(torch.float64, 1e160), (torch.float32, 1e20)])
+def test_fused_build_overflow_is_the_named_error(kern, dtype, scale):
+    from ksrl.stein import _numba_switch
+    x, s = problem(3, 30, 4)
+    for on in (True, False):
+        with _numba_switch(on), pytest.raises(ValueError, match="overflowed"):
+            stein_kernel_matrix(torch.from_numpy(x * scale).to(dtype), torch.from_numpy(s * scale).to(dtype), kern, dtype=dtype)
+
+def test_fused_build_uses_threads_and_equals_one_thread():
+    x, s = problem(8, 300, 6)
+    np.testing.assert_array_equal(stein_kernel_matrix(x, s, threads=2), stein_kernel_matrix(x, s, threads=1))
+
+def test_numba_off_by_environment_runs_the_torch_passes():
+    "KSRL_NUMBA=0 in a fresh process: no compiled pass, the same matrix (to rounding) and the same selections."
+    import subprocess, sys, os
+    code = ("import numpy as np, ksrl.stein as ks; from ksrl.core import ksd_thin, stein_thin\n"
+            "x = np.random.default_rng(0).normal(size=(200, 5)); K = ks.stein_kernel_matrix(x, -x)\n"
+            "import sys; sys.stdout.buffer.write(np.concatenate([[float(ks.USE_NUMBA)], K.ravel()[:50], ksd_thin(x, -x, 0.1).astype(float)[:20], stein_thin(x, -x, 20).astype(float)]).tobytes())")
+    out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "KSRL_NUMBA": "0"}, capture_output=True, check=True).stdout
+    got = np.frombuffer(out, dtype=np.float64)
+    x = np.random.default_rng(0).normal(size=(200, 5))
+    assert got[0] == 0.0                                   # the switch read the environment
+    np.testing.assert_allclose(got[1:51], stein_kernel_matrix(x, -x).ravel()[:50], rtol=1e-12, atol=1e-13)
+    np.testing.assert_array_equal(got[51:71], ksd_thin(x, -x, 0.1).astype(float)[:20])
+    np.testing.assert_array_equal(got[71:], stein_thin(x, -x, 20).astype(float))
+
+
+# --- faults found in review: each test is named for what it guards ---------------------------------------------------
+@pytest.mark.parametrize("scale", [1e80, 1e100, 1e150])
+@pytest.mark.parametrize("numba_on", [True, False])
+def test_stein_thin_rows_overflow_is_the_named_error_not_wrong_indices(scale, numba_on):
+    "At 1e80 the diagonal |s|² ~ 1e160 is finite but the rows overflow: stein_thin must raise, as ksd and ksd_thin do."
+    from ksrl.stein import _numba_switch
+    x, s = problem(11, 300, 4)
+    with _numba_switch(numba_on):
+        for kw in (dict(), dict(max_matrix_bytes=0)):
+            with pytest.raises(ValueError, match="overflowed"): stein_thin(x * scale, s * scale, 10, **kw)
+        with pytest.raises(ValueError, match="overflowed"): ksd_thin(x * scale, s * scale, 0.1, max_matrix_bytes=0)
+    with pytest.raises(ValueError, match="overflowed"): ksd(x * scale, s * scale)
+
+@pytest.mark.parametrize("kern", [IMQ(lengthscale="median"), IMQ(beta=-0.3, lengthscale="median"), RBF(lengthscale="median")])
+def test_gradients_with_the_median_lengthscale(kern):
+    "The median heuristic is a constant for autograd: gradients are those at the fixed lengthscale it picks (gradcheck)."
+    import dataclasses
+    from ksrl.stein import median_heuristic
+    g = torch.Generator().manual_seed(9)
+    X, S, Y, SY = (torch.randn(k, 3, generator=g, dtype=torch.float64, requires_grad=True) for k in (6, 6, 4, 4))
+    assert torch.autograd.gradcheck(lambda b, c, e: stein_kernel_matrix(X, b, kern, c, e), (S, Y, SY))   # x in the graph
+    assert torch.autograd.gradcheck(lambda b: ksd(X, b, kern), (S,))
+    fixed = dataclasses.replace(kern, lengthscale=median_heuristic(X))
+    assert torch.autograd.gradcheck(lambda a: stein_kernel_matrix(a, S, fixed, Y, SY), (X,))
+    g_median = torch.autograd.grad(ksd(X, S, kern), X)[0]
+    g_fixed = torch.autograd.grad(ksd(X, S, fixed), X)[0]
+    torch.testing.assert_close(g_median, g_fixed, rtol=0, atol=0)
