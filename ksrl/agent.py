@@ -27,7 +27,8 @@ __all__ = ['ALGOS', 'SCORES', 'EPISODES', 'LAYERS', 'PUBLIC_EPOCHS', 'SCHEDULES'
            'read_metrics', 'mean_return', 'first_at', 'paired_difference', 'last_return', 'u_statistic', 'score_bias',
            'run_label', 'load_runs', 'plot_runs', 'summarize', 'format_summary', 'run_finished', 'run_jobs',
            'floor_sweep_jobs', 'agent_jobs', 'ablation_jobs', 'run_dirs', 'floor_sweep_table', 'plot_floor_sweep',
-           'env_table', 'format_env_table', 'load_agent', 'which_points', 'learned_reward_probe']
+           'env_table', 'format_env_table', 'schedule_split', 'format_schedule_split', 'load_agent', 'which_points',
+           'learned_reward_probe']
 
 # %% ../nbs/06_agent.ipynb #33df7047
 ALGOS = ("mpc-psrl", "ksrl", "random", "fifo", "kcenter")
@@ -969,6 +970,66 @@ def format_env_table(rows) -> str:
         met = "" if r["met"] is None else ("yes" if r["met"] else "NO")
         lines.append(f"{r['task']:40} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
                      f"{tgt:>7} {met:>4} {r['mean_ret']:9.1f} {r['first_at']:8.1f} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
+    return "\n".join(lines)
+
+# %% ../nbs/06_agent.ipynb #f240590e
+def schedule_split(env: str = "pusher", sizes=(1500, 7500, 30000), schedules=SCHEDULES, plan_steps: int = 10,
+                   cem: dict | None = None, seed: int = 0, out=None, progress: bool = True) -> list[dict]:
+    """Per data size n and schedule: one episode's train (MPC-PSRL on n transitions, KSRL on its floor), thin (KSRL) and plan
+    (H steps, from `plan_steps` timed steps with planner settings `cem`, default LIGHT_CEM) seconds, measured on random transitions.
+    Rows are appended to the JSON file `out` as they finish (resumable)."""
+    from ksrl.models import random_transitions
+    if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
+    if not (sizes and all(_is_int(n) and n >= 2 for n in sizes)): raise ValueError(f"`sizes` must be integers >= 2, got {sizes!r}")
+    for sch in schedules: schedule_epochs(sch, env)
+    out = Path(out) if out is not None else None
+    rows = json.loads(out.read_text()) if out is not None and out.exists() else []
+    done = {(r["n"], r["schedule"], r["algo"]) for r in rows}
+    t, H = ENVS[env], ENVS[env].horizon
+    S, A, S2, _ = random_transitions(env, max(sizes), seed)
+    cfg0 = default_config(env, "ksrl", cem={**LIGHT_CEM, **(cem or {})})
+    features = cfg0.model.hidden + 1
+    jobs = [(n, sch, algo) for n in sizes for sch in schedules for algo in ("mpc-psrl", "ksrl") if (n, sch, algo) not in done]
+    plan_s = None
+    if jobs:   # compile and warm up the thinning path once, so that no timed call pays for it
+        thin(DynamicsModel(t.obs_dim, t.act_dim, cfg0.model, seed=seed).fit_transitions(S[:60], A[:60], S2[:60]),
+             S[:60], A[:60], S2[:60], cfg0.thin, 2, 30)
+    for n, sch, algo in tqdm(jobs, desc=f"schedule split, {env}", disable=not progress):
+        cfg = default_config(env, algo, schedule=sch, cem=dataclasses.asdict(cfg0.cem))
+        size = n if algo == "mpc-psrl" else min(n, size_floor(cfg.thin, n // H, n, features))
+        m = DynamicsModel(t.obs_dim, t.act_dim, cfg.model, seed=seed)
+        g = torch.Generator().manual_seed(seed)
+        t0 = time.perf_counter(); m.fit_transitions(S[:size], A[:size], S2[:size], g); train_s = time.perf_counter() - t0
+        thin_s = 0.0
+        if algo == "ksrl":
+            c = min(n, size + H)
+            t0 = time.perf_counter(); thin(m, S[:c], A[:c], S2[:c], cfg.thin, max(2, n // H), size); thin_s = time.perf_counter() - t0
+            m.fit_posterior_transitions(S[:size], A[:size], S2[:size])
+        if plan_s is None:                       # the planning of one episode does not depend on the data: timed once
+            planner = make_planner(cfg.planner, getattr(cfg, cfg.planner), t.act_dim, t.action_low, t.action_high)
+            step, rew = m.step_sampler(g), reward_fn(env, planning=True)
+            t0 = time.perf_counter()
+            for s0 in S[:plan_steps]:
+                s0t = torch.as_tensor(s0, dtype=torch.float32)
+                planner.plan(lambda acts: rollout_return(step, rew, s0t, acts), g)
+            plan_s = (time.perf_counter() - t0) / plan_steps * H
+        rows.append(dict(env=env, n=n, schedule=sch, algo=algo, dictionary=size, epochs=cfg.model.epochs, train_s=train_s,
+                         thin_s=thin_s, plan_s=plan_s, threads=torch.get_num_threads(), planner=dataclasses.asdict(cfg0.cem),
+                         load=os.getloadavg()[0], commit=git_commit()))
+        if out is not None: _atomic_write(out, lambda p: p.write_text(json.dumps(rows, indent=1)))
+    return rows
+
+def format_schedule_split(rows) -> str:
+    "One line per (n, schedule): MPC-PSRL's and KSRL's per-episode seconds and KSRL's share of MPC-PSRL's episode."
+    by = {(r["n"], r["schedule"], r["algo"]): r for r in rows}
+    lines = [f"{'n seen':>7} {'schedule':>8} | {'MPC-PSRL: train':>15} {'plan':>6} {'total':>6} | {'KSRL |D|':>8} {'train':>6} "
+             f"{'thin':>5} {'plan':>6} {'total':>6} | {'KSRL / MPC-PSRL':>15}"]
+    for (n, sch) in sorted({(r["n"], r["schedule"]) for r in rows}):
+        a, b = by.get((n, sch, "mpc-psrl")), by.get((n, sch, "ksrl"))
+        if a is None or b is None: continue
+        ta, tb = a["train_s"] + a["plan_s"], b["train_s"] + b["thin_s"] + b["plan_s"]
+        lines.append(f"{n:7d} {sch:>8} | {a['train_s']:15.1f} {a['plan_s']:6.1f} {ta:6.1f} | {b['dictionary']:8d} {b['train_s']:6.1f} "
+                     f"{b['thin_s']:5.1f} {b['plan_s']:6.1f} {tb:6.1f} | {tb / ta:15.2f}")
     return "\n".join(lines)
 
 # %% ../nbs/06_agent.ipynb #6fea9277

@@ -1347,6 +1347,7 @@ def format_env_table(rows) -> str:
 tab = env_table([RESULTS, RESULTS / "envs"])
 print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 
+
 # %% [markdown]
 # **What the table shows** (3 seeds, the pusher and the paper-CEM reacher 1; `LIGHT_CEM` planner unless said; the
 # tables are recomputed from the committed runs each time this notebook runs):
@@ -1385,6 +1386,90 @@ print(format_env_table(tab) if tab else "no runs yet: run the commands above")
 # Two ablations of KSRL on cart-pole at the defaults (`ksrl sweep ablations`, 3 seeds): the conditional score instead of
 # the joint one returned 156 (worst seed 119) against 200; training the network on all data, the BLR on the dictionary
 # (`net_data="all"`), returned 177 (worst 159) — it did not help, so the results use the dictionary for both, as the paper does.
+
+# %% [markdown]
+# ### The training schedule, and where the time goes
+#
+# Under the light schedule training is a few seconds per run, and planning — the same for any dictionary — is nearly all
+# the time. Under the public schedule (100 epochs on cart-pole, 50 on the 7-DOF tasks, over the training set after every
+# episode) training grows with the dictionary, and the pusher's MPC-PSRL trains on up to 30,000 transitions. `schedule_split`
+# measures one episode's parts at given data sizes, for MPC-PSRL (trained on all $n$ transitions) and for KSRL (trained on
+# its floor, thinning $|\mathcal D|+H$ candidates): network and BLR training under each schedule, KSD thinning, and the
+# planning of one episode ($H$ steps at the measured time per step). The metrics (`ksd_dense`, `post_var`) are excluded
+# from the run's wall-clock. Rows are appended to a JSON file as they finish, so an interrupted measurement resumes.
+
+# %%
+#| export
+def schedule_split(env: str = "pusher", sizes=(1500, 7500, 30000), schedules=SCHEDULES, plan_steps: int = 10,
+                   cem: dict | None = None, seed: int = 0, out=None, progress: bool = True) -> list[dict]:
+    """Per data size n and schedule: one episode's train (MPC-PSRL on n transitions, KSRL on its floor), thin (KSRL) and plan
+    (H steps, from `plan_steps` timed steps with planner settings `cem`, default LIGHT_CEM) seconds, measured on random transitions.
+    Rows are appended to the JSON file `out` as they finish (resumable)."""
+    from ksrl.models import random_transitions
+    if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
+    if not (sizes and all(_is_int(n) and n >= 2 for n in sizes)): raise ValueError(f"`sizes` must be integers >= 2, got {sizes!r}")
+    for sch in schedules: schedule_epochs(sch, env)
+    out = Path(out) if out is not None else None
+    rows = json.loads(out.read_text()) if out is not None and out.exists() else []
+    done = {(r["n"], r["schedule"], r["algo"]) for r in rows}
+    t, H = ENVS[env], ENVS[env].horizon
+    S, A, S2, _ = random_transitions(env, max(sizes), seed)
+    cfg0 = default_config(env, "ksrl", cem={**LIGHT_CEM, **(cem or {})})
+    features = cfg0.model.hidden + 1
+    jobs = [(n, sch, algo) for n in sizes for sch in schedules for algo in ("mpc-psrl", "ksrl") if (n, sch, algo) not in done]
+    plan_s = None
+    if jobs:   # compile and warm up the thinning path once, so that no timed call pays for it
+        thin(DynamicsModel(t.obs_dim, t.act_dim, cfg0.model, seed=seed).fit_transitions(S[:60], A[:60], S2[:60]),
+             S[:60], A[:60], S2[:60], cfg0.thin, 2, 30)
+    for n, sch, algo in tqdm(jobs, desc=f"schedule split, {env}", disable=not progress):
+        cfg = default_config(env, algo, schedule=sch, cem=dataclasses.asdict(cfg0.cem))
+        size = n if algo == "mpc-psrl" else min(n, size_floor(cfg.thin, n // H, n, features))
+        m = DynamicsModel(t.obs_dim, t.act_dim, cfg.model, seed=seed)
+        g = torch.Generator().manual_seed(seed)
+        t0 = time.perf_counter(); m.fit_transitions(S[:size], A[:size], S2[:size], g); train_s = time.perf_counter() - t0
+        thin_s = 0.0
+        if algo == "ksrl":
+            c = min(n, size + H)
+            t0 = time.perf_counter(); thin(m, S[:c], A[:c], S2[:c], cfg.thin, max(2, n // H), size); thin_s = time.perf_counter() - t0
+            m.fit_posterior_transitions(S[:size], A[:size], S2[:size])
+        if plan_s is None:                       # the planning of one episode does not depend on the data: timed once
+            planner = make_planner(cfg.planner, getattr(cfg, cfg.planner), t.act_dim, t.action_low, t.action_high)
+            step, rew = m.step_sampler(g), reward_fn(env, planning=True)
+            t0 = time.perf_counter()
+            for s0 in S[:plan_steps]:
+                s0t = torch.as_tensor(s0, dtype=torch.float32)
+                planner.plan(lambda acts: rollout_return(step, rew, s0t, acts), g)
+            plan_s = (time.perf_counter() - t0) / plan_steps * H
+        rows.append(dict(env=env, n=n, schedule=sch, algo=algo, dictionary=size, epochs=cfg.model.epochs, train_s=train_s,
+                         thin_s=thin_s, plan_s=plan_s, threads=torch.get_num_threads(), planner=dataclasses.asdict(cfg0.cem),
+                         load=os.getloadavg()[0], commit=git_commit()))
+        if out is not None: _atomic_write(out, lambda p: p.write_text(json.dumps(rows, indent=1)))
+    return rows
+
+def format_schedule_split(rows) -> str:
+    "One line per (n, schedule): MPC-PSRL's and KSRL's per-episode seconds and KSRL's share of MPC-PSRL's episode."
+    by = {(r["n"], r["schedule"], r["algo"]): r for r in rows}
+    lines = [f"{'n seen':>7} {'schedule':>8} | {'MPC-PSRL: train':>15} {'plan':>6} {'total':>6} | {'KSRL |D|':>8} {'train':>6} "
+             f"{'thin':>5} {'plan':>6} {'total':>6} | {'KSRL / MPC-PSRL':>15}"]
+    for (n, sch) in sorted({(r["n"], r["schedule"]) for r in rows}):
+        a, b = by.get((n, sch, "mpc-psrl")), by.get((n, sch, "ksrl"))
+        if a is None or b is None: continue
+        ta, tb = a["train_s"] + a["plan_s"], b["train_s"] + b["thin_s"] + b["plan_s"]
+        lines.append(f"{n:7d} {sch:>8} | {a['train_s']:15.1f} {a['plan_s']:6.1f} {ta:6.1f} | {b['dictionary']:8d} {b['train_s']:6.1f} "
+                     f"{b['thin_s']:5.1f} {b['plan_s']:6.1f} {tb:6.1f} | {tb / ta:15.2f}")
+    return "\n".join(lines)
+
+
+# %%
+tiny_split = schedule_split("cartpole", sizes=(400,), plan_steps=2, cem=dict(popsize=20, elites=4, horizon=5, iterations=2), progress=False)
+print(format_schedule_split(tiny_split))
+assert {(r["schedule"], r["algo"]) for r in tiny_split} == {(a, b) for a in SCHEDULES for b in ("mpc-psrl", "ksrl")}
+assert all(r["dictionary"] <= r["n"] for r in tiny_split) and {r["epochs"] for r in tiny_split} == {5, 100}
+split_file = Path("..") / "results" / "bench" / "schedule_split.json"   # python tools/schedule_split.py (full sizes)
+if split_file.exists():
+    split = json.loads(split_file.read_text())
+    print(f"\n{split[0]['env']}, random transitions, 1 torch thread, planner {split[0]['planner']} "
+          f"(tools/schedule_split.py):"); print(format_schedule_split(split))
 
 # %%
 paper_cem = env_table([RESULTS / "envs-paper-cem"])
