@@ -181,6 +181,7 @@ except ImportError:                                        # numba missing: the 
 _NP_FLOAT = {torch.float64: np.float64, torch.float32: np.float32}
 USE_NUMBA = HAVE_NUMBA and os.environ.get("KSRL_NUMBA", "1") != "0"
 _PANEL = {torch.float64: 256, torch.float32: 512}          # columns per panel: 2·d·W values stay in L1/L2 cache
+_TILE_ROWS = 32                                            # rows per tile: each panel is read once per tile
 
 @contextlib.contextmanager
 def _numba_switch(on: bool):
@@ -291,6 +292,44 @@ if HAVE_NUMBA:
                 B[j] += (za - sa) * ua
             t += 1
 
+    @numba.njit(**_JIT)
+    def _panel_sums2(X, S, P, i, Q, A, B, Q2, A2, B2):
+        "`_panel_sums` for rows i and i+1 at once (into Q, A, B and Q2, A2, B2): each load of the panel serves two rows."
+        d, W = X.shape[1], P.shape[2]
+        for j in range(W):
+            Q[j] = 0
+            A[j] = 0
+            B[j] = 0
+            Q2[j] = 0
+            A2[j] = 0
+            B2[j] = 0
+        t = 0
+        while t + 1 < d:                                   # two coordinates per pass
+            xa, xb, sa, sb = X[i, t], X[i, t + 1], S[i, t], S[i, t + 1]
+            ya, yb, ta, tb = X[i + 1, t], X[i + 1, t + 1], S[i + 1, t], S[i + 1, t + 1]
+            for j in range(W):
+                pa, pb, za, zb = P[t, 0, j], P[t + 1, 0, j], P[t, 1, j], P[t + 1, 1, j]
+                ua, ub = xa - pa, xb - pb
+                va, vb = ya - pa, yb - pb
+                Q[j] = Q[j] + ua * ua + ub * ub
+                A[j] = A[j] + sa * za + sb * zb
+                B[j] = B[j] + (za - sa) * ua + (zb - sb) * ub
+                Q2[j] = Q2[j] + va * va + vb * vb
+                A2[j] = A2[j] + ta * za + tb * zb
+                B2[j] = B2[j] + (za - ta) * va + (zb - tb) * vb
+            t += 2
+        if t < d:
+            xa, sa, ya, ta = X[i, t], S[i, t], X[i + 1, t], S[i + 1, t]
+            for j in range(W):
+                pa, za = P[t, 0, j], P[t, 1, j]
+                ua, va = xa - pa, ya - pa
+                Q[j] += ua * ua
+                A[j] += sa * za
+                B[j] += (za - sa) * ua
+                Q2[j] += va * va
+                A2[j] += ta * za
+                B2[j] += (za - ta) * va
+
     @numba.njit(nogil=True, error_model="numpy", fastmath=True)
     def _sum64(R, w):
         "Σ R[:w] in float64 (reassociated, so it vectorises; the order is fixed by w, so the result is reproducible)."
@@ -323,27 +362,36 @@ if HAVE_NUMBA:
             for j in range(w): o[j] = R[j]
 
     @numba.njit(**_JIT)
+    def _finish(Q, A, B, o, R, w, imq, consts, mode):
+        "Combine the sums of one row's panel into o[:w] (mode 0), and return the float64 sum of its entries; modes 1-3: see `_tiles`."
+        if mode == 1: return Q[0] + A[0] + B[0]             # only the sums: keep them alive
+        if mode == 3:
+            for j in range(w): o[j] = R[j]
+        elif imq: _imq_combine(Q, A, B, o, R, w, mode == 0, *consts)
+        else: _rbf_combine(Q, A, B, o, R, w, mode == 0, consts[0], consts[1], consts[2])
+        return _sum64(R, w)
+
+    @numba.njit(**_JIT)
     def _tiles(X, S, PAN, out, rs, i0, i1, imq, consts, mode):
         """Rows i0:i1 of the Stein kernel matrix into out[i - i0] and their float64 sums into rs[i - i0] (added); `consts`:
         (c², 1/ℓ², κ1, κ2, κ3, β, 1, β == -1/2) for IMQ, (1/ℓ², d/ℓ², 1/2, 0, 0, 0, 1, False) for RBF (one tuple type for both).
         `mode` (the benchmark's split): 0 the build; 1 only the sums; 2 only the combine (no sums, no writes); 3 only the writes."""
         W, m = PAN.shape[3], out.shape[1]
         Q, A, B = np.ones(W, X.dtype), np.ones(W, X.dtype), np.ones(W, X.dtype)
+        Q2, A2, B2 = np.ones(W, X.dtype), np.ones(W, X.dtype), np.ones(W, X.dtype)
         R = np.zeros(W, X.dtype)
-        for p in range(PAN.shape[0]):
-            j0 = p * W
-            w = min(m, j0 + W) - j0
-            for i in range(i0, i1):
-                o = out[i - i0, j0:j0 + w]
-                if mode == 0 or mode == 1: _panel_sums(X, S, PAN[p], i, Q, A, B)
-                if mode == 1:
-                    rs[i - i0] += Q[0] + A[0] + B[0]      # keeps the sums alive
-                    continue
-                if mode == 3:
-                    for j in range(w): o[j] = R[j]
-                elif imq: _imq_combine(Q, A, B, o, R, w, mode == 0, *consts)
-                else: _rbf_combine(Q, A, B, o, R, w, mode == 0, consts[0], consts[1], consts[2])
-                rs[i - i0] += _sum64(R, w)
+        for r0 in range(i0, i1, _TILE_ROWS):               # tiles of rows: their pages of `out` stay in the TLB
+            r1 = min(r0 + _TILE_ROWS, i1)
+            for p in range(PAN.shape[0]):
+                j0 = p * W
+                w = min(m, j0 + W) - j0
+                for i in range(r0, r1, 2):                 # two rows at a time, the last one alone if the count is odd
+                    pair = i + 1 < r1
+                    if mode == 0 or mode == 1:
+                        if pair: _panel_sums2(X, S, PAN[p], i, Q, A, B, Q2, A2, B2)
+                        else: _panel_sums(X, S, PAN[p], i, Q, A, B)
+                    rs[i - i0] += _finish(Q, A, B, out[i - i0, j0:j0 + w], R, w, imq, consts, mode)
+                    if pair: rs[i + 1 - i0] += _finish(Q2, A2, B2, out[i + 1 - i0, j0:j0 + w], R, w, imq, consts, mode)
 
 # %% ../nbs/00_stein.ipynb #0adce3d5
 class _Factors:

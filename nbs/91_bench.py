@@ -9,11 +9,11 @@
 # with the target beside each. Peak memory is measured in a fresh subprocess (its `ru_maxrss`), so that nothing else
 # the parent process allocated counts against it.
 #
-# | target (issue "the Stein engine") | measured by |
+# | target | measured by |
 # |---|---|
-# | IMQ Stein matrix, $n=10{,}000$, $d=20$: $\le 3\times$ the machine's bound (max of flops / big-GEMM rate and bytes / write bandwidth, both measured in the same run), float64 and float32 | `bench_build` |
+# | IMQ and RBF Stein matrix, $n=10{,}000$, $d=20$: $\le 2\times$ the machine's bound (max of flops / big-GEMM rate and bytes / write bandwidth, both measured in the same run at the build's thread count), float64 and float32; the split (products, combine, writes) each against its own bound | `bench_build` |
 # | `ksd_thin` removing about half: $\le 1.2\times$ one build | `bench_thin` |
-# | `stein_thin`, $n=2{,}000$ and $5{,}000$, $m=200$: $\ge 15\times$ faster than `stein_thinning.thin`, same indices | `bench_stein_thin` |
+# | `stein_thin`, $n=2{,}000$ and $5{,}000$, $m=200$: $\ge 20\times$ faster than `stein_thinning.thin`, same indices | `bench_stein_thin` |
 # | beside two busy processes, the default threads no more than $1.3\times$ slower than one thread | `bench_threads_under_load` |
 # | `ksd_thin` at $n=100{,}000$, $d=20$ within 2 GB peak (lean path); $n=20{,}000$, $d=47$ (full matrix) reported | `peak_memory_thin` |
 
@@ -24,7 +24,7 @@
 #| export
 import argparse, json, math, os, subprocess, sys, time
 import torch
-from ksrl.stein import stein_kernel_matrix, thread_limit, THREADS
+from ksrl.stein import IMQ, RBF, stein_kernel_matrix, thread_limit, THREADS, _fused_ok, _fused_matrix, _numba_switch
 from ksrl.core import bench_thin, bench_stein_thin, ksd_thin, time_call
 
 # %%
@@ -46,27 +46,61 @@ def peak_memory_thin(n=20_000, d=47, removals=0, max_matrix_bytes=None):
     kept, secs, kb = out.stdout.split()
     return dict(n=n, d=d, kept=int(kept), seconds=float(secs), peak_gb=int(kb) / 2**20, lean=max_matrix_bytes is not None or n * n * 8 > 2**34)
 
-def bench_build(n=10_000, d=20, repeat=3, seed=0):
-    "IMQ Stein-matrix build (into a reused buffer and fresh) against the measured bound, float64 and float32, one thread."
+def _split_parts(kern, x, s, out):
+    "Callables timing the fused build's phases alone: the three sums, the combine, the writes (None without numba)."
+    if not _fused_ok(x, s): return None
+    xc = x - x.mean(0)
+    part = lambda mode: lambda: _fused_matrix(kern, xc, s, xc, s, out, threads=1, mode=mode)
+    return dict(products=part(1), combine=part(2), writes=part(3))
+
+def _torch_build(x, s, kern, dt, out):
+    "The build without the compiled pass (three products and torch passes, as with KSRL_NUMBA=0), into `out`."
+    with _numba_switch(False): return stein_kernel_matrix(x, s, kern, dtype=dt, out=out)
+
+def _combine_reference(kern, n, dt, block=2**16):
+    "Callable: torch's vectorised passes for the combine's costly operations (1/b and sqrt for IMQ, exp for RBF) on n² entries of cached data."
+    t = torch.rand(block, dtype=dt) + 1
+    u = torch.empty_like(t)
+    reps = max(1, n * n // block)
+    def run():
+        for _ in range(reps):
+            if type(kern) is IMQ:
+                torch.reciprocal(t, out=u)
+                torch.sqrt(u, out=u)
+            else: torch.exp(t, out=u)
+    return run
+
+def bench_build(n=10_000, d=20, repeat=3, seed=0, kernels=(IMQ(), RBF())):
+    """Stein-matrix build (into a reused buffer and fresh) against the measured bound, IMQ and RBF, float64 and float32,
+    one thread; and its split (products, combine, writes; numba only), each phase against its own bound."""
     res = {}
     with thread_limit(1):
-        for dt in (torch.float64, torch.float32):
-            g = torch.Generator().manual_seed(seed)
-            x = torch.randn(n, d, generator=g, dtype=dt); s = -x
-            out = torch.empty(n, n, dtype=dt); out.fill_(0)              # faulted in once
-            A = torch.randn(2048, 2048, generator=g, dtype=dt); C = torch.empty_like(A)
-            best = dict(gemm=math.inf, fill=math.inf, build=math.inf, fresh=math.inf)
-            for _ in range(repeat):                                       # interleaved: a burst of load hits all four
-                for key, f in [("gemm", lambda: torch.mm(A, A, out=C)), ("fill", lambda: out.fill_(1.0)),
-                               ("build", lambda: stein_kernel_matrix(x, s, dtype=dt, out=out)),
-                               ("fresh", lambda: stein_kernel_matrix(x, s, dtype=dt))]:
-                    best[key] = min(best[key], time_call(f, repeat=1)[0])
-            rate = 2 * 2048 ** 3 / best["gemm"]
-            flops = 2 * n * n * (4 * d + 4)                               # the three products: inner sizes d+2, 2d+2, d
-            bound = max(flops / rate, best["fill"])
-            res[str(dt).split(".")[1]] = dict(n=n, d=d, build_s=best["build"], fresh_s=best["fresh"], bound_s=bound,
-                                              gflops=rate / 1e9, write_gbs=n * n * out.element_size() / best["fill"] / 1e9,
-                                              ratio=best["build"] / bound, fresh_ratio=best["fresh"] / bound)
+        for kern in kernels:
+            for dt in (torch.float64, torch.float32):
+                g = torch.Generator().manual_seed(seed)
+                x = torch.randn(n, d, generator=g, dtype=dt); s = -x
+                out = torch.empty(n, n, dtype=dt); out.fill_(0)          # faulted in once
+                A = torch.randn(2048, 2048, generator=g, dtype=dt); C = torch.empty_like(A)
+                calls = {"gemm": lambda: torch.mm(A, A, out=C), "fill": lambda: out.fill_(1.0),
+                         "build": lambda: stein_kernel_matrix(x, s, kern, dtype=dt, out=out),
+                         "fresh": lambda: stein_kernel_matrix(x, s, kern, dtype=dt), "torch": lambda: _torch_build(x, s, kern, dt, out)}
+                parts = _split_parts(kern, x, s, out)
+                stein_kernel_matrix(x[:300], s[:300], kern, dtype=dt)   # compiled (or loaded from numba's cache) before timing
+                if parts: calls.update(parts, combine_ref=_combine_reference(kern, n, dt))
+                best = {k: math.inf for k in calls}
+                for _ in range(repeat):                                   # interleaved: a burst of load hits all of them
+                    for key, f in calls.items(): best[key] = min(best[key], time_call(f, repeat=1)[0])
+                rate = 2 * 2048 ** 3 / best["gemm"]
+                flops = 2 * n * n * (4 * d + 4)                           # the three products: inner sizes d+2, 2d+2, d
+                bound = max(flops / rate, best["fill"])
+                r = dict(kernel=type(kern).__name__, dtype=str(dt).split(".")[1], n=n, d=d, build_s=best["build"],
+                         fresh_s=best["fresh"], bound_s=bound, gflops=rate / 1e9,
+                         write_gbs=n * n * out.element_size() / best["fill"] / 1e9,
+                         ratio=best["build"] / bound, fresh_ratio=best["fresh"] / bound, torch_s=best["torch"], torch_ratio=best["torch"] / bound)
+                if parts:
+                    r["split"] = {"products": (best["products"], flops / rate), "combine": (best["combine"], best["combine_ref"]),
+                                  "writes": (best["writes"], best["fill"])}
+                res[f"{r['kernel']} {r['dtype']}"] = r
     return res
 
 _BUSY = "import time\nt = time.time()\nwhile time.time() - t < 600: pass\n"
@@ -88,6 +122,7 @@ def bench_threads_under_load(n=4_000, d=20, repeat=3, busy=2):
 
 def bench_core(quick=False):
     "Run the core benchmarks (small sizes when `quick`), print each against its target, return the results."
+    load0 = os.getloadavg()[0]
     res = dict(build=bench_build(n=2_000 if quick else 10_000, repeat=1 if quick else 3))
     with thread_limit(1): res["thin"] = bench_thin(n=2_000 if quick else 10_000, d=20, repeat=1 if quick else 3)
     with thread_limit(1):
@@ -95,28 +130,44 @@ def bench_core(quick=False):
     res["load"] = bench_threads_under_load(n=1_000 if quick else 4_000, repeat=1 if quick else 5)
     res["memory"] = peak_memory_thin(n=2_000 if quick else 20_000, d=47)
     res["lean_memory"] = peak_memory_thin(n=5_000 if quick else 100_000, d=20, removals=200 if quick else 1_000, max_matrix_bytes=0)
+    res["machine"] = dict(cpu=_cpu_name(), cores=os.cpu_count(), load=[round(load0, 2), round(os.getloadavg()[0], 2)])
     report_core(res)
     return res
 
+def _cpu_name() -> str:
+    "The CPU's model name (Linux), else the platform's processor string."
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"): return line.split(":", 1)[1].strip()
+    except OSError: pass
+    import platform
+    return platform.processor() or "unknown"
+
 def core_targets(res) -> dict:
     "Each target of the core benchmark: met or not."
-    return {"build <= 3x bound (float64, float32)": all(b["ratio"] <= 3 for b in res["build"].values()),
+    return {"build <= 2x bound (IMQ and RBF, float64 and float32)": all(b["ratio"] <= 2 for b in res["build"].values()),
             "ksd_thin <= 1.2x one build": res["thin"]["ratio"] <= 1.2,
-            "stein_thin >= 15x stein-thinning, same indices": all(st["speedup"] >= 15 and st["same"] for st in res["stein_thin"]),
+            "stein_thin >= 20x stein-thinning, same indices": all(st["speedup"] >= 20 and st["same"] for st in res["stein_thin"]),
             # with the default of 1 thread the two timings are of one configuration: their ratio is the load's noise
             "default threads under load <= 1.3x one thread": res["load"]["ratio"] <= 1.3 or res["load"]["default_threads"] == 1,
             "lean ksd_thin <= 2 GB": res["lean_memory"]["peak_gb"] <= 2}
 
 def report_core(res):
     "Print the core benchmark's results against the targets."
-    for dt, b in res["build"].items():
-        print(f"build {dt} n={b['n']} d={b['d']}: {b['build_s']:.3f} s into a buffer ({b['fresh_s']:.3f} s fresh), bound {b['bound_s']:.3f} s "
-              f"({b['gflops']:.0f} GFLOP/s, {b['write_gbs']:.1f} GB/s) = {b['ratio']:.2f}x   (target <= 3x)")
+    if "load" in res.get("machine", {}): print(f"machine: {res['machine']['cpu']}, load average before/after {res['machine']['load']}")
+    for key, b in res["build"].items():
+        print(f"build {key} n={b['n']} d={b['d']}: {b['build_s']:.3f} s into a buffer ({b['fresh_s']:.3f} s fresh), bound {b['bound_s']:.3f} s "
+              f"({b['gflops']:.0f} GFLOP/s, {b['write_gbs']:.1f} GB/s) = {b['ratio']:.2f}x   (target <= 2x)"
+              + (f"; torch passes (KSRL_NUMBA=0) {b['torch_s']:.3f} s = {b['torch_ratio']:.2f}x" if "torch_s" in b else ""))
+        if "split" in b:
+            names = {"products": "flops at the GEMM rate", "combine": "torch's vectorised 1/b, sqrt" if key.startswith("IMQ") else "torch's vectorised exp",
+                     "writes": "one fill of the matrix"}
+            print("    split: " + "; ".join(f"{k} {t:.3f} s vs {names[k]} {ref:.3f} s = {t / ref:.2f}x" for k, (t, ref) in b["split"].items()))
     t = res["thin"]
     print(f"ksd_thin n={t['n']} d={t['d']}: kept {t['kept']}, thin {t['thin_s']:.2f} s / build {t['build_s']:.2f} s = {t['ratio']:.2f}x   (target <= 1.2x)")
     for st in res["stein_thin"]:
         print(f"stein_thin n={st['n']} m={st['m']}: ours {st['ours_s'] * 1e3:.1f} ms, stein-thinning {st['ref_s'] * 1e3:.1f} ms, "
-              f"speed-up {st['speedup']:.1f}x, same indices: {st['same']}   (target >= 15x, same)")
+              f"speed-up {st['speedup']:.1f}x, same indices: {st['same']}   (target >= 20x, same)")
     ld = res["load"]
     print(f"beside {ld['busy']} busy processes, n={ld['n']}: default ({ld['default_threads']} thread) {ld['default_s']:.3f} s, "
           f"1 thread {ld['one_s']:.3f} s, 2 threads {ld['two_s']:.3f} s: default/1 = {ld['ratio']:.2f}x (target <= 1.3x), 2/1 = {ld['two_ratio']:.2f}x"
