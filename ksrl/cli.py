@@ -13,8 +13,8 @@ from .stein import IMQ, prepare, as_points_and_scores, stein_row_blocks
 from .budget import thinning_budget, coreset_floor, budget_scale, _check_alpha
 
 # %% auto #0
-__all__ = ['MIX_MEANS', 'MIX_STD', 'MAX_DEMO_POINTS', 'MAX_DEMO_HORIZON', 'DEMO_SETTINGS', 'TRAIN_ARGS', 'mixture_sample',
-           'mixture_score', 'run_demo', 'plot_demo', 'run_rl_demo', 'main']
+__all__ = ['MIX_MEANS', 'MIX_STD', 'MAX_DEMO_POINTS', 'MAX_DEMO_HORIZON', 'DEMO_SETTINGS', 'TRAIN_ARGS', 'OLD_SWEEPS',
+           'mixture_sample', 'mixture_score', 'run_demo', 'plot_demo', 'run_rl_demo', 'main']
 
 # %% ../nbs/90_cli.ipynb #434905a2
 MIX_MEANS = np.array([[-2.0, 0.0], [2.0, 0.0]])
@@ -175,6 +175,25 @@ def _figure_path(path) -> str:
     if not os.access(parent, os.W_OK): raise ValueError(f"`--out` {str(p)!r}: folder {str(parent)!r} is not writable")
     return str(p)
 
+OLD_SWEEPS = ("floor", "agents", "ablations")
+
+def _sweep(a):
+    "`ksrl sweep`: a spec file, or one of the old sweeps (their job lists from `ksrl.agent`), on the same Ray runner."
+    from ksrl.experiments import sweep_spec, legacy_jobs, run_sweep, plan_sweep, format_plan
+    if a.spec not in OLD_SWEEPS:
+        if a.out or a.set: raise ValueError("`--out` and `--set` belong to the old sweeps; a spec names its root and settings")
+        res = sweep_spec(a.spec, a.root, dry_run=a.dry_run, workers=a.workers, address=a.address, history=a.history)
+    else:
+        if not a.out: raise ValueError(f"`ksrl sweep {a.spec}` needs `--out` (the root folder of its runs)")
+        from ksrl.agent import nest
+        jobs = legacy_jobs(a.spec, a.out, a.env, a.seeds, nest(_settings(a.set, TRAIN_ARGS | {"seeds", "workers", "out"})))
+        if a.dry_run:
+            print(format_plan(plan_sweep(jobs, a.history or [a.out]), Path(a.out)))
+            return 0
+        res = run_sweep(jobs, a.workers, a.address, history=a.history)
+    if not a.dry_run and res["failed"]: raise SystemExit(1)
+    return 0
+
 def main(argv=None):
     "Entry point of the `ksrl` command (and of `python -m ksrl.cli`)."
     from ksrl.envs import ENVS
@@ -204,14 +223,20 @@ def main(argv=None):
     ps = sub.add_parser("plot-sweep", help="the floor sweep's figure: return against final dictionary size")
     ps.add_argument("dir", help="root folder of the floor sweep (e.g. results/agents/cartpole-floor)")
     ps.add_argument("--out", default=None, help="figure path (default: DIR/floor_sweep.png)")
-    sw = sub.add_parser("sweep", help="run a set of runs on local processes (finished runs skipped, interrupted ones resumed)")
-    sw.add_argument("name", choices=["floor", "agents", "ablations"],
-                    help="floor: the dictionary-size sweep of 06_agent; agents: the per-environment runs; ablations: KSRL's score and network data")
-    sw.add_argument("--out", required=True, help="root folder of the runs")
-    sw.add_argument("--env", default="cartpole", choices=sorted(ENVS), help="environment of the floor sweep (default cartpole)")
-    sw.add_argument("--seeds", type=_positive_int, default=3)
-    sw.add_argument("--workers", type=_positive_int, default=2)
-    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a setting of every run")
+    from ksrl.experiments import SWEEP_HELP
+    sw = sub.add_parser("sweep", help="run a spec (TOML) of runs on Ray: finished runs skipped, unfinished ones resumed",
+                        description=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw.add_argument("spec", help="a spec file (TOML), or one of the old sweeps: floor, agents, ablations")
+    sw.add_argument("--dry-run", action="store_true", help="list the jobs, their state and an estimated time; run nothing")
+    sw.add_argument("--workers", type=_positive_int, default=None, help="jobs at once (default: the local CPUs, or the cluster's)")
+    sw.add_argument("--address", default=None, help="join the Ray cluster at HOST:PORT instead of starting a local Ray")
+    sw.add_argument("--root", default=None, help="run folders under ROOT instead of the spec's `root`")
+    sw.add_argument("--history", action="append", default=None, metavar="DIR",
+                    help="folders of earlier runs the estimate reads (default: the spec's root; repeatable)")
+    sw.add_argument("--out", default=None, help="old sweeps only: their root folder (required for floor, agents, ablations)")
+    sw.add_argument("--env", default="cartpole", choices=sorted(ENVS), help="old floor sweep only: its environment")
+    sw.add_argument("--seeds", type=_positive_int, default=3, help="old sweeps only: seeds 0..N-1 (default 3)")
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="old sweeps only: a setting of every run")
     d = sub.add_parser("thin-demo", help="KSD thinning of a synthetic stream: sizes and KSD per episode, and a figure")
     d.add_argument("--episodes", type=int, default=30, help="number of episodes K (default 30)")
     d.add_argument("--horizon", type=int, default=50, help="points per episode H (default 50)")
@@ -245,11 +270,9 @@ def main(argv=None):
             path = _figure_path(a.out or str(Path(a.dir) / "floor_sweep.png"))
             plot_floor_sweep(a.dir, path); print(f"wrote {path}")
         elif a.cmd == "sweep":
-            from ksrl.agent import floor_sweep_jobs, agent_jobs, ablation_jobs, run_jobs, nest, parse_setting
-            over, seeds = nest(_settings(a.set, TRAIN_ARGS | {"seeds", "workers", "out"})), tuple(range(a.seeds))
-            jobs = (floor_sweep_jobs(a.out, a.env, seeds=seeds, **over) if a.name == "floor" else
-                    agent_jobs(a.out, seeds=seeds, **over) if a.name == "agents" else ablation_jobs(a.out, seeds=seeds, **over))
-            run_jobs(jobs, workers=a.workers)
+            return _sweep(a)
+    except RuntimeError as e:   # Ray did not start: one line, no traceback
+        print(f"ksrl: error: {e}", file=sys.stderr); raise SystemExit(1)
     except (ValueError, TypeError) as e: p.error(str(e))  # bad values: a usage error, not a traceback
 
 if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"): main()  # not in notebooks/nbdev

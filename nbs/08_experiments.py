@@ -1,0 +1,790 @@
+# %% [markdown]
+# # Experiments as data
+#
+# > An experiment is a TOML file: a grid of tasks × algorithms × reward modes × seeds × settings and a root folder. `ksrl sweep SPEC` expands it into run folders, skips finished runs, resumes unfinished ones and runs the rest on Ray; results are aggregated with rliable's interquartile mean and stratified-bootstrap intervals.
+
+# %%
+#| default_exp experiments
+
+# %%
+#| export
+from __future__ import annotations
+import contextlib, dataclasses, json, math, numbers, os, re, string, sys, time, tomllib, traceback
+from dataclasses import dataclass, field, asdict
+from pathlib import Path
+import numpy as np
+from tqdm import tqdm
+from ksrl.agent import ALGOS, default_config, nest, read_metrics
+from ksrl.envs import ENVS
+
+# %%
+import tempfile, textwrap
+import pytest
+
+
+# %% [markdown]
+# ## Why a spec
+#
+# A run is defined by its task, its algorithm, whether the reward is known (the *oracle* reward) or *learned*, its seed, and the
+# settings that differ from the defaults (the `--set` keys of `ksrl train`). A shell script that loops over flags defines the
+# same runs, but it cannot be checked before it starts, diffed as data, or scaled out. A spec names the grid; this module
+# expands it into jobs, one run folder each, checks every job's configuration before any job starts, and runs the jobs.
+#
+# The format, in full:
+#
+# ```toml
+# name = "example"                 # optional: a label for reports
+# description = "what and why"     # optional
+# root = "results/example"         # run folders live under it (relative: to the folder `ksrl sweep` runs in)
+#
+# [set]                            # optional: settings of every job (nested tables or dotted keys)
+# cem = {popsize = 100, elites = 10, horizon = 20, iterations = 3}
+#
+# [[grid]]                         # one or more blocks; each expands to the product of its lists
+# tasks = ["cartpole", "pendulum"] # ksrl/ tasks: cartpole, pendulum, reacher, pusher
+# algos = ["mpc-psrl", "ksrl"]     # agent algorithms, or the baselines sac, ddpg
+# rewards = ["oracle", "learned"]  # optional, default ["oracle"]
+# seeds = [0, 1, 2]
+# episodes = 15                    # optional: planned episodes (default: the paper's per task)
+# folder = "{task}{learned}/{name}/s{seed}"   # optional; this is the default layout
+# set = {"thin.floor_c" = 0.5}     # optional: settings of this block's jobs
+#
+# [[grid.variants]]                # optional, instead of `algos`: named variants of an algorithm
+# name = "ksrl-conditional"
+# algo = "ksrl"
+# set = {thin = {score = "conditional"}}
+# ```
+#
+# Settings merge key by key: the spec's `[set]`, then the block's `set`, then the variant's. The folder template knows
+# `{task}`, `{algo}`, `{name}` (the variant's name, or the algorithm's), `{seed}`, `{reward}` (`oracle` or `learned`) and
+# `{learned}` (`-learned` for the learned reward, empty otherwise). `episodes`, `seed`, the task, the algorithm and the
+# reward mode have their own keys and are refused inside `set`.
+
+# %% [markdown]
+# ## Parsing, with the line of every entry
+#
+# `tomllib` gives values without positions, so an error names its line by finding the entry in the file's text: the block's
+# `[[grid]]` header, the variant's `[[grid.variants]]` header inside it, then the key.
+
+# %%
+#| export
+class SpecError(ValueError):
+    "A spec that cannot be run: the message names the file, the line and the entry."
+
+REWARDS = ("oracle", "learned")
+BASELINE_ALGOS = ("sac", "ddpg")
+SPEC_KEYS = {"name", "description", "root", "set", "grid"}
+GRID_KEYS = {"tasks", "algos", "variants", "rewards", "seeds", "episodes", "set", "folder"}
+VARIANT_KEYS = {"name", "algo", "set"}
+OWN_KEYS = {"env": "tasks", "algo": "algos", "seed": "seeds", "oracle_reward": "rewards", "episodes": "episodes"}
+DEFAULT_FOLDER = "{task}{learned}/{name}/s{seed}"
+FOLDER_FIELDS = {"task", "algo", "name", "seed", "reward", "learned"}
+
+def flatten(d: dict, prefix: str = "") -> dict:
+    "{'thin': {'alpha': 0}} -> {'thin.alpha': 0} (dotted keys kept as they are)."
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict): out.update(flatten(v, f"{prefix}{k}."))
+        else: out[f"{prefix}{k}"] = v
+    return out
+
+
+# %%
+assert flatten({"thin": {"alpha": 0, "score": "joint"}, "cem.popsize": 5, "seed": 1}) == \
+       {"thin.alpha": 0, "thin.score": "joint", "cem.popsize": 5, "seed": 1}
+assert nest(flatten({"thin": {"alpha": 0}, "model.hidden": 3})) == {"thin": {"alpha": 0}, "model": {"hidden": 3}}
+
+# %%
+#| export
+_GRID_HEAD = re.compile(r"^\s*\[\[\s*grid\s*\]\]")
+_VARIANT_HEAD = re.compile(r"^\s*\[\[\s*grid\s*\.\s*variants\s*\]\]")
+
+def _block_range(lines, heads, i, end):
+    "Line indices [start, stop) of the i-th header among `heads` (positions), stopping at the next one or `end`."
+    start = heads[i]
+    stop = heads[i + 1] if i + 1 < len(heads) else end
+    return start, stop
+
+def find_line(text: str, block: int | None = None, variant: int | None = None, key: str | None = None) -> int | None:
+    "1-based line of `key` in grid block `block` (None: the top level), variant `variant`; None if it is not there."
+    lines = text.splitlines()
+    grids = [i for i, l in enumerate(lines) if _GRID_HEAD.match(l)]
+    start, stop = (0, grids[0] if grids else len(lines)) if block is None else _block_range(lines, grids, block, len(lines))
+    if variant is not None:
+        heads = [i for i in range(start, stop) if _VARIANT_HEAD.match(lines[i])]
+        if variant < len(heads): start, stop = _block_range(lines, heads, variant, stop)
+    if key is None: return start + 1
+    last = re.escape(key.split(".")[-1])
+    for name in (re.escape(key), last):
+        pat = rf'(^|[\s{{,."]){name}"?\s*='
+        for i in range(start, stop):
+            if re.search(pat, lines[i].split("#")[0]): return i + 1
+    return None
+
+def entry_line(text: str, block: int | None = None, variant: int | None = None, key: str | None = None) -> int:
+    "The line of `key` (`find_line`), or of its block's header when the key is not written there."
+    return find_line(text, block, variant, key) or find_line(text, block, variant)
+
+
+# %%
+_demo = textwrap.dedent("""\
+    root = "r"
+    [set]
+    cem = {popsize = 10}
+    [[grid]]
+    tasks = ["cartpole"]
+    seeds = [0]
+    [[grid]]
+    tasks = ["pendulum"]
+    [[grid.variants]]
+    name = "a"
+    algo = "ksrl"
+    [[grid.variants]]
+    name = "b"
+    set = {"thin.floor_c" = 2}
+    """)
+assert entry_line(_demo, None, None, "cem.popsize") == 3
+assert entry_line(_demo, 0, None, "seeds") == 6 and entry_line(_demo, 1, None, "tasks") == 8
+assert entry_line(_demo, 1, 1, "thin.floor_c") == 14 and entry_line(_demo, 1, 1, "algo") == 12  # not found: the variant's header
+assert entry_line(_demo, 1, 0, "algo") == 11
+
+
+# %% [markdown]
+# ## Jobs
+#
+# A job is one run folder and the arguments of the run that belongs in it. `job_config` builds the run's configuration the
+# way the run itself will (the agent's `default_config`, or the baselines' `baseline_config`), so every unknown setting and
+# every value of the wrong type is found before anything runs.
+
+# %%
+#| export
+@dataclass(frozen=True)
+class Job:
+    "One run: its folder, task, algorithm, variant name, reward mode, seed, planned episodes and settings (dotted keys)."
+    folder: Path
+    task: str
+    algo: str
+    name: str
+    reward: str = "oracle"
+    seed: int = 0
+    episodes: int | None = None
+    settings: dict = field(default_factory=dict)
+    where: str = ""          # "spec.toml:12": where the job was defined
+
+    def kwargs(self) -> dict:
+        "The keyword arguments of `train` (or `train_baseline`) for this job, without its folder."
+        kw = dict(env=self.task, algo=self.algo, seed=self.seed, oracle_reward=self.reward == "oracle", **nest(self.settings))
+        if self.episodes is not None: kw["episodes"] = self.episodes
+        return kw
+
+def is_baseline(algo: str) -> bool: return algo in BASELINE_ALGOS
+
+def job_config(job: Job):
+    "The run's configuration (AgentConfig or BaselineConfig): ValueError/TypeError for an unknown setting or a wrong type."
+    kw = job.kwargs()
+    if is_baseline(job.algo):
+        from ksrl.baselines import baseline_config
+        if not kw.pop("oracle_reward"): raise ValueError(f"`rewards`: {job.algo} learns from the env's reward; give 'oracle' only")
+        return baseline_config(kw.pop("env"), kw.pop("algo"), **kw)
+    return default_config(kw.pop("env"), kw.pop("algo"), **kw)
+
+
+# %%
+j = Job(Path("r/cartpole/ksrl/s0"), "cartpole", "ksrl", "ksrl", seed=3, settings={"thin.floor_c": 0.5})
+assert j.kwargs() == dict(env="cartpole", algo="ksrl", seed=3, oracle_reward=True, thin={"floor_c": 0.5})
+assert job_config(j).thin.floor_c == 0.5 and job_config(j).seed == 3
+with pytest.raises(ValueError, match="flor_c"): job_config(dataclasses.replace(j, settings={"thin.flor_c": 1}))
+with pytest.raises(TypeError, match="popsize"): job_config(dataclasses.replace(j, settings={"cem.popsize": "big"}))
+
+
+# %% [markdown]
+# Expanding a spec: every block is the product of its tasks, variants, reward modes and seeds. Each list is checked for
+# its type and its names (an unknown task or algorithm is named with its line), then each job's configuration is built.
+# Two jobs that would share one folder are refused.
+
+# %%
+#| export
+def _fail(path, text, msg, block=None, variant=None, key=None):
+    raise SpecError(f"{path}:{entry_line(text, block, variant, key)}: {msg}")
+
+def _names(value, allowed, what, fail):
+    "A list of names from `allowed` (a bare string is a list of one)."
+    if isinstance(value, str): value = [value]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        fail(f"`{what}` must be a non-empty list of names, got {value!r}")
+    for v in value:
+        if v not in allowed: fail(f"`{what}`: unknown {what[:-1]} {v!r}; known: {', '.join(allowed)}")
+    return value
+
+def _seeds(value, fail):
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool): value = [value]
+    ok = isinstance(value, list) and value and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in value)
+    if not ok: fail(f"`seeds` must be a non-empty list of integers >= 0, got {value!r}")
+    if len(set(value)) < len(value): fail(f"`seeds` lists a seed twice: {value!r}")
+    return value
+
+def _settings(value, what, fail):
+    "A settings table as dotted keys; a key with its own grid entry is refused."
+    if not isinstance(value, dict): fail(f"`{what}` must be a table of settings, got {value!r}")
+    flat = flatten(value)
+    for k in flat:
+        if k in OWN_KEYS: fail(f"`{what}`: `{k}` has its own entry, use `{OWN_KEYS[k]}`", key=k)
+    return flat
+
+
+# %%
+#| export
+def _variants(g, i, path, text):
+    "The block's (name, algo, settings, variant index) from `algos` or `variants`."
+    fail = lambda msg, key=None, v=None: _fail(path, text, f"grid block {i + 1}: {msg}", i, v, key)
+    if ("algos" in g) == ("variants" in g): fail("give `algos` or `variants` (one of them)")
+    known = ALGOS + BASELINE_ALGOS
+    if "algos" in g:
+        return [(a, a, {}, None) for a in _names(g["algos"], known, "algos", lambda m: fail(m, "algos"))]
+    if not isinstance(g["variants"], list) or not g["variants"]: fail("`variants` must be a list of tables", "variants")
+    out = []
+    for j, v in enumerate(g["variants"]):
+        vfail = lambda msg, key=None: fail(f"variant {j + 1}: {msg}", key, j)
+        if not isinstance(v, dict): vfail(f"must be a table, got {v!r}")
+        for k in v:
+            if k not in VARIANT_KEYS: vfail(f"unknown entry `{k}`; known: {', '.join(sorted(VARIANT_KEYS))}", k)
+        if not isinstance(v.get("name"), str) or not v["name"].strip(): vfail("needs a `name` (a non-empty string)", "name")
+        algo = _names(v.get("algo", ""), known, "algos", lambda m: vfail(m.replace("`algos`", "`algo`"), "algo"))[0]
+        out.append((v["name"], algo, _settings(v.get("set", {}), "set", lambda m, key=None: vfail(m, key)), j))
+    if len({n for n, *_ in out}) < len(out): fail("two variants share a `name`", "variants")
+    return out
+
+def _folder(template, fail):
+    if not isinstance(template, str) or not template.strip(): fail(f"`folder` must be a path template, got {template!r}")
+    fields = {f for _, f, _, _ in string.Formatter().parse(template) if f is not None}
+    if fields - FOLDER_FIELDS:
+        fail(f"`folder` uses unknown fields {sorted(fields - FOLDER_FIELDS)}; known: {', '.join(sorted(FOLDER_FIELDS))}")
+    if "seed" not in fields: fail("`folder` must contain {seed}: every seed needs its own folder")
+    return template
+
+
+# %%
+#| export
+def _block_jobs(g, i, root, top, path, text):
+    "The jobs of grid block i, each configuration built (the first error is raised with its line)."
+    fail = lambda msg, key=None: _fail(path, text, f"grid block {i + 1}: {msg}", i, None, key)
+    if not isinstance(g, dict): fail(f"must be a table, got {g!r}")
+    for k in g:
+        if k not in GRID_KEYS: fail(f"unknown entry `{k}`; known: {', '.join(sorted(GRID_KEYS))}", k)
+    tasks = _names(g.get("tasks"), tuple(ENVS), "tasks", lambda m: fail(m, "tasks"))
+    rewards = _names(g.get("rewards", ["oracle"]), REWARDS, "rewards", lambda m: fail(m, "rewards"))
+    seeds = _seeds(g.get("seeds"), lambda m: fail(m, "seeds"))
+    episodes = g.get("episodes")
+    if episodes is not None and not (isinstance(episodes, int) and not isinstance(episodes, bool) and episodes >= 1):
+        fail(f"`episodes` must be a positive integer, got {episodes!r}", "episodes")
+    template = _folder(g.get("folder", DEFAULT_FOLDER), lambda m: fail(m, "folder"))
+    block_set = _settings(g.get("set", {}), "set", fail)
+    jobs = []
+    for name, algo, vset, j in _variants(g, i, path, text):
+        for task in tasks:
+            for reward in rewards:
+                for seed in seeds:
+                    names = dict(task=task, algo=algo, name=name, seed=seed, reward=reward,
+                                 learned="-learned" if reward == "learned" else "")
+                    job = Job(root / template.format(**names), task, algo, name, reward, seed, episodes,
+                              {**top, **block_set, **vset}, f"{path}:{entry_line(text, i, j)}")
+                    _check_job(job, i, j, path, text)
+                    jobs.append(job)
+    return jobs
+
+def _check_job(job, i, j, path, text):
+    "Build the job's configuration; an error names the setting's line (variant, then block, then top level)."
+    try: job_config(job)
+    except (ValueError, TypeError) as e:
+        keys = re.findall(r"`([^`]+)`", str(e))
+        hits = [k for k in job.settings for name in keys if k == name or k.split(".")[-1] == name.split(".")[-1]]
+        key = hits[0] if hits else ("rewards" if "rewards" in keys else None)
+        places = ([(i, j)] if j is not None else []) + [(i, None), (None, None)]
+        line = next((n for b, v in places if key and (n := find_line(text, b, v, key))), entry_line(text, i, j))
+        where = f"grid block {i + 1}" + (f", variant {j + 1}" if j is not None else "")
+        raise SpecError(f"{path}:{line}: {where}, job {job.task}/{job.name}/{job.reward}/seed {job.seed}: {e}") from None
+
+
+# %%
+#| export
+def load_spec(path, root=None, base=None) -> tuple[dict, list[Job]]:
+    "Read and expand the spec at `path`: (its top-level table, its jobs). `root` overrides the spec's; relative roots join `base` (default: the working folder)."
+    path = Path(path)
+    try: text = path.read_text()
+    except OSError as e: raise SpecError(f"cannot read spec {str(path)!r}: {e}") from None
+    try: spec = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e: raise SpecError(f"{path}: not valid TOML: {e}") from None
+    for k in spec:
+        if k not in SPEC_KEYS: _fail(path, text, f"unknown top-level entry `{k}`; known: {', '.join(sorted(SPEC_KEYS))}", key=k)
+    root = spec.get("root") if root is None else root
+    if not isinstance(root, (str, os.PathLike)) or not str(root).strip(): _fail(path, text, f"`root` must be a folder path, got {root!r}", key="root")
+    root = Path(base or Path.cwd()) / root
+    top = _settings(spec.get("set", {}), "set", lambda m, key=None: _fail(path, text, m, key=key or "set"))
+    grids = spec.get("grid")
+    if not isinstance(grids, list) or not grids: _fail(path, text, "a spec needs at least one [[grid]] block")
+    jobs = [job for i, g in enumerate(grids) for job in _block_jobs(g, i, root, top, path, text)]
+    seen = {}
+    for job in jobs:
+        if job.folder in seen: raise SpecError(f"{job.where}: job folder {str(job.folder)!r} is also the folder of the job at {seen[job.folder]}")
+        seen[job.folder] = job.where
+    return spec, jobs
+
+
+# %% [markdown]
+# A two-block spec: the default layout, variants with their own settings, and the errors it can make, each naming its line.
+
+# %%
+def write_spec(text, folder=None):
+    p = Path(folder or tempfile.mkdtemp()) / "spec.toml"
+    p.write_text(textwrap.dedent(text))
+    return p
+
+_ok = write_spec("""\
+    root = "runs"
+    [set]
+    cem = {popsize = 20, elites = 4, horizon = 5, iterations = 2}
+    [[grid]]
+    tasks = ["cartpole"]
+    algos = ["mpc-psrl", "ksrl"]
+    rewards = ["oracle", "learned"]
+    seeds = [0, 1]
+    [[grid]]
+    tasks = "pendulum"
+    seeds = [0]
+    episodes = 3
+    folder = "pend/{name}/s{seed}"
+    [[grid.variants]]
+    name = "ksrl-c0.5"
+    algo = "ksrl"
+    set = {"thin.floor_c" = 0.5}
+    """)
+spec, jobs = load_spec(_ok, base="/tmp/x")
+assert len(jobs) == 2 * 2 * 2 + 1
+assert jobs[0].folder == Path("/tmp/x/runs/cartpole/mpc-psrl/s0") and jobs[3].folder == Path("/tmp/x/runs/cartpole-learned/mpc-psrl/s1")
+assert jobs[-1].folder == Path("/tmp/x/runs/pend/ksrl-c0.5/s0") and jobs[-1].episodes == 3
+assert job_config(jobs[-1]).thin.floor_c == 0.5 and job_config(jobs[-1]).cem.popsize == 20 and not job_config(jobs[3]).oracle_reward
+assert load_spec(_ok, root="elsewhere", base="/b")[1][0].folder == Path("/b/elsewhere/cartpole/mpc-psrl/s0")
+
+
+# %%
+def spec_error(text):
+    with pytest.raises(SpecError) as e: load_spec(write_spec(text))
+    return str(e.value).split("spec.toml")[1]
+
+_base = 'root = "r"\n[[grid]]\ntasks = ["cartpole"]\nalgos = ["ksrl"]\nseeds = [0]\n'
+assert spec_error(_base.replace('"cartpole"', '"cartpol"')).startswith(":3: grid block 1: `tasks`: unknown task 'cartpol'")
+assert spec_error(_base.replace('"ksrl"', '"sax"')).startswith(":4: grid block 1: `algos`: unknown algo 'sax'")
+assert spec_error(_base + 'set = {"thin.flor_c" = 1}\n').startswith(":6:")
+assert "unknown setting `flor_c`" in spec_error(_base + 'set = {"thin.flor_c" = 1}\n')
+assert spec_error(_base + "[grid.set]\ncem.popsize = 'big'\n").startswith(":7:")      # a wrong type, its line
+assert spec_error(_base + "set = {seed = 3}\n").startswith(":6: grid block 1: `set`: `seed` has its own entry, use `seeds`")
+assert spec_error(_base.replace("[0]", "[0, -1]")).startswith(":5: grid block 1: `seeds` must be")
+assert spec_error(_base + "folder = '{task}/x'\n").startswith(":6: grid block 1: `folder` must contain {seed}")
+assert spec_error(_base + "folder = 'x/s{seed}'\n[[grid]]\ntasks = 'cartpole'\nalgos = 'random'\nseeds = 0\nfolder = 'x/s{seed}'\n"
+                  ).startswith(":7: job folder")                                        # two jobs, one folder
+assert spec_error(_base + "colour = 1\n").startswith(":6: grid block 1: unknown entry `colour`")
+assert spec_error('root = "r"\n').startswith(":1: a spec needs at least one [[grid]]")
+assert "not valid TOML" in spec_error('root = "r\n')
+assert spec_error(_base + "[[grid.variants]]\nname = 'v'\nalgo = 'ksrl'\n").startswith(":2: grid block 1: give `algos` or `variants`")
+_variant = _base.replace('algos = ["ksrl"]\n', "") + "[[grid.variants]]\nname = 'v'\nalgo = 'ksrl'\nset = {thin = {score = 'sideways'}}\n"
+assert spec_error(_variant).startswith(":8: grid block 1, variant 1, job cartpole/v/oracle/seed 0: `score` must be one of")
+
+
+# %% [markdown]
+# ## The state of a job, and what it will cost
+#
+# A job's folder is *finished* when its `metrics.csv` holds every planned episode (the random one and the $K$ planned ones),
+# *partial* when it holds a run that has not finished (a `config.json`, a checkpoint or some rows), and *new* otherwise.
+# A folder whose run was made with another configuration is reported with the settings that differ: a finished one is
+# never touched, and a partial one cannot be resumed (the run refuses; the spec or the folder is wrong).
+#
+# The comparison reads the saved configuration as the run will: settings the saved run does not name (added to the
+# package after it was made) are not compared, the planned episodes are not compared (a run can be extended).
+
+# %%
+#| export
+def _plain(v): return json.loads(json.dumps(v))
+
+def config_differences(saved: dict, current: dict) -> list[str]:
+    "Dotted keys named in both configurations whose values differ (`episodes` left out)."
+    a, b = flatten(_plain(saved)), flatten(_plain(current))
+    return sorted(k for k in a.keys() & b.keys() if k != "episodes" and a[k] != b[k])
+
+def _config_dict(cfg) -> dict: return asdict(cfg)
+
+def job_state(job: Job, cfg=None) -> dict:
+    "state ('finished' | 'partial' | 'new'), episodes done, episodes planned and the settings that differ from a saved run."
+    cfg = cfg or job_config(job)
+    folder, planned = Path(job.folder), cfg.episodes + 1
+    rows = read_metrics(folder) if (folder / "metrics.csv").exists() else []
+    saved = folder / "config.json"
+    differs = config_differences(json.loads(saved.read_text()).get("config", {}), _config_dict(cfg)) if saved.exists() else []
+    has_run = rows or saved.exists() or (folder / "checkpoint.pt").exists()
+    state = "finished" if len(rows) >= planned else "partial" if has_run else "new"
+    return dict(state=state, done=min(len(rows), planned), planned=planned, differs=differs)
+
+
+# %%
+_t = Path(tempfile.mkdtemp())
+_job = Job(_t / "run", "cartpole", "ksrl", "ksrl", episodes=2)
+assert job_state(_job) == dict(state="new", done=0, planned=3, differs=[])
+(_t / "run").mkdir()
+(_t / "run" / "config.json").write_text(json.dumps(dict(config=asdict(default_config("cartpole", "ksrl", episodes=2, thin=dict(floor_c=0.9))))))
+assert job_state(_job) == dict(state="partial", done=0, planned=3, differs=["thin.floor_c"])
+assert config_differences({"thin": {"alpha": 1}, "episodes": 3}, {"thin": {"alpha": 1.0, "score": "joint"}, "episodes": 9}) == []
+
+
+# %% [markdown]
+# **The estimate.** A job's remaining time is estimated from runs already on disk (by default those under the spec's root):
+# for each episode index $k$ it has left, the median over earlier runs with the same task, algorithm and planner settings of
+# their seconds per environment step in episode $k$ (`wall_s` + `metric_s` over `steps`), times the job's steps per episode.
+# Without such runs it uses those with the same task and algorithm whatever the planner, and says so (`basis`); past the
+# last episode any earlier run reached, that run's last episode stands in. Training cost grows with the data, so an episode
+# index's own time is better than a mean over the run; the machine's load is not known, so the estimate is only as good as
+# the load was the same.
+
+# %%
+#| export
+def _planner_key(c: dict) -> str:
+    planner = c.get("planner", "cem")
+    return planner + json.dumps(c.get(planner, {}), sort_keys=True)
+
+def episode_times(roots) -> dict:
+    "Seconds per env step per episode index of every run under `roots`: {(task, algo): [(planner key, [s/step, ...]), ...]}."
+    out = {}
+    for root in [roots] if isinstance(roots, (str, os.PathLike)) else roots:
+        for m in sorted(Path(root).rglob("metrics.csv")):
+            try: cfg, rows = json.loads((m.parent / "config.json").read_text())["config"], read_metrics(m)
+            except (OSError, ValueError, KeyError): continue
+            per = [(r.get("wall_s", math.nan) + np.nan_to_num(r.get("metric_s", 0.0))) / max(r.get("steps", math.nan), 1) for r in rows]
+            if rows and all(math.isfinite(p) for p in per):
+                out.setdefault((cfg["env"], cfg["algo"]), []).append((_planner_key(cfg), per))
+    return out
+
+def estimate_seconds(job: Job, cfg, state: dict, times: dict) -> tuple[float, str]:
+    "(estimated seconds left, basis: 'same planner' | 'same task and algo' | 'no earlier runs')."
+    runs = times.get((job.task, job.algo), [])
+    same = [per for key, per in runs if key == _planner_key(_config_dict(cfg))]
+    basis, runs = ("same planner", same) if same else ("same task and algo", [per for _, per in runs])
+    if not runs: return math.nan, "no earlier runs"
+    steps = min(cfg.max_steps or ENVS[job.task].horizon, ENVS[job.task].horizon)
+    at = lambda k: float(np.median([per[min(k, len(per) - 1)] for per in runs]))
+    return sum(at(k) * steps for k in range(state["done"], state["planned"])), basis
+
+
+# %%
+_times = {("cartpole", "ksrl"): [("other", [0.01, 0.02, 0.03]), (_planner_key(asdict(default_config("cartpole", "ksrl"))), [0.1, 0.2])]}
+_cfg = default_config("cartpole", "ksrl", episodes=3)
+sec, basis = estimate_seconds(_job, _cfg, dict(done=1, planned=4), _times)
+np.testing.assert_allclose(sec, (0.2 + 0.2 + 0.2) * 200)    # episodes 1, 2, 3; past the last known index, the last one
+assert basis == "same planner"
+assert estimate_seconds(_job, default_config("cartpole", "ksrl", cem=dict(popsize=70)), dict(done=0, planned=2), _times)[1] == "same task and algo"
+assert math.isnan(estimate_seconds(dataclasses.replace(_job, task="pusher"), default_config("pusher"), dict(done=0, planned=2), _times)[0])
+
+
+# %% [markdown]
+# ## Planning a sweep
+#
+# `plan_sweep` puts the pieces together: every job's configuration, state and estimate. A finished job stays as it is; a job
+# whose folder holds a run of another configuration stops the sweep before anything runs (a finished run is never
+# overwritten, a partial run of another configuration cannot be resumed), naming the settings that differ.
+
+# %%
+#| export
+def plan_sweep(jobs, history=None) -> list[dict]:
+    "One row per job: job, config, state, done, planned, differs, est_s, basis. `history`: folders of earlier runs for the estimate."
+    times = episode_times(history) if history is not None else {}
+    rows = []
+    for job in jobs:
+        cfg = job_config(job)
+        st = job_state(job, cfg)
+        est, basis = (0.0, "finished") if st["state"] == "finished" else estimate_seconds(job, cfg, st, times)
+        rows.append(dict(job=job, config=cfg, **st, est_s=est, basis=basis))
+    return rows
+
+def _hours(s: float) -> str:
+    if not math.isfinite(s): return "?"
+    return f"{s / 3600:.1f} h" if s >= 3600 else f"{s / 60:.0f} min" if s >= 60 else f"{s:.0f} s"
+
+def format_plan(rows, root=None) -> str:
+    "The dry run's table: state, episodes done, estimate and folder of every job, then the totals."
+    lines = [f"{'state':9} {'done':>7} {'estimate':>9}  {'basis':19} folder"]
+    for r in rows:
+        folder = str(r["job"].folder.relative_to(root)) if root and r["job"].folder.is_relative_to(root) else str(r["job"].folder)
+        flag = f"  (differs from the saved run in {', '.join(r['differs'])})" if r["differs"] else ""
+        lines.append(f"{r['state']:9} {r['done']:>3}/{r['planned']:<3} {_hours(r['est_s']):>9}  {r['basis']:19} {folder}{flag}")
+    counts = {s: sum(r["state"] == s for r in rows) for s in ("finished", "partial", "new")}
+    left = [r["est_s"] for r in rows if r["state"] != "finished"]
+    unknown = sum(not math.isfinite(s) for s in left)
+    total = sum(s for s in left if math.isfinite(s))
+    lines.append(f"{len(rows)} jobs: {counts['finished']} finished, {counts['partial']} partial, {counts['new']} new; "
+                 f"estimated {_hours(total)} of single-core run time left" + (f" (+ {unknown} jobs with no estimate)" if unknown else ""))
+    return "\n".join(lines)
+
+def check_plan(rows):
+    "SpecError naming every job whose folder holds a run of another configuration."
+    bad = [r for r in rows if r["differs"]]
+    if bad:
+        raise SpecError("these job folders hold runs made with other settings (fix the spec or move the folders):\n" +
+                        "\n".join(f"  {r['job'].where}: {r['job'].folder} ({r['state']}): {', '.join(r['differs'])}" for r in bad))
+
+
+# %% [markdown]
+# ## Running the jobs on Ray
+#
+# Each job is one Ray task with one CPU, and its run uses one torch thread (the agent's default `threads=1`: on a busy
+# two-core machine small torch operations collapse with two). A local Ray starts with as many CPUs as `workers` (default:
+# the machine's); `address` joins a running cluster instead, and `workers` then caps the jobs in flight. Every job writes its
+# output (progress bars, warnings, the traceback of a failure) to `run.log` in its folder; a job that fails is reported at
+# the end and the others go on. When a run finishes, its checkpoint is deleted: a finished run keeps `metrics.csv` and
+# `config.json`, an unfinished one its checkpoint, so that another machine can resume it.
+
+# %%
+#| export
+LOG = "run.log"
+
+def finish_run(folder, planned: int) -> bool:
+    "Delete the checkpoint of a finished run (metrics.csv holds `planned` rows); whether the run is finished."
+    folder = Path(folder)
+    done = (folder / "metrics.csv").exists() and len(read_metrics(folder)) >= planned
+    if done: (folder / "checkpoint.pt").unlink(missing_ok=True)
+    return done
+
+def _train_job(job: Job):
+    "Resume the run the folder holds, or start one in a folder that holds no run (only its log: `force` deletes no file there)."
+    kw, folder = job.kwargs(), Path(job.folder)
+    resume = (folder / "config.json").exists()
+    force = not resume and not any((folder / f).exists() for f in ("metrics.csv", "checkpoint.pt"))
+    if is_baseline(job.algo):
+        from ksrl.baselines import train_baseline
+        kw.pop("oracle_reward")
+        return train_baseline(out=folder, resume=resume, force=force, progress=True, **kw)
+    from ksrl.agent import train
+    return train(out=folder, resume=resume, force=force, progress=True, **kw)
+
+def run_job(job: Job) -> dict:
+    "Run one job in its folder (resuming a run it holds), its output appended to `run.log`; never raises."
+    folder = Path(job.folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    with open(folder / LOG, "a") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+        print(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.task} {job.name} ({job.algo}) {job.reward} seed {job.seed} [{job.where}]", flush=True)
+        try:
+            _train_job(job)
+            status, error = ("finished" if finish_run(folder, job_config(job).episodes + 1) else "partial"), ""
+        except Exception as e:
+            traceback.print_exc()
+            status, error = "failed", f"{type(e).__name__}: {str(e)[:300]}"
+        print(f"== {status} after {time.time() - t0:.0f} s", flush=True)
+    return dict(folder=str(folder), status=status, error=error, seconds=time.time() - t0)
+
+
+# %%
+#| export
+class RayStartError(RuntimeError):
+    "Ray could not start (or join the cluster): one message, no traceback."
+
+def start_ray(address: str | None = None, workers: int | None = None, object_store_memory: int | None = None):
+    "A local Ray with `workers` CPUs (default: the machine's), or the cluster at `address`; RayStartError if it does not start."
+    try:
+        import ray
+        if ray.is_initialized(): return ray, False
+        kw = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR", configure_logging=True)
+        if address: ray.init(address=address, **kw)
+        else: ray.init(num_cpus=workers or os.cpu_count(), object_store_memory=object_store_memory, **kw)
+        return ray, True
+    except Exception as e:
+        where = f"joining the cluster at {address!r}" if address else "a local Ray"
+        first = (str(e).strip().splitlines() or [""])[0][:300]
+        raise RayStartError(f"Ray did not start ({where}): {type(e).__name__}: {first}. A local Ray needs free ports and "
+                            f"memory for its object store; on a cluster, check `--address` (host:port of a running head)") from None
+
+def _submit_all(ray, todo, workers, progress):
+    "Run `todo` with at most `workers` in flight; results in completion order."
+    remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
+    queue, flight, results = list(todo), {}, []
+    bar = tqdm(total=len(todo), desc="jobs", disable=not progress)
+    while queue or flight:
+        while queue and len(flight) < workers:
+            job = queue.pop(0)
+            flight[remote.remote(job)] = job
+        ready, _ = ray.wait(list(flight), num_returns=1)
+        job = flight.pop(ready[0])
+        try: r = ray.get(ready[0])
+        except Exception as e:    # the worker itself died (killed for memory, a crash): the job's log may hold the rest
+            r = dict(folder=str(job.folder), status="failed", error=f"{type(e).__name__}: {str(e).strip().splitlines()[0][:300]}", seconds=math.nan)
+        results.append(r)
+        bar.update(1)
+        if progress: tqdm.write(f"{r['status']:8} {r['folder']}" + (f"  ({r['error']})" if r["error"] else ""))
+    bar.close()
+    return results
+
+
+# %%
+#| export
+def run_sweep(jobs, workers: int | None = None, address: str | None = None, progress: bool = True, history=None) -> dict:
+    "Plan `jobs`, refuse conflicting folders, run the unfinished ones on Ray; {'skipped', 'finished', 'partial', 'failed'} lists."
+    if workers is not None and not (isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1):
+        raise ValueError(f"`workers` must be a positive integer, got {workers!r}")
+    plan = plan_sweep(jobs, history)
+    check_plan(plan)
+    todo = [r["job"] for r in plan if r["state"] != "finished"]
+    out = dict(skipped=[str(r["job"].folder) for r in plan if r["state"] == "finished"], finished=[], partial=[], failed=[])
+    if progress: print(f"{len(out['skipped'])} of {len(plan)} jobs already finished; {len(todo)} to run", flush=True)
+    if not todo: return out
+    ray, started = start_ray(address, workers)
+    try:
+        cap = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        for r in _submit_all(ray, todo, cap, progress): out[r["status"]].append(r)
+    finally:
+        if started: ray.shutdown()
+    if progress and out["failed"]:
+        print(f"{len(out['failed'])} jobs failed (each folder's {LOG} has the traceback):\n" +
+              "\n".join(f"  {r['folder']}: {r['error']}" for r in out["failed"]), flush=True)
+    return out
+
+def sweep_spec(path, root=None, base=None, dry_run=False, workers=None, address=None, progress=True, history=None):
+    "`ksrl sweep SPEC`: expand and check the spec, then print the plan (`dry_run`) or run it. Returns the plan or the results."
+    spec, jobs = load_spec(path, root, base)
+    root_dir = Path(base or Path.cwd()) / (root or spec["root"])
+    if dry_run:
+        plan = plan_sweep(jobs, root_dir if history is None else history)
+        if progress: print(format_plan(plan, root_dir))
+        return plan
+    return run_sweep(jobs, workers, address, progress, history)
+
+
+# %% [markdown]
+# A two-job spec through a local Ray, with tiny budgets (20-step episodes, a small planner and networks). Then the same spec
+# again: both runs are finished, so nothing runs and nothing is rewritten. Then a job whose checkpoint is broken: it fails,
+# its log keeps the traceback, and the other job of the sweep still runs.
+
+# %%
+TINY_SET = """\
+    [set]
+    max_steps = 20
+    cem = {popsize = 20, elites = 4, horizon = 5, iterations = 2}
+    model = {hidden = 16, epochs = 1, min_steps = 10}
+    thin = {floor_c = 0.05}
+    """
+_two = write_spec('root = "runs"\n' + textwrap.dedent(TINY_SET) + textwrap.dedent("""\
+    [[grid]]
+    tasks = ["cartpole"]
+    algos = ["mpc-psrl", "ksrl"]
+    seeds = [0]
+    episodes = 2
+    """))
+_base_dir = _two.parent
+t0 = time.time()
+res = sweep_spec(_two, base=_base_dir, workers=2, progress=False)
+print(f"two jobs on a local Ray: {time.time() - t0:.0f} s")
+assert [len(res[k]) for k in ("skipped", "finished", "partial", "failed")] == [0, 2, 0, 0], res
+for algo in ("mpc-psrl", "ksrl"):
+    run = _base_dir / "runs" / "cartpole" / algo / "s0"
+    assert len(read_metrics(run)) == 3 and (run / "config.json").exists() and (run / LOG).exists()
+    assert not (run / "checkpoint.pt").exists()          # finished: the checkpoint is gone
+_before = {p: p.stat().st_mtime_ns for p in (_base_dir / "runs").rglob("*")}
+again = sweep_spec(_two, base=_base_dir, workers=2, progress=False)
+assert len(again["skipped"]) == 2 and not again["finished"]
+assert {p: p.stat().st_mtime_ns for p in (_base_dir / "runs").rglob("*")} == _before   # nothing touched
+plan = sweep_spec(_two, base=_base_dir, dry_run=True, progress=False)
+assert [r["state"] for r in plan] == ["finished", "finished"]
+
+# %%
+_fail_spec = write_spec('root = "runs"\n' + textwrap.dedent(TINY_SET) + textwrap.dedent("""\
+    [[grid]]
+    tasks = ["cartpole"]
+    algos = ["random", "ksrl"]
+    seeds = [0]
+    episodes = 1
+    """))
+_broken = _fail_spec.parent / "runs" / "cartpole" / "random" / "s0"
+_broken.mkdir(parents=True)
+_, _fjobs = load_spec(_fail_spec, base=_fail_spec.parent)
+(_broken / "config.json").write_text(json.dumps(dict(config=asdict(job_config(_fjobs[0])))))
+(_broken / "checkpoint.pt").write_bytes(b"not a checkpoint")
+plan = sweep_spec(_fail_spec, base=_fail_spec.parent, dry_run=True, progress=False, history=_base_dir / "runs")
+assert [r["state"] for r in plan] == ["partial", "new"] and plan[1]["basis"] == "same planner" and plan[1]["est_s"] > 0
+res = sweep_spec(_fail_spec, base=_fail_spec.parent, workers=2, progress=False)
+assert [r["folder"] for r in res["failed"]] == [str(_broken)] and "checkpoint.pt" in res["failed"][0]["error"]
+assert "Traceback" in (_broken / LOG).read_text() and len(res["finished"]) == 1
+print(format_plan(plan, _fail_spec.parent / "runs"))
+
+# %% [markdown]
+# Ray that cannot start is one message: here a local Ray asked for more object-store memory than any machine has. A folder
+# that holds a run of other settings stops the sweep before it starts, naming the settings.
+
+# %%
+with pytest.raises(RayStartError, match="Ray did not start \\(a local Ray\\): ValueError"): start_ray(workers=1, object_store_memory=10 ** 15)
+import ray
+assert not ray.is_initialized()
+_other = _two.parent / "runs" / "cartpole" / "ksrl" / "s0" / "config.json"
+_saved = json.loads(_other.read_text())
+_other.write_text(json.dumps({**_saved, "config": {**_saved["config"], "thin": {**_saved["config"]["thin"], "floor_c": 0.7}}}))
+with pytest.raises(SpecError, match="other settings[\\s\\S]*thin.floor_c"): sweep_spec(_two, base=_base_dir, progress=False)
+
+# %% [markdown]
+# ## The command
+#
+# `ksrl sweep SPEC` runs a spec; `--dry-run` prints the plan. The three sweeps the command knew before specs (`floor`,
+# `agents`, `ablations`) keep their names and options: their job lists still come from the agent module and now run on the
+# same Ray runner (`legacy_jobs`). The help text is the spec format above.
+
+# %%
+#| export
+SWEEP_HELP = """Run an experiment spec: a TOML file naming a grid of tasks x algorithms x reward modes x seeds x settings.
+
+  root = "results/example"                 # run folders live under it (relative to the working folder; --root overrides)
+  [set]                                    # settings of every job: the `ksrl train --set` keys, as tables or dotted keys
+  cem = {popsize = 100, elites = 10, horizon = 20, iterations = 3}
+  [[grid]]                                 # one or more blocks, each the product of its lists
+  tasks = ["cartpole", "pendulum"]         # cartpole, pendulum, reacher, pusher
+  algos = ["mpc-psrl", "ksrl", "sac"]      # agent algorithms, or the baselines sac, ddpg
+  rewards = ["oracle", "learned"]          # default ["oracle"]
+  seeds = [0, 1, 2]
+  episodes = 15                            # optional: planned episodes (default: the paper's per task)
+  folder = "{task}{learned}/{name}/s{seed}"   # optional (the default); fields task algo name seed reward learned
+  set = {"thin.floor_c" = 0.5}             # optional: this block's settings
+  [[grid.variants]]                        # instead of `algos`: named variants, each with an algo and settings
+  name = "ksrl-conditional"
+  algo = "ksrl"
+  set = {thin = {score = "conditional"}}
+
+Every job's configuration is built before any job starts: an unknown task, algorithm or setting, or a value of the wrong
+type, is an error naming the spec's line. A job is finished (metrics.csv holds every episode: never run again, never
+overwritten), partial (resumed from its checkpoint) or new. A folder holding a run of other settings stops the sweep.
+--dry-run lists the jobs, their state and an estimate: per episode index, the median seconds per env step of earlier runs
+(under the spec's root, or --history) with the same task, algorithm and planner settings (else same task and algorithm),
+times the job's steps.
+
+Ray: a local Ray by default, one CPU per job and one torch thread per run, at most --workers jobs at once (default: the
+CPUs); --address HOST:PORT joins a running cluster. Each job's output goes to run.log in its folder; a failed job is
+reported at the end and the others go on; a finished run's checkpoint.pt is deleted. Exit status 1 if any job failed.
+
+The old sweeps `floor`, `agents` and `ablations` (job lists of ksrl.agent) take --out, --env, --seeds, --set as before."""
+
+def legacy_jobs(name: str, out, env: str = "cartpole", seeds: int = 3, overrides: dict | None = None) -> list[Job]:
+    "The old sweeps (`floor`, `agents`, `ablations` of ksrl.agent) as jobs."
+    from ksrl.agent import floor_sweep_jobs, agent_jobs, ablation_jobs
+    over, s = overrides or {}, tuple(range(seeds))
+    if name == "floor": pairs = floor_sweep_jobs(out, env, seeds=s, **over)
+    elif name == "agents": pairs = agent_jobs(out, seeds=s, **over)
+    elif name == "ablations": pairs = ablation_jobs(out, seeds=s, **over)
+    else: raise ValueError(f"`name` must be one of floor, agents, ablations, got {name!r}")
+    return [job_from_kwargs(folder, kw, where=f"ksrl sweep {name}") for folder, kw in pairs]
+
+def job_from_kwargs(folder, kw: dict, where: str = "") -> Job:
+    "A job from `train`'s keyword arguments."
+    kw = dict(kw)
+    env, algo, seed = kw.pop("env", "cartpole"), kw.pop("algo", "ksrl"), kw.pop("seed", 0)
+    reward = "oracle" if kw.pop("oracle_reward", True) else "learned"
+    episodes = kw.pop("episodes", None)
+    return Job(Path(folder), env, algo, algo, reward, seed, episodes, flatten(kw), where)
+
+
+# %%
+_lj = legacy_jobs("ablations", "/tmp/abl", seeds=1)
+assert [str(j.folder) for j in _lj] == ["/tmp/abl/cartpole-conditional-score/ksrl/s0", "/tmp/abl/cartpole-net-on-all-data/ksrl/s0",
+                                         "/tmp/abl/cartpole-learned-reward-on-all-data/ksrl/s0"]
+assert job_config(_lj[2]).reward_data == "all" and not job_config(_lj[2]).oracle_reward and job_config(_lj[0]).cem.popsize == 100
+with pytest.raises(ValueError, match="`name`"): legacy_jobs("flor", "/tmp/x")
