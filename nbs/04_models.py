@@ -788,3 +788,50 @@ errs = [prediction_errors(n, train_steps=1000, test_steps=300, config=ModelConfi
 print(f"{'env':9} {'one-step':>9} {'30-step':>8}   (RMSE / std of s'; 1000 random training transitions)")
 for e in errs: print(f"{e['env']:9} {e['one_step']:9.3f} {e['multi_step']:8.3f}")
 assert all(e["one_step"] < 0.3 for e in errs)  # far better than predicting the mean (1.0)
+
+# %% [markdown]
+# ## Summary
+#
+# ```text
+#   (s, a) ──► network ──► z(s, a) ∈ R^p ──► BLR per output j:  β_j ~ N(μ_j, Σ_j)  ──► Δs_j = z·β_j      s' = s + Δs
+#              trained by     last hidden      posterior given the dictionary;        one draw per episode
+#              regression     layer (+ bias)   noise σ_j² by the evidence             (Thompson sampling): the
+#              on Δs                            fixed point                            planner's model P^k
+# ```
+#
+# * The BLR's posterior is Gaussian in closed form, $\Sigma=(Z^\top Z/\sigma^2+I/\tau^2)^{-1}$, $\mu=\Sigma Z^\top y/\sigma^2$; one
+#   eigendecomposition of $Z^\top Z$ serves every output. Checked against the textbook inverse, least squares and its own samples.
+# * The noise variance is estimated by the evidence fixed point $\sigma^2=\lVert y-Z\mu\rVert^2/(n-\gamma)$, a stationary point
+#   of the log evidence (checked by autograd).
+# * `NeuralBLR` = a network whose last hidden layer is the feature map, and a BLR on those features in standardised units;
+#   `DynamicsModel` predicts $s'=s+\Delta s$ with a closed-form score in $s'$, `RewardModel` predicts $r$ from $(s,a,s')$.
+# * With fewer points than features the posterior **is the prior** on the data's null space: draws spread by
+#   $\tau\lVert z_\perp\rVert$ at new inputs, and an output that never moves would drift in original units. Constant outputs are
+#   pinned, and KSRL's dictionary never goes below the feature count.
+#
+# ## Exercises
+#
+# 1. Take one feature, $z_i=1$ for every point (the BLR then estimates a mean), prior variance $\tau^2$ and noise $\sigma^2$,
+#    $n$ points. Derive the posterior variance of $\beta$ and its mean in terms of $\bar y$. For $\tau^2=2$, $\sigma^2=0.5$,
+#    $n=8$, what is the variance? (Checked below.)
+# 2. With $n=10$ points and $p=25$ features in general position, how many directions of $\beta$ does the data leave at the
+#    prior, and what is the posterior variance along them for $\tau^2=2$? (Checked below.)
+# 3. A reacher's goal coordinate is constant in the data. Suppose it were *not* pinned and the BLR had 600 points for its
+#    201 features, as in the table above. Why does an unpinned draw then move the goal by almost nothing at a new input,
+#    while with 52 points it moves it by several units? Answer with $z_\perp$. (Checked below: the drift with 600 points is
+#    below $10^{-3}$ of the drift with 52.)
+
+# %%
+#| hide
+# Exercise 1: Var = 1 / (n/σ² + 1/τ²) = 1/(16 + 0.5) = 0.0606..., mean = Var · n ȳ / σ²
+y1 = torch.from_numpy(np.random.default_rng(21).normal(size=(8, 1)))
+b1 = BayesianLinearRegression(prior_var=2.0, noise_var=0.5).fit(torch.ones(8, 1, dtype=torch.float64), y1)
+torch.testing.assert_close(b1.cov()[0, 0, 0], torch.tensor(1 / (8 / 0.5 + 1 / 2.0), dtype=torch.float64))
+torch.testing.assert_close(b1.mean[0, 0], b1.cov()[0, 0, 0] * 8 * y1.mean() / 0.5)
+# Exercise 2: p - n = 15 null directions, each with the prior variance 2
+b2 = BayesianLinearRegression(prior_var=2.0, noise_var=0.1).fit(torch.from_numpy(np.random.default_rng(22).normal(size=(10, 25))),
+                                                                torch.from_numpy(np.random.default_rng(23).normal(size=(10, 1))))
+null2 = b2.lam < 1e-9 * b2.lam.max()
+assert int(null2.sum()) == 15 and torch.allclose(b2.cdiag[null2], torch.full_like(b2.cdiag[null2], 2.0))
+# Exercise 3: with n > p the data span every feature direction, z_perp = 0, so only the (tiny) noise-level spread is left
+assert spreads[600, False][1] < 1e-3 * spreads[52, False][1]

@@ -1535,3 +1535,41 @@ with pytest.raises(ValueError, match="`popsize` must be a positive integer"): be
 # %%
 #| slow
 rows = bench_planning("all", steps=20, busy=True)
+
+# %% [markdown]
+# ## Summary
+#
+# * The agent plans by model-predictive control: at every step it maximises the predicted return of the next $T$ steps
+#   under its sampled model, executes the first action and plans again from the real next state.
+# * CEM keeps a diagonal Gaussian over the action sequence and refits it to the elite samples; PETS' truncated sampler
+#   keeps every sample in the box, bounds are stored rounded inwards, and the plan is warm-started by shifting the last
+#   mean one step. Checked against a plain reference implementation (equal to float precision), the LQR optimum at the
+#   settings the runs use, and the box in float32 and float64.
+# * Returns are ranked in their own precision; NaN ranks last; `None`, complex, $+\infty$ and all-NaN objectives are errors.
+# * iCEM samples temporally correlated (coloured, $1/f^\beta$) noise, keeps a share of the elites across iterations and steps,
+#   shrinks its population, and tries the mean: at a tenth of the paper's evaluations per step it plans the LQR problem
+#   about as well as CEM at its light setting.
+#
+# ## Exercises
+#
+# 1. With `popsize=100`, `elites=10`, `iterations=3` and no early stop, how many sequences does one CEM planning step score?
+#    And the paper's cart-pole planner, 500/50/30/5? (Checked below against `evaluations_per_step`.)
+# 2. PETS' sampler draws $x=\mu+\tilde\sigma z$ with $|z|\le2$ and $\tilde\sigma^2=\min(\sigma^2,\tfrac14\min(\mu-\text{low},\text{high}-\mu)^2)$.
+#    For $\mu=0.9$ in the box $[-1,1]$ and $\sigma=0.5$, what is the largest distance a sample can land from $\mu$? (Checked below
+#    by sampling.)
+# 3. Coloured noise with $\beta=2$ has a power spectrum $\propto1/f^2$. Is a sequence of such noise smoother or rougher than white
+#    noise, in the sense of the mean squared difference between consecutive steps at unit variance? Predict the order for
+#    $\beta=0,1,2$. (Checked below.)
+
+# %%
+#| hide
+# Exercise 1: popsize x iterations = 300; the paper's cart-pole 500 x 5 = 2,500
+assert evaluations_per_step(CEMConfig(100, 10, 20, 3)) == 300 and evaluations_per_step(CEMConfig(500, 50, 30, 5)) == 2500
+# Exercise 2: sigma-tilde = min(0.5, 0.1/2) = 0.05, so |x - mu| <= 2 * 0.05 = 0.1 (the distance to the upper bound)
+pl_ = CEMPlanner(CEMConfig(popsize=4000, elites=10, horizon=1, iterations=1), 1, -1.0, 1.0, dtype=torch.float64)
+pl_.mean = torch.full((1, 1), 0.9, dtype=torch.float64); pl_.init_var = torch.full((1, 1), 0.25, dtype=torch.float64)
+x_ = pl_._sample(pl_.mean, pl_.init_var, torch.Generator().manual_seed(0))
+assert float((x_ - 0.9).abs().max()) <= 0.1 + 1e-12 and float((x_ - 0.9).abs().max()) > 0.09
+# Exercise 3: the larger beta, the smoother: the mean squared step difference falls from about 2 (white) down
+d_ = [float((colored_noise(b, 2000, 30, 1, torch.Generator().manual_seed(1)).diff(dim=1) ** 2).mean()) for b in (0, 1, 2)]
+assert d_[0] > d_[1] > d_[2] and abs(d_[0] - 2) < 0.1
