@@ -297,7 +297,7 @@ def _check_job(job, i, j, path, text):
     try: job_config(job)
     except (ValueError, TypeError) as e:
         keys = re.findall(r"`([^`]+)`", str(e))
-        hits = [k for k in job.settings for name in keys if k == name or k.split(".")[-1] == name.split(".")[-1]]
+        hits = [k for name in keys for k in job.settings if k == name or name.split(".")[-1] in k.split(".")]
         key = hits[0] if hits else ("rewards" if "rewards" in keys else None)
         places = ([(i, j)] if j is not None else []) + [(i, None), (None, None)]
         line = next((n for b, v in places if key and (n := find_line(text, b, v, key))), entry_line(text, i, j))
