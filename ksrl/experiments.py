@@ -4,7 +4,7 @@
 
 # %% ../nbs/08_experiments.ipynb #bb7ac383
 from __future__ import annotations
-import contextlib, dataclasses, json, math, numbers, os, re, string, sys, time, tomllib, traceback
+import contextlib, dataclasses, json, math, numbers, os, re, string, sys, time, tomllib, traceback, warnings
 from dataclasses import dataclass, field, asdict
 from pathlib import Path
 import numpy as np
@@ -14,10 +14,12 @@ from .envs import ENVS
 
 # %% auto #0
 __all__ = ['REWARDS', 'BASELINE_ALGOS', 'SPEC_KEYS', 'GRID_KEYS', 'VARIANT_KEYS', 'OWN_KEYS', 'DEFAULT_FOLDER', 'FOLDER_FIELDS',
-           'LOG', 'SWEEP_HELP', 'SpecError', 'flatten', 'find_line', 'entry_line', 'Job', 'is_baseline', 'job_config',
-           'load_spec', 'config_differences', 'job_state', 'episode_times', 'estimate_seconds', 'plan_sweep',
-           'format_plan', 'check_plan', 'finish_run', 'run_job', 'RayStartError', 'start_ray', 'run_sweep',
-           'sweep_spec', 'legacy_jobs', 'job_from_kwargs']
+           'LOG', 'SWEEP_HELP', 'CURVES', 'SCORES', 'SpecError', 'flatten', 'find_line', 'entry_line', 'Job',
+           'is_baseline', 'job_config', 'load_spec', 'config_differences', 'job_state', 'episode_times',
+           'estimate_seconds', 'plan_sweep', 'format_plan', 'check_plan', 'finish_run', 'run_job', 'RayStartError',
+           'start_ray', 'run_sweep', 'sweep_spec', 'legacy_jobs', 'job_from_kwargs', 'iqm', 'interval_estimates',
+           'improvement_probability', 'returns_matrix', 'max_so_far', 'run_scores', 'curve', 'compare',
+           'format_compare', 'plot_curves']
 
 # %% ../nbs/08_experiments.ipynb #c5247885
 class SpecError(ValueError):
@@ -465,3 +467,115 @@ def job_from_kwargs(folder, kw: dict, where: str = "") -> Job:
     reward = "oracle" if kw.pop("oracle_reward", True) else "learned"
     episodes = kw.pop("episodes", None)
     return Job(Path(folder), env, algo, algo, reward, seed, episodes, flatten(kw), where)
+
+# %% ../nbs/08_experiments.ipynb #408267db
+def iqm(scores) -> float:
+    "Interquartile mean of all `scores` (runs × tasks): rliable's aggregate_iqm."
+    from rliable import metrics
+    return float(metrics.aggregate_iqm(np.asarray(scores, dtype=float)))
+
+def _scores_2d(x, name: str) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1: x = x[:, None]
+    if x.ndim != 2 or len(x) < 2: raise ValueError(f"`{name}` must be at least 2 runs (runs × tasks), got shape {x.shape}")
+    if not np.isfinite(x).all(): raise ValueError(f"`{name}` holds NaN or infinite scores")
+    return x
+
+def interval_estimates(score_dict: dict, reps: int = 2000, seed: int = 0, level: float = 0.95) -> dict:
+    "Per algorithm: IQM with its stratified-bootstrap interval, and mean ± std, of scores (runs × tasks)."
+    from rliable import library as rly, metrics
+    data = {k: _scores_2d(v, k) for k, v in score_dict.items()}
+    both = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
+    with warnings.catch_warnings():    # arch's notice that RandomState will give way to Generator
+        warnings.simplefilter("ignore", FutureWarning)
+        point, ci = rly.get_interval_estimates(data, both, reps=reps, confidence_interval_size=level,
+                                               random_state=np.random.RandomState(seed))
+    return {k: dict(n=len(x), iqm=float(point[k][0]), iqm_lo=float(ci[k][0, 0]), iqm_hi=float(ci[k][1, 0]),
+                    mean=float(x.mean()), std=float(x.std(ddof=1)), mean_lo=float(ci[k][0, 1]), mean_hi=float(ci[k][1, 1]))
+            for k, x in data.items()}
+
+def improvement_probability(x, y, reps: int = 2000, seed: int = 0, level: float = 0.95) -> dict:
+    "P(X > Y) of runs' scores (runs × tasks, averaged over tasks) with its stratified-bootstrap interval."
+    from rliable import library as rly, metrics
+    x, y = _scores_2d(x, "x"), _scores_2d(y, "y")
+    if x.shape[1] != y.shape[1]: raise ValueError(f"`x` and `y` must have the same tasks (columns), got {x.shape[1]} and {y.shape[1]}")
+    pi = lambda a, b: np.array([metrics.probability_of_improvement(a, b)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        point, ci = rly.get_interval_estimates({"xy": (x, y)}, pi, reps=reps, confidence_interval_size=level,
+                                               random_state=np.random.RandomState(seed))
+    return dict(p=float(point["xy"][0]), lo=float(ci["xy"][0, 0]), hi=float(ci["xy"][1, 0]))
+
+# %% ../nbs/08_experiments.ipynb #73a7e214
+def returns_matrix(dirs) -> np.ndarray:
+    "Per-episode returns of run folders: (runs, episodes); ValueError naming a run with fewer episodes than the others."
+    rows = [read_metrics(d) for d in dirs]
+    if not rows: raise ValueError("`dirs` names no run folders")
+    n = max(len(r) for r in rows)
+    for d, r in zip(dirs, rows):
+        if len(r) < n: raise ValueError(f"run {str(d)!r} has {len(r)} episodes, the others up to {n}: compare finished runs")
+    return np.array([[x["return"] for x in r] for r in rows])
+
+def max_so_far(returns) -> np.ndarray:
+    "PETS' curve: the best return up to each episode (runs, episodes)."
+    return np.maximum.accumulate(np.asarray(returns, dtype=float), axis=1)
+
+def run_scores(dirs, threshold: float) -> dict:
+    "Per run: `mean_return` over the planned episodes, `first_at` the threshold (K + 1 for a run that never reaches it), `final` return."
+    from ksrl.agent import mean_return, first_at
+    rows = [read_metrics(d) for d in dirs]
+    never = lambda r, v: float(len(r)) if math.isnan(v) else v
+    return dict(mean_return=np.array([mean_return(r) for r in rows]), final=np.array([r[-1]["return"] for r in rows]),
+                first_at=np.array([never(r, first_at(r, threshold)) for r in rows]))
+
+CURVES = {"return": "return of episode k", "max_so_far": "best return up to episode k (PETS' max so far)"}
+
+def curve(returns, kind: str = "return", reps: int = 1000, seed: int = 0) -> dict:
+    "IQM and its 95% interval at every episode of `returns` (runs, episodes), as the per-episode or max-so-far curve, labelled."
+    if kind not in CURVES: raise ValueError(f"`kind` must be one of {tuple(CURVES)}, got {kind!r}")
+    R = np.asarray(returns, dtype=float)
+    R = max_so_far(R) if kind == "max_so_far" else R
+    est = [interval_estimates({"k": R[:, k]}, reps, seed)["k"] for k in range(R.shape[1])]
+    return dict(label=CURVES[kind], episode=np.arange(R.shape[1]), iqm=np.array([e["iqm"] for e in est]),
+                lo=np.array([e["iqm_lo"] for e in est]), hi=np.array([e["iqm_hi"] for e in est]))
+
+# %% ../nbs/08_experiments.ipynb #7e8782df
+SCORES = ("mean_return", "final", "first_at")
+
+def compare(groups: dict, threshold: float, reps: int = 2000, seed: int = 0) -> dict:
+    "{score: {group: interval estimates}} for `SCORES`, and `improvement` {other: P(first group > other)} on the mean return."
+    scores = {g: run_scores(d, threshold) for g, d in groups.items()}
+    out = {s: interval_estimates({g: v[s] for g, v in scores.items()}, reps, seed) for s in SCORES}
+    first, *others = list(groups)
+    out["improvement"] = {o: improvement_probability(scores[first]["mean_return"], scores[o]["mean_return"], reps, seed) for o in others}
+    return out
+
+def format_compare(result: dict) -> str:
+    "The comparison as text: one line per group and score, then the probabilities of improvement."
+    lines = [f"{'score':12} {'group':12} {'n':>2}  {'IQM [95% CI]':>26}  {'mean ± std':>18}"]
+    for s in SCORES:
+        for g, e in result[s].items():
+            lines.append(f"{s:12} {g:12} {e['n']:>2}  {e['iqm']:9.1f} [{e['iqm_lo']:7.1f}, {e['iqm_hi']:7.1f}]  {e['mean']:9.1f} ± {e['std']:6.1f}")
+    first = next(iter(result["mean_return"]))
+    for o, p in result["improvement"].items():
+        lines.append(f"P({first} > {o}) on the mean return: {p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]")
+    return "\n".join(lines)
+
+# %% ../nbs/08_experiments.ipynb #9447a198
+def plot_curves(groups: dict, path=None, kinds=("return", "max_so_far"), reps: int = 1000, title: str = ""):
+    "Per-episode and max-so-far return curves (IQM and 95% band) of each group of run folders; saved to `path` if given."
+    import matplotlib
+    if "ipykernel" not in sys.modules: matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, len(kinds), figsize=(6 * len(kinds), 4), squeeze=False)
+    for ax, kind in zip(axes[0], kinds):
+        for g, dirs in groups.items():
+            c = curve(returns_matrix(dirs), kind, reps)
+            ax.plot(c["episode"], c["iqm"], label=f"{g} ({len(dirs)} runs)")
+            ax.fill_between(c["episode"], c["lo"], c["hi"], alpha=0.25)
+        ax.set(xlabel="episode k (0: random)", ylabel=f"{c['label']}: IQM, 95% CI", title=c["label"])
+        ax.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    if path is not None: fig.savefig(path, dpi=100)
+    return fig

@@ -9,7 +9,7 @@
 # %%
 #| export
 from __future__ import annotations
-import contextlib, dataclasses, json, math, numbers, os, re, string, sys, time, tomllib, traceback
+import contextlib, dataclasses, json, math, numbers, os, re, string, sys, time, tomllib, traceback, warnings
 from dataclasses import dataclass, field, asdict
 from pathlib import Path
 import numpy as np
@@ -788,3 +788,214 @@ assert [str(j.folder) for j in _lj] == ["/tmp/abl/cartpole-conditional-score/ksr
                                          "/tmp/abl/cartpole-learned-reward-on-all-data/ksrl/s0"]
 assert job_config(_lj[2]).reward_data == "all" and not job_config(_lj[2]).oracle_reward and job_config(_lj[0]).cem.popsize == 100
 with pytest.raises(ValueError, match="`name`"): legacy_jobs("flor", "/tmp/x")
+
+
+# %% [markdown]
+# ## Aggregating runs with rliable
+#
+# With three to five seeds a mean ± standard deviation says little, and a median throws most runs away. Agarwal et al.
+# (2021, rliable) recommend the **interquartile mean** (IQM: the mean of the middle 50% of the runs' scores, a 25% trimmed
+# mean) with **stratified-bootstrap** 95% intervals (resampling runs within each task), and the **probability of
+# improvement** $P(X > Y)$: the chance that a run of $X$ scores above a run of $Y$ (the Mann–Whitney statistic over
+# $n_X n_Y$, ties counting ½), averaged over tasks. We report them beside mean ± std, never instead.
+#
+# For $n$ scores sorted $x_{(1)} \le \dots \le x_{(n)}$ and $g = \lfloor n/4 \rfloor$:
+# $\mathrm{IQM} = \frac{1}{n - 2g}\sum_{i=g+1}^{n-g} x_{(i)}$ (scipy's `trim_mean`, which rliable calls).
+#
+# What a run scores, each labelled where it is shown:
+# - **return of episode $k$** — the per-episode curve;
+# - **best return up to episode $k$** — PETS' "max so far" curve, which never falls: it flatters an unstable learner;
+# - **mean return over the planned episodes** $1..K$ (`mean_return`: the per-episode regret the theory bounds, up to the
+#   optimum's return);
+# - **first episode at the threshold** (`first_at` with the task's `THRESHOLDS`); a run that never gets there scores $K + 1$.
+
+# %%
+#| export
+def iqm(scores) -> float:
+    "Interquartile mean of all `scores` (runs × tasks): rliable's aggregate_iqm."
+    from rliable import metrics
+    return float(metrics.aggregate_iqm(np.asarray(scores, dtype=float)))
+
+def _scores_2d(x, name: str) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1: x = x[:, None]
+    if x.ndim != 2 or len(x) < 2: raise ValueError(f"`{name}` must be at least 2 runs (runs × tasks), got shape {x.shape}")
+    if not np.isfinite(x).all(): raise ValueError(f"`{name}` holds NaN or infinite scores")
+    return x
+
+def interval_estimates(score_dict: dict, reps: int = 2000, seed: int = 0, level: float = 0.95) -> dict:
+    "Per algorithm: IQM with its stratified-bootstrap interval, and mean ± std, of scores (runs × tasks)."
+    from rliable import library as rly, metrics
+    data = {k: _scores_2d(v, k) for k, v in score_dict.items()}
+    both = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
+    with warnings.catch_warnings():    # arch's notice that RandomState will give way to Generator
+        warnings.simplefilter("ignore", FutureWarning)
+        point, ci = rly.get_interval_estimates(data, both, reps=reps, confidence_interval_size=level,
+                                               random_state=np.random.RandomState(seed))
+    return {k: dict(n=len(x), iqm=float(point[k][0]), iqm_lo=float(ci[k][0, 0]), iqm_hi=float(ci[k][1, 0]),
+                    mean=float(x.mean()), std=float(x.std(ddof=1)), mean_lo=float(ci[k][0, 1]), mean_hi=float(ci[k][1, 1]))
+            for k, x in data.items()}
+
+def improvement_probability(x, y, reps: int = 2000, seed: int = 0, level: float = 0.95) -> dict:
+    "P(X > Y) of runs' scores (runs × tasks, averaged over tasks) with its stratified-bootstrap interval."
+    from rliable import library as rly, metrics
+    x, y = _scores_2d(x, "x"), _scores_2d(y, "y")
+    if x.shape[1] != y.shape[1]: raise ValueError(f"`x` and `y` must have the same tasks (columns), got {x.shape[1]} and {y.shape[1]}")
+    pi = lambda a, b: np.array([metrics.probability_of_improvement(a, b)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        point, ci = rly.get_interval_estimates({"xy": (x, y)}, pi, reps=reps, confidence_interval_size=level,
+                                               random_state=np.random.RandomState(seed))
+    return dict(p=float(point["xy"][0]), lo=float(ci["xy"][0, 0]), hi=float(ci["xy"][1, 0]))
+
+
+# %% [markdown]
+# Checks: the IQM against a plain numpy computation on fresh random inputs (every size mod 4, with ties); the probability of
+# improvement against a direct count of pairs; and the interval's coverage on a known distribution — for a normal
+# population the IQM's true value is its centre, so about 95% of intervals from fresh samples should hold it (the
+# percentile bootstrap runs a little short at small $n$).
+
+# %%
+def iqm_plain(x):
+    x = np.sort(np.ravel(x))
+    g = len(x) // 4
+    return x[g:len(x) - g].mean()
+
+rng = np.random.default_rng(1)
+for n in range(4, 41):
+    x = rng.normal(size=(n, 1)) * rng.uniform(0.1, 10)
+    if n % 3 == 0: x = np.round(x)                          # ties
+    np.testing.assert_allclose(iqm(x), iqm_plain(x), rtol=1e-12)
+x, y = rng.normal(size=(6, 1)), rng.normal(0.5, 1, size=(5, 1))
+pairs = np.mean([(a > b) + 0.5 * (a == b) for a in x[:, 0] for b in y[:, 0]])
+np.testing.assert_allclose(improvement_probability(x, y, reps=200)["p"], pairs)
+np.testing.assert_allclose(improvement_probability(np.ones((3, 1)), np.ones((3, 1)), reps=50)["p"], 0.5)
+with pytest.raises(ValueError, match="at least 2 runs"): interval_estimates({"a": [1.0]})
+with pytest.raises(ValueError, match="NaN"): interval_estimates({"a": [1.0, np.nan]})
+
+# %%
+t0 = time.time()
+hits, trials = 0, 120
+for t in range(trials):
+    sample = rng.normal(3.0, 2.0, size=(20, 1))
+    e = interval_estimates({"a": sample}, reps=400, seed=t)["a"]
+    hits += e["iqm_lo"] <= 3.0 <= e["iqm_hi"]
+print(f"95% IQM intervals holding the true value: {hits}/{trials} ({hits / trials:.0%}), {time.time() - t0:.0f} s")
+assert 0.85 <= hits / trials <= 1.0
+
+
+# %% [markdown]
+# Runs become score arrays: `returns_matrix` reads the per-episode returns of run folders (every run must have as many
+# episodes, or the shortest is named), `max_so_far` makes PETS' curve of them, and `run_scores` gives each run's mean
+# return over the planned episodes and its first episode at the threshold.
+
+# %%
+#| export
+def returns_matrix(dirs) -> np.ndarray:
+    "Per-episode returns of run folders: (runs, episodes); ValueError naming a run with fewer episodes than the others."
+    rows = [read_metrics(d) for d in dirs]
+    if not rows: raise ValueError("`dirs` names no run folders")
+    n = max(len(r) for r in rows)
+    for d, r in zip(dirs, rows):
+        if len(r) < n: raise ValueError(f"run {str(d)!r} has {len(r)} episodes, the others up to {n}: compare finished runs")
+    return np.array([[x["return"] for x in r] for r in rows])
+
+def max_so_far(returns) -> np.ndarray:
+    "PETS' curve: the best return up to each episode (runs, episodes)."
+    return np.maximum.accumulate(np.asarray(returns, dtype=float), axis=1)
+
+def run_scores(dirs, threshold: float) -> dict:
+    "Per run: `mean_return` over the planned episodes, `first_at` the threshold (K + 1 for a run that never reaches it), `final` return."
+    from ksrl.agent import mean_return, first_at
+    rows = [read_metrics(d) for d in dirs]
+    never = lambda r, v: float(len(r)) if math.isnan(v) else v
+    return dict(mean_return=np.array([mean_return(r) for r in rows]), final=np.array([r[-1]["return"] for r in rows]),
+                first_at=np.array([never(r, first_at(r, threshold)) for r in rows]))
+
+CURVES = {"return": "return of episode k", "max_so_far": "best return up to episode k (PETS' max so far)"}
+
+def curve(returns, kind: str = "return", reps: int = 1000, seed: int = 0) -> dict:
+    "IQM and its 95% interval at every episode of `returns` (runs, episodes), as the per-episode or max-so-far curve, labelled."
+    if kind not in CURVES: raise ValueError(f"`kind` must be one of {tuple(CURVES)}, got {kind!r}")
+    R = np.asarray(returns, dtype=float)
+    R = max_so_far(R) if kind == "max_so_far" else R
+    est = [interval_estimates({"k": R[:, k]}, reps, seed)["k"] for k in range(R.shape[1])]
+    return dict(label=CURVES[kind], episode=np.arange(R.shape[1]), iqm=np.array([e["iqm"] for e in est]),
+                lo=np.array([e["iqm_lo"] for e in est]), hi=np.array([e["iqm_hi"] for e in est]))
+
+
+# %%
+R = np.array([[0, 5, 3, 8], [1, 1, 9, 2], [2, 7, 4, 4]], dtype=float)
+np.testing.assert_array_equal(max_so_far(R), [[0, 5, 5, 8], [1, 1, 9, 9], [2, 7, 7, 7]])
+c = curve(R, "max_so_far", reps=200)
+assert c["label"].startswith("best return") and np.all(np.diff(c["iqm"]) >= 0) and np.all(c["lo"] <= c["iqm"]) and np.all(c["iqm"] <= c["hi"])
+with pytest.raises(ValueError, match="`kind`"): curve(R, "best")
+
+# %% [markdown]
+# The summary of a comparison: for each group of runs (an algorithm on one task and reward mode), IQM [95% interval] and
+# mean ± std of the three scores, and the probability that the first group improves on each other one. Here on committed
+# runs: KSRL at its floor-set default against MPC-PSRL on cart-pole with the oracle reward, LIGHT_CEM, seeds 0-2 (the floor
+# sweep of the agent chapter; three tuning seeds, so the intervals are wide and the numbers are an illustration, not a result).
+
+# %%
+#| export
+SCORES = ("mean_return", "final", "first_at")
+
+def compare(groups: dict, threshold: float, reps: int = 2000, seed: int = 0) -> dict:
+    "{score: {group: interval estimates}} for `SCORES`, and `improvement` {other: P(first group > other)} on the mean return."
+    scores = {g: run_scores(d, threshold) for g, d in groups.items()}
+    out = {s: interval_estimates({g: v[s] for g, v in scores.items()}, reps, seed) for s in SCORES}
+    first, *others = list(groups)
+    out["improvement"] = {o: improvement_probability(scores[first]["mean_return"], scores[o]["mean_return"], reps, seed) for o in others}
+    return out
+
+def format_compare(result: dict) -> str:
+    "The comparison as text: one line per group and score, then the probabilities of improvement."
+    lines = [f"{'score':12} {'group':12} {'n':>2}  {'IQM [95% CI]':>26}  {'mean ± std':>18}"]
+    for s in SCORES:
+        for g, e in result[s].items():
+            lines.append(f"{s:12} {g:12} {e['n']:>2}  {e['iqm']:9.1f} [{e['iqm_lo']:7.1f}, {e['iqm_hi']:7.1f}]  {e['mean']:9.1f} ± {e['std']:6.1f}")
+    first = next(iter(result["mean_return"]))
+    for o, p in result["improvement"].items():
+        lines.append(f"P({first} > {o}) on the mean return: {p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]")
+    return "\n".join(lines)
+
+
+# %%
+FLOOR = Path("../results/agents/cartpole-floor")
+_g = {"ksrl": [FLOOR / "ksrl" / "c0.3_a0.5" / f"s{i}" for i in range(3)], "mpc-psrl": [FLOOR / "mpc-psrl" / f"s{i}" for i in range(3)]}
+res = compare(_g, threshold=150.0, reps=2000)
+print(format_compare(res))
+assert set(res["improvement"]) == {"mpc-psrl"} and 0 <= res["improvement"]["mpc-psrl"]["p"] <= 1
+np.testing.assert_allclose(res["mean_return"]["ksrl"]["mean"], np.mean([np.mean([r["return"] for r in read_metrics(d)[1:]]) for d in _g["ksrl"]]))
+for k, e in res["mean_return"].items(): assert e["iqm_lo"] <= e["iqm"] <= e["iqm_hi"]
+
+
+# %% [markdown]
+# With three runs the IQM trims nothing ($\lfloor 3/4 \rfloor = 0$) and equals the mean; the interval still comes from
+# resampling the runs. The curves, each with its label, as a figure:
+
+# %%
+#| export
+def plot_curves(groups: dict, path=None, kinds=("return", "max_so_far"), reps: int = 1000, title: str = ""):
+    "Per-episode and max-so-far return curves (IQM and 95% band) of each group of run folders; saved to `path` if given."
+    import matplotlib
+    if "ipykernel" not in sys.modules: matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, len(kinds), figsize=(6 * len(kinds), 4), squeeze=False)
+    for ax, kind in zip(axes[0], kinds):
+        for g, dirs in groups.items():
+            c = curve(returns_matrix(dirs), kind, reps)
+            ax.plot(c["episode"], c["iqm"], label=f"{g} ({len(dirs)} runs)")
+            ax.fill_between(c["episode"], c["lo"], c["hi"], alpha=0.25)
+        ax.set(xlabel="episode k (0: random)", ylabel=f"{c['label']}: IQM, 95% CI", title=c["label"])
+        ax.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    if path is not None: fig.savefig(path, dpi=100)
+    return fig
+
+
+# %%
+fig = plot_curves(_g, reps=500, title="cart-pole, oracle reward, LIGHT_CEM, seeds 0-2 (floor sweep)")
+assert len(fig.axes) == 2 and fig.axes[1].get_title().startswith("best return")
