@@ -14,12 +14,12 @@ from .envs import ENVS
 
 # %% auto #0
 __all__ = ['REWARDS', 'BASELINE_ALGOS', 'SPEC_KEYS', 'GRID_KEYS', 'VARIANT_KEYS', 'OWN_KEYS', 'DEFAULT_FOLDER', 'FOLDER_FIELDS',
-           'LOG', 'SWEEP_HELP', 'CURVES', 'SCORES', 'SpecError', 'flatten', 'find_line', 'entry_line', 'Job',
+           'LOG', 'SWEEP_HELP', 'CURVES', 'SCORES', 'RULES', 'SpecError', 'flatten', 'find_line', 'entry_line', 'Job',
            'is_baseline', 'job_config', 'load_spec', 'config_differences', 'job_state', 'episode_times',
            'estimate_seconds', 'plan_sweep', 'format_plan', 'check_plan', 'finish_run', 'run_job', 'RayStartError',
            'start_ray', 'run_sweep', 'sweep_spec', 'legacy_jobs', 'job_from_kwargs', 'iqm', 'interval_estimates',
            'improvement_probability', 'returns_matrix', 'max_so_far', 'run_scores', 'curve', 'compare',
-           'format_compare', 'plot_curves']
+           'format_compare', 'plot_curves', 'greedy_stein', 'keep_indices']
 
 # %% ../nbs/08_experiments.ipynb #c5247885
 class SpecError(ValueError):
@@ -579,3 +579,68 @@ def plot_curves(groups: dict, path=None, kinds=("return", "max_so_far"), reps: i
     fig.tight_layout()
     if path is not None: fig.savefig(path, dpi=100)
     return fig
+
+# %% ../nbs/08_experiments.ipynb #31417c33
+RULES = ("ksd_thin", "stein_thin", "kernel_thinning", "compress++", "random")
+
+def _check_rule_input(K, m: int, rule: str) -> np.ndarray:
+    if rule not in RULES: raise ValueError(f"`rule` must be one of {RULES}, got {rule!r}")
+    K = np.asarray(K.numpy() if hasattr(K, "numpy") else K, dtype=np.float64)
+    if K.ndim != 2 or K.shape[0] != K.shape[1] or len(K) < 1: raise ValueError(f"`K` must be a square matrix, got shape {K.shape}")
+    if not np.isfinite(K).all(): raise ValueError("`K` holds NaN or infinite entries")
+    if not (isinstance(m, numbers.Integral) and not isinstance(m, bool) and 1 <= m <= len(K)):
+        raise ValueError(f"`m` must be an integer in [1, {len(K)}] (the candidates), got {m!r}")
+    return np.ascontiguousarray(K)
+
+def greedy_stein(K: np.ndarray, m: int) -> np.ndarray:
+    "Greedy Stein thinning on K without replacement: m distinct indices in selection order (ties: the lowest index)."
+    acc, chosen = K.diagonal().copy(), np.zeros(len(K), dtype=bool)
+    out = np.empty(m, dtype=np.int64)
+    for t in range(m):
+        j = int(np.argmin(np.where(chosen, np.inf, acc)))
+        out[t], chosen[j] = j, True
+        acc += 2 * K[j]
+    return out
+
+def _even(idx: np.ndarray, size: int) -> np.ndarray:
+    "`size` of `idx`, evenly spaced, counted back from the last (as goodpoints' Compress does)."
+    return idx[np.linspace(len(idx) - 1, 0, size).round().astype(int)[::-1]]
+
+def _kt_to(K, idx, m, seed, mean0=True) -> np.ndarray:
+    "Kernel thinning of K[idx, idx] to exactly m points of idx (distinct)."
+    from goodpoints import kt
+    r = int(math.floor(math.log2(len(idx) / m)))
+    sub = _even(idx, m * 2 ** r)
+    if r == 0: return sub
+    Ks = np.ascontiguousarray(K[np.ix_(sub, sub)])
+    return sub[kt.thin_K(Ks, Ks, r, seed=seed, unique=True, mean0=mean0)]
+
+# %% ../nbs/08_experiments.ipynb #1f08970d
+def _compresspp_to(K, m, seed) -> np.ndarray:
+    "Compress++ on K to exactly m points: Compress with KT halving, then target-directed KT to m."
+    from goodpoints import compress, kt
+    n4 = compress.largest_power_of_four(len(K))
+    g = max(0, math.ceil(math.log2(m / math.sqrt(n4)))) if m > math.sqrt(n4) else 0
+    if 4 ** g > n4 or 2 ** g * math.isqrt(n4) < m: return _kt_to(K, np.arange(len(K)), m, seed)   # m too near n: KT alone
+    X = np.arange(len(K), dtype=np.float64)[:, None]         # points are their own indices into K
+    def halve(Y):
+        idx = Y[:, 0].astype(int)
+        Ks = np.ascontiguousarray(K[np.ix_(idx, idx)])
+        return kt.thin_K(Ks, Ks, 1, seed=seed, unique=True)
+    mid = compress.compress(X, halve, g)
+    return _kt_to(K, mid, m, seed + 1)
+
+def keep_indices(K, m: int, rule: str, seed: int = 0) -> np.ndarray:
+    "The m candidates (ascending, distinct) that `rule` keeps, chosen on the Stein kernel matrix K of the candidates."
+    K = _check_rule_input(K, m, rule)
+    n = len(K)
+    if m == n: return np.arange(n)
+    if rule == "ksd_thin":
+        from ksrl.core import thin_kernel_matrix
+        import torch
+        keep = thin_kernel_matrix(torch.from_numpy(K), math.inf, min_size=m)[0]
+    elif rule == "stein_thin": keep = greedy_stein(K, m)
+    elif rule == "kernel_thinning": keep = _kt_to(K, np.arange(n), m, seed)
+    elif rule == "compress++": keep = _compresspp_to(K, m, seed)
+    else: keep = np.random.default_rng(seed).choice(n, size=m, replace=False)
+    return np.sort(np.asarray(keep, dtype=np.int64))

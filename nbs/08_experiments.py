@@ -999,3 +999,143 @@ def plot_curves(groups: dict, path=None, kinds=("return", "max_so_far"), reps: i
 # %%
 fig = plot_curves(_g, reps=500, title="cart-pole, oracle reward, LIGHT_CEM, seeds 0-2 (floor sweep)")
 assert len(fig.axes) == 2 and fig.axes[1].get_title().startswith("best return")
+
+# %% [markdown]
+# ## Which points, at KSRL's size
+#
+# KSRL keeps the points that KSD thinning (Algorithm 2, `thin_kernel_matrix`) leaves; its size is set by the budget and the
+# floor. Whether *which* points it keeps matters, or only *how many*, is asked by other rules that keep exactly as many of
+# the same candidates, chosen on the same Stein kernel matrix $K$ (the candidates' `points_and_scores` → `stein_matrix`):
+#
+# | rule | what it keeps | notes |
+# |---|---|---|
+# | `ksd_thin` | KSD thinning forced to size $m$ | KSRL's rule with the budget switched off |
+# | `stein_thin` | greedy Stein thinning (Riabiz et al.): add the point that lowers $\sum_{ij}K_{ij}$ most | without replacement, so the $m$ points are distinct |
+# | `kernel_thinning` | target-directed kernel thinning (`goodpoints.kt.thin_K`, $k_0$ as split and swap kernel, `mean0`) | halves $r$ times: runs on $m 2^r$ evenly spaced candidates, $r = \lfloor\log_2(n/m)\rfloor$ |
+# | `compress++` | Compress++ (kernel-thinning halving, then target-directed kernel thinning to $m$) | Compress works on the largest power of four $\le n$ candidates (evenly spaced), with the smallest oversampling $g$ whose $2^g\sqrt{n'}$ reaches $m$ |
+# | `random` | a uniform subset | the same-size control |
+#
+# Greedy Stein thinning with replacement (`ksrl.core.stein_thin`) can pick a point twice; a dictionary is a set, so the rule
+# here never repeats a point, and its choices equal `stein_thin`'s up to the first repeat (checked below). Kernel thinning and
+# Compress++ halve, so at sizes that are not $n/2^r$ they first drop candidates by even spacing, as `goodpoints` itself does
+# for Compress; at KSRL's sizes ($m \approx n/9$ on cart-pole) that is where most of their freedom goes.
+
+# %%
+#| export
+RULES = ("ksd_thin", "stein_thin", "kernel_thinning", "compress++", "random")
+
+def _check_rule_input(K, m: int, rule: str) -> np.ndarray:
+    if rule not in RULES: raise ValueError(f"`rule` must be one of {RULES}, got {rule!r}")
+    K = np.asarray(K.numpy() if hasattr(K, "numpy") else K, dtype=np.float64)
+    if K.ndim != 2 or K.shape[0] != K.shape[1] or len(K) < 1: raise ValueError(f"`K` must be a square matrix, got shape {K.shape}")
+    if not np.isfinite(K).all(): raise ValueError("`K` holds NaN or infinite entries")
+    if not (isinstance(m, numbers.Integral) and not isinstance(m, bool) and 1 <= m <= len(K)):
+        raise ValueError(f"`m` must be an integer in [1, {len(K)}] (the candidates), got {m!r}")
+    return np.ascontiguousarray(K)
+
+def greedy_stein(K: np.ndarray, m: int) -> np.ndarray:
+    "Greedy Stein thinning on K without replacement: m distinct indices in selection order (ties: the lowest index)."
+    acc, chosen = K.diagonal().copy(), np.zeros(len(K), dtype=bool)
+    out = np.empty(m, dtype=np.int64)
+    for t in range(m):
+        j = int(np.argmin(np.where(chosen, np.inf, acc)))
+        out[t], chosen[j] = j, True
+        acc += 2 * K[j]
+    return out
+
+def _even(idx: np.ndarray, size: int) -> np.ndarray:
+    "`size` of `idx`, evenly spaced, counted back from the last (as goodpoints' Compress does)."
+    return idx[np.linspace(len(idx) - 1, 0, size).round().astype(int)[::-1]]
+
+def _kt_to(K, idx, m, seed, mean0=True) -> np.ndarray:
+    "Kernel thinning of K[idx, idx] to exactly m points of idx (distinct)."
+    from goodpoints import kt
+    r = int(math.floor(math.log2(len(idx) / m)))
+    sub = _even(idx, m * 2 ** r)
+    if r == 0: return sub
+    Ks = np.ascontiguousarray(K[np.ix_(sub, sub)])
+    return sub[kt.thin_K(Ks, Ks, r, seed=seed, unique=True, mean0=mean0)]
+
+
+# %%
+#| export
+def _compresspp_to(K, m, seed) -> np.ndarray:
+    "Compress++ on K to exactly m points: Compress with KT halving, then target-directed KT to m."
+    from goodpoints import compress, kt
+    n4 = compress.largest_power_of_four(len(K))
+    g = max(0, math.ceil(math.log2(m / math.sqrt(n4)))) if m > math.sqrt(n4) else 0
+    if 4 ** g > n4 or 2 ** g * math.isqrt(n4) < m: return _kt_to(K, np.arange(len(K)), m, seed)   # m too near n: KT alone
+    X = np.arange(len(K), dtype=np.float64)[:, None]         # points are their own indices into K
+    def halve(Y):
+        idx = Y[:, 0].astype(int)
+        Ks = np.ascontiguousarray(K[np.ix_(idx, idx)])
+        return kt.thin_K(Ks, Ks, 1, seed=seed, unique=True)
+    mid = compress.compress(X, halve, g)
+    return _kt_to(K, mid, m, seed + 1)
+
+def keep_indices(K, m: int, rule: str, seed: int = 0) -> np.ndarray:
+    "The m candidates (ascending, distinct) that `rule` keeps, chosen on the Stein kernel matrix K of the candidates."
+    K = _check_rule_input(K, m, rule)
+    n = len(K)
+    if m == n: return np.arange(n)
+    if rule == "ksd_thin":
+        from ksrl.core import thin_kernel_matrix
+        import torch
+        keep = thin_kernel_matrix(torch.from_numpy(K), math.inf, min_size=m)[0]
+    elif rule == "stein_thin": keep = greedy_stein(K, m)
+    elif rule == "kernel_thinning": keep = _kt_to(K, np.arange(n), m, seed)
+    elif rule == "compress++": keep = _compresspp_to(K, m, seed)
+    else: keep = np.random.default_rng(seed).choice(n, size=m, replace=False)
+    return np.sort(np.asarray(keep, dtype=np.int64))
+
+
+# %% [markdown]
+# Checks, on a sample whose KSD is far from zero (a chain for $N(0, I_2)$ started at $(4, -4)$ with its burn-in kept, the
+# score $-x$, the IMQ Stein kernel): every rule keeps exactly $m$ distinct candidates for sizes on and off the halving grid;
+# `ksd_thin` equals `thin_kernel_matrix`'s selection at that floor; the greedy rule equals `ksrl.core.stein_thin` up to its
+# first repeat; and every Stein rule reaches a lower KSD than random subsets of the same size.
+
+# %%
+import torch
+from ksrl.core import stein_thin, thin_kernel_matrix
+from ksrl.stein import IMQ, stein_kernel_matrix
+
+def chain(n, rho=0.9, seed=0):
+    r = np.random.default_rng(seed)
+    x = np.empty((n, 2))
+    x[0] = [4.0, -4.0]
+    for t in range(1, n): x[t] = rho * x[t - 1] + math.sqrt(1 - rho ** 2) * r.normal(size=2)
+    return x
+
+xs = chain(600)
+Kc = stein_kernel_matrix(torch.from_numpy(xs), torch.from_numpy(-xs), IMQ()).numpy()
+ksd2 = lambda idx: Kc[np.ix_(idx, idx)].sum() / len(idx) ** 2
+rand = np.median([ksd2(keep_indices(Kc, 66, "random", seed=s)) for s in range(30)])
+t_rule = {}
+for m in (66, 75, 150, 599):
+    for rule in RULES:
+        t0 = time.time()
+        idx = keep_indices(Kc, m, rule, seed=1)
+        t_rule[rule, m] = time.time() - t0
+        assert len(idx) == m == len(np.unique(idx)) and idx.min() >= 0 and idx.max() < 600, (rule, m)
+        if m == 66: print(f"{rule:16s} m={m}: KSD² {ksd2(idx):.4f} (random subsets, median: {rand:.4f}), {t_rule[rule, m]:.2f} s")
+        if m == 66 and rule != "random": assert ksd2(idx) < rand, rule
+np.testing.assert_array_equal(keep_indices(Kc, 75, "ksd_thin"), thin_kernel_matrix(torch.from_numpy(Kc), math.inf, min_size=75)[0])
+ref = stein_thin(xs, -xs, 66)
+first_repeat = next((t for t in range(1, 66) if ref[t] in ref[:t]), 66)
+np.testing.assert_array_equal(greedy_stein(Kc, 66)[:first_repeat], ref[:first_repeat])
+print(f"greedy rule = stein_thin for its first {first_repeat} picks (stein_thin repeats a point at pick {first_repeat + 1})")
+for bad, match in [((Kc, 0, "random"), "`m`"), ((Kc, 601, "random"), "`m`"), ((Kc[:3], 2, "random"), "`K` must be a square"),
+                   ((Kc, 5, "fps"), "`rule`"), ((np.full((3, 3), np.nan), 2, "random"), "NaN")]:
+    with pytest.raises(ValueError, match=match): keep_indices(*bad)
+
+# %% [markdown]
+# In the agent, the rule replaces only the selection: the candidates, their posterior, $h$, the scores and $K$ are KSRL's,
+# the size $m$ is what KSD thinning keeps at that episode (budget and floor), and the rule's seed comes from the run's
+# random-number generator, so a run stays reproducible.
+#
+# What the check above measured (600 chain points, $m = 66$): kernel thinning, greedy Stein thinning and forced KSD thinning
+# reach KSD² 0.004–0.005, against 0.096 for the median random subset; Compress++ only 0.072. Its Compress stage runs on
+# the 256 evenly spaced candidates (the largest power of four), and its last step goes from $2^g\sqrt{n'} = 128$ to 66 points,
+# which kernel thinning cannot halve to, so it is even spacing. Compress++ is built for $m \approx \sqrt n$; at KSRL's sizes
+# it is mostly a spaced subsample, and that is the rule the experiments test under its name.
