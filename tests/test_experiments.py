@@ -99,3 +99,32 @@ def test_finished_runs_under_results_hold_no_committed_checkpoint():
         cfg = json.loads((run / "config.json").read_text())["config"]
         if (run / "metrics.csv").exists() and len(read_metrics(run)) >= cfg["episodes"] + 1: bad.append(f)
     assert len(bad) <= PENDING_CHECKPOINTS, f"finished runs with a committed checkpoint: {bad}"
+
+def test_dictionary_rules_on_an_agents_candidates():
+    "The hook's input: a tiny KSRL agent's candidates, their h and scores (points_and_scores), their Stein matrix; every rule keeps m."
+    import numpy as np
+    from ksrl.agent import PSRLAgent, default_config, points_and_scores, stein_matrix
+    from ksrl.experiments import RULES, keep_indices
+    cfg = default_config("cartpole", "ksrl", episodes=2, max_steps=20, cem=dict(popsize=20, elites=4, horizon=5, iterations=2),
+                         model=dict(hidden=16, epochs=1, min_steps=10), thin=dict(floor_c=0.05))
+    ag = PSRLAgent(cfg)
+    for _ in range(2): ag.run_episode()
+    D = ag.data
+    H, sc = points_and_scores(ag.model, D["S"], D["A"], D["S2"], cfg.thin.score)
+    K = stein_matrix(H, sc, D["S"].shape[1], cfg.thin)
+    m = ag.rows[-1]["dictionary_size"]
+    assert 0 < m < len(K)
+    for rule in RULES:
+        keep = keep_indices(K, int(m), rule, seed=0)
+        assert len(keep) == m == len(np.unique(keep)), rule
+
+def test_baselines_spec_expands():
+    "The model-free grid: SAC and DDPG on every task at the model-based budget, evaluation seeds, and the 10x reference runs."
+    spec, jobs = load_spec(ROOT / "specs" / "baselines.toml", base=ROOT)
+    main = [j for j in jobs if "10x" not in str(j.folder)]
+    ref = [j for j in jobs if "10x" in str(j.folder)]
+    assert {(j.task, j.algo) for j in main} == {(t, a) for t in ("cartpole", "pendulum", "reacher", "pusher") for a in ("sac", "ddpg")}
+    assert all(job_config(j).budget == job_config(j).horizon * (job_config(j).episodes + 1) for j in jobs)
+    for j in ref:
+        base = next(b for b in main if (b.task, b.algo) == (j.task, j.algo))
+        assert job_config(j).budget == 10 * job_config(base).budget
