@@ -20,11 +20,15 @@ n, d, removals, limit = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sy
 x = torch.from_numpy(np.random.default_rng(0).normal(size=(n, d)))
 t0 = time.perf_counter()
 keep = ksd_thin(x, -x, eps=ksd(x, -x) ** 2, min_size=n - removals if removals else 1, max_matrix_bytes=None if limit == "auto" else int(limit))
-print(len(keep), time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+try: kb = int(next(l for l in open("/proc/self/status") if l.startswith("VmHWM:")).split()[1])   # this image's own peak
+except (OSError, StopIteration): kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(len(keep), time.perf_counter() - t0, kb)
 """
 
 def peak_memory_thin(n=20_000, d=47, removals=0, max_matrix_bytes=None):
-    "Peak resident memory (GB) of a fresh process that thins n points in d dims (at most `removals` removals; 0: no limit)."
+    """Peak resident memory (GB) of a fresh process that thins n points in d dims (at most `removals` removals; 0: no limit).
+    On Linux the peak is the child's VmHWM: its `ru_maxrss` also counts the parent's peak, which the kernel carries across
+    the fork and exec that start it."""
     out = subprocess.run([sys.executable, "-c", _MEM_SNIPPET, str(n), str(d), str(removals),
                           "auto" if max_matrix_bytes is None else str(max_matrix_bytes)], capture_output=True, text=True, check=True)
     kept, secs, kb = out.stdout.split()

@@ -6,8 +6,9 @@
 # %% [markdown]
 # Timings on shared machines are noisy, so targets are never asserted in timed tests. Instead this module measures
 # *ratios* within one run on the same machine — our code against a reference measured seconds apart — and prints them
-# with the target beside each. Peak memory is measured in a fresh subprocess (its `ru_maxrss`), so that nothing else
-# the parent process allocated counts against it.
+# with the target beside each. Peak memory is measured in a fresh subprocess (its `VmHWM` on Linux, not `ru_maxrss`: the
+# kernel carries the parent's peak across fork and exec into the child's `ru_maxrss`), so that nothing else the parent
+# process allocated counts against it.
 #
 # | target | measured by |
 # |---|---|
@@ -36,11 +37,15 @@ n, d, removals, limit = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sy
 x = torch.from_numpy(np.random.default_rng(0).normal(size=(n, d)))
 t0 = time.perf_counter()
 keep = ksd_thin(x, -x, eps=ksd(x, -x) ** 2, min_size=n - removals if removals else 1, max_matrix_bytes=None if limit == "auto" else int(limit))
-print(len(keep), time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+try: kb = int(next(l for l in open("/proc/self/status") if l.startswith("VmHWM:")).split()[1])   # this image's own peak
+except (OSError, StopIteration): kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(len(keep), time.perf_counter() - t0, kb)
 """
 
 def peak_memory_thin(n=20_000, d=47, removals=0, max_matrix_bytes=None):
-    "Peak resident memory (GB) of a fresh process that thins n points in d dims (at most `removals` removals; 0: no limit)."
+    """Peak resident memory (GB) of a fresh process that thins n points in d dims (at most `removals` removals; 0: no limit).
+    On Linux the peak is the child's VmHWM: its `ru_maxrss` also counts the parent's peak, which the kernel carries across
+    the fork and exec that start it."""
     out = subprocess.run([sys.executable, "-c", _MEM_SNIPPET, str(n), str(d), str(removals),
                           "auto" if max_matrix_bytes is None else str(max_matrix_bytes)], capture_output=True, text=True, check=True)
     kept, secs, kb = out.stdout.split()
@@ -219,26 +224,40 @@ assert all(st["same"] for st in res["stein_thin"]) and res["lean_memory"]["peak_
 # %% [markdown]
 # ## Full-size results
 #
-# Saved by `.venv/bin/python -m ksrl.bench core --json results/bench/core.json` (and `envs`) on the 2-core development
-# machine, quiet, one thread; rerun the command to refresh them. What they say (the numbers are printed below):
+# Saved by `.venv/bin/python -m ksrl.bench core --json results/bench/core.json` (printed output in `results/bench/core.txt`),
+# one thread; rerun the command to refresh them. The run records the CPU and the load average before and after it, because
+# on a shared machine the load decides how much the ratios can be trusted. Two machines have measured this engine:
 #
-# * **All five targets met in the saved run** (commit 56a4272). The float64 build is 2.76× the bound (0.866 s into
-#   a reused buffer, 1.066 s into a fresh one) and the float32 build 2.17× (0.356 s). `ksd_thin` costs 1.18× one
-#   kernel-matrix build. `stein_thin` is 16.7× (n = 2,000) and 16.1× (n = 5,000) faster than `stein-thinning`, with the same
-#   indices. The default thread count (1) beside two busy processes is 1.04× a one-thread run; that compares one configuration
-#   with itself, so it is the load's noise, while 2 threads are 3.8× slower. The lean path thins $n=100{,}000$, $d=20$ within
-#   1.94 GB (the full matrix would need 80 GB).
-# * **How, and how close.**
-#   * The float32 build met its target once the compiled combine loop took its constants as float32: a float64 literal had
-#     promoted every operation, and the build was 3.5× the bound.
-#   * `stein_thin` met its target with the on-demand row as one compiled pass over the transposed points and scores. The
-#     pass runs in blocks of 512 columns, so the three sums stay in cache for the combine. The update of the running
-#     bracket and the next argmin are one more compiled pass.
-#   * Its margin is thin against this machine's noise: the run before the last two changes gave 14.0× and 14.9×, and single
-#     timings of the same code spread 13.5–24×.
-# * **Against the engine before centring, folding and the compiled loops** (commit aca391f's `ksrl/stein.py`), timed in one
-#   run beside this one by `tools/compare_previous_engine.py` (fresh outputs, one thread): this build is 2.2× (float64) and
-#   2.3× (float32) faster.
+# * **The first development machine** (the saved run of commit 56a4272, before the fused pass; its bound was 0.314 s in
+#   float64). The build was 2.76× its bound in float64 and 2.17× in float32 — three thin products per block of rows
+#   (inner dimension $d$), then one compiled combine loop; `stein_thin` was 16.7× (n = 2,000) and 16.1× (n = 5,000) faster
+#   than `stein-thinning`; `ksd_thin` 1.18× one build; the lean path 1.94 GB at $n=100{,}000$.
+# * **A 2-core AMD EPYC with AVX2 and no AVX-512** (this kind of machine saved the run below). Quiet, it measures a square
+#   float64 GEMM at 38 GFLOP/s on one thread and 53 on two, and writes at 8.3 GB/s. The engine of commit 56a4272 took
+#   1.65–2.53 s for the float64 IMQ build, 3.5× the one-thread bound: 1.70 s of 2.04 s was in 579 thin `torch.mm` products
+#   (193 row blocks × 3), each bound by writing its $n\times n$ result (a single $n\times20\times n$ product ran at
+#   15.7 GFLOP/s there, against 38 for a square one). `stein_thin` was 14.3–16.6× `stein-thinning`.
+#
+# The fused pass (`00_stein`) forms the three sums of each entry in cache, combines them and writes the entry once. What the
+# saved run on the AMD EPYC says (numbers printed below; it ran beside other sessions' work, load average 5.4 before and 6.7
+# after on 2 cores, so every timing here is a share of a contended core and the ratios are noisy):
+#
+# * **Build.** IMQ float64 2.02× the bound (0.877 s into a reused buffer) and float32 1.89×; RBF float64 2.01× and float32
+#   3.19×. In the same run the torch passes (`KSRL_NUMBA=0`, the old product-factor path) were 3.16×, 2.73×, 2.03× and 3.01×.
+#   So the target of $\le2\times$ is met for IMQ float32 and missed narrowly for the other three in this run; the aim of
+#   1.5× is not reached. The split names the slow phase: the three sums run at 1.2–2.0× the flops at the GEMM rate, the
+#   combine within 0.65–1.05× of torch's own vectorised `1/b, sqrt` or `exp` on cached data, and the writes at 1.1–2.2× one
+#   fill of the matrix. Earlier runs of the same build in quieter minutes (load 3–4) gave IMQ float64 1.91×, RBF 1.74–1.90×
+#   (`bench_build` alone). The sums are the phase to work on next: they are at about twice the loads and fused multiply-adds
+#   that the loop needs, and on this machine they share a core with other processes' FMA work.
+# * **`stein_thin`** is 137× (n = 2,000) and 52× (n = 5,000) faster than `stein-thinning`, same indices (target $\ge20\times$).
+#   Its rows are now the fused pass for one row; the reference slowed more than ours under the load (0.92 s against 0.18 s
+#   on the first machine), which inflates the ratio.
+# * **`ksd_thin`** removing about half costs 0.76× one fresh build (target $\le1.2\times$); the default thread count beside
+#   two busy processes is 1.16× a one-thread run (one configuration against itself: the load's noise).
+# * **Memory.** The lean path's peak was 2.06 GB at $n=100{,}000$ in the saved run (target 2 GB; 1.94 GB before). Measured
+#   alone, the engine's own allocations at that size are about 0.6 GB (0.54 GB resident through the KSD pass); see the note
+#   below the saved output.
 
 # %%
 from pathlib import Path
