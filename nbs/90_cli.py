@@ -377,3 +377,19 @@ for bad in [["train", "--env", "mountaincar", "--algo", "ksrl", "--out", "x"], [
             ["train", "--env", "cartpole", "--algo", "ksrl", "--out", tempfile.mkdtemp(), "--resume"],
             ["demo", "--episodes", "-1"]]:
     with pytest.raises(SystemExit): main(bad)   # each a usage error before any work
+
+# %% [markdown]
+# `ksrl sweep` runs a spec (see `08_experiments` for the format and `ksrl sweep --help`); the old sweeps keep their names.
+# Bad input is a usage error before any job starts:
+
+# %%
+with tempfile.TemporaryDirectory() as tmp:
+    spec = Path(tmp) / "s.toml"
+    spec.write_text('root = "r"\n[[grid]]\ntasks = ["cartpole"]\nalgos = ["ksrl", "sac"]\nseeds = [0]\n')
+    assert main(["sweep", str(spec), "--dry-run", "--root", str(Path(tmp) / "r")]) == 0
+    spec.write_text(spec.read_text().replace('"sac"', '"sacc"'))
+    with pytest.raises(SystemExit): main(["sweep", str(spec), "--dry-run"])      # unknown algorithm, its line named
+    with pytest.raises(SystemExit): main(["sweep", "floor", "--dry-run"])         # an old sweep needs --out
+    with pytest.raises(SystemExit): main(["sweep", str(spec), "--out", tmp])      # --out belongs to the old sweeps
+    assert main(["sweep", "ablations", "--out", tmp, "--seeds", "1", "--dry-run"]) == 0
+    assert not (Path(tmp) / "cartpole-conditional-score").exists()             # a dry run makes no folder

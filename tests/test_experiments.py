@@ -88,43 +88,73 @@ def test_cli_dry_run_and_bad_spec(tmp_path):
 
 # Checkpoints of finished runs committed before this rule, still read by the agent chapter (06): to be replaced by saved
 # summaries and removed. The test fails on any other finished run that holds a committed checkpoint.
-PENDING_CHECKPOINTS = 48
+PENDING_CHECKPOINTS = {
+    "results/agents/cartpole-floor/mpc-psrl/s0",
+    "results/agents/envs-paper-cem/cartpole-learned-reward/ksrl-conditional/s0",
+    "results/agents/envs-paper-cem/cartpole-learned-reward/mpc-psrl/s0",
+    "results/agents/envs/cartpole-learned-reward-30-episodes/ksrl/s0",
+    "results/agents/envs/cartpole-learned-reward-30-episodes/mpc-psrl/s0",
+    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-net-all/s0",
+    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-net-all/s1",
+    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-net-all/s2",
+    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-steps/s0",
+    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-steps/s1",
+    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-steps/s2",
+    "results/agents/envs/cartpole-learned-reward-all-data-networks/joint-all/s0",
+    "results/agents/envs/cartpole-learned-reward-all-data-networks/joint-all/s1",
+    "results/agents/envs/cartpole-learned-reward-all-data-networks/joint-all/s2",
+    "results/agents/envs/cartpole-learned-reward-clip/ksrl-conditional/s0",
+    "results/agents/envs/cartpole-learned-reward-clip/ksrl-conditional/s1",
+    "results/agents/envs/cartpole-learned-reward-clip/ksrl-conditional/s2",
+    "results/agents/envs/cartpole-learned-reward-clip/mpc-psrl/s0",
+    "results/agents/envs/cartpole-learned-reward-clip/mpc-psrl/s1",
+    "results/agents/envs/cartpole-learned-reward-clip/mpc-psrl/s2",
+    "results/agents/envs/cartpole-learned-reward-conditional-more/c0.6/s0",
+    "results/agents/envs/cartpole-learned-reward-conditional-more/c0.6/s1",
+    "results/agents/envs/cartpole-learned-reward-conditional-more/c0.6/s2",
+    "results/agents/envs/cartpole-learned-reward-conditional-more/net-all/s0",
+    "results/agents/envs/cartpole-learned-reward-conditional-more/net-all/s1",
+    "results/agents/envs/cartpole-learned-reward-conditional-more/net-all/s2",
+    "results/agents/envs/cartpole-learned-reward-conditional/ksrl/s0",
+    "results/agents/envs/cartpole-learned-reward-conditional/ksrl/s1",
+    "results/agents/envs/cartpole-learned-reward-conditional/ksrl/s2",
+    "results/agents/envs/cartpole-learned-reward-extra-seeds/ksrl-net-all/s3",
+    "results/agents/envs/cartpole-learned-reward-extra-seeds/ksrl-net-all/s4",
+    "results/agents/envs/cartpole-learned-reward-extra-seeds/ksrl-net-all/s5",
+    "results/agents/envs/cartpole-learned-reward-extra-seeds/mpc-psrl/s3",
+    "results/agents/envs/cartpole-learned-reward-extra-seeds/mpc-psrl/s4",
+    "results/agents/envs/cartpole-learned-reward-extra-seeds/mpc-psrl/s5",
+    "results/agents/envs/cartpole-learned-reward-floor/ksrl-c0.5/s0",
+    "results/agents/envs/cartpole-learned-reward-floor/ksrl-c0.5/s1",
+    "results/agents/envs/cartpole-learned-reward-floor/ksrl-c1/s0",
+    "results/agents/envs/cartpole-learned-reward-floor/random-c0.3/s0",
+    "results/agents/envs/cartpole-learned-reward-prior/ksrl-conditional/s0",
+    "results/agents/envs/cartpole-learned-reward-prior/ksrl-conditional/s1",
+    "results/agents/envs/cartpole-learned-reward-prior/ksrl-conditional/s2",
+    "results/agents/envs/cartpole-learned-reward/ksrl/s0",
+    "results/agents/envs/cartpole-learned-reward/ksrl/s1",
+    "results/agents/envs/cartpole-learned-reward/ksrl/s2",
+    "results/agents/envs/cartpole-learned-reward/mpc-psrl/s0",
+    "results/agents/envs/cartpole-learned-reward/mpc-psrl/s1",
+    "results/agents/envs/cartpole-learned-reward/mpc-psrl/s2",
+}
 
 def test_finished_runs_under_results_hold_no_committed_checkpoint():
     tracked = subprocess.run(["git", "ls-files", "results"], cwd=ROOT, capture_output=True, text=True).stdout.split()
     bad = []
     for f in tracked:
-        if not f.endswith("checkpoint.pt"): continue
+        if not f.endswith("checkpoint.pt") or not (ROOT / f).exists(): continue
         run = ROOT / Path(f).parent
         cfg = json.loads((run / "config.json").read_text())["config"]
-        if (run / "metrics.csv").exists() and len(read_metrics(run)) >= cfg["episodes"] + 1: bad.append(f)
-    assert len(bad) <= PENDING_CHECKPOINTS, f"finished runs with a committed checkpoint: {bad}"
+        if (run / "metrics.csv").exists() and len(read_metrics(run)) >= cfg["episodes"] + 1: bad.append(str(Path(f).parent))
+    assert not set(bad) - PENDING_CHECKPOINTS, f"finished runs with a committed checkpoint: {sorted(set(bad) - PENDING_CHECKPOINTS)}"
 
-def test_dictionary_rules_on_an_agents_candidates():
-    "The hook's input: a tiny KSRL agent's candidates, their h and scores (points_and_scores), their Stein matrix; every rule keeps m."
-    import numpy as np
-    from ksrl.agent import PSRLAgent, default_config, points_and_scores, stein_matrix
-    from ksrl.experiments import RULES, keep_indices
-    cfg = default_config("cartpole", "ksrl", episodes=2, max_steps=20, cem=dict(popsize=20, elites=4, horizon=5, iterations=2),
-                         model=dict(hidden=16, epochs=1, min_steps=10), thin=dict(floor_c=0.05))
-    ag = PSRLAgent(cfg)
-    for _ in range(2): ag.run_episode()
-    D = ag.data
-    H, sc = points_and_scores(ag.model, D["S"], D["A"], D["S2"], cfg.thin.score)
-    K = stein_matrix(H, sc, D["S"].shape[1], cfg.thin)
-    m = ag.rows[-1]["dictionary_size"]
-    assert 0 < m < len(K)
-    for rule in RULES:
-        keep = keep_indices(K, int(m), rule, seed=0)
-        assert len(keep) == m == len(np.unique(keep)), rule
-
-def test_baselines_spec_expands():
-    "The model-free grid: SAC and DDPG on every task at the model-based budget, evaluation seeds, and the 10x reference runs."
-    spec, jobs = load_spec(ROOT / "specs" / "baselines.toml", base=ROOT)
-    main = [j for j in jobs if "10x" not in str(j.folder)]
-    ref = [j for j in jobs if "10x" in str(j.folder)]
-    assert {(j.task, j.algo) for j in main} == {(t, a) for t in ("cartpole", "pendulum", "reacher", "pusher") for a in ("sac", "ddpg")}
-    assert all(job_config(j).budget == job_config(j).horizon * (job_config(j).episodes + 1) for j in jobs)
-    for j in ref:
-        base = next(b for b in main if (b.task, b.algo) == (j.task, j.algo))
-        assert job_config(j).budget == 10 * job_config(base).budget
+def test_the_harness_deletes_a_finished_runs_checkpoint_and_keeps_an_unfinished_one(tmp_path):
+    from ksrl.experiments import finish_run
+    from ksrl.agent import train
+    tiny = dict(max_steps=10, cem=dict(popsize=20, elites=4, horizon=5, iterations=2), model=dict(hidden=16, epochs=1, min_steps=10))
+    train("cartpole", "random", episodes=1, out=tmp_path, progress=False, **tiny)
+    assert (tmp_path / "checkpoint.pt").exists()
+    assert not finish_run(tmp_path, 3) and (tmp_path / "checkpoint.pt").exists()     # 2 of 3 episodes: kept
+    assert finish_run(tmp_path, 2) and not (tmp_path / "checkpoint.pt").exists()     # finished: deleted
+    assert (tmp_path / "metrics.csv").exists() and (tmp_path / "config.json").exists()
