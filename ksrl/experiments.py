@@ -56,7 +56,8 @@ def find_line(text: str, block: int | None = None, variant: int | None = None, k
     "1-based line of `key` in grid block `block` (None: the top level), variant `variant`; None if it is not there."
     lines = text.splitlines()
     grids = [i for i, l in enumerate(lines) if _GRID_HEAD.match(l)]
-    start, stop = (0, grids[0] if grids else len(lines)) if block is None else _block_range(lines, grids, block, len(lines))
+    if block is None: start, stop = 0, (grids[0] if grids else len(lines))
+    else: start, stop = _block_range(lines, grids, block, len(lines))
     if variant is not None:
         heads = [i for i in range(start, stop) if _VARIANT_HEAD.match(lines[i])]
         if variant < len(heads): start, stop = _block_range(lines, heads, variant, stop)
@@ -88,7 +89,8 @@ class Job:
 
     def kwargs(self) -> dict:
         "The keyword arguments of `train` (or `train_baseline`) for this job, without its folder."
-        kw = dict(env=self.task, algo=self.algo, seed=self.seed, oracle_reward=self.reward == "oracle", **nest(self.settings))
+        kw = dict(env=self.task, algo=self.algo, seed=self.seed, oracle_reward=self.reward == "oracle")
+        kw.update(nest(self.settings))
         if self.episodes is not None: kw["episodes"] = self.episodes
         return kw
 
@@ -99,7 +101,8 @@ def job_config(job: Job):
     kw = job.kwargs()
     if is_baseline(job.algo):
         from ksrl.baselines import baseline_config
-        if not kw.pop("oracle_reward"): raise ValueError(f"`rewards`: {job.algo} learns from the env's reward; give 'oracle' only")
+        if not kw.pop("oracle_reward"):
+            raise ValueError(f"`rewards`: {job.algo} learns from the env's reward; give 'oracle' only")
         return baseline_config(kw.pop("env"), kw.pop("algo"), **kw)
     return default_config(kw.pop("env"), kw.pop("algo"), **kw)
 
@@ -118,7 +121,8 @@ def _names(value, allowed, what, fail):
 
 def _seeds(value, fail):
     if isinstance(value, numbers.Integral) and not isinstance(value, bool): value = [value]
-    ok = isinstance(value, list) and value and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in value)
+    is_seed = lambda s: isinstance(s, int) and not isinstance(s, bool) and s >= 0
+    ok = isinstance(value, list) and value and all(is_seed(s) for s in value)
     if not ok: fail(f"`seeds` must be a non-empty list of integers >= 0, got {value!r}")
     if len(set(value)) < len(value): fail(f"`seeds` lists a seed twice: {value!r}")
     return value
@@ -139,21 +143,25 @@ def _variants(g, i, path, text):
     known = ALGOS + BASELINE_ALGOS
     if "algos" in g:
         return [(a, a, {}, None) for a in _names(g["algos"], known, "algos", lambda m: fail(m, "algos"))]
-    if not isinstance(g["variants"], list) or not g["variants"]: fail("`variants` must be a list of tables", "variants")
+    if not isinstance(g["variants"], list) or not g["variants"]:
+        fail("`variants` must be a list of tables", "variants")
     out = []
     for j, v in enumerate(g["variants"]):
         vfail = lambda msg, key=None: fail(f"variant {j + 1}: {msg}", key, j)
         if not isinstance(v, dict): vfail(f"must be a table, got {v!r}")
         for k in v:
-            if k not in VARIANT_KEYS: vfail(f"unknown entry `{k}`; known: {', '.join(sorted(VARIANT_KEYS))}", k)
-        if not isinstance(v.get("name"), str) or not v["name"].strip(): vfail("needs a `name` (a non-empty string)", "name")
+            if k not in VARIANT_KEYS:
+                vfail(f"unknown entry `{k}`; known: {', '.join(sorted(VARIANT_KEYS))}", k)
+        if not isinstance(v.get("name"), str) or not v["name"].strip():
+            vfail("needs a `name` (a non-empty string)", "name")
         algo = _names(v.get("algo", ""), known, "algos", lambda m: vfail(m.replace("`algos`", "`algo`"), "algo"))[0]
         out.append((v["name"], algo, _settings(v.get("set", {}), "set", lambda m, key=None: vfail(m, key)), j))
     if len({n for n, *_ in out}) < len(out): fail("two variants share a `name`", "variants")
     return out
 
 def _folder(template, fail):
-    if not isinstance(template, str) or not template.strip(): fail(f"`folder` must be a path template, got {template!r}")
+    if not isinstance(template, str) or not template.strip():
+        fail(f"`folder` must be a path template, got {template!r}")
     fields = {f for _, f, _, _ in string.Formatter().parse(template) if f is not None}
     if fields - FOLDER_FIELDS:
         fail(f"`folder` uses unknown fields {sorted(fields - FOLDER_FIELDS)}; known: {', '.join(sorted(FOLDER_FIELDS))}")
@@ -209,9 +217,11 @@ def load_spec(path, root=None, base=None) -> tuple[dict, list[Job]]:
     try: spec = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e: raise SpecError(f"{path}: not valid TOML: {e}") from None
     for k in spec:
-        if k not in SPEC_KEYS: _fail(path, text, f"unknown top-level entry `{k}`; known: {', '.join(sorted(SPEC_KEYS))}", key=k)
+        if k not in SPEC_KEYS:
+            _fail(path, text, f"unknown top-level entry `{k}`; known: {', '.join(sorted(SPEC_KEYS))}", key=k)
     root = spec.get("root") if root is None else root
-    if not isinstance(root, (str, os.PathLike)) or not str(root).strip(): _fail(path, text, f"`root` must be a folder path, got {root!r}", key="root")
+    if not isinstance(root, (str, os.PathLike)) or not str(root).strip():
+        _fail(path, text, f"`root` must be a folder path, got {root!r}", key="root")
     root = Path(base or Path.cwd()) / root
     top = _settings(spec.get("set", {}), "set", lambda m, key=None: _fail(path, text, m, key=key or "set"))
     grids = spec.get("grid")
@@ -219,7 +229,8 @@ def load_spec(path, root=None, base=None) -> tuple[dict, list[Job]]:
     jobs = [job for i, g in enumerate(grids) for job in _block_jobs(g, i, root, top, path, text)]
     seen = {}
     for job in jobs:
-        if job.folder in seen: raise SpecError(f"{job.where}: job folder {str(job.folder)!r} is also the folder of the job at {seen[job.folder]}")
+        if job.folder in seen:
+            raise SpecError(f"{job.where}: job folder {str(job.folder)!r} is also the folder of the job at {seen[job.folder]}")
         seen[job.folder] = job.where
     return spec, jobs
 
@@ -239,7 +250,8 @@ def job_state(job: Job, cfg=None) -> dict:
     folder, planned = Path(job.folder), cfg.episodes + 1
     rows = read_metrics(folder) if (folder / "metrics.csv").exists() else []
     saved = folder / "config.json"
-    differs = config_differences(json.loads(saved.read_text()).get("config", {}), _config_dict(cfg)) if saved.exists() else []
+    differs = []
+    if saved.exists(): differs = config_differences(json.loads(saved.read_text()).get("config", {}), _config_dict(cfg))
     has_run = rows or saved.exists() or (folder / "checkpoint.pt").exists()
     state = "finished" if len(rows) >= planned else "partial" if has_run else "new"
     return dict(state=state, done=min(len(rows), planned), planned=planned, differs=differs)
@@ -256,7 +268,8 @@ def episode_times(roots) -> dict:
         for m in sorted(Path(root).rglob("metrics.csv")):
             try: cfg, rows = json.loads((m.parent / "config.json").read_text())["config"], read_metrics(m)
             except (OSError, ValueError, KeyError): continue
-            per = [(r.get("wall_s", math.nan) + np.nan_to_num(r.get("metric_s", 0.0))) / max(r.get("steps", math.nan), 1) for r in rows]
+            seconds = [r.get("wall_s", math.nan) + np.nan_to_num(r.get("metric_s", 0.0)) for r in rows]
+            per = [t / max(r.get("steps", math.nan), 1) for t, r in zip(seconds, rows)]
             if rows and all(math.isfinite(p) for p in per):
                 out.setdefault((cfg["env"], cfg["algo"]), []).append((_planner_key(cfg), per))
     return out
@@ -291,15 +304,18 @@ def format_plan(rows, root=None) -> str:
     "The dry run's table: state, episodes done, estimate and folder of every job, then the totals."
     lines = [f"{'state':9} {'done':>7} {'estimate':>9}  {'basis':19} folder"]
     for r in rows:
-        folder = str(r["job"].folder.relative_to(root)) if root and r["job"].folder.is_relative_to(root) else str(r["job"].folder)
+        folder = r["job"].folder
+        if root and folder.is_relative_to(root): folder = folder.relative_to(root)
         flag = f"  (differs from the saved run in {', '.join(r['differs'])})" if r["differs"] else ""
-        lines.append(f"{r['state']:9} {r['done']:>3}/{r['planned']:<3} {_hours(r['est_s']):>9}  {r['basis']:19} {folder}{flag}")
+        done = f"{r['done']:>3}/{r['planned']:<3}"
+        lines.append(f"{r['state']:9} {done} {_hours(r['est_s']):>9}  {r['basis']:19} {folder}{flag}")
     counts = {s: sum(r["state"] == s for r in rows) for s in ("finished", "partial", "new")}
     left = [r["est_s"] for r in rows if r["state"] != "finished"]
     unknown = sum(not math.isfinite(s) for s in left)
     total = sum(s for s in left if math.isfinite(s))
+    tail = f" (+ {unknown} jobs with no estimate)" if unknown else ""
     lines.append(f"{len(rows)} jobs: {counts['finished']} finished, {counts['partial']} partial, {counts['new']} new; "
-                 f"estimated {_hours(total)} of single-core run time left" + (f" (+ {unknown} jobs with no estimate)" if unknown else ""))
+                 f"estimated {_hours(total)} of single-core run time left{tail}")
     return "\n".join(lines)
 
 def check_plan(rows):
@@ -337,7 +353,8 @@ def run_job(job: Job) -> dict:
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     with open(folder / LOG, "a") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-        print(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.task} {job.name} ({job.algo}) {job.reward} seed {job.seed} [{job.where}]", flush=True)
+        what = f"{job.task} {job.name} ({job.algo}) {job.reward} seed {job.seed} [{job.where}]"
+        print(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} {what}", flush=True)
         try:
             _train_job(job)
             status, error = ("finished" if finish_run(folder, job_config(job).episodes + 1) else "partial"), ""
@@ -374,12 +391,14 @@ def _submit_all(ray, todo, workers, progress):
     while queue or flight:
         while queue and len(flight) < workers:
             job = queue.pop(0)
-            flight[remote.remote(job)] = job
+            cpus = job_config(job).threads          # one CPU per torch thread (1 unless a spec says otherwise)
+            flight[remote.options(num_cpus=cpus).remote(job)] = job
         ready, _ = ray.wait(list(flight), num_returns=1)
         job = flight.pop(ready[0])
         try: r = ray.get(ready[0])
         except Exception as e:    # the worker itself died (killed for memory, a crash): the job's log may hold the rest
-            r = dict(folder=str(job.folder), status="failed", error=f"{type(e).__name__}: {str(e).strip().splitlines()[0][:300]}", seconds=math.nan)
+            error = f"{type(e).__name__}: {(str(e).strip().splitlines() or [''])[0][:300]}"
+            r = dict(folder=str(job.folder), status="failed", error=error, seconds=math.nan)
         results.append(r)
         bar.update(1)
         if progress: tqdm.write(f"{r['status']:8} {r['folder']}" + (f"  ({r['error']})" if r["error"] else ""))
@@ -387,14 +406,16 @@ def _submit_all(ray, todo, workers, progress):
     return results
 
 # %% ../nbs/08_experiments.ipynb #7ec54962
-def run_sweep(jobs, workers: int | None = None, address: str | None = None, progress: bool = True, history=None) -> dict:
+def run_sweep(jobs, workers: int | None = None, address: str | None = None, progress: bool = True,
+              history=None) -> dict:
     "Plan `jobs`, refuse conflicting folders, run the unfinished ones on Ray; {'skipped', 'finished', 'partial', 'failed'} lists."
     if workers is not None and not (isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1):
         raise ValueError(f"`workers` must be a positive integer, got {workers!r}")
     plan = plan_sweep(jobs, history)
     check_plan(plan)
     todo = [r["job"] for r in plan if r["state"] != "finished"]
-    out = dict(skipped=[str(r["job"].folder) for r in plan if r["state"] == "finished"], finished=[], partial=[], failed=[])
+    skipped = [str(r["job"].folder) for r in plan if r["state"] == "finished"]
+    out = dict(skipped=skipped, finished=[], partial=[], failed=[])
     if progress: print(f"{len(out['skipped'])} of {len(plan)} jobs already finished; {len(todo)} to run", flush=True)
     if not todo: return out
     ray, started = start_ray(address, workers)
@@ -477,7 +498,8 @@ def iqm(scores) -> float:
 def _scores_2d(x, name: str) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     if x.ndim == 1: x = x[:, None]
-    if x.ndim != 2 or len(x) < 2: raise ValueError(f"`{name}` must be at least 2 runs (runs × tasks), got shape {x.shape}")
+    if x.ndim != 2 or len(x) < 2:
+        raise ValueError(f"`{name}` must be at least 2 runs (runs × tasks), got shape {x.shape}")
     if not np.isfinite(x).all(): raise ValueError(f"`{name}` holds NaN or infinite scores")
     return x
 
@@ -490,15 +512,19 @@ def interval_estimates(score_dict: dict, reps: int = 2000, seed: int = 0, level:
         warnings.simplefilter("ignore", FutureWarning)
         point, ci = rly.get_interval_estimates(data, both, reps=reps, confidence_interval_size=level,
                                                random_state=np.random.RandomState(seed))
-    return {k: dict(n=len(x), iqm=float(point[k][0]), iqm_lo=float(ci[k][0, 0]), iqm_hi=float(ci[k][1, 0]),
-                    mean=float(x.mean()), std=float(x.std(ddof=1)), mean_lo=float(ci[k][0, 1]), mean_hi=float(ci[k][1, 1]))
-            for k, x in data.items()}
+    out = {}
+    for k, x in data.items():
+        lo, hi = ci[k]
+        out[k] = dict(n=len(x), iqm=float(point[k][0]), iqm_lo=float(lo[0]), iqm_hi=float(hi[0]),
+                      mean=float(x.mean()), std=float(x.std(ddof=1)), mean_lo=float(lo[1]), mean_hi=float(hi[1]))
+    return out
 
 def improvement_probability(x, y, reps: int = 2000, seed: int = 0, level: float = 0.95) -> dict:
     "P(X > Y) of runs' scores (runs × tasks, averaged over tasks) with its stratified-bootstrap interval."
     from rliable import library as rly, metrics
     x, y = _scores_2d(x, "x"), _scores_2d(y, "y")
-    if x.shape[1] != y.shape[1]: raise ValueError(f"`x` and `y` must have the same tasks (columns), got {x.shape[1]} and {y.shape[1]}")
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(f"`x` and `y` must have the same tasks (columns), got {x.shape[1]} and {y.shape[1]}")
     pi = lambda a, b: np.array([metrics.probability_of_improvement(a, b)])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
@@ -513,7 +539,8 @@ def returns_matrix(dirs) -> np.ndarray:
     if not rows: raise ValueError("`dirs` names no run folders")
     n = max(len(r) for r in rows)
     for d, r in zip(dirs, rows):
-        if len(r) < n: raise ValueError(f"run {str(d)!r} has {len(r)} episodes, the others up to {n}: compare finished runs")
+        if len(r) < n:
+            raise ValueError(f"run {str(d)!r} has {len(r)} episodes, the others up to {n}: compare finished runs")
     return np.array([[x["return"] for x in r] for r in rows])
 
 def max_so_far(returns) -> np.ndarray:
@@ -547,7 +574,8 @@ def compare(groups: dict, threshold: float, reps: int = 2000, seed: int = 0) -> 
     scores = {g: run_scores(d, threshold) for g, d in groups.items()}
     out = {s: interval_estimates({g: v[s] for g, v in scores.items()}, reps, seed) for s in SCORES}
     first, *others = list(groups)
-    out["improvement"] = {o: improvement_probability(scores[first]["mean_return"], scores[o]["mean_return"], reps, seed) for o in others}
+    mine = scores[first]["mean_return"]
+    out["improvement"] = {o: improvement_probability(mine, scores[o]["mean_return"], reps, seed) for o in others}
     return out
 
 def format_compare(result: dict) -> str:
@@ -555,7 +583,8 @@ def format_compare(result: dict) -> str:
     lines = [f"{'score':12} {'group':12} {'n':>2}  {'IQM [95% CI]':>26}  {'mean ± std':>18}"]
     for s in SCORES:
         for g, e in result[s].items():
-            lines.append(f"{s:12} {g:12} {e['n']:>2}  {e['iqm']:9.1f} [{e['iqm_lo']:7.1f}, {e['iqm_hi']:7.1f}]  {e['mean']:9.1f} ± {e['std']:6.1f}")
+            ci = f"{e['iqm']:9.1f} [{e['iqm_lo']:7.1f}, {e['iqm_hi']:7.1f}]"
+            lines.append(f"{s:12} {g:12} {e['n']:>2}  {ci}  {e['mean']:9.1f} ± {e['std']:6.1f}")
     first = next(iter(result["mean_return"]))
     for o, p in result["improvement"].items():
         lines.append(f"P({first} > {o}) on the mean return: {p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]")
@@ -586,7 +615,8 @@ RULES = ("ksd_thin", "stein_thin", "kernel_thinning", "compress++", "random")
 def _check_rule_input(K, m: int, rule: str) -> np.ndarray:
     if rule not in RULES: raise ValueError(f"`rule` must be one of {RULES}, got {rule!r}")
     K = np.asarray(K.numpy() if hasattr(K, "numpy") else K, dtype=np.float64)
-    if K.ndim != 2 or K.shape[0] != K.shape[1] or len(K) < 1: raise ValueError(f"`K` must be a square matrix, got shape {K.shape}")
+    if K.ndim != 2 or K.shape[0] != K.shape[1] or len(K) < 1:
+        raise ValueError(f"`K` must be a square matrix, got shape {K.shape}")
     if not np.isfinite(K).all(): raise ValueError("`K` holds NaN or infinite entries")
     if not (isinstance(m, numbers.Integral) and not isinstance(m, bool) and 1 <= m <= len(K)):
         raise ValueError(f"`m` must be an integer in [1, {len(K)}] (the candidates), got {m!r}")
@@ -621,7 +651,8 @@ def _compresspp_to(K, m, seed) -> np.ndarray:
     from goodpoints import compress, kt
     n4 = compress.largest_power_of_four(len(K))
     g = max(0, math.ceil(math.log2(m / math.sqrt(n4)))) if m > math.sqrt(n4) else 0
-    if 4 ** g > n4 or 2 ** g * math.isqrt(n4) < m: return _kt_to(K, np.arange(len(K)), m, seed)   # m too near n: KT alone
+    if 4 ** g > n4 or 2 ** g * math.isqrt(n4) < m:
+        return _kt_to(K, np.arange(len(K)), m, seed)   # m too near n: KT alone
     X = np.arange(len(K), dtype=np.float64)[:, None]         # points are their own indices into K
     def halve(Y):
         idx = Y[:, 0].astype(int)

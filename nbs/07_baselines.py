@@ -65,17 +65,21 @@ class BaselineConfig:
 
     def __post_init__(self):
         if self.env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {self.env!r}")
-        if self.algo not in BASELINES: raise ValueError(f"`algo` must be one of {BASELINES}, got {self.algo!r}")
+        if self.algo not in BASELINES:
+            raise ValueError(f"`algo` must be one of {BASELINES}, got {self.algo!r}")
         for k in ["episodes", "threads"]:
-            if not _is_int(getattr(self, k)) or getattr(self, k) < 1: raise ValueError(f"`{k}` must be a positive integer, got {getattr(self, k)!r}")
-        if not _is_int(self.seed) or not 0 <= self.seed < 2 ** 32: raise ValueError(f"`seed` must be an integer in [0, 2**32), got {self.seed!r}")
+            if not _is_int(getattr(self, k)) or getattr(self, k) < 1:
+                raise ValueError(f"`{k}` must be a positive integer, got {getattr(self, k)!r}")
+        if not _is_int(self.seed) or not 0 <= self.seed < 2 ** 32:
+            raise ValueError(f"`seed` must be an integer in [0, 2**32), got {self.seed!r}")
         for k in ["max_steps", "learning_starts"]:
             v = getattr(self, k)
             if v is not None and not (_is_int(v) and v >= (1 if k == "max_steps" else 0)):
                 raise ValueError(f"`{k}` must be None or an integer >= {1 if k == 'max_steps' else 0}, got {v!r}")
         if not (isinstance(self.action_noise, (int, float)) and not isinstance(self.action_noise, bool) and 0 <= self.action_noise <= 1):
             raise ValueError(f"`action_noise` must be a number in [0, 1], got {self.action_noise!r}")
-        if not isinstance(self.device, str): raise TypeError(f"`device` must be a string such as 'cpu', got {self.device!r}")
+        if not isinstance(self.device, str):
+            raise TypeError(f"`device` must be a string such as 'cpu', got {self.device!r}")
 
     @property
     def horizon(self) -> int: return min(self.max_steps or ENVS[self.env].horizon, ENVS[self.env].horizon)
@@ -89,7 +93,8 @@ def baseline_config(env: str = "cartpole", algo: str = "sac", **settings) -> Bas
     "The run's configuration: the paper's episode budget for `env`, then `settings`; an unknown setting is named."
     known = set(BaselineConfig.__dataclass_fields__) - {"env", "algo"}
     for k, v in settings.items():
-        if k not in known: raise ValueError(f"unknown setting `{k}` for a {algo} baseline; known: {sorted(known)}")
+        if k not in known:
+            raise ValueError(f"unknown setting `{k}` for a {algo} baseline; known: {sorted(known)}")
         if isinstance(v, dict): raise TypeError(f"`{k}` must be a value, not a table {v!r}")
     if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
     return BaselineConfig(env=env, algo=algo, **{"episodes": EPISODES[env], **settings})
@@ -233,7 +238,8 @@ def _episode(model, env: EpisodeSeeds, k: int, horizon: int) -> dict:
     t0 = time.perf_counter()
     n = len(env.returns)
     model.learn(total_timesteps=horizon, reset_num_timesteps=False, progress_bar=False)
-    if len(env.returns) != n + 1: raise RuntimeError(f"episode {k}: {len(env.returns) - n} episodes ended in {horizon} steps, not one")
+    if len(env.returns) != n + 1:
+        raise RuntimeError(f"episode {k}: {len(env.returns) - n} episodes ended in {horizon} steps, not one")
     return {"episode": k, "return": env.returns[-1], "steps": env.lengths[-1], "wall_s": time.perf_counter() - t0,
             "transitions": int(model.num_timesteps), "dictionary_size": int(model.replay_buffer.size())}
 
@@ -247,14 +253,17 @@ def _prepare(cfg, out: Path, resume: bool, force: bool) -> list | None:
     elif not resume and any(f.exists() for f in files):
         raise ValueError(f"`out` {str(out)!r} already holds a run: pass `resume` to continue it or `force` to start over")
     if not resume: return None
-    if not (out / "config.json").exists(): raise ValueError(f"cannot resume: {str(out)!r} holds no run (no config.json)")
+    if not (out / "config.json").exists():
+        raise ValueError(f"cannot resume: {str(out)!r} holds no run (no config.json)")
     saved = json.loads((out / "config.json").read_text())["config"]
     diff = sorted(k for k in saved if k != "episodes" and saved[k] != asdict(cfg).get(k))
-    if diff: raise ValueError(f"cannot resume {str(out)!r}: it was made with other settings ({diff}); use a new `out` or `force`")
+    if diff:
+        raise ValueError(f"cannot resume {str(out)!r}: it was made with other settings ({diff}); use a new `out` or `force`")
     rows = read_metrics(out) if (out / "metrics.csv").exists() else []
     if not (out / "checkpoint.pt").exists():
         if len(rows) >= cfg.episodes + 1: return rows[:cfg.episodes + 1]
-        if rows: raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing while metrics.csv holds {len(rows)} episodes")
+        if rows:
+            raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing while metrics.csv holds {len(rows)} episodes")
     return None
 
 
