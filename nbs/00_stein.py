@@ -823,9 +823,10 @@ def _fused_matrix(kernel, xc, s, yc, sy, out, threads=1, mode=0):
 
 # %% [markdown]
 # Threads: small operations that fan out over two threads wait for each other whenever another process holds a core — on
-# a shared 2-core machine a 2-thread build measured 5–10× *slower* than a 1-thread one (issue 11). The engine therefore runs
+# a shared 2-core machine a 2-thread build measured 5–10× *slower* than a 1-thread one. The engine therefore runs
 # on `THREADS` torch threads (1 unless the environment variable `KSRL_THREADS` says otherwise), restoring the caller's setting
-# afterwards; `python -m ksrl.bench core` measures both beside busy processes.
+# afterwards; with more than one, the fused pass hands tiles of 64 rows to that many threads (its loops release Python's
+# lock), so a thread that is held up delays only its own tiles. `python -m ksrl.bench core` measures both beside busy processes.
 
 # %%
 #| export
@@ -1288,8 +1289,10 @@ assert lit.mean() > 5 * lit.std(ddof=1) / 40 ** .5
 #   $f^\star$ attains $\sqrt{\sum k_0}/n$, random unit-norm $f$ stay below.
 # * For a radial base kernel, $k_0$ has one closed form (boxed) needing $\varphi,\varphi',\varphi''$; it matches autograd of the
 #   definition to $10^{-10}$. The paper's typeset $k_0$ has two typos, and the literal version breaks $\mathbb E_pk_0=0$.
-# * The $n\times m$ matrix costs three matrix products plus a fused elementwise pass; the conditional kernel restricts the
-#   operator to a block (the $s'$ of a transition) and keeps its mean zero for any distribution of the rest.
+# * The $n\times m$ matrix is three matrix products and the boxed formula; the fast build does both in one compiled pass
+#   per tile (the three sums from the differences, combined and written once), checked against the formula entry by entry.
+#   The conditional kernel restricts the operator to a block (the $s'$ of a transition) and keeps its mean zero for any
+#   distribution of the rest.
 #
 # ## Exercises
 #

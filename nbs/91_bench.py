@@ -239,25 +239,29 @@ assert all(st["same"] for st in res["stein_thin"]) and res["lean_memory"]["peak_
 #   15.7 GFLOP/s there, against 38 for a square one). `stein_thin` was 14.3–16.6× `stein-thinning`.
 #
 # The fused pass (`00_stein`) forms the three sums of each entry in cache, combines them and writes the entry once. What the
-# saved run on the AMD EPYC says (numbers printed below; it ran beside other sessions' work, load average 5.4 before and 6.7
-# after on 2 cores, so every timing here is a share of a contended core and the ratios are noisy):
+# saved run on the AMD EPYC says (numbers printed below). It ran beside other sessions' work — load average 3.9 before and
+# 4.7 after, on 2 cores — so every timing is a share of a contended core, and the ratios move by ±25% between runs: in this
+# run the same square GEMM measured 58 and 85 GFLOP/s in float32 a minute apart, and the sums of the IMQ and RBF builds,
+# which are the same compiled loop, took 0.34 and 0.42 s.
 #
-# * **Build.** IMQ float64 2.02× the bound (0.877 s into a reused buffer) and float32 1.89×; RBF float64 2.01× and float32
-#   3.19×. In the same run the torch passes (`KSRL_NUMBA=0`, the old product-factor path) were 3.16×, 2.73×, 2.03× and 3.01×.
-#   So the target of $\le2\times$ is met for IMQ float32 and missed narrowly for the other three in this run; the aim of
-#   1.5× is not reached. The split names the slow phase: the three sums run at 1.2–2.0× the flops at the GEMM rate, the
-#   combine within 0.65–1.05× of torch's own vectorised `1/b, sqrt` or `exp` on cached data, and the writes at 1.1–2.2× one
-#   fill of the matrix. Earlier runs of the same build in quieter minutes (load 3–4) gave IMQ float64 1.91×, RBF 1.74–1.90×
-#   (`bench_build` alone). The sums are the phase to work on next: they are at about twice the loads and fused multiply-adds
-#   that the loop needs, and on this machine they share a core with other processes' FMA work.
-# * **`stein_thin`** is 137× (n = 2,000) and 52× (n = 5,000) faster than `stein-thinning`, same indices (target $\ge20\times$).
-#   Its rows are now the fused pass for one row; the reference slowed more than ours under the load (0.92 s against 0.18 s
-#   on the first machine), which inflates the ratio.
-# * **`ksd_thin`** removing about half costs 0.76× one fresh build (target $\le1.2\times$); the default thread count beside
-#   two busy processes is 1.16× a one-thread run (one configuration against itself: the load's noise).
-# * **Memory.** The lean path's peak was 2.06 GB at $n=100{,}000$ in the saved run (target 2 GB; 1.94 GB before). Measured
-#   alone, the engine's own allocations at that size are about 0.6 GB (0.54 GB resident through the KSD pass); see the note
-#   below the saved output.
+# * **Build.** IMQ float64 2.04× the bound (0.882 s into a reused buffer), IMQ float32 1.95×, RBF float64 2.17×, RBF float32
+#   3.26×. In the same run the torch passes (`KSRL_NUMBA=0`, the three-product path) were 3.89×, 2.34×, 2.24× and 3.10×.
+#   So the target ($\le2\times$) is met for IMQ float32 only and missed narrowly (2.04×, 2.17×) or clearly (3.26×, where
+#   the GEMM happened to run fast) for the rest; the aim of 1.5× is not reached. An earlier run of the same commit (load
+#   5.4–6.7) gave 2.02×, 1.89×, 2.01× and 3.19×, and `bench_build` alone in quieter minutes 1.74–2.28×.
+# * **Where the time goes** (the split, each phase timed alone): the three sums take 1.2–2.1× the flops at the GEMM rate,
+#   the combine 0.5–1.2× torch's own vectorised `1/b, sqrt` or `exp` on cached data, the writes 1.2–2.3× one fill of the
+#   matrix. The sums are the phase to work on next (the loop issues about twice the loads and fused multiply-adds it needs;
+#   the GEMM keeps its operands in registers), then the writes (row segments of one panel, where a fill streams).
+# * **`stein_thin`** is 261× (n = 2,000) and 84× (n = 5,000) faster than `stein-thinning`, same indices (target
+#   $\ge20\times$). These ratios are inflated by the load, which slowed the reference far more than ours (2.9 s at
+#   n = 2,000, against 0.18 s on the first machine); ours takes 11 and 31 ms.
+# * **`ksd_thin`** removing about half costs 0.77× one fresh build (target $\le1.2\times$). The default thread count beside
+#   two busy processes is 1.00× a one-thread run (one configuration against itself: the load's noise).
+# * **Memory.** The lean path thins $n=100{,}000$, $d=20$ within 0.66 GB (target 2 GB); the full matrix at
+#   $n=20{,}000$, $d=47$ peaks at 3.48 GB. Earlier runs reported 1.94 GB and 2.06 GB for the lean path: the child's
+#   `ru_maxrss` carried the benchmark process's own peak (its $n\times n$ buffers) across fork and exec; the child's `VmHWM`
+#   does not.
 
 # %%
 from pathlib import Path
