@@ -371,11 +371,11 @@ class RayStartError(RuntimeError):
 def start_ray(address: str | None = None, workers: int | None = None, object_store_memory: int | None = None):
     "A local Ray with `workers` CPUs (default: the machine's), or the cluster at `address`; RayStartError if it does not start."
     try:
+        import logging
+        logging.getLogger("ray.widgets.util").setLevel(logging.WARNING)   # "missing ipywidgets", logged as Ray is imported
         with warnings.catch_warnings():     # tqdm.auto's notice, in a notebook without ipywidgets, when Ray imports it
             warnings.simplefilter("ignore")
             import ray
-        import logging
-        logging.getLogger("ray.widgets.util").setLevel(logging.WARNING)   # "missing ipywidgets" in notebooks
         if ray.is_initialized(): return ray, False
         kw = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR", configure_logging=True)
         if address: ray.init(address=address, **kw)
