@@ -491,7 +491,7 @@ def _plain_block(kernel, x, s, y, sy):
 # forms the three sums of the boxed formula for each entry while the data for it is in cache, combines them and writes
 # $k_0$ once:
 #
-# $$\lVert x_i-y_j\rVert^2=\sum_l u_l^2,\qquad s_i^\top s_j=\sum_l s_{il}s_{jl},\qquad (s_j-s_i)^\top u=\sum_l (s_{jl}-s_{il})\,u_l,\qquad u=x_i-y_j .$$
+# $$\begin{gathered}\lVert x_i-y_j\rVert^2=\sum_l u_l^2,\qquad s_i^\top s_j=\sum_l s_{il}s_{jl},\\ (s_j-s_i)^\top u=\sum_l (s_{jl}-s_{il})\,u_l,\qquad u=x_i-y_j .\end{gathered}$$
 #
 # The columns go in *panels* of $W$ points (the points and scores of a panel transposed into one small contiguous block,
 # so that the loop over the panel's columns is one vector loop); for each row $i$ the loop over coordinates $l$ keeps the
