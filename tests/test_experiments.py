@@ -158,3 +158,19 @@ def test_the_harness_deletes_a_finished_runs_checkpoint_and_keeps_an_unfinished_
     assert not finish_run(tmp_path, 3) and (tmp_path / "checkpoint.pt").exists()     # 2 of 3 episodes: kept
     assert finish_run(tmp_path, 2) and not (tmp_path / "checkpoint.pt").exists()     # finished: deleted
     assert (tmp_path / "metrics.csv").exists() and (tmp_path / "config.json").exists()
+
+def test_a_partial_run_is_resumed_not_restarted(tmp_path):
+    "A run stopped after its first planned episode (checkpoint kept) is continued by the sweep: its first rows stay as they were."
+    from ksrl.agent import train
+    spec = write(tmp_path, 'root = "runs"\n' + TINY + '[[grid]]\ntasks = ["cartpole"]\nalgos = ["ksrl"]\nseeds = [0]\nepisodes = 2\n')
+    _, (job,) = load_spec(spec, base=tmp_path)
+    kw = job.kwargs()
+    kw["episodes"] = 1
+    train(out=job.folder, progress=False, **kw)                       # 2 of the spec's 3 episodes
+    first = (job.folder / "metrics.csv").read_text().splitlines()[:3]
+    assert [r["state"] for r in plan_sweep([job])] == ["partial"]
+    res = sweep_spec(spec, base=tmp_path, workers=1, progress=False)
+    assert len(res["finished"]) == 1, res
+    assert (job.folder / "metrics.csv").read_text().splitlines()[:3] == first and len(read_metrics(job.folder)) == 3
+    meta = json.loads((job.folder / "config.json").read_text())
+    assert meta["resumed"][0]["from_episode"] == 2 and not (job.folder / "checkpoint.pt").exists()
