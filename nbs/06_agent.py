@@ -615,7 +615,15 @@ show_doc(PSRLAgent.state_dict)
 # agree, and an interruption at any moment loses at most the episode in progress, never a row, and never duplicates one.
 #
 # An existing folder is refused unless `resume` (continue; the config must be the same except for `episodes`, which
-# may grow) or `force` (start over). All checks happen before any work.
+# may grow) or `force` (start over). All checks happen before any work. On `resume` the checkpoint's rows are the truth:
+# a short or garbled `metrics.csv` (a kill between the two writes of the last episode leaves one) is rewritten from them;
+# a missing checkpoint is refused unless `metrics.csv` shows a finished run; a broken `config.json` or `checkpoint.pt` is
+# named, with what `force` would delete. Every step's observation and reward are checked: NaN, inf or a state beyond
+# $10^6$ stops the run naming the task, episode and step, and the last finished episode's checkpoint stays.
+#
+# **Provenance.** Besides the git commit, `config.json` records `code_hash` (a hash of the `ksrl/*.py` that ran) and
+# `code_differs_from_head`: a run started from a tree whose `ksrl/` differs from its commit says so in `config.json` and
+# prints a warning — such a run cannot be rerun from the commit it names. Runs meant to be kept are made from committed code.
 
 # %%
 #| export
@@ -1176,7 +1184,50 @@ def ablation_jobs(root, seeds=(0, 1, 2), **overrides) -> list:
 
 
 # %% [markdown]
-# ## Results
+# ## Summary
+#
+# * Algorithm 1 in code: one random episode; then per episode draw one model (and reward model) from the posterior,
+#   plan every step with CEM or iCEM on it (`05_planning`), append the episode, and — for KSRL — thin the candidates
+#   $\widetilde{\mathcal D}_{k+1}=\mathcal D_k\cup C$ by Algorithm 2 with budget $\epsilon_k=\epsilon_0k^{-(1+\alpha)}$ down to at
+#   most the floor $\max(\lceil c\,f(\cdot)\rceil, p)$.
+# * A transition is the point $h=(s,a,e)$, $e=(s'-m(s,a))/\sigma$ the model's scaled residual; the **conditional** score
+#   acts on $e$ only (an unbiased KSD under the model), the **joint** score adds $\nabla_{(s,a)}\log p(e\mid s,a)=
+#   \sum_j\tfrac12(\sigma_j^2e_j^2/v_j-1)\nabla\log v_j$, near zero inside the data, so in practice a space-filling term.
+# * The posterior is scored on the candidates (the BLR refitted on $\widetilde{\mathcal D}_{k+1}$), the BLR never sees fewer
+#   points than features, and outputs that never move are pinned.
+# * Runs are folders: the checkpoint is the truth, written before the csv; resuming repairs, never loses, a row; every
+#   step's observation and reward are checked; `config.json` records the commit and a hash of the code that ran.
+# * Metrics compare across algorithms: `ksd_dense` (every dictionary under the all-data posterior), `post_var` (epistemic
+#   over the random episode's variance of $\Delta s$, outputs that move), and the mean return over all planned episodes.
+#
+# ## Exercises
+#
+# 1. Cart-pole runs 15 planned episodes of 200 steps after the random one. With $c=0.3$, $\alpha=\tfrac12$ and $f$ evaluated at
+#    the transitions seen, what is KSRL's floor after the last episode? Does the feature floor (201) matter there, and after
+#    the first planned episode? (Checked below.)
+# 2. Under the model, $s'_j\sim N(m_j,v_j)$ given $(s,a)$. What is $\mathbb E[\sigma_j^2e_j^2/v_j]$, and what does it say about
+#    the mean of the joint score's $(s,a)$ block at a fixed $(s,a)$? (Checked below by sampling from a fitted model.)
+# 3. MPC-PSRL and KSRL with the same seed see the same first episode. Why does the code guarantee it, and why do paired
+#    differences between the two need it? (Checked below on tiny runs.)
+
+# %%
+#| hide
+# Exercise 1: ceil(0.3 sqrt(3200^1.5 log 3200)) = 363 > 201; after the first planned episode (400 seen) the floor is 201
+assert size_floor(ThinConfig(), 16, 3200, features=201) == size_floor(ThinConfig(), 16, 3200) == 363
+assert size_floor(ThinConfig(), 2, 400, features=201) == 201 > size_floor(ThinConfig(), 2, 400)
+# Exercise 2: E[σ² e²/v] = 1, so the bracket (σ² e²/v - 1)/2 has mean 0 and so does the (s, a) block, point by point
+mu2, v2 = m_.predict_next(S_[:50], A_[:50])
+S2_draw = (mu2 + v2.sqrt() * torch.randn(2000, *mu2.shape, generator=torch.Generator().manual_seed(3), dtype=mu2.dtype)).numpy()
+sig2 = v2.mean(0)
+ratio = (((S2_draw - mu2.numpy()) ** 2 / sig2.numpy()) * sig2.numpy() / v2.numpy()).mean((0, 1))
+assert np.allclose(ratio, 1, atol=0.02), ratio
+# Exercise 3: the random first episode is drawn from the run's own seed (env seed episode_seed(seed, 0) and the run's rng)
+ra = train("cartpole", "mpc-psrl", episodes=1, seed=4, progress=False, **tiny)
+rb = train("cartpole", "ksrl", episodes=1, seed=4, progress=False, **tiny)
+assert ra[0]["return"] == rb[0]["return"] and ra[0]["transitions"] == rb[0]["transitions"]
+
+# %% [markdown]
+# ## Appendix: the runs, and how the configuration was found
 #
 # Everything below is drawn from run folders committed under `results/agents/` (their `metrics.csv` and `config.json`,
 # which records the commit that made them), produced by two commands:
@@ -1471,6 +1522,20 @@ if split_file.exists():
     print(f"\n{split[0]['env']}, random transitions, 1 torch thread, planner {split[0]['planner']} "
           f"(tools/schedule_split.py):"); print(format_schedule_split(split))
 
+# %% [markdown]
+# **What it shows** (the pusher, `tools/schedule_split.py` at commit 03e1f22, 1 torch thread, `LIGHT_CEM`; the machine was
+# shared, load average 3.9–6.6 on 2 cores, so absolute seconds are 2–3× a quiet machine's; each MPC-PSRL row and its KSRL
+# row ran back to back at the same load). Planning costs the same for both, 22 s an episode here. Training does not:
+#
+# * under the **light** schedule MPC-PSRL's training grows from 2.5 s (1,500 transitions) to 90 s (30,000), KSRL's from
+#   2.2 to 4.8 s on its floor of 201 to 2,196 points, so late in a pusher run KSRL's episode costs **25%** of MPC-PSRL's;
+# * under the **public** schedule (50 epochs over the training set) MPC-PSRL trains 27 s at 1,500 and 622 s at 30,000
+#   transitions an episode, KSRL 6 and 34 s: KSRL's episode costs 58%, 34% and **9%** of MPC-PSRL's at the three sizes.
+#
+# So the wall-clock claim ("up to 50% less") can hold — but only where training, not planning, dominates: on long runs
+# with growing data, and more so under the public schedule. On cart-pole's 3,200 transitions training is a few seconds
+# either way and planning is everything (the runs above); the claims' runs measure both schedules side by side.
+
 # %%
 paper_cem = env_table([RESULTS / "envs-paper-cem"])
 if paper_cem: print("with the paper's CEM (pendulum 100/5/20/5, reacher 400/40/25/5):"); print(format_env_table(paper_cem))
@@ -1483,6 +1548,146 @@ for name in ["cartpole-conditional-score", "cartpole-net-on-all-data", "cartpole
 for task in ["cartpole-learned-reward", "pendulum", "pendulum-horizon-30", "reacher", "pusher", "../envs-paper-cem/reacher"]:
     dirs = run_dirs(RESULTS / "envs" / task)
     if dirs: plot_runs(dirs, title=f"{task} (commands above; mean ± std over seeds)"); plt.show()
+
+
+# %% [markdown]
+# ### The 7-DOF tasks before and after the posterior fixes
+#
+# Before the fixes, KSRL's first thinned dictionaries on the reacher and the pusher held 52 points for 201 features, and
+# outputs that never move (the goal, the untouched object) kept their prior in original units (`04_models`): KSRL did as
+# badly as random actions in episodes 2–10 and recovered in the first episode whose model saw more than 201 points. The
+# same runs with both fixes (`results/agents/corrected.sh`, item 1: oracle reward, `LIGHT_CEM`, seeds 0–2; MPC-PSRL is
+# re-run too, since the pinned constant outputs change its model as well):
+
+# %%
+def run_returns(sub) -> dict:
+    return {d.name: [r["return"] for r in read_metrics(d)] for d in run_dirs(RESULTS / sub)}
+
+fig, ax = plt.subplots(1, 2, figsize=(13, 4))
+early = {}
+for a, env, K in [(ax[0], "reacher", 30), (ax[1], "pusher", 20)]:
+    for label, sub, style in [("KSRL, before the fixes", f"envs/{env}/ksrl", "C1--"), ("MPC-PSRL, before", f"envs/{env}/mpc-psrl", "k--"),
+                              ("KSRL, corrected", f"corrected/{env}/ksrl", "C1-"), ("MPC-PSRL, corrected", f"corrected/{env}/mpc-psrl", "k-")]:
+        runs = {sd: v for sd, v in run_returns(sub).items() if len(v) >= K + 1}
+        if not runs: continue
+        y = np.array([v[:K + 1] for v in runs.values()])
+        a.plot(range(K + 1), y.mean(0), style, label=f"{label} ({len(runs)} seeds)")
+        a.fill_between(range(K + 1), y.min(0), y.max(0), color="C1" if style.startswith("C1") else "k", alpha=0.08)
+        early[env, label] = {sd: (float(np.mean(v[2:11])), v[0]) for sd, v in runs.items()}
+    a.axvspan(2, 10, color="gray", alpha=0.07)
+    a.set(title=f"{env}, oracle reward: return per episode (mean over seeds, band min–max)", xlabel="episode (0: random actions)",
+          ylabel="return", yscale="symlog" if env == "reacher" else "linear")
+    a.legend(fontsize=7)
+fig.tight_layout(); plt.show()
+print(f"{'task':8} {'run':24} " + " ".join(f"{'seed ' + sd[1:]:>9}" for sd in ("s0", "s1", "s2")) + "   (mean return of episodes 2-10)")
+for (env, label), v in early.items(): print(f"{env:8} {label:24} " + " ".join(f"{v[sd][0]:9.1f}" if sd in v else f"{'':9}" for sd in ("s0", "s1", "s2")))
+for env in ("reacher", "pusher"):   # the corrected KSRL is more than halfway from random actions to MPC-PSRL, on every seed
+    ks, mp = early.get((env, "KSRL, corrected"), {}), early.get((env, "MPC-PSRL, corrected"), {})
+    assert len(ks) == 3 and len(mp) == 3, (env, len(ks), len(mp))
+    assert all(ks[sd][0] > (ks[sd][1] + mp[sd][0]) / 2 for sd in ks), (env, ks, mp)
+    old = early[env, "KSRL, before the fixes"]
+    assert not all(old[sd][0] > (old[sd][1] + mp[sd][0]) / 2 for sd in old)   # ... which the runs before the fixes were not
+
+# %% [markdown]
+# **What the re-runs show.** The collapse is gone. Over episodes 2–10 KSRL now averages −192 / −169 / −170 on the
+# reacher (seeds 0–2; before the fixes −1,421 / −1,457 / −1,455, about the random episode's −1,400) against MPC-PSRL's
+# −147 / −146 / −146, and −184 / −187 / −182 on the pusher (before: −284 on its one seed; the random episode −280)
+# against MPC-PSRL's −154 / −139 / −137. KSRL still trails: with 491 of 4,650 transitions on the reacher its mean over all
+# 30 planned episodes is −153 against −138, and with 359 of 3,150 on the pusher −163 against −129 — these are tuning
+# seeds, and the claims' runs report on evaluation seeds. The demo (`python3 dev.py demo`, cart-pole, 5 episodes,
+# seed 0) now keeps the feature floor of 201 points from the second episode on and returns 83, 147, 34, 148, 46 (last 3:
+# 76) against MPC-PSRL's 83, 200, 187, 200, 200 (196): no longer the collapse to 13, but 201 points for 201 features is
+# the least a BLR can be fitted on, and five episodes are too few for the size floor to rise above it.
+
+# %% [markdown]
+# **Posterior variance and KSD, like for like.** The paper claims KSRL's posterior variance "converges like the dense
+# model's". For an unweighted coreset of $n$ of the $N$ transitions, the BLR's epistemic variance scales like $1/n$
+# ($\Sigma\approx\sigma^2(Z^\top Z)^{-1}$ and $Z^\top Z$ grows with the points), so it should sit near $N/n$ times the dense
+# model's: the claim can only mean the same *decay* at a level $N/n$ higher, not the same value (a weighted coreset, each
+# point counted $N/n$ times, would aim at the same value). On the corrected reacher runs, at the last episode:
+
+# %%
+print(f"{'seed':>4} {'post_var KSRL / MPC-PSRL':>25} {'N / n':>6} {'ksd_dense KSRL':>15} {'MPC-PSRL':>9} {'KSRL post_var, episode 1 -> 30':>31}")
+pv = []
+for sd in ("s0", "s1", "s2"):
+    k, m = read_metrics(RESULTS / "corrected/reacher/ksrl" / sd), read_metrics(RESULTS / "corrected/reacher/mpc-psrl" / sd)
+    ratio, Nn = k[-1]["post_var"] / m[-1]["post_var"], m[-1]["dictionary_size"] / k[-1]["dictionary_size"]
+    pv.append((ratio, Nn, k[1]["post_var"] / k[-1]["post_var"], m[1]["post_var"] / m[-1]["post_var"]))
+    print(f"{sd:>4} {ratio:25.2f} {Nn:6.2f} {k[-1]['ksd_dense']:15.4f} {m[-1]['ksd_dense']:9.4f} {k[1]['post_var']:14.4f} -> {k[-1]['post_var']:.5f}")
+assert all(Nn / 3 < ratio < 3 * Nn for ratio, Nn, _, _ in pv)          # an unweighted coreset: about N/n times the dense variance
+assert all(dk > 3 and dm > 3 for _, _, dk, dm in pv)                  # and both decay over the run
+
+
+# %% [markdown]
+# ### A KSD budget that binds
+#
+# Every run above used `eps_scale = 1`, and every KSRL episode ended on its size floor: as run, KSRL was greedy KSD removal
+# down to a size schedule. Here the budget $\epsilon_k=\epsilon_0k^{-(1+\alpha)}$, $\epsilon_0$ = `eps_scale` × the mean Stein
+# diagonal, goes over five decades at the lowest floor ($c=0.05$, so the feature floor of 201 points is the real minimum),
+# on cart-pole with the oracle reward, 3 tuning seeds (`results/agents/corrected.sh`, item 2), beside the floor-set default
+# ($c=0.3$) and MPC-PSRL:
+
+# %%
+def group_stats(sub, env="cartpole") -> dict:
+    runs = [read_metrics(d) for d in run_dirs(RESULTS / sub)]
+    if not runs: return {}
+    on_floor = [r["dictionary_size"] == min(r["floor"], r["transitions"]) for rows in runs for r in rows[1:]]
+    return dict(seeds=len(runs), size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
+                last3=float(np.mean([last_return(rows, 3) for rows in runs])), mean_all=float(np.mean([mean_return(rows) for rows in runs])),
+                first=float(np.nanmean([first_at(rows, THRESHOLDS[env]) for rows in runs])) if any(not math.isnan(first_at(rows, THRESHOLDS[env])) for rows in runs) else math.nan,
+                on_floor=float(np.mean(on_floor)), ksd_dense=float(np.mean([rows[-1]["ksd_dense"] for rows in runs])),
+                mean_all_seeds=[mean_return(rows) for rows in runs], wall=float(np.mean([sum(r["wall_s"] for r in rows) for rows in runs])))
+
+EPS = [0.0001, 0.001, 0.01, 0.1, 1]
+eps_rows = {f"eps_scale {e:g}": group_stats(f"corrected/cartpole-eps/ksrl-eps{e:g}") for e in EPS}
+eps_rows["floor-set default, c = 0.3"] = group_stats("corrected/cartpole-eps/ksrl-c0.3")
+eps_rows["MPC-PSRL"] = group_stats("corrected/cartpole-eps/mpc-psrl")
+print(f"{'KSRL (c = 0.05 unless said)':28} {'seeds':>5} {'final |D|':>9} {'episodes on the floor':>21} {'last-3':>7} {'mean, all':>9} {'first ≥ 150':>11}")
+for name, r in eps_rows.items():
+    if r: print(f"{name:28} {r['seeds']:5d} {r['size']:9.0f} {r['on_floor']:21.0%} {r['last3']:7.1f} {r['mean_all']:9.1f} {r['first']:11.1f}")
+if all(eps_rows[f"eps_scale {e:g}"] for e in EPS):
+    fig, ax = plt.subplots(1, 2, figsize=(12, 3.6))
+    x = EPS
+    ax[0].plot(x, [eps_rows[f"eps_scale {e:g}"]["size"] for e in x], "o-", label="KSRL, c = 0.05")
+    ax[0].axhline(eps_rows["floor-set default, c = 0.3"]["size"], color="C2", ls=":", label="KSRL, c = 0.3 (floor-set)")
+    ax[0].axhline(201, color="gray", ls="--", lw=1, label="feature floor (201)")
+    ax[0].set(xscale="log", yscale="log", xlabel="eps_scale (budget relative to the mean Stein diagonal)", ylabel="final dictionary size",
+              title="cart-pole: final dictionary size against the KSD budget")
+    ax[1].plot(x, [eps_rows[f"eps_scale {e:g}"]["mean_all"] for e in x], "o-", label="KSRL, c = 0.05")
+    ax[1].axhline(eps_rows["floor-set default, c = 0.3"]["mean_all"], color="C2", ls=":", label="KSRL, c = 0.3")
+    ax[1].axhline(eps_rows["MPC-PSRL"]["mean_all"], color="k", ls="--", label="MPC-PSRL")
+    ax[1].set(xscale="log", xlabel="eps_scale", ylabel="mean return over the 15 planned episodes",
+              title="cart-pole: return against the KSD budget (3 seeds)")
+    for a in ax: a.legend(fontsize=7)
+    fig.tight_layout(); plt.show()
+    assert eps_rows["eps_scale 1"]["on_floor"] == 1.0                      # at the default budget: thinned to the floor, always
+    assert eps_rows["eps_scale 0.0001"]["on_floor"] < 0.5                  # a budget small enough binds before the floor
+    assert eps_rows["eps_scale 0.0001"]["size"] > 2 * eps_rows["eps_scale 1"]["size"]
+
+# %% [markdown]
+# ### Which points: the joint score against what it reduces to
+#
+# At KSRL's size (the floor-set default, $c=0.3$: 363 of 3,200 transitions at the end), five ways to choose the dictionary
+# (`results/agents/corrected.sh`, item 3; cart-pole, oracle reward, 3 tuning seeds): the joint score (KSRL's default), the
+# same kernel with an exactly-zero $(s,a)$ score, farthest-point selection on $(s,a)$ with no Stein kernel, the conditional
+# score, and a uniformly random subset. `ksd_dense` is the like-for-like KSD of each final dictionary:
+
+# %%
+rule_rows = {"KSRL, joint score": group_stats("corrected/cartpole-eps/ksrl-c0.3"),
+             "zero (s, a) score": group_stats("corrected/cartpole-rules/zero-sa"),
+             "k-center on (s, a)": group_stats("corrected/cartpole-rules/kcenter"),
+             "conditional score": group_stats("corrected/cartpole-rules/conditional"),
+             "random subset": group_stats("corrected/cartpole-rules/random"), "MPC-PSRL (all data)": eps_rows["MPC-PSRL"]}
+print(f"{'rule':22} {'seeds':>5} {'final |D|':>9} {'last-3':>7} {'mean, all':>9} {'first ≥ 150':>11} {'ksd_dense':>9} {'vs joint: paired diff. of mean, all [95%]':>42}")
+for name, r in rule_rows.items():
+    if not r: continue
+    j = rule_rows["KSRL, joint score"]
+    pd_ = paired_difference(r["mean_all_seeds"], j["mean_all_seeds"]) if j and r is not j and len(r["mean_all_seeds"]) == len(j["mean_all_seeds"]) >= 2 else None
+    diff = f"{pd_['mean']:+7.1f} [{pd_['lo']:+7.1f}, {pd_['hi']:+7.1f}]" if pd_ else ""
+    print(f"{name:22} {r['seeds']:5d} {r['size']:9.0f} {r['last3']:7.1f} {r['mean_all']:9.1f} {r['first']:11.1f} {r['ksd_dense']:9.4f} {diff:>42}")
+if all(rule_rows[k] and rule_rows[k]["seeds"] == 3 for k in rule_rows):
+    assert len({round(rule_rows[k]["size"]) for k in rule_rows if k != "MPC-PSRL (all data)"}) == 1     # every rule at the same size
+else: print("not every rule has its 3 finished runs yet:", {k: v.get("seeds", 0) for k, v in rule_rows.items()})
 
 
 # %% [markdown]
