@@ -458,6 +458,8 @@ assert config_differences({"thin": {"alpha": 1}, "episodes": 3}, {"thin": {"alph
 # %%
 #| export
 def _planner_key(c: dict) -> str:
+    "The planner and its settings ('' for a model-free baseline, which has none)."
+    if c.get("algo") in BASELINE_ALGOS: return ""
     planner = c.get("planner", "cem")
     return planner + json.dumps(c.get(planner, {}), sort_keys=True)
 
@@ -477,8 +479,9 @@ def episode_times(roots) -> dict:
 def estimate_seconds(job: Job, cfg, state: dict, times: dict) -> tuple[float, str]:
     "(estimated seconds left, basis: 'same planner' | 'same task and algo' | 'no earlier runs')."
     runs = times.get((job.task, job.algo), [])
-    same = [per for key, per in runs if key == _planner_key(_config_dict(cfg))]
-    basis, runs = ("same planner", same) if same else ("same task and algo", [per for _, per in runs])
+    mine = _planner_key(_config_dict(cfg))
+    same = [per for key, per in runs if key == mine]
+    basis, runs = ("same planner", same) if same and mine else ("same task and algo", [per for _, per in runs])
     if not runs: return math.nan, "no earlier runs"
     steps = min(cfg.max_steps or ENVS[job.task].horizon, ENVS[job.task].horizon)
     at = lambda k: float(np.median([per[min(k, len(per) - 1)] for per in runs]))
@@ -521,12 +524,12 @@ def _hours(s: float) -> str:
 
 def format_plan(rows, root=None) -> str:
     "The dry run's table: state, episodes done, estimate and folder of every job, then the totals."
-    lines = [f"{'state':9} {'done':>7} {'estimate':>9}  {'basis':19} folder"]
+    lines = [f"{'state':9} {'done':>9} {'estimate':>9}  {'basis':19} folder"]
     for r in rows:
         folder = r["job"].folder
         if root and folder.is_relative_to(root): folder = folder.relative_to(root)
         flag = f"  (differs from the saved run in {', '.join(r['differs'])})" if r["differs"] else ""
-        done = f"{r['done']:>3}/{r['planned']:<3}"
+        done = f"{r['done']:>4}/{r['planned']:<4}"
         lines.append(f"{r['state']:9} {done} {_hours(r['est_s']):>9}  {r['basis']:19} {folder}{flag}")
     counts = {s: sum(r["state"] == s for r in rows) for s in ("finished", "partial", "new")}
     left = [r["est_s"] for r in rows if r["state"] != "finished"]
