@@ -244,6 +244,7 @@ d = { 'settings': {'branch': 'main', 'doc_baseurl': '/', 'doc_host': '', 'git_ur
                                   'ksrl.experiments._block_jobs': ('experiments.html#_block_jobs', 'ksrl/experiments.py'),
                                   'ksrl.experiments._block_range': ('experiments.html#_block_range', 'ksrl/experiments.py'),
                                   'ksrl.experiments._check_job': ('experiments.html#_check_job', 'ksrl/experiments.py'),
+                                  'ksrl.experiments._check_reachable': ('experiments.html#_check_reachable', 'ksrl/experiments.py'),
                                   'ksrl.experiments._check_rule_input': ('experiments.html#_check_rule_input', 'ksrl/experiments.py'),
                                   'ksrl.experiments._compresspp_to': ('experiments.html#_compresspp_to', 'ksrl/experiments.py'),
                                   'ksrl.experiments._config_dict': ('experiments.html#_config_dict', 'ksrl/experiments.py'),

@@ -371,8 +371,20 @@ def run_job(job: Job) -> dict:
 class RayStartError(RuntimeError):
     "Ray could not start (or join the cluster): one message, no traceback."
 
+def _check_reachable(address: str, timeout: float = 5.0):
+    "For a HOST:PORT (or ray://HOST:PORT) address, RayStartError unless something listens there: Ray itself retries for a minute."
+    import socket
+    m = re.fullmatch(r"(?:ray://)?([^:/]+):(\d+)", address.strip())
+    if m is None: return                                   # "auto" and other forms: left to Ray
+    try:
+        with socket.create_connection((m.group(1), int(m.group(2))), timeout=timeout): pass
+    except OSError as e:
+        raise RayStartError(f"Ray did not start (joining the cluster at {address!r}): nothing answers there ({e}); "
+                            f"start the head with `ray start --head` and pass its address") from None
+
 def start_ray(address: str | None = None, workers: int | None = None, object_store_memory: int | None = None):
     "A local Ray with `workers` CPUs (default: the machine's), or the cluster at `address`; RayStartError if it does not start."
+    if address: _check_reachable(address)
     try:
         import logging
         logging.getLogger("ray.widgets.util").setLevel(logging.WARNING)   # "missing ipywidgets", logged as Ray is imported

@@ -604,8 +604,20 @@ def run_job(job: Job) -> dict:
 class RayStartError(RuntimeError):
     "Ray could not start (or join the cluster): one message, no traceback."
 
+def _check_reachable(address: str, timeout: float = 5.0):
+    "For a HOST:PORT (or ray://HOST:PORT) address, RayStartError unless something listens there: Ray itself retries for a minute."
+    import socket
+    m = re.fullmatch(r"(?:ray://)?([^:/]+):(\d+)", address.strip())
+    if m is None: return                                   # "auto" and other forms: left to Ray
+    try:
+        with socket.create_connection((m.group(1), int(m.group(2))), timeout=timeout): pass
+    except OSError as e:
+        raise RayStartError(f"Ray did not start (joining the cluster at {address!r}): nothing answers there ({e}); "
+                            f"start the head with `ray start --head` and pass its address") from None
+
 def start_ray(address: str | None = None, workers: int | None = None, object_store_memory: int | None = None):
     "A local Ray with `workers` CPUs (default: the machine's), or the cluster at `address`; RayStartError if it does not start."
+    if address: _check_reachable(address)
     try:
         import logging
         logging.getLogger("ray.widgets.util").setLevel(logging.WARNING)   # "missing ipywidgets", logged as Ray is imported
@@ -739,11 +751,18 @@ assert "Traceback" in (_broken / LOG).read_text() and len(res["finished"]) == 1
 print(format_plan(plan, _fail_spec.parent / "runs"))
 
 # %% [markdown]
-# Ray that cannot start is one message: here a local Ray asked for more object-store memory than any machine has. A folder
+# Ray that cannot start is one message: here a local Ray asked for more object-store memory than any machine has, and a
+# cluster address where nothing listens (checked before Ray is asked, which would retry for about a minute). A folder
 # that holds a run of other settings stops the sweep before it starts, naming the settings.
 
 # %%
-with pytest.raises(RayStartError, match="Ray did not start \\(a local Ray\\): ValueError"): start_ray(workers=1, object_store_memory=10 ** 15)
+with pytest.raises(RayStartError, match="Ray did not start \\(a local Ray\\): ValueError"):
+    start_ray(workers=1, object_store_memory=10 ** 15)
+import socket
+with socket.socket() as _s:                               # a port that nothing listens on
+    _s.bind(("127.0.0.1", 0))
+    _free = _s.getsockname()[1]
+with pytest.raises(RayStartError, match="nothing answers there"): start_ray(address=f"127.0.0.1:{_free}")
 import ray
 assert not ray.is_initialized()
 _other = _two.parent / "runs" / "cartpole" / "ksrl" / "s0" / "config.json"

@@ -174,3 +174,15 @@ def test_a_partial_run_is_resumed_not_restarted(tmp_path):
     assert (job.folder / "metrics.csv").read_text().splitlines()[:3] == first and len(read_metrics(job.folder)) == 3
     meta = json.loads((job.folder / "config.json").read_text())
     assert meta["resumed"][0]["from_episode"] == 2 and not (job.folder / "checkpoint.pt").exists()
+
+def test_ray_not_starting_is_one_message_not_a_traceback(tmp_path):
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    spec = write(tmp_path, 'root = "runs"\n' + TINY + '[[grid]]\ntasks = ["cartpole"]\nalgos = ["random"]\nseeds = [0]\nepisodes = 1\n')
+    r = subprocess.run([sys.executable, "-m", "ksrl.cli", "sweep", str(spec), "--address", f"127.0.0.1:{port}"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith("ksrl: error: Ray did not start (joining the cluster at")
+    assert not (tmp_path / "runs").exists()                  # no job started, no folder made
