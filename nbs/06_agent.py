@@ -1342,7 +1342,7 @@ else: print(f"no runs under {sweep_root} yet: run the sweep command above")
 # %% [markdown]
 # ### Every environment: returns against the targets, and where the time goes
 #
-# The targets of this package's agents issue, each over the last episodes of 3 seeds (mean over seeds): cart-pole
+# The targets this package set its agents, each over the last episodes of 3 seeds (mean over seeds): cart-pole
 # ≥ 150 over the last 3 with the oracle and with the learned reward; pendulum better than −400 over the last 3; reacher
 # better than −60 over the last 5 (30 episodes); the pusher's learning curve over 20 episodes (one seed; its 200 episodes
 # belong to the experiments). The time split is the total over a run, mean over seeds. Beside last-$k$, every table
@@ -1629,7 +1629,8 @@ assert all(dk > 3 and dm > 3 for _, _, dk, dm in pv)                  # and both
 
 # %%
 def group_stats(sub, env="cartpole") -> dict:
-    runs = [read_metrics(d) for d in run_dirs(RESULTS / sub)]
+    "Summary of the finished runs (all the task's planned episodes) under `sub`."
+    runs = [rows for rows in (read_metrics(d) for d in run_dirs(RESULTS / sub)) if len(rows) >= EPISODES[env] + 1]
     if not runs: return {}
     on_floor = [r["dictionary_size"] == min(r["floor"], r["transitions"]) for rows in runs for r in rows[1:]]
     return dict(seeds=len(runs), size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
@@ -1646,23 +1647,52 @@ print(f"{'KSRL (c = 0.05 unless said)':28} {'seeds':>5} {'final |D|':>9} {'episo
 for name, r in eps_rows.items():
     if r: print(f"{name:28} {r['seeds']:5d} {r['size']:9.0f} {r['on_floor']:21.0%} {r['last3']:7.1f} {r['mean_all']:9.1f} {r['first']:11.1f}")
 if all(eps_rows[f"eps_scale {e:g}"] for e in EPS):
-    fig, ax = plt.subplots(1, 2, figsize=(12, 3.6))
-    x = EPS
-    ax[0].plot(x, [eps_rows[f"eps_scale {e:g}"]["size"] for e in x], "o-", label="KSRL, c = 0.05")
-    ax[0].axhline(eps_rows["floor-set default, c = 0.3"]["size"], color="C2", ls=":", label="KSRL, c = 0.3 (floor-set)")
-    ax[0].axhline(201, color="gray", ls="--", lw=1, label="feature floor (201)")
-    ax[0].set(xscale="log", yscale="log", xlabel="eps_scale (budget relative to the mean Stein diagonal)", ylabel="final dictionary size",
-              title="cart-pole: final dictionary size against the KSD budget")
-    ax[1].plot(x, [eps_rows[f"eps_scale {e:g}"]["mean_all"] for e in x], "o-", label="KSRL, c = 0.05")
-    ax[1].axhline(eps_rows["floor-set default, c = 0.3"]["mean_all"], color="C2", ls=":", label="KSRL, c = 0.3")
-    ax[1].axhline(eps_rows["MPC-PSRL"]["mean_all"], color="k", ls="--", label="MPC-PSRL")
-    ax[1].set(xscale="log", xlabel="eps_scale", ylabel="mean return over the 15 planned episodes",
-              title="cart-pole: return against the KSD budget (3 seeds)")
-    for a in ax: a.legend(fontsize=7)
-    fig.tight_layout(); plt.show()
-    assert eps_rows["eps_scale 1"]["on_floor"] == 1.0                      # at the default budget: thinned to the floor, always
-    assert eps_rows["eps_scale 0.0001"]["on_floor"] < 0.5                  # a budget small enough binds before the floor
-    assert eps_rows["eps_scale 0.0001"]["size"] > 2 * eps_rows["eps_scale 1"]["size"]
+    # the budget never binds: every run ends every episode on its floor, and the runs are the same run, draw for draw
+    assert all(eps_rows[f"eps_scale {e:g}"]["on_floor"] == 1.0 for e in EPS)
+    assert len({tuple(round(x, 6) for x in eps_rows[f"eps_scale {e:g}"]["mean_all_seeds"]) for e in EPS}) == 1
+
+
+# %% [markdown]
+# Five decades of budget give **the same runs**, draw for draw: the budget never stopped a removal. The reason is in what
+# greedy removal does to the V-statistic. The budget lets thinning go on while $\mathrm{KSD}^2$ of the rest stays below
+# $\rho^2+\epsilon$, $\rho^2$ the candidates' own $\mathrm{KSD}^2$; but each greedy step removes the point whose removal
+# *lowers* $\mathrm{KSD}^2$ most, and on these data that lowers it all the way down to the floor. So no $\epsilon\ge0$ can
+# bind above the floor: the path of $\mathrm{KSD}^2$ against the size, on the candidates of a short cart-pole run, falls
+# below $\rho^2$ at once and climbs back above it only far below the feature floor:
+
+# %%
+def ksd2_path(K) -> np.ndarray:
+    "KSD² (V-statistic) of the rest after each greedy removal, from all n points down to 2: entry i is the size n - i."
+    K = np.asarray(K, dtype=np.float64); n = len(K)
+    r, diag, alive = K.sum(1), np.diag(K).copy(), np.ones(n, dtype=bool)
+    total, out = r.sum(), [r.sum() / n ** 2]
+    for size in range(n - 1, 1, -1):
+        gain = np.where(alive, 2 * r - diag, -np.inf)            # Σ' = Σ - (2 r_j - K_jj): remove the largest gain
+        j = int(np.argmax(gain)); total -= gain[j]; alive[j] = False; r = r - K[:, j]
+        out.append(total / size ** 2)
+    return np.array(out)
+
+ag_path = PSRLAgent(default_config("cartpole", "mpc-psrl", episodes=3, cem=dict(popsize=30, elites=5, horizon=10, iterations=2)))
+for _ in range(4): ag_path.run_episode()                  # the random episode and 3 planned ones: 800 candidates
+D_ = ag_path.data
+ag_path.model.fit_posterior_transitions(D_["S"], D_["A"], D_["S2"])
+K_path = stein_matrix(*points_and_scores(ag_path.model, D_["S"], D_["A"], D_["S2"], "joint"), 4, ThinConfig()).numpy()
+path = ksd2_path(K_path)
+sizes = len(K_path) - np.arange(len(path))
+above = sizes[path > path[0]]
+first_above = int(above.max()) if len(above) and above.max() < len(K_path) else None
+floor_here = size_floor(ThinConfig(), 4, len(K_path), features=201)
+fig, ax = plt.subplots(figsize=(7, 3.6))
+ax.plot(sizes, path, label="KSD² of the rest, greedy removal")
+ax.axhline(path[0], color="k", ls="--", lw=1, label="ρ², the candidates' KSD²")
+ax.axvline(floor_here, color="C2", ls=":", label=f"KSRL's floor here ({floor_here})")
+ax.set(xscale="log", yscale="log", xlabel="dictionary size (points kept)", ylabel="KSD² (V-statistic)",
+       title=f"cart-pole, {len(K_path)} candidates: KSD² along greedy removal")
+ax.legend(fontsize=7); fig.tight_layout(); plt.show()
+print(f"KSD² of all {len(K_path)} candidates {path[0]:.4f}; minimum {path.min():.4f} at {sizes[path.argmin()]} points; "
+      f"at the floor ({floor_here}) {path[sizes == floor_here][0]:.4f}; above ρ² again only below {first_above} points")
+assert path[sizes == floor_here][0] < path[0]          # at the floor the rest's KSD² is still below the candidates': no ε ≥ 0 binds
+assert first_above is not None and first_above < floor_here / 2
 
 # %% [markdown]
 # ### Which points: the joint score against what it reduces to
@@ -1968,7 +1998,7 @@ if vrows:   # one row per configuration, best return on top; the final dictionar
 #
 # So the coreset carries the *posterior* well — a BLR on 11% of the transitions matches the dense model — but not the
 # *representation*: networks trained on 363 points do not learn features a planner can use with a sparse learned reward.
-# (With the oracle reward they do, above.) The defaults stay as the issue and the paper define KSRL — every model on the
+# (With the oracle reward they do, above.) The defaults stay as the paper defines KSRL — every model on the
 # dictionary, the joint score — and the learned-reward recipe that works is
 # `--set thin.score=conditional --set thin.net_data=all --set reward_data=all`. Its networks cost what MPC-PSRL's do to
 # train (19.5 s a run against 19.5 s; 14.0 s at KSRL's defaults; the table's "train s"), so it gives up the paper's compute
