@@ -423,28 +423,47 @@ assert same == 120 and zero_removes > 30
 # %% [markdown]
 # ### A worked example: six points
 #
-# Five points from $p=N(0,1)$ and one at $x=3.5$; budget $\epsilon=0.3\,\rho^2$, floor 2. Each step prints the gains
-# $g_j=2r_j-K_{jj}$ (removed points: $-\infty$), the point removed, and the KSD² it leaves against the budget $\rho^2+\epsilon$:
+# Five points from $p=N(0,1)$ and one at $x=3.5$, floor 2. Each step prints the gains $g_j=2r_j-K_{jj}$ (removed points:
+# $-\infty$), the point removed, and the KSD² it leaves against the budget $\rho^2+\epsilon$. Thinning stops for one of two
+# reasons, and the example shows both: with a tight budget, $\epsilon=0.1\,\rho^2$, the *budget* stops it at three points,
+# above the floor; with a loose one, $\epsilon=5\rho^2$, every removal is within budget and the *floor* stops it at two:
 
 # %%
 x6 = np.array([[-1.1], [-0.4], [0.1], [0.7], [1.3], [3.5]]); s6 = -x6
 K6 = torch.from_numpy(stein_kernel_matrix(x6, s6))
-eps6 = 0.3 * K6.sum().item() / 36
+rho2_6 = K6.sum().item() / 36
 print("K =\n", K6.numpy().round(3))
-gain, total, size = 2 * K6.sum(1) - K6.diagonal(), K6.sum().item(), 6
-rho2_6 = total / 36
-print(f"rho² = {rho2_6:.4f}, budget rho² + eps = {rho2_6 + eps6:.4f}")
-while size > 2:
-    j = int(torch.argmax(gain)); new_total = total - gain[j].item(); after = new_total / (size - 1) ** 2
-    ok = after < rho2_6 + eps6
-    print(f"gains {np.array2string(gain.numpy(), precision=3, floatmode='fixed')} -> x={x6[j, 0]:+.1f}: KSD² after {after:.4f}",
-          "(within budget: removed)" if ok else "(over budget: stop)")
-    if not ok: break
-    gain.sub_(K6[j], alpha=2); gain[j] = -math.inf; total, size = new_total, size - 1
-kept6 = torch.isfinite(gain).nonzero().flatten().numpy()
-print("kept:", x6[kept6, 0])
-np.testing.assert_array_equal(kept6, ksd_thin(x6, s6, eps6, min_size=2))
-assert 5 not in kept6          # the far point goes first
+print(f"rho² = {rho2_6:.4f}")
+
+def walk(eps, floor):
+    "Algorithm 2 on the six points, step by step; returns the kept indices and what stopped it."
+    gain, total, size = 2 * K6.sum(1) - K6.diagonal(), K6.sum().item(), 6
+    print(f"eps = {eps / rho2_6:g} rho², floor {floor}: budget rho² + eps = {rho2_6 + eps:.4f}")
+    stop = "floor"
+    while size > floor:
+        j = int(torch.argmax(gain))
+        new_total = total - gain[j].item()
+        after = new_total / (size - 1) ** 2
+        ok = after < rho2_6 + eps
+        print(f"  gains {np.array2string(gain.numpy(), precision=3, floatmode='fixed')} -> x={x6[j, 0]:+.1f}: "
+              f"KSD² after {after:.4f}", "(within budget: removed)" if ok else "(over budget: stop)")
+        if not ok:
+            stop = "budget"
+            break
+        gain.sub_(K6[j], alpha=2)
+        gain[j] = -math.inf
+        total, size = new_total, size - 1
+    kept = torch.isfinite(gain).nonzero().flatten().numpy()
+    print(f"  kept x = {x6[kept, 0]}: stopped by the {stop}")
+    np.testing.assert_array_equal(kept, ksd_thin(x6, s6, eps, min_size=floor))   # the package agrees
+    return kept, stop
+
+kept_b, stop_b = walk(0.1 * rho2_6, floor=2)
+kept_f, stop_f = walk(5 * rho2_6, floor=2)
+assert stop_b == "budget" and len(kept_b) == 3                 # the tight budget stops above the floor
+assert stop_f == "floor" and len(kept_f) == 2                  # the loose one reaches the floor ...
+assert len(ksd_thin(x6, s6, 5 * rho2_6, min_size=1)) == 1      # ... which alone stopped it
+assert 5 not in kept_b and 5 not in kept_f                     # the far point goes first
 
 
 # %%
@@ -703,8 +722,8 @@ for m in ms[:-1]: assert thinned[m] < np.quantile(iid[m], 0.1)      # greedy rem
 # **What the panels show.** The outliers have a large $k_0(x,x)$ and are the first to go, so the contaminated set's KSD
 # drops sharply (middle: 1.909 → 0.056). But the clean panel ends just as low (0.301 → 0.065) — so removing outliers is not the main effect. The
 # fourth panel says what is: a set of $m$ points *chosen* by greedy removal has a far smaller KSD than $m$ i.i.d. points
-# from $p$ itself (whose KSD follows $\sqrt{\kappa/m}$), at every $m$. The selection cancels the sample's fluctuations,
-# as kernel herding does; an i.i.d. sample cannot. Note also that seed 7's clean sample is an atypical draw: its KSD is
+# from $p$ itself (whose KSD follows $\sqrt{\kappa/m}$), at every $m$. The selection cancels the sample's fluctuations:
+# like kernel herding (which *adds* points greedily), greedy removal keeps points whose errors cancel; an i.i.d. sample cannot. Note also that seed 7's clean sample is an atypical draw: its KSD is
 # larger than most i.i.d. samples of 400 (printed above). (Without the floor the contaminated sample would be thinned to a
 # handful of points: its reference $\rho^2$ is so large that almost any subset stays within the budget — the budget is relative
 # to the dictionary being thinned.) Greedy Stein thinning (right) avoids the outliers too.
@@ -763,12 +782,14 @@ print(f"n = 2,000, d = 20, 1 thread: build {small['build_s'] * 1e3:.1f} ms, ksd_
       f"(ratio {small['ratio']:.2f}), {removed} removals at {per_removal_us:.0f} µs each")
 print(f"stein_thin n = 500, m = 50: {small_st['speedup']:.1f}x faster than stein-thinning, same indices: {small_st['same']}")
 assert small_st["same"]
+assert per_removal_us < 200      # a numpy step of a few µs, not a millisecond: the overhead is per removal, not per entry
 
 
 # %% [markdown]
-# At this small size the ratio can exceed the 1.5 target, and that is expected: the build is $O(n^2d)$ but the removal loop
-# pays a fixed per-removal overhead (a few torch calls, tens of µs) about $n/2$ times, which the build does not amortise
-# until $n$ is large. The target is for $n=10{,}000$ and is measured by `python -m ksrl.bench core`.
+# At this small size the ratio can exceed the $1.2\times$ target, and that is expected: the build is $O(n^2d)$, but the removal
+# loop (numpy on the CPU: an `argmax`, the tie test and two row updates) pays a fixed cost per removal, about 15 µs on the
+# machine that saved these outputs (printed above), about $n/2$ times, which the build does not amortise until $n$ is large.
+# The target is for $n=10{,}000$ and is measured by `python -m ksrl.bench core`.
 
 # %% [markdown]
 # ## Against kernel thinning and Compress++ (`goodpoints`)
@@ -810,12 +831,21 @@ def compare_coresets(n=2**12, d=2, seed=0):
 cmp_ = compare_coresets()
 for name, v in cmp_.items(): print(f"{name:30s} {v['size']:5d} points  KSD {v['ksd']:.4f}  {v['seconds']:7.3f} s")
 assert all(v["size"] == 64 for k, v in cmp_.items() if k != "the whole sample")
-assert max(cmp_[k]["ksd"] for k in ("stein_thin", "ksd_thin (floor m)", "kernel thinning")) < cmp_["random subsets (median of 50)"]["ksd"]
+ksd_of = {k: v["ksd"] for k, v in cmp_.items()}
+kt_vs_st = ksd_of["kernel thinning"] / ksd_of["stein_thin"]
+cost_kt = cmp_["kernel thinning"]["seconds"] / cmp_["stein_thin"]["seconds"]
+print(f"kernel thinning / stein_thin: KSD {kt_vs_st:.2f}, time {cost_kt:,.0f}x")
+assert max(ksd_of[k] for k in ("stein_thin", "ksd_thin (floor m)", "kernel thinning", "Compress++ (g=1)")) < ksd_of["the whole sample"]
+assert ksd_of["the whole sample"] < ksd_of["random subsets (median of 50)"]
+assert 0.75 < kt_vs_st < 0.95 and cost_kt > 100                                # about 15% lower, at a far higher cost
+assert ksd_of["stein_thin"] < ksd_of["ksd_thin (floor m)"] < 1.25 * ksd_of["stein_thin"]   # removal slightly worse than selection
+assert ksd_of["stein_thin"] < ksd_of["Compress++ (g=1)"] < ksd_of["random subsets (median of 50)"]
+assert abs(ksd_of["Compress++ (g=1)"] / ksd_of["ksd_thin (floor m)"] - 1) < 0.1   # Compress++ lands near ksd_thin
 
 # %% [markdown]
-# What this run shows (numbers above): all four methods land far below random subsets of the same size (and below the
+# What this run shows (numbers above, each asserted): all four methods land far below random subsets of the same size (and below the
 # whole, biased sample). Target-directed kernel thinning reaches the lowest KSD, about 15% below greedy Stein thinning, at
-# about a thousand times its cost; Compress++ cuts kernel thinning's time but, at this $n$, lands near `ksd_thin`, between Stein thinning and the
+# some two thousand times its cost (1,700× and 2,900× in two runs on this machine; the cell asserts more than 100×); Compress++ cuts kernel thinning's time but, at this $n$, lands near `ksd_thin`, between Stein thinning and the
 # random subsets. Greedy removal (`ksd_thin` forced down to the same size) is slightly worse than greedy selection here.
 # KSRL thins with `ksd_thin` because it needs a *budget* test (stop while the KSD stays within $\epsilon$), which the others do not have.
 
@@ -828,24 +858,34 @@ assert max(cmp_[k]["ksd"] for k in ("stein_thin", "ksd_thin (floor m)", "kernel 
 # * KSD thinning (Algorithm 2) removes the least influential point while the KSD² stays under $\rho^2+\epsilon$. With the row sums
 #   cached, the gain of every candidate is $g_j=2r_j-K_{jj}$ and a removal costs $O(n)$. It equals an independent literal
 #   transcription of the paper for $\epsilon>0$; at $\epsilon=0$ the literal algorithm does nothing and ours still thins.
-# * Greedy removal is herding: at equal size the thinned set beats i.i.d. samples from $p$ itself.
+# * Like herding, greedy removal keeps points whose errors cancel: at equal size the thinned set beats i.i.d. samples from $p$ itself.
 # * Stein thinning selects instead of removing; its greedy bracket is the increment of $t^2\mathrm{KSD}^2$, and it matches
 #   `stein-thinning` index for index. Target-directed kernel thinning reaches a lower KSD at equal size, at a far higher cost.
 #
 # ## Exercises
 #
-# 1. Removing point $j$ changes $\Sigma$ by $-(2r_j-K_{jj})$. What does *adding* a point $z$ with Stein-kernel row $k$ (against the
-#    current set) and diagonal $k_0(z,z)$ do to $\Sigma$? (Answer hidden below, checked.)
-# 2. In the six-point example, raise the budget to $\epsilon=10\rho^2$: how many points are left, and why is it the floor?
+# 1. Removing point $j$ changes $\Sigma$ by $-(2r_j-K_{jj})$; adding a point $z$ changes it by $2\sum_i k_0(x_i,z)+k_0(z,z)$. Using
+#    only the matrix $K$ printed in the six-point example (no call to `stein_thin`), which two points does greedy Stein
+#    thinning select first, in order? Then check with `stein_thin(x6, s6, 2)`.
+# 2. Run the six-point example with floor 1. What is the smallest budget $\epsilon/\rho^2$ at which thinning goes down to a
+#    single point, and which point is it? Is it the single point with the smallest KSD?
 # 3. For $p=N(0,1)$ and $q=N(\mu,1)$ with the RBF kernel ($\ell=1$), use the mean-shift identity to show $\mathrm{KSD}^2=\mu^2/\sqrt3$.
 
 # %%
 #| hide
-# Exercise 1: Σ grows by 2 Σ_i k0(x_i, z) + k0(z, z)
-xe = np.random.default_rng(2).normal(size=(9, 2)); Ke = stein_kernel_matrix(xe, -xe)
-np.testing.assert_allclose(Ke.sum(), Ke[:8, :8].sum() + 2 * Ke[8, :8].sum() + Ke[8, 8], rtol=1e-12)
-# Exercise 2: with eps = 10 rho² every removal is within budget, so thinning stops at the floor
-assert len(ksd_thin(x6, s6, 10 * rho2_6, min_size=2)) == 2
+# Exercise 1: first the smallest diagonal, x = +0.1 (K_22 = 1.01); then argmin of K_ii + 2 K_i2: x = -1.1
+K6n = K6.numpy()
+first = int(np.argmin(K6n.diagonal()))
+second = int(np.argmin(K6n.diagonal() + 2 * K6n[first]))
+assert (x6[first, 0], x6[second, 0]) == (0.1, -1.1)
+assert stein_thin(x6, s6, 2).tolist() == [first, second]
+# Exercise 2: greedy removal ends at x = +0.7, whose KSD² is K_33; it gets there once rho² + eps > K_33,
+# i.e. eps / rho² > K_33 / rho² - 1 = 2.72. The best single point is x = +0.1 (K_22 / rho² - 1 = 1.52): greedy removal misses it
+f_star = K6n[3, 3] / rho2_6 - 1
+np.testing.assert_allclose(f_star, 2.72, atol=0.005)
+assert x6[ksd_thin(x6, s6, (f_star + 1e-6) * rho2_6, min_size=1), 0].tolist() == [0.7]
+assert len(ksd_thin(x6, s6, (f_star - 1e-6) * rho2_6, min_size=1)) == 2
+assert x6[int(np.argmin(K6n.diagonal())), 0] == 0.1 != 0.7
 # Exercise 3: KSD² = μ² E_{z ~ N(0, 2)} exp(-z²/2) = μ² / sqrt(3)
 mu_e = 0.8
 ue = [ksd_u(z, -z, RBF()) for z in np.random.default_rng(3).normal(size=(10, 2000, 1)) + mu_e]
