@@ -41,6 +41,21 @@ from ksrl.core import ksd, ksd_u, ksd_thin
 # paper gets wrong, collects where the proof breaks, and then runs the schedule with the real `ksd_thin` to see which of the
 # theory's orders show up.
 #
+# > **Key facts**
+# >
+# > * **The schedule.** $f(k)=\sqrt{k^{1+\alpha}\log k}$, floor $|\mathcal D_k|\ge\lceil c\,f(k)\rceil$, budget
+# >   $\epsilon_k=\epsilon_0\log k/f(k)^2=\epsilon_0\,k^{-(1+\alpha)}$ with $\epsilon_0=\bar k_0=\mathbb E\,k_0(x,x)$, the data's KSD² scale
+# >   (*The schedule*, *The scale $\epsilon_0$*).
+# > * **The trade-off.** The regret's $T$-exponent $1-\alpha/2$ plus the dictionary's $T$-exponent $\frac{1+\alpha}2$ is $\frac32$ for every
+# >   $\alpha$: what one gains, the other pays (*The trade-off, drawn*).
+# > * **What is proved**, given the paper's assumptions: $\mathbb E[\mathrm{Regret}_T]=\mathcal O(dH^{1+\alpha/2}T^{1-\alpha/2})$ and
+# >   $M(T)=\tilde\Omega(T^{(1+\alpha)/2})$; the episode sum's constant is 1 in $K$ (the paper's 2 is needed only in $T/H$); Table 2's row
+# >   $\alpha=\frac12$ is $\mathcal O(dH^{5/4}T^{3/4})$.
+# > * **What breaks.** Lemma 1 (TV ≤ KSD) is false in general; Lemma 2's one-episode expansion drops cross terms and its printed
+# >   $T_1$ bound is larger than claimed by $k/\log k$; the two lemmas' KSDs are different quantities; the proof analyses another
+# >   algorithm; at the paper's scales the bound is vacuous (*Where the proof breaks*). Run on i.i.d. points from a fixed target,
+# >   the floor, not the budget, sets the dictionary's size (*Empirical check*).
+#
 # | symbol | meaning | code |
 # |---|---|---|
 # | $\alpha\in[0,1]$ | the trade-off knob | `alpha` |
@@ -49,12 +64,16 @@ from ksrl.core import ksd, ksd_u, ksd_thin
 # | $f(k)=\sqrt{k^{1+\alpha}\log k}$ | dictionary growth: Lemma 2 assumes $\lvert\mathcal{D}_k\rvert\ge f(k)$ | `growth` |
 # | $\epsilon_k$ | thinning budget (an additive slack on KSD²) | `thinning_budget` |
 # | $\epsilon_0$ | the budget's scale, in units of KSD² | `eps0` |
-# | $c$ | constant in the size floor $\lceil c\,f(k)\rceil$ | `c` |
-# | $\kappa=\mathbb{E}_p[k_0(x,x)]$ | the natural KSD² scale of the data | `budget_scale` |
+# | $c$ | constant in the size floor $\lceil c\,f(k)\rceil$ (not the IMQ constant of `00_stein`, which this chapter calls so only in *Scale and oscillation*) | `c` |
+# | $\bar k_0=\mathbb{E}_p[k_0(x,x)]$ | the natural KSD² scale of the data | `budget_scale` |
 # | $M(T)$ | the paper's "coreset size", $\lvert\mathcal{D}_K\rvert$ | — |
 # | $d$, $R_{\max}$ | dimension of $h=(s,a,s')$ ($2d_s+d_a$); bound on the mean reward per step, $\lvert\bar r\rvert\le R_{\max}$ | `d` |
 #
-# The proof of Lemma 2 needs a few more symbols; they are defined where it is quoted (*The bound chain*).
+# The proof of Lemma 2 needs a few more symbols; they are defined where it is quoted (*The bound chain*). Where this chapter
+# departs from the paper's names: the paper's base kernel is $\bar k_0$, here $k$ as in `00_stein`, and $\bar k_0$ is our own name for
+# $\mathbb E_p k_0(x,x)$; the paper's number of batches $M$ is $G$ here (because $M(T)$ is the coreset size), and the number of points
+# that join per episode in the proof, which the paper writes $H/M$, is $\nu$ here (`q` in the code); the constants of the proof's
+# recursion are $A_k$, $C_k$ (capitals, apart from the floor's $c$); $q$ is only ever a distribution.
 
 # %% [markdown]
 # ## The schedule
@@ -220,27 +239,27 @@ show_doc(coreset_floor)
 # **The natural unit.** For $n$ independent points from the target, the cross terms of the V-statistic have mean zero (Stein's
 # identity) and only the diagonal survives:
 #
-# $$\mathbb{E}\,\mathrm{KSD}_V^2=\frac{1}{n^2}\sum_i\mathbb{E}\,k_0(x_i,x_i)=\frac{\kappa}{n},\qquad \kappa:=\mathbb{E}_{x\sim p}\,k_0(x,x).$$
+# $$\mathbb{E}\,\mathrm{KSD}_V^2=\frac{1}{n^2}\sum_i\mathbb{E}\,k_0(x_i,x_i)=\frac{\bar k_0}{n},\qquad \bar k_0:=\mathbb{E}_{x\sim p}\,k_0(x,x).$$
 #
-# $\kappa$ is the KSD² of a single perfect point: the scale of every KSD² this dictionary will ever see. For $N(0,I_d)$ with
-# IMQ$(c{=}1,\beta{=}-\tfrac12,\ell{=}1)$, $k_0(x,x)=\lVert x\rVert^2+d$, so $\kappa=2d$.
+# $\bar k_0$ is the KSD² of a single perfect point: the scale of every KSD² this dictionary will ever see. For $N(0,I_d)$ with
+# IMQ$(c{=}1,\beta{=}-\tfrac12,\ell{=}1)$, $k_0(x,x)=\lVert x\rVert^2+d$, so $\bar k_0=2d$.
 #
-# **Why $\epsilon_0=\kappa$.** In the proof of Lemma 2 the budget enters as the term $T_2\le\frac1{k^2}\sum_i\epsilon_i i^2$,
+# **Why $\epsilon_0=\bar k_0$.** In the proof of Lemma 2 the budget enters as the term $T_2\le\frac1{k^2}\sum_i\epsilon_i i^2$,
 # next to the sampling term $T_1$ whose constants are $S_i^2\ge k_0(x,x)$ — the diagonal of the Stein kernel, i.e. the
-# scale $\kappa$. The design rule of the proof is "$T_2$ no larger than $T_1$"; in units, that is $\epsilon_0\propto\kappa$. With
-# $\epsilon_0=\kappa$,
+# scale $\bar k_0$. The design rule of the proof is "$T_2$ no larger than $T_1$"; in units, that is $\epsilon_0\propto\bar k_0$. With
+# $\epsilon_0=\bar k_0$,
 #
-# $$\epsilon_k=\kappa\frac{\log k}{f(k)^2}=\underbrace{\frac{\kappa}{f(k)}}_{\text{KSD}^2\text{ of }f(k)\text{ i.i.d. points}}\cdot\frac{\log k}{f(k)},$$
+# $$\epsilon_k=\bar k_0\frac{\log k}{f(k)^2}=\underbrace{\frac{\bar k_0}{f(k)}}_{\text{KSD}^2\text{ of }f(k)\text{ i.i.d. points}}\cdot\frac{\log k}{f(k)},$$
 #
 # a vanishing fraction ($\log k/f(k)\to0$) of the statistical error of a dictionary at the floor size. Another reading, in
-# points: removing one *random* point from $n$ perfect ones turns $\mathbb{E}\,\mathrm{KSD}_V^2=\kappa/n$ into $\kappa/(n-1)$, so it
-# raises KSD² by $\kappa/(n(n-1))$ on average (measured below). At $n=f(k)$, $\epsilon_k=\kappa\log k/f(k)^2\approx\log k\cdot\kappa/(n(n-1))$:
+# points: removing one *random* point from $n$ perfect ones turns $\mathbb{E}\,\mathrm{KSD}_V^2=\bar k_0/n$ into $\bar k_0/(n-1)$, so it
+# raises KSD² by $\bar k_0/(n(n-1))$ on average (measured below). At $n=f(k)$, $\epsilon_k=\bar k_0\log k/f(k)^2\approx\log k\cdot\bar k_0/(n(n-1))$:
 # the budget pays for about $\log k$ random removals. A *greedy* removal — the one `ksd_thin` makes — *lowers* KSD² on average,
-# so most removals cost nothing; the budget is only spent once the remaining removals start to raise KSD². What the scale does in practice is measured below (*Sensitivity to $\epsilon_0$*, $\alpha=0.5$,
-# $K=50$, $H=30$): with the floor, $\epsilon_0=\kappa$ and $\epsilon_0=100\kappa$ give identical runs — the dictionary sits on the
-# floor in every episode — so a larger scale changes nothing once the floor is reached. The *smaller* scale $\kappa/100$ is the
+# so most removals cost nothing; the budget is only spent once the remaining removals start to raise KSD². What the scale does in practice is measured, and the numbers of this paragraph asserted, far below (*Sensitivity to $\epsilon_0$*, $\alpha=0.5$,
+# $K=50$, $H=30$): with the floor, $\epsilon_0=\bar k_0$ and $\epsilon_0=100\bar k_0$ give identical runs — the dictionary sits on the
+# floor in every episode — so a larger scale changes nothing once the floor is reached. The *smaller* scale $\bar k_0/100$ is the
 # only one tested where the budget binds: the dictionary stays above the floor in 18 episodes, the last at $k=26$. Without a
-# floor, $100\kappa$ collapses the dictionary to 2 points. $\kappa$ needs only the score, so it can be estimated from the points
+# floor, $100\bar k_0$ collapses the dictionary to 2 points. $\bar k_0$ needs only the score, so it can be estimated from the points
 # themselves — no knowledge of the target beyond what thinning already uses:
 
 # %%
@@ -252,7 +271,7 @@ def budget_scale(x, score, kernel: RadialKernel = IMQ()) -> float:
 
 
 # %% [markdown]
-# Check: $\kappa=2d$ for the standard normal (Monte Carlo). ($\mathbb{E}\,\mathrm{KSD}_V^2=\kappa/n$ itself is checked once, in `01_core`.)
+# Check: $\bar k_0=2d$ for the standard normal (Monte Carlo). ($\mathbb{E}\,\mathrm{KSD}_V^2=\bar k_0/n$ itself is checked once, in `01_core`.)
 
 # %%
 rng = np.random.default_rng(0)
@@ -263,7 +282,7 @@ for d in (1, 2, 5):
     np.testing.assert_allclose(kappa, 2 * d, rtol=0.01)
 
 # %% [markdown]
-# The cost of one removal, measured: $n=60$ points from $N(0,I_2)$ ($\kappa=4$), 2000 independent samples. For each, the change of
+# The cost of one removal, measured: $n=60$ points from $N(0,I_2)$ ($\bar k_0=4$), 2000 independent samples. For each, the change of
 # KSD² (V-statistic, `ksd`) when one point chosen at random is removed, and when the greedy point is removed (`ksd_thin` with an
 # unlimited budget and `min_size=n-1` removes exactly one point, the best):
 
@@ -301,9 +320,14 @@ for k in (10, 100, 1000, 10_000):
 # $$\begin{aligned}\mathbb{E}[\mathrm{Regret}_T]&\le dH^2R_{\max}\sum_{k=1}^{K}\frac{\sqrt{k\log k}}{f(k)}=dH^2R_{\max}\sum_{k=1}^{K}k^{-\alpha/2}\\
 #   &\le dH^2R_{\max}\frac{K^{1-\alpha/2}}{1-\alpha/2}.\end{aligned}$$
 #
+# This display is the chain's *shape*, not the whole bound. It drops two things: the constant $C$ hidden in Lemma 2's
+# $\mathcal O(\cdot)$ (it carries $e$, $S_k$, $b$, $\gamma$ and $\nu$ of the proof), which multiplies every term, and the regret's
+# reward-model term, a second sum of the same form. Both change constants, not the exponents this chapter is about.
+#
 # We check each step numerically on a grid of $K$, $H$ and $\alpha$, starting inside Lemma 2. First what the paper states, and
 # what its proofs assume.
-#
+
+# %% [markdown]
 # ### The statements
 #
 # > **Lemma 2** (KSD upper bound). *Under the Assumptions of Lemma 1 and thinning budget $\epsilon_k=\frac{\log(k)}{f(k)^2}$, for
@@ -324,38 +348,43 @@ for k in (10, 100, 1000, 10_000):
 #    where this holds).
 # 4. *Exponential moment*: $b:=\mathbb{E}_{y\sim P}\big[e^{\gamma k_0(y,y)}\big]<\infty$ for some $\gamma>0$.
 # 5. *Selection*: the episode's $H$ points are split into batches, and the best point of each batch (Stein-point MCMC's
-#    choice) joins the dictionary — $q:=H/G$ points per episode, $q$ an integer. (The paper writes $M$ for $G$; we write $G$
-#    because $M(T)$ is the coreset size. Its text says "$G$ batches", its formulas use $H/G$ batches of $G$ candidates; either
-#    way $q$ points join.)
+#    choice) joins the dictionary. (The paper writes $M$ for $G$; we write $G$ because $M(T)$ is the coreset size.) The two
+#    readings disagree: its text says "$G$ batches" (of $H/G$ candidates), so **$G$ points** join per episode; its formulas use
+#    $H/G$ batches of $G$ candidates, so $\nu:=H/G$ points join, $\nu$ an integer. The proof's algebra is written with
+#    $\nu=H/G$, and we follow the formulas.
 # 6. *Dimension* (Theorem 1): Lemma 1 is proved for $d=1$ and extended to $d$ dimensions "assuming that the variables are
 #    independent of each other in all the dimensions"; that is where the factor $d$ comes from.
 #
+
+# %% [markdown]
 # Symbols of the proof:
 #
 # | symbol | meaning |
 # |---|---|
 # | $\Lambda_{\mathcal{D}_k}$ | the posterior (transition and reward model) represented by dictionary $\mathcal{D}_k$; $\mathrm{KSD}(\Lambda_{\mathcal{D}_k})$ is the V-statistic KSD of $\mathcal{D}_k$'s points |
 # | $n_j=\lvert\mathcal{D}_j\rvert$ | dictionary size after episode $j$ ($n_0=0$) |
-# | $G$, $q=H/G$ | the proof's split of an episode (the paper's $M$); points added per episode in the proof |
+# | $G$, $\nu=H/G$ | the proof's split of an episode (the paper's $M$); points added per episode in the proof (`q` in the code) |
 # | $S_k$, $b$, $\gamma$ | assumptions 3 and 4 |
 # | $r_k>0$ | free constants of a Young-type inequality taken from Hawkins et al. (2022, Thm 5), one per episode |
 # | $f_k$, $\lVert\cdot\rVert_{\mathcal{K}_0}$ | an element of $\mathcal{K}_0$, the RKHS of $k_0$, from that inequality, and the norm of $\mathcal{K}_0$; the proof uses only a bound on $\mathbb{E}\lVert f_k\rVert^2_{\mathcal{K}_0}$. Not the growth $f(k)$ |
 #
+
+# %% [markdown]
 # ### The recursion, unrolled
 #
-# Adding episode $k$'s $q$ points and thinning with budget $\epsilon_k$ gives the proof's one-episode recursion (its eq. *recursion*)
+# Adding episode $k$'s $\nu$ points and thinning with budget $\epsilon_k$ gives the proof's one-episode recursion (its eq. *recursion*)
 # for $x_k:=\mathrm{KSD}^2(\Lambda_{\mathcal{D}_k})$:
 #
-# $$\begin{gathered}x_k\le a_k\,x_{k-1}+c_k+\epsilon_k,\\ a_k=\Big(\frac{n_{k-1}}{n_{k-1}+q}\Big)^2\Big(1+\frac q{r_k}\Big),\qquad c_k=\frac{q\,(S_k^2+r_k\lVert f_k\rVert^2_{\mathcal{K}_0})}{(n_{k-1}+q)^2}.\end{gathered}$$
+# $$\begin{gathered}x_k\le A_k\,x_{k-1}+C_k+\epsilon_k,\\ A_k=\Big(\frac{n_{k-1}}{n_{k-1}+\nu }\Big)^2\Big(1+\frac \nu {r_k}\Big),\qquad C_k=\frac{\nu \,(S_k^2+r_k\lVert f_k\rVert^2_{\mathcal{K}_0})}{(n_{k-1}+\nu )^2}.\end{gathered}$$
 #
 # Unrolled from $x_0=0$ (induction on $k$: substitute the bound for $x_{k-1}$ into the one for $x_k$),
 #
-# $$x_k\le\sum_{i=1}^{k}(c_i+\epsilon_i)\prod_{j=i+1}^{k}a_j=\sum_{i=1}^{k}(c_i+\epsilon_i)\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+q}\Big)^2\Big(1+\frac q{r_{j+1}}\Big).$$
+# $$x_k\le\sum_{i=1}^{k}(C_i+\epsilon_i)\prod_{j=i+1}^{k}A_j=\sum_{i=1}^{k}(C_i+\epsilon_i)\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+\nu }\Big)^2\Big(1+\frac \nu {r_{j+1}}\Big).$$
 #
-# With $1+u\le e^u$, every product of the $(1+q/r_{j+1})$ is at most $\exp\big(q\sum_{j\le k}1/r_j\big)$, which comes out of the sum:
+# With $1+u\le e^u$, every product of the $(1+\nu /r_{j+1})$ is at most $\exp\big(\nu \sum_{j\le k}1/r_j\big)$, which comes out of the sum:
 #
-# $$\begin{gathered}\mathbb{E}\,x_k\le e^{\,q\sum_{j\le k}1/r_j}\,(T_1+T_2),\\ T_1=\mathbb{E}\sum_{i=1}^{k}c_i\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+q}\Big)^2,\qquad
-#   T_2=\mathbb{E}\sum_{i=1}^{k}\epsilon_i\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+q}\Big)^2.\end{gathered}$$
+# $$\begin{gathered}\mathbb{E}\,x_k\le e^{\,\nu \sum_{j\le k}1/r_j}\,(T_1+T_2),\\ T_1=\mathbb{E}\sum_{i=1}^{k}C_i\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+\nu }\Big)^2,\qquad
+#   T_2=\mathbb{E}\sum_{i=1}^{k}\epsilon_i\prod_{j=i}^{k-1}\Big(\frac{n_j}{n_j+\nu }\Big)^2.\end{gathered}$$
 #
 # $T_1$ is the sampling term, $T_2$ the price of thinning. Check of the unrolling: iterate the recursion with equality on random
 # coefficients and compare with the closed sum (an off-by-one in the product's range would fail), then the exponential bound:
@@ -374,14 +403,48 @@ for i in range(1, 41):   # the product of (1 + q/r_{j+1}) over j = i..k-1 is at 
 print("unrolled recursion = iterated recursion; exponential factor bounds every product")
 
 # %% [markdown]
+# ### The one-episode expansion: an erratum
+#
+# The recursion starts from the KSD² of $\mathcal D_{k-1}\cup\mathcal C$, where $\mathcal C$ holds the episode's new points. Its double
+# sum splits into three parts:
+#
+# $$\begin{aligned}\sum_{i,j\in\mathcal D_{k-1}\cup\mathcal C}k_0(h_i,h_j)={}&\sum_{i,j\in\mathcal D_{k-1}}k_0(h_i,h_j)
+#   +\sum_{m\in\mathcal C}\Big(k_0(h_m,h_m)+2\sum_{i\in\mathcal D_{k-1}}k_0(h_i,h_m)\Big)\\
+#   &+\sum_{m\ne m'\in\mathcal C}k_0(h_m,h_{m'}).\end{aligned}$$
+#
+# The paper's expansion keeps the first two parts only. With one new point that is exact; with more it drops the new–new
+# cross terms (the last sum), which have no sign. Its next line also writes the first sum as $\mathrm{KSD}^2(\mathcal D_{k-1})$,
+# but that sum is $|\mathcal D_{k-1}|^2\,\mathrm{KSD}^2(\mathcal D_{k-1})$. A seeded example: 40 old points from the target $N(0,I_2)$
+# and 10 new ones from $N(0.5,\,1.3^2I_2)$. The exact sum and the typeset one must differ by the cross terms, and the gap
+# must be more than rounding:
+
+# %%
+rng = np.random.default_rng(25)
+old = rng.normal(size=(40, 2))
+new = rng.normal(size=(10, 2)) * 1.3 + 0.5
+W = np.vstack([old, new])
+Kw = stein_kernel(IMQ(), torch.from_numpy(W)[:, None], torch.from_numpy(W)[None],
+                  torch.from_numpy(-W)[:, None], torch.from_numpy(-W)[None]).numpy()
+exact = Kw.sum()
+typeset = Kw[:40, :40].sum() + sum(Kw[m, m] + 2 * Kw[:40, m].sum() for m in range(40, 50))
+cross = Kw[40:, 40:].sum() - np.trace(Kw[40:, 40:])
+print(f"40 old + 10 new points: exact Σ k0 = {exact:.2f}, as typeset {typeset:.2f}, new–new cross terms {cross:+.2f}")
+print(f"as KSD² (divided by 50²): exact {exact / 50 ** 2:.4f}, as typeset {typeset / 50 ** 2:.4f}")
+np.testing.assert_allclose(exact, typeset + cross, rtol=1e-12)
+assert abs(exact - typeset) > 0.02 * abs(exact)                               # the dropped terms matter
+one = Kw[:41, :41]                                                            # one new point: the typeset expansion is exact
+np.testing.assert_allclose(one.sum(), Kw[:40, :40].sum() + Kw[40, 40] + 2 * Kw[:40, 40].sum(), rtol=1e-12)
+np.testing.assert_allclose(Kw[:40, :40].sum(), 40 ** 2 * ksd(old, -old) ** 2, rtol=1e-10)   # the |D_{k-1}|² factor
+
+# %% [markdown]
 # ### Lemma 2, the budget term $T_2$
 #
 # The proof bounds $T_2$ in three steps:
-# (a) $\frac{n_j}{n_j+q}\le\frac{j}{j+1}$ because $n_j\le q\,j$ ($x/(x+q)$ increases in $x$);
+# (a) $\frac{n_j}{n_j+\nu }\le\frac{j}{j+1}$ because $n_j\le \nu \,j$ ($x/(x+\nu )$ increases in $x$);
 # (b) $\prod_{j=i}^{k-1}\frac{j}{j+1}=\frac ik$ (telescoping); (c) with $\epsilon_i=i^{-(1+\alpha)}$,
 # $\frac1{k^2}\sum_{i\le k}\epsilon_i i^2=\frac1{k^2}\sum_i i^{1-\alpha}\le k^{-\alpha}=\frac{k\log k}{f(k)^2}$, because $i^{1-\alpha}$ is
 # non-decreasing for $\alpha\le1$. Step (b) exactly, in fractions; (c) on random dictionary-size sequences and a grid. Step (a) is
-# algebra once its premise $n_j\le qj$ holds, and the sequences below are built to satisfy it, so the `# (a)` line only confirms
+# algebra once its premise $n_j\le \nu j$ holds, and the sequences below are built to satisfy it, so the `# (a)` line only confirms
 # the transcription; whether the premise holds for Algorithm 1 is point (e) of *Where the proof breaks* below.
 
 # %%
@@ -401,7 +464,7 @@ for alpha in np.linspace(0, 1, 9):
         for k in (2, 10, 60, 300):
             step = rng.integers(0, q + 1, size=k); step[0] = max(step[0], 1)
             sizes = np.cumsum(step).astype(float)   # any thinning: grows by at most q per episode (the premise of (a))
-            assert (sizes / (sizes + q) <= np.arange(1, k + 1) / np.arange(2, k + 2) + 1e-15).all()  # (a)
+            assert (sizes / (sizes + q) <= np.arange(1, k + 1) / np.arange(2, k + 2) + 1e-15).all()  # (a): illustration, true by construction
             T2, bound, rate = T2_terms(sizes, q, alpha)
             assert T2 <= bound * (1 + 1e-12) and bound <= rate * (1 + 1e-12)                             # (c)
             worst = max(worst, bound / rate)
@@ -411,20 +474,20 @@ print(f"T_2 chain holds on the grid; largest (1/k²)Σ eps_i i² / k^-alpha = {w
 # %% [markdown]
 # ### Lemma 2, the sampling term $T_1$: a step that does not go through
 #
-# The printed bound on $T_1$ is (appendix, before "After simplification"; $H/M$ there is our $q$)
+# The printed bound on $T_1$ is (appendix, before "After simplification"; $H/M$ there is our $\nu $)
 #
-# $$T_1\le\frac{1}{f(k)^2}\sum_{i=1}^{k}\Big((q+4r_i)S_i^2+\frac{4b\,r_i\,q}{\gamma}e^{-\gamma S_i^2/2}\Big),$$
+# $$T_1\le\frac{1}{f(k)^2}\sum_{i=1}^{k}\Big((\nu +4r_i)S_i^2+\frac{4b\,r_i\,\nu }{\gamma}e^{-\gamma S_i^2/2}\Big),$$
 #
-# with $r_j=qk$ chosen so that the factor $\exp(q\sum_{j\le k}1/r_j)$ equals $e$. The paper then states
+# with $r_j=\nu k$ chosen so that the factor $\exp(\nu \sum_{j\le k}1/r_j)$ equals $e$. The paper then states
 # $T_1\le\mathcal{O}(k\log k/f(k)^2)$. But every summand is at least $r_i\,m$, where $m=\min_{s\ge0}\big(4s+\frac{4bq}{\gamma}e^{-\gamma s/2}\big)>0$,
-# whatever $S_i$ is; with $r_i=qk$ the sum is at least $k\cdot qk\cdot m$, so the right-hand side is at least
+# whatever $S_i$ is; with $r_i=\nu k$ the sum is at least $k\cdot \nu k\cdot m$, so the right-hand side is at least
 # $mq\frac{k^2}{f(k)^2}$ — a factor $mq\frac{k}{\log k}$ more than claimed. No other choice of $r_j$ helps:
-# by Cauchy–Schwarz $\sum_j r_j\cdot\sum_j 1/r_j\ge k^2$, so keeping the exponential bounded forces $\sum_j r_j\gtrsim qk^2$.
-# Followed literally, the chain gives $\mathbb{E}\,\mathrm{KSD}^2=\mathcal{O}(qk^2/f(k)^2)=\mathcal{O}(k^{1-\alpha}/\log k)$, which does not
+# by Cauchy–Schwarz $\sum_j r_j\cdot\sum_j 1/r_j\ge k^2$, so keeping the exponential bounded forces $\sum_j r_j\gtrsim \nu k^2$.
+# Followed literally, the chain gives $\mathbb{E}\,\mathrm{KSD}^2=\mathcal{O}(\nu k^2/f(k)^2)=\mathcal{O}(k^{1-\alpha}/\log k)$, which does not
 # vanish for $\alpha<1$. We state this as a gap in the proof (we could not reproduce the "simplification"), not as a
 # disproof of the rate; the experiment below measures what actually happens.
 #
-# The cell evaluates *our transcription* of the printed bound, minimised over $S_i$, at two values of $q$. It is an
+# The cell evaluates *our transcription* of the printed bound, minimised over $S_i$, at two values of $\nu $. It is an
 # illustration of the argument above (the ratio to the claimed order grows like $k/\log k$), not an independent test of the paper:
 
 # %%
@@ -440,6 +503,7 @@ for q in (10, 20):
     ratios = np.array([T1_printed_min(k, q) / (k * math.log(k)) for k in kk])
     print(f"q={q:<3} (printed T_1 bound)/(k log k/f(k)^2) at k = 10..10^4:", np.round(ratios, 1),
           "  divided by k/log k:", np.round(ratios / (kk / np.log(kk)), 2))
+    # an illustration of the argument above (our transcription of the printed bound), not a test of the paper
     assert (np.diff(ratios) > 0).all() and np.ptp(ratios / (kk / np.log(kk))) < 0.05 * ratios[0] / (10 / math.log(10))
 
 # %% [markdown]
@@ -593,6 +657,35 @@ assert regret_exponents(1) == (Fraction(1, 2), Fraction(3, 2)) and regret_expone
 np.testing.assert_allclose(regret_exponents(0.3), (0.85, 1.15))
 assert coreset_exponents(Fraction(1, 2)) == (Fraction(3, 4), Fraction(-3, 4))
 
+# %% [markdown]
+# ### The trade-off, drawn
+#
+# The chapter's title in one line: for every $\alpha$, the $T$-exponent of the regret plus the $T$-exponent of the dictionary size is
+#
+# $$\Big(1-\frac\alpha2\Big)+\frac{1+\alpha}2=\frac32 .$$
+#
+# Every unit of $\alpha$ buys half a unit of regret exponent and costs half a unit of dictionary exponent. The two ends: $\alpha=0$
+# keeps $\sqrt T$ points and has linear (vacuous) regret; $\alpha=1$ has MPC-PSRL's $\sqrt T$ regret and keeps $T$ points, no
+# compression in order. Checked exactly on rational $\alpha$ and in floats on a grid:
+
+# %%
+for a in [Fraction(i, 12) for i in range(13)]:
+    assert regret_exponents(a)[0] + coreset_exponents(a)[0] == Fraction(3, 2)
+a_grid = np.linspace(0, 1, 101)
+e_reg = np.array([regret_exponents(float(a))[0] for a in a_grid])
+e_size = np.array([coreset_exponents(float(a))[0] for a in a_grid])
+np.testing.assert_allclose(e_reg + e_size, 1.5, rtol=1e-15)
+fig, ax = plt.subplots(figsize=(6, 3.6))
+ax.plot(a_grid, e_reg, "C3", label=r"regret: $T^{1-\alpha/2}$")
+ax.plot(a_grid, e_size, "C0", label=r"dictionary size: $T^{(1+\alpha)/2}$")
+ax.plot(a_grid, e_reg + e_size, "k--", label="sum = 3/2")
+ax.axhline(1, color="grey", lw=0.8, ls=":")
+ax.text(0.02, 1.02, "linear in T", color="grey", fontsize=8)
+ax.set(xlabel=r"$\alpha$", ylabel="exponent of T", ylim=(0.4, 1.6),
+       title="Theorem 1's trade-off: the two T-exponents always add to 3/2")
+ax.legend(fontsize=8, loc="center right")
+plt.tight_layout(); plt.show()
+
 
 # %% [markdown]
 # The exponents are *asymptotic* slopes of the bound. Check them against the bound itself, not only the algebra: the bound
@@ -681,8 +774,8 @@ assert regret_exponents(1) == (Fraction(1, 2), Fraction(3, 2))   # MPC-PSRL's H^
 #   $f(k)=\sqrt{k\log k}$ and $\epsilon_k=1/k$.
 # * **$\alpha=1$**: $f(k)=k\sqrt{\log k}$ and $M(T)=\tilde\Omega(T)$, i.e. *no* sublinear coreset (Table 1's "sublinear ... coreset
 #   size for any $\alpha\in(0,1]$" fails at $\alpha=1$). Worse, the floor is eventually infeasible: the dictionary can hold at most
-#   $kH$ points (the proof's accounting: $kq$), and $f(k)\le kH$ needs $\sqrt{\log k}\le H$, i.e. $k\le e^{H^2}$ — harmless for
-#   $H=200$, binding for small $H$. For $\alpha<1$, $f(k)\le kq$ holds for all large $k$. The experiment below caps the floor at the
+#   $kH$ points (the proof's accounting: $k\nu$), and $f(k)\le kH$ needs $\sqrt{\log k}\le H$, i.e. $k\le e^{H^2}$ — harmless for
+#   $H=200$, binding for small $H$. For $\alpha<1$, $f(k)\le k\nu$ holds for all large $k$. The experiment below caps the floor at the
 #   number of points available.
 # * The coreset order is a **floor the theory requires**, not a saving it proves: nothing in Theorem 1 bounds $|\mathcal{D}_k|$
 #   from above. Whether thinning actually keeps the dictionary near $f(k)$ is an empirical question (next sections).
@@ -700,6 +793,7 @@ for a in (0.25, 0.5, 1.0):
     print(f"pusher, alpha = {a}: bound per step / R_max: order {order:,.0f}, proof's bound {proof:,.0f} (trivial: 2); "
           f"order < 2 from T = {T_useful:.1e}")
     assert min(order, proof) > 100 * 2       # vacuous by more than two orders of magnitude
+    if a == 0.5: assert 1800 < order < 1950  # "about 1,900 R_max per step" (summary)
     assert d_p * H_p ** (1 + a / 2) * (2 * T_useful) ** (-a / 2) < 2 < d_p * H_p ** (1 + a / 2) * (T_useful / 2) ** (-a / 2)
 
 # %%
@@ -708,33 +802,52 @@ for H in (1, 2, 3):   # the alpha = 1 floor exceeds the kH points that exist onc
     print(f"H = {H}: ceil(f(k)) > kH first at k = {k_bad} (e^(H^2) = {math.exp(H * H):.0f})")
     assert 0.5 * math.exp(H * H) < k_bad < 2 * math.exp(H * H) + 3
 
-
 # %% [markdown]
 # ## Lemma 1 (TV ≤ KSD): an assumption, not a fact
 #
 # Lemma 1 bounds the value error by $HR_{\max}\,\mathrm{KSD}$ via $\mathrm{TV}(P^k,P^*)\le\mathrm{KSD}$. Its proof writes
 # $\mathrm{TV}=\sup_{\|f\|_\infty\le1}|\int f\,dp-\int f\,dq|$ (that is *twice* the usual TV, $\int|p-q|$), restricts to bounded RKHS
-# functions, and then claims this set sits inside the Stein class, whose members have $\int f\,dp=0$. That inclusion is false:
-# $f\equiv1$ is bounded by 1 and $\int 1\,dp=1\ne0$. The KSD is a supremum over a *different* set, $\{\mathcal{A}_pg:\|g\|_{\mathcal{H}}\le1\}$,
-# and the two cannot be compared in general:
+# functions, and then claims this set sits inside the Stein class, whose members have $\int f\,dp=0$. Two steps fail:
+#
+# * Restricting the supremum to bounded RKHS functions can only lower it: TV $\ge$ the supremum over that smaller set, not $=$.
+#   A bound on the smaller supremum does not bound TV.
+# * The inclusion is false. Constants are not a counterexample (the IMQ and RBF kernels' RKHS lies in $C_0$, the functions that
+#   vanish at infinity, and holds no constant), but $f=k(0,\cdot)$ is: it is in the RKHS with $\|f\|_{\mathcal H}=\sqrt{k(0,0)}=1$,
+#   bounded by $k(0,0)=1$, and for $p=N(0,1)$ and IMQ$(1,-\frac12,1)$, $\int f\,dp=\mathbb E_p(1+X^2)^{-1/2}\approx0.79\ne0$ (computed
+#   below), while every member of the Stein class has mean 0 under $p$.
+#
+# The KSD is a supremum over a *different* set, $\{\mathcal{A}_pg:\|g\|_{\mathcal{H}}\le1\}$, and the two cannot be compared in
+# general. The conclusion stands on two counterexamples, not on the failed inclusion:
 #
 # 1. **Scale.** Multiply the base kernel by $\lambda>0$: every KSD is multiplied by $\sqrt\lambda$, TV is unchanged. For any $p\ne q$, a
 #    small enough $\lambda$ gives TV > KSD. The same happens when the data are measured in other units at a fixed lengthscale.
 # 2. **Oscillation.** KSD with an IMQ kernel detects non-convergence and is controlled by Wasserstein convergence (Gorham &
-#    Mackey 2017): both are much weaker than convergence in TV. $q_n(x)=p(x)(1+a\sin nx)$ converges to $p$ weakly and in
+#    Mackey 2017, for targets with a Lipschitz score that are distantly dissipative, as $N(0,1)$ is): both are much weaker than convergence in TV. $q_n(x)=p(x)(1+a\sin nx)$ converges to $p$ weakly and in
 #    Wasserstein distance, and $\mathrm{KSD}(q_n)\to0$ (computed below), while $\mathrm{TV}(q_n,p)\to a/\pi$. No constant $C$ gives
 #    $\mathrm{TV}\le C\cdot\mathrm{KSD}$.
 #
 # So the regret theorem stands on Lemma 1 only as an **assumption** ("the posterior family is one where TV is controlled by
 # KSD, with constant 1 in these units"). Below: where it holds and where it fails for shifted Gaussians, and the two
-# counterexamples, with KSDs computed by the package's own code and checked against closed forms.
-#
+# counterexamples, with KSDs computed by the package's own code and checked against closed forms. First $f=k(0,\cdot)$: its
+# mean under $p=N(0,1)$ by quadrature and by Monte Carlo, its sup norm, and its RKHS norm:
+
+# %%
+mean_f = integrate.quad(lambda z: (1 + z * z) ** -0.5 * math.exp(-z * z / 2) / math.sqrt(2 * math.pi), -np.inf, np.inf)[0]
+zs = np.random.default_rng(12).normal(size=(200_000, 1))
+f_vals = IMQ()(torch.zeros(1, 1, dtype=torch.float64), torch.from_numpy(zs)).numpy()      # k(0, z)
+print(f"E_p k(0, X) = {mean_f:.4f} (quadrature), {f_vals.mean():.4f} ± {f_vals.std() / math.sqrt(len(zs)):.4f} (Monte Carlo)")
+np.testing.assert_allclose(mean_f, 0.79, atol=0.005)
+assert abs(f_vals.mean() - mean_f) < 4 * f_vals.std() / math.sqrt(len(zs))
+assert f_vals.max() <= 1.0 and IMQ()(torch.zeros(1, 1), torch.zeros(1, 1)).item() == 1.0   # sup |f| = k(0, 0) = 1 = ||f||²_H
+
+
+# %% [markdown]
 # ### Shifted Gaussians
 #
 # $p=N(0,1)$, $q=N(\mu,1)$. $\mathrm{TV}=2\Phi(|\mu|/2)-1$ (usual, $\sup_A|P(A)-Q(A)|$). Because $s_p-s_q=-\mu$ is constant,
 # $\mathrm{KSD}^2=\mathbb{E}_{x,y\sim q}[(s_p-s_q)(x)(s_p-s_q)(y)k(x,y)]=\mu^2\,\mathbb{E}_{z\sim N(0,2)}\big[(1+z^2/\ell^2)^{-1/2}\big]$ for IMQ$(1,-\tfrac12,\ell)$.
-# First the closed form against the sample estimate (`ksd_u`, unbiased for KSD²) and against the V-statistic `ksd`
-# (whose bias is $\mathbb{E}k_0(x,x)/n$), and the known 2-D value from the design notes:
+# First the closed form against the sample estimate (`ksd_u`, unbiased for KSD²) and the known 2-D value of `01_core`,
+# $\frac{\sqrt\pi}2e^{1/4}\mathrm{erfc}(\frac12)$. (In the first case, $\mu=\ell=1$, the closed form is $\mathrm{KSD}^2=0.71$.)
 
 # %%
 def imq_mean_n02(ell, d=1):
@@ -753,13 +866,24 @@ for mu, ell in ((1.0, 1.0), (0.5, 0.3), (2.0, 3.0)):
     kern = IMQ(lengthscale=ell)
     samples = rng.normal(mu, 1, size=(10, 1000, 1))                 # 10 independent samples of n = 1000
     u2 = np.array([ksd_u(x, -x, kern) for x in samples])
-    x = samples[0]; v = ksd(x, -x, kern); bias = budget_scale(x, -x, kern) / len(x)
     se = u2.std(ddof=1) / np.sqrt(len(u2))
     print(f"mu={mu}, ell={ell}: closed form KSD^2 = {ksd_shift(mu, ell) ** 2:.4f}, ksd_u {u2.mean():.4f} ± {se:.4f}")
     assert abs(u2.mean() - ksd_shift(mu, ell) ** 2) < 4 * se
-    # an identity on the same sums, V² = (1 - 1/n) U + mean diag / n: it checks only that `budget_scale` is the mean
-    # Stein-kernel diagonal, not the maths above (the U-statistic against the closed form is the check)
-    np.testing.assert_allclose(v * v - bias, u2[0] * (1 - 1 / len(x)), rtol=1e-9)
+np.testing.assert_allclose(ksd_shift(1.0, 1.0) ** 2, 0.71, atol=0.005)
+
+# %% [markdown]
+# The V-statistic `ksd` is biased: $\mathbb E\,\mathrm{KSD}_V^2=\mathrm{KSD}^2+\frac1n\big(\mathbb E_q k_0(x,x)-\mathrm{KSD}^2\big)$, since its $n$ diagonal
+# terms have mean $\mathbb E_qk_0(x,x)$ and its $n(n-1)$ off-diagonal ones have mean $\mathrm{KSD}^2$. For $q=N(1,1)$, $\ell=1$:
+# $k_0(x,x)=x^2+1$, so $\mathbb E_qk_0(x,x)=3$. At $n=4$ the bias is $(3-0.71)/4=0.57$, against $3/4$ for the cruder
+# "$\mathbb E k_0(x,x)/n$"; 20,000 samples of 4 points tell the two apart:
+
+# %%
+Xb = torch.from_numpy(np.random.default_rng(13).normal(1.0, 1, size=(20_000, 4, 1)))
+V2 = stein_kernel(IMQ(), Xb[:, :, None], Xb[:, None], -Xb[:, :, None], -Xb[:, None]).sum((1, 2)).numpy() / 16
+se_v = V2.std(ddof=1) / math.sqrt(len(V2))
+k2 = ksd_shift(1.0, 1.0) ** 2
+print(f"mean V² at n = 4: {V2.mean():.4f} ± {se_v:.4f};  KSD² + (3 - KSD²)/4 = {k2 + (3 - k2) / 4:.4f};  KSD² + 3/4 = {k2 + 0.75:.4f}")
+assert abs(V2.mean() - (k2 + (3 - k2) / 4)) < 4 * se_v and abs(V2.mean() - (k2 + 0.75)) > 10 * se_v
 
 # %% [markdown]
 # Now the grid: TV against KSD over $\mu$ and the lengthscale $\ell$ (and the paper's doubled TV). For $\mu\to0$ both are linear in
@@ -789,16 +913,16 @@ plt.tight_layout(); plt.show()
 # %% [markdown]
 # ### Scale and oscillation
 #
-# The same $q=N(1,1)$ against $p=N(0,1)$, with the kernel multiplied by $\lambda=1/c$: IMQ$(c,\ell=1/c)$ is
-# $(c^2+c^2\lVert u\rVert^2)^{-1/2}=c^{-1}(1+\lVert u\rVert^2)^{-1/2}$, the unit IMQ times $1/c$. Then the oscillating family. For $q_n=p(1+a\sin nx)$ with score of the target $s_p=-x$:
+# The same $q=N(1,1)$ against $p=N(0,1)$, with the kernel multiplied by $\lambda$: the IMQ with constant $1/\lambda$ and
+# lengthscale $\lambda$ is $(\lambda^{-2}+\lambda^{-2}\lVert u\rVert^2)^{-1/2}=\lambda(1+\lVert u\rVert^2)^{-1/2}$, the unit IMQ times $\lambda$. Then the oscillating family. For $q_n=p(1+a\sin nx)$ with score of the target $s_p=-x$:
 # $q_n(s_p-s_{q_n})=-a\,n\,p(x)\cos nx$, so $\mathrm{KSD}^2=a^2n^2\iint p(x)p(y)\cos(nx)\cos(ny)\,k(x,y)\,dx\,dy$ — computed on a grid, checked once
 # against `ksd_u` on a sample drawn from $q_n$ by rejection.
 
 # %%
 x = np.random.default_rng(3).normal(1.0, 1, size=(3000, 1))
-for c in (1.0, 10.0, 100.0):
-    kappa_u = ksd_u(x, -x, IMQ(c=c, lengthscale=1.0 / c))   # = KSD² of the unit kernel / c
-    print(f"kernel scaled by 1/c = {1 / c:g}: KSD ≈ {math.sqrt(max(kappa_u, 0)):.4f}, TV = {tv_shift(1.0):.4f}")
+for lam in (1.0, 0.1, 0.01):
+    ksd2_lam = ksd_u(x, -x, IMQ(c=1 / lam, lengthscale=lam))   # = lambda · KSD² of the unit kernel
+    print(f"kernel scaled by lambda = {lam:g}: KSD ≈ {math.sqrt(max(ksd2_lam, 0)):.4f}, TV = {tv_shift(1.0):.4f}")
 assert math.sqrt(ksd_u(x, -x, IMQ(c=100.0, lengthscale=0.01))) < tv_shift(1.0) < math.sqrt(ksd_u(x, -x, IMQ()))
 
 a_osc = 0.5
@@ -831,7 +955,11 @@ assert (tv_n[2:] > 0.15).all() and ksd_n[-1] < 1e-3 * tv_n[-1] and (np.diff(ksd_
 # %% [markdown]
 # ## Where the proof breaks
 #
-# The chain above is sound link by link *given* its inputs. Five of the inputs do not hold as written:
+# The chain above is *not* sound link by link. Three links fail as printed: the one-episode expansion drops the new–new
+# cross terms and a factor $|\mathcal D_{k-1}|^2$ (*The one-episode expansion*); the printed $T_1$ bound does not give the claimed
+# order (*the sampling term*); Lemma 1's TV ≤ KSD is false in general (*Lemma 1*). A fourth is ours: the displayed chain drops
+# Lemma 2's constant and the reward term, which changes constants only. Beyond the links, five of the inputs do not hold
+# as written:
 #
 # **(a) Two different KSDs are chained as one.** Lemma 1's KSD stands in for $\mathrm{TV}(P^k,P^*)$: it compares the sampled model
 # with the *true* transition law. Lemma 2's KSD is that of the dictionary's points against the *current posterior's* score: how
@@ -872,6 +1000,7 @@ print(f"U-statistic KSD², n = {n}, {len(u_cond)} seeds: conditional score in ev
       f"joint score {u_joint.mean():+.4f} ± {se_j:.4f}")
 assert u_cond.mean() > 20 * se_c and (u_cond > 0).all()    # biased away from 0: the conditional score is not the joint's
 assert abs(u_joint.mean()) < 4 * se_j                      # the joint score: zero mean, as Stein's identity says
+assert 0.08 < u_cond.mean() < 0.10                         # the value the summary quotes
 
 
 # %% [markdown]
@@ -888,7 +1017,7 @@ assert abs(u_joint.mean()) < 4 * se_j                      # the joint score: ze
 # independent of each other in all the dimensions". That is not proved, and its premise — independent coordinates of
 # $h=(s,a,s')$ — fails whenever $s'$ depends on $s$, i.e. for every dynamics worth learning.
 #
-# **(e) Lemma 2 analyses a different algorithm.** Its proof adds $q=H/G$ points per episode, each the best (Stein-point) choice
+# **(e) Lemma 2 analyses a different algorithm.** Its proof adds $\nu=H/G$ points per episode (by its formulas; $G$ by its text), each the best (Stein-point) choice
 # from a batch of candidates, and thins after that (assumption 5). Algorithm 1 adds all $H$ points, unselected, and then
 # thins. The proof covers Algorithm 1 only as $G=1$, where the selection step selects nothing — and the proof asks for $G>1$. The premise $n_j\le qj$ of step (a)
 # of $T_2$ holds for Algorithm 1 with $q=H$ and no smaller $q$ in general.
@@ -896,10 +1025,10 @@ assert abs(u_joint.mean()) < 4 * se_j                      # the joint score: ze
 # %% [markdown]
 # ## Empirical check with the real thinning code
 #
-# The theory's claims, for a dictionary thinned after every episode with $\epsilon_k=\kappa\,k^{-(1+\alpha)}$ and floor
+# The theory's claims, for a dictionary thinned after every episode with $\epsilon_k=\bar k_0\,k^{-(1+\alpha)}$ and floor
 # $\lceil c\,f(k)\rceil$: $|\mathcal{D}_k|$ grows like $f(k)$ (slope $\tfrac{1+\alpha}2$ in $\log k$, plus $\frac1{2\log k}$ from the $\sqrt{\log k}$),
 # and $\mathbb{E}\,\mathrm{KSD}(\mathcal{D}_k)=\mathcal{O}(\sqrt{k\log k}/f(k))=\mathcal{O}(k^{-\alpha/2})$ — an upper bound, so the measured slope should
-# be at most $-\alpha/2$. For comparison: $f(k)$ i.i.d. points would give KSD $\approx\sqrt{\kappa/f(k)}$, slope $-\tfrac{1+\alpha}{4}$.
+# be at most $-\alpha/2$. For comparison: $f(k)$ i.i.d. points would give KSD $\approx\sqrt{\bar k_0/f(k)}$, slope $-\tfrac{1+\alpha}{4}$.
 #
 # The stream: in episode $k$, $H$ fresh points $x_t\sim p$ join the dictionary, $\mathcal{W}\leftarrow\mathcal{D}_{k-1}\cup\{x_t\}$, then
 # `keep = ksd_thin(W, score(W), eps=thinning_budget(k, alpha, kappa), min_size=min(|W|, coreset_floor(k, alpha, c)))`.
@@ -948,7 +1077,7 @@ assert np.isfinite(mixture.score(np.array([[1e3, 1e3]]))).all()
 
 
 # %% [markdown]
-# The stream itself. $\kappa$ is estimated once, from the first episode's points (`budget_scale`), as an agent would:
+# The stream itself. $\bar k_0$ is estimated once, from the first episode's points (`budget_scale`), as an agent would:
 
 # %%
 def thinning_stream(target, K, H, alpha, c=1.0, eps0=None, floor=True, seed=0):
@@ -1086,7 +1215,7 @@ check_nofloor(rows)
 # %%
 for r in rows:
     assert abs(r["size_floor"] - r["size_f"]) < 1e-9, r         # with the floor, the size IS the floor
-    assert r["ksd_floor"] < r["ksd_bound"], r                   # KSD decays at least as fast as the bound says
+    assert r["ksd_floor"] < r["ksd_iid"], r                     # KSD decays faster than f(k) i.i.d. points would
     assert r["ksd_floor"] < r["ksd_nofloor"], r                 # ... and faster than without the floor
     assert r["size_nofloor"] < 0.4 < r["size_theory"], r        # without the floor the size does not follow f(k)
 for name in TARGETS:
@@ -1120,9 +1249,12 @@ for name in TARGETS:
 #   the best subset's KSD, whatever $\alpha$ asks for. Lemma 2's hypothesis $|\mathcal{D}_k|\ge f(k)$ does not follow from the
 #   algorithm; an implementation has to enforce it (`coreset_floor` is there for the agent to do so).
 # * **KSD with the floor decays faster than the bound** $k^{-\alpha/2}$ for every $\alpha$, and faster than $f(k)$ i.i.d. points would
-#   ($-\tfrac{1+\alpha}4$): greedy selection from a pool of fresh points behaves like Stein points or herding. So the bound is not
-#   violated, just loose, most of all at $\alpha=0$ where it predicts no decay. Together with the $T_1$ gap above, the measured
-#   decay is a better guide than Lemma 2 to what the schedule buys.
+#   ($-\tfrac{1+\alpha}4$, asserted): greedy selection from a pool of fresh points behaves like Stein points or herding. The
+#   comparison with the bound's slope $-\alpha/2$ is an illustration only: the bound is an $\mathcal O(\cdot)$ with an unknown
+#   constant, so no measured slope can contradict it (at $\alpha=0$ any decay at all "passes"), and it is not asserted.
+# * **What these runs are not.** The points here are i.i.d. draws from one fixed, known target. In KSRL the target — the model's
+#   posterior — moves every episode, and the new points follow the policy, not the target. So "the schedule behaves better
+#   than its proof" is a statement about this stream, not about the agent; `06_agent` measures the agent.
 # * The Gaussian and the mixture behave alike; nothing measured here depends on the target being Gaussian, consistent with
 #   the paper's claim that mixtures are covered.
 
@@ -1146,8 +1278,8 @@ assert (kept0 / pool0).mean() < 0.4 and (kept0 / pool0).max() < 0.6   # ... and 
 # %% [markdown]
 # ### Sensitivity to $\epsilon_0$
 #
-# How much does the budget's scale matter? One stream per $\epsilon_0\in\{\kappa/100,\kappa,100\kappa\}$ at $\alpha=0.5$ (Gaussian,
-# $\kappa=4$), with and without the floor:
+# How much does the budget's scale matter? One stream per $\epsilon_0\in\{\bar k_0/100,\bar k_0,100\bar k_0\}$ at $\alpha=0.5$ (Gaussian,
+# $\bar k_0=4$), with and without the floor:
 
 # %%
 sens = {}
@@ -1166,18 +1298,22 @@ assert len(sens[0.01][0]) > 5 and sens[100.0][2]["size"][-1] <= 3          # sma
 assert len(sens[1.0][0]) == 0 == len(sens[100.0][0])                       # from kappa up, the floor binds in every episode
 np.testing.assert_array_equal(sens[1.0][1]["size"], sens[100.0][1]["size"])  # ... so kappa and 100 kappa are identical
 np.testing.assert_allclose(sens[1.0][1]["ksd"], sens[100.0][1]["ksd"], rtol=1e-12)
+# the numbers quoted in *The scale eps0* and below: 18 episodes above the floor, the last at k = 26; 38 points at the end;
+# without the floor 14, 12 and 2 points
+assert len(sens[0.01][0]) == 18 and sens[0.01][0].max() + 1 == 26 and sens[1.0][1]["size"][-1] == 38
+assert [sens[sc][2]["size"][-1] for sc in (0.01, 1.0, 100.0)] == [14, 12, 2]
 assert sens[0.01][1]["ksd"][-1] > sens[1.0][1]["ksd"][-1]                  # the binding budget costs KSD at equal size
 n_star = {sc: sens[sc][2]["size"][K_DEF // 2:] for sc in sens}             # no floor, later half
 print("no floor, later-half size range:", {sc: (int(v.min()), int(v.max())) for sc, v in n_star.items()})
 assert n_star[0.01].min() >= 8 and max(n_star[0.01].max(), n_star[1.0].max()) <= 21 and n_star[100.0].max() <= 2
 
 # %% [markdown]
-# The picture. **With the floor**, $\epsilon_0=\kappa$ and $100\kappa$ give identical runs (size = floor in all 50 episodes, final
+# The picture. **With the floor**, $\epsilon_0=\bar k_0$ and $100\bar k_0$ give identical runs (size = floor in all 50 episodes, final
 # 38 points, KSD 0.098): the budget allows thinning down to the floor every time, so its scale no longer matters.
-# $\kappa/100$ is the only scale where the budget binds — the dictionary stays above the floor in 18 episodes, the last at
+# $\bar k_0/100$ is the only scale where the budget binds — the dictionary stays above the floor in 18 episodes, the last at
 # $k=26$ (where $\lceil f(k)\rceil$ passes the size that thinning with almost no slack settles at) — and it ends on the floor too,
-# with a slightly larger KSD (0.112). **Without the floor**, $\kappa/100$ behaves like $\epsilon_k=0$ (final size 14),
-# $\kappa$ ends at 12 points, and $100\kappa$ collapses the dictionary to 1–2 points (KSD 0.962). $\epsilon_0=\kappa$ is the
+# with a slightly larger KSD (0.112). **Without the floor**, $\bar k_0/100$ behaves like $\epsilon_k=0$ (final size 14),
+# $\bar k_0$ ends at 12 points, and $100\bar k_0$ collapses the dictionary to 1–2 points (KSD 0.962). $\epsilon_0=\bar k_0$ is the
 # tested scale that does both jobs: with the floor, the size is the floor the theory assumes; without it, the dictionary
 # does not collapse. It is the default the agent should use (`thinning_budget(k, alpha, eps0=budget_scale(x, score))`).
 
@@ -1201,7 +1337,7 @@ print(f"{len(runs_big)} streams in {time.time() - t0:.0f} s")
 plot_runs(runs_big, K_BIG, H_BIG, SEEDS)
 rows_big = slope_table(runs_big, K_BIG, SEEDS)
 for r in rows_big:
-    assert abs(r["size_floor"] - r["size_f"]) < 0.05 and r["ksd_floor"] < r["ksd_bound"] + 0.05, r
+    assert abs(r["size_floor"] - r["size_f"]) < 0.05 and r["ksd_floor"] < r["ksd_iid"], r
 check_nofloor(rows_big)
 g, m = nofloor_slopes(rows_big, "gaussian"), nofloor_slopes(rows_big, "mixture")
 assert (np.diff(g) < 0).all()                     # three seeds: the Gaussian no-floor slope falls steadily with α
@@ -1211,8 +1347,8 @@ assert max(r["ksd_nofloor"] for r in rows_big) > 0 and max(r["ksd_nofloor"] for 
 # %% [markdown]
 # ## Summary
 #
-# * The budget $\epsilon_k=\log k/f(k)^2$ is the power law $k^{-(1+\alpha)}$. It needs a scale: $\epsilon_0=\kappa=\mathbb{E}\,k_0(x,x)$
-#   (`budget_scale`), with which $\epsilon_k$ pays for about $\log k$ random removals at the floor size (one costs $\kappa/(n(n-1))$;
+# * The budget $\epsilon_k=\log k/f(k)^2$ is the power law $k^{-(1+\alpha)}$. It needs a scale: $\epsilon_0=\bar k_0=\mathbb{E}\,k_0(x,x)$
+#   (`budget_scale`), with which $\epsilon_k$ pays for about $\log k$ random removals at the floor size (one costs $\bar k_0/(n(n-1))$;
 #   a greedy removal usually lowers KSD²).
 # * Theorem 1's chain: Lemma 1 (value error $\le HR_{\max}\,\mathrm{KSD}$), Lemma 2 (a one-episode recursion, unrolled into $T_1+T_2$),
 #   and a sum over episodes bounded by $K^{1-\alpha/2}/(1-\alpha/2)$ (constant 1 in $K$; the paper's 2 is needed only in $T/H$).
@@ -1221,26 +1357,30 @@ assert max(r["ksd_nofloor"] for r in rows_big) > 0 and max(r["ksd_nofloor"] for 
 #   fails in general; the two lemmas' KSDs are different quantities; the conditional score is not the joint score (KSD² ≈ 0.09
 #   instead of ≈ 0); $\mathbb{E}[\Delta^I_k]=0$ and the factor $d$ rest on unproved steps; Lemma 2 analyses another algorithm.
 #   At the paper's scales the bound is vacuous anyway (pusher, $\alpha=\tfrac12$: about 1,900 $R_{\max}$ per step, against 2).
-# * Run through `ksd_thin`, the schedule behaves better than its proof: with the floor the size *is* the floor and KSD decays
-#   faster than both the bound and i.i.d. points of the same number; without the floor the size does not follow $f(k)$.
+# * Run through `ksd_thin` on i.i.d. points from a fixed target, the schedule behaves better than its proof: with the floor the
+#   size *is* the floor and KSD decays faster than i.i.d. points of the same number; without the floor the size does not follow
+#   $f(k)$. KSRL's target moves and its points follow the policy, so this says nothing yet about the agent.
+# * The trade-off: the regret's and the dictionary's $T$-exponents add to $\frac32$ for every $\alpha$.
 #
 # ## Exercises
 #
-# 1. How many random removals does $\epsilon_k$ (with $\epsilon_0=\kappa$) pay for at $k=1000$, $\alpha=\tfrac12$, for a dictionary at the
+# 1. How many random removals does $\epsilon_k$ (with $\epsilon_0=\bar k_0$) pay for at $k=5000$, $\alpha=\tfrac14$, for a dictionary at the
 #    floor size $n=\lceil f(k)\rceil$? Compare with $\log k$.
 # 2. The reacher has $d_s=17$, $d_a=7$, $H=150$. At $\alpha=1$, from which $T$ on is the order $dH^{3/2}T^{1/2}$ below the trivial
 #    bound $2T$ (both per unit $R_{\max}$)?
 # 3. Repeat check (b) of *Where the proof breaks* for $s'|s\sim N(2s,1)$: write down the joint and the conditional score of
 #    $h=(s,s')$ and show that only the joint one gives a U-statistic KSD² with mean 0.
 #
-# Answers (the hidden cells below assert them): 1. $\epsilon_k\,n(n-1)/\kappa\approx6.91=\log 1000$. 2. $T>(dH^{3/2}/2)^2\approx1.4\cdot10^9$
-# steps ($d=41$). 3. Joint $\big(-s+2(s'-2s),\,-(s'-2s)\big)$, conditional $\big(2(s'-2s),\,-(s'-2s)\big)$; the first coordinates differ by
-# $\nabla_s\log p(s)=-s$.
+# The hidden cell below checks the answers.
 
 # %%
 #| hide
-m = coreset_floor(1000, 0.5)
-assert abs(thinning_budget(1000, 0.5, eps0=4.0) * m * (m - 1) / 4.0 - math.log(1000)) < 0.05            # exercise 1
+# exercise 1: n = 599 points; eps_k n(n-1) / k0bar = 8.52 removals, and log 5000 = 8.52
+m = coreset_floor(5000, 0.25)
+assert m == 599 and abs(thinning_budget(5000, 0.25, eps0=4.0) * m * (m - 1) / 4.0 - 8.52) < 0.01
+assert abs(math.log(5000) - 8.52) < 0.01
+# exercise 2: d = 2·17 + 7 = 41; the order is below 2T from T = (d H^{3/2} / 2)² ≈ 1.4e9 steps
+# exercise 3: joint score (-s + 2(s' - 2s), -(s' - 2s)), conditional (2(s' - 2s), -(s' - 2s)); they differ by -s
 d_r, H_r = 2 * 17 + 7, 150
 T_star = (d_r * H_r ** 1.5 / 2) ** 2
 assert 1.3e9 < T_star < 1.5e9 and d_r * H_r ** 1.5 * math.sqrt(1.01 * T_star) < 2 * 1.01 * T_star   # exercise 2

@@ -18,8 +18,10 @@ from ksrl.agent import ALGOS, default_config, nest, read_metrics
 from ksrl.envs import ENVS
 
 # %%
-import tempfile, textwrap
-import pytest
+import socket, tempfile, textwrap
+import pytest, torch
+from ksrl.core import stein_thin, thin_kernel_matrix
+from ksrl.stein import IMQ, stein_kernel_matrix
 
 
 # %% [markdown]
@@ -758,13 +760,11 @@ print(format_plan(plan, _fail_spec.parent / "runs"))
 # %%
 with pytest.raises(RayStartError, match="Ray did not start \\(a local Ray\\): ValueError"):
     start_ray(workers=1, object_store_memory=10 ** 15)
-import socket
 with socket.socket() as _s:                               # a port that nothing listens on
     _s.bind(("127.0.0.1", 0))
     _free = _s.getsockname()[1]
 with pytest.raises(RayStartError, match="nothing answers there"): start_ray(address=f"127.0.0.1:{_free}")
-import ray
-assert not ray.is_initialized()
+assert not sys.modules["ray"].is_initialized()
 _other = _two.parent / "runs" / "cartpole" / "ksrl" / "s0" / "config.json"
 _saved = json.loads(_other.read_text())
 _other.write_text(json.dumps({**_saved, "config": {**_saved["config"], "thin": {**_saved["config"]["thin"], "floor_c": 0.7}}}))
@@ -1153,10 +1153,6 @@ def keep_indices(K, m: int, rule: str, seed: int = 0) -> np.ndarray:
 # first repeat; and every Stein rule reaches a lower KSD than random subsets of the same size.
 
 # %%
-import torch
-from ksrl.core import stein_thin, thin_kernel_matrix
-from ksrl.stein import IMQ, stein_kernel_matrix
-
 def chain(n, rho=0.9, seed=0):
     r = np.random.default_rng(seed)
     x = np.empty((n, 2))
