@@ -144,8 +144,9 @@ def stein_kernel_autograd(k, x, y, sx, sy):
 #
 # **Check: the supremum is attained and is the KSD.** For an empirical $q$ on $n$ points, $f^\star=\frac1Z\sum_i\xi(x_i)$
 # with $Z=\sqrt{\sum_{ij}k_0(x_i,x_j)}$ is an explicit function; evaluate $\mathcal A_pf^\star$ at the points *by autograd* (no $k_0$
-# involved) and average: it must equal $\sqrt{\sum_{ij}k_0}/n$, while random $f$ of unit RKHS norm
-# ($f_l=\sum_m C_{ml}k(z_m,\cdot)$, $\lVert f\rVert^2=\sum_l C_{:l}^\top K_zC_{:l}$) must stay below it. This check appears after the closed form below
+# involved) and average: it must equal $\sqrt{\sum_{ij}k_0}/n$. Random $f$ of unit RKHS norm
+# ($f_l=\sum_m C_{ml}k(z_m,\cdot)$, $\lVert f\rVert^2=\sum_l C_{:l}^\top K_zC_{:l}$) stay below it — an illustration only: Cauchy–Schwarz
+# guarantees it, so no code could fail it. This check appears after the closed form below
 # (it needs `stein_kernel`).
 
 # %% [markdown]
@@ -170,7 +171,10 @@ def stein_kernel_autograd(k, x, y, sx, sy):
 # $$\begin{aligned}k_0^{\rm IMQ} = {}&(c^2+q)^\beta s_x^\top s_y + \frac{2\beta(c^2+q)^{\beta-1}}{\ell^2}(s_y-s_x)^\top u\\ &- \frac{2\beta d}{\ell^2}(c^2+q)^{\beta-1} - \frac{4\beta(\beta-1)q}{\ell^2}(c^2+q)^{\beta-2}.\end{aligned}$$
 #
 #   Default $c=1,\beta=-\tfrac12$: Gorham & Mackey (2017) show that KSDs with a Gaussian kernel fail to detect
-#   non-convergence for $d\ge3$, while IMQ with $-1<\beta<0$ does detect it.
+#   non-convergence for $d\ge3$, while IMQ with $-1<\beta<0$ does detect it — for targets whose score is Lipschitz and which
+#   are *distantly dissipative* ($\langle s_p(x)-s_p(y),x-y\rangle\le-\kappa_0\lVert x-y\rVert^2$ once $\lVert x-y\rVert$ is large; e.g.
+#   targets strongly log-concave outside a ball, and Gaussian mixtures with a common covariance). For other targets the
+#   result says nothing.
 # * **RBF** $k=e^{-q/2}$: $\varphi'=-\tfrac12 e^{-q/2}$, $\varphi''=\tfrac14e^{-q/2}$, so
 #
 # $$k_0^{\rm RBF} = e^{-q/2}\Big(s_x^\top s_y + \frac{(s_x-s_y)^\top u}{\ell^2} + \frac{d-q}{\ell^2}\Big).$$
@@ -342,8 +346,9 @@ for _ in range(300):                  # random unit-norm f_l = Σ_m C_ml k(z_m, 
     C = C / torch.sqrt(sum(C[:, l] @ Kz @ C[:, l] for l in range(2)))
     f = lambda x, C=C: kern(Z_[:, None], x[None]).T @ C
     best_random = max(best_random, stein_operator(f, Xq, lambda x: -x).mean().item())
-print(f"KSD_V = sqrt(Σ k0)/n = {ksd_v:.6f};  E_q[A_p f*] by autograd = {attained:.6f};  best of 300 random unit f: {best_random:.6f}")
-assert abs(attained - ksd_v) < 1e-10 * ksd_v and best_random < ksd_v
+print(f"KSD_V = sqrt(Σ k0)/n = {ksd_v:.6f};  E_q[A_p f*] by autograd = {attained:.6f}")
+print(f"illustration: the best of 300 random unit f reaches {best_random:.6f}, {best_random / ksd_v:.0%} of the supremum")
+assert abs(attained - ksd_v) < 1e-10 * ksd_v         # the check: f* attains the KSD (autograd, no k0 involved)
 
 
 # %% [markdown]
@@ -388,7 +393,7 @@ assert abs(true_vals.mean()) < 4 * se and abs(paper_vals.mean()) > 10 * se
 # **Centre first.** The expansion $\lVert x\rVert^2+\lVert y\rVert^2-2x^\top y$ subtracts large numbers when the points sit far from
 # the origin: at a common shift of $10^8$ in float64 the squared norms are $\approx10^{16}$ and their difference keeps no digits of a
 # unit-scale $\lVert x-y\rVert^2$. Every term of $k_0$ depends on $x$ and $y$ only through differences and the scores (the cross term
-# above is $(s_j-s_i)^\top(x_i-y_j)$), so subtracting one common centre $c$ from both sets changes nothing mathematically and
+# above is $(s_j-s_i)^\top(x_i-y_j)$), so subtracting one common centre $\bar x$ from both sets changes nothing mathematically and
 # removes the cancellation. The centre is the mean of $X$ (the first argument), used for $Y$ too.
 #
 # Inputs are checked once here and reused by every public function of the package. Numpy layouts that numpy users have —
@@ -462,6 +467,28 @@ def _plain_block(kernel, x, s, y, sy):
 
 
 # %% [markdown]
+# ### Check: the plain block = the double loop
+#
+# Before anything is made fast: the plain block (centred at the mean of the first set) against `stein_kernel` evaluated pair by
+# pair in a Python double loop, on fresh random inputs, rectangular blocks, three kernel settings:
+
+# %%
+def plain_matrix(kern, x, s, y, sy):
+    "The plain block for (x, s) against (y, sy), both centred at the mean of x."
+    centre = x.mean(0)
+    return _plain_block(kern, x - centre, s, y - centre, sy)
+
+def double_loop(kern, X, S, Y, SY):
+    return np.array([[stein_kernel(kern, X[i], Y[j], S[i], SY[j]).item() for j in range(len(Y))] for i in range(len(X))])
+
+rng_p = np.random.default_rng(0)
+for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), RBF(lengthscale=0.8)):
+    for n, m, d in ((7, 7, 1), (9, 5, 3), (12, 12, 8)):
+        X, S, Y, SY = (torch.from_numpy(rng_p.normal(size=(k, d)) + 2.0) for k in (n, n, m, m))
+        np.testing.assert_allclose(plain_matrix(kern, X, S, Y, SY).numpy(), double_loop(kern, X, S, Y, SY), rtol=1e-10, atol=1e-12)
+print("plain block = double loop on 9 random problems")
+
+# %% [markdown]
 # ### The fast build: constants folded into the products, a few in-place passes
 #
 # The plain block writes five $n\times m$ temporaries and makes about a dozen elementwise passes; at $n=10{,}000$ each pass moves
@@ -498,8 +525,8 @@ def _plain_block(kernel, x, s, y, sy):
 # three running sums of the panel in L1 cache, four coordinates per pass. Then the combine (the IMQ bracket of the fast
 # build above, or the RBF line) writes the panel's entries of row $i$ and adds them to the row sum in float64. The squared
 # distance is summed from the differences $u=x_i-y_j$, so it has no cancellation at all, even before centring.
-# RBF needs $e^{h}$ for every entry; a library `exp` is a scalar call per entry, so the pass uses its own: $e^h=2^k\,p(r)$ with
-# $k=\mathrm{round}(h/\ln2)$, $r=h-k\ln2$ and $p$ the Taylor polynomial (degree 13 in float64, 7 in float32; checked below
+# RBF needs $e^{h}$ for every entry; a library `exp` is a scalar call per entry, so the pass uses its own: $e^h=2^j\,P(\delta)$ with
+# $j=\mathrm{round}(h/\ln2)$, $\delta=h-j\ln2$ and $P$ the Taylor polynomial (degree 13 in float64, 7 in float32; checked below
 # against `numpy.exp` to about one ulp). Without numba (or with `KSRL_NUMBA=0`, or on a GPU) the three products and the torch
 # passes above run instead. Both are checked against the plain block below.
 
@@ -929,9 +956,10 @@ def standardize_pair(x: torch.Tensor, score: torch.Tensor, ref: torch.Tensor):
 
 
 # %% [markdown]
-# ### Check: vectorised matrix = the plain double loop
+# ### Check: the fast build = the double loop
 #
-# Fresh random inputs, rectangular blocks, tiny blocks (to exercise the blocking), numpy and torch inputs:
+# The exported build (fast path) against the same double loop: fresh random inputs, rectangular blocks, tiny blocks (to
+# exercise the blocking), numpy and torch inputs:
 
 # %%
 def check_matrix(seed=0):
@@ -941,13 +969,12 @@ def check_matrix(seed=0):
             x, s = rng.normal(size=(n, d)), rng.normal(size=(n, d))
             y, sy = rng.normal(size=(m, d)), rng.normal(size=(m, d))
             X, S, Y, SY = map(torch.from_numpy, (x, s, y, sy))
-            loop = np.array([[stein_kernel(kern, X[i], Y[j], S[i], SY[j]).item() for j in range(m)] for i in range(n)])
+            loop = double_loop(kern, X, S, Y, SY)
             fast = stein_kernel_matrix(x, s, kern, y, sy, block_bytes=1)  # one row per block
             np.testing.assert_allclose(fast, loop, rtol=1e-10, atol=1e-12)
             np.testing.assert_allclose(stein_kernel_matrix(X, S, kern, Y, SY).numpy(), loop, rtol=1e-10, atol=1e-12)
     return "ok"
 check_matrix()
-
 
 # %% [markdown]
 # ### Check: fast = plain, shifts change nothing, gradients are right
@@ -956,10 +983,6 @@ check_matrix()
 # rectangular blocks, one-row blocks, float32 against float64:
 
 # %%
-def plain_matrix(kern, x, s, y, sy):
-    c = x.mean(0)
-    return _plain_block(kern, x - c, s, y - c, sy)
-
 gf = np.random.default_rng(5)
 for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), IMQ(beta=-0.9, lengthscale=0.3), RBF(), RBF(lengthscale=2.5)):
     for n, m, d in ((40, 30, 4), (7, 50, 1), (33, 33, 9)):
@@ -1286,7 +1309,7 @@ assert lit.mean() > 5 * lit.std(ddof=1) / 40 ** .5
 # * Stein's identity $\mathbb E_p[s_p^\top f+\nabla\cdot f]=0$ is a product rule and a divergence theorem; it needs $p f\to0$ at infinity and only the *score* of $p$.
 # * Taking test functions in the unit ball of an RKHS turns the worst-case Stein expectation into a norm:
 #   $\mathrm{KSD}^2(q,p)=\mathbb E_{x,y\sim q}k_0(x,y)$ with $k_0(x,y)=\langle\xi(x),\xi(y)\rangle$ — checked above: the maximiser
-#   $f^\star$ attains $\sqrt{\sum k_0}/n$, random unit-norm $f$ stay below.
+#   $f^\star$ attains $\sqrt{\sum k_0}/n$ (evaluated by autograd, without $k_0$).
 # * For a radial base kernel, $k_0$ has one closed form (boxed) needing $\varphi,\varphi',\varphi''$; it matches autograd of the
 #   definition to $10^{-10}$. The paper's typeset $k_0$ has two typos, and the literal version breaks $\mathbb E_pk_0=0$.
 # * The $n\times m$ matrix is three matrix products and the boxed formula; the fast build does both in one compiled pass
@@ -1297,8 +1320,9 @@ assert lit.mean() > 5 * lit.std(ddof=1) / 40 ** .5
 # ## Exercises
 #
 # 1. For $p=N(m,\sigma^2)$ in one dimension and IMQ ($c=1,\beta=-\tfrac12,\ell=1$), what is $k_0(x,x)$? (Answer hidden below, checked.)
-# 2. Redo the exact value of $\mathbb E_q[\mathcal A_pf]$ for $f=\sin$, $p=N(0,I_d)$, $q=N(\mu\mathbf 1,I_d)$ as a function of $\mu$ and $d$.
-#    For which $\mu$ does this test function fail to tell $q$ from $p$? (It vanishes at $\mu=k\pi$ — one test function is not enough, which is why the KSD takes a supremum.)
+# 2. Repeat the exact computation of *Stein's identity* with $f=\cos$ coordinate-wise: what is $\mathbb E_q[\mathcal A_pf]$ for
+#    $p=N(0,I_d)$, $q=N(\mu\mathbf 1,I_d)$, as a function of $\mu$ and $d$? What is the smallest $\mu>0$ at which this test function
+#    cannot tell $q$ from $p$? (Hint: $\mathbb E[z\,g(z)]=\mathbb E[g'(z)]$ for $z\sim N(0,1)$.) Why does this make the KSD take a supremum?
 # 3. In the last check, replace the mixture for $u$ by $u\sim\mathrm{Uniform}(-2,2)$ with the same $y\mid u$. Without running it:
 #    what is the mean of the conditional U-statistic, and why does the argument not care how $u$ is distributed? (Checked below.)
 
@@ -1309,10 +1333,13 @@ m_, sig_ = 0.7, 1.8
 xx = torch.linspace(-3, 3, 13, dtype=torch.float64)[:, None]
 torch.testing.assert_close(stein_kernel(IMQ(), xx, xx, -(xx - m_) / sig_ ** 2, -(xx - m_) / sig_ ** 2)[:, None],
                            ((xx - m_) / sig_ ** 2) ** 2 + 1)
-# Exercise 2: E_q[A_p f] = -d μ e^{-1/2} sin μ, zero at μ = π
-for mu_, d_ in ((2.0, 2), (math.pi, 3)):
-    v = stein_operator_sin(torch.randn(400_000, d_, generator=torch.Generator().manual_seed(9), dtype=torch.float64) + mu_)
-    assert abs(v.mean().item() + d_ * mu_ * math.exp(-0.5) * math.sin(mu_)) < 4 * v.std().item() / 400_000 ** 0.5
+# Exercise 2: A_p cos = Σ_l (-x_l cos x_l - sin x_l); E_q = -d μ e^{-1/2} cos μ, first zero at μ = π/2 (not π)
+def answer_cos(mu, d): return -d * mu * math.exp(-0.5) * math.cos(mu)
+for mu_, d_ in ((1.0, 2), (2.5, 3), (math.pi / 2, 3), (math.pi, 2)):
+    xq_ = torch.randn(400_000, d_, generator=torch.Generator().manual_seed(9), dtype=torch.float64) + mu_
+    v = (-xq_ * torch.cos(xq_) - torch.sin(xq_)).sum(1)
+    assert abs(v.mean().item() - answer_cos(mu_, d_)) < 4 * v.std().item() / 400_000 ** 0.5
+assert abs(answer_cos(math.pi / 2, 3)) < 1e-12 and abs(answer_cos(math.pi, 2)) > 1
 # Exercise 3: the conditional U-statistic has mean zero for u ~ Uniform(-2, 2) too
 r3, c3 = np.random.default_rng(4), []
 for _ in range(30):
