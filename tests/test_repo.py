@@ -1,5 +1,5 @@
 "Repository-level checks: notebook twins, README, package layout."
-import subprocess, sys
+import re, subprocess, sys
 from pathlib import Path
 import jupytext, pytest
 
@@ -49,3 +49,31 @@ def test_saved_outputs_carry_no_local_paths_or_progress_bars(nb_path):
     hits = [(i, bad.search(json.dumps(o)).group(0)) for i, c in enumerate(json.loads(nb_path.read_text())["cells"])
             for o in c.get("outputs", []) if bad.search(json.dumps(o))]
     assert not hits, f"{nb_path.name}: outputs of cells {hits} (rerun with progress bars off and warnings handled)"
+
+CHAPTERS = sorted(p for p in NBS if p.name[:2] in {f"{i:02d}" for i in range(7)})    # 00_stein … 06_agent
+# what a reader of the docs does not have: tracker numbers, internal scripts' items, the project's own notes
+UNREADABLE = re.compile(r"\bissues?\s*#?\d+|\bthe [\w-]+ issue\b|\b[\w-]+\.sh item|\bdesign notes\b|\bDESIGN\.md\b|"
+                        r"\binternal notes\b", re.IGNORECASE)
+
+def chapter_problems(nb_path):
+    "Missing '## Summary' / '## Exercises' headings, and (cell, line) of every citation a reader cannot follow."
+    nb = jupytext.read(nb_path)
+    heads = {line.strip() for c in nb.cells if c.cell_type == "markdown" for line in c.source.splitlines()}
+    missing = [h for h in ("## Summary", "## Exercises") if h not in heads]
+    cites = [f"cell {i}: {line.strip()[:120]}" for i, c in enumerate(nb.cells) for line in c.source.splitlines()
+             if UNREADABLE.search(line)]
+    return missing, cites
+
+@pytest.mark.parametrize("nb_path", CHAPTERS, ids=lambda p: p.name)
+def test_chapter_has_summary_exercises_and_no_unreadable_citations(nb_path):
+    missing, cites = chapter_problems(nb_path)
+    assert not missing, f"{nb_path.name} has no {' or '.join(missing)} section"
+    assert not cites, f"{nb_path.name} cites what a reader does not have:\n  " + "\n  ".join(cites)
+
+def test_the_chapter_check_catches_what_it_should(tmp_path):
+    "The check itself can fail: a chapter without exercises and with an issue number is caught."
+    bad = tmp_path / "00_bad.py"
+    bad.write_text("# %% [markdown]\n# # Title\n#\n# ## Summary\n#\n# As fixed in issue 11 (see the design notes).\n")
+    missing, cites = chapter_problems(bad)
+    assert missing == ["## Exercises"] and len(cites) == 1
+    assert not UNREADABLE.search("the issue is that the proof fails") and not UNREADABLE.search("by design")
