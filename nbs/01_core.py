@@ -81,7 +81,7 @@ show_doc(ksd)
 # %% [markdown]
 # ### Known values
 #
-# **Diagonal.** For $p=N(0,I_d)$ ($s_p(x)=-x$) and IMQ with $c=1,\beta=-\frac12,\ell=1$: at $x=y$, $q=0$, $\varphi=1$, $\varphi'=-\frac12$, so
+# **Diagonal.** For $p=N(0,I_d)$ ($s_p(x)=-x$) and IMQ with $c=1,\beta=-\frac12,\ell=1$: at $x=y$ the radial variable $\lVert x-y\rVert^2/\ell^2$ is 0, $\varphi=1$, $\varphi'=-\frac12$, so
 # the boxed formula of `00_stein` gives $k_0(x,x)=\lVert x\rVert^2 + d$. Hence $\mathbb{E}_p[k_0(x,x)]=2d$, and since
 # $\mathbb{E}[k_0(x,y)]=0$ for independent $x,y\sim p$, $\mathbb{E}[\mathrm{KSD}_V^2]=\frac{1}{n^2}\cdot n\cdot 2d = 2d/n$.
 
@@ -705,7 +705,7 @@ thinned = {m: ksd(clean[k], -clean[k] @ P) for m in ms for k in [ksd_thin(clean,
 axes[3].fill_between(ms, [np.quantile(iid[m], 0.1) for m in ms], [np.quantile(iid[m], 0.9) for m in ms], color="C7", alpha=0.3,
                      label="m i.i.d. points: 10–90%")
 axes[3].plot(ms, [np.median(iid[m]) for m in ms], "C7", label="m i.i.d. points: median")
-axes[3].plot(ms, np.sqrt(kappa / np.array(ms)), "k:", label=r"$\sqrt{\kappa/m}$, $\kappa=\mathbb{E}_p k_0(x,x)$")
+axes[3].plot(ms, np.sqrt(kappa / np.array(ms)), "k:", label=r"$\sqrt{\bar{k}_0/m}$, $\bar{k}_0=\mathbb{E}_p k_0(x,x)$")
 axes[3].plot(ms[:-1], [thinned[m] for m in ms[:-1]], "C0o-", label="the clean sample (400) thinned to m")
 axes[3].plot([400], [res["sample from p"][0]], "C0x", ms=9, label="the clean sample itself")
 axes[3].set(xscale="log", yscale="log", xlabel="points m", ylabel="KSD", title="thinning vs i.i.d. at equal size")
@@ -722,7 +722,7 @@ for m in ms[:-1]: assert thinned[m] < np.quantile(iid[m], 0.1)      # greedy rem
 # **What the panels show.** The outliers have a large $k_0(x,x)$ and are the first to go, so the contaminated set's KSD
 # drops sharply (middle: 1.909 → 0.056). But the clean panel ends just as low (0.301 → 0.065) — so removing outliers is not the main effect. The
 # fourth panel says what is: a set of $m$ points *chosen* by greedy removal has a far smaller KSD than $m$ i.i.d. points
-# from $p$ itself (whose KSD follows $\sqrt{\kappa/m}$), at every $m$. The selection cancels the sample's fluctuations:
+# from $p$ itself (whose KSD follows $\sqrt{\bar k_0/m}$), at every $m$. The selection cancels the sample's fluctuations:
 # like kernel herding (which *adds* points greedily), greedy removal keeps points whose errors cancel; an i.i.d. sample cannot. Note also that seed 7's clean sample is an atypical draw: its KSD is
 # larger than most i.i.d. samples of 400 (printed above). (Without the floor the contaminated sample would be thinned to a
 # handful of points: its reference $\rho^2$ is so large that almost any subset stays within the budget — the budget is relative
@@ -852,7 +852,7 @@ assert abs(ksd_of["Compress++ (g=1)"] / ksd_of["ksd_thin (floor m)"] - 1) < 0.1 
 # %% [markdown]
 # ## Summary
 #
-# * $\mathrm{KSD}^2$ of a point set is the double sum of $k_0$ over $n^2$ (V-statistic, $\ge0$, biased up by $\approx\kappa/n$); the
+# * $\mathrm{KSD}^2$ of a point set is the double sum of $k_0$ over $n^2$ (V-statistic, $\ge0$, biased up by $(\mathbb E k_0(x,x)-\mathrm{KSD}^2)/n$); the
 #   U-statistic drops the diagonal and is unbiased for the population $\mathbb E_{q\otimes q}k_0$. Checked: $2d/n$, the mean-shift
 #   closed form, and `stein-thinning`'s matrix and KSD to $10^{-10}$.
 # * KSD thinning (Algorithm 2) removes the least influential point while the KSD² stays under $\rho^2+\epsilon$. With the row sums

@@ -1390,12 +1390,12 @@ for r1, r2 in zip(bench, bench2):
 #
 # 1. Cart-pole without noise, released at rest from $\theta=0.05$ rad with $x=\dot x=0$, no force. At which step (counting from 0)
 #    does the step reward first become 0?
-# 2. What is the expected control cost per step of the reacher and of the pusher under uniform random actions within the bounds?
+# 2. What is the expected control cost per step of the reacher and of the pusher under uniform random actions within *half*
+#    the bounds (each coordinate uniform on $[\frac12\text{low},\frac12\text{high}]$)?
 # 3. The planner calls `reacher_reward` with `s` of shape `(500, 30, 17)`, `a` of shape `(500, 30, 7)` and `s_next` of shape
 #    `(500, 30, 17)`. What shape comes back? And with `a` of shape `(7,)` (one action for every state)?
 #
-# Answers (asserted by the hidden cell below): 1. step 27 (the pole passes 12°; the cart has barely moved). 2. $0.01\cdot7\cdot20^2/3=9.33$
-# and $0.1\cdot7\cdot2^2/3=0.933$. 3. `(500, 30)` both times: leading axes broadcast.
+# The hidden cell below checks the answers.
 
 # %%
 #| hide
@@ -1403,8 +1403,9 @@ env = CartPoleEnv(noise_std=0.0); env.reset(seed=0); env.state = np.array([0.0, 
 first = next(t for t in range(200) if env.step(np.zeros(1))[1] == 0.0)
 assert first == 27 and abs(env.state[2]) > CartPoleEnv.theta_threshold and abs(env.state[0]) < 0.1   # exercise 1
 rng = np.random.default_rng(0)
-for name, answer in (("reacher", 9.33), ("pusher", 0.933)):                                        # exercise 2
-    t = ENVS[name]; a = rng.uniform(t.action_low, t.action_high, (200_000, t.act_dim)); z = np.zeros((len(a), t.obs_dim))
+# exercise 2: 0.01 · 7 · 10²/3 = 2.33 (reacher) and 0.1 · 7 · 1²/3 = 0.233 (pusher); on the full bounds it would be 4 times that
+for name, answer in (("reacher", 2.33), ("pusher", 0.233)):
+    t = ENVS[name]; a = rng.uniform(t.action_low / 2, t.action_high / 2, (200_000, t.act_dim)); z = np.zeros((len(a), t.obs_dim))
     c = control_cost(name, z, a, z)
     assert abs(c.mean() - answer) < 4 * c.std() / np.sqrt(len(c)) + 0.005 * answer, (name, c.mean())
 g = torch.Generator().manual_seed(0)
