@@ -787,8 +787,8 @@ assert per_removal_us < 200      # a numpy step of a few µs, not a millisecond:
 
 # %% [markdown]
 # At this small size the ratio can exceed the $1.2\times$ target, and that is expected: the build is $O(n^2d)$, but the removal
-# loop (numpy on the CPU: an `argmax`, the tie test and two row updates) pays a fixed cost per removal, about 15 µs on the
-# machine that saved these outputs (printed above), about $n/2$ times, which the build does not amortise until $n$ is large.
+# loop (numpy on the CPU: an `argmax`, the tie test and two row updates) pays a fixed cost per removal, 12–15 µs in three runs on
+# this machine (printed above), about $n/2$ times, which the build does not amortise until $n$ is large.
 # The target is for $n=10{,}000$ and is measured by `python -m ksrl.bench core`.
 
 # %% [markdown]
