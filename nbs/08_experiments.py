@@ -1192,3 +1192,19 @@ for bad, match in [((Kc, 0, "random"), "`m`"), ((Kc, 601, "random"), "`m`"), ((K
 # the 256 evenly spaced candidates (the largest power of four), and its last step goes from $2^g\sqrt{n'} = 128$ to 66 points,
 # which kernel thinning cannot halve to, so it is even spacing. Compress++ is built for $m \approx \sqrt n$; at KSRL's sizes
 # it is mostly a spaced subsample, and that is the rule the experiments test under its name.
+
+# %% [markdown]
+# ## The package's specs
+#
+# Every experiment of this package is a spec in `specs/`: the runs of the agent chapter (each file names the question it
+# asks in its comments, and its folders are those of the committed runs under `results/agents/`), and the grids still to run.
+# Their state now, as `ksrl sweep SPEC --dry-run` reports it (run from the repository's root):
+
+# %%
+SPEC_DIR, REPO = Path("../specs"), Path("..")
+for p in sorted(SPEC_DIR.glob("*.toml")):
+    spec, jobs = load_spec(p, base=REPO)
+    plan = plan_sweep(jobs)
+    counts = {s: sum(r["state"] == s for r in plan) for s in ("finished", "partial", "new")}
+    print(f"{p.name:24} {len(jobs):3} jobs: {counts['finished']:3} finished, {counts['partial']:2} partial, {counts['new']:3} new   root {spec['root']}")
+    assert not any(r["differs"] for r in plan), p.name
