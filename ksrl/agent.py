@@ -578,7 +578,9 @@ def metrics_text(rows) -> str:
     "metrics.csv's text for `rows` (the columns of their own definitions: `METRICS`, or `OLD_METRICS` for older runs)."
     import io
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=METRICS if not rows or "ksd_kept" in rows[0] else OLD_METRICS, lineterminator="\r\n")
+    have = list(rows[0]) if rows else METRICS      # the rows' own columns, in METRICS order: a column added later is not invented
+    fields = [k for k in METRICS if k in have] + [k for k in have if k not in METRICS] if "ksd_kept" in have or not rows else OLD_METRICS
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n")
     w.writeheader(); w.writerows(rows)
     return buf.getvalue()
 

@@ -314,3 +314,14 @@ def test_planner_setting_chooses_the_planner_and_counts_its_evaluations(planner)
 def test_unknown_planner_is_refused():
     with pytest.raises(ValueError, match="`planner` must be one of"): default_config(planner="mppi")
     with pytest.raises(ValueError, match="`icem.horizon` must be at most"): default_config(icem=dict(horizon=500))
+
+def test_resuming_a_finished_run_never_rewrites_it_with_columns_it_did_not_have(tmp_path):
+    train("cartpole", "ksrl", episodes=1, out=tmp_path, progress=False, **TINY)
+    d = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    for r in d["rows"]: r.pop("evaluations")                     # a run made before the column existed
+    torch.save(d, tmp_path / "checkpoint.pt")
+    from ksrl.agent import metrics_text
+    (tmp_path / "metrics.csv").write_text(metrics_text(d["rows"]))
+    before = (tmp_path / "metrics.csv").read_bytes()
+    train("cartpole", "ksrl", episodes=1, out=tmp_path, resume=True, progress=False, **TINY)
+    assert (tmp_path / "metrics.csv").read_bytes() == before and b"evaluations" not in before
