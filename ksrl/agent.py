@@ -18,10 +18,10 @@ from .models import ModelConfig, DynamicsModel, RewardModel
 from .planning import CEMConfig, CEM_DEFAULTS, CEMPlanner, ICEMConfig, PLANNERS, make_planner, evaluations_per_step, rollout_return
 
 # %% auto #0
-__all__ = ['ALGOS', 'SCORES', 'EPISODES', 'LAYERS', 'PUBLIC_EPOCHS', 'SCHEDULES', 'OBS_LIMIT', 'METRICS', 'OLD_METRICS',
-           'THRESHOLDS', 'TUNING_SEEDS', 'EVAL_SEEDS', 'LIGHT_CEM', 'RESULTS', 'TARGETS', 'schedule_epochs',
-           'ThinConfig', 'AgentConfig', 'default_config', 'parse_setting', 'nest', 'size_floor', 'k_center',
-           'points_and_scores', 'standardisation', 'stein_matrix', 'thin', 'PSRLAgent', 'EnvironmentError_',
+__all__ = ['ALGOS', 'SCORES', 'DICTIONARY_RULES', 'EPISODES', 'LAYERS', 'PUBLIC_EPOCHS', 'SCHEDULES', 'OBS_LIMIT', 'METRICS',
+           'OLD_METRICS', 'THRESHOLDS', 'TUNING_SEEDS', 'EVAL_SEEDS', 'LIGHT_CEM', 'RESULTS', 'TARGETS',
+           'schedule_epochs', 'ThinConfig', 'AgentConfig', 'default_config', 'parse_setting', 'nest', 'size_floor',
+           'k_center', 'points_and_scores', 'standardisation', 'stein_matrix', 'thin', 'PSRLAgent', 'EnvironmentError_',
            'check_step', 'episode_seed', 'git_commit', 'code_hash', 'code_differs_from_head', 'provenance',
            'read_config', 'read_checkpoint', 'prepare_run_dir', 'metrics_text', 'write_metrics', 'save_run', 'train',
            'read_metrics', 'mean_return', 'first_at', 'paired_difference', 'last_return', 'u_statistic', 'score_bias',
@@ -33,6 +33,9 @@ __all__ = ['ALGOS', 'SCORES', 'EPISODES', 'LAYERS', 'PUBLIC_EPOCHS', 'SCHEDULES'
 # %% ../nbs/06_agent.ipynb #33df7047
 ALGOS = ("mpc-psrl", "ksrl", "random", "fifo", "kcenter")
 SCORES = ("conditional", "joint", "zero_sa")
+# Which points KSRL keeps once KSD thinning has set the size: "ksd_thin" (Algorithm 2 itself) or, at exactly that size
+# on the same Stein kernel matrix, greedy Stein thinning, kernel thinning, Compress++ or a random subset (08_experiments)
+DICTIONARY_RULES = ("ksd_thin", "stein_thin", "kernel_thinning", "compress++", "random")
 EPISODES = {"cartpole": 15, "pendulum": 15, "reacher": 30, "pusher": 200}
 LAYERS = {"cartpole": 2, "pendulum": 2, "reacher": 4, "pusher": 4}
 # Training schedules: "light" (this package's default: 5 epochs, at least 200 Adam steps, per episode, network carried over)
@@ -60,6 +63,7 @@ class ThinConfig:
     lengthscale: float | str = "median"
     net_data: str = "dictionary"  # train the network on the "dictionary" (paper) or on "all" transitions seen
     reward_in_h: bool = False     # learned reward only: add the reward model's scaled residual of r to h (below)
+    rule: str = "ksd_thin"        # which points at KSRL's size (`DICTIONARY_RULES`); the size is always KSD thinning's
     feature_floor: bool = True    # the floor is never below the dynamics model's feature count (hidden + 1): fewer points
                                   # than features leave the posterior at its prior in the directions the data do not pin
 
@@ -68,7 +72,8 @@ class ThinConfig:
         for k in ["floor_c", "eps_scale"]:
             v = getattr(self, k)
             if not (_is_real(v) and math.isfinite(v) and v > 0): raise ValueError(f"`{k}` must be a positive number, got {v!r}")
-        for k, allowed in [("floor_unit", ("transitions", "episodes")), ("score", SCORES), ("net_data", ("dictionary", "all"))]:
+        for k, allowed in [("floor_unit", ("transitions", "episodes")), ("score", SCORES), ("net_data", ("dictionary", "all")),
+                           ("rule", DICTIONARY_RULES)]:
             if getattr(self, k) not in allowed: raise ValueError(f"`{k}` must be one of {allowed}, got {getattr(self, k)!r}")
         for k in ["reward_in_h", "feature_floor"]:
             if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
@@ -256,8 +261,9 @@ def stein_matrix(H, score, d_next: int, tc: ThinConfig, scale=None, lengthscale=
         return conditional_stein_kernel_matrix(Hs, score * scale[dims], dims, kern)
     return stein_kernel_matrix(torch.from_numpy(Hs), torch.from_numpy(score * scale), kern)
 
-def thin(model: DynamicsModel, S, A, S2, tc: ThinConfig, k: int, floor: int, reward=None):
-    "KSD-Thinning of the candidates (S, A, S2): (kept positions, KSD of the kept, KSD of all candidates, eps_k)."
+def thin(model: DynamicsModel, S, A, S2, tc: ThinConfig, k: int, floor: int, reward=None, seed: int = 0):
+    """KSD-Thinning of the candidates (S, A, S2): (kept positions, KSD of the kept, KSD of all candidates, eps_k). With
+    `tc.rule` other than "ksd_thin", that rule picks as many points as KSD thinning kept, on the same matrix (`seed`: its draws)."""
     model.fit_posterior_transitions(S, A, S2)                  # φ_{D̃}: the posterior given the candidates
     if reward is not None: reward[0].fit_posterior(np.hstack([S, A, S2]), np.asarray(reward[1]).reshape(-1, 1))
     H, sc = points_and_scores(model, S, A, S2, tc.score, reward)
@@ -265,6 +271,10 @@ def thin(model: DynamicsModel, S, A, S2, tc: ThinConfig, k: int, floor: int, rew
     n = len(K)
     eps = thinning_budget(k, tc.alpha, tc.eps_scale * float(K.diagonal().mean()))
     keep, ksd2 = thin_kernel_matrix(K, eps, min_size=min(floor, n))
+    if tc.rule != "ksd_thin":
+        from ksrl.experiments import keep_indices     # the other rules live with the experiments (goodpoints)
+        keep = keep_indices(K.numpy(), len(keep), tc.rule, seed)
+        ksd2 = float(K[keep][:, keep].sum()) / len(keep) ** 2
     return keep, math.sqrt(max(ksd2, 0.0)), math.sqrt(max(K.sum().item(), 0.0)) / n, eps
 
 # %% ../nbs/06_agent.ipynb #97c0e3a9
@@ -351,8 +361,9 @@ class PSRLAgent:
         D = self.data
         if cfg.algo == "kcenter": return cand[k_center(np.hstack([D["S"][cand], D["A"][cand]]), min(floor, len(cand)))], info
         reward = (self.reward_model, self.reward_signal(cand)) if cfg.thin.reward_in_h else None
+        seed = int(self.rng.integers(2 ** 31)) if cfg.thin.rule != "ksd_thin" else 0   # drawn only then: default runs unchanged
         keep, info["ksd_kept"], info["ksd_candidates"], info["eps"] = thin(self.model, D["S"][cand], D["A"][cand], D["S2"][cand],
-                                                                           cfg.thin, k + 1, floor, reward)
+                                                                           cfg.thin, k + 1, floor, reward, seed)
         return cand[keep], info
 
     def fit(self):

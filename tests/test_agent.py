@@ -325,3 +325,17 @@ def test_resuming_a_finished_run_never_rewrites_it_with_columns_it_did_not_have(
     before = (tmp_path / "metrics.csv").read_bytes()
     train("cartpole", "ksrl", episodes=1, out=tmp_path, resume=True, progress=False, **TINY)
     assert (tmp_path / "metrics.csv").read_bytes() == before and b"evaluations" not in before
+
+@pytest.mark.parametrize("rule", ["ksd_thin", "stein_thin", "kernel_thinning", "compress++", "random"])
+def test_every_dictionary_rule_runs_at_ksrls_size(rule):
+    tiny = {**TINY, "model": {**TINY["model"], "hidden": 8}, "thin": {**TINY["thin"], "rule": rule}}
+    rows = train("cartpole", "ksrl", episodes=2, progress=False, **tiny)
+    ref = train("cartpole", "ksrl", episodes=2, progress=False, **{**tiny, "thin": {**tiny["thin"], "rule": "ksd_thin"}})
+    assert [r["dictionary_size"] for r in rows[:2]] == [r["dictionary_size"] for r in ref[:2]]   # the same size as KSD thinning's
+    assert all(math.isfinite(r["ksd_kept"]) for r in rows[1:])
+
+def test_dictionary_rules_are_the_experiments_rules():
+    from ksrl.agent import DICTIONARY_RULES
+    from ksrl.experiments import RULES
+    assert DICTIONARY_RULES == RULES
+    with pytest.raises(ValueError, match="`rule` must be one of"): default_config(thin=dict(rule="herding"))
