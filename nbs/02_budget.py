@@ -474,7 +474,7 @@ print(f"T_2 chain holds on the grid; largest (1/k²)Σ eps_i i² / k^-alpha = {w
 # %% [markdown]
 # ### Lemma 2, the sampling term $T_1$: a step that does not go through
 #
-# The printed bound on $T_1$ is (appendix, before "After simplification"; $H/M$ there is our $\nu $)
+# The printed bound on $T_1$ is (appendix, before "After simplification"; $H/M$ there is our $\nu$)
 #
 # $$T_1\le\frac{1}{f(k)^2}\sum_{i=1}^{k}\Big((\nu +4r_i)S_i^2+\frac{4b\,r_i\,\nu }{\gamma}e^{-\gamma S_i^2/2}\Big),$$
 #
@@ -487,7 +487,7 @@ print(f"T_2 chain holds on the grid; largest (1/k²)Σ eps_i i² / k^-alpha = {w
 # vanish for $\alpha<1$. We state this as a gap in the proof (we could not reproduce the "simplification"), not as a
 # disproof of the rate; the experiment below measures what actually happens.
 #
-# The cell evaluates *our transcription* of the printed bound, minimised over $S_i$, at two values of $\nu $. It is an
+# The cell evaluates *our transcription* of the printed bound, minimised over $S_i$, at two values of $\nu$. It is an
 # illustration of the argument above (the ratio to the claimed order grows like $k/\log k$), not an independent test of the paper:
 
 # %%
