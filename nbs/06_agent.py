@@ -1546,8 +1546,12 @@ if split_file.exists():
 #   transitions an episode, KSRL 6 and 34 s: KSRL's episode costs 58%, 34% and **9%** of MPC-PSRL's at the three sizes.
 #
 # So the wall-clock claim ("up to 50% less") can hold — but only where training, not planning, dominates: on long runs
-# with growing data, and more so under the public schedule. On cart-pole's 3,200 transitions training is a few seconds
-# either way and planning is everything (the runs above); the claims' runs measure both schedules side by side.
+# with growing data, and more so under the public schedule. On cart-pole's 3,200 transitions, under the light schedule,
+# training is a few seconds a run (6.5 s for MPC-PSRL, seed 0) and planning is everything. Under the public schedule the
+# cart-pole pair (`corrected.sh` item 4, seed 0, the two runs side by side on the two cores) trained 106 s (MPC-PSRL)
+# against 20 s (KSRL) and planned 61 against 70 s: KSRL's run took 92 s, **55%** of MPC-PSRL's 168 s — but returned a mean
+# of 98 over the 15 episodes against 173: 100 epochs an episode on 363 points fit the dictionary, not the task. The claims'
+# runs measure both schedules side by side on every task.
 
 # %%
 paper_cem = env_table([RESULTS / "envs-paper-cem"])
@@ -1606,8 +1610,8 @@ for env in ("reacher", "pusher"):   # the corrected KSRL is more than halfway fr
 # reacher (seeds 0–2; before the fixes −1,421 / −1,457 / −1,455, about the random episode's −1,400) against MPC-PSRL's
 # −147 / −146 / −146, and −184 / −187 / −182 on the pusher (before: −284 on its one seed; the random episode −280)
 # against MPC-PSRL's −154 / −139 / −137. KSRL still trails: with 491 of 4,650 transitions on the reacher its mean over all
-# 30 planned episodes is −153 against −138, and with 359 of 3,150 on the pusher −163 against −129 — these are tuning
-# seeds, and the claims' runs report on evaluation seeds. The demo (`python3 dev.py demo`, cart-pole, 5 episodes,
+# 30 planned episodes is −156 against −139 (mean over the seeds), and with 359 of 3,150 on the pusher −164 against −135 —
+# these are tuning seeds, and the claims' runs report on evaluation seeds. The demo (`python3 dev.py demo`, cart-pole, 5 episodes,
 # seed 0) now keeps the feature floor of 201 points from the second episode on and returns 83, 147, 34, 148, 46 (last 3:
 # 76) against MPC-PSRL's 83, 200, 187, 200, 200 (196): no longer the collapse to 13, but 201 points for 201 features is
 # the least a BLR can be fitted on, and five episodes are too few for the size floor to rise above it.
@@ -1659,14 +1663,20 @@ eps_rows["MPC-PSRL"] = group_stats("corrected/cartpole-eps/mpc-psrl")
 print(f"{'KSRL (c = 0.05 unless said)':28} {'seeds':>5} {'final |D|':>9} {'episodes on the floor':>21} {'last-3':>7} {'mean, all':>9} {'first ≥ 150':>11}")
 for name, r in eps_rows.items():
     if r: print(f"{name:28} {r['seeds']:5d} {r['size']:9.0f} {r['on_floor']:21.0%} {r['last3']:7.1f} {r['mean_all']:9.1f} {r['first']:11.1f}")
-if all(eps_rows[f"eps_scale {e:g}"] for e in EPS):
-    # the budget never binds: every run ends every episode on its floor, and the runs are the same run, draw for draw
-    assert all(eps_rows[f"eps_scale {e:g}"]["on_floor"] == 1.0 for e in EPS)
-    assert len({tuple(round(x, 6) for x in eps_rows[f"eps_scale {e:g}"]["mean_all_seeds"]) for e in EPS}) == 1
+done_eps = [e for e in EPS if eps_rows[f"eps_scale {e:g}"]]
+print("budgets with finished runs:", done_eps, "seeds:", {e: eps_rows[f"eps_scale {e:g}"]["seeds"] for e in done_eps})
+# the budget never binds: every run ends every episode on its floor, and runs of one seed are the same run, draw for draw
+assert len(done_eps) >= 2 and all(eps_rows[f"eps_scale {e:g}"]["on_floor"] == 1.0 for e in done_eps)
+for sd in range(3):
+    per = [read_metrics(RESULTS / f"corrected/cartpole-eps/ksrl-eps{e:g}/s{sd}") for e in done_eps
+           if (RESULTS / f"corrected/cartpole-eps/ksrl-eps{e:g}/s{sd}/metrics.csv").exists()]
+    per = [rows for rows in per if len(rows) == 16]
+    assert len({tuple(r["return"] for r in rows) for rows in per}) <= 1
 
 
 # %% [markdown]
-# Five decades of budget give **the same runs**, draw for draw: the budget never stopped a removal. The reason is in what
+# Every budget gives **the same run**, draw for draw (the runs finished so far; the sweep's remaining budgets and seeds are
+# in `results/agents/corrected.sh` item 2): the budget never stopped a removal. The reason is in what
 # greedy removal does to the V-statistic. The budget lets thinning go on while $\mathrm{KSD}^2$ of the rest stays below
 # $\rho^2+\epsilon$, $\rho^2$ the candidates' own $\mathrm{KSD}^2$; but each greedy step removes the point whose removal
 # *lowers* $\mathrm{KSD}^2$ most, and on these data that lowers it all the way down to the floor. So no $\epsilon\ge0$ can
@@ -1734,6 +1744,15 @@ else: print("not every rule has its 3 finished runs yet:", {k: v.get("seeds", 0)
 
 
 # %% [markdown]
+# **What the rules show** (tuning seeds, 363 of 3,200 transitions for every rule): the joint score — KSRL's default —
+# does *not* beat what it reduces to. Over all 15 planned episodes it averages 121 (174, 41, 149: seed 1 never balances),
+# the zero-$(s,a)$-score kernel 141, the conditional score 140, while farthest-point selection on $(s,a)$, with no Stein
+# kernel at all, averages 162 and a uniformly random subset 161, against MPC-PSRL's 181 on all the data. With three seeds
+# the paired intervals are wide (k-center minus joint: +40, 95% interval −139 to +220), so the ranking is a tendency, not
+# a result; what they do rule out is that KSD's choice of points is what makes a 363-point dictionary work. The paper's
+# score is, at best, a space-filling design criterion here — and a plain space-filling rule does as well without it.
+
+# %% [markdown]
 # ### Which points does KSD thinning keep?
 #
 # A controlled look at one thinning step, free of the feedback loop of a run: take the data and the model of a finished
@@ -1775,21 +1794,28 @@ def which_points(run_dir, size: int, seed: int = 0, tc: ThinConfig | None = None
 
 
 # %%
+def saved_summary(path, compute):
+    """A small JSON summary of runs: read from `path` when it is there, else `compute()`d (which needs the runs' checkpoints,
+    kept only while a run is unfinished) and saved. Finished runs keep metrics.csv, config.json and such summaries."""
+    path = Path(path)
+    if path.exists(): return json.loads(path.read_text())
+    out = compute(); _atomic_write(path, lambda p: p.write_text(json.dumps(out, indent=1)))
+    return out
+
 ckpt_run = RESULTS / "cartpole-floor" / "mpc-psrl" / "s0"
-if (ckpt_run / "checkpoint.pt").exists():
-    print(f"{'score':12} {'size':>5} {'mean |e| kept':>13} {'(all)':>6} {'state spread kept (x, xdot, th, thdot)':>40} {'refit error':>11}")
-    wp = {}
-    for score in SCORES:
-        for size in (121, 605):
-            r = wp[score, size] = which_points(ckpt_run, size, tc=ThinConfig(score=score))
-            print(f"{score:12} {size:5d} {r['absE_ksd']:13.3f} {r['absE_all']:6.3f} {str(r['state_spread_ksd']):>40} {r['refit_error_ksd']:11.4f}")
-            if score == "joint":
-                print(f"{'random':12} {size:5d} {r['absE_random']:13.3f} {r['absE_all']:6.3f} {str(r['state_spread_random']):>40} {r['refit_error_random']:11.4f}")
-    print(f"{'all data':12} {r['n']:5d} {'':13} {'':6} {str(r['state_spread_all']):>40}")
-    for size in (121, 605):   # the conditional KSD keeps a cluster; its refitted model is far worse than a random subset's
-        assert wp["conditional", size]["refit_error_ksd"] > wp["conditional", size]["refit_error_random"]
-        assert np.mean(wp["conditional", size]["state_spread_ksd"]) < np.mean(wp["conditional", size]["state_spread_all"])
-else: print(f"{ckpt_run}/checkpoint.pt is not there: run the floor sweep first")
+wp_rows = saved_summary(RESULTS / "cartpole-floor" / "which_points.json",    # computed from ckpt_run's checkpoint
+                        lambda: [dict(score=score, size=size, **which_points(ckpt_run, size, tc=ThinConfig(score=score)))
+                                 for score in ("conditional", "joint") for size in (121, 605)])
+wp = {(r["score"], r["size"]): r for r in wp_rows}
+print(f"{'score':12} {'size':>5} {'mean |e| kept':>13} {'(all)':>6} {'state spread kept (x, xdot, th, thdot)':>40} {'refit error':>11}")
+for (score, size), r in wp.items():
+    print(f"{score:12} {size:5d} {r['absE_ksd']:13.3f} {r['absE_all']:6.3f} {str(r['state_spread_ksd']):>40} {r['refit_error_ksd']:11.4f}")
+    if score == "joint":
+        print(f"{'random':12} {size:5d} {r['absE_random']:13.3f} {r['absE_all']:6.3f} {str(r['state_spread_random']):>40} {r['refit_error_random']:11.4f}")
+print(f"{'all data':12} {r['n']:5d} {'':13} {'':6} {str(r['state_spread_all']):>40}")
+for size in (121, 605):   # the conditional KSD keeps a cluster; its refitted model is far worse than a random subset's
+    assert wp["conditional", size]["refit_error_ksd"] > wp["conditional", size]["refit_error_random"]
+    assert np.mean(wp["conditional", size]["state_spread_ksd"]) < np.mean(wp["conditional", size]["state_spread_all"])
 
 # %% [markdown]
 # **KSRL with the learned reward.** KSD thinning looks at the dynamics only. In cart-pole the reward is 1 until the pole
@@ -1800,13 +1826,18 @@ else: print(f"{ckpt_run}/checkpoint.pt is not there: run the floor sweep first")
 
 # %%
 learned = RESULTS / "envs" / "cartpole-learned-reward"
-for algo in ("ksrl", "mpc-psrl"):
-    for d in run_dirs(learned / algo):
-        if not (d / "checkpoint.pt").exists(): continue
-        ag = load_agent(d); R = ag.data["R"][:, 0]
-        print(f"{algo:9} {d.name}: share of zero-reward transitions — all data {np.mean(R == 0):.3f}, "
-              f"dictionary {np.mean(R[ag.dictionary] == 0):.3f} ({len(ag.dictionary)} points)")
-        if algo == "ksrl": assert np.mean(R[ag.dictionary] == 0) >= np.mean(R == 0)
+def zero_shares():
+    out = []
+    for algo in ("ksrl", "mpc-psrl"):
+        for d in run_dirs(learned / algo):
+            ag = load_agent(d); R = ag.data["R"][:, 0]
+            out.append(dict(algo=algo, seed=d.name, all=float(np.mean(R == 0)), dictionary=float(np.mean(R[ag.dictionary] == 0)),
+                            size=len(ag.dictionary)))
+    return out
+for z in saved_summary(learned / "zero_reward_share.json", zero_shares):   # computed from the runs' checkpoints
+    print(f"{z['algo']:9} {z['seed']}: share of zero-reward transitions — all data {z['all']:.3f}, "
+          f"dictionary {z['dictionary']:.3f} ({z['size']} points)")
+    if z["algo"] == "ksrl": assert z["dictionary"] >= z["all"]
 
 
 # %% [markdown]
@@ -1852,7 +1883,7 @@ def learned_reward_probe(run_dir, size: int, out=None, seeds=(0, 1, 2), steps: i
 # %%
 probe_file = RESULTS / "envs" / "cartpole-learned-reward" / "probe.json"
 probe_run = RESULTS / "envs" / "cartpole-learned-reward" / "mpc-psrl" / "s0"
-if (probe_run / "checkpoint.pt").exists():
+if probe_file.exists() or (probe_run / "checkpoint.pt").exists():   # the committed rows; the checkpoint only for missing ones
     probe = learned_reward_probe(probe_run, 363, out=probe_file)   # loads the committed rows; computes only what is missing
     by = {}
     for r in probe: by.setdefault(r["condition"], []).append(r["return"])
@@ -1887,11 +1918,14 @@ def reward_draws(run_dir, draws: int = 5, seed: int = 0, prior_var: float | None
 
 print(f"{'run (learned reward, LIGHT_CEM)':30} {'seed':>4} {'dictionary':>10} {'r = 1 in it':>11} {'draw on r = 1':>13} "
       f"{'outside, 99%':>12} | {'refit, prior var 1 / 0.01: r = 1, outside 99%':>45}")
-for label, sub in [("MPC-PSRL", "cartpole-learned-reward/mpc-psrl"), ("KSRL, joint score (default)", "cartpole-learned-reward/ksrl"),
-                   ("KSRL, conditional score", "cartpole-learned-reward-conditional/ksrl")]:
-    for d in run_dirs(RESULTS / "envs" / sub):
-        if not (d / "checkpoint.pt").exists(): continue
-        r, r1, r01 = reward_draws(d), reward_draws(d, prior_var=1.0), reward_draws(d, prior_var=0.01)
+def all_reward_draws():
+    return [dict(label=label, seed=d.name, own=reward_draws(d), refit1=reward_draws(d, prior_var=1.0), refit001=reward_draws(d, prior_var=0.01))
+            for label, sub in [("MPC-PSRL", "cartpole-learned-reward/mpc-psrl"), ("KSRL, joint score (default)", "cartpole-learned-reward/ksrl"),
+                               ("KSRL, conditional score", "cartpole-learned-reward-conditional/ksrl")]
+            for d in run_dirs(RESULTS / "envs" / sub)]
+for row in saved_summary(RESULTS / "envs" / "reward_draws.json", all_reward_draws):   # computed from the runs' checkpoints
+        label, r, r1, r01 = row["label"], row["own"], row["refit1"], row["refit001"]
+        d = types.SimpleNamespace(name=row["seed"])
         # refitting with the run's own prior changes nothing, up to the arithmetic's precision: the draws go through float32
         # features (a sum of 200 float32 products per entry, whose rounding differs between CPUs' vector units) and an
         # iterated noise estimate stopped at a relative change of 1e-8; the 99th percentile of a heavy tail amplifies both.

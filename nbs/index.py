@@ -87,6 +87,16 @@
 # representation. `06_agent` has the figures, the
 # other environments and all 24 learned-reward configurations.
 #
+# Three corrections since then, each measured in `06_agent` (tuning seeds 0–2, `results/agents/corrected.sh`): with fewer
+# points than its 201 features a BLR's posterior *is* its prior in the directions the data leave free, so KSRL's first
+# small dictionaries made the 7-DOF agents act about as badly as random actions; a floor never below the feature count and
+# constant outputs predicted as constants remove that (reacher, episodes 2–10: −192 / −169 / −170 against −1,421 /
+# −1,457 / −1,455 before; MPC-PSRL −147). The KSD budget never binds: greedy removal lowers the KSD of what is kept all
+# the way down to the floor, so `eps_scale` from $10^{-4}$ to 1 gives the same run, and the floor alone sets KSRL's size. And
+# the wall-clock claim depends on where time goes: on the pusher at 30,000 transitions, KSRL's episode costs 25% of
+# MPC-PSRL's under this package's light training schedule and 9% under MPC-PSRL's public one (50 epochs over the data),
+# because training, not planning, then dominates (`tools/schedule_split.py`).
+#
 # From Python, once installed:
 #
 # ```python
