@@ -1675,8 +1675,7 @@ for sd in range(3):
 
 
 # %% [markdown]
-# Every budget gives **the same run**, draw for draw (the runs finished so far; the sweep's remaining budgets and seeds are
-# in `results/agents/corrected.sh` item 2): the budget never stopped a removal. The reason is in what
+# Every budget gives **the same run**, draw for draw (five budgets × 3 seeds): the budget never stopped a removal. The reason is in what
 # greedy removal does to the V-statistic. The budget lets thinning go on while $\mathrm{KSD}^2$ of the rest stays below
 # $\rho^2+\epsilon$, $\rho^2$ the candidates' own $\mathrm{KSD}^2$; but each greedy step removes the point whose removal
 # *lowers* $\mathrm{KSD}^2$ most, and on these data that lowers it all the way down to the floor. So no $\epsilon\ge0$ can
@@ -1804,9 +1803,9 @@ def saved_summary(path, compute):
 
 ckpt_run = RESULTS / "cartpole-floor" / "mpc-psrl" / "s0"
 wp_rows = saved_summary(RESULTS / "cartpole-floor" / "which_points.json",    # computed from ckpt_run's checkpoint
-                        lambda: [dict(score=score, size=size, **which_points(ckpt_run, size, tc=ThinConfig(score=score)))
+                        lambda: [{**which_points(ckpt_run, size, tc=ThinConfig(score=score)), "score": score, "requested": size}
                                  for score in ("conditional", "joint") for size in (121, 605)])
-wp = {(r["score"], r["size"]): r for r in wp_rows}
+wp = {(r["score"], r["requested"]): r for r in wp_rows}
 print(f"{'score':12} {'size':>5} {'mean |e| kept':>13} {'(all)':>6} {'state spread kept (x, xdot, th, thdot)':>40} {'refit error':>11}")
 for (score, size), r in wp.items():
     print(f"{score:12} {size:5d} {r['absE_ksd']:13.3f} {r['absE_all']:6.3f} {str(r['state_spread_ksd']):>40} {r['refit_error_ksd']:11.4f}")
