@@ -97,6 +97,10 @@
 # MPC-PSRL's under this package's light training schedule and 9% under MPC-PSRL's public one (50 epochs over the data),
 # because training, not planning, then dominates (`tools/schedule_split.py`).
 #
+# **Results on disk.** `results/` holds about 3.3 MB of committed runs: each run folder keeps `metrics.csv`,
+# `config.json` and the small summaries the figures need; a run's `checkpoint.pt` exists only while it is unfinished (so
+# another machine can resume it) and is never committed. Sweeps are TOML specs under `specs/` (`ksrl sweep SPEC`, on Ray).
+#
 # From Python, once installed:
 #
 # ```python

@@ -87,58 +87,9 @@ def test_cli_dry_run_and_bad_spec(tmp_path):
     h = subprocess.run([sys.executable, "-m", "ksrl.cli", "sweep", "--help"], capture_output=True, text=True).stdout
     assert "[[grid]]" in h and "--address" in h and "Ray" in h
 
-# Checkpoints of finished runs committed before this rule, still read by the agent chapter (06): to be replaced by saved
-# summaries and removed. The test fails on any other finished run that holds a committed checkpoint.
-PENDING_CHECKPOINTS = {
-    "results/agents/cartpole-floor/mpc-psrl/s0",
-    "results/agents/envs-paper-cem/cartpole-learned-reward/ksrl-conditional/s0",
-    "results/agents/envs-paper-cem/cartpole-learned-reward/mpc-psrl/s0",
-    "results/agents/envs/cartpole-learned-reward-30-episodes/ksrl/s0",
-    "results/agents/envs/cartpole-learned-reward-30-episodes/mpc-psrl/s0",
-    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-net-all/s0",
-    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-net-all/s1",
-    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-net-all/s2",
-    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-steps/s0",
-    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-steps/s1",
-    "results/agents/envs/cartpole-learned-reward-all-data-networks/cond-steps/s2",
-    "results/agents/envs/cartpole-learned-reward-all-data-networks/joint-all/s0",
-    "results/agents/envs/cartpole-learned-reward-all-data-networks/joint-all/s1",
-    "results/agents/envs/cartpole-learned-reward-all-data-networks/joint-all/s2",
-    "results/agents/envs/cartpole-learned-reward-clip/ksrl-conditional/s0",
-    "results/agents/envs/cartpole-learned-reward-clip/ksrl-conditional/s1",
-    "results/agents/envs/cartpole-learned-reward-clip/ksrl-conditional/s2",
-    "results/agents/envs/cartpole-learned-reward-clip/mpc-psrl/s0",
-    "results/agents/envs/cartpole-learned-reward-clip/mpc-psrl/s1",
-    "results/agents/envs/cartpole-learned-reward-clip/mpc-psrl/s2",
-    "results/agents/envs/cartpole-learned-reward-conditional-more/c0.6/s0",
-    "results/agents/envs/cartpole-learned-reward-conditional-more/c0.6/s1",
-    "results/agents/envs/cartpole-learned-reward-conditional-more/c0.6/s2",
-    "results/agents/envs/cartpole-learned-reward-conditional-more/net-all/s0",
-    "results/agents/envs/cartpole-learned-reward-conditional-more/net-all/s1",
-    "results/agents/envs/cartpole-learned-reward-conditional-more/net-all/s2",
-    "results/agents/envs/cartpole-learned-reward-conditional/ksrl/s0",
-    "results/agents/envs/cartpole-learned-reward-conditional/ksrl/s1",
-    "results/agents/envs/cartpole-learned-reward-conditional/ksrl/s2",
-    "results/agents/envs/cartpole-learned-reward-extra-seeds/ksrl-net-all/s3",
-    "results/agents/envs/cartpole-learned-reward-extra-seeds/ksrl-net-all/s4",
-    "results/agents/envs/cartpole-learned-reward-extra-seeds/ksrl-net-all/s5",
-    "results/agents/envs/cartpole-learned-reward-extra-seeds/mpc-psrl/s3",
-    "results/agents/envs/cartpole-learned-reward-extra-seeds/mpc-psrl/s4",
-    "results/agents/envs/cartpole-learned-reward-extra-seeds/mpc-psrl/s5",
-    "results/agents/envs/cartpole-learned-reward-floor/ksrl-c0.5/s0",
-    "results/agents/envs/cartpole-learned-reward-floor/ksrl-c0.5/s1",
-    "results/agents/envs/cartpole-learned-reward-floor/ksrl-c1/s0",
-    "results/agents/envs/cartpole-learned-reward-floor/random-c0.3/s0",
-    "results/agents/envs/cartpole-learned-reward-prior/ksrl-conditional/s0",
-    "results/agents/envs/cartpole-learned-reward-prior/ksrl-conditional/s1",
-    "results/agents/envs/cartpole-learned-reward-prior/ksrl-conditional/s2",
-    "results/agents/envs/cartpole-learned-reward/ksrl/s0",
-    "results/agents/envs/cartpole-learned-reward/ksrl/s1",
-    "results/agents/envs/cartpole-learned-reward/ksrl/s2",
-    "results/agents/envs/cartpole-learned-reward/mpc-psrl/s0",
-    "results/agents/envs/cartpole-learned-reward/mpc-psrl/s1",
-    "results/agents/envs/cartpole-learned-reward/mpc-psrl/s2",
-}
+# Every finished run keeps metrics.csv, config.json and small summaries; the checkpoints once committed are gone from the
+# tree (git history keeps them), and whatever 06 read from them comes from saved summaries.
+PENDING_CHECKPOINTS: set = set()
 
 def test_finished_runs_under_results_hold_no_committed_checkpoint():
     tracked = subprocess.run(["git", "ls-files", "results"], cwd=ROOT, capture_output=True, text=True).stdout.split()
