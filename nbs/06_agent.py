@@ -1574,7 +1574,10 @@ for task in ["cartpole-learned-reward", "pendulum", "pendulum-horizon-30", "reac
 # outputs that never move (the goal, the untouched object) kept their prior in original units (`04_models`): KSRL did as
 # badly as random actions in episodes 2–10 and recovered in the first episode whose model saw more than 201 points. The
 # same runs with both fixes (`results/agents/corrected.sh`, item 1: oracle reward, `LIGHT_CEM`, seeds 0–2; MPC-PSRL is
-# re-run too, since the pinned constant outputs change its model as well):
+# re-run too, since the pinned constant outputs change its model as well). *Which code made them:* every run of
+# `results/agents/corrected/` records its commit and `code_differs_from_head: false`; 19 of them record "<commit>+dirty"
+# because files outside `ksrl/` (notebooks, tests) had uncommitted edits when they started, and their `code_hash` equals
+# the hash of that commit's `ksrl/*.py` (checked by `tests/test_repo.py`), so each ran exactly its commit's package code:
 
 # %%
 def run_returns(sub) -> dict:

@@ -77,3 +77,28 @@ def test_the_chapter_check_catches_what_it_should(tmp_path):
     missing, cites = chapter_problems(bad)
     assert missing == ["## Exercises"] and len(cites) == 1
     assert not UNREADABLE.search("the issue is that the proof fails") and not UNREADABLE.search("by design")
+
+
+def test_runs_with_a_dirty_commit_were_made_by_that_commits_ksrl():
+    "A run recording '<commit>+dirty' with code_differs_from_head false ran the commit's own ksrl/*.py: its code_hash says so."
+    import hashlib, json, subprocess, tarfile, io
+    root = Path(__file__).resolve().parents[1]
+    files = subprocess.run(["git", "ls-files", "results/**/config.json"], cwd=root, capture_output=True, text=True).stdout.split()
+    seen = {}
+    checked = 0
+    for f in files:
+        m = json.loads((root / f).read_text())
+        if not (m.get("commit", "").endswith("+dirty") and "code_hash" in m): continue
+        assert m["code_differs_from_head"] is False, f
+        c = m["commit"].split("+")[0]
+        if c not in seen:
+            r = subprocess.run(["git", "archive", c, "ksrl"], cwd=root, capture_output=True)
+            if r.returncode: pytest.skip(f"commit {c} is not in this clone's history")
+            tar = tarfile.open(fileobj=io.BytesIO(r.stdout))
+            mods = sorted((m_ for m_ in tar.getmembers() if m_.name.count("/") == 1 and m_.name.endswith(".py")), key=lambda x: x.name.split("/")[1])
+            h = hashlib.sha256()
+            for mod in mods: h.update(mod.name.split("/")[1].encode() + b"\0" + tar.extractfile(mod).read() + b"\0")
+            seen[c] = h.hexdigest()[:16]
+        assert seen[c] == m["code_hash"], f"{f}: ran code that is not {c}'s ksrl/"
+        checked += 1
+    assert checked >= 19
