@@ -12,9 +12,10 @@ import torch
 from .stein import _is_real
 
 # %% auto #0
-__all__ = ['SAMPLERS', 'MAX_HORIZON', 'MAX_ITERATIONS', 'MAX_SAMPLE_ELEMENTS', 'CEM_DEFAULTS', 'EXECUTE', 'PLANNERS',
+__all__ = ['SAMPLERS', 'MAX_HORIZON', 'MAX_ITERATIONS', 'MAX_SAMPLE_ELEMENTS', 'CEM_DEFAULTS', 'EXECUTE', 'PLANNERS', 'PAPER_CEM',
            'check_sizes', 'CEMConfig', 'CEMPlanner', 'rollout_return', 'colored_noise', 'ICEMConfig',
-           'evaluations_per_step', 'ICEMPlanner', 'make_planner', 'bench_planning', 'bench_forward']
+           'evaluations_per_step', 'ICEMPlanner', 'make_planner', 'bench_planning', 'bench_forward', 'read_planner_run',
+           'planner_runs', 'planner_table', 'pooled_sd', 'choose_planner']
 
 # %% ../nbs/05_planning.ipynb #d537824c
 def _is_int(v) -> bool: return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
@@ -467,3 +468,108 @@ def bench_forward(popsize: int = 500, d_in: int = 5, d_out: int = 4, hidden: int
           f"{square}^3 product {res['square_gflops']:.1f} GFLOP/s; forward / bare {res['net_over_bare']:.2f}, "
           f"square rate / bare rate {res['square_over_bare']:.2f}")
     return res
+
+# %% ../nbs/05_planning.ipynb #ceb992ae
+import csv, json
+from pathlib import Path
+
+PAPER_CEM = "cem-paper"  # the comparison's run folder name of CEM at the paper's settings (CEM_DEFAULTS)
+
+def read_planner_run(folder) -> dict | None:
+    """A run folder's planned episodes (metrics.csv, config.json): returns, sequences scored and planning ms per step.
+    `finished` when metrics.csv holds episodes 1 .. the config's `episodes`; None when either file is missing or
+    unreadable."""
+    folder = Path(folder)
+    try:
+        meta = json.loads((folder / "config.json").read_text())
+        with open(folder / "metrics.csv", newline="") as f: rows = list(csv.DictReader(f))
+        cfg = meta.get("config", meta)
+        n = int(cfg["episodes"])
+        episode = lambda r: int(float(r["episode"]))
+        planned = sorted((r for r in rows if 1 <= episode(r) <= n), key=episode)
+        returns = [float(r["return"]) for r in planned]
+        evals = [float(r["evaluations"]) for r in planned]
+        plan_ms = [1e3 * float(r["plan_s"]) / float(r["steps"]) for r in planned]
+    except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError): return None
+    planner = cfg.get("planner", "cem")
+    sub = cfg.get(planner) or {}
+    finished = [episode(r) for r in planned] == list(range(1, n + 1))
+    return dict(folder=str(folder), seed=cfg.get("seed"), episodes=n, done=len(planned), finished=finished,
+                planner=planner, popsize=sub.get("popsize"), elites=sub.get("elites"), horizon=sub.get("horizon"),
+                iterations=sub.get("iterations"), returns=returns, plan_ms=plan_ms,
+                mean=float(np.mean(returns)) if returns else math.nan,
+                last5=float(np.mean(returns[-5:])) if returns else math.nan,
+                evaluations=float(np.median(evals)) if evals else math.nan)
+
+def planner_runs(root) -> dict:
+    "{task: {variant: [runs, by seed]}} of every readable run folder `root`/<task>/<variant>/s<seed>/, finished or not."
+    out = {}
+    for m in sorted(Path(root).glob("*/*/s*/metrics.csv")):
+        run = read_planner_run(m.parent)
+        if run is not None: out.setdefault(m.parents[2].name, {}).setdefault(m.parents[1].name, []).append(run)
+    for variants in out.values():
+        for runs in variants.values(): runs.sort(key=lambda r: (r["seed"] is None, r["seed"]))
+    return out
+
+def planner_table(root, expected: dict | None = None) -> dict:
+    """{task: [one row per variant]} from the finished runs under `root` (`planner_runs`): seeds finished, the seeds'
+    returns (mean over planned episodes), their mean and sd (ddof 1), last-5 mean, evaluations and planning ms per step.
+    Variants of `expected` ({task: [variants]}) with no finished run get a row with `seeds == []` (not run yet);
+    unfinished runs are listed in `running` as (seed, episodes done, episodes planned). Rows: most evaluations first."""
+    runs, table = planner_runs(root), {}
+    for task in dict.fromkeys([*(expected or {}), *runs]):
+        variants = runs.get(task, {})
+        rows = []
+        for v in dict.fromkeys([*(expected or {}).get(task, []), *variants]):
+            fin = [r for r in variants.get(v, []) if r["finished"]]
+            means = [r["mean"] for r in fin]
+            first = fin[0] if fin else {}
+            running = [(r["seed"], r["done"], r["episodes"]) for r in variants.get(v, []) if not r["finished"]]
+            rows.append(dict(variant=v, seeds=[r["seed"] for r in fin], seed_means=means,
+                             mean=float(np.mean(means)) if fin else math.nan,
+                             sd=float(np.std(means, ddof=1)) if len(fin) > 1 else math.nan,
+                             last5=float(np.mean([r["last5"] for r in fin])) if fin else math.nan,
+                             evaluations=float(np.median([r["evaluations"] for r in fin])) if fin else math.nan,
+                             plan_ms=float(np.median([t for r in fin for t in r["plan_ms"]])) if fin else math.nan,
+                             episodes=first.get("episodes"), planner=first.get("planner"),
+                             settings=tuple(first.get(k) for k in ("popsize", "elites", "horizon", "iterations")),
+                             running=running))
+        rows.sort(key=lambda r: (not r["seeds"], -r["evaluations"] if r["seeds"] else 0))
+        table[task] = rows
+    return table
+
+def pooled_sd(a, b) -> float:
+    "Pooled sd of two samples: sqrt((both groups' squared deviations) / (n_a + n_b - 2)); nan below 3 values."
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    dof = len(a) + len(b) - 2
+    if dof < 1 or len(a) == 0 or len(b) == 0: return math.nan
+    return math.sqrt((((a - a.mean()) ** 2).sum() + ((b - b.mean()) ** 2).sum()) / dof)
+
+def choose_planner(rows, reference: str = PAPER_CEM, share: float = 1 / 3) -> dict:
+    """The planner for one task from its `planner_table` rows. A variant keeps the return when its mean is at least the
+    reference's mean minus the pooled seed sd of the two; it qualifies when it also scores <= `share` of the reference's
+    evaluations per step. The choice: the cheapest qualifying variant (ties: the higher mean), else the reference.
+    Returns dict(choice, decided (False: the reference has not run), reason,
+    checks {variant: dict(threshold, keeps, cheap, qualifies)})."""
+    if not (isinstance(share, numbers.Real) and 0 < share <= 1):
+        raise ValueError(f"`share` must be in (0, 1], got {share!r}")
+    ref = next((r for r in rows if r["variant"] == reference and r["seeds"]), None)
+    if ref is None:
+        return dict(choice=reference, decided=False, checks={},
+                    reason=f"{reference} has not run here yet: no decision, {reference} kept")
+    checks = {}
+    for r in rows:
+        if r is ref or not r["seeds"]: continue
+        threshold = ref["mean"] - pooled_sd(r["seed_means"], ref["seed_means"])   # nan (not met) below 3 seeds in all
+        cheap = bool(r["evaluations"] <= share * ref["evaluations"] * (1 + 1e-12))           # to float rounding
+        keeps = bool(r["mean"] >= threshold)
+        checks[r["variant"]] = dict(threshold=threshold, keeps=keeps, cheap=cheap, qualifies=keeps and cheap)
+    good = [r for r in rows if checks.get(r["variant"], {}).get("qualifies")]
+    if not good:
+        return dict(choice=reference, decided=True, checks=checks,
+                    reason=f"no variant keeps the return at <= {share:.3g} of {reference}'s evaluations: "
+                           f"{reference} kept")
+    best = min(good, key=lambda r: (r["evaluations"], -r["mean"]))
+    return dict(choice=best["variant"], decided=True, checks=checks,
+                reason=f"the cheapest qualifying: {best['evaluations']:.0f} evaluations per step, "
+                       f"{best['evaluations'] / ref['evaluations']:.1%} of {reference}'s {ref['evaluations']:.0f}")

@@ -1339,10 +1339,8 @@ assert abs(first[2.0] - u_star) > 0.5 > abs(first[0.0] - u_star)
 # change of state, the planning reward of `03_envs` — against a **bare** forward pass of the same network: the same
 # number of sequential calls (iterations × horizon) on the same batch (popsize rows), nothing else. The ratio is the
 # planner's overhead: sampling, sorting, the rollout's concatenations and the reward. Target: $\le 1.5\times$.
-#
-# It is measured with 1 and 2 torch threads and, with `busy=True`, again while a background process spins a numpy
-# matrix product on one core (the machine the numbers below come from has 2 cores), to see whether 2 threads
-# collapse when a core is taken. Planning and bare passes alternate, and the median of `steps` steps is reported.
+# It can be measured with 1 and 2 torch threads and, with `busy=True`, again while a background process spins a numpy
+# matrix product on one core. Planning and bare passes alternate, and the median of `steps` steps is reported.
 
 # %%
 #| export
@@ -1407,8 +1405,8 @@ def bench_planning(env="cartpole", steps: int = 20, threads=(1, 2), busy: bool =
 
 
 # %% [markdown]
-# A short run (2 steps, cart-pole, 1 thread — 2 threads can take seconds per step on a loaded machine, see below; its
-# ratio is printed, not asserted: it depends on the machine and its load):
+# A short run (2 steps, cart-pole, 1 thread — 2 threads can take seconds per step on a loaded machine; its ratio is
+# printed, not asserted: it depends on the machine and its load):
 
 # %%
 rows = bench_planning("cartpole", steps=2, threads=(1,))
@@ -1493,48 +1491,315 @@ with pytest.raises(ValueError, match="`popsize` must be a positive integer"): be
 # | pusher 500 × 27 → 4 → 20 | 2,144 µs, 60 GFLOP/s | 1,603 µs, 81 GFLOP/s | 83 GFLOP/s | 1.34 | 1.02 |
 #
 # So at these shapes the matrix products already run at 65–98% of the rate of a large product; biases, activations
-# and allocation add 21–42%; and the planner adds its 3–39% (Speed, above) on top. A planning step is within about a
+# and allocation add 21–42%; and the planner adds its own 3–39% on top (with 1 thread, in the benchmark notebook's table). A planning step is within about a
 # factor 2 of what this CPU's arithmetic allows for the samples it scores: fewer samples (iCEM) is the remaining lever.
 
 # %% [markdown]
-# The full measurement, not run by the tests:
+# Measured on the 2-core development machine with 1 and 2 torch threads, quiet and beside a busy process, a planning
+# step stays within the 1.5× target with 1 thread and collapses with 2 when the other core is taken, which is why the
+# agents plan with one thread; the table and its reading are in [the benchmark notebook](91_bench.ipynb).
+
+# %% [markdown]
+# ## The comparison on the four tasks
 #
-# ```
-# .venv/bin/python -c "from ksrl.planning import bench_planning; bench_planning('all', steps=20, busy=True)"
-# ```
+# The planners above, in the agent they were built for: MPC-PSRL with the oracle reward on the four tasks, tuning seeds
+# 0–2, the paper's episode budgets (the pusher: 50 episodes), with
 #
-# We ran it twice on the 2-core development machine (torch 2.13 CPU, float32), which other sessions share: run A
-# started with a 1-minute load average of 0.8; run B is the saved output of the cell below, made while two sweep
-# workers and a training run of other sessions kept the load average at 5 to 6. Each entry is the median time of one
-# planning step in ms, and in brackets its ratio to the bare forward passes:
+# * `cem-paper`: CEM at the paper's settings (`CEM_DEFAULTS`: 500/50/30/5 on the cart-pole, 400/40/25/5 on the reacher);
+# * `cem-light`: CEM at 100/10/20/3;
+# * `icem-100` and `icem-50`: iCEM at the paper's horizon with a first population of 100 (10 elites) or 50 (5 elites),
+#   3 iterations.
 #
-# | env | threads | A, idle | A, busy | B, idle | B, busy |
-# |---|---|---|---|---|---|
-# | cartpole | 1 | 171 (1.10) | 165 (1.19) | 155 (1.22) | 303 (1.03) |
-# | pendulum | 1 | 37 (1.27) | 32 (1.26) | 28 (1.35) | 75 (1.39) |
-# | reacher | 1 | 359 (1.23) | 533 (1.12) | 339 (1.20) | 519 (1.17) |
-# | pusher | 1 | 391 (1.27) | 775 (1.17) | 374 (1.08) | 630 (1.13) |
-# | cartpole | 2 | 140 (1.18) | 490 (1.13) | 575 (1.13) | 3498 (0.68) |
-# | pendulum | 2 | 49 (1.41) | 137 (2.00) | 102 (1.24) | 365 (1.37) |
-# | reacher | 2 | 305 (1.32) | 653 (1.19) | 727 (1.32) | 1999 (1.45) |
-# | pusher | 2 | 379 (1.16) | 2111 (1.14) | 808 (1.06) | 3081 (1.13) |
+# The runs are two specs, `specs/planners.toml` (cart-pole, pendulum) and `specs/planners-7dof.toml` (reacher, pusher):
+# `ksrl sweep specs/planners.toml` writes each run to `results/agents/planners/<task>/<variant>/s<seed>/`. The paper's
+# CEM costs hours a run on the 7-DOF tasks, so it has 2 seeds there. This section reads whatever runs are finished when
+# the notebook is executed — a run counts once its `metrics.csv` holds every planned episode (episode 0 is the random
+# one, then `episodes` planned ones, the count read from its `config.json`) — and prints the rest as not run yet.
 #
-# What this says:
+# "Model evaluations per step" is the agent's `evaluations` column: the action sequences the planner scored per step,
+# each one rollout of `horizon` model steps (so the model's forward passes per step, `fwd/step` in the table, are that
+# times the horizon $T$). The return of a seed is its mean over all planned episodes; "last 5" is the mean of its
+# last 5 planned episodes; the planning time is the episode's `plan_s` over its `steps`, the median over the planned
+# episodes of every finished seed, measured in the same runs (on a shared 2-core machine, so comparable within a task
+# only roughly).
 #
-# * **Overhead.** With 1 thread the planner costs 1.03 to 1.39 times the bare forward passes in all 16 rows: within the
-#   1.5× target. With 2 threads one row misses it (pendulum under load, 2.00 — its network and batch are the smallest,
-#   popsize 100, so fixed costs weigh most) and one is below 1 (0.68: the bare passes of that row were slowed more by
-#   the load than the planning steps; under such load single rows are noise).
-# * **Threads.** On the quiet machine 2 threads gain little (cart-pole 171 → 140 ms, reacher 359 → 305 ms) or lose
-#   (pendulum 37 → 49 ms). When the second core is taken they **collapse**: across the four columns a 2-thread step's
-#   slowest time is 6.6 to 25 times its fastest (cart-pole: 140 ms idle in run A, 3.5 s busy in run B), a 1-thread step's
-#   at most 2.7 times (pendulum: 28 vs 75 ms). So plan with `torch.set_num_threads(1)` on a shared machine.
-# * **Absolute cost.** A cart-pole planning step takes about 0.16 s with one thread, so the planning of one 200-step
-#   episode about 30 s; a pendulum step about 30 ms; a reacher or pusher step about 0.37 s (150 steps: about 55 s).
+# **The rule.** A cheaper planner should give MPC-PSRL "a return within the seeds' spread of the paper-CEM runs, or
+# better" at no more than a third of the paper CEM's model evaluations per step. We read that as follows. Let
+# $\bar R$ be a variant's mean over its $n$ seeds of their returns $R_i$, and $\bar R_c$, $n_c$, $R_{c,j}$ the paper
+# CEM's. The variant **keeps MPC-PSRL's return** when
+# $$\bar R \ge \bar R_c - s_p, \qquad
+#   s_p^2 = \frac{\sum_i (R_i - \bar R)^2 + \sum_j (R_{c,j} - \bar R_c)^2}{n + n_c - 2},$$
+# the pooled standard deviation over seeds of the two groups (undefined, and so not met, with fewer than three seeds
+# in all). It **qualifies** when it keeps the return at $\le \tfrac13$ of the paper CEM's evaluations per step. The
+# planner chosen on a task is the cheapest qualifying one (ties: the higher return); when none qualifies, or the paper
+# CEM has not run there yet, the paper CEM stays. The claims experiments use this choice, the same planner for every
+# algorithm on a task.
 
 # %%
-#| slow
-rows = bench_planning("all", steps=20, busy=True)
+#| export
+import csv, json
+from pathlib import Path
+
+PAPER_CEM = "cem-paper"  # the comparison's run folder name of CEM at the paper's settings (CEM_DEFAULTS)
+
+def read_planner_run(folder) -> dict | None:
+    """A run folder's planned episodes (metrics.csv, config.json): returns, sequences scored and planning ms per step.
+    `finished` when metrics.csv holds episodes 1 .. the config's `episodes`; None when either file is missing or
+    unreadable."""
+    folder = Path(folder)
+    try:
+        meta = json.loads((folder / "config.json").read_text())
+        with open(folder / "metrics.csv", newline="") as f: rows = list(csv.DictReader(f))
+        cfg = meta.get("config", meta)
+        n = int(cfg["episodes"])
+        episode = lambda r: int(float(r["episode"]))
+        planned = sorted((r for r in rows if 1 <= episode(r) <= n), key=episode)
+        returns = [float(r["return"]) for r in planned]
+        evals = [float(r["evaluations"]) for r in planned]
+        plan_ms = [1e3 * float(r["plan_s"]) / float(r["steps"]) for r in planned]
+    except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError): return None
+    planner = cfg.get("planner", "cem")
+    sub = cfg.get(planner) or {}
+    finished = [episode(r) for r in planned] == list(range(1, n + 1))
+    return dict(folder=str(folder), seed=cfg.get("seed"), episodes=n, done=len(planned), finished=finished,
+                planner=planner, popsize=sub.get("popsize"), elites=sub.get("elites"), horizon=sub.get("horizon"),
+                iterations=sub.get("iterations"), returns=returns, plan_ms=plan_ms,
+                mean=float(np.mean(returns)) if returns else math.nan,
+                last5=float(np.mean(returns[-5:])) if returns else math.nan,
+                evaluations=float(np.median(evals)) if evals else math.nan)
+
+def planner_runs(root) -> dict:
+    "{task: {variant: [runs, by seed]}} of every readable run folder `root`/<task>/<variant>/s<seed>/, finished or not."
+    out = {}
+    for m in sorted(Path(root).glob("*/*/s*/metrics.csv")):
+        run = read_planner_run(m.parent)
+        if run is not None: out.setdefault(m.parents[2].name, {}).setdefault(m.parents[1].name, []).append(run)
+    for variants in out.values():
+        for runs in variants.values(): runs.sort(key=lambda r: (r["seed"] is None, r["seed"]))
+    return out
+
+def planner_table(root, expected: dict | None = None) -> dict:
+    """{task: [one row per variant]} from the finished runs under `root` (`planner_runs`): seeds finished, the seeds'
+    returns (mean over planned episodes), their mean and sd (ddof 1), last-5 mean, evaluations and planning ms per step.
+    Variants of `expected` ({task: [variants]}) with no finished run get a row with `seeds == []` (not run yet);
+    unfinished runs are listed in `running` as (seed, episodes done, episodes planned). Rows: most evaluations first."""
+    runs, table = planner_runs(root), {}
+    for task in dict.fromkeys([*(expected or {}), *runs]):
+        variants = runs.get(task, {})
+        rows = []
+        for v in dict.fromkeys([*(expected or {}).get(task, []), *variants]):
+            fin = [r for r in variants.get(v, []) if r["finished"]]
+            means = [r["mean"] for r in fin]
+            first = fin[0] if fin else {}
+            running = [(r["seed"], r["done"], r["episodes"]) for r in variants.get(v, []) if not r["finished"]]
+            rows.append(dict(variant=v, seeds=[r["seed"] for r in fin], seed_means=means,
+                             mean=float(np.mean(means)) if fin else math.nan,
+                             sd=float(np.std(means, ddof=1)) if len(fin) > 1 else math.nan,
+                             last5=float(np.mean([r["last5"] for r in fin])) if fin else math.nan,
+                             evaluations=float(np.median([r["evaluations"] for r in fin])) if fin else math.nan,
+                             plan_ms=float(np.median([t for r in fin for t in r["plan_ms"]])) if fin else math.nan,
+                             episodes=first.get("episodes"), planner=first.get("planner"),
+                             settings=tuple(first.get(k) for k in ("popsize", "elites", "horizon", "iterations")),
+                             running=running))
+        rows.sort(key=lambda r: (not r["seeds"], -r["evaluations"] if r["seeds"] else 0))
+        table[task] = rows
+    return table
+
+def pooled_sd(a, b) -> float:
+    "Pooled sd of two samples: sqrt((both groups' squared deviations) / (n_a + n_b - 2)); nan below 3 values."
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    dof = len(a) + len(b) - 2
+    if dof < 1 or len(a) == 0 or len(b) == 0: return math.nan
+    return math.sqrt((((a - a.mean()) ** 2).sum() + ((b - b.mean()) ** 2).sum()) / dof)
+
+def choose_planner(rows, reference: str = PAPER_CEM, share: float = 1 / 3) -> dict:
+    """The planner for one task from its `planner_table` rows. A variant keeps the return when its mean is at least the
+    reference's mean minus the pooled seed sd of the two; it qualifies when it also scores <= `share` of the reference's
+    evaluations per step. The choice: the cheapest qualifying variant (ties: the higher mean), else the reference.
+    Returns dict(choice, decided (False: the reference has not run), reason,
+    checks {variant: dict(threshold, keeps, cheap, qualifies)})."""
+    if not (isinstance(share, numbers.Real) and 0 < share <= 1):
+        raise ValueError(f"`share` must be in (0, 1], got {share!r}")
+    ref = next((r for r in rows if r["variant"] == reference and r["seeds"]), None)
+    if ref is None:
+        return dict(choice=reference, decided=False, checks={},
+                    reason=f"{reference} has not run here yet: no decision, {reference} kept")
+    checks = {}
+    for r in rows:
+        if r is ref or not r["seeds"]: continue
+        threshold = ref["mean"] - pooled_sd(r["seed_means"], ref["seed_means"])   # nan (not met) below 3 seeds in all
+        cheap = bool(r["evaluations"] <= share * ref["evaluations"] * (1 + 1e-12))           # to float rounding
+        keeps = bool(r["mean"] >= threshold)
+        checks[r["variant"]] = dict(threshold=threshold, keeps=keeps, cheap=cheap, qualifies=keeps and cheap)
+    good = [r for r in rows if checks.get(r["variant"], {}).get("qualifies")]
+    if not good:
+        return dict(choice=reference, decided=True, checks=checks,
+                    reason=f"no variant keeps the return at <= {share:.3g} of {reference}'s evaluations: "
+                           f"{reference} kept")
+    best = min(good, key=lambda r: (r["evaluations"], -r["mean"]))
+    return dict(choice=best["variant"], decided=True, checks=checks,
+                reason=f"the cheapest qualifying: {best['evaluations']:.0f} evaluations per step, "
+                       f"{best['evaluations'] / ref['evaluations']:.1%} of {reference}'s {ref['evaluations']:.0f}")
+
+
+# %% [markdown]
+# ### Check: the reading and the rule on a synthetic folder
+#
+# Fresh run folders in a temporary directory, with returns chosen so that each branch of the rule is taken: on the
+# first task iCEM at 126 evaluations keeps the return (the pooled sd of seeds (98, 104) and (100, 110) is
+# $\sqrt{(18 + 50)/2} = 5.83$, so the bar is $105 - 5.83 = 99.17$, and its mean is 101), a variant at 900 evaluations
+# keeps it but costs more than a third of 2,500, one at exactly a third qualifies but costs more than the cheapest, and
+# an unfinished run and a run without its config are not counted; on the second the paper CEM has not run; on the
+# third nothing keeps the return.
+
+# %%
+def fake_run(root, task, variant, seed, returns, evaluations, episodes=None, planner="cem", plan_s=2.0, steps=200):
+    "A run folder with metrics.csv (episode 0 random, then `returns`) and config.json planning `episodes` episodes."
+    d = Path(root) / task / variant / f"s{seed}"
+    d.mkdir(parents=True)
+    lines = ["episode,return,plan_s,steps,evaluations", f"0,-1.0,0.0,{steps},0.0"]
+    lines += [f"{k},{r},{plan_s},{steps},{evaluations}" for k, r in enumerate(returns, 1)]
+    (d / "metrics.csv").write_text("\n".join(lines) + "\n")
+    sub = dict(popsize=50, elites=5, horizon=30, iterations=3)
+    (d / "config.json").write_text(json.dumps(dict(config=dict(episodes=episodes or len(returns), seed=seed,
+                                                               planner=planner, **{planner: sub}))))
+
+import tempfile
+with tempfile.TemporaryDirectory() as tmp:
+    for s, m in enumerate((100, 110)): fake_run(tmp, "a", "cem-paper", s, [m, m - 1, m + 1] * 2, 2500)
+    for s, m in enumerate((98, 104)): fake_run(tmp, "a", "icem-50", s, [m] * 6, 126, planner="icem", plan_s=s + 1)
+    fake_run(tmp, "a", "icem-50", 2, [0.0] * 3, 126, episodes=6, planner="icem")   # unfinished: not counted
+    for s, m in enumerate((120, 130)): fake_run(tmp, "a", "third", s, [m] * 6, 2500 / 3)
+    for s, m in enumerate((120, 130)): fake_run(tmp, "a", "cem-900", s, [m] * 6, 900)
+    fake_run(tmp, "a", "broken", 0, [1.0] * 6, 100)
+    (Path(tmp) / "a" / "broken" / "s0" / "config.json").unlink()
+    for s in range(2): fake_run(tmp, "b", "icem-50", s, [1.0] * 4, 126, planner="icem")
+    for s, m in enumerate((-60, -64)): fake_run(tmp, "c", "cem-paper", s, [m] * 5, 2000)
+    for s, m in enumerate((-80, -90)): fake_run(tmp, "c", "icem-50", s, [m] * 5, 126, planner="icem")
+    syn = planner_table(tmp, expected={"a": ["cem-paper", "icem-100"], "d": ["cem-paper"]})
+a = {r["variant"]: r for r in syn["a"]}
+assert list(syn) == ["a", "d", "b", "c"]
+assert [r["variant"] for r in syn["a"]][:4] == ["cem-paper", "cem-900", "third", "icem-50"]
+assert a["icem-50"]["seeds"] == [0, 1] and a["icem-50"]["running"] == [(2, 3, 6)] and a["icem-100"]["seeds"] == []
+assert "broken" not in a and syn["d"][0]["seeds"] == []                                # no config / nothing run
+assert a["cem-paper"]["seed_means"] == [100, 110] and a["cem-paper"]["last5"] == 105 and a["icem-50"]["mean"] == 101
+assert abs(a["cem-paper"]["sd"] - math.sqrt(50)) < 1e-12 and a["icem-50"]["plan_ms"] == 1e3 * 1.5 / 200
+assert abs(pooled_sd([98, 104], [100, 110]) - math.sqrt(34)) < 1e-12 and math.isnan(pooled_sd([1.0], [2.0]))
+ca, cb, cc = (choose_planner(syn[t]) for t in "abc")
+assert ca["choice"] == "icem-50" and ca["checks"]["third"]["qualifies"] and not ca["checks"]["cem-900"]["cheap"]
+assert abs(ca["checks"]["icem-50"]["threshold"] - (105 - math.sqrt(34))) < 1e-12
+assert cb == dict(choice="cem-paper", decided=False, checks={}, reason=cb["reason"]) and "not run" in cb["reason"]
+assert cc["choice"] == "cem-paper" and cc["decided"] and not cc["checks"]["icem-50"]["keeps"]
+just_below = [dict(r, seed_means=[98 - 1.9, 104 - 1.9], mean=101 - 1.9) if r["variant"] == "icem-50" else r
+              for r in syn["a"] if r["variant"] in ("cem-paper", "icem-50")]                # 99.1 < 105 - 5.83
+assert choose_planner(just_below)["choice"] == "cem-paper"
+with pytest.raises(ValueError, match="`share` must be in"): choose_planner(syn["a"], share=0)
+print({t: (c["choice"], c["reason"]) for t, c in zip("abc", (ca, cb, cc))})
+
+# %% [markdown]
+# ### The runs
+#
+# The tables, the choice on each task and one figure per task, from the committed runs (`planned_variants` reads the
+# two specs, so that a variant nobody has run yet still gets its row):
+
+# %%
+import subprocess, tomllib
+import matplotlib.ticker
+import ksrl
+
+REPO = Path(ksrl.__file__).resolve().parents[1]
+TASKS = ["cartpole", "pendulum", "reacher", "pusher"]
+
+def planned_variants(specs) -> dict:
+    "{task: {variant: seeds planned}} over the grids of the sweep specs `specs` (TOML files)."
+    planned = {}
+    for spec in specs:
+        for grid in tomllib.loads(Path(spec).read_text())["grid"]:
+            for task in grid["tasks"]:
+                for v in grid["variants"]:
+                    planned.setdefault(task, {}).setdefault(v["name"], 0)
+                    planned[task][v["name"]] += len(grid["seeds"])
+    return planned
+
+def print_planner_table(task: str, rows: list, choice: dict, planned: dict):
+    "One task's table (finished runs; the rest `not run yet`) and its decision."
+    print(f"{task}: MPC-PSRL, oracle reward; return = mean over the planned episodes of each seed")
+    print(f"  {'variant':10} {'planner N/K/T/it':18} {'seeds':>6} {'eval/step':>9} {'fwd/step':>8}"
+          f" {'return mean ± sd':>18}"
+          f"  {'each seed':26} {'last 5':>8} {'ms/step':>8}  rule")
+    for r in rows:
+        head = f"  {r['variant']:10}"
+        if not r["seeds"]:
+            run = "; running: " + ", ".join(f"s{s} at {d}/{n}" for s, d, n in r["running"]) if r["running"] else ""
+            print(f"{head} not run yet ({planned.get(r['variant'], '?')} seeds planned{run})")
+            continue
+        c = choice["checks"].get(r["variant"])
+        rule = ("paper CEM" if r["variant"] == PAPER_CEM else "-" if c is None else
+                f"{'keeps' if c['keeps'] else 'below'} (bar {c['threshold']:.1f}), {'<=' if c['cheap'] else '>'} 1/3")
+        sd = f"{r['sd']:.1f}" if math.isfinite(r["sd"]) else "-"
+        n, k, t, it = r["settings"]
+        extra = f" (+{len(r['running'])} running)" if r["running"] else ""
+        print(f"{head} {r['planner'] + f' {n}/{k}/{t}/{it}':18} {len(r['seeds'])}/{planned.get(r['variant'], '?'):<4}"
+              f" {r['evaluations']:9.0f} {r['evaluations'] * t:8.0f} {r['mean']:10.1f} ± {sd:>6}"
+              f"  {' '.join(f'{m:.1f}' for m in r['seed_means']):26} {r['last5']:8.1f} {r['plan_ms']:8.1f}"
+              f"  {rule}{extra}")
+    short = [f"{r['variant']} {len(r['seeds'])} of {planned[r['variant']]}" for r in rows
+             if r["seeds"] and len(r["seeds"]) < planned.get(r["variant"], 0)]
+    note = f"; provisional, seeds finished: {', '.join(short)}" if short and choice["decided"] else ""
+    print(f"  choice: {choice['choice']} ({choice['reason']}{note})")
+
+def plot_planners(task: str, rows: list, share: float = 1 / 3):
+    "Return (seeds: dots; mean ± sd: a marker, a bar) against model evaluations per step, log x; paper CEM marked."
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    ref = next((r for r in rows if r["variant"] == PAPER_CEM and r["seeds"]), None)
+    done = [r for r in rows if r["seeds"]]
+    for i, r in enumerate(done):
+        is_ref = r is ref
+        colour = {PAPER_CEM: "C3", "cem-light": "C2", "icem-100": "C0", "icem-50": "C1"}.get(r["variant"], f"C{4 + i}")
+        ax.scatter([r["evaluations"]] * len(r["seeds"]), r["seed_means"], s=16, color=colour, alpha=0.45, zorder=2)
+        ax.errorbar(r["evaluations"], r["mean"], yerr=r["sd"] if math.isfinite(r["sd"]) else None,
+                    fmt="D" if is_ref else "o", ms=9 if is_ref else 7, capsize=4, color=colour, zorder=3,
+                    label=f"{r['variant']}{' (the paper CEM)' if is_ref else ''}, {len(r['seeds'])} seeds")
+        ax.annotate(f"{r['evaluations']:,.0f}", (r["evaluations"], r["mean"]), xytext=(6, 4),
+                    textcoords="offset points", fontsize=7, color=colour)
+    if ref is not None:
+        ax.axvline(share * ref["evaluations"], color="grey", ls="--", lw=1, label="1/3 of the paper CEM's evaluations")
+        ax.axhline(ref["mean"], color="C3", ls=":", lw=1)
+    else:
+        ax.text(0.02, 0.03, f"the paper CEM ({PAPER_CEM}): not run yet", transform=ax.transAxes, fontsize=8, color="C3")
+    ax.set_xscale("log")
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xlim(min(r["evaluations"] for r in done) / 1.5, max(r["evaluations"] for r in done) * 1.5)
+    ax.set_xlabel("model evaluations per step (sequences scored), log scale")
+    ax.set_ylabel("return, mean over planned episodes")
+    ax.set_title(f"{task}: MPC-PSRL's return against the planner's model evaluations per step\n"
+                 f"(dots: seeds; markers and bars: mean ± sd over seeds)", fontsize=10)
+    ax.legend(fontsize=7, loc="best", framealpha=0.8)
+    plt.show()
+
+planned = planned_variants([REPO / "specs" / "planners.toml", REPO / "specs" / "planners-7dof.toml"])
+table = planner_table(REPO / "results" / "agents" / "planners", expected={t: list(planned.get(t, {})) for t in TASKS})
+choices = {}
+for task in TASKS:
+    rows = table.get(task, [])
+    if not any(r["seeds"] for r in rows):
+        print(f"{task}: not run yet (no finished run)\n")
+        continue
+    choices[task] = choose_planner(rows)
+    print_planner_table(task, rows, choices[task], planned.get(task, {}))
+    print()
+tracked = set(subprocess.run(["git", "ls-files", "results/agents/planners"], cwd=REPO, capture_output=True,
+                             text=True).stdout.split())
+new = [f"{t}/{r['variant']}/s{s}" for t in TASKS for r in table.get(t, []) for s in r["seeds"]
+       if f"results/agents/planners/{t}/{r['variant']}/s{s}/metrics.csv" not in tracked]
+print(f"finished runs read: {sum(len(r['seeds']) for rows in table.values() for r in rows)}; not yet committed: "
+      f"{', '.join(new) if new else 'none'}")
+print("planner per task:", {t: choices[t]["choice"] if t in choices else f"{PAPER_CEM} (not run yet)" for t in TASKS})
+
+# %%
+for task in TASKS:
+    if any(r["seeds"] for r in table.get(task, [])): plot_planners(task, table[task])
+    else: print(f"{task}: not run yet, no figure")
 
 # %% [markdown]
 # ## Summary
@@ -1549,6 +1814,10 @@ rows = bench_planning("all", steps=20, busy=True)
 # * iCEM samples temporally correlated (coloured, $1/f^\beta$) noise, keeps a share of the elites across iterations and steps,
 #   shrinks its population, and tries the mean: at a tenth of the paper's evaluations per step it plans the LQR problem
 #   about as well as CEM at its light setting.
+# * The comparison on the four tasks reads the finished runs of MPC-PSRL at each planner (`planner_table`) and picks,
+#   per task, the cheapest planner whose return stays within the pooled seed spread of the paper CEM's at no more than
+#   a third of its model evaluations per step (`choose_planner`); without such a planner, or without paper-CEM runs, the
+#   paper CEM stays. The claims experiments use that choice.
 #
 # ## Exercises
 #

@@ -274,3 +274,56 @@ if saved.exists():
     print(f"saved by commit {saved_run['commit']}")
     if "build" in saved_run["results"]: report_core(saved_run["results"])
     else: print("saved by an older version of this benchmark: rerun `python -m ksrl.bench core --json results/bench/core.json`")
+
+# %% [markdown]
+# ## Planning: 1 and 2 threads, quiet and beside a busy core
+#
+# `bench_planning` ([the planning chapter](05_planning.ipynb), its Speed section) times one CEM planning step at the
+# paper's settings, whose objective rolls out a plain torch MLP of the paper's size, against a bare forward pass of the
+# same network: the same number of sequential calls (iterations × horizon) on the same batch (popsize rows). The ratio is
+# the planner's overhead (target $\le 1.5\times$). It is measured with 1 and 2 torch threads and, with `busy=True`,
+# again while a background process spins a numpy matrix product on one core (the machine the numbers below come from
+# has 2 cores), to see whether 2 threads collapse when a core is taken. `python -m ksrl.bench planning` runs the same.
+
+# %%
+from ksrl.planning import bench_planning
+
+# %% [markdown]
+# The full measurement, not run by the tests (a `slow` cell):
+#
+# ```
+# .venv/bin/python -c "from ksrl.planning import bench_planning; bench_planning('all', steps=20, busy=True)"
+# ```
+#
+# We ran it twice on the 2-core development machine (torch 2.13 CPU, float32), which other sessions share: run A
+# started with a 1-minute load average of 0.8; run B is the saved output of the cell below, made while two sweep
+# workers and a training run of other sessions kept the load average at 5 to 6. Each entry is the median time of one
+# planning step in ms, and in brackets its ratio to the bare forward passes:
+#
+# | env | threads | A, idle | A, busy | B, idle | B, busy |
+# |---|---|---|---|---|---|
+# | cartpole | 1 | 171 (1.10) | 165 (1.19) | 155 (1.22) | 303 (1.03) |
+# | pendulum | 1 | 37 (1.27) | 32 (1.26) | 28 (1.35) | 75 (1.39) |
+# | reacher | 1 | 359 (1.23) | 533 (1.12) | 339 (1.20) | 519 (1.17) |
+# | pusher | 1 | 391 (1.27) | 775 (1.17) | 374 (1.08) | 630 (1.13) |
+# | cartpole | 2 | 140 (1.18) | 490 (1.13) | 575 (1.13) | 3498 (0.68) |
+# | pendulum | 2 | 49 (1.41) | 137 (2.00) | 102 (1.24) | 365 (1.37) |
+# | reacher | 2 | 305 (1.32) | 653 (1.19) | 727 (1.32) | 1999 (1.45) |
+# | pusher | 2 | 379 (1.16) | 2111 (1.14) | 808 (1.06) | 3081 (1.13) |
+#
+# What this says:
+#
+# * **Overhead.** With 1 thread the planner costs 1.03 to 1.39 times the bare forward passes in all 16 rows: within the
+#   1.5× target. With 2 threads one row misses it (pendulum under load, 2.00 — its network and batch are the smallest,
+#   popsize 100, so fixed costs weigh most) and one is below 1 (0.68: the bare passes of that row were slowed more by
+#   the load than the planning steps; under such load single rows are noise).
+# * **Threads.** On the quiet machine 2 threads gain little (cart-pole 171 → 140 ms, reacher 359 → 305 ms) or lose
+#   (pendulum 37 → 49 ms). When the second core is taken they **collapse**: across the four columns a 2-thread step's
+#   slowest time is 6.6 to 25 times its fastest (cart-pole: 140 ms idle in run A, 3.5 s busy in run B), a 1-thread step's
+#   at most 2.7 times (pendulum: 28 vs 75 ms). So plan with `torch.set_num_threads(1)` on a shared machine.
+# * **Absolute cost.** A cart-pole planning step takes about 0.16 s with one thread, so the planning of one 200-step
+#   episode about 30 s; a pendulum step about 30 ms; a reacher or pusher step about 0.37 s (150 steps: about 55 s).
+
+# %%
+#| slow
+rows = bench_planning("all", steps=20, busy=True)

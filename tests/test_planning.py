@@ -335,3 +335,89 @@ def test_bench_forward_reports_rates():
     r = bench_forward(20, 3, 2, hidden=16, layers=2, repeats=1, number=2, square=32)
     assert r["net_gflops"] > 0 and r["bare_gflops"] > 0 and r["square_gflops"] > 0 and r["net_over_bare"] > 0
     with pytest.raises(ValueError, match="`layers` must be a positive integer"): bench_forward(layers=0)
+
+# --- the planner comparison's reading (planner_table) and its decision rule (choose_planner), on fresh run folders ---
+import json
+from ksrl.planning import read_planner_run, planner_runs, planner_table, pooled_sd, choose_planner, PAPER_CEM
+
+def write_run(root, task, variant, seed, returns, evaluations, episodes=None, plan_s=3.0, steps=150, planner="cem"):
+    "A run folder: metrics.csv (episode 0 random, then `returns`), config.json planning `episodes` episodes."
+    d = root / task / variant / f"s{seed}"
+    d.mkdir(parents=True)
+    rows = ["episode,return,dictionary_size,plan_s,steps,evaluations", f"0,-5.0,10,0.0,{steps},0.0"]
+    rows += [f"{k},{r},10,{plan_s},{steps},{evaluations}" for k, r in enumerate(returns, 1)]
+    (d / "metrics.csv").write_text("\n".join(rows) + "\n")
+    cfg = dict(episodes=episodes or len(returns), seed=seed, planner=planner,
+               **{planner: dict(popsize=40, elites=4, horizon=25, iterations=3)})
+    (d / "config.json").write_text(json.dumps(dict(config=cfg, commit="x")))
+    return d
+
+def test_read_planner_run_finished_and_statistics(tmp_path):
+    d = write_run(tmp_path, "t", "v", 3, [1, 2, 3, 4, 5, 6, 7], 126.5, plan_s=1.5, steps=150)
+    r = read_planner_run(d)
+    assert r["finished"] and r["seed"] == 3 and r["done"] == 7 and r["mean"] == 4 and r["last5"] == 5
+    assert r["evaluations"] == 126.5 and r["plan_ms"] == [10.0] * 7 and r["horizon"] == 25
+    part = write_run(tmp_path, "t", "v", 4, [1, 2], 126, episodes=7)               # 2 of 7 episodes: not finished
+    assert not read_planner_run(part)["finished"] and read_planner_run(part)["done"] == 2
+    gap = write_run(tmp_path, "t", "v", 5, [1, 2, 3], 126)                         # episode 2 missing
+    (gap / "metrics.csv").write_text("\n".join(l for l in (gap / "metrics.csv").read_text().splitlines()
+                                               if not l.startswith("2,")) + "\n")
+    assert not read_planner_run(gap)["finished"]
+    (gap / "config.json").unlink()
+    assert read_planner_run(gap) is None and read_planner_run(tmp_path / "nowhere") is None
+
+def test_planner_table_counts_finished_runs_only(tmp_path):
+    for s, m in enumerate((10, 20)): write_run(tmp_path, "t", PAPER_CEM, s, [m] * 4, 2000, plan_s=s + 1)
+    write_run(tmp_path, "t", PAPER_CEM, 2, [0] * 2, 2000, episodes=4)              # still running
+    write_run(tmp_path, "u", "icem-50", 0, [1.0] * 4, 126, planner="icem")
+    table = planner_table(tmp_path, expected={"t": ["icem-50", PAPER_CEM], "w": [PAPER_CEM]})
+    assert list(table) == ["t", "w", "u"]
+    ref, missing = table["t"]
+    assert ref["variant"] == PAPER_CEM and ref["seeds"] == [0, 1] and ref["seed_means"] == [10, 20]
+    assert ref["mean"] == 15 and ref["last5"] == 15
+    assert abs(ref["sd"] - math.sqrt(50)) < 1e-12 and ref["running"] == [(2, 2, 4)]
+    assert ref["settings"] == (40, 4, 25, 3) and ref["evaluations"] == 2000
+    assert ref["plan_ms"] == 1e3 * 1.5 / 150                                       # median over both seeds' episodes
+    assert missing["variant"] == "icem-50" and missing["seeds"] == [] and math.isnan(missing["mean"])
+    assert table["w"][0]["seeds"] == [] and table["u"][0]["planner"] == "icem" and math.isnan(table["u"][0]["sd"])
+    assert set(planner_runs(tmp_path)) == {"t", "u"}
+
+def test_pooled_sd():
+    assert abs(pooled_sd([1, 3], [10, 14, 18]) - math.sqrt((2 + 32) / 3)) < 1e-12
+    assert pooled_sd([5.0], [7.0, 7.0]) == 0
+    assert math.isnan(pooled_sd([5.0], [7.0])) and math.isnan(pooled_sd([], [1, 2, 3]))
+
+def rows_for(ref_means, ref_evals, **variants):
+    "Table rows: the paper CEM's seeds `ref_means`, then name=(seed means, evaluations)."
+    def row(name, means, ev):
+        return dict(variant=name, seeds=list(range(len(means))), seed_means=list(means), evaluations=ev,
+                    mean=float(np.mean(means)) if means else math.nan)
+    return [row(PAPER_CEM, ref_means, ref_evals)] + [row(k, m, e) for k, (m, e) in variants.items()]
+
+def test_choose_planner_the_cheapest_that_keeps_the_return():
+    # bar: 105 - pooled sd of (100, 110) and the variant's seeds
+    rows = rows_for([100, 110], 3000, light=([104, 106], 300), tiny=([99, 101], 100), costly=([120, 130], 1001),
+                    edge=([120, 130], 1000), low=([80, 82], 50))
+    c = choose_planner(rows)
+    assert c["decided"] and c["choice"] == "tiny" and "100 evaluations" in c["reason"]
+    ch = c["checks"]
+    assert ch["tiny"]["keeps"] and abs(ch["tiny"]["threshold"] - (105 - math.sqrt(26))) < 1e-12   # 99.9 <= 100
+    assert ch["edge"]["qualifies"] and not ch["costly"]["cheap"] and ch["costly"]["keeps"]       # 1000 = 3000 / 3
+    assert not ch["low"]["keeps"] and not ch["low"]["qualifies"]
+    one = choose_planner(rows_for([100, 110], 3000, one=([101], 10)))   # 1 + 2 seeds: the reference's spread alone
+    assert one["choice"] == "one" and abs(one["checks"]["one"]["threshold"] - (105 - math.sqrt(50))) < 1e-12
+    rows2 = rows_for([100, 110], 3000, tiny=([97, 99], 100), light=([104, 106], 300))            # 98 < 105 - 5.10
+    assert choose_planner(rows2)["choice"] == "light"
+    tie = rows_for([100, 110], 3000, a=([104, 106], 300), b=([108, 110], 300))
+    assert choose_planner(tie)["choice"] == "b"
+
+def test_choose_planner_keeps_the_paper_cem_when_nothing_qualifies_or_it_has_not_run():
+    none = choose_planner(rows_for([100, 110], 3000, low=([50, 60], 100), costly=([200, 210], 2000)))
+    assert none["decided"] and none["choice"] == PAPER_CEM and "no variant" in none["reason"]
+    norun = [r for r in rows_for([], math.nan, v=([1, 2], 10)) if r["variant"] != PAPER_CEM]
+    c = choose_planner(norun)
+    assert not c["decided"] and c["choice"] == PAPER_CEM and "not run" in c["reason"] and c["checks"] == {}
+    notrun_row = rows_for([], math.nan, v=([1, 2], 10))                                          # a row with no seeds
+    assert not choose_planner(notrun_row)["decided"]
+    for bad in (0, 1.5, "1/3", None):
+        with pytest.raises(ValueError, match="`share` must be in"): choose_planner(notrun_row, share=bad)
