@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 # %% auto #0
-__all__ = ['USE_NUMBA', 'THREADS', 'stein_kernel_autograd', 'RadialKernel', 'IMQ', 'RBF', 'median_heuristic', 'stein_kernel',
+__all__ = ['THREADS', 'USE_NUMBA', 'stein_kernel_autograd', 'RadialKernel', 'IMQ', 'RBF', 'median_heuristic', 'stein_kernel',
            'as_points', 'as_points_and_scores', 'check_kernel', 'prepare', 'thread_limit', 'stein_row_blocks',
            'stein_kernel_matrix', 'standardize_pair', 'conditional_stein_kernel_matrix',
            'conditional_stein_kernel_autograd']
@@ -46,18 +46,19 @@ def _check_lengthscale(value):
 class RadialKernel:
     "Base class: k(x, y) = phi(||x - y||^2 / lengthscale^2); subclasses give phi and its first two derivatives."
     lengthscale: float | str
-    def profile(self, q):
-        "(phi(q), phi'(q), phi''(q)), derivatives with respect to q."
+    def profile(self, tau):
+        "(phi(tau), phi'(tau), phi''(tau)), derivatives with respect to the radial variable tau = |x - y|²/ℓ²."
         raise NotImplementedError
     def __call__(self, x, y):
         "k(x, y) for points along the last axis (broadcasts)."
         if self.lengthscale == "median": raise ValueError("resolve `lengthscale='median'` first: kernel.resolve(x)")
         return self.profile(((x - y) ** 2).sum(-1) / self.lengthscale ** 2)[0]
-    def stein_combine(self, q, ss, su, d):
-        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula, plainly (out of place; the fast build below rearranges it)."
-        phi, phi1, phi2 = self.profile(q)
+    def stein_combine(self, tau, ss, su, d):
+        """k0 from tau = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula, plainly (out of place;
+        the fast build of the appendix rearranges it)."""
+        phi, phi1, phi2 = self.profile(tau)
         ell2 = self.lengthscale ** 2
-        return phi * ss + (2 / ell2) * phi1 * su - (2 / ell2) * (d * phi1 + 2 * q * phi2)
+        return phi * ss + (2 / ell2) * phi1 * su - (2 / ell2) * (d * phi1 + 2 * tau * phi2)
     def resolve(self, x):
         "This kernel with a numeric lengthscale (the median heuristic applied to `x` if requested)."
         if self.lengthscale != "median": return self
@@ -75,18 +76,18 @@ class IMQ(RadialKernel):
             raise ValueError(f"`beta` must be a negative number (-1 < beta < 0 recommended), got {self.beta!r}")
         if not math.isfinite(4 * float(self.beta) * (float(self.beta) - 1) * float(self.c) * float(self.c)):
             raise ValueError(f"`beta` = {self.beta!r} with `c` = {self.c!r} makes the Stein kernel's constants overflow")
-    def profile(self, q):
-        b = q + self.c ** 2
-        phi1 = self.beta * b ** (self.beta - 1)
-        return phi1 * b / self.beta, phi1, phi1 * (self.beta - 1) / b
+    def profile(self, tau):
+        omega = tau + self.c ** 2                          # k = omega^beta
+        phi1 = self.beta * omega ** (self.beta - 1)
+        return phi1 * omega / self.beta, phi1, phi1 * (self.beta - 1) / omega
 
 @dataclass(frozen=True)
 class RBF(RadialKernel):
     "Gaussian kernel k(x, y) = exp(-||x - y||^2 / (2 lengthscale^2))."
     lengthscale: float | str = 1.0
     def __post_init__(self): _check_lengthscale(self.lengthscale)
-    def profile(self, q):
-        phi = torch.exp(-q / 2) if torch.is_tensor(q) else np.exp(-q / 2)
+    def profile(self, tau):
+        phi = torch.exp(-tau / 2) if torch.is_tensor(tau) else np.exp(-tau / 2)
         return phi, -phi / 2, phi / 4
 
 # %% ../nbs/00_stein.ipynb #44c1bf05
@@ -104,11 +105,11 @@ def stein_kernel(kernel: RadialKernel, x, y, sx, sy):
     "k0(x, y) in closed form for points along the last axis (broadcasts); `sx`, `sy` are the scores."
     ell2 = kernel.lengthscale ** 2
     u = x - y
-    q = (u ** 2).sum(-1) / ell2
-    phi, phi1, phi2 = kernel.profile(q)
+    tau = (u ** 2).sum(-1) / ell2
+    phi, phi1, phi2 = kernel.profile(tau)
     d = x.shape[-1]
     return (phi * (sx * sy).sum(-1) + 2 * phi1 / ell2 * ((sy - sx) * u).sum(-1)
-            - 2 / ell2 * (d * phi1 + 2 * q * phi2))
+            - 2 / ell2 * (d * phi1 + 2 * tau * phi2))
 
 # %% ../nbs/00_stein.ipynb #b0f42155
 def _check_dtype(dtype):
@@ -163,9 +164,141 @@ def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=tor
 def _plain_block(kernel, x, s, y, sy):
     "k0 between rows of (x, s) and rows of (y, sy), both already centred: three products and the boxed formula, out of place."
     ell2 = kernel.lengthscale ** 2
-    q = ((x * x).sum(1)[:, None] + (y * y).sum(1)[None, :] - 2 * x @ y.T) / ell2
+    tau = ((x * x).sum(1)[:, None] + (y * y).sum(1)[None, :] - 2 * x @ y.T) / ell2
     su = x @ sy.T + s @ y.T - (sy * y).sum(1)[None, :] - (s * x).sum(1)[:, None]   # (s_j - s_i) . (x_i - y_j)
-    return RadialKernel.stein_combine(kernel, q, s @ sy.T, su, x.shape[1])
+    return RadialKernel.stein_combine(kernel, tau, s @ sy.T, su, x.shape[1])
+
+# %% ../nbs/00_stein.ipynb #63bcdec4
+THREADS = int(os.environ.get("KSRL_THREADS", "1"))   # torch threads per build; why 1 by default: the appendix
+
+@contextlib.contextmanager
+def thread_limit(n: int | None = None):
+    "Run the body on `n` torch threads (default `THREADS`), restoring the previous count afterwards."
+    n = THREADS if n is None else n
+    old = torch.get_num_threads()
+    if n == old: yield; return
+    torch.set_num_threads(n)
+    try: yield
+    finally: torch.set_num_threads(old)
+
+def _not_finite(what="Stein kernel values"):
+    return ValueError(f"{what} overflowed (not finite): the points or scores are too large for this dtype at this lengthscale; "
+                      "rescale `x` and `score`, use standardize=True or a larger lengthscale")
+
+def _needs_grad(*ts): return torch.is_grad_enabled() and any(t.requires_grad for t in ts)
+
+# the kernel types the fast build serves; the appendix registers IMQ and RBF. Any other kernel: the plain block
+_FAST_KERNELS: tuple = ()
+
+def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
+    "Yield (start, block): k0 of rows start:start+len(block) of x against all of y (y = x by default), centred; `block` may be a reused buffer (or rows of `out`)."
+    for i, block, _ in _row_blocks(kernel, x, s, y, sy, block_bytes, out): yield i, block
+
+def _row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
+    "As `stein_row_blocks`, yielding (start, block, float64 row sums of the block or None): the fused pass sums rows as it writes them."
+    y, sy = (x, s) if y is None else (y, sy)
+    centre = x.detach().mean(0)
+    xc, yc = x - centre, y - centre
+    rows = max(1, min(len(x), block_bytes // (len(y) * x.element_size())))
+    if _needs_grad(x, s, y, sy) or type(kernel) not in _FAST_KERNELS:   # the plain block (written into `out` if given)
+        for i in range(0, len(x), rows):
+            B = _plain_block(kernel, xc[i:i + rows], s[i:i + rows], yc, sy)
+            yield i, (B if out is None else out[i:i + len(B)].copy_(B)), None
+        return
+    # the fast build (appendix): the fused compiled pass, else the product factors and in-place passes
+    buf = None if out is not None else torch.empty(rows, len(y), dtype=x.dtype, device=x.device)
+    if _fused_ok(x, s, y, sy):                             # one compiled pass per block
+        X, S, pan = xc.contiguous().numpy(), s.contiguous().numpy(), _panels(yc, sy)
+        for i in range(0, len(x), rows):
+            j = min(i + rows, len(x))
+            B = out[i:j] if out is not None else buf[:j - i]
+            rs = np.zeros(j - i)
+            _fused_rows(kernel, X, S, pan, B.numpy(), rs, i, j)
+            yield i, B, torch.from_numpy(rs)
+        return
+    L, R = _Factors(kernel, xc, s, right=False), _Factors(kernel, yc, sy, right=True)
+    T1, T2 = (torch.empty(rows, len(y), dtype=x.dtype, device=x.device) for _ in range(2))
+    for i in range(0, len(x), rows):
+        j = min(i + rows, len(x))
+        B = out[i:j] if out is not None else buf[:j - i]
+        yield i, _fast_block(kernel, L, R, i, j, B, T1[:j - i], T2[:j - i]), None
+
+def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *, standardize: bool = False,
+                        dtype=torch.float64, device=None, block_bytes: int = 2**22, out=None, threads: int | None = None):
+    "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch); `out`: a torch buffer to fill."
+    with thread_limit(threads):
+        K, _ = _stein_matrix(x, score, kernel, y, score_y, standardize=standardize, dtype=dtype, device=device,
+                             block_bytes=block_bytes, out=out)
+    return K.detach().cpu().numpy() if isinstance(x, np.ndarray) and not K.requires_grad else K
+
+def _stein_matrix(x, score, kernel, y=None, score_y=None, *, standardize=False, dtype=torch.float64, device=None,
+                  block_bytes=2**22, out=None, row_sums=False):
+    "(K, row sums of K or None): the engine behind `stein_kernel_matrix` (validated input, blocks, finite check)."
+    if (y is None) != (score_y is None): raise ValueError("give both `y` and `score_y`, or neither")
+    check_kernel(kernel)
+    xt, st = as_points_and_scores(x, score, dtype, device)
+    yt, syt = (xt, st) if y is None else as_points_and_scores(y, score_y, dtype, xt.device)
+    if yt.shape[1] != xt.shape[1]: raise ValueError(f"`y` must have {xt.shape[1]} columns like `x`, got {yt.shape[1]}")
+    if standardize: (xt, st), (yt, syt) = standardize_pair(xt, st, ref=xt), standardize_pair(yt, syt, ref=xt)
+    kern = kernel.resolve(xt)
+    shape = (len(xt), len(yt))
+    if out is not None:
+        if not (torch.is_tensor(out) and out.shape == shape and out.dtype == xt.dtype and out.device == xt.device and out.is_contiguous()):
+            raise ValueError(f"`out` must be a contiguous torch tensor of shape {shape}, dtype {xt.dtype} on {xt.device}, got "
+                             f"{type(out).__name__ if not torch.is_tensor(out) else (tuple(out.shape), out.dtype, str(out.device))}")
+    if _needs_grad(xt, st, yt, syt):
+        K = torch.cat([b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]); rs = K.sum(1)
+    else:                                                  # row sums per block, while it is in cache
+        K = out if out is not None else torch.empty(shape, dtype=xt.dtype, device=xt.device)
+        if type(kern) in _FAST_KERNELS and _fused_ok(xt, st, yt, syt):   # fast build (appendix): one call, all rows
+            centre = xt.mean(0)
+            rs = _fused_matrix(kern, xt - centre, st, yt - centre, syt, K, threads=torch.get_num_threads())
+        else: rs = torch.cat([b.sum(1) if r is None else r for _, b, r in _row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
+    if not torch.isfinite(rs.detach()).all(): raise _not_finite()
+    return K, (rs if row_sums else None)
+
+# %% ../nbs/00_stein.ipynb #2962b97d
+def standardize_pair(x: torch.Tensor, score: torch.Tensor, ref: torch.Tensor):
+    "(x / scale, score * scale) with scale = mean absolute deviation of each column of `ref`."
+    scale = (ref - ref.mean(0)).abs().mean(0)
+    if not (scale > 0).all(): raise ValueError("standardize=True needs every column of `x` to vary")
+    return x / scale, score * scale
+
+# %% ../nbs/00_stein.ipynb #18232195
+def _check_dims(dims, d):
+    idx = np.asarray(dims)
+    if idx.ndim != 1 or len(idx) == 0 or not np.issubdtype(idx.dtype, np.integer) or idx.dtype == bool:
+        raise ValueError(f"`dims` must be a non-empty 1-D sequence of column indices, got {dims!r}")
+    if (idx < 0).any() or (idx >= d).any() or len(np.unique(idx)) != len(idx):
+        raise ValueError(f"`dims` must be distinct column indices in [0, {d}), got {dims!r}")
+    return torch.from_numpy(idx.astype(np.int64))
+
+def conditional_stein_kernel_matrix(x, score, dims, kernel: RadialKernel = IMQ(), *, dtype=torch.float64, device=None,
+                                    rows=None) -> torch.Tensor:
+    "k0 with the Stein operator on the columns `dims` of `x` only; `score` (n, len(dims)) is ∇ log p(x_dims | rest). Rows `rows` (default all) × all."
+    check_kernel(kernel)
+    xt = as_points("x", x, dtype, device)
+    idx = _check_dims(dims, xt.shape[1])
+    st = as_points("score", score, dtype, xt.device)
+    if st.shape != (len(xt), len(idx)): raise ValueError(f"`score` must have shape {(len(xt), len(idx))}, got {tuple(st.shape)}")
+    full = torch.zeros_like(xt); full[:, idx] = st
+    kern = kernel.resolve(xt)
+    r = slice(None) if rows is None else rows
+    K = stein_kernel_matrix(xt[r], full[r], kern, xt, full)
+    ell2, d, dL = kern.lengthscale ** 2, xt.shape[1], len(idx)
+    xr = xt[r]
+    tau = torch.cdist(xr, xt).pow_(2).div_(ell2)            # differences, not the |x|²+|y|²-2xy expansion
+    tauL = torch.cdist(xr[:, idx], xt[:, idx]).pow_(2).div_(ell2)
+    _, phi1, phi2 = kern.profile(tau)
+    return K.sub_((2 / ell2) * ((dL - d) * phi1 + 2 * (tauL - tau) * phi2))   # the trace over L only
+
+def conditional_stein_kernel_autograd(k, x, y, sx, sy, dims):
+    "k0^L(x, y) by autograd of the definition for one pair (scores sx, sy on the block `dims`); slow reference."
+    x = x.detach().clone().requires_grad_(True); y = y.detach().clone().requires_grad_(True)
+    kxy = k(x, y)
+    gx, gy = torch.autograd.grad(kxy, (x, y), create_graph=True)
+    trace = sum(torch.autograd.grad(gx[l], y, retain_graph=True)[0][l] for l in dims)
+    return (sx @ sy * kxy + sx @ gy[dims] + sy @ gx[dims] + trace).detach()
 
 # %% ../nbs/00_stein.ipynb #8973dc15
 # Every constant reaches the loops as an argument of the arrays' type (`one` = 1 as a float32 for float32 arrays): a literal
@@ -206,54 +339,55 @@ if HAVE_NUMBA:
         return _nbtypes.float32(_nbtypes.int32), lambda context, builder, sig, args: builder.bitcast(args[0], _llvm_ir.FloatType())
 
     @numba.njit(inline="always", **_JIT)
-    def _exp64(h):
-        "exp(h) for h <= 0 in float64 (0 below -745.5, NaN taken as -745.5): 2^k p(r), |r| <= ln2/2, vectorisable."
-        hc = h if h > -745.5 else -745.5
-        kf = np.floor(hc * 1.4426950408889634 + 0.5)         # np.floor stays a float (math.floor gives an int)
-        r = (hc - kf * 0.6931471803691238) - kf * 1.9082149292705877e-10     # ln 2 in two parts: r is exact
+    def _exp64(eta):
+        "exp(eta), eta <= 0, in float64 (0 below -745.5, NaN taken as -745.5): 2^nu poly(delta), |delta| <= ln2/2; vectorises."
+        etac = eta if eta > -745.5 else -745.5
+        nuf = np.floor(etac * 1.4426950408889634 + 0.5)         # np.floor stays a float (math.floor gives an int)
+        delta = (etac - nuf * 0.6931471803691238) - nuf * 1.9082149292705877e-10     # ln 2 in two parts: delta is exact
         p = 1.6059043836821613e-10                          # Horner: 1/13!, 1/12!, ..., 1/1!, 1/0!
-        p = p * r + 2.08767569878681e-09
-        p = p * r + 2.505210838544172e-08
-        p = p * r + 2.755731922398589e-07
-        p = p * r + 2.7557319223985893e-06
-        p = p * r + 2.48015873015873e-05
-        p = p * r + 0.0001984126984126984
-        p = p * r + 0.001388888888888889
-        p = p * r + 0.008333333333333333
-        p = p * r + 0.041666666666666664
-        p = p * r + 0.16666666666666666
-        p = p * r + 0.5
-        p = p * r + 1.0
-        p = p * r + 1.0
-        k = np.int64(np.int32(kf))                         # via int32: AVX2 converts doubles to int32 in vectors only
-        k1 = k >> 1                                        # 2^k = 2^k1 · 2^(k-k1): both normal down to k = -1076
-        return p * _f64_from_bits((k1 + 1023) << 52) * _f64_from_bits((k - k1 + 1023) << 52)
+        p = p * delta + 2.08767569878681e-09
+        p = p * delta + 2.505210838544172e-08
+        p = p * delta + 2.755731922398589e-07
+        p = p * delta + 2.7557319223985893e-06
+        p = p * delta + 2.48015873015873e-05
+        p = p * delta + 0.0001984126984126984
+        p = p * delta + 0.001388888888888889
+        p = p * delta + 0.008333333333333333
+        p = p * delta + 0.041666666666666664
+        p = p * delta + 0.16666666666666666
+        p = p * delta + 0.5
+        p = p * delta + 1.0
+        p = p * delta + 1.0
+        nu = np.int64(np.int32(nuf))                         # via int32: AVX2 converts doubles to int32 in vectors only
+        nu1 = nu >> 1                                        # 2^nu = 2^nu1 · 2^(nu-nu1): both normal down to nu = -1076
+        return p * _f64_from_bits((nu1 + 1023) << 52) * _f64_from_bits((nu - nu1 + 1023) << 52)
 
     @numba.njit(inline="always", **_JIT)
-    def _exp32(h):
-        "exp(h) for h <= 0 in float32 (0 below -104): 2^k p(r), degree 7."
+    def _exp32(eta):
+        "exp(eta) for eta <= 0 in float32 (0 below -104): 2^nu poly(delta), degree 7."
         lo = np.float32(-104.0)
-        hc = h if h > lo else lo
-        kf = np.floor(hc * np.float32(1.442695) + np.float32(0.5))
-        r = (hc - kf * np.float32(0.693359375)) + kf * np.float32(2.12194440e-4)
+        etac = eta if eta > lo else lo
+        nuf = np.floor(etac * np.float32(1.442695) + np.float32(0.5))
+        delta = (etac - nuf * np.float32(0.693359375)) + nuf * np.float32(2.12194440e-4)
         p = np.float32(1.9875691e-4)
-        p = p * r + np.float32(1.3981999e-3)
-        p = p * r + np.float32(8.3334519e-3)
-        p = p * r + np.float32(4.1665795e-2)
-        p = p * r + np.float32(1.6666665e-1)
-        p = p * r + np.float32(5.0000001e-1)
-        p = p * r + np.float32(1.0)
-        p = p * r + np.float32(1.0)
-        k = np.int32(kf)
-        k1 = k >> np.int32(1)
-        return p * _f32_from_bits((k1 + np.int32(127)) << np.int32(23)) * _f32_from_bits((k - k1 + np.int32(127)) << np.int32(23))
+        p = p * delta + np.float32(1.3981999e-3)
+        p = p * delta + np.float32(8.3334519e-3)
+        p = p * delta + np.float32(4.1665795e-2)
+        p = p * delta + np.float32(1.6666665e-1)
+        p = p * delta + np.float32(5.0000001e-1)
+        p = p * delta + np.float32(1.0)
+        p = p * delta + np.float32(1.0)
+        nu = np.int32(nuf)
+        nu1 = nu >> np.int32(1)
+        e23 = np.int32(23)
+        return p * _f32_from_bits((nu1 + np.int32(127)) << e23) * _f32_from_bits((nu - nu1 + np.int32(127)) << e23)
 
-    def _vexp(h): return math.exp(h)                       # typed below: _exp64 or _exp32 by the argument's type
+    def _vexp(eta): return math.exp(eta)                   # typed below: _exp64 or _exp32 by the argument's type
 
     @_overload(_vexp, jit_options=dict(inline="always", **_JIT))
-    def _vexp_typed(h):
-        if isinstance(h, _nbtypes.Float) and h.bitwidth == 32: return lambda h: _exp32(h)
-        return lambda h: _exp64(h)
+    def _vexp_typed(eta):
+        if isinstance(eta, _nbtypes.Float) and eta.bitwidth == 32: return lambda eta: _exp32(eta)
+        return lambda eta: _exp64(eta)
 
     @numba.njit(**_JIT)
     def _panel_sums(X, S, P, i, Q, A, B):
@@ -338,26 +472,26 @@ if HAVE_NUMBA:
         return acc
 
     @numba.njit(**_JIT)
-    def _imq_combine(Q, A, B, o, R, w, write, c2, inv_ell2, k1, k2, k3, beta, one, root):
-        "R[:w] (and o[:w] if `write`) <- b^(β-1) [b A + κ1 B + κ2 + κ3/b], b = c² + Q/ℓ² (the fast build's bracket)."
-        if root:                                           # β = -1/2: b^(-3/2) = sqrt(1/b)/b; one loop per case, so each vectorises
+    def _imq_combine(Q, A, B, o, R, w, write, c2, inv_ell2, g1, g2, g3, beta, one, root):
+        "R[:w] (and o[:w] if `write`) <- ω^(β-1) [ω A + γ1 B + γ2 + γ3/ω], ω = c² + Q/ℓ² (the fast build's bracket)."
+        if root:                                           # β = -1/2: ω^(-3/2) = sqrt(1/ω)/ω; one loop a case: each vectorises
             for j in range(w):
-                b = c2 + Q[j] * inv_ell2
-                rb = one / b
-                R[j] = math.sqrt(rb) * rb * (A[j] * b + k1 * B[j] + k2 + k3 * rb)
+                omega = c2 + Q[j] * inv_ell2
+                inv = one / omega
+                R[j] = math.sqrt(inv) * inv * (A[j] * omega + g1 * B[j] + g2 + g3 * inv)
         else:
             for j in range(w):
-                b = c2 + Q[j] * inv_ell2
-                R[j] = b ** (beta - one) * (A[j] * b + k1 * B[j] + k2 + k3 / b)
+                omega = c2 + Q[j] * inv_ell2
+                R[j] = omega ** (beta - one) * (A[j] * omega + g1 * B[j] + g2 + g3 / omega)
         if write:
             for j in range(w): o[j] = R[j]
 
     @numba.njit(**_JIT)
     def _rbf_combine(Q, A, B, o, R, w, write, inv_ell2, dl, half):
-        "R[:w] (and o[:w] if `write`) <- e^h [A - B/ℓ² + d/ℓ² + 2h/ℓ²], h = -Q/(2ℓ²)."
+        "R[:w] (and o[:w] if `write`) <- e^η [A - B/ℓ² + d/ℓ² + 2η/ℓ²], η = -Q/(2ℓ²)."
         for j in range(w):
-            h = -(Q[j] * inv_ell2) * half
-            R[j] = _vexp(h) * (A[j] - B[j] * inv_ell2 + dl + (h + h) * inv_ell2)
+            eta = -(Q[j] * inv_ell2) * half
+            R[j] = _vexp(eta) * (A[j] - B[j] * inv_ell2 + dl + (eta + eta) * inv_ell2)
         if write:
             for j in range(w): o[j] = R[j]
 
@@ -374,7 +508,7 @@ if HAVE_NUMBA:
     @numba.njit(**_JIT)
     def _tiles(X, S, PAN, out, rs, i0, i1, imq, consts, mode):
         """Rows i0:i1 of the Stein kernel matrix into out[i - i0] and their float64 sums into rs[i - i0] (added); `consts`:
-        (c², 1/ℓ², κ1, κ2, κ3, β, 1, β == -1/2) for IMQ, (1/ℓ², d/ℓ², 1/2, 0, 0, 0, 1, False) for RBF (one tuple type for both).
+        (c², 1/ℓ², γ1, γ2, γ3, β, 1, β == -1/2) for IMQ, (1/ℓ², d/ℓ², 1/2, 0, 0, 0, 1, False) for RBF (one tuple type).
         `mode` (the benchmark's split): 0 the build; 1 only the sums; 2 only the combine (no sums, no writes); 3 only the writes."""
         W, m = PAN.shape[3], out.shape[1]
         Q, A, B = np.ones(W, X.dtype), np.ones(W, X.dtype), np.ones(W, X.dtype)
@@ -408,9 +542,9 @@ class _Factors:
             return
         if self.kind == "imq":
             be, c2 = kernel.beta, kernel.c ** 2
-            k1, k2 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2
+            g1, g2 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2
             self.q = torch.cat([-2 * x / ell2, one / ell2, nx / ell2 + c2], 1).T.contiguous()
-            self.lin = torch.cat([k1 * s, k1 * x, k1 * one, -k1 * sx + k2], 1).T.contiguous()
+            self.lin = torch.cat([g1 * s, g1 * x, g1 * one, -g1 * sx + g2], 1).T.contiguous()
             self.s = s.T.contiguous()
         else:
             self.q = torch.cat([x / ell2, -0.5 * one / ell2, -0.5 * nx / ell2], 1).T.contiguous()
@@ -419,20 +553,20 @@ class _Factors:
 def _fast_block(kernel, L, R, i, j, B, T1, T2):
     "k0 of left rows i:j against all right columns, written into B (rows j-i); T1, T2 scratch of B's shape."
     if L.kind == "imq":
-        torch.mm(L.q[i:j], R.q, out=B)                    # b = c² + q
-        torch.mm(L.lin[i:j], R.lin, out=T1)               # κ1 (s_y - s_x).u + κ2
+        torch.mm(L.q[i:j], R.q, out=B)                    # ω = c² + τ
+        torch.mm(L.lin[i:j], R.lin, out=T1)               # γ1 (s_y - s_x).u + γ2
         torch.mm(L.s[i:j], R.s, out=T2)                   # s_x . s_y
-        k3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
-        T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
-        torch.reciprocal(B, out=T1)                       # 1/b
-        T2.add_(T1, alpha=k3)                             # the bracket
-        if kernel.beta == -0.5: torch.sqrt(T1, out=B).mul_(T1)   # b^(-3/2) = sqrt(1/b)/b (cheaper than rsqrt in float64)
+        g3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
+        T2.mul_(B).add_(T1)                               # bracket without γ3/ω (mul_ + add_ beat addcmul here)
+        torch.reciprocal(B, out=T1)                       # 1/ω
+        T2.add_(T1, alpha=g3)                             # the bracket
+        if kernel.beta == -0.5: torch.sqrt(T1, out=B).mul_(T1)   # ω^(-3/2) = sqrt(1/ω)/ω (cheaper than rsqrt, float64)
         else: B.pow_(kernel.beta - 1)
         B.mul_(T2)
     else:
-        torch.mm(L.q[i:j], R.q, out=B)                    # h = -q/2
+        torch.mm(L.q[i:j], R.q, out=B)                    # η = -τ/2
         torch.mm(L.lin[i:j], R.lin, out=T1)               # s_x.s_y - (s_y - s_x).u/ℓ² + d/ℓ²
-        T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - q/ℓ²
+        T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - τ/ℓ²
         B.exp_().mul_(T1)
     return B
 
@@ -455,8 +589,8 @@ def _tile_args(kernel, d: int, dt):
     ell2 = float(kernel.lengthscale) ** 2
     if type(kernel) is IMQ:
         be, c2 = float(kernel.beta), float(kernel.c) ** 2
-        k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
-        return True, tuple(dt(v) for v in (c2, 1 / ell2, k1, k2, k3, be, 1.0)) + (be == -0.5,)
+        g1, g2, g3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
+        return True, tuple(dt(v) for v in (c2, 1 / ell2, g1, g2, g3, be, 1.0)) + (be == -0.5,)
     return False, tuple(dt(v) for v in (1 / ell2, d / ell2, 0.5, 0, 0, 0, 1.0)) + (False,)
 
 def _fused_rows(kernel, X, S, pan, out, rs, i0, i1, mode=0):
@@ -478,127 +612,4 @@ def _fused_matrix(kernel, xc, s, yc, sy, out, threads=1, mode=0):
     return torch.from_numpy(rs)
 
 # %% ../nbs/00_stein.ipynb #4264bdff
-THREADS = int(os.environ.get("KSRL_THREADS", "1"))
-
-@contextlib.contextmanager
-def thread_limit(n: int | None = None):
-    "Run the body on `n` torch threads (default `THREADS`), restoring the previous count afterwards."
-    n = THREADS if n is None else n
-    old = torch.get_num_threads()
-    if n == old: yield; return
-    torch.set_num_threads(n)
-    try: yield
-    finally: torch.set_num_threads(old)
-
-def _not_finite(what="Stein kernel values"):
-    return ValueError(f"{what} overflowed (not finite): the points or scores are too large for this dtype at this lengthscale; "
-                      "rescale `x` and `score`, use standardize=True or a larger lengthscale")
-
-def _needs_grad(*ts): return torch.is_grad_enabled() and any(t.requires_grad for t in ts)
-
-def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
-    "Yield (start, block): k0 of rows start:start+len(block) of x against all of y (y = x by default), centred; `block` may be a reused buffer (or rows of `out`)."
-    for i, block, _ in _row_blocks(kernel, x, s, y, sy, block_bytes, out): yield i, block
-
-def _row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
-    "As `stein_row_blocks`, yielding (start, block, float64 row sums of the block or None): the fused pass sums rows as it writes them."
-    y, sy = (x, s) if y is None else (y, sy)
-    c = x.detach().mean(0)
-    xc, yc = x - c, y - c
-    rows = max(1, min(len(x), block_bytes // (len(y) * x.element_size())))
-    if _needs_grad(x, s, y, sy) or type(kernel) not in (IMQ, RBF):
-        for i in range(0, len(x), rows): yield i, _plain_block(kernel, xc[i:i + rows], s[i:i + rows], yc, sy), None
-        return
-    buf = None if out is not None else torch.empty(rows, len(y), dtype=x.dtype, device=x.device)
-    if _fused_ok(x, s, y, sy):                             # one compiled pass per block
-        X, S, pan = xc.contiguous().numpy(), s.contiguous().numpy(), _panels(yc, sy)
-        for i in range(0, len(x), rows):
-            j = min(i + rows, len(x))
-            B = out[i:j] if out is not None else buf[:j - i]
-            rs = np.zeros(j - i)
-            _fused_rows(kernel, X, S, pan, B.numpy(), rs, i, j)
-            yield i, B, torch.from_numpy(rs)
-        return
-    L, R = _Factors(kernel, xc, s, right=False), _Factors(kernel, yc, sy, right=True)
-    T1, T2 = (torch.empty(rows, len(y), dtype=x.dtype, device=x.device) for _ in range(2))
-    for i in range(0, len(x), rows):
-        j = min(i + rows, len(x))
-        B = out[i:j] if out is not None else buf[:j - i]
-        yield i, _fast_block(kernel, L, R, i, j, B, T1[:j - i], T2[:j - i]), None
-
-def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *, standardize: bool = False,
-                        dtype=torch.float64, device=None, block_bytes: int = 2**22, out=None, threads: int | None = None):
-    "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch); `out`: a torch buffer to fill."
-    with thread_limit(threads):
-        K, _ = _stein_matrix(x, score, kernel, y, score_y, standardize=standardize, dtype=dtype, device=device,
-                             block_bytes=block_bytes, out=out)
-    return K.detach().cpu().numpy() if isinstance(x, np.ndarray) and not K.requires_grad else K
-
-def _stein_matrix(x, score, kernel, y=None, score_y=None, *, standardize=False, dtype=torch.float64, device=None,
-                  block_bytes=2**22, out=None, row_sums=False):
-    "(K, row sums of K or None): the engine behind `stein_kernel_matrix` (validated input, blocks, finite check)."
-    if (y is None) != (score_y is None): raise ValueError("give both `y` and `score_y`, or neither")
-    check_kernel(kernel)
-    xt, st = as_points_and_scores(x, score, dtype, device)
-    yt, syt = (xt, st) if y is None else as_points_and_scores(y, score_y, dtype, xt.device)
-    if yt.shape[1] != xt.shape[1]: raise ValueError(f"`y` must have {xt.shape[1]} columns like `x`, got {yt.shape[1]}")
-    if standardize: (xt, st), (yt, syt) = standardize_pair(xt, st, ref=xt), standardize_pair(yt, syt, ref=xt)
-    kern = kernel.resolve(xt)
-    shape = (len(xt), len(yt))
-    if out is not None:
-        if not (torch.is_tensor(out) and out.shape == shape and out.dtype == xt.dtype and out.device == xt.device and out.is_contiguous()):
-            raise ValueError(f"`out` must be a contiguous torch tensor of shape {shape}, dtype {xt.dtype} on {xt.device}, got "
-                             f"{type(out).__name__ if not torch.is_tensor(out) else (tuple(out.shape), out.dtype, str(out.device))}")
-    if _needs_grad(xt, st, yt, syt):
-        K = torch.cat([b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]); rs = K.sum(1)
-    else:                                                  # row sums per block, while it is in cache
-        K = out if out is not None else torch.empty(shape, dtype=xt.dtype, device=xt.device)
-        if _fused_ok(xt, st, yt, syt) and type(kern) in (IMQ, RBF):   # the whole matrix in one call: threads split its rows
-            c = xt.mean(0)
-            rs = _fused_matrix(kern, xt - c, st, yt - c, syt, K, threads=torch.get_num_threads())
-        else: rs = torch.cat([b.sum(1) if r is None else r for _, b, r in _row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
-    if not torch.isfinite(rs.detach()).all(): raise _not_finite()
-    return K, (rs if row_sums else None)
-
-# %% ../nbs/00_stein.ipynb #2962b97d
-def standardize_pair(x: torch.Tensor, score: torch.Tensor, ref: torch.Tensor):
-    "(x / scale, score * scale) with scale = mean absolute deviation of each column of `ref`."
-    scale = (ref - ref.mean(0)).abs().mean(0)
-    if not (scale > 0).all(): raise ValueError("standardize=True needs every column of `x` to vary")
-    return x / scale, score * scale
-
-# %% ../nbs/00_stein.ipynb #18232195
-def _check_dims(dims, d):
-    idx = np.asarray(dims)
-    if idx.ndim != 1 or len(idx) == 0 or not np.issubdtype(idx.dtype, np.integer) or idx.dtype == bool:
-        raise ValueError(f"`dims` must be a non-empty 1-D sequence of column indices, got {dims!r}")
-    if (idx < 0).any() or (idx >= d).any() or len(np.unique(idx)) != len(idx):
-        raise ValueError(f"`dims` must be distinct column indices in [0, {d}), got {dims!r}")
-    return torch.from_numpy(idx.astype(np.int64))
-
-def conditional_stein_kernel_matrix(x, score, dims, kernel: RadialKernel = IMQ(), *, dtype=torch.float64, device=None,
-                                    rows=None) -> torch.Tensor:
-    "k0 with the Stein operator on the columns `dims` of `x` only; `score` (n, len(dims)) is ∇ log p(x_dims | rest). Rows `rows` (default all) × all."
-    check_kernel(kernel)
-    xt = as_points("x", x, dtype, device)
-    idx = _check_dims(dims, xt.shape[1])
-    st = as_points("score", score, dtype, xt.device)
-    if st.shape != (len(xt), len(idx)): raise ValueError(f"`score` must have shape {(len(xt), len(idx))}, got {tuple(st.shape)}")
-    full = torch.zeros_like(xt); full[:, idx] = st
-    kern = kernel.resolve(xt)
-    r = slice(None) if rows is None else rows
-    K = stein_kernel_matrix(xt[r], full[r], kern, xt, full)
-    ell2, d, dY = kern.lengthscale ** 2, xt.shape[1], len(idx)
-    xr = xt[r]
-    q = torch.cdist(xr, xt).pow_(2).div_(ell2)              # differences, not the |x|²+|y|²-2xy expansion
-    qY = torch.cdist(xr[:, idx], xt[:, idx]).pow_(2).div_(ell2)
-    _, phi1, phi2 = kern.profile(q)
-    return K.sub_((2 / ell2) * ((dY - d) * phi1 + 2 * (qY - q) * phi2))
-
-def conditional_stein_kernel_autograd(k, x, y, sx, sy, dims):
-    "k0^Y(x, y) by autograd of the definition for one pair (scores sx, sy on the block `dims`); slow reference."
-    x = x.detach().clone().requires_grad_(True); y = y.detach().clone().requires_grad_(True)
-    kxy = k(x, y)
-    gx, gy = torch.autograd.grad(kxy, (x, y), create_graph=True)
-    trace = sum(torch.autograd.grad(gx[l], y, retain_graph=True)[0][l] for l in dims)
-    return (sx @ sy * kxy + sx @ gy[dims] + sy @ gx[dims] + trace).detach()
+_FAST_KERNELS = (IMQ, RBF)

@@ -35,11 +35,22 @@ import pytest
 # | symbol | meaning | code |
 # |---|---|---|
 # | $p$ | target density (the model's posterior predictive in KSRL) | — |
-# | $s_p(x)=\nabla_x \log p(x)$ | score of the target | `score` |
+# | $q$ | the distribution of the points being tested (an empirical one for a sample) | rows of `x` |
+# | $s_p(x)=\nabla_x \log p(x)$ | score of the target; $s_x=s_p(x)$, $s_i=s_p(x_i)$ | `score` |
 # | $k(x,y)$ | base kernel (IMQ or RBF) | `IMQ`, `RBF` |
+# | $u=x-y$, $\ \tau=\lVert u\rVert^2/\ell^2$ | difference of two points, and the radial variable of the base kernel | `u`, `tau` |
+# | $\varphi(\tau)$ | profile of a radial kernel, $k(x,y)=\varphi(\tau)$ | `profile` |
+# | $\ell$; $c,\beta$ | lengthscale; IMQ's constant and exponent | `lengthscale`; `c`, `beta` |
 # | $k_0(x,y)$ | Stein kernel | `stein_kernel`, `stein_kernel_matrix` |
 # | $h_i$ | the paper's name for a point (a transition $(s,a,s')$) | rows of `x` |
 # | $d$ | dimension of a point | `x.shape[1]` |
+# | $L$, $d_L$ | the coordinates a conditional Stein operator acts on, and their number | `dims`, `len(dims)` |
+#
+# **Where the notation departs from the paper.** The paper writes the target $P$, its score $s_P$ and the base kernel
+# $\kappa$; here they are $p$, $s_p$ and $k$, as in Liu, Lee & Jordan (2016), and two generic points are $x,y$ (the
+# paper's $h_i,h_j$; $h$ stays the name of a transition). In the paper $s$ is also a state, as in $(s,a,s')$; here a
+# score always carries a subscript ($s_p$, $s_x$, $s_i$, $s_L$). The radial variable, often written $q$ or $r^2$, is
+# $\tau$, so that $q$ is only ever a distribution.
 
 # %% [markdown]
 # ## Stein's identity
@@ -142,42 +153,44 @@ def stein_kernel_autograd(k, x, y, sx, sy):
 # population $\mathbb E_{x,y\sim q}k_0(x,y)$ for independent $x,y$. Stein's identity says $\mathbb E_{y\sim p}k_0(x,y)=0$ for every $x$, so the
 # population KSD is zero when $q=p$.
 #
-# **Check: the supremum is attained and is the KSD.** For an empirical $q$ on $n$ points, $f^\star=\frac1Z\sum_i\xi(x_i)$
-# with $Z=\sqrt{\sum_{ij}k_0(x_i,x_j)}$ is an explicit function; evaluate $\mathcal A_pf^\star$ at the points *by autograd* (no $k_0$
-# involved) and average: it must equal $\sqrt{\sum_{ij}k_0}/n$. Random $f$ of unit RKHS norm
-# ($f_l=\sum_m C_{ml}k(z_m,\cdot)$, $\lVert f\rVert^2=\sum_l C_{:l}^\top K_zC_{:l}$) stay below it — an illustration only: Cauchy–Schwarz
-# guarantees it, so no code could fail it. This check appears after the closed form below
-# (it needs `stein_kernel`).
+# **Check: the supremum is attained and is the KSD.** For an empirical $q$ on $n$ points,
+# $f^\star=\frac1Z\sum_i\xi(x_i)$ with $Z=\sqrt{\sum_{ij}k_0(x_i,x_j)}$ is an explicit function; evaluate
+# $\mathcal A_pf^\star$ at the points *by autograd* (no $k_0$ involved) and average: it must equal
+# $\sqrt{\sum_{ij}k_0}/n$. Random $f$ of unit RKHS norm ($f_l=\sum_m C_{ml}k(\zeta_m,\cdot)$ for 20 fixed centres
+# $\zeta_m$, $\lVert f\rVert^2=\sum_l C_{:l}^\top K_\zeta C_{:l}$) stay below it — an illustration only: Cauchy–Schwarz
+# guarantees it, so no code could fail it. This check appears after the closed form below (it needs `stein_kernel`).
 
 # %% [markdown]
 # ## Base kernels and their closed forms
 #
-# Both base kernels used here are *radial*: $k(x,y)=\varphi(q)$ with $q=\lVert x-y\rVert^2/\ell^2$.
-# Write $u=x-y$. With $\partial q/\partial x = 2u/\ell^2 = -\partial q/\partial y$:
+# Both base kernels used here are *radial*: $k(x,y)=\varphi(\tau)$ with the radial variable
+# $\tau=\lVert x-y\rVert^2/\ell^2$. Write $u=x-y$. With
+# $\partial \tau/\partial x = 2u/\ell^2 = -\partial \tau/\partial y$:
 #
-# $$\nabla_x k = \frac{2\varphi'(q)}{\ell^2}\,u,\qquad \nabla_y k = -\frac{2\varphi'(q)}{\ell^2}\,u,$$
+# $$\nabla_x k = \frac{2\varphi'(\tau)}{\ell^2}\,u,\qquad \nabla_y k = -\frac{2\varphi'(\tau)}{\ell^2}\,u,$$
 #
-# $$\sum_l \frac{\partial^2 k}{\partial x_l\partial y_l} = \sum_l \frac{\partial}{\partial y_l}\Big(\frac{2\varphi'(q)}{\ell^2}u_l\Big)
-#   = -\frac{2}{\ell^2}\Big(d\,\varphi'(q) + 2q\,\varphi''(q)\Big).$$
+# $$\sum_l \frac{\partial^2 k}{\partial x_l\partial y_l} = \sum_l \frac{\partial}{\partial y_l}\Big(\frac{2\varphi'(\tau)}{\ell^2}u_l\Big)
+#   = -\frac{2}{\ell^2}\Big(d\,\varphi'(\tau) + 2\tau\,\varphi''(\tau)\Big).$$
 #
 # So for **any** radial base kernel
 #
-# $$\boxed{k_0(x,y) = \varphi(q)\,s_x^\top s_y + \frac{2\varphi'(q)}{\ell^2}\big(s_y^\top u - s_x^\top u\big) - \frac{2}{\ell^2}\big(d\,\varphi'(q) + 2q\,\varphi''(q)\big)}$$
+# $$\boxed{k_0(x,y) = \varphi(\tau)\,s_x^\top s_y + \frac{2\varphi'(\tau)}{\ell^2}\big(s_y^\top u - s_x^\top u\big) - \frac{2}{\ell^2}\big(d\,\varphi'(\tau) + 2\tau\,\varphi''(\tau)\big)}$$
 #
 # with $s_x=s_p(x)$, $s_y=s_p(y)$. Each kernel only has to supply $\varphi,\varphi',\varphi''$:
 #
-# * **IMQ** $k=(c^2+q)^\beta$: $\varphi'=\beta(c^2+q)^{\beta-1}$, $\varphi''=\beta(\beta-1)(c^2+q)^{\beta-2}$, so
+# * **IMQ** $k=(c^2+\tau)^\beta$: $\varphi'=\beta(c^2+\tau)^{\beta-1}$,
+#   $\varphi''=\beta(\beta-1)(c^2+\tau)^{\beta-2}$, so
 #
-# $$\begin{aligned}k_0^{\rm IMQ} = {}&(c^2+q)^\beta s_x^\top s_y + \frac{2\beta(c^2+q)^{\beta-1}}{\ell^2}(s_y-s_x)^\top u\\ &- \frac{2\beta d}{\ell^2}(c^2+q)^{\beta-1} - \frac{4\beta(\beta-1)q}{\ell^2}(c^2+q)^{\beta-2}.\end{aligned}$$
+# $$\begin{aligned}k_0^{\rm IMQ} = {}&(c^2+\tau)^\beta s_x^\top s_y + \frac{2\beta(c^2+\tau)^{\beta-1}}{\ell^2}(s_y-s_x)^\top u\\ &- \frac{2\beta d}{\ell^2}(c^2+\tau)^{\beta-1} - \frac{4\beta(\beta-1)\tau}{\ell^2}(c^2+\tau)^{\beta-2}.\end{aligned}$$
 #
 #   Default $c=1,\beta=-\tfrac12$: Gorham & Mackey (2017) show that KSDs with a Gaussian kernel fail to detect
-#   non-convergence for $d\ge3$, while IMQ with $-1<\beta<0$ does detect it — for targets whose score is Lipschitz and which
-#   are *distantly dissipative* ($\langle s_p(x)-s_p(y),x-y\rangle\le-\kappa_0\lVert x-y\rVert^2$ once $\lVert x-y\rVert$ is large; e.g.
-#   targets strongly log-concave outside a ball, and Gaussian mixtures with a common covariance). For other targets the
-#   result says nothing.
-# * **RBF** $k=e^{-q/2}$: $\varphi'=-\tfrac12 e^{-q/2}$, $\varphi''=\tfrac14e^{-q/2}$, so
+#   non-convergence for $d\ge3$, while IMQ with $-1<\beta<0$ does detect it — for targets whose score is Lipschitz and
+#   which are *distantly dissipative* ($\langle s_p(x)-s_p(y),x-y\rangle\le-\lambda\lVert x-y\rVert^2$ for some
+#   $\lambda>0$ once $\lVert x-y\rVert$ is large; e.g. targets strongly log-concave outside a ball, and Gaussian
+#   mixtures with a common covariance). For other targets the result says nothing.
+# * **RBF** $k=e^{-\tau/2}$: $\varphi'=-\tfrac12 e^{-\tau/2}$, $\varphi''=\tfrac14e^{-\tau/2}$, so
 #
-# $$k_0^{\rm RBF} = e^{-q/2}\Big(s_x^\top s_y + \frac{(s_x-s_y)^\top u}{\ell^2} + \frac{d-q}{\ell^2}\Big).$$
+# $$k_0^{\rm RBF} = e^{-\tau/2}\Big(s_x^\top s_y + \frac{(s_x-s_y)^\top u}{\ell^2} + \frac{d-\tau}{\ell^2}\Big).$$
 #
 
 # %%
@@ -202,18 +215,19 @@ def _check_lengthscale(value):
 class RadialKernel:
     "Base class: k(x, y) = phi(||x - y||^2 / lengthscale^2); subclasses give phi and its first two derivatives."
     lengthscale: float | str
-    def profile(self, q):
-        "(phi(q), phi'(q), phi''(q)), derivatives with respect to q."
+    def profile(self, tau):
+        "(phi(tau), phi'(tau), phi''(tau)), derivatives with respect to the radial variable tau = |x - y|²/ℓ²."
         raise NotImplementedError
     def __call__(self, x, y):
         "k(x, y) for points along the last axis (broadcasts)."
         if self.lengthscale == "median": raise ValueError("resolve `lengthscale='median'` first: kernel.resolve(x)")
         return self.profile(((x - y) ** 2).sum(-1) / self.lengthscale ** 2)[0]
-    def stein_combine(self, q, ss, su, d):
-        "k0 from q = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula, plainly (out of place; the fast build below rearranges it)."
-        phi, phi1, phi2 = self.profile(q)
+    def stein_combine(self, tau, ss, su, d):
+        """k0 from tau = |x-y|²/ℓ², ss = s_x.s_y and su = (s_y - s_x).(x - y): the boxed formula, plainly (out of place;
+        the fast build of the appendix rearranges it)."""
+        phi, phi1, phi2 = self.profile(tau)
         ell2 = self.lengthscale ** 2
-        return phi * ss + (2 / ell2) * phi1 * su - (2 / ell2) * (d * phi1 + 2 * q * phi2)
+        return phi * ss + (2 / ell2) * phi1 * su - (2 / ell2) * (d * phi1 + 2 * tau * phi2)
     def resolve(self, x):
         "This kernel with a numeric lengthscale (the median heuristic applied to `x` if requested)."
         if self.lengthscale != "median": return self
@@ -231,18 +245,18 @@ class IMQ(RadialKernel):
             raise ValueError(f"`beta` must be a negative number (-1 < beta < 0 recommended), got {self.beta!r}")
         if not math.isfinite(4 * float(self.beta) * (float(self.beta) - 1) * float(self.c) * float(self.c)):
             raise ValueError(f"`beta` = {self.beta!r} with `c` = {self.c!r} makes the Stein kernel's constants overflow")
-    def profile(self, q):
-        b = q + self.c ** 2
-        phi1 = self.beta * b ** (self.beta - 1)
-        return phi1 * b / self.beta, phi1, phi1 * (self.beta - 1) / b
+    def profile(self, tau):
+        omega = tau + self.c ** 2                          # k = omega^beta
+        phi1 = self.beta * omega ** (self.beta - 1)
+        return phi1 * omega / self.beta, phi1, phi1 * (self.beta - 1) / omega
 
 @dataclass(frozen=True)
 class RBF(RadialKernel):
     "Gaussian kernel k(x, y) = exp(-||x - y||^2 / (2 lengthscale^2))."
     lengthscale: float | str = 1.0
     def __post_init__(self): _check_lengthscale(self.lengthscale)
-    def profile(self, q):
-        phi = torch.exp(-q / 2) if torch.is_tensor(q) else np.exp(-q / 2)
+    def profile(self, tau):
+        phi = torch.exp(-tau / 2) if torch.is_tensor(tau) else np.exp(-tau / 2)
         return phi, -phi / 2, phi / 4
 
 
@@ -282,11 +296,11 @@ def stein_kernel(kernel: RadialKernel, x, y, sx, sy):
     "k0(x, y) in closed form for points along the last axis (broadcasts); `sx`, `sy` are the scores."
     ell2 = kernel.lengthscale ** 2
     u = x - y
-    q = (u ** 2).sum(-1) / ell2
-    phi, phi1, phi2 = kernel.profile(q)
+    tau = (u ** 2).sum(-1) / ell2
+    phi, phi1, phi2 = kernel.profile(tau)
     d = x.shape[-1]
     return (phi * (sx * sy).sum(-1) + 2 * phi1 / ell2 * ((sy - sx) * u).sum(-1)
-            - 2 / ell2 * (d * phi1 + 2 * q * phi2))
+            - 2 / ell2 * (d * phi1 + 2 * tau * phi2))
 
 
 # %% [markdown]
@@ -333,18 +347,18 @@ ksd_v = K0.sum().sqrt().item() / len(Xq)
 
 def f_star(x):   # (1/Z) Σ_i ξ(x_i) evaluated at the rows of x: ξ_l(x_i)(x) = s_il k(x_i, x) + ∂k(x_i, x)/∂x_il
     u = Xq[:, None] - x[None]                                     # (n, m, d): x_i - x
-    q = (u ** 2).sum(-1) / kern.lengthscale ** 2
-    phi, phi1, _ = kern.profile(q)
+    tau = (u ** 2).sum(-1) / kern.lengthscale ** 2
+    phi, phi1, _ = kern.profile(tau)
     return (Sq[:, None] * phi[..., None] + (2 * phi1 / kern.lengthscale ** 2)[..., None] * u).sum(0) / K0.sum().sqrt()
 
 attained = stein_operator(f_star, Xq, lambda x: -x).mean().item()
-Z_ = torch.randn(20, 2, generator=gq, dtype=torch.float64) * 1.5
-Kz = kern(Z_[:, None], Z_[None])
+zeta = torch.randn(20, 2, generator=gq, dtype=torch.float64) * 1.5      # the centres ζ_m
+K_zeta = kern(zeta[:, None], zeta[None])
 best_random = -math.inf
-for _ in range(300):                  # random unit-norm f_l = Σ_m C_ml k(z_m, .)
+for _ in range(300):                  # random unit-norm f_l = Σ_m C_ml k(ζ_m, .)
     C = torch.randn(20, 2, generator=gq, dtype=torch.float64)
-    C = C / torch.sqrt(sum(C[:, l] @ Kz @ C[:, l] for l in range(2)))
-    f = lambda x, C=C: kern(Z_[:, None], x[None]).T @ C
+    C = C / torch.sqrt(sum(C[:, l] @ K_zeta @ C[:, l] for l in range(2)))
+    f = lambda x, C=C: kern(zeta[:, None], x[None]).T @ C
     best_random = max(best_random, stein_operator(f, Xq, lambda x: -x).mean().item())
 print(f"KSD_V = sqrt(Σ k0)/n = {ksd_v:.6f};  E_q[A_p f*] by autograd = {attained:.6f}")
 print(f"illustration: the best of 300 random unit f reaches {best_random:.6f}, {best_random / ksd_v:.0%} of the supremum")
@@ -390,11 +404,12 @@ assert abs(true_vals.mean()) < 4 * se and abs(paper_vals.mean()) > 10 * se
 # So the whole $n\times m$ block costs three matrix products ($XY^\top$; $[X\ S][S_Y\ Y]^\top$ for the cross terms; $SS_Y^\top$),
 # $O(nmd)$, and no Python loop over pairs.
 #
-# **Centre first.** The expansion $\lVert x\rVert^2+\lVert y\rVert^2-2x^\top y$ subtracts large numbers when the points sit far from
-# the origin: at a common shift of $10^8$ in float64 the squared norms are $\approx10^{16}$ and their difference keeps no digits of a
-# unit-scale $\lVert x-y\rVert^2$. Every term of $k_0$ depends on $x$ and $y$ only through differences and the scores (the cross term
-# above is $(s_j-s_i)^\top(x_i-y_j)$), so subtracting one common centre $\bar x$ from both sets changes nothing mathematically and
-# removes the cancellation. The centre is the mean of $X$ (the first argument), used for $Y$ too.
+# **Centre first.** The expansion $\lVert x\rVert^2+\lVert y\rVert^2-2x^\top y$ subtracts large numbers when the points
+# sit far from the origin: at a common shift of $10^8$ in float64 the squared norms are $\approx10^{16}$ and their
+# difference keeps no digits of a unit-scale $\lVert x-y\rVert^2$. Every term of $k_0$ depends on $x$ and $y$ only
+# through differences and the scores (the cross term above is $(s_j-s_i)^\top(x_i-y_j)$), so subtracting one common
+# centre $\bar x$ from both sets changes nothing mathematically and removes the cancellation. The centre is the mean of
+# $X$ (the first argument), used for $Y$ too (measured on both builds in the appendix's shift check).
 #
 # Inputs are checked once here and reused by every public function of the package. Numpy layouts that numpy users have —
 # reversed views, non-native byte order — are copied to a native contiguous array; `longdouble` is computed in float64
@@ -454,16 +469,16 @@ def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=tor
 
 # %% [markdown]
 # The plain vectorised block — centred, the three products, then the boxed formula as written (`RadialKernel.stein_combine`),
-# out of place. It is the reference for the fast build below, and the path autograd takes:
+# out of place. It is the reference for the fast build of the appendix, and the path autograd takes:
 
 # %%
 #| export
 def _plain_block(kernel, x, s, y, sy):
     "k0 between rows of (x, s) and rows of (y, sy), both already centred: three products and the boxed formula, out of place."
     ell2 = kernel.lengthscale ** 2
-    q = ((x * x).sum(1)[:, None] + (y * y).sum(1)[None, :] - 2 * x @ y.T) / ell2
+    tau = ((x * x).sum(1)[:, None] + (y * y).sum(1)[None, :] - 2 * x @ y.T) / ell2
     su = x @ sy.T + s @ y.T - (sy * y).sum(1)[None, :] - (s * x).sum(1)[:, None]   # (s_j - s_i) . (x_i - y_j)
-    return RadialKernel.stein_combine(kernel, q, s @ sy.T, su, x.shape[1])
+    return RadialKernel.stein_combine(kernel, tau, s @ sy.T, su, x.shape[1])
 
 
 # %% [markdown]
@@ -489,30 +504,416 @@ for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), RBF(lengthscale=0.8)
 print("plain block = double loop on 9 random problems")
 
 # %% [markdown]
-# ### The fast build: constants folded into the products, a few in-place passes
+# ### The public build: `stein_kernel_matrix`
+#
+# `stein_kernel_matrix` is what the rest of the package calls. It validates its input (above), resolves a `'median'`
+# lengthscale, centres both sets at the mean of the first, fills the $n\times m$ matrix by blocks of rows (`block_bytes`
+# each, so that the temporaries stay in cache), takes the row sums of each block while it is in cache (KSD thinning
+# needs them) and refuses a non-finite entry (overflow is an error, not a silent NaN). `stein_row_blocks` yields the
+# same blocks one at a time, so that `01_core` can sum a KSD without holding the matrix. Written this way, every block
+# is `_plain_block`.
+#
+# **The fast build.** For IMQ and RBF without gradients the blocks come instead from a fast build: on the CPU one
+# compiled pass per tile of the matrix (numba), else the three products with the constants folded in and a few in-place
+# passes. It computes the same numbers faster; [the appendix](#appendix-the-fast-build) describes it and checks it
+# against the plain block and the double loop entry by entry. In this notebook the fast build is registered only by the
+# appendix's cells, so until they run, `stein_kernel_matrix` uses the plain block for every kernel (the module
+# `ksrl.stein` has both).
+
+# %%
+#| export
+THREADS = int(os.environ.get("KSRL_THREADS", "1"))   # torch threads per build; why 1 by default: the appendix
+
+@contextlib.contextmanager
+def thread_limit(n: int | None = None):
+    "Run the body on `n` torch threads (default `THREADS`), restoring the previous count afterwards."
+    n = THREADS if n is None else n
+    old = torch.get_num_threads()
+    if n == old: yield; return
+    torch.set_num_threads(n)
+    try: yield
+    finally: torch.set_num_threads(old)
+
+def _not_finite(what="Stein kernel values"):
+    return ValueError(f"{what} overflowed (not finite): the points or scores are too large for this dtype at this lengthscale; "
+                      "rescale `x` and `score`, use standardize=True or a larger lengthscale")
+
+def _needs_grad(*ts): return torch.is_grad_enabled() and any(t.requires_grad for t in ts)
+
+# the kernel types the fast build serves; the appendix registers IMQ and RBF. Any other kernel: the plain block
+_FAST_KERNELS: tuple = ()
+
+def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
+    "Yield (start, block): k0 of rows start:start+len(block) of x against all of y (y = x by default), centred; `block` may be a reused buffer (or rows of `out`)."
+    for i, block, _ in _row_blocks(kernel, x, s, y, sy, block_bytes, out): yield i, block
+
+def _row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
+    "As `stein_row_blocks`, yielding (start, block, float64 row sums of the block or None): the fused pass sums rows as it writes them."
+    y, sy = (x, s) if y is None else (y, sy)
+    centre = x.detach().mean(0)
+    xc, yc = x - centre, y - centre
+    rows = max(1, min(len(x), block_bytes // (len(y) * x.element_size())))
+    if _needs_grad(x, s, y, sy) or type(kernel) not in _FAST_KERNELS:   # the plain block (written into `out` if given)
+        for i in range(0, len(x), rows):
+            B = _plain_block(kernel, xc[i:i + rows], s[i:i + rows], yc, sy)
+            yield i, (B if out is None else out[i:i + len(B)].copy_(B)), None
+        return
+    # the fast build (appendix): the fused compiled pass, else the product factors and in-place passes
+    buf = None if out is not None else torch.empty(rows, len(y), dtype=x.dtype, device=x.device)
+    if _fused_ok(x, s, y, sy):                             # one compiled pass per block
+        X, S, pan = xc.contiguous().numpy(), s.contiguous().numpy(), _panels(yc, sy)
+        for i in range(0, len(x), rows):
+            j = min(i + rows, len(x))
+            B = out[i:j] if out is not None else buf[:j - i]
+            rs = np.zeros(j - i)
+            _fused_rows(kernel, X, S, pan, B.numpy(), rs, i, j)
+            yield i, B, torch.from_numpy(rs)
+        return
+    L, R = _Factors(kernel, xc, s, right=False), _Factors(kernel, yc, sy, right=True)
+    T1, T2 = (torch.empty(rows, len(y), dtype=x.dtype, device=x.device) for _ in range(2))
+    for i in range(0, len(x), rows):
+        j = min(i + rows, len(x))
+        B = out[i:j] if out is not None else buf[:j - i]
+        yield i, _fast_block(kernel, L, R, i, j, B, T1[:j - i], T2[:j - i]), None
+
+def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *, standardize: bool = False,
+                        dtype=torch.float64, device=None, block_bytes: int = 2**22, out=None, threads: int | None = None):
+    "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch); `out`: a torch buffer to fill."
+    with thread_limit(threads):
+        K, _ = _stein_matrix(x, score, kernel, y, score_y, standardize=standardize, dtype=dtype, device=device,
+                             block_bytes=block_bytes, out=out)
+    return K.detach().cpu().numpy() if isinstance(x, np.ndarray) and not K.requires_grad else K
+
+def _stein_matrix(x, score, kernel, y=None, score_y=None, *, standardize=False, dtype=torch.float64, device=None,
+                  block_bytes=2**22, out=None, row_sums=False):
+    "(K, row sums of K or None): the engine behind `stein_kernel_matrix` (validated input, blocks, finite check)."
+    if (y is None) != (score_y is None): raise ValueError("give both `y` and `score_y`, or neither")
+    check_kernel(kernel)
+    xt, st = as_points_and_scores(x, score, dtype, device)
+    yt, syt = (xt, st) if y is None else as_points_and_scores(y, score_y, dtype, xt.device)
+    if yt.shape[1] != xt.shape[1]: raise ValueError(f"`y` must have {xt.shape[1]} columns like `x`, got {yt.shape[1]}")
+    if standardize: (xt, st), (yt, syt) = standardize_pair(xt, st, ref=xt), standardize_pair(yt, syt, ref=xt)
+    kern = kernel.resolve(xt)
+    shape = (len(xt), len(yt))
+    if out is not None:
+        if not (torch.is_tensor(out) and out.shape == shape and out.dtype == xt.dtype and out.device == xt.device and out.is_contiguous()):
+            raise ValueError(f"`out` must be a contiguous torch tensor of shape {shape}, dtype {xt.dtype} on {xt.device}, got "
+                             f"{type(out).__name__ if not torch.is_tensor(out) else (tuple(out.shape), out.dtype, str(out.device))}")
+    if _needs_grad(xt, st, yt, syt):
+        K = torch.cat([b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]); rs = K.sum(1)
+    else:                                                  # row sums per block, while it is in cache
+        K = out if out is not None else torch.empty(shape, dtype=xt.dtype, device=xt.device)
+        if type(kern) in _FAST_KERNELS and _fused_ok(xt, st, yt, syt):   # fast build (appendix): one call, all rows
+            centre = xt.mean(0)
+            rs = _fused_matrix(kern, xt - centre, st, yt - centre, syt, K, threads=torch.get_num_threads())
+        else: rs = torch.cat([b.sum(1) if r is None else r for _, b, r in _row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
+    if not torch.isfinite(rs.detach()).all(): raise _not_finite()
+    return K, (rs if row_sums else None)
+
+
+# %% [markdown]
+# **Standardisation** (optional, as in `stein-thinning`): divide each coordinate by its mean absolute deviation $D_l$
+# and multiply the score by it (chain rule: if $\tilde x_l = x_l/D_l$ then
+# $\partial_{\tilde x_l}\log \tilde p = D_l\,\partial_{x_l} \log p$), so that a unit lengthscale means "one typical
+# deviation" in every coordinate. The scales come from `ref` (the dictionary), so that cross blocks are consistent.
+
+# %%
+#| export
+def standardize_pair(x: torch.Tensor, score: torch.Tensor, ref: torch.Tensor):
+    "(x / scale, score * scale) with scale = mean absolute deviation of each column of `ref`."
+    scale = (ref - ref.mean(0)).abs().mean(0)
+    if not (scale > 0).all(): raise ValueError("standardize=True needs every column of `x` to vary")
+    return x / scale, score * scale
+
+
+# %% [markdown]
+# ### Check: the public build = the double loop
+#
+# The public build against the same double loop: fresh random inputs, rectangular blocks, one row per block (to exercise
+# the blocking), numpy and torch inputs. Here it runs the plain block; the appendix runs the same function again on the
+# fast build:
+
+# %%
+def check_matrix(seed=0):
+    rng = np.random.default_rng(seed)
+    for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), RBF(lengthscale=0.8)):
+        for n, m, d in ((7, 7, 1), (9, 5, 3), (12, 12, 8)):
+            x, s = rng.normal(size=(n, d)), rng.normal(size=(n, d))
+            y, sy = rng.normal(size=(m, d)), rng.normal(size=(m, d))
+            X, S, Y, SY = map(torch.from_numpy, (x, s, y, sy))
+            loop = double_loop(kern, X, S, Y, SY)
+            built = stein_kernel_matrix(x, s, kern, y, sy, block_bytes=1)  # one row per block
+            np.testing.assert_allclose(built, loop, rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(stein_kernel_matrix(X, S, kern, Y, SY).numpy(), loop, rtol=1e-10, atol=1e-12)
+    return "ok"
+assert _FAST_KERNELS == ()                      # the fast build is not registered yet: the plain block
+check_matrix()
+
+# %% [markdown]
+# ### Check: gradients
+#
+# With inputs that require grad the build takes the plain, out-of-place path (also once the fast build is registered),
+# so $k_0$ (and the KSD of `01_core`) can be a loss; `torch.autograd.gradcheck` compares its gradients in $x$, the
+# scores and $y$ with finite differences:
+
+# %%
+gg = torch.Generator().manual_seed(7)
+for kern in (IMQ(), IMQ(beta=-0.3, lengthscale=1.4), RBF(lengthscale=0.8)):
+    X, S, Y, SY = (torch.randn(k, 3, generator=gg, dtype=torch.float64, requires_grad=True) for k in (5, 5, 4, 4))
+    assert torch.autograd.gradcheck(lambda a, b, c, e: stein_kernel_matrix(a, b, kern, c, e), (X, S, Y, SY))
+    assert torch.autograd.gradcheck(lambda a: stein_kernel_matrix(a, -a, kern).sum(), (X,))
+
+# %% [markdown]
+# With `lengthscale='median'` the lengthscale is computed from the detached points, so the gradient is that of the kernel
+# at the fixed $\ell$ the median gave: `gradcheck` in the scores and in $y$ (with $x$ requiring grad, so the median is taken
+# from a tensor in the graph), and the gradient in $x$ equal to the gradient at that numeric $\ell$:
+
+# %%
+for kern_m in (IMQ(lengthscale="median"), RBF(lengthscale="median")):
+    X, S, Y, SY = (torch.randn(k, 3, generator=gg, dtype=torch.float64, requires_grad=True) for k in (6, 6, 4, 4))
+    assert torch.autograd.gradcheck(lambda b, c, e: stein_kernel_matrix(X, b, kern_m, c, e), (S, Y, SY))
+    fixed = dataclasses.replace(kern_m, lengthscale=median_heuristic(X))
+    g_median = torch.autograd.grad(stein_kernel_matrix(X, S, kern_m, Y, SY).sum(), X)[0]
+    g_fixed = torch.autograd.grad(stein_kernel_matrix(X, S, fixed, Y, SY).sum(), X)[0]
+    torch.testing.assert_close(g_median, g_fixed, rtol=0, atol=0)
+    assert torch.autograd.gradcheck(lambda a: stein_kernel_matrix(a, S, fixed, Y, SY), (X,))
+
+# %% [markdown]
+# ## Pictures: $k_0$ for a 1-D target
+#
+# For $p=N(0,1)$, $k_0(x,y)$ as a function of $y$ for a few fixed $x$ (left), the IMQ and RBF Stein kernels against each
+# other away from the diagonal (middle), and the diagonal (right). At $x=y$, $\tau=0$ and the boxed formula leaves
+# $k_0(x,x)=\varphi(0)\lVert s_p(x)\rVert^2-\tfrac{2d}{\ell^2}\varphi'(0)$. IMQ with $c=1,\beta=-\tfrac12$ and RBF share
+# $\varphi(0)=1$, $\varphi'(0)=-\tfrac12$, so **their diagonals are the same function**, $\lVert s_p(x)\rVert^2+d/\ell^2$
+# ($=x^2+1$ here): one curve, drawn for two lengthscales, with RBF dashed on top (asserted equal). Points far in the tails
+# have a large $k_0(x,x)$: a sample point far from where $p$ puts its mass is expensive for the KSD — which is what lets
+# thinning spot outliers. The kernels differ off the diagonal (middle, log scale): RBF's $k_0(1,y)$ dies like
+# $e^{-(1-y)^2/2}$, while IMQ's does not decay at all — its base kernel's $1/|x-y|$ tail times the growing score
+# $s_p(y)=-y$ stays of order one. This long reach is what lets an IMQ KSD notice mass that has drifted far away, which an
+# RBF KSD can miss (Gorham & Mackey 2017).
+
+# %%
+ys = torch.linspace(-4, 4, 401, dtype=torch.float64)[:, None]
+fig, axes = plt.subplots(1, 3, figsize=(14, 3.5))
+for x0 in (-2.0, 0.0, 1.0, 3.0):
+    xs = torch.full_like(ys, x0)
+    axes[0].plot(ys[:, 0], stein_kernel(IMQ(), xs, ys, -xs, -ys), label=f"x = {x0:g}")
+axes[0].set(xlabel="y", ylabel=r"$k_0(x, y)$", title=r"IMQ Stein kernel, $p = N(0,1)$"); axes[0].legend()
+yw = torch.linspace(-10, 10, 801, dtype=torch.float64)[:, None]; x1 = torch.full_like(yw, 1.0)
+for kern, name, ls in ((IMQ(), "IMQ", "-"), (RBF(), "RBF", "--")):
+    axes[1].plot(yw[:, 0], stein_kernel(kern, x1, yw, -x1, -yw).abs(), ls, label=name)
+axes[1].set(xlabel="y", ylabel=r"$|k_0(1, y)|$", yscale="log", ylim=(1e-8, 10), title="off the diagonal: tails"); axes[1].legend()
+for ell in (1.0, 0.5):
+    imq_d = stein_kernel(IMQ(lengthscale=ell), ys, ys, -ys, -ys); rbf_d = stein_kernel(RBF(lengthscale=ell), ys, ys, -ys, -ys)
+    torch.testing.assert_close(imq_d, rbf_d, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(imq_d, ys[:, 0] ** 2 + 1 / ell ** 2, rtol=1e-12, atol=1e-12)
+    axes[2].plot(ys[:, 0], imq_d, lw=3, alpha=0.5, label=fr"IMQ, $\ell={ell:g}$")
+    axes[2].plot(ys[:, 0], rbf_d, "k--", lw=1, label=fr"RBF, $\ell={ell:g}$ (same)")
+axes[2].set(xlabel="x", ylabel=r"$k_0(x, x)$", title=r"diagonal: $x^2 + 1/\ell^2$ for both"); axes[2].legend(fontsize=8)
+plt.tight_layout(); plt.show()
+
+
+# %% [markdown]
+# ## The conditional Stein kernel: the operator on a block of coordinates
+#
+# In RL the points are transitions $h=(s,a,s')$ and the model gives a *conditional* density $p(s'\mid s,a)$; nobody has
+# the density of $(s,a)$. Stein's operator can be applied to the $s'$ block alone. Write $h=(v,w)$ with $w=s'$ the block
+# of $d_L$ coordinates (their indices: the set $L$) the operator acts on, $v=(s,a)$ the rest, and
+# $s_L(h)=\nabla_w\log p(w\mid v)$ the conditional score. For a test function $g:\mathbb R^d\to\mathbb R^{d_L}$,
+#
+# $$\mathcal A g(h) = s_L(h)^\top g(h) + \nabla_w\!\cdot g(h),\qquad \mathbb E_{w\sim p(\cdot\mid v)}[\mathcal A g(v,w)] = 0\ \text{for every } v,$$
+#
+# by the same integration by parts as Stein's identity, now in $w$ only with $v$ held fixed. Averaging over *any*
+# distribution of $v$ keeps the zero: the identity holds whatever the state-action distribution, which is exactly what
+# the RL dictionary needs (its $(s,a)$ come from a changing policy). Taking the supremum over $g$ in the unit ball of the
+# RKHS of $k$ gives, with the same steps as for the full kernel, the **conditional Stein kernel**
+#
+# $$\begin{aligned}k_0^L(h,h') = {}& s_L(h)^\top s_L(h')\,k(h,h') + s_L(h)^\top\nabla_{w'}k(h,h')\\ &+ s_L(h')^\top\nabla_{w}k(h,h') + \sum_{l\in L}\frac{\partial^2 k(h,h')}{\partial h_l\,\partial h'_l}.\end{aligned}$$
+#
+# The base kernel still sees all of $h$ (so the discrepancy compares transitions from similar state-actions); only the
+# derivatives are restricted. For a radial kernel $k=\varphi(\tau)$, $\tau=\lVert h-h'\rVert^2/\ell^2$, the first three
+# terms are the full formula's with the score padded by zeros outside $L$, and the trace runs over $L$ only:
+#
+# $$\sum_{l\in L}\partial_{h_l}\partial_{h'_l}k = -\frac{2}{\ell^2}\big(d_L\,\varphi'(\tau) + 2\,\tau_L\,\varphi''(\tau)\big),\qquad \tau_L = \lVert w-w'\rVert^2/\ell^2 .$$
+#
+# So `conditional_stein_kernel_matrix` pads the score, runs the vectorised full kernel, and corrects the trace term — a
+# correction of $-\tfrac{2}{\ell^2}\big((d_L-d)\varphi' + 2(\tau_L-\tau)\varphi''\big)$. Checked below against autograd
+# of the definition, and its identity (mean zero) on samples from a conditional model.
+
+# %%
+#| export
+def _check_dims(dims, d):
+    idx = np.asarray(dims)
+    if idx.ndim != 1 or len(idx) == 0 or not np.issubdtype(idx.dtype, np.integer) or idx.dtype == bool:
+        raise ValueError(f"`dims` must be a non-empty 1-D sequence of column indices, got {dims!r}")
+    if (idx < 0).any() or (idx >= d).any() or len(np.unique(idx)) != len(idx):
+        raise ValueError(f"`dims` must be distinct column indices in [0, {d}), got {dims!r}")
+    return torch.from_numpy(idx.astype(np.int64))
+
+def conditional_stein_kernel_matrix(x, score, dims, kernel: RadialKernel = IMQ(), *, dtype=torch.float64, device=None,
+                                    rows=None) -> torch.Tensor:
+    "k0 with the Stein operator on the columns `dims` of `x` only; `score` (n, len(dims)) is ∇ log p(x_dims | rest). Rows `rows` (default all) × all."
+    check_kernel(kernel)
+    xt = as_points("x", x, dtype, device)
+    idx = _check_dims(dims, xt.shape[1])
+    st = as_points("score", score, dtype, xt.device)
+    if st.shape != (len(xt), len(idx)): raise ValueError(f"`score` must have shape {(len(xt), len(idx))}, got {tuple(st.shape)}")
+    full = torch.zeros_like(xt); full[:, idx] = st
+    kern = kernel.resolve(xt)
+    r = slice(None) if rows is None else rows
+    K = stein_kernel_matrix(xt[r], full[r], kern, xt, full)
+    ell2, d, dL = kern.lengthscale ** 2, xt.shape[1], len(idx)
+    xr = xt[r]
+    tau = torch.cdist(xr, xt).pow_(2).div_(ell2)            # differences, not the |x|²+|y|²-2xy expansion
+    tauL = torch.cdist(xr[:, idx], xt[:, idx]).pow_(2).div_(ell2)
+    _, phi1, phi2 = kern.profile(tau)
+    return K.sub_((2 / ell2) * ((dL - d) * phi1 + 2 * (tauL - tau) * phi2))   # the trace over L only
+
+def conditional_stein_kernel_autograd(k, x, y, sx, sy, dims):
+    "k0^L(x, y) by autograd of the definition for one pair (scores sx, sy on the block `dims`); slow reference."
+    x = x.detach().clone().requires_grad_(True); y = y.detach().clone().requires_grad_(True)
+    kxy = k(x, y)
+    gx, gy = torch.autograd.grad(kxy, (x, y), create_graph=True)
+    trace = sum(torch.autograd.grad(gx[l], y, retain_graph=True)[0][l] for l in dims)
+    return (sx @ sy * kxy + sx @ gy[dims] + sy @ gx[dims] + trace).detach()
+
+
+# %% [markdown]
+# **Check against autograd**, for IMQ (two exponents and lengthscales) and RBF, on random points and scores in 5-D with
+# the operator on two different blocks; and with the block equal to all coordinates it is the full Stein kernel:
+
+# %%
+gen = np.random.default_rng(11)
+for kern in [IMQ(), IMQ(c=0.5, beta=-0.3, lengthscale=1.7), RBF(lengthscale=1.3)]:
+    for dims in ([3, 4], [0, 2, 4]):
+        X = torch.from_numpy(gen.normal(size=(6, 5))); Sc = torch.from_numpy(gen.normal(size=(6, len(dims))))
+        Kc = conditional_stein_kernel_matrix(X, Sc, dims, kern)
+        ref = torch.tensor([[conditional_stein_kernel_autograd(kern, X[i], X[j], Sc[i], Sc[j], dims).item()
+                             for j in range(6)] for i in range(6)], dtype=torch.float64)
+        torch.testing.assert_close(Kc, ref, rtol=1e-9, atol=1e-11)
+    S5 = torch.from_numpy(gen.normal(size=(6, 5)))
+    torch.testing.assert_close(conditional_stein_kernel_matrix(X, S5, range(5), kern), stein_kernel_matrix(X, S5, kern))
+torch.testing.assert_close(conditional_stein_kernel_matrix(X, Sc, [0, 2, 4], IMQ(), rows=[1, 3]),
+                           conditional_stein_kernel_matrix(X, Sc, [0, 2, 4], IMQ())[[1, 3]])
+for bad in ([], [5], [1, 1], [0.5]):
+    with pytest.raises(ValueError, match="`dims`"): conditional_stein_kernel_matrix(X, Sc[:, :1], bad)
+with pytest.raises(ValueError, match="`score` must have shape"): conditional_stein_kernel_matrix(X, Sc, [0])
+
+
+# %% [markdown]
+# **Its Stein identity holds for any distribution of the conditioning block.** In one dimension each, take $v\sim$ a
+# skewed, bimodal mixture (no density anyone supplies) and $w\mid v\sim N(\sin 2v,\ 0.3^2)$. With the conditional score
+# $-(w-\sin 2v)/0.3^2$, the U-statistic of the conditional kernel averages to zero over replicates; the full kernel
+# cannot even be formed without $\nabla_v\log p(v)$, and using the conditional score in every coordinate instead (the
+# paper's reading, see `06_agent`) is biased:
+
+# %%
+def cond_sample(rng, n):
+    "n points h = (v, w): v from a skewed mixture, w | v ~ N(sin 2v, 0.3²); with the conditional score and v."
+    v = np.where(rng.random((n, 1)) < 0.7, rng.gamma(2.0, 0.5, (n, 1)), -2 + 0.3 * rng.normal(size=(n, 1)))
+    w = np.sin(2 * v) + 0.3 * rng.normal(size=(n, 1))
+    return np.hstack([v, w]), -(w - np.sin(2 * v)) / 0.09, v
+
+def u_stat(K): n = len(K); return float((K.sum() - K.diagonal().sum()) / (n * (n - 1)))
+
+r_ = np.random.default_rng(3)
+cond, lit = [], []
+for _ in range(40):
+    H_, sw_, v_ = cond_sample(r_, 200)
+    cond.append(u_stat(conditional_stein_kernel_matrix(H_, sw_, [1])))
+    s_full = np.hstack([(H_[:, 1:] - np.sin(2 * v_)) / 0.09 * 2 * np.cos(2 * v_), sw_])  # ∇_(v,w) log p(w|v)
+    lit.append(u_stat(stein_kernel_matrix(H_, s_full)))
+cond, lit = np.array(cond), np.array(lit)
+print(f"U-statistic KSD² over 40 replicates of n=200: conditional {cond.mean():+.4f} ± {cond.std(ddof=1) / 40 ** .5:.4f} (s.e.), "
+      f"paper-literal {lit.mean():+.4f} ± {lit.std(ddof=1) / 40 ** .5:.4f}")
+assert abs(cond.mean()) < 3 * cond.std(ddof=1) / 40 ** .5 + 1e-3
+assert lit.mean() > 5 * lit.std(ddof=1) / 40 ** .5
+
+# %% [markdown]
+# ## Summary
+#
+# * Stein's identity $\mathbb E_p[s_p^\top f+\nabla\cdot f]=0$ is a product rule and a divergence theorem; it needs $p f\to0$ at infinity and only the *score* of $p$.
+# * Taking test functions in the unit ball of an RKHS turns the worst-case Stein expectation into a norm:
+#   $\mathrm{KSD}^2(q,p)=\mathbb E_{x,y\sim q}k_0(x,y)$ with $k_0(x,y)=\langle\xi(x),\xi(y)\rangle$ — checked above: the maximiser
+#   $f^\star$ attains $\sqrt{\sum k_0}/n$ (evaluated by autograd, without $k_0$).
+# * For a radial base kernel, $k_0$ has one closed form (boxed) needing $\varphi,\varphi',\varphi''$; it matches autograd of the
+#   definition to $10^{-10}$. The paper's typeset $k_0$ has two typos, and the literal version breaks $\mathbb E_pk_0=0$.
+# * The $n\times m$ matrix is three matrix products and the boxed formula; the fast build (appendix) does both in one
+#   compiled pass per tile (the three sums from the differences, combined and written once), checked against the formula
+#   entry by entry. The conditional kernel restricts the operator to a block (the $s'$ of a transition) and keeps its
+#   mean zero for any distribution of the rest.
+#
+# ## Exercises
+#
+# 1. For $p=N(\mu,\sigma^2)$ in one dimension and IMQ ($c=1,\beta=-\tfrac12,\ell=1$), what is $k_0(x,x)$? (Answer hidden
+#    below, checked.)
+# 2. Repeat the exact computation of *Stein's identity* with $f=\cos$ coordinate-wise: what is $\mathbb E_q[\mathcal A_pf]$ for
+#    $p=N(0,I_d)$, $q=N(\mu\mathbf 1,I_d)$, as a function of $\mu$ and $d$? What is the smallest $\mu>0$ at which this test function
+#    cannot tell $q$ from $p$? (Hint: $\mathbb E[z\,g(z)]=\mathbb E[g'(z)]$ for $z\sim N(0,1)$.) Why does this make the KSD take a supremum?
+# 3. In the last check, replace the mixture for $v$ by $v\sim\mathrm{Uniform}(-2,2)$ with the same $w\mid v$. Without
+#    running it: what is the mean of the conditional U-statistic, and why does the argument not care how $v$ is
+#    distributed? (Checked below.)
+
+# %%
+#| hide
+# Exercise 1: k0(x, x) = ((x - μ)/σ²)² + 1
+mean_, sig_ = 0.7, 1.8
+xx = torch.linspace(-3, 3, 13, dtype=torch.float64)[:, None]
+torch.testing.assert_close(stein_kernel(IMQ(), xx, xx, -(xx - mean_) / sig_ ** 2, -(xx - mean_) / sig_ ** 2)[:, None],
+                           ((xx - mean_) / sig_ ** 2) ** 2 + 1)
+# Exercise 2: A_p cos = Σ_l (-x_l cos x_l - sin x_l); E_q = -d μ e^{-1/2} cos μ, first zero at μ = π/2 (not π)
+def answer_cos(mu, d): return -d * mu * math.exp(-0.5) * math.cos(mu)
+for mu_, d_ in ((1.0, 2), (2.5, 3), (math.pi / 2, 3), (math.pi, 2)):
+    xq_ = torch.randn(400_000, d_, generator=torch.Generator().manual_seed(9), dtype=torch.float64) + mu_
+    v = (-xq_ * torch.cos(xq_) - torch.sin(xq_)).sum(1)
+    assert abs(v.mean().item() - answer_cos(mu_, d_)) < 4 * v.std().item() / 400_000 ** 0.5
+assert abs(answer_cos(math.pi / 2, 3)) < 1e-12 and abs(answer_cos(math.pi, 2)) > 1
+# Exercise 3: the conditional U-statistic has mean zero for u ~ Uniform(-2, 2) too
+r3, c3 = np.random.default_rng(4), []
+for _ in range(30):
+    v3 = r3.uniform(-2, 2, (200, 1))
+    w3 = np.sin(2 * v3) + 0.3 * r3.normal(size=(200, 1))
+    c3.append(u_stat(conditional_stein_kernel_matrix(np.hstack([v3, w3]), -(w3 - np.sin(2 * v3)) / 0.09, [1])))
+assert abs(np.mean(c3)) < 3 * np.std(c3, ddof=1) / 30 ** 0.5 + 1e-3
+
+# %% [markdown]
+# ## Appendix: the fast build
+#
+# The main text builds the Stein kernel matrix with `_plain_block`: three products and the boxed formula, out of place.
+# This appendix is the engineering that makes the same numbers cheap, for IMQ and RBF: the rearranged torch passes, the
+# fused compiled pass (numba), threads, reusable buffers, and the checks that tie each of them to the plain block, to
+# the double loop and to the textbook formula.
+#
+# ### Constants folded into the products, a few in-place passes
 #
 # The plain block writes five $n\times m$ temporaries and makes about a dozen elementwise passes; at $n=10{,}000$ each pass moves
 # 800 MB. Two rearrangements remove most of that traffic:
 #
-# * **Fold the affine parts into the products.** Append columns so that one product returns the affine combination directly:
-#   $[x_i,\ \lVert x_i\rVert^2,\ 1]\cdot[-2y_j/\ell^2,\ 1/\ell^2,\ \lVert y_j\rVert^2/\ell^2+c^2]$ is $b_{ij}=c^2+q_{ij}$ (IMQ), and
-#   $[x_i,\ s_i,\ -s_i^\top x_i,\ 1]\cdot\kappa_1[s_j,\ y_j,\ 1,\ -s_j^\top y_j+\kappa_2/\kappa_1]$ is $\kappa_1(s_j-s_i)^\top u+\kappa_2$.
-# * **Rewrite the combine for few passes.** With $q/b=1-c^2/b$, the IMQ line of the boxed formula is
+# * **Fold the affine parts into the products.** Append columns so that one product returns the affine combination
+#   directly: $[x_i,\ \lVert x_i\rVert^2,\ 1]\cdot[-2y_j/\ell^2,\ 1/\ell^2,\ \lVert y_j\rVert^2/\ell^2+c^2]$ is
+#   $\omega_{ij}=c^2+\tau_{ij}$ (IMQ), and
+#   $[x_i,\ s_i,\ -s_i^\top x_i,\ 1]\cdot\gamma_1[s_j,\ y_j,\ 1,\ -s_j^\top y_j+\gamma_2/\gamma_1]$ is
+#   $\gamma_1(s_j-s_i)^\top u+\gamma_2$.
+# * **Rewrite the combine for few passes.** With $\omega=c^2+\tau$ (so $k=\omega^\beta$) and $\tau/\omega=1-c^2/\omega$,
+#   the IMQ line of the boxed formula is
 #
-# $$\begin{gathered}k_0=b^{\beta-1}\Big[b\,s_x^\top s_y+\kappa_1(s_y-s_x)^\top u+\kappa_2+\frac{\kappa_3}{b}\Big],\\
-# \kappa_1=\frac{2\beta}{\ell^2},\quad \kappa_2=-\frac{2\beta d+4\beta(\beta-1)}{\ell^2},\quad \kappa_3=\frac{4\beta(\beta-1)c^2}{\ell^2},\end{gathered}$$
+# $$\begin{gathered}k_0=\omega^{\beta-1}\Big[\omega\,s_x^\top s_y+\gamma_1(s_y-s_x)^\top u+\gamma_2+\frac{\gamma_3}{\omega}\Big],\\
+# \gamma_1=\frac{2\beta}{\ell^2},\quad \gamma_2=-\frac{2\beta d+4\beta(\beta-1)}{\ell^2},\quad \gamma_3=\frac{4\beta(\beta-1)c^2}{\ell^2},\end{gathered}$$
 #
-#   which for $\beta=-\tfrac12$ is six cheap passes: bracket $\leftarrow$ ss$\cdot b$ $+$ lin, $1/b$, bracket $+=\kappa_3/b$,
-#   $b^{-3/2}=\sqrt{1/b}\cdot(1/b)$, out $=b^{-3/2}\cdot$bracket (measured: `rsqrt` and `addcmul` are slower in float64 than these). RBF: one product gives $h=-q/2$, another $s_x^\top s_y-(s_y-s_x)^\top u/\ell^2+d/\ell^2$, and
-#   $k_0=e^{h}\,[\,\cdot+2h/\ell^2]$ is three passes.
+#   which for $\beta=-\tfrac12$ is six cheap passes: bracket $\leftarrow$ ss$\cdot \omega$ $+$ lin, $1/\omega$, bracket
+#   $+=\gamma_3/\omega$, $\omega^{-3/2}=\sqrt{1/\omega}\cdot(1/\omega)$, out $=\omega^{-3/2}\cdot$bracket (measured:
+#   `rsqrt` and `addcmul` are slower in float64 than these). RBF: one product gives $\eta=-\tau/2$, another
+#   $s_x^\top s_y-(s_y-s_x)^\top u/\ell^2+d/\ell^2$, and $k_0=e^{\eta}\,[\,\cdot+2\eta/\ell^2]$ is three passes.
 #
 # Rows go in blocks of `block_bytes` (the temporaries stay in cache), each written straight into its rows of the output — no
 # block copy — and the output can be a caller's buffer (`out=`), so that repeated builds do not pay the page faults of a fresh
 # $n\times m$ allocation. Row sums are taken per block while it is in cache (KSD thinning needs them). Any non-finite entry
-# (overflow) is an error, not a silent NaN.
+# (overflow) is an error, not a silent NaN (as in the plain build).
 
 # %% [markdown]
-# **Fused: one compiled pass per tile.** The products above have an inner dimension of only $d$ (20 in the benchmark), so
+# ### Fused: one compiled pass per tile
+#
+# The products above have an inner dimension of only $d$ (20 in the benchmark), so
 # each of them is bound by *writing* its $n\times m$ result, and the build writes three such blocks before combining them.
 # When `numba` is installed (a dependency of the package; wheels exist for the usual platforms), the CPU build instead
 # forms the three sums of the boxed formula for each entry while the data for it is in cache, combines them and writes
@@ -521,14 +922,15 @@ print("plain block = double loop on 9 random problems")
 # $$\begin{gathered}\lVert x_i-y_j\rVert^2=\sum_l u_l^2,\qquad s_i^\top s_j=\sum_l s_{il}s_{jl},\\ (s_j-s_i)^\top u=\sum_l (s_{jl}-s_{il})\,u_l,\qquad u=x_i-y_j .\end{gathered}$$
 #
 # The columns go in *panels* of $W$ points (the points and scores of a panel transposed into one small contiguous block,
-# so that the loop over the panel's columns is one vector loop); for each row $i$ the loop over coordinates $l$ keeps the
-# three running sums of the panel in L1 cache, four coordinates per pass. Then the combine (the IMQ bracket of the fast
-# build above, or the RBF line) writes the panel's entries of row $i$ and adds them to the row sum in float64. The squared
-# distance is summed from the differences $u=x_i-y_j$, so it has no cancellation at all, even before centring.
-# RBF needs $e^{h}$ for every entry; a library `exp` is a scalar call per entry, so the pass uses its own: $e^h=2^j\,P(\delta)$ with
-# $j=\mathrm{round}(h/\ln2)$, $\delta=h-j\ln2$ and $P$ the Taylor polynomial (degree 13 in float64, 7 in float32; checked below
-# against `numpy.exp` to about one ulp). Without numba (or with `KSRL_NUMBA=0`, or on a GPU) the three products and the torch
-# passes above run instead. Both are checked against the plain block below.
+# so that the loop over the panel's columns is one vector loop); for each row $i$ the loop over coordinates $l$ keeps
+# the three running sums of the panel in L1 cache, four coordinates per pass. Then the combine (the IMQ bracket of the
+# fast build above, or the RBF line) writes the panel's entries of row $i$ and adds them to the row sum in float64. The
+# squared distance is summed from the differences $u=x_i-y_j$, so it has no cancellation at all, even before centring.
+# RBF needs $e^{\eta}$ for every entry; a library `exp` is a scalar call per entry, so the pass uses its own:
+# $e^\eta=2^\nu\,\mathrm{poly}(\delta)$ with $\nu=\mathrm{round}(\eta/\ln2)$, $\delta=\eta-\nu\ln2$ and $\mathrm{poly}$
+# the Taylor polynomial (degree 13 in float64, 7 in float32; checked below against `numpy.exp` to about one ulp).
+# Without numba (or with `KSRL_NUMBA=0`, or on a GPU) the three products and the torch passes above run instead. Both
+# are checked against the plain block below.
 
 # %%
 #| export
@@ -572,54 +974,55 @@ if HAVE_NUMBA:
         return _nbtypes.float32(_nbtypes.int32), lambda context, builder, sig, args: builder.bitcast(args[0], _llvm_ir.FloatType())
 
     @numba.njit(inline="always", **_JIT)
-    def _exp64(h):
-        "exp(h) for h <= 0 in float64 (0 below -745.5, NaN taken as -745.5): 2^k p(r), |r| <= ln2/2, vectorisable."
-        hc = h if h > -745.5 else -745.5
-        kf = np.floor(hc * 1.4426950408889634 + 0.5)         # np.floor stays a float (math.floor gives an int)
-        r = (hc - kf * 0.6931471803691238) - kf * 1.9082149292705877e-10     # ln 2 in two parts: r is exact
+    def _exp64(eta):
+        "exp(eta), eta <= 0, in float64 (0 below -745.5, NaN taken as -745.5): 2^nu poly(delta), |delta| <= ln2/2; vectorises."
+        etac = eta if eta > -745.5 else -745.5
+        nuf = np.floor(etac * 1.4426950408889634 + 0.5)         # np.floor stays a float (math.floor gives an int)
+        delta = (etac - nuf * 0.6931471803691238) - nuf * 1.9082149292705877e-10     # ln 2 in two parts: delta is exact
         p = 1.6059043836821613e-10                          # Horner: 1/13!, 1/12!, ..., 1/1!, 1/0!
-        p = p * r + 2.08767569878681e-09
-        p = p * r + 2.505210838544172e-08
-        p = p * r + 2.755731922398589e-07
-        p = p * r + 2.7557319223985893e-06
-        p = p * r + 2.48015873015873e-05
-        p = p * r + 0.0001984126984126984
-        p = p * r + 0.001388888888888889
-        p = p * r + 0.008333333333333333
-        p = p * r + 0.041666666666666664
-        p = p * r + 0.16666666666666666
-        p = p * r + 0.5
-        p = p * r + 1.0
-        p = p * r + 1.0
-        k = np.int64(np.int32(kf))                         # via int32: AVX2 converts doubles to int32 in vectors only
-        k1 = k >> 1                                        # 2^k = 2^k1 · 2^(k-k1): both normal down to k = -1076
-        return p * _f64_from_bits((k1 + 1023) << 52) * _f64_from_bits((k - k1 + 1023) << 52)
+        p = p * delta + 2.08767569878681e-09
+        p = p * delta + 2.505210838544172e-08
+        p = p * delta + 2.755731922398589e-07
+        p = p * delta + 2.7557319223985893e-06
+        p = p * delta + 2.48015873015873e-05
+        p = p * delta + 0.0001984126984126984
+        p = p * delta + 0.001388888888888889
+        p = p * delta + 0.008333333333333333
+        p = p * delta + 0.041666666666666664
+        p = p * delta + 0.16666666666666666
+        p = p * delta + 0.5
+        p = p * delta + 1.0
+        p = p * delta + 1.0
+        nu = np.int64(np.int32(nuf))                         # via int32: AVX2 converts doubles to int32 in vectors only
+        nu1 = nu >> 1                                        # 2^nu = 2^nu1 · 2^(nu-nu1): both normal down to nu = -1076
+        return p * _f64_from_bits((nu1 + 1023) << 52) * _f64_from_bits((nu - nu1 + 1023) << 52)
 
     @numba.njit(inline="always", **_JIT)
-    def _exp32(h):
-        "exp(h) for h <= 0 in float32 (0 below -104): 2^k p(r), degree 7."
+    def _exp32(eta):
+        "exp(eta) for eta <= 0 in float32 (0 below -104): 2^nu poly(delta), degree 7."
         lo = np.float32(-104.0)
-        hc = h if h > lo else lo
-        kf = np.floor(hc * np.float32(1.442695) + np.float32(0.5))
-        r = (hc - kf * np.float32(0.693359375)) + kf * np.float32(2.12194440e-4)
+        etac = eta if eta > lo else lo
+        nuf = np.floor(etac * np.float32(1.442695) + np.float32(0.5))
+        delta = (etac - nuf * np.float32(0.693359375)) + nuf * np.float32(2.12194440e-4)
         p = np.float32(1.9875691e-4)
-        p = p * r + np.float32(1.3981999e-3)
-        p = p * r + np.float32(8.3334519e-3)
-        p = p * r + np.float32(4.1665795e-2)
-        p = p * r + np.float32(1.6666665e-1)
-        p = p * r + np.float32(5.0000001e-1)
-        p = p * r + np.float32(1.0)
-        p = p * r + np.float32(1.0)
-        k = np.int32(kf)
-        k1 = k >> np.int32(1)
-        return p * _f32_from_bits((k1 + np.int32(127)) << np.int32(23)) * _f32_from_bits((k - k1 + np.int32(127)) << np.int32(23))
+        p = p * delta + np.float32(1.3981999e-3)
+        p = p * delta + np.float32(8.3334519e-3)
+        p = p * delta + np.float32(4.1665795e-2)
+        p = p * delta + np.float32(1.6666665e-1)
+        p = p * delta + np.float32(5.0000001e-1)
+        p = p * delta + np.float32(1.0)
+        p = p * delta + np.float32(1.0)
+        nu = np.int32(nuf)
+        nu1 = nu >> np.int32(1)
+        e23 = np.int32(23)
+        return p * _f32_from_bits((nu1 + np.int32(127)) << e23) * _f32_from_bits((nu - nu1 + np.int32(127)) << e23)
 
-    def _vexp(h): return math.exp(h)                       # typed below: _exp64 or _exp32 by the argument's type
+    def _vexp(eta): return math.exp(eta)                   # typed below: _exp64 or _exp32 by the argument's type
 
     @_overload(_vexp, jit_options=dict(inline="always", **_JIT))
-    def _vexp_typed(h):
-        if isinstance(h, _nbtypes.Float) and h.bitwidth == 32: return lambda h: _exp32(h)
-        return lambda h: _exp64(h)
+    def _vexp_typed(eta):
+        if isinstance(eta, _nbtypes.Float) and eta.bitwidth == 32: return lambda eta: _exp32(eta)
+        return lambda eta: _exp64(eta)
 
     @numba.njit(**_JIT)
     def _panel_sums(X, S, P, i, Q, A, B):
@@ -704,26 +1107,26 @@ if HAVE_NUMBA:
         return acc
 
     @numba.njit(**_JIT)
-    def _imq_combine(Q, A, B, o, R, w, write, c2, inv_ell2, k1, k2, k3, beta, one, root):
-        "R[:w] (and o[:w] if `write`) <- b^(β-1) [b A + κ1 B + κ2 + κ3/b], b = c² + Q/ℓ² (the fast build's bracket)."
-        if root:                                           # β = -1/2: b^(-3/2) = sqrt(1/b)/b; one loop per case, so each vectorises
+    def _imq_combine(Q, A, B, o, R, w, write, c2, inv_ell2, g1, g2, g3, beta, one, root):
+        "R[:w] (and o[:w] if `write`) <- ω^(β-1) [ω A + γ1 B + γ2 + γ3/ω], ω = c² + Q/ℓ² (the fast build's bracket)."
+        if root:                                           # β = -1/2: ω^(-3/2) = sqrt(1/ω)/ω; one loop a case: each vectorises
             for j in range(w):
-                b = c2 + Q[j] * inv_ell2
-                rb = one / b
-                R[j] = math.sqrt(rb) * rb * (A[j] * b + k1 * B[j] + k2 + k3 * rb)
+                omega = c2 + Q[j] * inv_ell2
+                inv = one / omega
+                R[j] = math.sqrt(inv) * inv * (A[j] * omega + g1 * B[j] + g2 + g3 * inv)
         else:
             for j in range(w):
-                b = c2 + Q[j] * inv_ell2
-                R[j] = b ** (beta - one) * (A[j] * b + k1 * B[j] + k2 + k3 / b)
+                omega = c2 + Q[j] * inv_ell2
+                R[j] = omega ** (beta - one) * (A[j] * omega + g1 * B[j] + g2 + g3 / omega)
         if write:
             for j in range(w): o[j] = R[j]
 
     @numba.njit(**_JIT)
     def _rbf_combine(Q, A, B, o, R, w, write, inv_ell2, dl, half):
-        "R[:w] (and o[:w] if `write`) <- e^h [A - B/ℓ² + d/ℓ² + 2h/ℓ²], h = -Q/(2ℓ²)."
+        "R[:w] (and o[:w] if `write`) <- e^η [A - B/ℓ² + d/ℓ² + 2η/ℓ²], η = -Q/(2ℓ²)."
         for j in range(w):
-            h = -(Q[j] * inv_ell2) * half
-            R[j] = _vexp(h) * (A[j] - B[j] * inv_ell2 + dl + (h + h) * inv_ell2)
+            eta = -(Q[j] * inv_ell2) * half
+            R[j] = _vexp(eta) * (A[j] - B[j] * inv_ell2 + dl + (eta + eta) * inv_ell2)
         if write:
             for j in range(w): o[j] = R[j]
 
@@ -740,7 +1143,7 @@ if HAVE_NUMBA:
     @numba.njit(**_JIT)
     def _tiles(X, S, PAN, out, rs, i0, i1, imq, consts, mode):
         """Rows i0:i1 of the Stein kernel matrix into out[i - i0] and their float64 sums into rs[i - i0] (added); `consts`:
-        (c², 1/ℓ², κ1, κ2, κ3, β, 1, β == -1/2) for IMQ, (1/ℓ², d/ℓ², 1/2, 0, 0, 0, 1, False) for RBF (one tuple type for both).
+        (c², 1/ℓ², γ1, γ2, γ3, β, 1, β == -1/2) for IMQ, (1/ℓ², d/ℓ², 1/2, 0, 0, 0, 1, False) for RBF (one tuple type).
         `mode` (the benchmark's split): 0 the build; 1 only the sums; 2 only the combine (no sums, no writes); 3 only the writes."""
         W, m = PAN.shape[3], out.shape[1]
         Q, A, B = np.ones(W, X.dtype), np.ones(W, X.dtype), np.ones(W, X.dtype)
@@ -776,9 +1179,9 @@ class _Factors:
             return
         if self.kind == "imq":
             be, c2 = kernel.beta, kernel.c ** 2
-            k1, k2 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2
+            g1, g2 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2
             self.q = torch.cat([-2 * x / ell2, one / ell2, nx / ell2 + c2], 1).T.contiguous()
-            self.lin = torch.cat([k1 * s, k1 * x, k1 * one, -k1 * sx + k2], 1).T.contiguous()
+            self.lin = torch.cat([g1 * s, g1 * x, g1 * one, -g1 * sx + g2], 1).T.contiguous()
             self.s = s.T.contiguous()
         else:
             self.q = torch.cat([x / ell2, -0.5 * one / ell2, -0.5 * nx / ell2], 1).T.contiguous()
@@ -787,20 +1190,20 @@ class _Factors:
 def _fast_block(kernel, L, R, i, j, B, T1, T2):
     "k0 of left rows i:j against all right columns, written into B (rows j-i); T1, T2 scratch of B's shape."
     if L.kind == "imq":
-        torch.mm(L.q[i:j], R.q, out=B)                    # b = c² + q
-        torch.mm(L.lin[i:j], R.lin, out=T1)               # κ1 (s_y - s_x).u + κ2
+        torch.mm(L.q[i:j], R.q, out=B)                    # ω = c² + τ
+        torch.mm(L.lin[i:j], R.lin, out=T1)               # γ1 (s_y - s_x).u + γ2
         torch.mm(L.s[i:j], R.s, out=T2)                   # s_x . s_y
-        k3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
-        T2.mul_(B).add_(T1)                               # bracket without κ3/b (mul_ + add_ beat addcmul here)
-        torch.reciprocal(B, out=T1)                       # 1/b
-        T2.add_(T1, alpha=k3)                             # the bracket
-        if kernel.beta == -0.5: torch.sqrt(T1, out=B).mul_(T1)   # b^(-3/2) = sqrt(1/b)/b (cheaper than rsqrt in float64)
+        g3 = 4 * kernel.beta * (kernel.beta - 1) * kernel.c ** 2 / kernel.lengthscale ** 2
+        T2.mul_(B).add_(T1)                               # bracket without γ3/ω (mul_ + add_ beat addcmul here)
+        torch.reciprocal(B, out=T1)                       # 1/ω
+        T2.add_(T1, alpha=g3)                             # the bracket
+        if kernel.beta == -0.5: torch.sqrt(T1, out=B).mul_(T1)   # ω^(-3/2) = sqrt(1/ω)/ω (cheaper than rsqrt, float64)
         else: B.pow_(kernel.beta - 1)
         B.mul_(T2)
     else:
-        torch.mm(L.q[i:j], R.q, out=B)                    # h = -q/2
+        torch.mm(L.q[i:j], R.q, out=B)                    # η = -τ/2
         torch.mm(L.lin[i:j], R.lin, out=T1)               # s_x.s_y - (s_y - s_x).u/ℓ² + d/ℓ²
-        T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - q/ℓ²
+        T1.add_(B, alpha=2 / kernel.lengthscale ** 2)     # ... - τ/ℓ²
         B.exp_().mul_(T1)
     return B
 
@@ -825,8 +1228,8 @@ def _tile_args(kernel, d: int, dt):
     ell2 = float(kernel.lengthscale) ** 2
     if type(kernel) is IMQ:
         be, c2 = float(kernel.beta), float(kernel.c) ** 2
-        k1, k2, k3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
-        return True, tuple(dt(v) for v in (c2, 1 / ell2, k1, k2, k3, be, 1.0)) + (be == -0.5,)
+        g1, g2, g3 = 2 * be / ell2, -(2 * be * d + 4 * be * (be - 1)) / ell2, 4 * be * (be - 1) * c2 / ell2
+        return True, tuple(dt(v) for v in (c2, 1 / ell2, g1, g2, g3, be, 1.0)) + (be == -0.5,)
     return False, tuple(dt(v) for v in (1 / ell2, d / ell2, 0.5, 0, 0, 0, 1.0)) + (False,)
 
 def _fused_rows(kernel, X, S, pan, out, rs, i0, i1, mode=0):
@@ -849,138 +1252,38 @@ def _fused_matrix(kernel, xc, s, yc, sy, out, threads=1, mode=0):
 
 
 # %% [markdown]
-# Threads: small operations that fan out over two threads wait for each other whenever another process holds a core — on
-# a shared 2-core machine a 2-thread build measured 5–10× *slower* than a 1-thread one. The engine therefore runs
-# on `THREADS` torch threads (1 unless the environment variable `KSRL_THREADS` says otherwise), restoring the caller's setting
-# afterwards; with more than one, the fused pass hands tiles of 64 rows to that many threads (its loops release Python's
-# lock), so a thread that is held up delays only its own tiles. `python -m ksrl.bench core` measures both beside busy processes.
-
-# %%
-#| export
-THREADS = int(os.environ.get("KSRL_THREADS", "1"))
-
-@contextlib.contextmanager
-def thread_limit(n: int | None = None):
-    "Run the body on `n` torch threads (default `THREADS`), restoring the previous count afterwards."
-    n = THREADS if n is None else n
-    old = torch.get_num_threads()
-    if n == old: yield; return
-    torch.set_num_threads(n)
-    try: yield
-    finally: torch.set_num_threads(old)
-
-def _not_finite(what="Stein kernel values"):
-    return ValueError(f"{what} overflowed (not finite): the points or scores are too large for this dtype at this lengthscale; "
-                      "rescale `x` and `score`, use standardize=True or a larger lengthscale")
-
-def _needs_grad(*ts): return torch.is_grad_enabled() and any(t.requires_grad for t in ts)
-
-def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
-    "Yield (start, block): k0 of rows start:start+len(block) of x against all of y (y = x by default), centred; `block` may be a reused buffer (or rows of `out`)."
-    for i, block, _ in _row_blocks(kernel, x, s, y, sy, block_bytes, out): yield i, block
-
-def _row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
-    "As `stein_row_blocks`, yielding (start, block, float64 row sums of the block or None): the fused pass sums rows as it writes them."
-    y, sy = (x, s) if y is None else (y, sy)
-    c = x.detach().mean(0)
-    xc, yc = x - c, y - c
-    rows = max(1, min(len(x), block_bytes // (len(y) * x.element_size())))
-    if _needs_grad(x, s, y, sy) or type(kernel) not in (IMQ, RBF):
-        for i in range(0, len(x), rows): yield i, _plain_block(kernel, xc[i:i + rows], s[i:i + rows], yc, sy), None
-        return
-    buf = None if out is not None else torch.empty(rows, len(y), dtype=x.dtype, device=x.device)
-    if _fused_ok(x, s, y, sy):                             # one compiled pass per block
-        X, S, pan = xc.contiguous().numpy(), s.contiguous().numpy(), _panels(yc, sy)
-        for i in range(0, len(x), rows):
-            j = min(i + rows, len(x))
-            B = out[i:j] if out is not None else buf[:j - i]
-            rs = np.zeros(j - i)
-            _fused_rows(kernel, X, S, pan, B.numpy(), rs, i, j)
-            yield i, B, torch.from_numpy(rs)
-        return
-    L, R = _Factors(kernel, xc, s, right=False), _Factors(kernel, yc, sy, right=True)
-    T1, T2 = (torch.empty(rows, len(y), dtype=x.dtype, device=x.device) for _ in range(2))
-    for i in range(0, len(x), rows):
-        j = min(i + rows, len(x))
-        B = out[i:j] if out is not None else buf[:j - i]
-        yield i, _fast_block(kernel, L, R, i, j, B, T1[:j - i], T2[:j - i]), None
-
-def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *, standardize: bool = False,
-                        dtype=torch.float64, device=None, block_bytes: int = 2**22, out=None, threads: int | None = None):
-    "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch); `out`: a torch buffer to fill."
-    with thread_limit(threads):
-        K, _ = _stein_matrix(x, score, kernel, y, score_y, standardize=standardize, dtype=dtype, device=device,
-                             block_bytes=block_bytes, out=out)
-    return K.detach().cpu().numpy() if isinstance(x, np.ndarray) and not K.requires_grad else K
-
-def _stein_matrix(x, score, kernel, y=None, score_y=None, *, standardize=False, dtype=torch.float64, device=None,
-                  block_bytes=2**22, out=None, row_sums=False):
-    "(K, row sums of K or None): the engine behind `stein_kernel_matrix` (validated input, blocks, finite check)."
-    if (y is None) != (score_y is None): raise ValueError("give both `y` and `score_y`, or neither")
-    check_kernel(kernel)
-    xt, st = as_points_and_scores(x, score, dtype, device)
-    yt, syt = (xt, st) if y is None else as_points_and_scores(y, score_y, dtype, xt.device)
-    if yt.shape[1] != xt.shape[1]: raise ValueError(f"`y` must have {xt.shape[1]} columns like `x`, got {yt.shape[1]}")
-    if standardize: (xt, st), (yt, syt) = standardize_pair(xt, st, ref=xt), standardize_pair(yt, syt, ref=xt)
-    kern = kernel.resolve(xt)
-    shape = (len(xt), len(yt))
-    if out is not None:
-        if not (torch.is_tensor(out) and out.shape == shape and out.dtype == xt.dtype and out.device == xt.device and out.is_contiguous()):
-            raise ValueError(f"`out` must be a contiguous torch tensor of shape {shape}, dtype {xt.dtype} on {xt.device}, got "
-                             f"{type(out).__name__ if not torch.is_tensor(out) else (tuple(out.shape), out.dtype, str(out.device))}")
-    if _needs_grad(xt, st, yt, syt):
-        K = torch.cat([b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]); rs = K.sum(1)
-    else:                                                  # row sums per block, while it is in cache
-        K = out if out is not None else torch.empty(shape, dtype=xt.dtype, device=xt.device)
-        if _fused_ok(xt, st, yt, syt) and type(kern) in (IMQ, RBF):   # the whole matrix in one call: threads split its rows
-            c = xt.mean(0)
-            rs = _fused_matrix(kern, xt - c, st, yt - c, syt, K, threads=torch.get_num_threads())
-        else: rs = torch.cat([b.sum(1) if r is None else r for _, b, r in _row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
-    if not torch.isfinite(rs.detach()).all(): raise _not_finite()
-    return K, (rs if row_sums else None)
-
+# ### Threads
+#
+# Small operations that fan out over two threads wait for each other whenever another process holds a core — on a shared
+# 2-core machine a 2-thread build measured 5–10× *slower* than a 1-thread one. The public build (main text) therefore
+# runs on `THREADS` torch threads (1 unless the environment variable `KSRL_THREADS` says otherwise), restoring the
+# caller's setting afterwards; with more than one, the fused pass hands tiles of 64 rows to that many threads (its loops
+# release Python's lock), so a thread that is held up delays only its own tiles. `python -m ksrl.bench core` measures
+# both beside busy processes.
 
 # %% [markdown]
-# **Standardisation** (optional, as in `stein-thinning`): divide each coordinate by its mean absolute
-# deviation $\sigma_l$ and multiply the score by it (chain rule: if $\tilde x = x/\sigma$ then
-# $\nabla_{\tilde x}\log \tilde p = \sigma\,\nabla_x \log p$), so that a unit lengthscale means "one typical deviation"
-# in every coordinate. The scales come from `ref` (the dictionary), so that cross blocks are consistent.
+# The fast build is registered for the two kernels it knows; any other `RadialKernel` (a subclass, say) keeps the plain
+# block:
 
 # %%
 #| export
-def standardize_pair(x: torch.Tensor, score: torch.Tensor, ref: torch.Tensor):
-    "(x / scale, score * scale) with scale = mean absolute deviation of each column of `ref`."
-    scale = (ref - ref.mean(0)).abs().mean(0)
-    if not (scale > 0).all(): raise ValueError("standardize=True needs every column of `x` to vary")
-    return x / scale, score * scale
-
+_FAST_KERNELS = (IMQ, RBF)
 
 # %% [markdown]
 # ### Check: the fast build = the double loop
 #
-# The exported build (fast path) against the same double loop: fresh random inputs, rectangular blocks, tiny blocks (to
-# exercise the blocking), numpy and torch inputs:
+# The public build's check of the main text, run again now that it takes the fast path:
 
 # %%
-def check_matrix(seed=0):
-    rng = np.random.default_rng(seed)
-    for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), RBF(lengthscale=0.8)):
-        for n, m, d in ((7, 7, 1), (9, 5, 3), (12, 12, 8)):
-            x, s = rng.normal(size=(n, d)), rng.normal(size=(n, d))
-            y, sy = rng.normal(size=(m, d)), rng.normal(size=(m, d))
-            X, S, Y, SY = map(torch.from_numpy, (x, s, y, sy))
-            loop = double_loop(kern, X, S, Y, SY)
-            fast = stein_kernel_matrix(x, s, kern, y, sy, block_bytes=1)  # one row per block
-            np.testing.assert_allclose(fast, loop, rtol=1e-10, atol=1e-12)
-            np.testing.assert_allclose(stein_kernel_matrix(X, S, kern, Y, SY).numpy(), loop, rtol=1e-10, atol=1e-12)
-    return "ok"
+assert _FAST_KERNELS == (IMQ, RBF)
 check_matrix()
 
 # %% [markdown]
-# ### Check: fast = plain, shifts change nothing, gradients are right
+# ### Check: fast = plain
 #
 # The fast build against the plain block on fresh random problems — both kernels, $\beta=-\tfrac12$ and the general power,
-# rectangular blocks, one-row blocks, float32 against float64:
+# rectangular blocks, one-row blocks, float32 against float64; and a kernel the fast build does not serve (a subclass of
+# `IMQ`) takes the plain block and gets the same matrix:
 
 # %%
 gf = np.random.default_rng(5)
@@ -992,7 +1295,17 @@ for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7), IMQ(beta=-0.9, lengt
         torch.testing.assert_close(stein_kernel_matrix(X, S, kern, Y, SY, block_bytes=1), ref, rtol=1e-11, atol=1e-12)
         K32 = stein_kernel_matrix(X, S, kern, Y, SY, dtype=torch.float32)
         assert K32.dtype == torch.float32 and (K32.double() - ref).abs().max() < 1e-4 * ref.abs().max()
-check_matrix()
+
+
+@dataclass(frozen=True)
+class PlainIMQ(IMQ):
+    "An IMQ kernel that the fast build does not serve (`type(k) not in _FAST_KERNELS`): the plain block."
+
+x_sub = gf.normal(size=(30, 3))
+for kern in (IMQ(), IMQ(c=0.7, beta=-0.4, lengthscale=1.7)):
+    plain_kern = PlainIMQ(c=kern.c, beta=kern.beta, lengthscale=kern.lengthscale)
+    np.testing.assert_allclose(stein_kernel_matrix(x_sub, -x_sub, plain_kern), stein_kernel_matrix(x_sub, -x_sub, kern),
+                               rtol=1e-11, atol=1e-12)
 
 
 # %% [markdown]
@@ -1032,19 +1345,19 @@ print("compiled pass (numba):", "used" if USE_NUMBA else "not available: the tor
 print("worst |K - formula| / max |formula|:", {f"{dt}, {'compiled' if on else 'torch passes'}": f"{v:.1e}" for (dt, on), v in worst.items()})
 
 # %% [markdown]
-# The pass's own `exp` against `numpy.exp`, over the whole range it meets ($h=-q/2\le0$, down to underflow), in units of
-# the result's last place:
+# The pass's own `exp` against `numpy.exp`, over the whole range it meets ($\eta=-\tau/2\le0$, down to underflow), in
+# units of the result's last place:
 
 # %%
 if HAVE_NUMBA:
     @numba.njit
-    def _exp_all(h, out):
-        for i in range(len(h)): out[i] = _vexp(h[i])
+    def _exp_all(eta, out):
+        for i in range(len(eta)): out[i] = _vexp(eta[i])
         return out
-    hs = -np.concatenate([np.linspace(0, 1, 1001), np.geomspace(1e-300, 800.0, 20001), [np.inf]])
+    etas = -np.concatenate([np.linspace(0, 1, 1001), np.geomspace(1e-300, 800.0, 20001), [np.inf]])
     for dt, lo in ((np.float64, 1e-300), (np.float32, 1e-37)):
-        h = hs.astype(dt)
-        got, ref = _exp_all(h, np.empty_like(h)).astype(np.float64), np.exp(h.astype(np.float64))
+        eta = etas.astype(dt)
+        got, ref = _exp_all(eta, np.empty_like(eta)).astype(np.float64), np.exp(eta.astype(np.float64))
         normal = ref > lo
         ulps = np.abs(got - ref)[normal] / (np.spacing(ref[normal].astype(dt)).astype(np.float64))
         print(f"{dt.__name__}: largest error {ulps.max():.2f} ulp; below the normal range {np.abs(got - ref)[~normal].max():.1e} absolute")
@@ -1082,34 +1395,12 @@ assert all(v < 1e-3 for (k, p, dt, sh), v in shift_err.items() if dt == "float32
 # At a shift of $10^8$ the float64 input itself carries only about $10^{-8}$ of absolute resolution per coordinate, which bounds
 # what any method can recover; the remaining error is that of the input, not of the expansion (or of the compiled pass,
 # which needs no centring for its distances but keeps it, so that both paths see the same inputs).
+
+# %% [markdown]
+# ### Argument checks
 #
-# **Gradients.** With inputs that require grad the build takes the plain, out-of-place path, so $k_0$ (and the KSD of `01_core`)
-# can be a loss; `torch.autograd.gradcheck` compares its gradients in $x$, the scores and $y$ with finite differences:
-
-# %%
-gg = torch.Generator().manual_seed(7)
-for kern in (IMQ(), IMQ(beta=-0.3, lengthscale=1.4), RBF(lengthscale=0.8)):
-    X, S, Y, SY = (torch.randn(k, 3, generator=gg, dtype=torch.float64, requires_grad=True) for k in (5, 5, 4, 4))
-    assert torch.autograd.gradcheck(lambda a, b, c, e: stein_kernel_matrix(a, b, kern, c, e), (X, S, Y, SY))
-    assert torch.autograd.gradcheck(lambda a: stein_kernel_matrix(a, -a, kern).sum(), (X,))
-
-# %% [markdown]
-# With `lengthscale='median'` the lengthscale is computed from the detached points, so the gradient is that of the kernel
-# at the fixed $\ell$ the median gave: `gradcheck` in the scores and in $y$ (with $x$ requiring grad, so the median is taken
-# from a tensor in the graph), and the gradient in $x$ equal to the gradient at that numeric $\ell$:
-
-# %%
-for kern_m in (IMQ(lengthscale="median"), RBF(lengthscale="median")):
-    X, S, Y, SY = (torch.randn(k, 3, generator=gg, dtype=torch.float64, requires_grad=True) for k in (6, 6, 4, 4))
-    assert torch.autograd.gradcheck(lambda b, c, e: stein_kernel_matrix(X, b, kern_m, c, e), (S, Y, SY))
-    fixed = dataclasses.replace(kern_m, lengthscale=median_heuristic(X))
-    g_median = torch.autograd.grad(stein_kernel_matrix(X, S, kern_m, Y, SY).sum(), X)[0]
-    g_fixed = torch.autograd.grad(stein_kernel_matrix(X, S, fixed, Y, SY).sum(), X)[0]
-    torch.testing.assert_close(g_median, g_fixed, rtol=0, atol=0)
-    assert torch.autograd.gradcheck(lambda a: stein_kernel_matrix(a, S, fixed, Y, SY), (X,))
-
-# %% [markdown]
-# **A reusable buffer.** A build into `out=` returns that buffer, filled; it must be a contiguous tensor of the right shape and dtype:
+# **A reusable buffer.** A build into `out=` returns that buffer, filled (repeated builds then do not pay the page
+# faults of a fresh $n\times m$ allocation); it must be a contiguous tensor of the right shape and dtype:
 
 # %%
 buf = torch.empty(300, 300, dtype=torch.float64)
@@ -1118,7 +1409,7 @@ np.testing.assert_array_equal(buf.numpy(), stein_kernel_matrix(x0, s0))
 with pytest.raises(ValueError, match="`out` must be a contiguous torch tensor of shape"): stein_kernel_matrix(torch.from_numpy(x0), torch.from_numpy(s0), out=buf[:10])
 
 # %% [markdown]
-# Bad input is refused with an error that names the argument; inputs are never modified:
+# **Bad input** is refused with an error that names the argument; inputs are never modified:
 
 # %%
 x = np.random.default_rng(0).normal(size=(5, 2)); x_copy = x.copy()
@@ -1152,197 +1443,3 @@ for on in (True, False):                                   # overflow is an erro
 np.testing.assert_allclose(stein_kernel_matrix(x[::-1], -x[::-1]), K[::-1, ::-1], rtol=1e-12)
 np.testing.assert_allclose(stein_kernel_matrix(x.astype(">f8"), (-x).astype(">f8")), K, rtol=1e-12)
 np.testing.assert_allclose(stein_kernel_matrix(x.astype(np.longdouble), (-x).astype(np.longdouble)), K, rtol=1e-12)
-
-# %% [markdown]
-# ## Pictures: $k_0$ for a 1-D target
-#
-# For $p=N(0,1)$, $k_0(x,y)$ as a function of $y$ for a few fixed $x$ (left), the IMQ and RBF Stein kernels against each
-# other away from the diagonal (middle), and the diagonal (right). At $x=y$, $q=0$ and the boxed formula leaves
-# $k_0(x,x)=\varphi(0)\lVert s_p(x)\rVert^2-\tfrac{2d}{\ell^2}\varphi'(0)$. IMQ with $c=1,\beta=-\tfrac12$ and RBF share
-# $\varphi(0)=1$, $\varphi'(0)=-\tfrac12$, so **their diagonals are the same function**, $\lVert s_p(x)\rVert^2+d/\ell^2$
-# ($=x^2+1$ here): one curve, drawn for two lengthscales, with RBF dashed on top (asserted equal). Points far in the tails
-# have a large $k_0(x,x)$: a sample point far from where $p$ puts its mass is expensive for the KSD — which is what lets
-# thinning spot outliers. The kernels differ off the diagonal (middle, log scale): RBF's $k_0(1,y)$ dies like
-# $e^{-(1-y)^2/2}$, while IMQ's does not decay at all — its base kernel's $1/|x-y|$ tail times the growing score
-# $s_p(y)=-y$ stays of order one. This long reach is what lets an IMQ KSD notice mass that has drifted far away, which an
-# RBF KSD can miss (Gorham & Mackey 2017).
-
-# %%
-ys = torch.linspace(-4, 4, 401, dtype=torch.float64)[:, None]
-fig, axes = plt.subplots(1, 3, figsize=(14, 3.5))
-for x0 in (-2.0, 0.0, 1.0, 3.0):
-    xs = torch.full_like(ys, x0)
-    axes[0].plot(ys[:, 0], stein_kernel(IMQ(), xs, ys, -xs, -ys), label=f"x = {x0:g}")
-axes[0].set(xlabel="y", ylabel=r"$k_0(x, y)$", title=r"IMQ Stein kernel, $p = N(0,1)$"); axes[0].legend()
-yw = torch.linspace(-10, 10, 801, dtype=torch.float64)[:, None]; x1 = torch.full_like(yw, 1.0)
-for kern, name, ls in ((IMQ(), "IMQ", "-"), (RBF(), "RBF", "--")):
-    axes[1].plot(yw[:, 0], stein_kernel(kern, x1, yw, -x1, -yw).abs(), ls, label=name)
-axes[1].set(xlabel="y", ylabel=r"$|k_0(1, y)|$", yscale="log", ylim=(1e-8, 10), title="off the diagonal: tails"); axes[1].legend()
-for ell in (1.0, 0.5):
-    imq_d = stein_kernel(IMQ(lengthscale=ell), ys, ys, -ys, -ys); rbf_d = stein_kernel(RBF(lengthscale=ell), ys, ys, -ys, -ys)
-    torch.testing.assert_close(imq_d, rbf_d, rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(imq_d, ys[:, 0] ** 2 + 1 / ell ** 2, rtol=1e-12, atol=1e-12)
-    axes[2].plot(ys[:, 0], imq_d, lw=3, alpha=0.5, label=fr"IMQ, $\ell={ell:g}$")
-    axes[2].plot(ys[:, 0], rbf_d, "k--", lw=1, label=fr"RBF, $\ell={ell:g}$ (same)")
-axes[2].set(xlabel="x", ylabel=r"$k_0(x, x)$", title=r"diagonal: $x^2 + 1/\ell^2$ for both"); axes[2].legend(fontsize=8)
-plt.tight_layout(); plt.show()
-
-
-# %% [markdown]
-# ## The conditional Stein kernel: the operator on a block of coordinates
-#
-# In RL the points are transitions $h=(s,a,s')$ and the model gives a *conditional* density $p(s'\mid s,a)$; nobody has
-# the density of $(s,a)$. Stein's operator can be applied to the $s'$ block alone. Write $h=(u,y)$ with $y=s'$ the block
-# of $d_Y$ coordinates the operator acts on, and $s_Y(h)=\nabla_y\log p(y\mid u)$ its conditional score. For a test
-# function $g:\mathbb R^d\to\mathbb R^{d_Y}$,
-#
-# $$\mathcal A g(h) = s_Y(h)^\top g(h) + \nabla_y\!\cdot g(h),\qquad \mathbb E_{y\sim p(\cdot\mid u)}[\mathcal A g(u,y)] = 0\ \text{for every } u,$$
-#
-# by the same integration by parts as Stein's identity, now in $y$ only with $u$ held fixed. Averaging over *any*
-# distribution of $u$ keeps the zero: the identity holds whatever the state-action distribution, which is exactly what
-# the RL dictionary needs (its $(s,a)$ come from a changing policy). Taking the supremum over $g$ in the unit ball of the
-# RKHS of $k$ gives, with the same steps as for the full kernel, the **conditional Stein kernel**
-#
-# $$\begin{aligned}k_0^Y(h,h') = {}& s_Y(h)^\top s_Y(h')\,k(h,h') + s_Y(h)^\top\nabla_{y'}k(h,h')\\ &+ s_Y(h')^\top\nabla_{y}k(h,h') + \sum_{l\in Y}\frac{\partial^2 k(h,h')}{\partial y_l\,\partial y'_l}.\end{aligned}$$
-#
-# The base kernel still sees all of $h$ (so the discrepancy compares transitions from similar state-actions); only the
-# derivatives are restricted. For a radial kernel $k=\varphi(q)$, $q=\lVert h-h'\rVert^2/\ell^2$, the first three terms are the
-# full formula's with the score padded by zeros outside $Y$, and the trace runs over $Y$ only:
-#
-# $$\sum_{l\in Y}\partial_{y_l}\partial_{y'_l}k = -\frac{2}{\ell^2}\big(d_Y\,\varphi'(q) + 2\,q_Y\,\varphi''(q)\big),\qquad q_Y = \lVert y-y'\rVert^2/\ell^2 .$$
-#
-# So `conditional_stein_kernel_matrix` pads the score, runs the vectorised full kernel, and corrects the trace term — a
-# correction of $-\tfrac{2}{\ell^2}\big((d_Y-d)\varphi' + 2(q_Y-q)\varphi''\big)$. Checked below against autograd of the
-# definition, and its identity (mean zero) on samples from a conditional model.
-
-# %%
-#| export
-def _check_dims(dims, d):
-    idx = np.asarray(dims)
-    if idx.ndim != 1 or len(idx) == 0 or not np.issubdtype(idx.dtype, np.integer) or idx.dtype == bool:
-        raise ValueError(f"`dims` must be a non-empty 1-D sequence of column indices, got {dims!r}")
-    if (idx < 0).any() or (idx >= d).any() or len(np.unique(idx)) != len(idx):
-        raise ValueError(f"`dims` must be distinct column indices in [0, {d}), got {dims!r}")
-    return torch.from_numpy(idx.astype(np.int64))
-
-def conditional_stein_kernel_matrix(x, score, dims, kernel: RadialKernel = IMQ(), *, dtype=torch.float64, device=None,
-                                    rows=None) -> torch.Tensor:
-    "k0 with the Stein operator on the columns `dims` of `x` only; `score` (n, len(dims)) is ∇ log p(x_dims | rest). Rows `rows` (default all) × all."
-    check_kernel(kernel)
-    xt = as_points("x", x, dtype, device)
-    idx = _check_dims(dims, xt.shape[1])
-    st = as_points("score", score, dtype, xt.device)
-    if st.shape != (len(xt), len(idx)): raise ValueError(f"`score` must have shape {(len(xt), len(idx))}, got {tuple(st.shape)}")
-    full = torch.zeros_like(xt); full[:, idx] = st
-    kern = kernel.resolve(xt)
-    r = slice(None) if rows is None else rows
-    K = stein_kernel_matrix(xt[r], full[r], kern, xt, full)
-    ell2, d, dY = kern.lengthscale ** 2, xt.shape[1], len(idx)
-    xr = xt[r]
-    q = torch.cdist(xr, xt).pow_(2).div_(ell2)              # differences, not the |x|²+|y|²-2xy expansion
-    qY = torch.cdist(xr[:, idx], xt[:, idx]).pow_(2).div_(ell2)
-    _, phi1, phi2 = kern.profile(q)
-    return K.sub_((2 / ell2) * ((dY - d) * phi1 + 2 * (qY - q) * phi2))
-
-def conditional_stein_kernel_autograd(k, x, y, sx, sy, dims):
-    "k0^Y(x, y) by autograd of the definition for one pair (scores sx, sy on the block `dims`); slow reference."
-    x = x.detach().clone().requires_grad_(True); y = y.detach().clone().requires_grad_(True)
-    kxy = k(x, y)
-    gx, gy = torch.autograd.grad(kxy, (x, y), create_graph=True)
-    trace = sum(torch.autograd.grad(gx[l], y, retain_graph=True)[0][l] for l in dims)
-    return (sx @ sy * kxy + sx @ gy[dims] + sy @ gx[dims] + trace).detach()
-
-
-# %% [markdown]
-# **Check against autograd**, for IMQ (two exponents and lengthscales) and RBF, on random points and scores in 5-D with
-# the operator on two different blocks; and with the block equal to all coordinates it is the full Stein kernel:
-
-# %%
-gen = np.random.default_rng(11)
-for kern in [IMQ(), IMQ(c=0.5, beta=-0.3, lengthscale=1.7), RBF(lengthscale=1.3)]:
-    for dims in ([3, 4], [0, 2, 4]):
-        X = torch.from_numpy(gen.normal(size=(6, 5))); Sc = torch.from_numpy(gen.normal(size=(6, len(dims))))
-        Kc = conditional_stein_kernel_matrix(X, Sc, dims, kern)
-        ref = torch.tensor([[conditional_stein_kernel_autograd(kern, X[i], X[j], Sc[i], Sc[j], dims).item()
-                             for j in range(6)] for i in range(6)], dtype=torch.float64)
-        torch.testing.assert_close(Kc, ref, rtol=1e-9, atol=1e-11)
-    S5 = torch.from_numpy(gen.normal(size=(6, 5)))
-    torch.testing.assert_close(conditional_stein_kernel_matrix(X, S5, range(5), kern), stein_kernel_matrix(X, S5, kern))
-torch.testing.assert_close(conditional_stein_kernel_matrix(X, Sc, [0, 2, 4], IMQ(), rows=[1, 3]),
-                           conditional_stein_kernel_matrix(X, Sc, [0, 2, 4], IMQ())[[1, 3]])
-for bad in ([], [5], [1, 1], [0.5]):
-    with pytest.raises(ValueError, match="`dims`"): conditional_stein_kernel_matrix(X, Sc[:, :1], bad)
-with pytest.raises(ValueError, match="`score` must have shape"): conditional_stein_kernel_matrix(X, Sc, [0])
-
-
-# %% [markdown]
-# **Its Stein identity holds for any distribution of the conditioning block.** Take $u\sim$ a skewed, bimodal mixture
-# (no density anyone supplies) and $y\mid u\sim N(\sin 2u_1,\ 0.3^2)$. With the conditional score $-(y-\sin 2u_1)/0.3^2$,
-# the U-statistic of the conditional kernel averages to zero over replicates; the full kernel cannot even be formed
-# without $\nabla_u\log p(u)$, and using the conditional score in every coordinate instead (the paper's reading, see
-# `06_agent`) is biased:
-
-# %%
-def cond_sample(r, n):
-    u = np.where(r.random((n, 1)) < 0.7, r.gamma(2.0, 0.5, (n, 1)), -2 + 0.3 * r.normal(size=(n, 1)))
-    y = np.sin(2 * u) + 0.3 * r.normal(size=(n, 1))
-    return np.hstack([u, y]), -(y - np.sin(2 * u)) / 0.09, u
-
-def u_stat(K): n = len(K); return float((K.sum() - K.diagonal().sum()) / (n * (n - 1)))
-
-r_ = np.random.default_rng(3)
-cond, lit = [], []
-for _ in range(40):
-    H_, sy_, u_ = cond_sample(r_, 200)
-    cond.append(u_stat(conditional_stein_kernel_matrix(H_, sy_, [1])))
-    s_full = np.hstack([(H_[:, 1:] - np.sin(2 * u_)) / 0.09 * 2 * np.cos(2 * u_), sy_])  # ∇_(u,y) log p(y|u)
-    lit.append(u_stat(stein_kernel_matrix(H_, s_full)))
-cond, lit = np.array(cond), np.array(lit)
-print(f"U-statistic KSD² over 40 replicates of n=200: conditional {cond.mean():+.4f} ± {cond.std(ddof=1) / 40 ** .5:.4f} (s.e.), "
-      f"paper-literal {lit.mean():+.4f} ± {lit.std(ddof=1) / 40 ** .5:.4f}")
-assert abs(cond.mean()) < 3 * cond.std(ddof=1) / 40 ** .5 + 1e-3
-assert lit.mean() > 5 * lit.std(ddof=1) / 40 ** .5
-
-# %% [markdown]
-# ## Summary
-#
-# * Stein's identity $\mathbb E_p[s_p^\top f+\nabla\cdot f]=0$ is a product rule and a divergence theorem; it needs $p f\to0$ at infinity and only the *score* of $p$.
-# * Taking test functions in the unit ball of an RKHS turns the worst-case Stein expectation into a norm:
-#   $\mathrm{KSD}^2(q,p)=\mathbb E_{x,y\sim q}k_0(x,y)$ with $k_0(x,y)=\langle\xi(x),\xi(y)\rangle$ — checked above: the maximiser
-#   $f^\star$ attains $\sqrt{\sum k_0}/n$ (evaluated by autograd, without $k_0$).
-# * For a radial base kernel, $k_0$ has one closed form (boxed) needing $\varphi,\varphi',\varphi''$; it matches autograd of the
-#   definition to $10^{-10}$. The paper's typeset $k_0$ has two typos, and the literal version breaks $\mathbb E_pk_0=0$.
-# * The $n\times m$ matrix is three matrix products and the boxed formula; the fast build does both in one compiled pass
-#   per tile (the three sums from the differences, combined and written once), checked against the formula entry by entry.
-#   The conditional kernel restricts the operator to a block (the $s'$ of a transition) and keeps its mean zero for any
-#   distribution of the rest.
-#
-# ## Exercises
-#
-# 1. For $p=N(m,\sigma^2)$ in one dimension and IMQ ($c=1,\beta=-\tfrac12,\ell=1$), what is $k_0(x,x)$? (Answer hidden below, checked.)
-# 2. Repeat the exact computation of *Stein's identity* with $f=\cos$ coordinate-wise: what is $\mathbb E_q[\mathcal A_pf]$ for
-#    $p=N(0,I_d)$, $q=N(\mu\mathbf 1,I_d)$, as a function of $\mu$ and $d$? What is the smallest $\mu>0$ at which this test function
-#    cannot tell $q$ from $p$? (Hint: $\mathbb E[z\,g(z)]=\mathbb E[g'(z)]$ for $z\sim N(0,1)$.) Why does this make the KSD take a supremum?
-# 3. In the last check, replace the mixture for $u$ by $u\sim\mathrm{Uniform}(-2,2)$ with the same $y\mid u$. Without running it:
-#    what is the mean of the conditional U-statistic, and why does the argument not care how $u$ is distributed? (Checked below.)
-
-# %%
-#| hide
-# Exercise 1: k0(x, x) = ((x - m)/σ²)² + 1
-m_, sig_ = 0.7, 1.8
-xx = torch.linspace(-3, 3, 13, dtype=torch.float64)[:, None]
-torch.testing.assert_close(stein_kernel(IMQ(), xx, xx, -(xx - m_) / sig_ ** 2, -(xx - m_) / sig_ ** 2)[:, None],
-                           ((xx - m_) / sig_ ** 2) ** 2 + 1)
-# Exercise 2: A_p cos = Σ_l (-x_l cos x_l - sin x_l); E_q = -d μ e^{-1/2} cos μ, first zero at μ = π/2 (not π)
-def answer_cos(mu, d): return -d * mu * math.exp(-0.5) * math.cos(mu)
-for mu_, d_ in ((1.0, 2), (2.5, 3), (math.pi / 2, 3), (math.pi, 2)):
-    xq_ = torch.randn(400_000, d_, generator=torch.Generator().manual_seed(9), dtype=torch.float64) + mu_
-    v = (-xq_ * torch.cos(xq_) - torch.sin(xq_)).sum(1)
-    assert abs(v.mean().item() - answer_cos(mu_, d_)) < 4 * v.std().item() / 400_000 ** 0.5
-assert abs(answer_cos(math.pi / 2, 3)) < 1e-12 and abs(answer_cos(math.pi, 2)) > 1
-# Exercise 3: the conditional U-statistic has mean zero for u ~ Uniform(-2, 2) too
-r3, c3 = np.random.default_rng(4), []
-for _ in range(30):
-    u3 = r3.uniform(-2, 2, (200, 1)); y3 = np.sin(2 * u3) + 0.3 * r3.normal(size=(200, 1))
-    c3.append(u_stat(conditional_stein_kernel_matrix(np.hstack([u3, y3]), -(y3 - np.sin(2 * u3)) / 0.09, [1])))
-assert abs(np.mean(c3)) < 3 * np.std(c3, ddof=1) / 30 ** 0.5 + 1e-3
