@@ -116,6 +116,31 @@ def _kept(gain, min_size) -> np.ndarray:
     if len(keep) < min(min_size, len(gain)): raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
     return keep
 
+def _available_bytes() -> int:
+    "Memory available to this process now (Linux MemAvailable; else half the physical memory)."
+    try:
+        for line in open("/proc/meminfo"):
+            if line.startswith("MemAvailable:"): return int(line.split()[1]) * 1024
+    except OSError: pass
+    try: return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+    except (ValueError, OSError, AttributeError): return 2**31
+
+def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1, *, standardize: bool = False,
+             dtype=torch.float64, device=None, max_matrix_bytes: int | None = None, threads: int | None = None):
+    """Indices (ascending int64) of the points KSD thinning keeps: remove least-influential points while KSD² < ρ² + eps.
+    ρ² = ksd(x, score)**2 is the KSD² of all the points; `eps` >= 0 is an *absolute* amount of KSD² (take a fraction of
+    ρ², e.g. eps=0.05 * ksd(x, score)**2); at least `min_size` points are kept. The n×n matrix is built when it fits
+    `max_matrix_bytes` (default: half the memory available now); otherwise the lean path (row sums by blocks, rows
+    recomputed) gives the same selection in O(n) memory. `threads`: torch threads for the call (default `THREADS`, 1)."""
+    with thread_limit(threads):
+        xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
+        _check_eps(eps); _check_int("min_size", min_size, 1, len(xt))
+        limit = _available_bytes() // 2 if max_matrix_bytes is None else max_matrix_bytes
+        if len(xt) ** 2 * xt.element_size() > limit: return _thin_lean(kern, xt, st, eps, min_size)[0]   # appendix
+        K, r = _stein_matrix(xt, st, kern, row_sums=True)
+        return thin_kernel_matrix(K, eps, min_size, row_sums=r)[0]
+
+# %% ../nbs/01_core.ipynb #01b948d7
 if HAVE_NUMBA:
     @numba.njit(cache=True, nogil=True, error_model="numpy")
     def _add_twice_argmin(a, r):
@@ -157,43 +182,6 @@ def _row_function(kern, xt, st, numpy: bool = False):
             return row
     if not numpy: return g
     return lambda j, out=None: g(j).numpy() if out is None else np.copyto(out, g(j).numpy()) or out
-
-def _available_bytes() -> int:
-    "Memory available to this process now (Linux MemAvailable; else half the physical memory)."
-    try:
-        for line in open("/proc/meminfo"):
-            if line.startswith("MemAvailable:"): return int(line.split()[1]) * 1024
-    except OSError: pass
-    try: return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
-    except (ValueError, OSError, AttributeError): return 2**31
-
-def _thin_lean(kern, xt, st, eps, min_size, block_bytes=2**26):
-    "KSD thinning without the n×n matrix: row sums by blocks, each removed row recomputed. Same selections as the full path."
-    n = len(xt)
-    r, diag = torch.empty(n, dtype=torch.float64), torch.empty(n, dtype=torch.float64)
-    with torch.inference_mode():
-        for i, block, rs in _row_blocks(kern, xt, st, block_bytes=block_bytes):   # the full build's row sums, exactly
-            r[i:i + len(block)] = block.sum(1) if rs is None else rs
-            diag[i:i + len(block)] = block.diagonal(offset=i)
-        gain = 2 * r - diag
-        if not torch.isfinite(gain).all(): raise _not_finite()
-        gain, total, size = _removals(gain, r.sum().item(), n, _row_function(kern, xt, st), eps, min_size, 1e-9 * float(diag.abs().max()))
-    return _kept(gain, min_size), total / size ** 2
-
-def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1, *, standardize: bool = False,
-             dtype=torch.float64, device=None, max_matrix_bytes: int | None = None, threads: int | None = None):
-    """Indices (ascending int64) of the points KSD thinning keeps: remove least-influential points while KSD² < ρ² + eps.
-    ρ² = ksd(x, score)**2 is the KSD² of all the points; `eps` >= 0 is an *absolute* amount of KSD² (take a fraction of
-    ρ², e.g. eps=0.05 * ksd(x, score)**2); at least `min_size` points are kept. The n×n matrix is built when it fits
-    `max_matrix_bytes` (default: half the memory available now); otherwise the lean path (row sums by blocks, rows
-    recomputed) gives the same selection in O(n) memory. `threads`: torch threads for the call (default `THREADS`, 1)."""
-    with thread_limit(threads):
-        xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
-        _check_eps(eps); _check_int("min_size", min_size, 1, len(xt))
-        limit = _available_bytes() // 2 if max_matrix_bytes is None else max_matrix_bytes
-        if len(xt) ** 2 * xt.element_size() > limit: return _thin_lean(kern, xt, st, eps, min_size)[0]
-        K, r = _stein_matrix(xt, st, kern, row_sums=True)
-        return thin_kernel_matrix(K, eps, min_size, row_sums=r)[0]
 
 # %% ../nbs/01_core.ipynb #6e944770
 def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: bool = False,
@@ -263,3 +251,17 @@ def bench_stein_thin(n=2_000, d=20, m=200, seed=0, repeat=3):
     t_ref, ref = time_call(reference, x, s, m, standardize=False, preconditioner="id", repeat=repeat)
     return dict(n=n, d=d, m=m, ours_s=t_ours, ref_s=t_ref, speedup=t_ref / t_ours,
                 same=bool(np.array_equal(ours, ref.astype(np.int64))))
+
+# %% ../nbs/01_core.ipynb #59aebe36
+def _thin_lean(kern, xt, st, eps, min_size, block_bytes=2**26):
+    "KSD thinning without the n×n matrix: row sums by blocks, each removed row recomputed. Same selections as the full path."
+    n = len(xt)
+    r, diag = torch.empty(n, dtype=torch.float64), torch.empty(n, dtype=torch.float64)
+    with torch.inference_mode():
+        for i, block, rs in _row_blocks(kern, xt, st, block_bytes=block_bytes):   # the full build's row sums, exactly
+            r[i:i + len(block)] = block.sum(1) if rs is None else rs
+            diag[i:i + len(block)] = block.diagonal(offset=i)
+        gain = 2 * r - diag
+        if not torch.isfinite(gain).all(): raise _not_finite()
+        gain, total, size = _removals(gain, r.sum().item(), n, _row_function(kern, xt, st), eps, min_size, 1e-9 * float(diag.abs().max()))
+    return _kept(gain, min_size), total / size ** 2

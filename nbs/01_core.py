@@ -145,6 +145,7 @@ print("kernel matrix, KSD, standardisation and median heuristic agree with stein
 
 
 # %% [markdown]
+#
 # ## KSD thinning (paper Algorithm 2)
 #
 # After episode $k$ the dictionary $\widetilde{\mathcal D}_{k+1}=\mathcal D_k\cup\mathcal C$ is thinned: with the reference
@@ -207,6 +208,10 @@ def ksd_thin_plain(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size:
 # **twice** that entry, $g_i \leftarrow g_i - 2K_{ij^\star}$ (the public KSD-Thinning code subtracts it from its cached $2r-K_{jj}$
 # only once, and drifts), and $g_{j^\star}\leftarrow-\infty$ marks the removed point. Each removal is
 # $O(n)$; the total is one kernel-matrix build $O(n^2d)$ plus $O(n)$ per removal, instead of $O(n^3)$ per removal.
+#
+# `ksd_thin` builds the matrix once (`00_stein`) and runs this loop. When the $n\times n$ matrix would not fit in memory
+# it takes a *lean path* instead — row sums by blocks, each removed point's row recomputed in $O(nd)$ — that selects
+# the same points; it is engineering, described and checked in [the appendix](#appendix-the-lean-path-and-the-rows).
 
 # %%
 #| export
@@ -259,48 +264,6 @@ def _kept(gain, min_size) -> np.ndarray:
     if len(keep) < min(min_size, len(gain)): raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
     return keep
 
-if HAVE_NUMBA:
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def _add_twice_argmin(a, r):
-        "a <- a + 2 r (2 r is exact: one rounding, as numpy's a + 2 * r), and the first index of the new minimum."
-        best, at = math.inf, 0
-        for i in range(a.shape[0]):
-            a[i] += 2.0 * r[i]
-            if a[i] < best: best, at = a[i], i
-        return at
-
-def _add_twice_argmin_numpy(a, r):
-    "What `_add_twice_argmin` computes, with numpy (numba missing or KSRL_NUMBA=0)."
-    a += 2 * r
-    return int(a.argmin())
-
-def _row_function(kern, xt, st, numpy: bool = False):
-    """j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call).
-    `numpy=True` (CPU): j, out=None -> the row as a numpy array, written into `out` when given (no torch round trip)."""
-    c = xt.mean(0); xc = xt - c
-    if _fused_ok(xt, st) and type(kern) in (IMQ, RBF):    # the fused pass of the matrix build, for one row
-        X, S, pan = xc.contiguous().numpy(), st.contiguous().numpy(), _panels(xc, st)
-        imq, consts = _tile_args(kern, X.shape[1], X.dtype.type)
-        buf, rs = np.empty(len(xt), dtype=X.dtype), np.zeros(1)
-        def f(j, out=None):
-            o = buf if out is None else out
-            rs[0] = 0.0
-            _stein._tiles(X, S, pan, o.reshape(1, -1), rs, j, j + 1, imq, consts, 0)
-            if not math.isfinite(rs[0]): raise _not_finite()   # the row's sum: finite iff every entry is (up to overflow of the sum)
-            return o
-        return f if numpy else (lambda j: torch.from_numpy(f(j)))
-    if type(kern) not in (IMQ, RBF): g = lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
-    else:
-        L, R = _Factors(kern, xc, st, right=False), _Factors(kern, xc, st, right=True)
-        B, T1, T2 = (torch.empty(1, len(xt), dtype=xt.dtype, device=xt.device) for _ in range(3))
-        g0 = lambda j: _fast_block(kern, L, R, j, j + 1, B, T1, T2)[0]
-        def g(j):
-            row = g0(j)
-            if not math.isfinite(row.sum().item()): raise _not_finite()
-            return row
-    if not numpy: return g
-    return lambda j, out=None: g(j).numpy() if out is None else np.copyto(out, g(j).numpy()) or out
-
 def _available_bytes() -> int:
     "Memory available to this process now (Linux MemAvailable; else half the physical memory)."
     try:
@@ -309,19 +272,6 @@ def _available_bytes() -> int:
     except OSError: pass
     try: return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
     except (ValueError, OSError, AttributeError): return 2**31
-
-def _thin_lean(kern, xt, st, eps, min_size, block_bytes=2**26):
-    "KSD thinning without the n×n matrix: row sums by blocks, each removed row recomputed. Same selections as the full path."
-    n = len(xt)
-    r, diag = torch.empty(n, dtype=torch.float64), torch.empty(n, dtype=torch.float64)
-    with torch.inference_mode():
-        for i, block, rs in _row_blocks(kern, xt, st, block_bytes=block_bytes):   # the full build's row sums, exactly
-            r[i:i + len(block)] = block.sum(1) if rs is None else rs
-            diag[i:i + len(block)] = block.diagonal(offset=i)
-        gain = 2 * r - diag
-        if not torch.isfinite(gain).all(): raise _not_finite()
-        gain, total, size = _removals(gain, r.sum().item(), n, _row_function(kern, xt, st), eps, min_size, 1e-9 * float(diag.abs().max()))
-    return _kept(gain, min_size), total / size ** 2
 
 def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1, *, standardize: bool = False,
              dtype=torch.float64, device=None, max_matrix_bytes: int | None = None, threads: int | None = None):
@@ -334,7 +284,7 @@ def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int =
         xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
         _check_eps(eps); _check_int("min_size", min_size, 1, len(xt))
         limit = _available_bytes() // 2 if max_matrix_bytes is None else max_matrix_bytes
-        if len(xt) ** 2 * xt.element_size() > limit: return _thin_lean(kern, xt, st, eps, min_size)[0]
+        if len(xt) ** 2 * xt.element_size() > limit: return _thin_lean(kern, xt, st, eps, min_size)[0]   # appendix
         K, r = _stein_matrix(xt, st, kern, row_sums=True)
         return thin_kernel_matrix(K, eps, min_size, row_sums=r)[0]
 
@@ -481,104 +431,10 @@ for trial in range(60):
     check_guarantees(x, s, eps, kern, floor, ksd_thin(x, s, eps, kern, floor))
 
 # %% [markdown]
-# Numpy or torch inputs give the same result; inputs are not modified; bad input is refused:
-
-# %%
-x = np.random.default_rng(1).normal(size=(30, 2)); x0 = x.copy()
-np.testing.assert_array_equal(ksd_thin(x, -x, 0.01), ksd_thin(torch.from_numpy(x), torch.from_numpy(-x), 0.01))
-np.testing.assert_array_equal(x, x0)
-assert ksd(x, -x) == ksd(torch.from_numpy(x), -torch.from_numpy(x))
-with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, -1.0)
-with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, float("nan"))
-with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, True)
-assert len(ksd_thin(x, -x, np.float32(0.01), min_size=np.int64(3))) >= 3  # numpy scalars are fine
-with pytest.raises(ValueError, match="`min_size`"): ksd_thin(x, -x, 0.1, min_size=0)
-with pytest.raises(ValueError, match="`min_size`"): ksd_thin(x, -x, 0.1, min_size=31)
-with pytest.raises(ValueError, match="`score` must have the shape"): ksd_thin(x, -x[:, :1], 0.1)
-with pytest.raises(ValueError, match="`x` contains NaN"): ksd(np.full((3, 2), np.inf), x[:3])
-with pytest.raises(ValueError, match="n >= 1"): ksd(x[:0], x[:0])
-
-# %% [markdown]
-# ### Check: the lean path keeps the same points
-#
-# When the $n\times n$ matrix would not fit (`max_matrix_bytes`, by default half the memory available), `ksd_thin` keeps only
-# row sums, computed by blocks, and recomputes each removed point's row in $O(nd)$. Forced here with `max_matrix_bytes=0`, it
-# must select exactly what the full-matrix path selects:
-
-# %%
-r = np.random.default_rng(9)
-for trial in range(40):
-    x, s, eps, kern, floor = random_problem(r)
-    np.testing.assert_array_equal(ksd_thin(x, s, eps, kern, floor, max_matrix_bytes=0), ksd_thin(x, s, eps, kern, floor))
-xl = r.normal(size=(3000, 6)) * 1.4 + 0.3
-for dt in (torch.float64, torch.float32):
-    full_keep = ksd_thin(xl, -xl, ksd(xl, -xl) ** 2, dtype=dt)
-    np.testing.assert_array_equal(ksd_thin(xl, -xl, ksd(xl, -xl) ** 2, dtype=dt, max_matrix_bytes=0), full_keep)
-print(f"lean = full on 40 random problems and on n = 3,000 (float64 and float32; kept {len(full_keep)})")
-
-# %% [markdown]
-# ### Check: the compiled row equals the product-factor row
-#
-# A removed point's row (lean path) and each greedy step's row (`stein_thin` below) are one row of $K$: three dot products per
-# column and the boxed formula. With numba, `_row_function` computes them with the fused pass of the matrix build
-# (`00_stein`), run for one row — no product factors, no per-operation overhead — instead of three products against the
-# factors of the fast build. Either way the row's entries are checked to be finite (as the matrix build checks its row sums):
-# with points and scores of size $10^{80}$ the diagonal $\lVert s\rVert^2\approx10^{160}$ is finite but the rows overflow, and
-# a greedy step on such a row would pick a meaningless index. Both must give the same row up to rounding, for IMQ with any $\beta$ and $c$, for RBF, in float64 and float32, and
-# `ksd_thin`'s lean path must select the same points either way (`KSRL_NUMBA=0` selects the factor row; `stein_thin`'s check
-# below does the same). The compiled row takes the differences $x_j-x_i$ directly, so in float32 it is also far more accurate
-# than the factor row, whose expanded $|x|^2+|y|^2-2x\cdot y$ cancels (measured below):
-
-# %%
-r = np.random.default_rng(21)
-worst = {(dt, fl): 0.0 for dt in (torch.float64, torch.float32) for fl in ("compiled", "factors")}
-for trial in range(30):
-    n, d = int(r.integers(2, 400)), int(r.integers(1, 12))
-    kern = (IMQ(c=float(r.uniform(0.3, 2)), beta=float(r.choice([-0.5, -0.3, -0.8])), lengthscale=float(r.uniform(0.5, 3)))
-            if trial % 3 else RBF(lengthscale=float(r.uniform(0.5, 3))))
-    x = r.normal(size=(n, d)) * r.uniform(0.5, 2) + r.normal(size=d); s = -x + 0.3 * r.normal(size=(n, d))
-    for dt in (torch.float64, torch.float32):
-        xt, st = torch.from_numpy(x).to(dt), torch.from_numpy(s).to(dt)
-        rows = {}
-        for flag in (True, False):
-            with _numba_switch(flag):
-                f = _row_function(kern, xt, st); rows["compiled" if flag else "factors"] = torch.stack([f(j).clone() for j in range(0, n, max(1, n // 7))])
-        ref = stein_kernel_matrix(xt.double(), st.double(), kern)[::max(1, n // 7)]   # float64 build as the reference
-        for fl in rows: worst[dt, fl] = max(worst[dt, fl], float((rows[fl].double() - ref).abs().max() / ref.abs().max()))
-assert max(worst[torch.float64, fl] for fl in ("compiled", "factors")) < 1e-12, worst
-assert max(worst[torch.float32, fl] for fl in ("compiled", "factors")) < 1e-3, worst
-for trial in range(10):
-    x, s, eps, kern, floor = random_problem(r)
-    picks = {}
-    for flag in (True, False):
-        with _numba_switch(flag): picks[flag] = ksd_thin(x, s, eps, kern, floor, max_matrix_bytes=0)
-    np.testing.assert_array_equal(picks[True], picks[False])
-print("worst error against the float64 build, relative to the row's largest entry: " +
-      ", ".join(f"{fl} {str(dt)[6:]} {v:.1e}" for (dt, fl), v in worst.items()))
-print("the compiled and the factor rows agree; the lean path selects the same points with either on 10 problems")
-
-# %% [markdown]
-# ### Check: shifts, overflow and gradients
-#
-# A common shift of the points changes neither the KSD nor the selection; overflow is an error, never an empty or short
-# selection; and the KSD is differentiable (`gradcheck` against finite differences), so it can serve as a loss:
-
-# %%
-xs_ = np.random.default_rng(10).normal(size=(400, 3))
-base, keep0 = ksd(xs_, -xs_), ksd_thin(xs_, -xs_, 0.05 * ksd(xs_, -xs_) ** 2)
-for sh in (1e3, 1e6):
-    assert abs(ksd(xs_ + sh, -xs_) - base) <= 1e-8 * base
-    np.testing.assert_array_equal(ksd_thin(xs_ + sh, -xs_, 0.05 * base ** 2), keep0)
-assert abs(ksd(torch.from_numpy(xs_ + 1e3).float(), torch.from_numpy(-xs_).float(), dtype=torch.float32) - base) <= 1e-3 * base
-with pytest.raises(ValueError, match="overflowed"): ksd_thin(xs_ * 1e160, -xs_ * 1e160, 0.1, min_size=10)
-with pytest.raises(ValueError, match="overflowed"): ksd(xs_ * 1e160, -xs_ * 1e160)
-with pytest.raises(TypeError, match="`dtype`"): ksd_thin(xs_, -xs_, 0.1, dtype=torch.int64)
-gx = torch.randn(6, 2, generator=torch.Generator().manual_seed(1), dtype=torch.float64, requires_grad=True)
-gsc = torch.randn(6, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64, requires_grad=True)
-assert torch.autograd.gradcheck(lambda a, b: ksd(a, b), (gx, gsc))
-assert torch.autograd.gradcheck(lambda a, b: ksd_u(a, b, RBF(lengthscale=0.9)), (gx, gsc))
-assert isinstance(ksd(gx.detach(), gsc.detach()), float)      # no grad wanted: a plain float, the fast path
-
+# The engineering behind `ksd_thin` and `stein_thin` — the lean path for dictionaries whose matrix does not fit in
+# memory, the compiled rows, their float32 accuracy, shifts, overflow and gradients — is in
+# [the appendix](#appendix-the-lean-path-and-the-rows), where each is checked to give the same selections as the code
+# above.
 
 # %% [markdown]
 # ## Greedy Stein thinning (Riabiz et al. 2022)
@@ -596,8 +452,59 @@ assert isinstance(ksd(gx.detach(), gsc.detach()), float)      # no grad wanted: 
 # is the algorithm whose convergence Riabiz et al. prove.
 #
 # Keeping the bracket as a running vector, each step adds one row of $K$. Rows are computed on demand, $O(nd)$ per
-# step (the compiled row above, or three products against the build's factors), which beats building the $n\times n$ matrix unless $m$ is a
+# step (`_row_function` below), which beats building the $n\times n$ matrix unless $m$ is a
 # sizeable fraction of $n$ (then the matrix is built once, if it fits `max_matrix_bytes`).
+
+# %% [markdown]
+# Rows on demand come from `_row_function`: with numba, the fused pass of the matrix build (`00_stein`) run for one row;
+# without it, three products against the fast build's factors. The greedy step adds twice the row and finds the next
+# minimum in one compiled pass (`_add_twice_argmin`; numpy without numba). The appendix checks the rows against the
+# matrix build.
+
+# %%
+#| export
+if HAVE_NUMBA:
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def _add_twice_argmin(a, r):
+        "a <- a + 2 r (2 r is exact: one rounding, as numpy's a + 2 * r), and the first index of the new minimum."
+        best, at = math.inf, 0
+        for i in range(a.shape[0]):
+            a[i] += 2.0 * r[i]
+            if a[i] < best: best, at = a[i], i
+        return at
+
+def _add_twice_argmin_numpy(a, r):
+    "What `_add_twice_argmin` computes, with numpy (numba missing or KSRL_NUMBA=0)."
+    a += 2 * r
+    return int(a.argmin())
+
+def _row_function(kern, xt, st, numpy: bool = False):
+    """j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call).
+    `numpy=True` (CPU): j, out=None -> the row as a numpy array, written into `out` when given (no torch round trip)."""
+    c = xt.mean(0); xc = xt - c
+    if _fused_ok(xt, st) and type(kern) in (IMQ, RBF):    # the fused pass of the matrix build, for one row
+        X, S, pan = xc.contiguous().numpy(), st.contiguous().numpy(), _panels(xc, st)
+        imq, consts = _tile_args(kern, X.shape[1], X.dtype.type)
+        buf, rs = np.empty(len(xt), dtype=X.dtype), np.zeros(1)
+        def f(j, out=None):
+            o = buf if out is None else out
+            rs[0] = 0.0
+            _stein._tiles(X, S, pan, o.reshape(1, -1), rs, j, j + 1, imq, consts, 0)
+            if not math.isfinite(rs[0]): raise _not_finite()   # the row's sum: finite iff every entry is (up to overflow of the sum)
+            return o
+        return f if numpy else (lambda j: torch.from_numpy(f(j)))
+    if type(kern) not in (IMQ, RBF): g = lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
+    else:
+        L, R = _Factors(kern, xc, st, right=False), _Factors(kern, xc, st, right=True)
+        B, T1, T2 = (torch.empty(1, len(xt), dtype=xt.dtype, device=xt.device) for _ in range(3))
+        g0 = lambda j: _fast_block(kern, L, R, j, j + 1, B, T1, T2)[0]
+        def g(j):
+            row = g0(j)
+            if not math.isfinite(row.sum().item()): raise _not_finite()
+            return row
+    if not numpy: return g
+    return lambda j, out=None: g(j).numpy() if out is None else np.copyto(out, g(j).numpy()) or out
+
 
 # %%
 #| export
@@ -890,3 +797,135 @@ assert x6[int(np.argmin(K6n.diagonal())), 0] == 0.1 != 0.7
 mu_e = 0.8
 ue = [ksd_u(z, -z, RBF()) for z in np.random.default_rng(3).normal(size=(10, 2000, 1)) + mu_e]
 assert abs(np.mean(ue) - mu_e ** 2 / math.sqrt(3)) < 4 * np.std(ue) / math.sqrt(10) + 1e-3
+
+
+# %% [markdown]
+# ## Appendix: the lean path and the rows
+#
+# The main text's `ksd_thin` and `stein_thin` rest on two pieces of engineering: the lean path, for dictionaries whose
+# $n\times n$ matrix does not fit in memory, and the rows recomputed on demand. Both are checked here to select exactly
+# what the full-matrix code selects; then shifts, overflow and gradients, and the refusal of bad input.
+#
+# ### The lean path
+#
+# Without the matrix, the gains $g_j=2r_j-K_{jj}$ need only the row sums and the diagonal, which the blocked build of
+# `00_stein` yields block by block; each removal then needs the removed point's row, recomputed in $O(nd)$. Memory is
+# $O(n)$ (plus one block), time one build plus $O(nd)$ per removal.
+
+# %%
+#| export
+def _thin_lean(kern, xt, st, eps, min_size, block_bytes=2**26):
+    "KSD thinning without the n×n matrix: row sums by blocks, each removed row recomputed. Same selections as the full path."
+    n = len(xt)
+    r, diag = torch.empty(n, dtype=torch.float64), torch.empty(n, dtype=torch.float64)
+    with torch.inference_mode():
+        for i, block, rs in _row_blocks(kern, xt, st, block_bytes=block_bytes):   # the full build's row sums, exactly
+            r[i:i + len(block)] = block.sum(1) if rs is None else rs
+            diag[i:i + len(block)] = block.diagonal(offset=i)
+        gain = 2 * r - diag
+        if not torch.isfinite(gain).all(): raise _not_finite()
+        gain, total, size = _removals(gain, r.sum().item(), n, _row_function(kern, xt, st), eps, min_size, 1e-9 * float(diag.abs().max()))
+    return _kept(gain, min_size), total / size ** 2
+
+
+# %% [markdown]
+# #### Check: the lean path keeps the same points
+#
+# When the $n\times n$ matrix would not fit (`max_matrix_bytes`, by default half the memory available), `ksd_thin` keeps only
+# row sums, computed by blocks, and recomputes each removed point's row in $O(nd)$. Forced here with `max_matrix_bytes=0`, it
+# must select exactly what the full-matrix path selects:
+
+# %%
+r = np.random.default_rng(9)
+for trial in range(40):
+    x, s, eps, kern, floor = random_problem(r)
+    np.testing.assert_array_equal(ksd_thin(x, s, eps, kern, floor, max_matrix_bytes=0), ksd_thin(x, s, eps, kern, floor))
+xl = r.normal(size=(3000, 6)) * 1.4 + 0.3
+for dt in (torch.float64, torch.float32):
+    full_keep = ksd_thin(xl, -xl, ksd(xl, -xl) ** 2, dtype=dt)
+    np.testing.assert_array_equal(ksd_thin(xl, -xl, ksd(xl, -xl) ** 2, dtype=dt, max_matrix_bytes=0), full_keep)
+print(f"lean = full on 40 random problems and on n = 3,000 (float64 and float32; kept {len(full_keep)})")
+
+# %% [markdown]
+# ### Check: the compiled row equals the product-factor row
+#
+# A removed point's row (lean path) and each greedy step's row (`stein_thin`) are one row of $K$: three dot products per
+# column and the boxed formula. With numba, `_row_function` computes them with the fused pass of the matrix build
+# (`00_stein`), run for one row — no product factors, no per-operation overhead — instead of three products against the
+# factors of the fast build. Either way the row's entries are checked to be finite (as the matrix build checks its row
+# sums): with points and scores of size $10^{80}$ the diagonal $\lVert s\rVert^2\approx10^{160}$ is finite but the rows
+# overflow, and a greedy step on such a row would pick a meaningless index. Both must give the same row up to rounding,
+# for IMQ with any $\beta$ and $c$, for RBF, in float64 and float32, and `ksd_thin`'s lean path must select the same
+# points either way (`KSRL_NUMBA=0` selects the factor row; `stein_thin`'s check in the main text does the same). The
+# compiled row takes the differences $x_j-x_i$ directly, so in float32 it is also far more accurate than the factor row,
+# whose expanded $|x|^2+|y|^2-2x\cdot y$ cancels (measured below):
+
+# %%
+r = np.random.default_rng(21)
+worst = {(dt, fl): 0.0 for dt in (torch.float64, torch.float32) for fl in ("compiled", "factors")}
+for trial in range(30):
+    n, d = int(r.integers(2, 400)), int(r.integers(1, 12))
+    kern = (IMQ(c=float(r.uniform(0.3, 2)), beta=float(r.choice([-0.5, -0.3, -0.8])), lengthscale=float(r.uniform(0.5, 3)))
+            if trial % 3 else RBF(lengthscale=float(r.uniform(0.5, 3))))
+    x = r.normal(size=(n, d)) * r.uniform(0.5, 2) + r.normal(size=d); s = -x + 0.3 * r.normal(size=(n, d))
+    for dt in (torch.float64, torch.float32):
+        xt, st = torch.from_numpy(x).to(dt), torch.from_numpy(s).to(dt)
+        rows = {}
+        for flag in (True, False):
+            with _numba_switch(flag):
+                f = _row_function(kern, xt, st); rows["compiled" if flag else "factors"] = torch.stack([f(j).clone() for j in range(0, n, max(1, n // 7))])
+        ref = stein_kernel_matrix(xt.double(), st.double(), kern)[::max(1, n // 7)]   # float64 build as the reference
+        for fl in rows: worst[dt, fl] = max(worst[dt, fl], float((rows[fl].double() - ref).abs().max() / ref.abs().max()))
+assert max(worst[torch.float64, fl] for fl in ("compiled", "factors")) < 1e-12, worst
+assert max(worst[torch.float32, fl] for fl in ("compiled", "factors")) < 1e-3, worst
+for trial in range(10):
+    x, s, eps, kern, floor = random_problem(r)
+    picks = {}
+    for flag in (True, False):
+        with _numba_switch(flag): picks[flag] = ksd_thin(x, s, eps, kern, floor, max_matrix_bytes=0)
+    np.testing.assert_array_equal(picks[True], picks[False])
+print("worst error against the float64 build, relative to the row's largest entry: " +
+      ", ".join(f"{fl} {str(dt)[6:]} {v:.1e}" for (dt, fl), v in worst.items()))
+print("the compiled and the factor rows agree; the lean path selects the same points with either on 10 problems")
+
+# %% [markdown]
+# ### Check: shifts, overflow and gradients
+#
+# A common shift of the points changes neither the KSD nor the selection; overflow is an error, never an empty or short
+# selection; and the KSD is differentiable (`gradcheck` against finite differences), so it can serve as a loss:
+
+# %%
+xs_ = np.random.default_rng(10).normal(size=(400, 3))
+base, keep0 = ksd(xs_, -xs_), ksd_thin(xs_, -xs_, 0.05 * ksd(xs_, -xs_) ** 2)
+for sh in (1e3, 1e6):
+    assert abs(ksd(xs_ + sh, -xs_) - base) <= 1e-8 * base
+    np.testing.assert_array_equal(ksd_thin(xs_ + sh, -xs_, 0.05 * base ** 2), keep0)
+assert abs(ksd(torch.from_numpy(xs_ + 1e3).float(), torch.from_numpy(-xs_).float(), dtype=torch.float32) - base) <= 1e-3 * base
+with pytest.raises(ValueError, match="overflowed"): ksd_thin(xs_ * 1e160, -xs_ * 1e160, 0.1, min_size=10)
+with pytest.raises(ValueError, match="overflowed"): ksd(xs_ * 1e160, -xs_ * 1e160)
+with pytest.raises(TypeError, match="`dtype`"): ksd_thin(xs_, -xs_, 0.1, dtype=torch.int64)
+gx = torch.randn(6, 2, generator=torch.Generator().manual_seed(1), dtype=torch.float64, requires_grad=True)
+gsc = torch.randn(6, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64, requires_grad=True)
+assert torch.autograd.gradcheck(lambda a, b: ksd(a, b), (gx, gsc))
+assert torch.autograd.gradcheck(lambda a, b: ksd_u(a, b, RBF(lengthscale=0.9)), (gx, gsc))
+assert isinstance(ksd(gx.detach(), gsc.detach()), float)      # no grad wanted: a plain float, the fast path
+
+# %% [markdown]
+# ### Argument checks
+#
+# Numpy or torch inputs give the same result; inputs are not modified; bad input is refused:
+
+# %%
+x = np.random.default_rng(1).normal(size=(30, 2)); x0 = x.copy()
+np.testing.assert_array_equal(ksd_thin(x, -x, 0.01), ksd_thin(torch.from_numpy(x), torch.from_numpy(-x), 0.01))
+np.testing.assert_array_equal(x, x0)
+assert ksd(x, -x) == ksd(torch.from_numpy(x), -torch.from_numpy(x))
+with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, -1.0)
+with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, float("nan"))
+with pytest.raises(ValueError, match="`eps`"): ksd_thin(x, -x, True)
+assert len(ksd_thin(x, -x, np.float32(0.01), min_size=np.int64(3))) >= 3  # numpy scalars are fine
+with pytest.raises(ValueError, match="`min_size`"): ksd_thin(x, -x, 0.1, min_size=0)
+with pytest.raises(ValueError, match="`min_size`"): ksd_thin(x, -x, 0.1, min_size=31)
+with pytest.raises(ValueError, match="`score` must have the shape"): ksd_thin(x, -x[:, :1], 0.1)
+with pytest.raises(ValueError, match="`x` contains NaN"): ksd(np.full((3, 2), np.inf), x[:3])
+with pytest.raises(ValueError, match="n >= 1"): ksd(x[:0], x[:0])
