@@ -1802,16 +1802,16 @@ for task in TASKS:
     else: print(f"{task}: not run yet, no figure")
 
 # %% [markdown]
-# What the runs read at this execution say (the list of runs read is printed above the choice):
+# What the runs read at this execution say (all of them committed, as printed above the choice):
 #
 # * **Cart-pole.** The paper CEM's 3 seeds return 186.5, 186.3 and 172.7 (mean 181.8 ± 7.9). Every lighter planner
 #   keeps the return: the bar for iCEM at 126 sequences a step is 174.6 and its mean 181.9 (last 5: 200.0, the paper
 #   CEM's 199.8). The cheapest, iCEM 50/5/30/3 at 126 sequences a step (5.0% of the paper CEM's 2,500, a twentieth), is
 #   chosen.
 # * **Pendulum.** The paper's CEM here is 100/5/20/5 and its early stop (`min_var`) ends some steps before the fifth
-#   iteration: 469 sequences a step. Its 2 finished seeds return −1222.3 and −1021.4, below every lighter planner (CEM
-#   light −896.0, iCEM −494.0 and −454.3). CEM light, at 300, costs more than a third of 469; iCEM at 126 (26.9%)
-#   qualifies and is chosen, provisionally until the paper CEM's third seed has finished.
+#   iteration: 480 sequences a step. Its 3 seeds return −1222.3, −1021.4 and −944.4 (mean −1062.7 ± 143.5), below every
+#   lighter planner (CEM light −896.0, iCEM −494.0 and −454.3). CEM light, at 300, costs more than a third of 480; iCEM
+#   at 126 (26.2%) qualifies and is chosen.
 # * **Reacher, pusher.** No paper-CEM run has finished, so there is no decision and the paper CEM stays.
 
 # %% [markdown]
