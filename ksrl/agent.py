@@ -4,31 +4,22 @@
 
 # %% ../nbs/06_agent.ipynb #b01d84b4
 from __future__ import annotations
-import csv, dataclasses, hashlib, json, math, numbers, os, platform, subprocess, sys, time, types, warnings
-from dataclasses import dataclass, field, asdict
-from pathlib import Path
+import dataclasses, json, math, numbers, time
+from dataclasses import dataclass
 import numpy as np
 import torch
-from tqdm import tqdm
 from .stein import IMQ, conditional_stein_kernel_matrix, stein_kernel_matrix, median_heuristic, _check_device
 from .core import thin_kernel_matrix
 from .budget import thinning_budget, coreset_floor
 from .envs import ENVS, make_env, reward_fn
 from .models import ModelConfig, DynamicsModel, RewardModel
-from .planning import CEMConfig, CEM_DEFAULTS, CEMPlanner, ICEMConfig, PLANNERS, make_planner, evaluations_per_step, rollout_return
+from .planning import CEMConfig, CEM_DEFAULTS, ICEMConfig, PLANNERS, make_planner, rollout_return
 
 # %% auto #0
-__all__ = ['ALGOS', 'SCORES', 'DICTIONARY_RULES', 'EPISODES', 'LAYERS', 'PUBLIC_EPOCHS', 'SCHEDULES', 'OBS_LIMIT', 'METRICS',
-           'OLD_METRICS', 'THRESHOLDS', 'TUNING_SEEDS', 'EVAL_SEEDS', 'LIGHT_CEM', 'RESULTS', 'TARGETS',
+__all__ = ['ALGOS', 'SCORES', 'DICTIONARY_RULES', 'EPISODES', 'LIGHT_CEM', 'LAYERS', 'PUBLIC_EPOCHS', 'SCHEDULES', 'OBS_LIMIT',
            'schedule_epochs', 'ThinConfig', 'AgentConfig', 'default_config', 'parse_setting', 'nest', 'size_floor',
            'k_center', 'points_and_scores', 'standardisation', 'stein_matrix', 'thin', 'PSRLAgent', 'EnvironmentError_',
-           'check_step', 'episode_seed', 'git_commit', 'code_hash', 'code_differs_from_head', 'provenance',
-           'read_config', 'read_checkpoint', 'prepare_run_dir', 'metrics_text', 'write_metrics', 'save_run', 'train',
-           'read_metrics', 'mean_return', 'first_at', 'paired_difference', 'last_return', 'u_statistic', 'score_bias',
-           'run_label', 'load_runs', 'plot_runs', 'summarize', 'format_summary', 'run_finished', 'run_jobs',
-           'floor_sweep_jobs', 'agent_jobs', 'ablation_jobs', 'run_dirs', 'floor_sweep_table', 'plot_floor_sweep',
-           'env_table', 'format_env_table', 'schedule_split', 'format_schedule_split', 'load_agent', 'which_points',
-           'learned_reward_probe']
+           'check_step', 'episode_seed', 'u_statistic']
 
 # %% ../nbs/06_agent.ipynb #33df7047
 ALGOS = ("mpc-psrl", "ksrl", "random", "fifo", "kcenter")
@@ -37,6 +28,7 @@ SCORES = ("conditional", "joint", "zero_sa")
 # on the same Stein kernel matrix, greedy Stein thinning, kernel thinning, Compress++ or a random subset (08_experiments)
 DICTIONARY_RULES = ("ksd_thin", "stein_thin", "kernel_thinning", "compress++", "random")
 EPISODES = {"cartpole": 15, "pendulum": 15, "reacher": 30, "pusher": 200}
+LIGHT_CEM = dict(popsize=100, elites=10, horizon=20, iterations=3)   # the tuning sweeps' planner: ~10x cheaper than the paper's
 LAYERS = {"cartpole": 2, "pendulum": 2, "reacher": 4, "pusher": 4}
 # Training schedules: "light" (this package's default: 5 epochs, at least 200 Adam steps, per episode, network carried over)
 # and "public" (MPC-PSRL's public run scripts: 100 epochs over the training set after every episode on cart-pole, 50 on the
@@ -56,7 +48,7 @@ def _is_real(v): return isinstance(v, numbers.Real) and not isinstance(v, (bool,
 class ThinConfig:
     "How KSRL (and the same-size ablations) size and choose the dictionary."
     alpha: float = 0.5            # the paper's knob: eps_k = eps0 k^-(1+alpha), floor c f(.) with f(t) = sqrt(t^(1+alpha) log t)
-    floor_c: float = 0.3          # the floor's constant c: the floor sweep's choice (below)
+    floor_c: float = 0.3          # the floor's constant c: the floor sweep's choice (10_cartpole)
     floor_unit: str = "transitions"   # f evaluated at the transitions seen ("transitions") or at the episode index ("episodes")
     eps_scale: float = 1.0        # eps0 = eps_scale * mean Stein-kernel diagonal of the points being thinned
     score: str = "joint"          # "joint": the paper-literal score on all of h (default, see below); "conditional": s' only
@@ -325,14 +317,14 @@ class PSRLAgent:
         s0 = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
         return self.planner.plan(lambda acts: rollout_return(step, rew, s0, acts), self.gen).cpu().numpy().astype(np.float64)
 
-    def rollout(self, k: int, progress: bool = False):
+    def rollout(self, k: int, on_step=None):
         "One episode in the real environment (random actions for k = 0); returns its transitions and the plan time."
         t, env = self.task, make_env(self.cfg.env)
         obs, _ = env.reset(seed=episode_seed(self.cfg.seed, k))
         out, plan_s = [], 0.0
         self.evaluations = 0                                   # sequences the planner scored this episode
         if k > 0: step, rew = self.sample_models(); self.planner.reset()
-        for i in tqdm(range(self.H), desc=f"episode {k} steps", leave=False, disable=not progress):
+        for i in range(self.H):
             if k == 0: a = self.rng.uniform(t.action_low, t.action_high, t.act_dim)
             else:
                 t0 = time.perf_counter(); a = self.act(obs, step, rew); plan_s += time.perf_counter() - t0
@@ -340,6 +332,7 @@ class PSRLAgent:
             obs2, r, term, trunc, _ = env.step(a)
             check_step(self.cfg.env, k, i, obs2, r)
             out.append((obs, a, obs2, [r])); obs = obs2
+            if on_step is not None: on_step()                  # progress is the caller's (runs.train draws the bar)
             if term: break
         env.close()
         return {k_: np.array(v, dtype=np.float64) for k_, v in zip(["S", "A", "S2", "R"], zip(*out))}, plan_s
@@ -416,11 +409,11 @@ class PSRLAgent:
         self.model.fit_posterior_transitions(D["S"][idx], D["A"][idx], D["S2"][idx])
 
     # -- one episode ------------------------------------------------------------------------------------------------
-    def run_episode(self, progress: bool = False) -> dict:
+    def run_episode(self, on_step=None) -> dict:
         "Run the next episode (the random one first), update the dictionary and the models; return its metrics row."
         k = self.episode + 1
         t_start = time.perf_counter()
-        ep, plan_s = self.rollout(k, progress)
+        ep, plan_s = self.rollout(k, on_step)
         if k == 0:
             self.scale = np.maximum(ep["S2"].std(0), 1e-8)
             self.dvar = (ep["S2"] - ep["S"]).var(0)         # 0 for outputs that do not move: left out of post_var
@@ -478,631 +471,8 @@ def episode_seed(seed: int, k: int) -> int:
     "The environment seed of episode k of run `seed` (distinct across runs and episodes)."
     return 1_000_003 * seed + k
 
-# %% ../nbs/06_agent.ipynb #da0beb60
-METRICS = ["episode", "return", "dictionary_size", "ksd_kept", "ksd_dense", "post_var", "epistemic_to_noise", "model_error",
-           "plan_s", "train_s", "thin_s", "wall_s", "transitions", "floor", "eps", "ksd_candidates", "noise_sd", "train_loss",
-           "metric_s", "steps", "evaluations"]
-# `evaluations`: model rollouts (action sequences scored) per planning step, mean over the episode.
-# Columns of runs written before these definitions: `ksd` (KSRL: the kept subset under the candidates' kernel and
-# posterior, now `ksd_kept`; the other algorithms: a subsample of the dictionary under its own posterior, not comparable)
-# and `posterior_var` (epistemic variance over Var(Δs) floored at 1e-12, which reads 1e10 and more for outputs that never
-# move; equal to `post_var` on cart-pole and pendulum, where every output moves). `read_metrics` maps them (below).
-OLD_METRICS = ["episode", "return", "dictionary_size", "ksd", "posterior_var", "model_error", "plan_s", "train_s", "thin_s",
-               "wall_s", "transitions", "floor", "eps", "ksd_candidates", "noise_sd", "train_loss", "metric_s", "steps"]
-
-def git_commit() -> str:
-    "The package's git commit (with '+dirty' if the tree has changes), or 'unknown'."
-    root = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()
-    try:
-        h = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
-                               text=True, timeout=10).stdout.strip()
-        return (h + ("+dirty" if dirty else "")) if h else "unknown"
-    except (OSError, subprocess.SubprocessError): return "unknown"
-
-def _package_dir() -> Path:
-    import ksrl
-    return Path(ksrl.__file__).resolve().parent
-
-def code_hash() -> str:
-    "sha256 (first 16 hex digits) of the package's modules `ksrl/*.py` as they are on disk: the code that runs, whatever git says."
-    h = hashlib.sha256()
-    for f in sorted(_package_dir().glob("*.py")): h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
-
-def code_differs_from_head() -> bool | None:
-    "Whether `ksrl/` differs from the git HEAD it sits in (changed, added or removed files); None outside a git checkout."
-    pkg = _package_dir()
-    try:
-        r = subprocess.run(["git", "status", "--porcelain", "--", "."], cwd=pkg, capture_output=True, text=True, timeout=10)
-        return bool(r.stdout.strip()) if r.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError): return None
-
-def provenance() -> dict:
-    "What a run records about the code and machine that made it."
-    return dict(commit=git_commit(), code_hash=code_hash(), code_differs_from_head=code_differs_from_head(),
-                python=platform.python_version(), torch=torch.__version__, machine=platform.machine(),
-                written=time.strftime("%Y-%m-%d %H:%M:%S"))
-
-_FORCE = "`force` (--force) starts the run over, deleting its checkpoint.pt, metrics.csv and config.json"
-
-def read_config(run_dir) -> dict:
-    "A run folder's config.json as a dict with its `config`; a clear error naming the file when it is missing or broken."
-    f = Path(run_dir) / "config.json"
-    try: meta = json.loads(f.read_text())
-    except FileNotFoundError: raise ValueError(f"{str(f)!r} is missing: {str(run_dir)!r} holds no run") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{str(f)!r} is broken ({type(e).__name__}: {e}); {_FORCE}") from None
-    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
-        raise ValueError(f"{str(f)!r} is broken: it holds no `config` object; {_FORCE}")
-    return meta
-
-def read_checkpoint(run_dir) -> dict:
-    "A run folder's checkpoint.pt; a clear error naming the file when it is broken."
-    f = Path(run_dir) / "checkpoint.pt"
-    try: d = torch.load(f, weights_only=False)
-    except FileNotFoundError: raise ValueError(f"{str(f)!r} is missing") from None
-    except Exception as e: raise ValueError(f"{str(f)!r} is broken ({type(e).__name__}: {str(e)[:200]}); {_FORCE}") from None
-    if not isinstance(d, dict): raise ValueError(f"{str(f)!r} is broken: not a checkpoint dict; {_FORCE}")
-    return d
-
-def _atomic_write(path: Path, write):
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp); os.replace(tmp, path)
-
-def _with_new_fields(d: dict, base: dict) -> dict:
-    "`d` with the fields it lacks (settings added after it was saved) taken from `base`, the dataclass defaults."
-    return {k: (_with_new_fields(d[k], v) if isinstance(v, dict) and isinstance(d.get(k), dict) else d.get(k, v)) for k, v in base.items()} | \
-           {k: v for k, v in d.items() if k not in base}
-
-def _comparable(cfg_dict: dict) -> dict:
-    d = _with_new_fields(json.loads(json.dumps(cfg_dict)), json.loads(json.dumps(asdict(AgentConfig()))))
-    d.pop("episodes", None); return d
-
-def prepare_run_dir(cfg: AgentConfig, out, resume: bool = False, force: bool = False) -> Path | None:
-    "Check the run folder before any work; returns it (None when `out` is None). Raises ValueError with the reason."
-    if resume and force: raise ValueError("give `resume` or `force`, not both")
-    if out is None:
-        if resume: raise ValueError("`resume` needs an `out` folder")
-        return None
-    if not isinstance(out, (str, os.PathLike)) or str(out) == "": raise ValueError(f"`out` must be a folder path, got {out!r}")
-    out = Path(out)
-    if out.exists() and not out.is_dir(): raise ValueError(f"`out` {str(out)!r} exists and is not a folder")
-    cfg_file = out / "config.json"
-    if resume:
-        if not cfg_file.exists(): raise ValueError(f"cannot resume: {str(out)!r} holds no run (no config.json)")
-        saved = read_config(out)["config"]
-        if _comparable(saved) != _comparable(asdict(cfg)):
-            diff = sorted(k for k in set(saved) | set(asdict(cfg)) if k != "episodes" and json.dumps(saved.get(k)) != json.dumps(asdict(cfg).get(k)))
-            raise ValueError(f"cannot resume {str(out)!r}: it was made with another config (differs in {diff}); use a new `out` or `force`")
-        return out
-    if out.exists() and any(out.iterdir()) and not force:
-        raise ValueError(f"`out` {str(out)!r} already holds files: pass `resume` to continue the run or `force` to start over")
-    try: out.mkdir(parents=True, exist_ok=True)
-    except OSError as e: raise ValueError(f"cannot create `out` {str(out)!r}: {e}") from None
-    if not os.access(out, os.W_OK): raise ValueError(f"`out` {str(out)!r} is not writable")
-    if force:
-        for f in ["checkpoint.pt", "metrics.csv", "config.json"]: (out / f).unlink(missing_ok=True)
-    return out
-
-def metrics_text(rows) -> str:
-    "metrics.csv's text for `rows` (the columns of their own definitions: `METRICS`, or `OLD_METRICS` for older runs)."
-    import io
-    buf = io.StringIO()
-    have = list(rows[0]) if rows else METRICS      # the rows' own columns, in METRICS order: a column added later is not invented
-    fields = [k for k in METRICS if k in have] + [k for k in have if k not in METRICS] if "ksd_kept" in have or not rows else OLD_METRICS
-    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n")
-    w.writeheader(); w.writerows(rows)
-    return buf.getvalue()
-
-def write_metrics(rows, out: Path) -> bool:
-    "Rewrite `out`/metrics.csv from `rows` (atomic) unless it already holds exactly that; whether it was written."
-    f, text = Path(out) / "metrics.csv", metrics_text(rows)
-    try:
-        if f.read_bytes().decode() == text: return False
-    except (OSError, UnicodeDecodeError): pass
-    _atomic_write(f, lambda p: p.write_bytes(text.encode()))
-    return True
-
-def save_run(agent: PSRLAgent, out: Path):
-    "Checkpoint first (atomic), then metrics.csv rewritten from the checkpoint's rows (atomic)."
-    _atomic_write(out / "checkpoint.pt", lambda p: torch.save(agent.state_dict(), p))
-    write_metrics(agent.rows, out)
-
-def _load_agent_state(agent: PSRLAgent, out: Path):
-    try: agent.load_state_dict(read_checkpoint(out))
-    except ValueError: raise
-    except Exception as e:
-        raise ValueError(f"{str(out / 'checkpoint.pt')!r} does not fit this run's config ({type(e).__name__}: {str(e)[:200]}); {_FORCE}") from None
-
-def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None, seed: int = 0, oracle_reward: bool = True,
-          out=None, resume: bool = False, force: bool = False, progress: bool = True, **overrides) -> list[dict]:
-    "Train `algo` on `env` for `episodes` planned episodes (after one random); per-episode metrics rows. See `AgentConfig`."
-    kw = dict(seed=seed, oracle_reward=oracle_reward, **overrides)
-    if episodes is not None: kw["episodes"] = episodes
-    cfg = default_config(env, algo, **kw)
-    out = prepare_run_dir(cfg, out, resume, force)
-    old_threads = torch.get_num_threads(); torch.set_num_threads(cfg.threads)
-    try:
-        agent = PSRLAgent(cfg)
-        if out is not None:
-            if resume and (out / "checkpoint.pt").exists():
-                _load_agent_state(agent, out)
-                if agent.rows and "ksd_kept" not in agent.rows[0] and agent.episode < cfg.episodes:
-                    raise ValueError(f"cannot resume {str(out)!r}: its rows use the old metric definitions (`OLD_METRICS`); "
-                                     f"continuing would mix two definitions in one file. Start a new run folder")
-                if write_metrics(agent.rows, out) and progress:     # the checkpoint's rows are the truth: a short or garbled csv is repaired
-                    print(f"repaired {out / 'metrics.csv'} from the checkpoint ({len(agent.rows)} episodes)", file=sys.stderr)
-            elif resume:
-                try: done = read_metrics(out) if (out / "metrics.csv").exists() else []
-                except Exception as e: raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing and metrics.csv is unreadable ({e}); {_FORCE}") from None
-                if done and len(done) >= cfg.episodes + 1 and [int(r["episode"]) for r in done] == list(range(len(done))):
-                    return done[:cfg.episodes + 1]                 # a finished run whose checkpoint was removed: nothing to do
-                if done: raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing while metrics.csv holds {len(done)} "
-                                          f"episodes (of {cfg.episodes + 1}); {_FORCE}")
-            now = provenance()
-            if now["code_differs_from_head"]:
-                msg = (f"WARNING: ksrl/ differs from git HEAD {now['commit']}: run {str(out)!r} is made by uncommitted code "
-                       f"(code hash {now['code_hash']}, recorded in config.json); commit first for runs others can rerun")
-                warnings.warn(msg, stacklevel=2); print(msg, file=sys.stderr, flush=True)
-            if not resume: meta = dict(config=asdict(cfg), **now)
-            elif agent.episode < cfg.episodes:   # the run's first commit stays; each resume that has work left is recorded
-                meta = {**read_config(out), "config": asdict(cfg)}   # `episodes` may have grown
-                meta.setdefault("resumed", []).append(dict(from_episode=agent.episode + 1, **now))
-            else: meta = None                    # a finished run: its config.json is left as it is
-            if meta is not None: _atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
-        bar = tqdm(total=cfg.episodes + 1, initial=agent.episode + 1, desc=f"{cfg.algo} {cfg.env} seed {cfg.seed}", disable=not progress)
-        while agent.episode < cfg.episodes:
-            row = agent.run_episode(progress)
-            if out is not None: save_run(agent, out)
-            bar.update(1); bar.set_postfix(ret=f"{row['return']:.0f}", size=row["dictionary_size"])
-        bar.close()
-        return agent.rows
-    finally: torch.set_num_threads(old_threads)
-
-def read_metrics(path) -> list[dict]:
-    """Rows of a run's metrics.csv (`path`: the file or its folder), numbers parsed. Runs written with the old columns
-    (`OLD_METRICS`) get the new ones where they mean the same: `ksd_kept` from KSRL's `ksd`, `post_var` from `posterior_var`
-    on cart-pole and pendulum (no constant outputs there); otherwise NaN (`ksd_dense` needs the run's models)."""
-    p = Path(path); p = p / "metrics.csv" if p.is_dir() else p
-    def num(v, i, k):
-        try: return float(v) if v not in ("", None) else math.nan
-        except (TypeError, ValueError): raise ValueError(f"{str(p)!r}: row {i + 1}, column {k!r} holds {v!r}, not a number") from None
-    try:
-        with open(p, newline="") as f: rows = [{k: num(v, i, k) for k, v in r.items()} for i, r in enumerate(csv.DictReader(f))]
-    except (OSError, UnicodeDecodeError, csv.Error) as e: raise ValueError(f"{str(p)!r} is unreadable ({type(e).__name__}: {e})") from None
-    if rows and "ksd" in rows[0] and "ksd_kept" not in rows[0]:
-        cf = p.parent / "config.json"
-        cfg = json.loads(cf.read_text()).get("config", {}) if cf.exists() else {}
-        for r in rows:
-            r["ksd_kept"] = r["ksd"] if cfg.get("algo") == "ksrl" else math.nan
-            r["ksd_dense"], r["epistemic_to_noise"] = math.nan, math.nan
-            r["post_var"] = r["posterior_var"] if cfg.get("env") in ("cartpole", "pendulum") else math.nan
-    return rows
-
-# The return a task counts as solved (first episode at threshold, in tables): cart-pole balances 150 of 200 steps; the
-# pendulum's -400 is about 20 steps of swing-up then holding; the 7-DOF tasks' thresholds sit near where the paper's
-# MPC-PSRL curves flatten (reacher -150 with the light planner's reach; pusher -150)
-THRESHOLDS = {"cartpole": 150.0, "pendulum": -400.0, "reacher": -150.0, "pusher": -150.0}
-
-def mean_return(rows) -> float:
-    "Mean return over the planned episodes (1..K): the per-episode regret the theory bounds, up to the optimum's return."
-    return float(np.mean([r["return"] for r in rows[1:]])) if len(rows) > 1 else math.nan
-
-def first_at(rows, threshold: float) -> float:
-    "The first planned episode whose return reaches `threshold` (NaN if none)."
-    hit = [int(r["episode"]) for r in rows[1:] if r["return"] >= threshold]
-    return float(hit[0]) if hit else math.nan
-
-def paired_difference(a, b, level: float = 0.95) -> dict:
-    """Mean of the paired differences a_i - b_i (runs that share a seed: the same env seeds and random first episode) with
-    its Student-t `level` interval."""
-    from scipy import stats
-    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-    if d.ndim != 1 or len(d) < 2: raise ValueError(f"`a` and `b` must be two equal-length lists of at least 2 values, got {len(d)}")
-    m, se = float(d.mean()), float(d.std(ddof=1) / math.sqrt(len(d)))
-    h = float(stats.t.ppf(0.5 + level / 2, len(d) - 1) * se)
-    return dict(n=len(d), mean=m, lo=m - h, hi=m + h)
-
-TUNING_SEEDS = (0, 1, 2)                  # every choice (floor, recipe, planner) was made on these
-EVAL_SEEDS = (100, 101, 102, 103, 104)    # headline numbers are reported on these, on which nothing was tuned
-
-def last_return(rows, last: int = 3) -> float:
-    "Mean return of a run's last `last` episodes (`rows` as `read_metrics` gives them)."
-    return float(np.mean([r["return"] for r in rows[-last:]]))
-
-# %% ../nbs/06_agent.ipynb #fbc5b11d
+# %% ../nbs/06_agent.ipynb #fa4ed578
 def u_statistic(K) -> float:
     "Σ_{i≠j} K_ij / (n(n-1)): the unbiased estimate of KSD²."
-    n = len(K); return float((K.sum() - K.diagonal().sum()) / (n * (n - 1)))
-
-def score_bias(env: str = "cartpole", n: int = 200, replicates: int = 20, seed: int = 0) -> dict:
-    "U-statistic KSD² of both score options on transitions sampled from a fitted model (mean and s.e. over replicates)."
-    from ksrl.models import random_transitions
-    t = ENVS[env]
-    S, A, S2, _ = random_transitions(env, 2 * n, seed)
-    m = DynamicsModel(t.obs_dim, t.act_dim, ModelConfig(hidden=64, layers=LAYERS[env], epochs=10), seed=seed)
-    m.fit_transitions(S, A, S2, torch.Generator().manual_seed(seed))
-    S, A = S[:n], A[:n]
-    mu, var = m.predict_next(S, A)
-    g, out = torch.Generator().manual_seed(seed + 1), {}
-    for score in SCORES:
-        tc, vals = ThinConfig(score=score), []
-        for r in range(replicates):
-            S2s = (mu + var.sqrt() * torch.randn(mu.shape, generator=g, dtype=mu.dtype)).numpy()
-            vals.append(u_statistic(stein_matrix(*points_and_scores(m, S, A, S2s, score), t.obs_dim, tc)))
-        out[score] = (float(np.mean(vals)), float(np.std(vals, ddof=1) / math.sqrt(replicates)))
-    return out
-
-# %% ../nbs/06_agent.ipynb #719218fc
-def run_label(cfg: dict) -> str:
-    "A short label of a run's config: algorithm, and for the sized ones the floor (c, alpha)."
-    t = cfg["thin"]
-    base = cfg["algo"] + ("" if cfg["oracle_reward"] else " (learned r)")
-    return base if cfg["algo"] == "mpc-psrl" else f"{base} c={t['floor_c']:g} α={t['alpha']:g}"
-
-def load_runs(dirs, envs: dict | None = None) -> dict:
-    "{label: [rows of each run]} for run folders `dirs` (label from each config.json); `envs`, if given, gets {label: task}."
-    groups = {}
-    for d in dirs:
-        d = Path(d)
-        if not (d / "metrics.csv").exists(): continue
-        cfg, rows = read_config(d)["config"], read_metrics(d)
-        if not rows: continue                               # a header-only file: no episode finished yet
-        groups.setdefault(run_label(cfg), []).append(rows)
-        if envs is not None: envs[run_label(cfg)] = cfg["env"]
-    return groups
-
-def _curve(runs, key, cumulative=False):
-    "(episodes, values (runs × episodes)) of `key`, cut to the shortest run."
-    n = min(len(r) for r in runs)
-    a = np.array([[row[key] for row in r[:n]] for r in runs], dtype=float)
-    if cumulative: a = np.cumsum(np.nan_to_num(a), 1)
-    return np.arange(n), a
-
-def plot_runs(dirs, path=None, title: str = ""):
-    "Return, dictionary size, return vs wall-clock, KSD and posterior variance per episode (mean ± std over seeds)."
-    import matplotlib
-    if "ipykernel" not in sys.modules: matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    groups = load_runs(dirs)
-    if not groups: raise ValueError(f"no finished episodes in {list(map(str, dirs))}: nothing to plot")
-    fig, ax = plt.subplots(1, 5, figsize=(22, 4))
-    for i, (label, runs) in enumerate(sorted(groups.items())):
-        col = f"C{i % 10}"
-        for a, key, ylabel in [(ax[0], "return", "return"), (ax[1], "dictionary_size", "dictionary size"),
-                               (ax[3], "ksd_dense", "KSD of the dictionary, all-data posterior"),
-                               (ax[4], "post_var", "epistemic var. of Δs / Var(Δs), random ep.")]:
-            x, y = _curve(runs, key)
-            with warnings.catch_warnings():   # episode 0 has no KSD: an all-NaN column is expected
-                warnings.simplefilter("ignore", RuntimeWarning); m, s = np.nanmean(y, 0), np.nanstd(y, 0)
-            a.plot(x, m, color=col, label=f"{label} ({len(runs)})"); a.fill_between(x, m - s, m + s, color=col, alpha=0.15)
-            a.set(xlabel="episode", ylabel=ylabel)
-        _, w = _curve(runs, "wall_s", cumulative=True); _, r = _curve(runs, "return")
-        ax[2].plot(w.mean(0) / 60, r.mean(0), color=col); ax[2].set(xlabel="wall-clock (min, mean over seeds)", ylabel="return")
-    for a in ax[1:2].tolist() + ax[3:].tolist():   # log scale where there is something positive to show (old runs: NaN columns)
-        ys = np.concatenate([np.asarray(l.get_ydata(), dtype=float) for l in a.get_lines()] or [np.zeros(0)])
-        if (np.isfinite(ys) & (ys > 0)).any(): a.set_yscale("log")
-        else: a.text(0.5, 0.5, "not recorded by these runs", ha="center", va="center", transform=a.transAxes, color="gray")
-    ax[0].legend(fontsize=7)
-    fig.suptitle(title); fig.tight_layout()
-    if path is not None: fig.savefig(path, dpi=90)
-    return fig
-
-def summarize(dirs, last: int = 3) -> list[dict]:
-    "Per label: seeds, mean return of the last `last` episodes (mean and min over seeds), final size, total wall-clock."
-    out = []
-    envs = {}
-    for label, runs in sorted(load_runs(dirs, envs).items()):
-        lastret = [last_return(rows, last) for rows in runs]
-        firsts = [first_at(rows, THRESHOLDS[envs[label]]) for rows in runs]
-        out.append(dict(label=label, seeds=len(runs), episodes=min(len(r) for r in runs) - 1,
-                        last_return=float(np.mean(lastret)), last_return_min=float(np.min(lastret)),
-                        mean_return=float(np.mean([mean_return(rows) for rows in runs])),
-                        first_at=float(np.nanmean(firsts)) if not all(map(math.isnan, firsts)) else math.nan,
-                        final_size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
-                        wall_min=float(np.mean([sum(r["wall_s"] for r in rows) for rows in runs]) / 60),
-                        plan_s=float(np.mean([sum(r["plan_s"] for r in rows) for rows in runs])),
-                        train_s=float(np.mean([sum(r["train_s"] for r in rows) for rows in runs])),
-                        thin_s=float(np.mean([sum(r["thin_s"] for r in rows) for rows in runs]))))
-    return out
-
-def format_summary(rows) -> str:
-    head = (f"{'run':34} {'seeds':>5} {'ep':>3} {'last-3 return':>14} {'(min)':>7} {'mean, all ep.':>13} {'first at thr.':>13} "
-            f"{'final |D|':>9} {'wall min':>8} {'plan s':>7} {'train s':>7} {'thin s':>6}")
-    return "\n".join([head] + [f"{r['label']:34} {r['seeds']:5d} {r['episodes']:3d} {r['last_return']:14.1f} {r['last_return_min']:7.1f} "
-                               f"{r['mean_return']:13.1f} {r['first_at']:13.1f} "
-                               f"{r['final_size']:9.0f} {r['wall_min']:8.2f} {r['plan_s']:7.1f} {r['train_s']:7.1f} {r['thin_s']:6.1f}" for r in rows])
-
-# %% ../nbs/06_agent.ipynb #bd09c19a
-def run_finished(folder, episodes: int) -> bool:
-    p = Path(folder) / "metrics.csv"
-    return p.exists() and len(read_metrics(p)) >= episodes + 1
-
-def _job(args):
-    folder, kw = args
-    resume = (Path(folder) / "config.json").exists()
-    t0 = time.time()
-    train(out=folder, resume=resume, progress=False, **kw)
-    return folder, time.time() - t0
-
-def run_jobs(jobs, workers: int = 2, progress: bool = True):
-    "Run `(folder, kwargs)` jobs not yet finished on `workers` processes; skip finished ones, resume interrupted ones."
-    todo = [(f, kw) for f, kw in jobs if not run_finished(f, default_config(kw.get("env", "cartpole"), kw.get("algo", "ksrl"),
-                                                                              **{k: v for k, v in kw.items() if k not in ("env", "algo")}).episodes)]
-    if progress: print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already finished; {len(todo)} to run on {workers} processes", flush=True)
-    if not todo: return []
-    if workers == 1: return [_job(j) for j in tqdm(todo, desc="runs", disable=not progress)]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    done = []
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = [ex.submit(_job, j) for j in todo]
-        for f in tqdm(as_completed(futs), total=len(futs), desc="runs", disable=not progress):
-            done.append(f.result())
-            if progress: tqdm.write(f"finished {done[-1][0]} in {done[-1][1]:.0f} s")
-    return done
-
-LIGHT_CEM = dict(popsize=100, elites=10, horizon=20, iterations=3)   # the sweeps' planner: ~10x cheaper than the paper's
-
-def floor_sweep_jobs(root, env: str = "cartpole", seeds=(0, 1, 2), floor_cs=(0.1, 0.3, 0.5, 1.0), alphas=(0.0, 0.5, 1.0),
-                     random_alpha: float = 0.5, **overrides) -> list:
-    "Jobs of the floor sweep: KSRL over floor_c × alpha, the random same-size buffer at `random_alpha`, and MPC-PSRL."
-    root, jobs = Path(root), []
-    overrides = {"cem": LIGHT_CEM, **overrides}
-    cfg0 = default_config(env, "ksrl", **overrides)
-    K, H = cfg0.episodes, min(cfg0.max_steps or ENVS[env].horizon, ENVS[env].horizon)
-    def never_thins(c, a):  # the floor is at least the data at every episode: the run is MPC-PSRL's, RNG draw for RNG draw
-        tc = ThinConfig(floor_c=c, alpha=a)
-        return all(size_floor(tc, k + 1, (k + 1) * H) >= (k + 1) * H for k in range(1, K + 1))
-    for seed in seeds:
-        jobs.append((root / f"mpc-psrl/s{seed}", dict(env=env, algo="mpc-psrl", seed=seed, **overrides)))
-        for c in floor_cs:
-            for a in alphas:
-                if never_thins(c, a): continue
-                th = dict(floor_c=c, alpha=a)
-                jobs.append((root / f"ksrl/c{c:g}_a{a:g}/s{seed}", dict(env=env, algo="ksrl", seed=seed, thin=th, **overrides)))
-            jobs.append((root / f"random/c{c:g}_a{random_alpha:g}/s{seed}",
-                         dict(env=env, algo="random", seed=seed, thin=dict(floor_c=c, alpha=random_alpha), **overrides)))
-    return jobs
-
-def agent_jobs(root, seeds=(0, 1, 2), envs=("cartpole", "pendulum", "reacher", "pusher"), **overrides) -> list:
-    "Jobs of the per-environment targets: MPC-PSRL and KSRL (defaults), oracle reward, and cart-pole with the learned reward (cart-pole's oracle runs are the floor sweep's)."
-    root, jobs = Path(root), []
-    overrides = {"cem": LIGHT_CEM, **overrides}
-    for seed in seeds:
-        for env in envs:
-            extra = dict(episodes=20) if env == "pusher" else {}
-            if env == "pusher" and seed > 0: continue   # the pusher's curve: one seed here (its 200 episodes: the experiments)
-            for algo in ("mpc-psrl", "ksrl"):
-                if env != "cartpole":   # cart-pole with the oracle reward: the floor sweep's runs (its defaults are one point)
-                    jobs.append((root / f"{env}/{algo}/s{seed}", dict(env=env, algo=algo, seed=seed, **extra, **overrides)))
-                else:   # the learned reward fitting the env's 0/1 reward (the default), and fitting the planner's reward
-                    jobs.append((root / f"{env}-learned-reward/{algo}/s{seed}",
-                                 dict(env=env, algo=algo, seed=seed, oracle_reward=False, **overrides)))
-                    jobs.append((root / f"{env}-learned-planning-reward/{algo}/s{seed}",
-                                 dict(env=env, algo=algo, seed=seed, oracle_reward=False, reward_target="planning", **overrides)))
-    return jobs
-
-def ablation_jobs(root, seeds=(0, 1, 2), **overrides) -> list:
-    "KSRL on cart-pole (defaults): the conditional score instead of the joint one; the network on all data; the learned reward on all data."
-    root, overrides = Path(root), {"cem": LIGHT_CEM, **overrides}
-    jobs = [(root / f"cartpole-{name}/ksrl/s{seed}", dict(env="cartpole", algo="ksrl", seed=seed, thin=th, **overrides))
-            for seed in seeds for name, th in [("conditional-score", dict(score="conditional")), ("net-on-all-data", dict(net_data="all"))]]
-    return jobs + [(root / f"cartpole-learned-reward-on-all-data/ksrl/s{seed}",   # the learned reward fitted on all data
-                    dict(env="cartpole", algo="ksrl", seed=seed, oracle_reward=False, reward_data="all", **overrides)) for seed in seeds]
-
-# %% ../nbs/06_agent.ipynb #efc00363
-import ksrl as _ksrl
-RESULTS = Path(_ksrl.__file__).resolve().parents[1] / "results" / "agents"
-
-def run_dirs(root) -> list[Path]:
-    "Every run folder (holding metrics.csv) under `root`."
-    return sorted(p.parent for p in Path(root).rglob("metrics.csv"))
-
-def floor_sweep_table(root, last: int = 3) -> list[dict]:
-    "Per config of the floor sweep: algo, c, alpha, seeds, final dictionary size and last-`last` return per seed."
-    groups = {}
-    for d in run_dirs(root):
-        cfg, rows = json.loads((d / "config.json").read_text())["config"], read_metrics(d)
-        key = (cfg["algo"], cfg["thin"]["floor_c"] if cfg["algo"] != "mpc-psrl" else None, cfg["thin"]["alpha"] if cfg["algo"] != "mpc-psrl" else None)
-        groups.setdefault(key, []).append(dict(size=rows[-1]["dictionary_size"], ret=last_return(rows, last),
-                                               episodes=len(rows) - 1, wall=sum(r["wall_s"] for r in rows),
-                                               mean_ret=mean_return(rows), first=first_at(rows, THRESHOLDS[cfg["env"]])))
-    return [dict(algo=a, c=c, alpha=al, seeds=len(v), size=float(np.mean([x["size"] for x in v])), ret=float(np.mean([x["ret"] for x in v])),
-                 mean_ret=float(np.mean([x["mean_ret"] for x in v])),
-                 first_at=float(np.nanmean([x["first"] for x in v])) if any(not math.isnan(x["first"]) for x in v) else math.nan,
-                 ret_min=float(min(x["ret"] for x in v)), ret_max=float(max(x["ret"] for x in v)),
-                 episodes=min(x["episodes"] for x in v), wall=float(np.mean([x["wall"] for x in v])))
-            for (a, c, al), v in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0, kv[0][2] or 0))]
-
-def plot_floor_sweep(root, path=None, last: int = 3):
-    "Return (mean of the last episodes) against final dictionary size: KSRL per (c, alpha), the random buffer, MPC-PSRL."
-    import matplotlib
-    if "ipykernel" not in sys.modules: matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    tab = floor_sweep_table(root, last)
-    fig, ax = plt.subplots(figsize=(8, 5))
-    marks = {0.0: "o", 0.5: "s", 1.0: "^"}
-    for r in tab:
-        err = [[r["ret"] - r["ret_min"]], [r["ret_max"] - r["ret"]]]
-        if r["algo"] == "ksrl":
-            col = {0.0: "C0", 0.5: "C2", 1.0: "C3"}.get(r["alpha"], "C4")
-            ax.errorbar(r["size"], r["ret"], yerr=err, fmt=marks.get(r["alpha"], "o"), color=col, capsize=3, ms=7,
-                        label=f"KSRL α={r['alpha']:g}")
-            ax.annotate(f"c={r['c']:g}", (r["size"], r["ret"]), textcoords="offset points", xytext=(6, -10), fontsize=7, color=col)
-        elif r["algo"] == "random":
-            ax.errorbar(r["size"] * 1.04, r["ret"], yerr=err, fmt="x", color="C1", capsize=3, ms=8, label="random buffer, same size (α=½)")
-        elif r["algo"] == "mpc-psrl":
-            ax.errorbar(r["size"], r["ret"], yerr=err, fmt="*", color="k", capsize=3, ms=14, label="MPC-PSRL (all data)")
-    h, l = ax.get_legend_handles_labels(); uniq = dict(zip(l, h))
-    ax.legend(uniq.values(), uniq.keys(), fontsize=8, loc="lower right")
-    ax.set(xscale="log", xlabel="final dictionary size (transitions kept)", ylabel=f"return, mean of the last {last} episodes",
-           title="cart-pole, oracle reward: return against dictionary size\n(marker: mean over seeds; bar: min-max over seeds)")
-    ax.axhline(150, color="gray", ls=":", lw=1)
-    fig.tight_layout()
-    if path is not None: fig.savefig(path, dpi=100)
-    return fig, tab
-
-# %% ../nbs/06_agent.ipynb #a361ded7
-TARGETS = {"cartpole": (3, 150.0), "cartpole-learned-reward": (3, 150.0), "cartpole-learned-reward-r-in-h": (3, 150.0),
-           "cartpole-learned-reward-net-on-all-data": (3, 150.0), "cartpole-learned-reward-conditional": (3, 150.0),
-           "cartpole-learned-planning-reward": (3, 150.0),
-           "pendulum": (3, -400.0), "pendulum-horizon-30": (3, -400.0), "reacher": (5, -60.0), "pusher": (5, None)}
-
-def env_table(roots) -> list[dict]:
-    "One row per (task, algo) over the run folders under `roots`: last-episodes return vs target, size, time split."
-    out = []
-    for task, (last, target) in TARGETS.items():
-        for algo in ("mpc-psrl", "ksrl"):
-            dirs = [d for root in roots for d in run_dirs(Path(root) / task / algo)]
-            if task == "cartpole":
-                dirs = [d for root in roots for d in run_dirs(Path(root) / "cartpole-floor" / algo)
-                        if algo == "mpc-psrl" or d.parent.name == f"c{ThinConfig().floor_c:g}_a{ThinConfig().alpha:g}"]  # the defaults
-            if not dirs: continue
-            runs = [read_metrics(d) for d in dirs]
-            lastret = [last_return(rows, last) for rows in runs]
-            tot = lambda key: float(np.mean([sum(r[key] for r in rows) for rows in runs]))
-            env_ = task.split("-")[0]
-            out.append(dict(task=task, algo=algo, seeds=len(runs), episodes=min(len(r) for r in runs) - 1, last=last,
-                            ret=float(np.mean(lastret)), ret_min=min(lastret), target=target,
-                            mean_ret=float(np.mean([mean_return(r) for r in runs])),
-                            first_at=float(np.nanmean([first_at(r, THRESHOLDS[env_]) for r in runs]))
-                            if any(not math.isnan(first_at(r, THRESHOLDS[env_])) for r in runs) else math.nan,
-                            met=None if target is None else bool(np.mean(lastret) >= target),
-                            size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
-                            plan_s=tot("plan_s"), train_s=tot("train_s"), thin_s=tot("thin_s"), wall_s=tot("wall_s")))
-    return out
-
-def format_env_table(rows) -> str:
-    head = (f"{'task':40} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
-            f"{'mean, all':>9} {'first at':>8} {'final |D|':>9} {'plan s':>7} {'train s':>7} {'thin s':>6} {'wall min':>8}")
-    lines = [head]
-    for r in rows:
-        tgt = "" if r["target"] is None else f"{r['target']:g}"
-        met = "" if r["met"] is None else ("yes" if r["met"] else "NO")
-        lines.append(f"{r['task']:40} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
-                     f"{tgt:>7} {met:>4} {r['mean_ret']:9.1f} {r['first_at']:8.1f} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
-    return "\n".join(lines)
-
-# %% ../nbs/06_agent.ipynb #f240590e
-def schedule_split(env: str = "pusher", sizes=(1500, 7500, 30000), schedules=SCHEDULES, plan_steps: int = 10,
-                   cem: dict | None = None, seed: int = 0, out=None, progress: bool = True) -> list[dict]:
-    """Per data size n and schedule: one episode's train (MPC-PSRL on n transitions, KSRL on its floor), thin (KSRL) and plan
-    (H steps, from `plan_steps` timed steps with planner settings `cem`, default LIGHT_CEM) seconds, measured on random transitions.
-    Rows are appended to the JSON file `out` as they finish (resumable)."""
-    from ksrl.models import random_transitions
-    if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
-    if not (sizes and all(_is_int(n) and n >= 2 for n in sizes)): raise ValueError(f"`sizes` must be integers >= 2, got {sizes!r}")
-    for sch in schedules: schedule_epochs(sch, env)
-    out = Path(out) if out is not None else None
-    rows = json.loads(out.read_text()) if out is not None and out.exists() else []
-    done = {(r["n"], r["schedule"], r["algo"]) for r in rows}
-    t, H = ENVS[env], ENVS[env].horizon
-    S, A, S2, _ = random_transitions(env, max(sizes), seed)
-    cfg0 = default_config(env, "ksrl", cem={**LIGHT_CEM, **(cem or {})})
-    features = cfg0.model.hidden + 1
-    jobs = [(n, sch, algo) for n in sizes for sch in schedules for algo in ("mpc-psrl", "ksrl") if (n, sch, algo) not in done]
-    plan_s = None
-    if jobs:   # compile and warm up the thinning path once, so that no timed call pays for it
-        thin(DynamicsModel(t.obs_dim, t.act_dim, cfg0.model, seed=seed).fit_transitions(S[:60], A[:60], S2[:60]),
-             S[:60], A[:60], S2[:60], cfg0.thin, 2, 30)
-    for n, sch, algo in tqdm(jobs, desc=f"schedule split, {env}", disable=not progress):
-        cfg = default_config(env, algo, schedule=sch, cem=dataclasses.asdict(cfg0.cem))
-        size = n if algo == "mpc-psrl" else min(n, size_floor(cfg.thin, n // H, n, features))
-        m = DynamicsModel(t.obs_dim, t.act_dim, cfg.model, seed=seed)
-        g = torch.Generator().manual_seed(seed)
-        t0 = time.perf_counter(); m.fit_transitions(S[:size], A[:size], S2[:size], g); train_s = time.perf_counter() - t0
-        thin_s = 0.0
-        if algo == "ksrl":
-            c = min(n, size + H)
-            t0 = time.perf_counter(); thin(m, S[:c], A[:c], S2[:c], cfg.thin, max(2, n // H), size); thin_s = time.perf_counter() - t0
-            m.fit_posterior_transitions(S[:size], A[:size], S2[:size])
-        if plan_s is None:                       # the planning of one episode does not depend on the data: timed once
-            planner = make_planner(cfg.planner, getattr(cfg, cfg.planner), t.act_dim, t.action_low, t.action_high)
-            step, rew = m.step_sampler(g), reward_fn(env, planning=True)
-            t0 = time.perf_counter()
-            for s0 in S[:plan_steps]:
-                s0t = torch.as_tensor(s0, dtype=torch.float32)
-                planner.plan(lambda acts: rollout_return(step, rew, s0t, acts), g)
-            plan_s = (time.perf_counter() - t0) / plan_steps * H
-        rows.append(dict(env=env, n=n, schedule=sch, algo=algo, dictionary=size, epochs=cfg.model.epochs, train_s=train_s,
-                         thin_s=thin_s, plan_s=plan_s, threads=torch.get_num_threads(), planner=dataclasses.asdict(cfg0.cem),
-                         load=os.getloadavg()[0], commit=git_commit()))
-        if out is not None: _atomic_write(out, lambda p: p.write_text(json.dumps(rows, indent=1)))
-    return rows
-
-def format_schedule_split(rows) -> str:
-    "One line per (n, schedule): MPC-PSRL's and KSRL's per-episode seconds and KSRL's share of MPC-PSRL's episode."
-    by = {(r["n"], r["schedule"], r["algo"]): r for r in rows}
-    lines = [f"{'n seen':>7} {'schedule':>8} | {'MPC-PSRL: train':>15} {'plan':>6} {'total':>6} | {'KSRL |D|':>8} {'train':>6} "
-             f"{'thin':>5} {'plan':>6} {'total':>6} | {'KSRL / MPC-PSRL':>15}"]
-    for (n, sch) in sorted({(r["n"], r["schedule"]) for r in rows}):
-        a, b = by.get((n, sch, "mpc-psrl")), by.get((n, sch, "ksrl"))
-        if a is None or b is None: continue
-        ta, tb = a["train_s"] + a["plan_s"], b["train_s"] + b["thin_s"] + b["plan_s"]
-        lines.append(f"{n:7d} {sch:>8} | {a['train_s']:15.1f} {a['plan_s']:6.1f} {ta:6.1f} | {b['dictionary']:8d} {b['train_s']:6.1f} "
-                     f"{b['thin_s']:5.1f} {b['plan_s']:6.1f} {tb:6.1f} | {tb / ta:15.2f}")
-    return "\n".join(lines)
-
-# %% ../nbs/06_agent.ipynb #6fea9277
-def load_agent(run_dir) -> PSRLAgent:
-    "The agent of a run folder as its checkpoint left it."
-    run_dir = Path(run_dir)
-    meta = read_config(run_dir)["config"]
-    cfg = default_config(meta["env"], meta["algo"], **{k: v for k, v in meta.items() if k not in ("env", "algo")})
-    agent = PSRLAgent(cfg); _load_agent_state(agent, run_dir)
-    return agent
-
-def which_points(run_dir, size: int, seed: int = 0, tc: ThinConfig | None = None) -> dict:
-    "KSD thinning vs a random subset of `size` points of a run's data: residuals, states, and refitted models' errors."
-    ag = load_agent(run_dir); D = ag.data; n = len(D["S"])
-    tc = tc or ag.cfg.thin
-    m = ag.model
-    m.fit_posterior_transitions(D["S"], D["A"], D["S2"])
-    H, _ = points_and_scores(m, D["S"], D["A"], D["S2"], "conditional")
-    absE = np.abs(H[:, -ag.task.obs_dim:]).mean(1)
-    keep_ksd, *_ = thin(m, D["S"], D["A"], D["S2"], tc, k=len(ag.rows), floor=size)
-    keep_rand = np.sort(np.random.default_rng(seed).choice(n, len(keep_ksd), replace=False))
-    out = dict(n=n, size=len(keep_ksd), absE_all=float(absE.mean()))
-    for name, idx in [("ksd", keep_ksd), ("random", keep_rand)]:
-        fresh = DynamicsModel(ag.task.obs_dim, ag.task.act_dim, ag.cfg.model, seed=seed)
-        fresh.fit_transitions(D["S"][idx], D["A"][idx], D["S2"][idx], torch.Generator().manual_seed(seed))
-        mu, _ = fresh.predict_next(D["S"], D["A"])
-        out[f"absE_{name}"] = float(absE[idx].mean())
-        out[f"state_spread_{name}"] = (np.abs(D["S"][idx] - D["S"].mean(0)) / D["S"].std(0)).mean(0).round(3).tolist()
-        out[f"refit_error_{name}"] = float(np.sqrt((((mu.numpy() - D["S2"]) / ag.scale) ** 2).mean()))
-    out["state_spread_all"] = (np.abs(D["S"] - D["S"].mean(0)) / D["S"].std(0)).mean(0).round(3).tolist()
-    return out
-
-# %% ../nbs/06_agent.ipynb #3454f153
-def learned_reward_probe(run_dir, size: int, out=None, seeds=(0, 1, 2), steps: int = 4000) -> list:
-    """Plan one episode with models refitted on parts of a learned-reward run's data: dynamics and reward on all data, on a
-    KSD-thinned subset of `size`, or on a random subset. Every fresh network gets the same `steps` Adam steps (about what the
-    run's warm-started network had in total). Rows are appended to the JSON file `out` as they finish (resumable)."""
-    out = Path(out) if out is not None else None
-    rows = json.loads(out.read_text()) if out is not None and out.exists() else []
-    names = ["dynamics all, reward all", "dynamics KSD, reward all", "dynamics all, reward KSD", "dynamics random, reward all",
-             "dynamics KSD, reward KSD"]
-    done = {(r["condition"], r["seed"]) for r in rows}
-    if all((c, sd) in done for c in names for sd in seeds): return rows      # nothing left to compute
-    ag0 = load_agent(run_dir); D = ag0.data; n = len(D["S"])
-    if ag0.cfg.oracle_reward: raise ValueError(f"`run_dir` must hold a run with the learned reward, got oracle_reward=True in {run_dir}")
-    ag0.model.fit_posterior_transitions(D["S"], D["A"], D["S2"])
-    keep_ksd, *_ = thin(ag0.model, D["S"], D["A"], D["S2"], ag0.cfg.thin, k=len(ag0.rows), floor=size)
-    keep_rand = np.sort(np.random.default_rng(0).choice(n, len(keep_ksd), replace=False))
-    every = np.arange(n)
-    conditions = dict(zip(names, [(every, every), (keep_ksd, every), (every, keep_ksd), (keep_rand, every), (keep_ksd, keep_ksd)]))
-    for name, (i_dyn, i_rew) in tqdm(list(conditions.items()), desc="probe conditions", leave=False):
-        for seed in seeds:
-            if (name, seed) in done: continue
-            fixed = lambda m: dataclasses.replace(m, epochs=1, min_steps=steps)     # the same number of steps on any subset
-            ag = PSRLAgent(dataclasses.replace(ag0.cfg, seed=seed, model=fixed(ag0.cfg.model), reward_model=fixed(ag0.cfg.reward_model)))
-            g = torch.Generator().manual_seed(seed)
-            ag.model.fit_transitions(D["S"][i_dyn], D["A"][i_dyn], D["S2"][i_dyn], g)
-            ag.reward_model.fit_rewards(D["S"][i_rew], D["A"][i_rew], D["S2"][i_rew], ag0.reward_signal(i_rew), g)
-            ep, _ = ag.rollout(k=len(ag0.rows))
-            rows.append(dict(condition=name, seed=seed, **{"return": float(ep["R"].sum())}, dynamics_points=len(i_dyn),
-                             reward_points=len(i_rew), reward_ones_share=float((D["R"][i_rew] > 0).mean())))
-            if out is not None: _atomic_write(out, lambda p: p.write_text(json.dumps(rows, indent=1)))
-    return rows
+    n = len(K)
+    return float((K.sum() - K.diagonal().sum()) / (n * (n - 1)))

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import torch
 import gymnasium
-from .agent import METRICS, EPISODES, episode_seed, provenance, read_metrics
+from .runs import METRICS, provenance, read_metrics
+from .agent import EPISODES, episode_seed
 from .envs import ENVS, make_env
 
 # %% auto #0

@@ -13,8 +13,8 @@ from .stein import IMQ, prepare, as_points_and_scores, stein_row_blocks
 from .budget import thinning_budget, coreset_floor, budget_scale, _check_alpha
 
 # %% auto #0
-__all__ = ['MIX_MEANS', 'MIX_STD', 'MAX_DEMO_POINTS', 'MAX_DEMO_HORIZON', 'DEMO_SETTINGS', 'TRAIN_ARGS', 'OLD_SWEEPS',
-           'mixture_sample', 'mixture_score', 'run_demo', 'plot_demo', 'run_rl_demo', 'main']
+__all__ = ['MIX_MEANS', 'MIX_STD', 'MAX_DEMO_POINTS', 'MAX_DEMO_HORIZON', 'DEMO_SETTINGS', 'TRAIN_ARGS', 'mixture_sample',
+           'mixture_score', 'run_demo', 'plot_demo', 'run_rl_demo', 'main']
 
 # %% ../nbs/90_cli.ipynb #434905a2
 MIX_MEANS = np.array([[-2.0, 0.0], [2.0, 0.0]])
@@ -117,7 +117,8 @@ DEMO_SETTINGS = dict(cem=dict(popsize=200, elites=20, horizon=20, iterations=3))
 
 def run_rl_demo(episodes: int = 5, seed: int = 0, out="results/demo", progress: bool = True, **overrides):
     "KSRL and MPC-PSRL on cart-pole for `episodes` episodes each; writes runs, summary and figure under `out`; returns the summary."
-    from ksrl.agent import train, summarize, format_summary, plot_runs
+    from ksrl.runs import train
+    from ksrl.report import summarize, format_summary, plot_runs
     out = _check_out(out)
     dirs, marker = [out / algo for algo in ("mpc-psrl", "ksrl")], out / "demo.json"
     ours = set(json.loads(marker.read_text()).get("runs", [])) if marker.exists() else set()
@@ -175,22 +176,10 @@ def _figure_path(path) -> str:
     if not os.access(parent, os.W_OK): raise ValueError(f"`--out` {str(p)!r}: folder {str(parent)!r} is not writable")
     return str(p)
 
-OLD_SWEEPS = ("floor", "agents", "ablations")
-
 def _sweep(a):
-    "`ksrl sweep`: a spec file, or one of the old sweeps (their job lists from `ksrl.agent`), on the same Ray runner."
-    from ksrl.experiments import sweep_spec, legacy_jobs, run_sweep, plan_sweep, format_plan
-    if a.spec not in OLD_SWEEPS:
-        if a.out or a.set: raise ValueError("`--out` and `--set` belong to the old sweeps; a spec names its root and settings")
-        res = sweep_spec(a.spec, a.root, dry_run=a.dry_run, workers=a.workers, address=a.address, history=a.history)
-    else:
-        if not a.out: raise ValueError(f"`ksrl sweep {a.spec}` needs `--out` (the root folder of its runs)")
-        from ksrl.agent import nest
-        jobs = legacy_jobs(a.spec, a.out, a.env, a.seeds, nest(_settings(a.set, TRAIN_ARGS | {"seeds", "workers", "out"})))
-        if a.dry_run:
-            print(format_plan(plan_sweep(jobs, a.history or [a.out]), Path(a.out)))
-            return 0
-        res = run_sweep(jobs, a.workers, a.address, history=a.history)
+    "`ksrl sweep`: a spec file on Ray (ksrl.experiments)."
+    from ksrl.experiments import sweep_spec
+    res = sweep_spec(a.spec, a.root, dry_run=a.dry_run, workers=a.workers, address=a.address, history=a.history)
     if not a.dry_run and res["failed"]: raise SystemExit(1)
     return 0
 
@@ -226,17 +215,13 @@ def main(argv=None):
     from ksrl.experiments import SWEEP_HELP
     sw = sub.add_parser("sweep", help="run a spec (TOML) of runs on Ray: finished runs skipped, unfinished ones resumed",
                         description=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sw.add_argument("spec", help="a spec file (TOML), or one of the old sweeps: floor, agents, ablations")
+    sw.add_argument("spec", help="a spec file (TOML), e.g. specs/floor.toml")
     sw.add_argument("--dry-run", action="store_true", help="list the jobs, their state and an estimated time; run nothing")
     sw.add_argument("--workers", type=_positive_int, default=None, help="jobs at once (default: the local CPUs, or the cluster's)")
     sw.add_argument("--address", default=None, help="join the Ray cluster at HOST:PORT instead of starting a local Ray")
     sw.add_argument("--root", default=None, help="run folders under ROOT instead of the spec's `root`")
     sw.add_argument("--history", action="append", default=None, metavar="DIR",
                     help="folders of earlier runs the estimate reads (default: the spec's root; repeatable)")
-    sw.add_argument("--out", default=None, help="old sweeps only: their root folder (required for floor, agents, ablations)")
-    sw.add_argument("--env", default="cartpole", choices=sorted(ENVS), help="old floor sweep only: its environment")
-    sw.add_argument("--seeds", type=_positive_int, default=3, help="old sweeps only: seeds 0..N-1 (default 3)")
-    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="old sweeps only: a setting of every run")
     d = sub.add_parser("thin-demo", help="KSD thinning of a synthetic stream: sizes and KSD per episode, and a figure")
     d.add_argument("--episodes", type=int, default=30, help="number of episodes K (default 30)")
     d.add_argument("--horizon", type=int, default=50, help="points per episode H (default 50)")
@@ -252,20 +237,21 @@ def main(argv=None):
             run_rl_demo(a.episodes, a.seed, a.out)
             print(f"wrote {a.out}/summary.txt and {a.out}/demo.png")
         elif a.cmd == "train":
-            from ksrl.agent import train, nest, parse_setting
+            from ksrl.runs import train
+            from ksrl.agent import nest, parse_setting
             over = nest(_settings(a.set, TRAIN_ARGS))
             rows = train(a.env, a.algo, a.episodes, a.seed, not a.no_oracle_reward, a.out, a.resume, a.force,
                          device=a.device, **over)
             print(f"wrote {a.out}/metrics.csv: {len(rows)} episodes, last return {rows[-1]['return']:.1f}, "
                   f"dictionary {rows[-1]['dictionary_size']}")
         elif a.cmd == "plot":
-            from ksrl.agent import plot_runs, summarize, format_summary
+            from ksrl.report import plot_runs, summarize, format_summary
             dirs = [q.parent for d in a.dirs for q in sorted(Path(d).rglob("metrics.csv"))]
             if not dirs: raise ValueError(f"no run folders (with metrics.csv) under {a.dirs}")
             path = _figure_path(a.out or str(Path(a.dirs[0]) / "runs.png"))
             plot_runs(dirs, path); print(format_summary(summarize(dirs))); print(f"wrote {path}")
         elif a.cmd == "plot-sweep":
-            from ksrl.agent import plot_floor_sweep, run_dirs
+            from ksrl.report import plot_floor_sweep, run_dirs
             if not run_dirs(a.dir): raise ValueError(f"no run folders (with metrics.csv) under {a.dir!r}")
             path = _figure_path(a.out or str(Path(a.dir) / "floor_sweep.png"))
             plot_floor_sweep(a.dir, path); print(f"wrote {path}")

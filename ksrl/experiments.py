@@ -9,17 +9,17 @@ from dataclasses import dataclass, field, asdict
 from pathlib import Path
 import numpy as np
 from tqdm import tqdm
-from .agent import ALGOS, default_config, nest, read_metrics
+from .agent import ALGOS, default_config, nest
+from .runs import config_differences, read_metrics
 from .envs import ENVS
 
 # %% auto #0
 __all__ = ['REWARDS', 'BASELINE_ALGOS', 'SPEC_KEYS', 'GRID_KEYS', 'VARIANT_KEYS', 'OWN_KEYS', 'DEFAULT_FOLDER', 'FOLDER_FIELDS',
            'LOG', 'SWEEP_HELP', 'CURVES', 'SCORES', 'RULES', 'SpecError', 'flatten', 'find_line', 'entry_line', 'Job',
-           'is_baseline', 'job_config', 'load_spec', 'config_differences', 'job_state', 'episode_times',
-           'estimate_seconds', 'plan_sweep', 'format_plan', 'check_plan', 'finish_run', 'run_job', 'RayStartError',
-           'start_ray', 'run_sweep', 'sweep_spec', 'legacy_jobs', 'job_from_kwargs', 'iqm', 'interval_estimates',
-           'improvement_probability', 'returns_matrix', 'max_so_far', 'run_scores', 'curve', 'compare',
-           'format_compare', 'plot_curves', 'greedy_stein', 'keep_indices']
+           'is_baseline', 'job_config', 'load_spec', 'job_state', 'episode_times', 'estimate_seconds', 'plan_sweep',
+           'format_plan', 'check_plan', 'finish_run', 'run_job', 'RayStartError', 'start_ray', 'run_sweep',
+           'sweep_spec', 'iqm', 'interval_estimates', 'improvement_probability', 'returns_matrix', 'max_so_far',
+           'run_scores', 'curve', 'compare', 'format_compare', 'plot_curves', 'greedy_stein', 'keep_indices']
 
 # %% ../nbs/08_experiments.ipynb #c5247885
 class SpecError(ValueError):
@@ -235,13 +235,6 @@ def load_spec(path, root=None, base=None) -> tuple[dict, list[Job]]:
     return spec, jobs
 
 # %% ../nbs/08_experiments.ipynb #3c5679aa
-def _plain(v): return json.loads(json.dumps(v))
-
-def config_differences(saved: dict, current: dict) -> list[str]:
-    "Dotted keys named in both configurations whose values differ (`episodes` left out)."
-    a, b = flatten(_plain(saved)), flatten(_plain(current))
-    return sorted(k for k in a.keys() & b.keys() if k != "episodes" and a[k] != b[k])
-
 def _config_dict(cfg) -> dict: return asdict(cfg)
 
 def job_state(job: Job, cfg=None) -> dict:
@@ -347,7 +340,7 @@ def _train_job(job: Job):
         from ksrl.baselines import train_baseline
         kw.pop("oracle_reward")
         return train_baseline(out=folder, resume=resume, force=force, progress=True, **kw)
-    from ksrl.agent import train
+    from ksrl.runs import train
     return train(out=folder, resume=resume, force=force, progress=True, **kw)
 
 def run_job(job: Job) -> dict:
@@ -486,27 +479,7 @@ times the job's steps.
 
 Ray: a local Ray by default, one CPU per job and one torch thread per run, at most --workers jobs at once (default: the
 CPUs); --address HOST:PORT joins a running cluster. Each job's output goes to run.log in its folder; a failed job is
-reported at the end and the others go on; a finished run's checkpoint.pt is deleted. Exit status 1 if any job failed.
-
-The old sweeps `floor`, `agents` and `ablations` (job lists of ksrl.agent) take --out, --env, --seeds, --set as before."""
-
-def legacy_jobs(name: str, out, env: str = "cartpole", seeds: int = 3, overrides: dict | None = None) -> list[Job]:
-    "The old sweeps (`floor`, `agents`, `ablations` of ksrl.agent) as jobs."
-    from ksrl.agent import floor_sweep_jobs, agent_jobs, ablation_jobs
-    over, s = overrides or {}, tuple(range(seeds))
-    if name == "floor": pairs = floor_sweep_jobs(out, env, seeds=s, **over)
-    elif name == "agents": pairs = agent_jobs(out, seeds=s, **over)
-    elif name == "ablations": pairs = ablation_jobs(out, seeds=s, **over)
-    else: raise ValueError(f"`name` must be one of floor, agents, ablations, got {name!r}")
-    return [job_from_kwargs(folder, kw, where=f"ksrl sweep {name}") for folder, kw in pairs]
-
-def job_from_kwargs(folder, kw: dict, where: str = "") -> Job:
-    "A job from `train`'s keyword arguments."
-    kw = dict(kw)
-    env, algo, seed = kw.pop("env", "cartpole"), kw.pop("algo", "ksrl"), kw.pop("seed", 0)
-    reward = "oracle" if kw.pop("oracle_reward", True) else "learned"
-    episodes = kw.pop("episodes", None)
-    return Job(Path(folder), env, algo, algo, reward, seed, episodes, flatten(kw), where)
+reported at the end and the others go on; a finished run's checkpoint.pt is deleted. Exit status 1 if any job failed."""
 
 # %% ../nbs/08_experiments.ipynb #408267db
 def iqm(scores) -> float:
@@ -568,7 +541,7 @@ def max_so_far(returns) -> np.ndarray:
 
 def run_scores(dirs, threshold: float) -> dict:
     "Per run: `mean_return` over the planned episodes, `first_at` the threshold (K + 1 for a run that never reaches it), `final` return."
-    from ksrl.agent import mean_return, first_at
+    from ksrl.runs import mean_return, first_at
     rows = [read_metrics(d) for d in dirs]
     never = lambda r, v: float(len(r)) if math.isnan(v) else v
     return dict(mean_return=np.array([mean_return(r) for r in rows]), final=np.array([r[-1]["return"] for r in rows]),

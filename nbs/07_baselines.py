@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import torch
 import gymnasium
-from ksrl.agent import METRICS, EPISODES, episode_seed, provenance, read_metrics
+from ksrl.runs import METRICS, provenance, read_metrics
+from ksrl.agent import EPISODES, episode_seed
 from ksrl.envs import ENVS, make_env
 
 # %%

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field, asdict
 from pathlib import Path
 import numpy as np
 from tqdm import tqdm
-from ksrl.agent import ALGOS, default_config, nest, read_metrics
+from ksrl.agent import ALGOS, default_config, nest
+from ksrl.runs import config_differences, read_metrics
 from ksrl.envs import ENVS
 
 # %%
@@ -416,12 +417,7 @@ assert spec_error(_variant).startswith(":8: grid block 1, variant 1, job cartpol
 
 # %%
 #| export
-def _plain(v): return json.loads(json.dumps(v))
 
-def config_differences(saved: dict, current: dict) -> list[str]:
-    "Dotted keys named in both configurations whose values differ (`episodes` left out)."
-    a, b = flatten(_plain(saved)), flatten(_plain(current))
-    return sorted(k for k in a.keys() & b.keys() if k != "episodes" and a[k] != b[k])
 
 def _config_dict(cfg) -> dict: return asdict(cfg)
 
@@ -580,7 +576,7 @@ def _train_job(job: Job):
         from ksrl.baselines import train_baseline
         kw.pop("oracle_reward")
         return train_baseline(out=folder, resume=resume, force=force, progress=True, **kw)
-    from ksrl.agent import train
+    from ksrl.runs import train
     return train(out=folder, resume=resume, force=force, progress=True, **kw)
 
 def run_job(job: Job) -> dict:
@@ -774,8 +770,8 @@ with pytest.raises(SpecError, match="other settings[\\s\\S]*thin.floor_c"): swee
 # ## The command
 #
 # `ksrl sweep SPEC` runs a spec; `--dry-run` prints the plan. The three sweeps the command knew before specs (`floor`,
-# `agents`, `ablations`) keep their names and options: their job lists still come from the agent module and now run on the
-# same Ray runner (`legacy_jobs`). The help text is the spec format above.
+# `agents`, `ablations`, hard-coded job lists on a process pool) are now specs like the others: `specs/floor.toml`,
+# `specs/agents.toml`, `specs/ablations.toml`. The help text is the spec format above.
 
 # %%
 #| export
@@ -806,35 +802,7 @@ times the job's steps.
 
 Ray: a local Ray by default, one CPU per job and one torch thread per run, at most --workers jobs at once (default: the
 CPUs); --address HOST:PORT joins a running cluster. Each job's output goes to run.log in its folder; a failed job is
-reported at the end and the others go on; a finished run's checkpoint.pt is deleted. Exit status 1 if any job failed.
-
-The old sweeps `floor`, `agents` and `ablations` (job lists of ksrl.agent) take --out, --env, --seeds, --set as before."""
-
-def legacy_jobs(name: str, out, env: str = "cartpole", seeds: int = 3, overrides: dict | None = None) -> list[Job]:
-    "The old sweeps (`floor`, `agents`, `ablations` of ksrl.agent) as jobs."
-    from ksrl.agent import floor_sweep_jobs, agent_jobs, ablation_jobs
-    over, s = overrides or {}, tuple(range(seeds))
-    if name == "floor": pairs = floor_sweep_jobs(out, env, seeds=s, **over)
-    elif name == "agents": pairs = agent_jobs(out, seeds=s, **over)
-    elif name == "ablations": pairs = ablation_jobs(out, seeds=s, **over)
-    else: raise ValueError(f"`name` must be one of floor, agents, ablations, got {name!r}")
-    return [job_from_kwargs(folder, kw, where=f"ksrl sweep {name}") for folder, kw in pairs]
-
-def job_from_kwargs(folder, kw: dict, where: str = "") -> Job:
-    "A job from `train`'s keyword arguments."
-    kw = dict(kw)
-    env, algo, seed = kw.pop("env", "cartpole"), kw.pop("algo", "ksrl"), kw.pop("seed", 0)
-    reward = "oracle" if kw.pop("oracle_reward", True) else "learned"
-    episodes = kw.pop("episodes", None)
-    return Job(Path(folder), env, algo, algo, reward, seed, episodes, flatten(kw), where)
-
-
-# %%
-_lj = legacy_jobs("ablations", "/tmp/abl", seeds=1)
-assert [str(j.folder) for j in _lj] == ["/tmp/abl/cartpole-conditional-score/ksrl/s0", "/tmp/abl/cartpole-net-on-all-data/ksrl/s0",
-                                         "/tmp/abl/cartpole-learned-reward-on-all-data/ksrl/s0"]
-assert job_config(_lj[2]).reward_data == "all" and not job_config(_lj[2]).oracle_reward and job_config(_lj[0]).cem.popsize == 100
-with pytest.raises(ValueError, match="`name`"): legacy_jobs("flor", "/tmp/x")
+reported at the end and the others go on; a finished run's checkpoint.pt is deleted. Exit status 1 if any job failed."""
 
 
 # %% [markdown]
@@ -959,7 +927,7 @@ def max_so_far(returns) -> np.ndarray:
 
 def run_scores(dirs, threshold: float) -> dict:
     "Per run: `mean_return` over the planned episodes, `first_at` the threshold (K + 1 for a run that never reaches it), `final` return."
-    from ksrl.agent import mean_return, first_at
+    from ksrl.runs import mean_return, first_at
     rows = [read_metrics(d) for d in dirs]
     never = lambda r, v: float(len(r)) if math.isnan(v) else v
     return dict(mean_return=np.array([mean_return(r) for r in rows]), final=np.array([r[-1]["return"] for r in rows]),

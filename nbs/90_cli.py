@@ -177,7 +177,8 @@ DEMO_SETTINGS = dict(cem=dict(popsize=200, elites=20, horizon=20, iterations=3))
 
 def run_rl_demo(episodes: int = 5, seed: int = 0, out="results/demo", progress: bool = True, **overrides):
     "KSRL and MPC-PSRL on cart-pole for `episodes` episodes each; writes runs, summary and figure under `out`; returns the summary."
-    from ksrl.agent import train, summarize, format_summary, plot_runs
+    from ksrl.runs import train
+    from ksrl.report import summarize, format_summary, plot_runs
     out = _check_out(out)
     dirs, marker = [out / algo for algo in ("mpc-psrl", "ksrl")], out / "demo.json"
     ours = set(json.loads(marker.read_text()).get("runs", [])) if marker.exists() else set()
@@ -255,22 +256,10 @@ def _figure_path(path) -> str:
     if not os.access(parent, os.W_OK): raise ValueError(f"`--out` {str(p)!r}: folder {str(parent)!r} is not writable")
     return str(p)
 
-OLD_SWEEPS = ("floor", "agents", "ablations")
-
 def _sweep(a):
-    "`ksrl sweep`: a spec file, or one of the old sweeps (their job lists from `ksrl.agent`), on the same Ray runner."
-    from ksrl.experiments import sweep_spec, legacy_jobs, run_sweep, plan_sweep, format_plan
-    if a.spec not in OLD_SWEEPS:
-        if a.out or a.set: raise ValueError("`--out` and `--set` belong to the old sweeps; a spec names its root and settings")
-        res = sweep_spec(a.spec, a.root, dry_run=a.dry_run, workers=a.workers, address=a.address, history=a.history)
-    else:
-        if not a.out: raise ValueError(f"`ksrl sweep {a.spec}` needs `--out` (the root folder of its runs)")
-        from ksrl.agent import nest
-        jobs = legacy_jobs(a.spec, a.out, a.env, a.seeds, nest(_settings(a.set, TRAIN_ARGS | {"seeds", "workers", "out"})))
-        if a.dry_run:
-            print(format_plan(plan_sweep(jobs, a.history or [a.out]), Path(a.out)))
-            return 0
-        res = run_sweep(jobs, a.workers, a.address, history=a.history)
+    "`ksrl sweep`: a spec file on Ray (ksrl.experiments)."
+    from ksrl.experiments import sweep_spec
+    res = sweep_spec(a.spec, a.root, dry_run=a.dry_run, workers=a.workers, address=a.address, history=a.history)
     if not a.dry_run and res["failed"]: raise SystemExit(1)
     return 0
 
@@ -306,17 +295,13 @@ def main(argv=None):
     from ksrl.experiments import SWEEP_HELP
     sw = sub.add_parser("sweep", help="run a spec (TOML) of runs on Ray: finished runs skipped, unfinished ones resumed",
                         description=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sw.add_argument("spec", help="a spec file (TOML), or one of the old sweeps: floor, agents, ablations")
+    sw.add_argument("spec", help="a spec file (TOML), e.g. specs/floor.toml")
     sw.add_argument("--dry-run", action="store_true", help="list the jobs, their state and an estimated time; run nothing")
     sw.add_argument("--workers", type=_positive_int, default=None, help="jobs at once (default: the local CPUs, or the cluster's)")
     sw.add_argument("--address", default=None, help="join the Ray cluster at HOST:PORT instead of starting a local Ray")
     sw.add_argument("--root", default=None, help="run folders under ROOT instead of the spec's `root`")
     sw.add_argument("--history", action="append", default=None, metavar="DIR",
                     help="folders of earlier runs the estimate reads (default: the spec's root; repeatable)")
-    sw.add_argument("--out", default=None, help="old sweeps only: their root folder (required for floor, agents, ablations)")
-    sw.add_argument("--env", default="cartpole", choices=sorted(ENVS), help="old floor sweep only: its environment")
-    sw.add_argument("--seeds", type=_positive_int, default=3, help="old sweeps only: seeds 0..N-1 (default 3)")
-    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="old sweeps only: a setting of every run")
     d = sub.add_parser("thin-demo", help="KSD thinning of a synthetic stream: sizes and KSD per episode, and a figure")
     d.add_argument("--episodes", type=int, default=30, help="number of episodes K (default 30)")
     d.add_argument("--horizon", type=int, default=50, help="points per episode H (default 50)")
@@ -332,20 +317,21 @@ def main(argv=None):
             run_rl_demo(a.episodes, a.seed, a.out)
             print(f"wrote {a.out}/summary.txt and {a.out}/demo.png")
         elif a.cmd == "train":
-            from ksrl.agent import train, nest, parse_setting
+            from ksrl.runs import train
+            from ksrl.agent import nest, parse_setting
             over = nest(_settings(a.set, TRAIN_ARGS))
             rows = train(a.env, a.algo, a.episodes, a.seed, not a.no_oracle_reward, a.out, a.resume, a.force,
                          device=a.device, **over)
             print(f"wrote {a.out}/metrics.csv: {len(rows)} episodes, last return {rows[-1]['return']:.1f}, "
                   f"dictionary {rows[-1]['dictionary_size']}")
         elif a.cmd == "plot":
-            from ksrl.agent import plot_runs, summarize, format_summary
+            from ksrl.report import plot_runs, summarize, format_summary
             dirs = [q.parent for d in a.dirs for q in sorted(Path(d).rglob("metrics.csv"))]
             if not dirs: raise ValueError(f"no run folders (with metrics.csv) under {a.dirs}")
             path = _figure_path(a.out or str(Path(a.dirs[0]) / "runs.png"))
             plot_runs(dirs, path); print(format_summary(summarize(dirs))); print(f"wrote {path}")
         elif a.cmd == "plot-sweep":
-            from ksrl.agent import plot_floor_sweep, run_dirs
+            from ksrl.report import plot_floor_sweep, run_dirs
             if not run_dirs(a.dir): raise ValueError(f"no run folders (with metrics.csv) under {a.dir!r}")
             path = _figure_path(a.out or str(Path(a.dir) / "floor_sweep.png"))
             plot_floor_sweep(a.dir, path); print(f"wrote {path}")
@@ -379,7 +365,7 @@ for bad in [["train", "--env", "mountaincar", "--algo", "ksrl", "--out", "x"], [
     with pytest.raises(SystemExit): main(bad)   # each a usage error before any work
 
 # %% [markdown]
-# `ksrl sweep` runs a spec (see `08_experiments` for the format and `ksrl sweep --help`); the old sweeps keep their names.
+# `ksrl sweep` runs a spec (see `08_experiments` for the format and `ksrl sweep --help`).
 # Bad input is a usage error before any job starts:
 
 # %%
@@ -389,7 +375,7 @@ with tempfile.TemporaryDirectory() as tmp:
     assert main(["sweep", str(spec), "--dry-run", "--root", str(Path(tmp) / "r")]) == 0
     spec.write_text(spec.read_text().replace('"sac"', '"sacc"'))
     with pytest.raises(SystemExit): main(["sweep", str(spec), "--dry-run"])      # unknown algorithm, its line named
-    with pytest.raises(SystemExit): main(["sweep", "floor", "--dry-run"])         # an old sweep needs --out
-    with pytest.raises(SystemExit): main(["sweep", str(spec), "--out", tmp])      # --out belongs to the old sweeps
-    assert main(["sweep", "ablations", "--out", tmp, "--seeds", "1", "--dry-run"]) == 0
+    with pytest.raises(SystemExit): main(["sweep", "floor", "--dry-run"])         # not a spec file: the old sweep names are gone
+    with pytest.raises(SystemExit): main(["sweep", str(spec), "--out", tmp])      # a spec names its root (or --root)
+    assert main(["sweep", "../specs/ablations.toml", "--root", tmp, "--dry-run"]) == 0   # the old `ablations` sweep, a spec now
     assert not (Path(tmp) / "cartpole-conditional-score").exists()             # a dry run makes no folder

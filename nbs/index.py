@@ -52,7 +52,8 @@
 # ```bash
 # .venv/bin/ksrl train --env cartpole --algo ksrl --episodes 15 --seed 0 --out runs/ksrl0   # --resume / --force, --no-oracle-reward
 # .venv/bin/ksrl plot runs/                                                                  # return, size, wall-clock, KSD, posterior variance
-# .venv/bin/ksrl sweep floor --out results/agents/cartpole-floor                             # the dictionary-size sweep of 06_agent
+# .venv/bin/ksrl sweep specs/floor.toml                                                     # a spec of runs on Ray: the floor sweep
+# .venv/bin/ksrl sweep specs/claims-cartpole.toml --dry-run                                  # the claims grid of a task: jobs, state, hours
 # ```
 #
 # ![The KSD-thinning demo: dictionary size and KSD per episode, and the final dictionary](images/demo/demo.png)
@@ -71,8 +72,8 @@
 # ![Cart-pole, oracle reward: return against final dictionary size for KSRL (floor constant c, α), a random buffer of the same size, and MPC-PSRL](images/agents/floor_sweep.png)
 #
 # *The figure is `.venv/bin/ksrl plot-sweep results/agents/cartpole-floor --out nbs/images/agents/floor_sweep.png`, drawn
-# from the committed runs of `.venv/bin/ksrl sweep floor --out results/agents/cartpole-floor` (cart-pole, oracle reward,
-# 15 episodes, 3 seeds, a planner lighter than the paper's; `06_agent`).* On cart-pole **KSRL matches MPC-PSRL's return
+# from the committed runs of `.venv/bin/ksrl sweep specs/floor.toml` (cart-pole, oracle reward, 15 episodes, tuning
+# seeds 0–2, a planner lighter than the paper's; `10_cartpole`'s appendix).* On cart-pole **KSRL matches MPC-PSRL's return
 # (200 over the last 3 episodes, every seed) with 363 of the 3,200 transitions (11%)** — the paper's "≈ 80% smaller
 # model" holds — but only because the size floor is set for it: every KSRL episode ended exactly on its floor, the KSD
 # budget never bound, and the theory's own floor would keep 14 points. At the same sizes a random subset does almost
@@ -84,10 +85,10 @@
 # conditional score, keeping 38% of the data) — and there the conditional score is the better one. It reaches it (174 on
 # seeds 0–2 with 11% of the data; 148 over six seeds, against MPC-PSRL's 151) only when its networks are trained on all
 # the data and the dictionary holds just the dynamics posterior: the coreset carries the posterior, not the
-# representation. `06_agent` has the figures, the
+# representation. `10_cartpole`'s appendix has the figures, the
 # other environments and all 24 learned-reward configurations.
 #
-# Three corrections since then, each measured in `06_agent` (tuning seeds 0–2, `results/agents/corrected.sh`): with fewer
+# Three corrections since then, each measured on the tuning seeds 0–2 (`specs/corrected.toml`; `06_agent`, `12_reacher`): with fewer
 # points than its 201 features a BLR's posterior *is* its prior in the directions the data leave free, so KSRL's first
 # small dictionaries made the 7-DOF agents act about as badly as random actions; a floor never below the feature count and
 # constant outputs predicted as constants remove that (reacher, episodes 2–10: −192 / −169 / −170 against −1,421 /
@@ -97,7 +98,19 @@
 # MPC-PSRL's under this package's light training schedule and 9% under MPC-PSRL's public one (50 epochs over the data),
 # because training, not planning, then dominates (`tools/schedule_split.py`).
 #
-# **Results on disk.** `results/` holds about 3.3 MB of committed runs: each run folder keeps `metrics.csv`,
+# ## Do the paper's claims hold?
+#
+# The claims table, drawn by `tools/claims_table.py` from the committed runs of `specs/claims-<task>.toml` (evaluation
+# seeds 100–104, nobody tuned on them; the per-task notebooks `10_cartpole` … `13_pusher` have the figures). Where a task
+# has not run yet, the table says so. Rows: final return and mean return over all planned episodes (IQM [95% interval]),
+# final dictionary size as a share of MPC-PSRL's, wall-clock, posterior-variance ratio and the probability of
+# improvement over MPC-PSRL; then a verdict per claim, by the rules of `ksrl.report.VERDICT_RULES`.
+#
+# <!-- claims-table:start -->
+# Not measured yet (no finished headline runs committed): cartpole, pendulum, reacher, pusher (specs/claims-{task}.toml).
+# <!-- claims-table:end -->
+#
+# **Results on disk.** `results/` holds about 2.2 MB of committed runs: each run folder keeps `metrics.csv`,
 # `config.json` and the small summaries the figures need; a run's `checkpoint.pt` exists only while it is unfinished (so
 # another machine can resume it) and is never committed. Sweeps are TOML specs under `specs/` (`ksrl sweep SPEC`, on Ray).
 #
@@ -168,7 +181,12 @@ for name, (env_id, d_s, d_a, H) in dict(cartpole=("ksrl/CartPole-v0", 4, 1, 200)
 # | `03_envs` | `ksrl.envs` | cart-pole, pendulum swing-up, 7-DOF reacher and pusher, with batched reward functions |
 # | `04_models` | `ksrl.models` | the feature network, the conjugate Bayesian linear regression (checked against its closed form), dynamics and reward models |
 # | `05_planning` | `ksrl.planning` | CEM model-predictive control, batched, checked against LQR |
-# | `06_agent` | `ksrl.agent` | Algorithm 1: MPC-PSRL and KSRL, which score to thin with, the dictionary-size sweep, results on the four tasks |
+# | `06_agent` | `ksrl.agent` | Algorithm 1: MPC-PSRL and KSRL, their configuration, the thinning step, which score to thin with, one cart-pole result |
+# | `06a_runs` | `ksrl.runs` | run folders: `train`, resume, provenance, `metrics.csv` and the scores read from it |
+# | `07_baselines` | `ksrl.baselines` | SAC and DDPG (stable-baselines3) on the four tasks, in the agents' metrics columns |
+# | `08_experiments` | `ksrl.experiments` | experiments as TOML specs, `ksrl sweep` on Ray, rliable aggregation, dictionary rules |
+# | `09_report` | `ksrl.report` | tables, figures and probes of run folders; the per-task claims figures and the claims table |
+# | `10_cartpole` … `13_pusher` | — | the paper's claims measured per task (claim → figure → table → caveat); tuning runs in appendices |
 # | `90_cli` | `ksrl.cli` | the `ksrl` command line: `demo`, `train`, `plot`, `sweep`, `thin-demo` |
 # | `91_bench` | `ksrl.bench` | `python -m ksrl.bench core` / `envs`: speed and memory targets as measured ratios |
 #

@@ -2,8 +2,8 @@
 import json, math, os, signal, subprocess, sys, time
 from pathlib import Path
 import numpy as np, pytest, torch
-from ksrl.agent import (ALGOS, AgentConfig, ThinConfig, default_config, train, read_metrics, size_floor, stein_matrix,
-                        points_and_scores, u_statistic)
+from ksrl.agent import ALGOS, AgentConfig, ThinConfig, default_config, size_floor, stein_matrix, points_and_scores, u_statistic
+from ksrl.runs import train, read_metrics
 from ksrl.models import DynamicsModel, ModelConfig, RewardModel, random_transitions
 
 TINY = dict(max_steps=20, cem=dict(popsize=20, elites=4, horizon=5, iterations=2), model=dict(hidden=16, epochs=1, min_steps=10),
@@ -35,7 +35,7 @@ def test_learned_reward_runs(reward_data, reward_in_h):
     assert len(rows) == 3 and all(math.isfinite(r["return"]) for r in rows)
 
 def test_resume_after_a_real_interruption_gives_the_same_rows(tmp_path):
-    code = ("import sys, json; from ksrl.agent import train; "
+    code = ("import sys, json; from ksrl.runs import train; "
             f"train('cartpole', 'ksrl', episodes=8, out=sys.argv[1], resume=sys.argv[2] == '1', progress=False, **json.loads(sys.argv[3]))")
     args = [sys.executable, "-c", code]
     straight = tmp_path / "straight"; cut = tmp_path / "cut"
@@ -147,7 +147,7 @@ def test_conditional_score_with_reward_is_unbiased():
     assert abs(c.mean()) < 3 * c.std(ddof=1) / np.sqrt(12) + 1e-3
 
 def test_learned_reward_probe_runs_and_resumes(tmp_path):
-    from ksrl.agent import learned_reward_probe
+    from ksrl.report import learned_reward_probe
     run = tmp_path / "run"
     train("cartpole", "mpc-psrl", episodes=2, oracle_reward=False, out=run, progress=False, **TINY)
     out = tmp_path / "probe.json"
@@ -320,7 +320,7 @@ def test_resuming_a_finished_run_never_rewrites_it_with_columns_it_did_not_have(
     d = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
     for r in d["rows"]: r.pop("evaluations")                     # a run made before the column existed
     torch.save(d, tmp_path / "checkpoint.pt")
-    from ksrl.agent import metrics_text
+    from ksrl.runs import metrics_text
     (tmp_path / "metrics.csv").write_text(metrics_text(d["rows"]))
     before = (tmp_path / "metrics.csv").read_bytes()
     train("cartpole", "ksrl", episodes=1, out=tmp_path, resume=True, progress=False, **TINY)
@@ -339,3 +339,18 @@ def test_dictionary_rules_are_the_experiments_rules():
     from ksrl.experiments import RULES
     assert DICTIONARY_RULES == RULES
     with pytest.raises(ValueError, match="`rule` must be one of"): default_config(thin=dict(rule="herding"))
+
+
+def test_config_differences_names_the_keys_and_fills_new_settings_from_defaults():
+    "One comparison for `train`'s resume and `ksrl sweep`: the keys that differ, `episodes` left out, new settings defaulted."
+    from dataclasses import asdict
+    from ksrl.agent import AgentConfig
+    from ksrl.runs import config_differences
+    a = asdict(default_config("cartpole", "ksrl"))
+    assert config_differences(a, asdict(default_config("cartpole", "ksrl", thin=dict(alpha=0.0), episodes=30))) == ["thin.alpha"]
+    old = json.loads(json.dumps(a))
+    del old["thin"]["feature_floor"]                                  # a run saved before the setting existed
+    assert config_differences(old, a, defaults=asdict(AgentConfig())) == []
+    off = asdict(default_config("cartpole", "ksrl", thin=dict(feature_floor=False)))
+    assert config_differences(old, off, defaults=asdict(AgentConfig())) == ["thin.feature_floor"]
+    assert config_differences(old, off) == []                          # without defaults: only keys named in both

@@ -2,7 +2,7 @@
 import json, math, textwrap
 from pathlib import Path
 import pytest
-from ksrl.agent import METRICS, read_metrics
+from ksrl.runs import METRICS, read_metrics
 from ksrl.baselines import BASELINES, baseline_config, train_baseline
 from ksrl.experiments import SpecError, load_spec, sweep_spec
 

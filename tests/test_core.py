@@ -299,3 +299,15 @@ def test_gradients_with_the_median_lengthscale(kern):
     g_median = torch.autograd.grad(ksd(X, S, kern), X)[0]
     g_fixed = torch.autograd.grad(ksd(X, S, fixed), X)[0]
     torch.testing.assert_close(g_median, g_fixed, rtol=0, atol=0)
+
+
+def test_a_subclass_of_a_built_in_kernel_gets_the_matrix_of_its_parent():
+    "A RadialKernel subclass takes the plain path (the fast build is registered for IMQ and RBF only): it must still fill the matrix."
+    import dataclasses
+    @dataclasses.dataclass(frozen=True)
+    class MyIMQ(IMQ): pass
+    r = np.random.default_rng(4)
+    x, s = r.normal(size=(37, 3)), r.normal(size=(37, 3))
+    for out in (None, torch.empty(37, 37, dtype=torch.float64)):
+        K = stein_kernel_matrix(x, s, MyIMQ(c=1.3, lengthscale=0.8), out=out)
+        np.testing.assert_allclose(np.asarray(K), np.asarray(stein_kernel_matrix(x, s, IMQ(c=1.3, lengthscale=0.8))), rtol=1e-12, atol=1e-12)

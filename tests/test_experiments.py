@@ -2,13 +2,14 @@
 import json, subprocess, sys, textwrap, time
 from pathlib import Path
 import pytest
-from ksrl.agent import read_metrics
+from ksrl.runs import read_metrics
 from ksrl.experiments import SpecError, load_spec, plan_sweep, sweep_spec, job_config, LOG
 
 ROOT = Path(__file__).resolve().parents[1]
 SPECS = sorted((ROOT / "specs").glob("*.toml"))
 OLD_SCRIPTS = ["fixes", "conditional_more", "all_data_networks", "extra_seeds", "paper_cem_learned", "planning_reward",
-               "reward_clip", "reward_prior", "corrected"]
+               "reward_clip", "reward_prior", "corrected",
+               "floor", "floor-conditional", "agents", "ablations", "paper_cem_pendulum"]   # these five: the old sweeps
 TINY = """\
     [set]
     max_steps = 20
@@ -23,8 +24,8 @@ def write(tmp_path, text):
     return p
 
 def committed_runs():
-    "Run folders (holding metrics.csv) tracked by git under results/agents."
-    out = subprocess.run(["git", "ls-files", "results/agents"], cwd=ROOT, capture_output=True, text=True).stdout.split()
+    "Run folders (holding metrics.csv) tracked by git under results/."
+    out = subprocess.run(["git", "ls-files", "results"], cwd=ROOT, capture_output=True, text=True).stdout.split()
     return {ROOT / Path(f).parent for f in out if f.endswith("metrics.csv")}
 
 def test_every_old_script_has_a_spec():
@@ -41,16 +42,12 @@ def test_old_script_spec_lists_its_committed_runs_as_finished(name):
     assert mine or name in ("corrected", "reward_prior") or pytest.fail(f"{name}: no committed run is one of its jobs")
     for f in mine:
         state = plan[f]["state"]
-        assert state == "finished" or (name == "corrected" and state == "partial"), f"{f}: {state}"
+        assert state == "finished" or (name in ("corrected", "floor-conditional") and state == "partial"), f"{f}: {state}"
 
 def test_the_specs_cover_the_committed_runs_of_the_scripts():
-    "Every committed run under the scripts' folders belongs to some spec (the floor sweep's folder to `ksrl sweep floor`)."
+    "Every committed run under results/ belongs to some spec (the old scripts and the old hard-coded sweeps are specs now)."
     folders = {j.folder for p in SPECS for j in load_spec(p, base=ROOT)[1]}
-    floor = {f for f in committed_runs() if "cartpole-floor" in str(f)}
-    old_sweeps = {f for f in committed_runs() if any(s in str(f) for s in ("/envs/cartpole-conditional-score", "/envs/cartpole-net-on-all-data",
-                  "/envs/cartpole-learned-reward-on-all-data", "/envs/cartpole-learned-reward/", "/envs/pendulum/", "/envs/reacher/",
-                  "/envs/pusher/", "envs-paper-cem/pendulum"))}
-    missing = sorted(str(f.relative_to(ROOT)) for f in committed_runs() - folders - floor - old_sweeps)
+    missing = sorted(str(f.relative_to(ROOT)) for f in committed_runs() - folders)
     assert not missing, f"committed runs that no spec describes: {missing}"
 
 def test_unknown_names_and_wrong_types_fail_before_any_job_with_their_line(tmp_path):
@@ -103,7 +100,7 @@ def test_finished_runs_under_results_hold_no_committed_checkpoint():
 
 def test_the_harness_deletes_a_finished_runs_checkpoint_and_keeps_an_unfinished_one(tmp_path):
     from ksrl.experiments import finish_run
-    from ksrl.agent import train
+    from ksrl.runs import train
     tiny = dict(max_steps=10, cem=dict(popsize=20, elites=4, horizon=5, iterations=2), model=dict(hidden=16, epochs=1, min_steps=10))
     train("cartpole", "random", episodes=1, out=tmp_path, progress=False, **tiny)
     assert (tmp_path / "checkpoint.pt").exists()
@@ -113,7 +110,7 @@ def test_the_harness_deletes_a_finished_runs_checkpoint_and_keeps_an_unfinished_
 
 def test_a_partial_run_is_resumed_not_restarted(tmp_path):
     "A run stopped after its first planned episode (checkpoint kept) is continued by the sweep: its first rows stay as they were."
-    from ksrl.agent import train
+    from ksrl.runs import train
     spec = write(tmp_path, 'root = "runs"\n' + TINY + '[[grid]]\ntasks = ["cartpole"]\nalgos = ["ksrl"]\nseeds = [0]\nepisodes = 2\n')
     _, (job,) = load_spec(spec, base=tmp_path)
     kw = job.kwargs()

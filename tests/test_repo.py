@@ -102,3 +102,19 @@ def test_runs_with_a_dirty_commit_were_made_by_that_commits_ksrl():
         assert seen[c] == m["code_hash"], f"{f}: ran code that is not {c}'s ksrl/"
         checked += 1
     assert checked >= 19
+
+
+def test_the_readme_claims_table_is_what_the_committed_runs_give():
+    "nbs/index.py (the README's source) carries the claims table tools/claims_table.py draws from results/claims/."
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "claims_table.py"), "--check"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_the_readme_says_how_large_results_is_and_it_stays_small():
+    "The README's 'results/ holds about X MB' is within 25% of the tracked files' size, and results/ stays under 50 MB."
+    files = subprocess.run(["git", "ls-files", "-z", "results"], cwd=ROOT, capture_output=True, text=True).stdout.split("\0")
+    size = sum((ROOT / f).stat().st_size for f in files if f and (ROOT / f).exists()) / 1e6
+    m = re.search(r"`results/` holds about ([\d.]+) MB", (ROOT / "nbs" / "index.py").read_text())
+    assert m, "nbs/index.py no longer says how large results/ is"
+    assert abs(float(m.group(1)) - size) <= 0.25 * size, f"the README says {m.group(1)} MB, results/ is {size:.1f} MB"
+    assert size < 50, f"results/ is {size:.1f} MB"

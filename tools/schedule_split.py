@@ -5,7 +5,7 @@
     .venv/bin/python tools/schedule_split.py --env cartpole --sizes 600 1600 3200 --out results/bench/schedule_split_cartpole.json
 """
 import argparse, torch
-from ksrl.agent import schedule_split, format_schedule_split
+from ksrl.report import schedule_split, format_schedule_split
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 p.add_argument("--env", default="pusher")

@@ -1,0 +1,240 @@
+# %% [markdown]
+# # 7-DOF reacher: the paper's claims, measured
+#
+# > KSRL against MPC-PSRL, KSRL with networks on all data, SAC and DDPG on the 7-DOF reacher (MuJoCo, 150 steps, 30 planned episodes), with the oracle and the learned reward, on evaluation seeds nobody tuned on; claim → figure → table → caveat.
+
+# %%
+#| hide
+from nbdev.showdoc import show_doc
+
+# %%
+import json, math, tempfile, tomllib
+from pathlib import Path
+import numpy as np
+import matplotlib.pyplot as plt
+import torch
+from ksrl.experiments import load_spec, plan_sweep
+from ksrl.report import (HEADLINE, VERDICT_RULES, claim_groups, claims_rows, format_claims_rows, plot_task, plot_which_points,
+                         tiny_claims_sweep, verdicts)
+torch.set_num_threads(1)
+TASK = "reacher"
+SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
+ROOT = (Path("..") / "results" / "claims" / TASK).resolve()   # the committed runs of that spec
+
+# %% [markdown]
+# ## The claims, and how they are measured
+#
+# The paper claims, for KSRL against its dense parent MPC-PSRL:
+#
+# * **(a)** a model about 80% smaller at equal return;
+# * **(b)** up to 50% less wall-clock;
+# * **(c)** posterior variance and KSD that converge like the dense model's.
+#
+# The grid is `specs/claims-reacher.toml` (`ksrl sweep specs/claims-reacher.toml`): the headline (MPC-PSRL, KSRL
+# paper-literal — networks and learned reward fitted on the dictionary — and KSRL with its networks on all data, each
+# with the oracle and the learned reward, on the evaluation seeds 100–104); the wall-clock pairs under the public
+# training schedule (each seed's two runs side by side on the two workers); SAC and DDPG at the same environment-step
+# budget (and one run each at 10×); and the which-points rules at KSRL's size. Every model-based run uses the planner the
+# planner comparison chose for the task (`05_planning`). The verdicts follow fixed rules, stated before the numbers:
+
+# %%
+print(VERDICT_RULES)
+spec_text = SPEC.read_text()
+print("\n".join(l for l in spec_text.splitlines()[:8] if l.startswith("#")))
+
+# %% [markdown]
+# ## The code path, on a tiny fresh sweep
+#
+# Every figure and table below is drawn by the same functions from a fresh sweep of this spec at tiny budgets (two seeds
+# per block, two planned episodes of 12 steps, tiny networks and planners), run here without Ray. This is what the test
+# run executes; the committed figures further down are drawn from the full runs.
+
+# %%
+with tempfile.TemporaryDirectory() as tmp:
+    res = tiny_claims_sweep(SPEC, tmp)
+    failed = [(r["folder"], r["error"]) for r in res if r["status"] != "finished"]
+    assert not failed, failed
+    rows = claims_rows(tmp, TASK, reps=200)
+    assert {(r["reward"], r["algo"]) for r in rows} == {(w, a) for w in ("oracle", "learned") for a in HEADLINE}
+    mpc = [r for r in rows if r["algo"] == "mpc-psrl"]
+    assert all(r["size_share"] == 1 and r["post_var_ratio"] == 1 for r in mpc)       # MPC-PSRL against itself
+    assert all(0 < r["size_share"] <= 1 for r in rows)                                 # no dictionary beyond the data
+    v = verdicts(rows)
+    assert set(v) == set("abc") and all(x[0] in ("holds", "partly", "does not hold", "not measured") for x in v.values())
+    fig = plot_task(tmp, TASK, reps=100)
+    assert len(fig.axes) >= 6 and all(ax.get_title() for ax in fig.axes[:6])
+    plt.close(fig)
+    fig = plot_which_points(tmp, TASK)
+    assert len(fig.axes[0].get_legend().get_texts()) == 9                             # 7 rules, KSRL, MPC-PSRL
+    plt.close(fig)
+print(f"tiny sweep: {len(res)} runs, every figure and table drawn")
+
+# %% [markdown]
+# ## Where the grid stands
+#
+# The state of every job of the spec in the committed results (finished / partial / new), and the estimated single-core
+# time left, from the per-episode times of runs already done:
+
+# %%
+_, jobs = load_spec(SPEC, root=ROOT)
+plan = plan_sweep(jobs, history=[ROOT, Path("..") / "results" / "agents"])
+blocks = {}
+for r in plan:
+    b = Path(r["job"].folder).relative_to(ROOT).parts[0]
+    blocks.setdefault(b, []).append(r)
+print(f"{'block':18} {'jobs':>4} {'finished':>8} {'partial':>7} {'new':>4}  {'estimated hours left':>20}")
+for b, rs in blocks.items():
+    n = {s: sum(r["state"] == s for r in rs) for s in ("finished", "partial", "new")}
+    est = sum(r["est_s"] or 0 for r in rs) / 3600
+    print(f"{b:18} {len(rs):4d} {n['finished']:8d} {n['partial']:7d} {n['new']:4d}  {est:20.1f}")
+
+# %% [markdown]
+# ## Claim (a): a smaller model at equal return
+#
+# The headline runs, oracle reward then learned reward: return, dictionary size, return against wall-clock, the
+# like-for-like KSD and the posterior variance per episode (IQM over seeds, 95% stratified-bootstrap band), and where an
+# episode's time goes.
+
+# %%
+for reward in ("oracle", "learned"):
+    if claim_groups(ROOT, "headline", reward):
+        fig = plot_task(ROOT, TASK, reward)
+        plt.show()
+    else: print(f"{reward} reward: no finished headline runs committed yet (ksrl sweep specs/claims-{TASK}.toml)")
+
+# %% [markdown]
+# The claims table for this task (the README's rows for reacher): final return and mean return over all planned episodes
+# (IQM [95% interval]), final dictionary size as a share of MPC-PSRL's, total wall-clock, posterior-variance ratio and the
+# probability that KSRL's mean return beats MPC-PSRL's (rliable's probability of improvement, with its interval).
+
+# %%
+rows = claims_rows(ROOT, TASK)
+print(format_claims_rows(rows) if rows else "no finished headline runs committed yet")
+
+# %% [markdown]
+# ## Claim (b): wall-clock, under the public training schedule
+#
+# Under the light schedule (every headline run) training is a small share of an episode, so a smaller dictionary cannot
+# save much; under MPC-PSRL's public schedule (100 or 50 epochs over the training set after every episode) training grows
+# with the data. The pairs ran side by side on the same machine (the two Ray workers), seed by seed.
+
+# %%
+pub = claim_groups(ROOT, "public-schedule", names=["mpc-psrl", "ksrl"])
+if len(pub) == 2:
+    from ksrl.runs import read_metrics, mean_return
+    for name, dirs in pub.items():
+        for d in dirs:
+            r = read_metrics(d)
+            parts = {k: sum(x[k] for x in r) / 60 for k in ("wall_s", "plan_s", "train_s", "thin_s", "metric_s")}
+            print(f"{HEADLINE[name]:9} {d.name}: wall {parts['wall_s']:6.1f} min (plan {parts['plan_s']:5.1f}, train "
+                  f"{parts['train_s']:5.1f}, thin {parts['thin_s']:4.1f}, metrics {parts['metric_s']:4.1f}), "
+                  f"mean return {mean_return(r):7.1f}")
+else: print("no finished public-schedule pair committed yet")
+
+# %% [markdown]
+# ## Claim (c): posterior variance and KSD
+#
+# The fourth and fifth panels of the figures above: `post_var` (epistemic variance of Δs at the episode's state-actions
+# over the random episode's Var(Δs)) and `ksd_dense` (every dictionary under the same all-data posterior and kernel). The
+# table's `post_var` column is KSRL's final value over MPC-PSRL's, seed by seed.
+
+# %% [markdown]
+# ## Which points, at KSRL's size
+#
+# Every rule keeps exactly KSRL's number of transitions each episode; only *which* differs. If the rules all return about
+# the same, it is the size, not KSD's choice, that matters.
+
+# %%
+if claim_groups(ROOT, "which-points"):
+    fig = plot_which_points(ROOT, TASK)
+    plt.show()
+else: print("no finished which-points runs committed yet")
+
+# %% [markdown]
+# ## Verdicts
+#
+# By the rules stated at the top, from the committed runs (a claim is "not measured" where its runs are missing):
+
+# %%
+for c, (verdict, why) in verdicts(rows).items():
+    print(f"({c}) {verdict}: {why}")
+
+# %% [markdown]
+# ## Appendix: the tuning runs
+
+# %%
+from ksrl.runs import read_metrics
+from ksrl.report import run_dirs
+RESULTS = Path("..") / "results" / "agents"     # the committed tuning runs (seeds 0-2), from nbs/
+
+# ### The 7-DOF tasks before and after the posterior fixes (reacher and pusher)
+#
+# Before the fixes, KSRL's first thinned dictionaries on the reacher and the pusher held 52 points for 201 features, and
+# outputs that never move (the goal, the untouched object) kept their prior in original units (`04_models`): KSRL did as
+# badly as random actions in episodes 2–10 and recovered in the first episode whose model saw more than 201 points. The
+# same runs with both fixes (`specs/corrected.toml`, item 1: oracle reward, `LIGHT_CEM`, seeds 0–2; MPC-PSRL is
+# re-run too, since the pinned constant outputs change its model as well). *Which code made them:* every run of
+# `results/agents/corrected/` records its commit and `code_differs_from_head: false`; 19 of them record "<commit>+dirty"
+# because files outside `ksrl/` (notebooks, tests) had uncommitted edits when they started, and their `code_hash` equals
+# the hash of that commit's `ksrl/*.py` (checked by `tests/test_repo.py`), so each ran exactly its commit's package code:
+
+# %%
+def run_returns(sub) -> dict:
+    return {d.name: [r["return"] for r in read_metrics(d)] for d in run_dirs(RESULTS / sub)}
+
+fig, ax = plt.subplots(1, 2, figsize=(13, 4))
+early = {}
+for a, env, K in [(ax[0], "reacher", 30), (ax[1], "pusher", 20)]:
+    for label, sub, style in [("KSRL, before the fixes", f"envs/{env}/ksrl", "C1--"), ("MPC-PSRL, before", f"envs/{env}/mpc-psrl", "k--"),
+                              ("KSRL, corrected", f"corrected/{env}/ksrl", "C1-"), ("MPC-PSRL, corrected", f"corrected/{env}/mpc-psrl", "k-")]:
+        runs = {sd: v for sd, v in run_returns(sub).items() if len(v) >= K + 1}
+        if not runs: continue
+        y = np.array([v[:K + 1] for v in runs.values()])
+        a.plot(range(K + 1), y.mean(0), style, label=f"{label} ({len(runs)} seeds)")
+        a.fill_between(range(K + 1), y.min(0), y.max(0), color="C1" if style.startswith("C1") else "k", alpha=0.08)
+        early[env, label] = {sd: (float(np.mean(v[2:11])), v[0]) for sd, v in runs.items()}
+    a.axvspan(2, 10, color="gray", alpha=0.07)
+    a.set(title=f"{env}, oracle reward: return per episode (mean over seeds, band min–max)", xlabel="episode (0: random actions)",
+          ylabel="return", yscale="symlog" if env == "reacher" else "linear")
+    a.legend(fontsize=7)
+fig.tight_layout(); plt.show()
+print(f"{'task':8} {'run':24} " + " ".join(f"{'seed ' + sd[1:]:>9}" for sd in ("s0", "s1", "s2")) + "   (mean return of episodes 2-10)")
+for (env, label), v in early.items(): print(f"{env:8} {label:24} " + " ".join(f"{v[sd][0]:9.1f}" if sd in v else f"{'':9}" for sd in ("s0", "s1", "s2")))
+for env in ("reacher", "pusher"):   # the corrected KSRL is more than halfway from random actions to MPC-PSRL, on every seed
+    ks, mp = early.get((env, "KSRL, corrected"), {}), early.get((env, "MPC-PSRL, corrected"), {})
+    assert len(ks) == 3 and len(mp) == 3, (env, len(ks), len(mp))
+    assert all(ks[sd][0] > (ks[sd][1] + mp[sd][0]) / 2 for sd in ks), (env, ks, mp)
+    old = early[env, "KSRL, before the fixes"]
+    assert not all(old[sd][0] > (old[sd][1] + mp[sd][0]) / 2 for sd in old)   # ... which the runs before the fixes were not
+
+# %% [markdown]
+# **What the re-runs show.** The collapse is gone. Over episodes 2–10 KSRL now averages −192 / −169 / −170 on the
+# reacher (seeds 0–2; before the fixes −1,421 / −1,457 / −1,455, about the random episode's −1,400) against MPC-PSRL's
+# −147 / −146 / −146, and −184 / −187 / −182 on the pusher (before: −284 on its one seed; the random episode −280)
+# against MPC-PSRL's −154 / −139 / −137. KSRL still trails: with 491 of 4,650 transitions on the reacher its mean over all
+# 30 planned episodes is −156 against −139 (mean over the seeds), and with 359 of 3,150 on the pusher −164 against −135 —
+# these are tuning seeds, and the claims' runs report on evaluation seeds. The demo (`python3 dev.py demo`, cart-pole, 5 episodes,
+# seed 0) now keeps the feature floor of 201 points from the second episode on and returns 83, 147, 34, 148, 46 (last 3:
+# 76) against MPC-PSRL's 83, 200, 187, 200, 200 (196): no longer the collapse to 13, but 201 points for 201 features is
+# the least a BLR can be fitted on, and five episodes are too few for the size floor to rise above it.
+
+# %% [markdown]
+# **Posterior variance and KSD, like for like.** The paper claims KSRL's posterior variance "converges like the dense
+# model's". For an unweighted coreset of $n$ of the $N$ transitions, the BLR's epistemic variance scales like $1/n$
+# ($\Sigma\approx\sigma^2(Z^\top Z)^{-1}$ and $Z^\top Z$ grows with the points), so it should sit near $N/n$ times the dense
+# model's: the claim can only mean the same *decay* at a level $N/n$ higher, not the same value (a weighted coreset, each
+# point counted $N/n$ times, would aim at the same value). On the corrected reacher runs, at the last episode:
+
+# %%
+print(f"{'seed':>4} {'post_var KSRL / MPC-PSRL':>25} {'N / n':>6} {'ksd_dense KSRL':>15} {'MPC-PSRL':>9} {'KSRL post_var, episode 1 -> 30':>31}")
+pv = []
+for sd in ("s0", "s1", "s2"):
+    k, m = read_metrics(RESULTS / "corrected/reacher/ksrl" / sd), read_metrics(RESULTS / "corrected/reacher/mpc-psrl" / sd)
+    ratio, Nn = k[-1]["post_var"] / m[-1]["post_var"], m[-1]["dictionary_size"] / k[-1]["dictionary_size"]
+    pv.append((ratio, Nn, k[1]["post_var"] / k[-1]["post_var"], m[1]["post_var"] / m[-1]["post_var"]))
+    print(f"{sd:>4} {ratio:25.2f} {Nn:6.2f} {k[-1]['ksd_dense']:15.4f} {m[-1]['ksd_dense']:9.4f} {k[1]['post_var']:14.4f} -> {k[-1]['post_var']:.5f}")
+assert all(Nn / 3 < ratio < 3 * Nn for ratio, Nn, _, _ in pv)          # an unweighted coreset: about N/n times the dense variance
+assert all(dk > 3 and dm > 3 for _, _, dk, dm in pv)                  # and both decay over the run
+
+
+# %% [markdown]
