@@ -18,7 +18,7 @@ from .planning import make_planner, rollout_return
 from .agent import (SCHEDULES, LIGHT_CEM, PSRLAgent, ThinConfig, _is_int, default_config, points_and_scores,
                         schedule_epochs, size_floor, thin)
 from .runs import (THRESHOLDS, _atomic_write, git_commit, read_config, read_metrics, mean_return, first_at, last_return,
-                       load_agent)
+                       load_agent, paired_difference)
 
 # %% auto #0
 __all__ = ['TARGETS', 'HEADLINE', 'MODEL_FREE', 'WHICH_POINTS', 'TIME_PARTS', 'VERDICT_RULES', 'run_label', 'load_runs',
@@ -457,9 +457,11 @@ def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
                        public_wall_share=(pub_wall["ksrl"] / pub_wall["mpc-psrl"]) if name == "ksrl" and reward == "oracle"
                        and len(pub_wall) == 2 else math.nan,
                        public_return=(pub_ret.get("ksrl"), pub_ret.get("mpc-psrl")) if name == "ksrl" and reward == "oracle" else None,
-                       post_var_ratio=ratio("post_var"), ksd_dense_ratio=ratio("ksd_dense"), p_improve=None)
+                       post_var_ratio=ratio("post_var"), ksd_dense_ratio=ratio("ksd_dense"), p_improve=None, paired=None)
             if name != "mpc-psrl" and len(mean) >= 2 and len(ref) >= 2:
                 row["p_improve"] = improvement_probability(np.array(mean), np.array([mean_return(r) for r in ref.values()]), reps)
+            if name != "mpc-psrl" and len(paired) >= 2:   # mean return, this algorithm minus MPC-PSRL, seed by seed
+                row["paired"] = paired_difference([mean_return(runs[s]) for s in paired], [mean_return(ref[s]) for s in paired])
             out.append(row)
     return out
 
@@ -492,9 +494,12 @@ def verdicts(rows) -> dict:
         p = r["p_improve"]
         ok_a.append(r["size_share"] <= 0.3 and p is not None and p["hi"] >= 0.5)
     a = "holds" if all(ok_a) else "partly" if any(ok_a) else "does not hold"
-    why_a = "; ".join(f"{r['reward']}: size {r['size_share']:.0%}, P(better) "
-                      + (f"{r['p_improve']['p']:.2f} [{r['p_improve']['lo']:.2f}, {r['p_improve']['hi']:.2f}]" if r["p_improve"] else "—")
-                      for r in k)
+    def why(r):
+        p, d = r["p_improve"], r["paired"]
+        return (f"{r['reward']}: size {r['size_share']:.0%}, P(better) "
+                + (f"{p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]" if p else "—")
+                + (f", mean return {d['mean']:+.1f} [{d['lo']:+.1f}, {d['hi']:+.1f}] against MPC-PSRL (paired)" if d else ""))
+    why_a = "; ".join(why(r) for r in k)
     pub = [r["public_wall_share"] for r in k if not math.isnan(r["public_wall_share"])]
     if not pub: b, why_b = "not measured", "no finished public-schedule pair"
     else:

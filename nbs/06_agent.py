@@ -704,20 +704,16 @@ assert sa_block < e_block / 3 and raw_block > 10 * e_block
 
 # %% [markdown]
 # **The scaled residual, derived.** Under the model, given $(s,a)$ each output is $s'_j\sim N(m_j(s,a),v_j(s,a))$. The map
-# $s'\mapsto e=(s'-m(s,a))/\sigma$ is affine with constant Jacobian $\prod_j\sigma_j^{-1}$, so
-# $e_j\mid s,a\sim Nig(0,\,v_j(s,a)/\sigma_j^2ig)$ and its score is
+# $s'\mapsto e=(s'-m(s,a))/\sigma$ is affine with a constant Jacobian (the product of the $1/\sigma_j$), so given $(s,a)$
+# each $e_j$ is normal with mean 0 and variance $v_j(s,a)/\sigma_j^2$, and its score is
 #
-# $$
-# abla_{e}\log p(e\mid s,a)=-\,e\odot
-# rac{\sigma^2}{v(s,a)},$$
+# $$\nabla_{e}\log p(e\mid s,a)=-\,e\odot\frac{\sigma^2}{v(s,a)},$$
 #
-# whose size is $O(1)$ when $\sigma^2$ is of the order of $v$ — against $(s'-m)/v$, of order $1/\sqrt v$ (a hundred for
-# cart-pole's noise 0.01), in raw units. Stein's identity $\mathbb E[
-# abla_e\log p\,g(e)+
-# abla_e g(e)]=0$ holds for any
-# smooth bounded $g$, because $e\mid s,a$ has exactly that density. Both are checked on the fitted model: the e block of
-# `points_and_scores` is $-e\,\sigma^2/v$, and with $e$ drawn from the model at fixed $(s,a)$ the identity holds for
-# $g=	anh$ to Monte Carlo error, while a wrong scale ($\sigma^2$ replaced by $2\sigma^2$) breaks it.
+# whose size is $O(1)$ when $\sigma^2$ is of the order of $v$ — against $(s'-m)/v$, of order $1/\sqrt{v}$ (a hundred for
+# cart-pole's noise 0.01), in raw units. Stein's identity, the expectation of $\nabla_{e}\log p(e\mid s,a)\,g(e)+\nabla_{e}g(e)$
+# being zero, holds for any smooth bounded $g$, because $e$ given $(s,a)$ has exactly that density. Both are checked on
+# the fitted model: the e block of `points_and_scores` is $-e\,\sigma^2/v$, and with $e$ drawn from the model at fixed
+# $(s,a)$ the identity holds for $g=\tanh$ to Monte Carlo error, while a wrong scale ($2\sigma^2$ for $\sigma^2$) breaks it.
 
 # %%
 Hc, scc = points_and_scores(m_, S_[:100], A_[:100], S2_[:100], "conditional")

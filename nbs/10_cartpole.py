@@ -262,7 +262,7 @@ else: print(f"no runs under {sweep_root} yet: run the sweep command above")
 
 # %%
 tab = env_table([RESULTS, RESULTS / "envs"])
-print(format_env_table(tab) if tab else "no runs yet: run the commands above")
+print(format_env_table(tab) if tab else "no runs yet: ksrl sweep specs/floor.toml and specs/agents.toml")
 
 
 # %% [markdown]
@@ -355,7 +355,10 @@ for name in ["cartpole-conditional-score", "cartpole-net-on-all-data", "cartpole
 # %%
 for task in ["cartpole-learned-reward", "pendulum", "pendulum-horizon-30", "reacher", "pusher", "../envs-paper-cem/reacher"]:
     dirs = run_dirs(RESULTS / "envs" / task)
-    if dirs: plot_runs(dirs, title=f"{task} (commands above; mean ± std over seeds)"); plt.show()
+    if dirs:
+        plot_runs(dirs, title=f"{task}, tuning seeds, LIGHT_CEM unless the folder says the paper's CEM: "
+                              "per-episode curves, mean ± std over seeds")
+        plt.show()
 
 
 # %% [markdown]

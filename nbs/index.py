@@ -146,7 +146,7 @@
 # env = gymnasium.make("ksrl/Pusher7DOF-v0")         # also ksrl/CartPole-v0, ksrl/PendulumSwingUp-v0, ksrl/Reacher7DOF-v0
 # r = ksrl.envs.reward_fn("pusher")                  # batched torch r(s, a, s') for the planner
 #
-# from ksrl.agent import train                       # MPC-PSRL and KSRL (Algorithm 1), resumable runs
+# from ksrl.runs import train                        # MPC-PSRL and KSRL (Algorithm 1, ksrl.agent), resumable runs
 # rows = train(env="cartpole", algo="ksrl", episodes=15, seed=0, oracle_reward=True, out="runs/ksrl0")
 # ```
 #
