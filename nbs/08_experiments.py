@@ -164,7 +164,8 @@ assert entry_line(_demo, 1, 0, "algo") == 11
 #| export
 @dataclass(frozen=True)
 class Job:
-    "One run: its folder, task, algorithm, variant name, reward mode, seed, planned episodes and settings (dotted keys)."
+    """One run: its folder, task, algorithm, variant name, reward
+    mode, seed, planned episodes and settings (dotted keys)."""
     folder: Path
     task: str
     algo: str
@@ -185,7 +186,8 @@ class Job:
 def is_baseline(algo: str) -> bool: return algo in BASELINE_ALGOS
 
 def job_config(job: Job):
-    "The run's configuration (AgentConfig or BaselineConfig): ValueError/TypeError for an unknown setting or a wrong type."
+    """The run's configuration (AgentConfig or BaselineConfig):
+    ValueError/TypeError for an unknown setting or a wrong type."""
     kw = job.kwargs()
     if is_baseline(job.algo):
         from ksrl.baselines import baseline_config
@@ -269,7 +271,8 @@ def _folder(template, fail):
         fail(f"`folder` must be a path template, got {template!r}")
     fields = {f for _, f, _, _ in string.Formatter().parse(template) if f is not None}
     if fields - FOLDER_FIELDS:
-        fail(f"`folder` uses unknown fields {sorted(fields - FOLDER_FIELDS)}; known: {', '.join(sorted(FOLDER_FIELDS))}")
+        fail(f"`folder` uses unknown fields {sorted(fields - FOLDER_FIELDS)}; "
+             f"known: {', '.join(sorted(FOLDER_FIELDS))}")
     if "seed" not in fields: fail("`folder` must contain {seed}: every seed needs its own folder")
     return template
 
@@ -313,13 +316,15 @@ def _check_job(job, i, j, path, text):
         places = ([(i, j)] if j is not None else []) + [(i, None), (None, None)]
         line = next((n for b, v in places if key and (n := find_line(text, b, v, key))), entry_line(text, i, j))
         where = f"grid block {i + 1}" + (f", variant {j + 1}" if j is not None else "")
-        raise SpecError(f"{path}:{line}: {where}, job {job.task}/{job.name}/{job.reward}/seed {job.seed}: {e}") from None
+        raise SpecError(f"{path}:{line}: {where}, "
+                        f"job {job.task}/{job.name}/{job.reward}/seed {job.seed}: {e}") from None
 
 
 # %%
 #| export
 def load_spec(path, root=None, base=None) -> tuple[dict, list[Job]]:
-    "Read and expand the spec at `path`: (its top-level table, its jobs). `root` overrides the spec's; relative roots join `base` (default: the working folder)."
+    """Read and expand the spec at `path`: (its top-level table, its jobs). `root`
+    overrides the spec's; relative roots join `base` (default: the working folder)."""
     path = Path(path)
     try: text = path.read_text()
     except OSError as e: raise SpecError(f"cannot read spec {str(path)!r}: {e}") from None
@@ -339,7 +344,8 @@ def load_spec(path, root=None, base=None) -> tuple[dict, list[Job]]:
     seen = {}
     for job in jobs:
         if job.folder in seen:
-            raise SpecError(f"{job.where}: job folder {str(job.folder)!r} is also the folder of the job at {seen[job.folder]}")
+            raise SpecError(f"{job.where}: job folder {str(job.folder)!r} "
+                            f"is also the folder of the job at {seen[job.folder]}")
         seen[job.folder] = job.where
     return spec, jobs
 
@@ -403,7 +409,6 @@ assert spec_error(_base + "[[grid.variants]]\nname = 'v'\nalgo = 'ksrl'\n").star
 _variant = _base.replace('algos = ["ksrl"]\n', "") + "[[grid.variants]]\nname = 'v'\nalgo = 'ksrl'\nset = {thin = {score = 'sideways'}}\n"
 assert spec_error(_variant).startswith(":8: grid block 1, variant 1, job cartpole/v/oracle/seed 0: `score` must be one of")
 
-
 # %% [markdown]
 # ## The state of a job, and what it will cost
 #
@@ -422,7 +427,8 @@ assert spec_error(_variant).startswith(":8: grid block 1, variant 1, job cartpol
 def _config_dict(cfg) -> dict: return asdict(cfg)
 
 def job_state(job: Job, cfg=None) -> dict:
-    "state ('finished' | 'partial' | 'new'), episodes done, episodes planned and the settings that differ from a saved run."
+    """state ('finished' | 'partial' | 'new'), episodes done,
+    episodes planned and the settings that differ from a saved run."""
     cfg = cfg or job_config(job)
     folder, planned = Path(job.folder), cfg.episodes + 1
     rows = read_metrics(folder) if (folder / "metrics.csv").exists() else []
@@ -462,7 +468,8 @@ def _planner_key(c: dict) -> str:
     return planner + json.dumps(c.get(planner, {}), sort_keys=True)
 
 def episode_times(roots) -> dict:
-    "Seconds per env step per episode index of every run under `roots`: {(task, algo): [(planner key, [s/step, ...]), ...]}."
+    """Seconds per env step per episode index of every run under
+    `roots`: {(task, algo): [(planner key, [s/step, ...]), ...]}."""
     out = {}
     for root in [roots] if isinstance(roots, (str, os.PathLike)) else roots:
         for m in sorted(Path(root).rglob("metrics.csv")):
@@ -506,7 +513,8 @@ assert math.isnan(estimate_seconds(dataclasses.replace(_job, task="pusher"), def
 # %%
 #| export
 def plan_sweep(jobs, history=None) -> list[dict]:
-    "One row per job: job, config, state, done, planned, differs, est_s, basis. `history`: folders of earlier runs for the estimate."
+    """One row per job: job, config, state, done, planned, differs,
+    est_s, basis. `history`: folders of earlier runs for the estimate."""
     times = episode_times(history) if history is not None else {}
     rows = []
     for job in jobs:
@@ -543,7 +551,8 @@ def check_plan(rows):
     bad = [r for r in rows if r["differs"]]
     if bad:
         raise SpecError("these job folders hold runs made with other settings (fix the spec or move the folders):\n" +
-                        "\n".join(f"  {r['job'].where}: {r['job'].folder} ({r['state']}): {', '.join(r['differs'])}" for r in bad))
+                        "\n".join(f"  {r['job'].where}: {r['job'].folder} ({r['state']}): {', '.join(r['differs'])}"
+                                  for r in bad))
 
 
 # %% [markdown]
@@ -568,7 +577,8 @@ def finish_run(folder, planned: int) -> bool:
     return done
 
 def _train_job(job: Job):
-    "Resume the run the folder holds, or start one in a folder that holds no run (only its log: `force` deletes no file there)."
+    """Resume the run the folder holds, or start one in a folder
+    that holds no run (only its log: `force` deletes no file there)."""
     kw, folder = job.kwargs(), Path(job.folder)
     resume = (folder / "config.json").exists()
     force = not resume and not any((folder / f).exists() for f in ("metrics.csv", "checkpoint.pt"))
@@ -603,7 +613,8 @@ class RayStartError(RuntimeError):
     "Ray could not start (or join the cluster): one message, no traceback."
 
 def _check_reachable(address: str, timeout: float = 5.0):
-    "For a HOST:PORT (or ray://HOST:PORT) address, RayStartError unless something listens there: Ray itself retries for a minute."
+    """For a HOST:PORT (or ray://HOST:PORT) address, RayStartError
+    unless something listens there: Ray itself retries for a minute."""
     import socket
     m = re.fullmatch(r"(?:ray://)?([^:/]+):(\d+)", address.strip())
     if m is None: return                                   # "auto" and other forms: left to Ray
@@ -614,11 +625,13 @@ def _check_reachable(address: str, timeout: float = 5.0):
                             f"start the head with `ray start --head` and pass its address") from None
 
 def start_ray(address: str | None = None, workers: int | None = None, object_store_memory: int | None = None):
-    "A local Ray with `workers` CPUs (default: the machine's), or the cluster at `address`; RayStartError if it does not start."
+    """A local Ray with `workers` CPUs (default: the machine's), or
+    the cluster at `address`; RayStartError if it does not start."""
     if address: _check_reachable(address)
     try:
         import logging
-        logging.getLogger("ray.widgets.util").setLevel(logging.WARNING)   # "missing ipywidgets", logged as Ray is imported
+        # "missing ipywidgets", logged as Ray is imported
+        logging.getLogger("ray.widgets.util").setLevel(logging.WARNING)
         with warnings.catch_warnings():     # tqdm.auto's notice, in a notebook without ipywidgets, when Ray imports it
             warnings.simplefilter("ignore")
             import ray
@@ -630,8 +643,9 @@ def start_ray(address: str | None = None, workers: int | None = None, object_sto
     except Exception as e:
         where = f"joining the cluster at {address!r}" if address else "a local Ray"
         first = (str(e).strip().splitlines() or [""])[0][:300]
-        raise RayStartError(f"Ray did not start ({where}): {type(e).__name__}: {first}. A local Ray needs free ports and "
-                            f"memory for its object store; on a cluster, check `--address` (host:port of a running head)") from None
+        raise RayStartError(f"Ray did not start ({where}): {type(e).__name__}: {first}. "
+                            f"A local Ray needs free ports and memory for its object store; "
+                            f"on a cluster, check `--address` (host:port of a running head)") from None
 
 def _submit_all(ray, todo, workers, progress):
     "Run `todo` with at most `workers` in flight; results in completion order."
@@ -660,7 +674,8 @@ def _submit_all(ray, todo, workers, progress):
 #| export
 def run_sweep(jobs, workers: int | None = None, address: str | None = None, progress: bool = True,
               history=None) -> dict:
-    "Plan `jobs`, refuse conflicting folders, run the unfinished ones on Ray; {'skipped', 'finished', 'partial', 'failed'} lists."
+    """Plan `jobs`, refuse conflicting folders, run the unfinished
+    ones on Ray; {'skipped', 'finished', 'partial', 'failed'} lists."""
     if workers is not None and not (isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1):
         raise ValueError(f"`workers` must be a positive integer, got {workers!r}")
     plan = plan_sweep(jobs, history)
@@ -682,7 +697,8 @@ def run_sweep(jobs, workers: int | None = None, address: str | None = None, prog
     return out
 
 def sweep_spec(path, root=None, base=None, dry_run=False, workers=None, address=None, progress=True, history=None):
-    "`ksrl sweep SPEC`: expand and check the spec, then print the plan (`dry_run`) or run it. Returns the plan or the results."
+    """`ksrl sweep SPEC`: expand and check the spec, then print the
+    plan (`dry_run`) or run it. Returns the plan or the results."""
     spec, jobs = load_spec(path, root, base)
     root_dir = Path(base or Path.cwd()) / (root or spec["root"])
     if dry_run:
@@ -926,7 +942,8 @@ def max_so_far(returns) -> np.ndarray:
     return np.maximum.accumulate(np.asarray(returns, dtype=float), axis=1)
 
 def run_scores(dirs, threshold: float) -> dict:
-    "Per run: `mean_return` over the planned episodes, `first_at` the threshold (K + 1 for a run that never reaches it), `final` return."
+    """Per run: `mean_return` over the planned episodes, `first_at` the
+    threshold (K + 1 for a run that never reaches it), `final` return."""
     from ksrl.runs import mean_return, first_at
     rows = [read_metrics(d) for d in dirs]
     never = lambda r, v: float(len(r)) if math.isnan(v) else v
@@ -936,7 +953,8 @@ def run_scores(dirs, threshold: float) -> dict:
 CURVES = {"return": "return of episode k", "max_so_far": "best return up to episode k (PETS' max so far)"}
 
 def curve(returns, kind: str = "return", reps: int = 1000, seed: int = 0) -> dict:
-    "IQM and its 95% interval at every episode of `returns` (runs, episodes), as the per-episode or max-so-far curve, labelled."
+    """IQM and its 95% interval at every episode of `returns` (runs,
+    episodes), as the per-episode or max-so-far curve, labelled."""
     if kind not in CURVES: raise ValueError(f"`kind` must be one of {tuple(CURVES)}, got {kind!r}")
     R = np.asarray(returns, dtype=float)
     R = max_so_far(R) if kind == "max_so_far" else R
@@ -963,7 +981,8 @@ with pytest.raises(ValueError, match="`kind`"): curve(R, "best")
 SCORES = ("mean_return", "final", "first_at")
 
 def compare(groups: dict, threshold: float, reps: int = 2000, seed: int = 0) -> dict:
-    "{score: {group: interval estimates}} for `SCORES`, and `improvement` {other: P(first group > other)} on the mean return."
+    """{score: {group: interval estimates}} for `SCORES`, and
+    `improvement` {other: P(first group > other)} on the mean return."""
     scores = {g: run_scores(d, threshold) for g, d in groups.items()}
     out = {s: interval_estimates({g: v[s] for g, v in scores.items()}, reps, seed) for s in SCORES}
     first, *others = list(groups)
@@ -1001,7 +1020,8 @@ for k, e in res["mean_return"].items(): assert e["iqm_lo"] <= e["iqm"] <= e["iqm
 # %%
 #| export
 def plot_curves(groups: dict, path=None, kinds=("return", "max_so_far"), reps: int = 1000, title: str = ""):
-    "Per-episode and max-so-far return curves (IQM and 95% band) of each group of run folders; saved to `path` if given."
+    """Per-episode and max-so-far return curves (IQM and 95%
+    band) of each group of run folders; saved to `path` if given."""
     import matplotlib
     if "ipykernel" not in sys.modules: matplotlib.use("Agg")
     import matplotlib.pyplot as plt
