@@ -134,8 +134,9 @@ def check_sizes(config, act_dim: int = 1, max_horizon: int | None = None, prefix
         raise ValueError(f"`{prefix}iterations` must be <= {MAX_ITERATIONS} (MAX_ITERATIONS), got {config.iterations}")
     n = config.popsize * config.horizon * act_dim
     if n > MAX_SAMPLE_ELEMENTS:
-        raise ValueError(f"`{prefix}popsize` * `{prefix}horizon` * act_dim = {config.popsize} * {config.horizon} * {act_dim} "
-                         f"= {n:,} must be <= {MAX_SAMPLE_ELEMENTS:,} (MAX_SAMPLE_ELEMENTS): one tensor of samples")
+        raise ValueError(f"`{prefix}popsize` * `{prefix}horizon` * act_dim = "
+                         f"{config.popsize} * {config.horizon} * {act_dim} = {n:,} "
+                         f"must be <= {MAX_SAMPLE_ELEMENTS:,} (MAX_SAMPLE_ELEMENTS): one tensor of samples")
 
 @dataclass(frozen=True)
 class CEMConfig:
@@ -144,7 +145,8 @@ class CEMConfig:
     elites: int = 50               # best sequences the mean and variance are refitted to
     horizon: int = 30              # planning horizon T (steps)
     iterations: int = 5            # at most this many CEM iterations per planning step
-    smoothing: float = 0.1         # mean <- smoothing*old + (1-smoothing)*elite mean; same for the variance (PETS' alpha)
+    smoothing: float = 0.1         # mean <- smoothing*old + (1-smoothing)*elite mean;
+                                   # same for the variance (PETS' alpha)
     init_std: float | None = None  # initial std per action dim; None -> (high - low) / 4
     min_var: float = 1e-3          # stop when max var < min_var * ((high-low)/4)^2 (checked after each iteration)
     sampler: str = "pets"          # "pets": 2-std truncation, variance constrained by the bounds; "truncnorm": exact
@@ -153,10 +155,12 @@ class CEMConfig:
         for f in ("popsize", "elites", "horizon", "iterations"):
             v = getattr(self, f)
             if not _is_int(v) or v < 1: raise ValueError(f"`{f}` must be a positive integer, got {v!r}")
-        if self.elites > self.popsize: raise ValueError(f"`elites` must be <= `popsize` ({self.popsize}), got {self.elites}")
+        if self.elites > self.popsize:
+            raise ValueError(f"`elites` must be <= `popsize` ({self.popsize}), got {self.elites}")
         if not _is_real(self.smoothing) or not 0 <= self.smoothing < 1:
             raise ValueError(f"`smoothing` must be a number in [0, 1), got {self.smoothing!r}")
-        if self.init_std is not None and not (_is_real(self.init_std) and math.isfinite(self.init_std) and self.init_std > 0):
+        if self.init_std is not None and not (_is_real(self.init_std) and math.isfinite(self.init_std)
+                                              and self.init_std > 0):
             raise ValueError(f"`init_std` must be None or a finite number > 0, got {self.init_std!r}")
         if not _is_real(self.min_var) or not (math.isfinite(self.min_var) and self.min_var >= 0):
             raise ValueError(f"`min_var` must be a finite number >= 0, got {self.min_var!r}")
@@ -203,11 +207,13 @@ def _inward(x: np.ndarray, dtype, device, up: bool) -> torch.Tensor:
     return t.to(device)
 
 def _check_returns(r, n: int, device) -> torch.Tensor:
-    "The objective's `n` returns as a real tensor in their own precision, NaN and -inf as -inf (ranked last); errors say what is wrong."
+    """The objective's `n` returns as a real tensor in their own precision,
+    NaN and -inf as -inf (ranked last); errors say what is wrong."""
     if r is None: raise TypeError(f"`objective` must return {n} returns (a tensor or array), got None")
     if not isinstance(r, torch.Tensor):
         a = np.asarray(r)  # numpy keeps float64 (torch.as_tensor of a list would make float32)
-        if a.dtype.kind not in "biufc": raise TypeError(f"`objective` must return {n} numbers, got {type(r).__name__} of {a.dtype}")
+        if a.dtype.kind not in "biufc":
+            raise TypeError(f"`objective` must return {n} numbers, got {type(r).__name__} of {a.dtype}")
         r = torch.from_numpy(a)
     if r.shape != (n,):
         raise ValueError(f"`objective` must return one return per sequence, shape ({n},), got shape {tuple(r.shape)}")
@@ -220,14 +226,16 @@ def _check_returns(r, n: int, device) -> torch.Tensor:
                          "a return must be finite (NaN or -inf rank last)")
     r = torch.where(torch.isnan(r), -math.inf, r)  # a NaN return ranks last
     if not torch.isfinite(r).any():
-        raise ValueError(f"`objective` returned no finite return: all {n} are NaN or -inf, so no sequence can be ranked")
+        raise ValueError(f"`objective` returned no finite return: all {n} are NaN or -inf, "
+                         "so no sequence can be ranked")
     return r
 
 def _bound(name: str, v, act_dim: int) -> np.ndarray:
     "`v` (a number or `act_dim` numbers) as a float64 array of shape (act_dim,); errors name the argument."
     if isinstance(v, torch.Tensor): v = v.detach().cpu()
     try: a = np.asarray(v, dtype=np.float64)
-    except (TypeError, ValueError): raise TypeError(f"`{name}` must be a number or {act_dim} numbers, got {v!r}") from None
+    except (TypeError, ValueError):
+        raise TypeError(f"`{name}` must be a number or {act_dim} numbers, got {v!r}") from None
     if a.ndim > 1 or (a.ndim == 1 and a.shape != (act_dim,)):
         raise ValueError(f"`{name}` must be a number or have shape ({act_dim},), got shape {a.shape}")
     if not np.isfinite(a).all(): raise ValueError(f"`{name}` must be finite, got {a.tolist()}")
@@ -237,16 +245,21 @@ def _bound(name: str, v, act_dim: int) -> np.ndarray:
 # %%
 #| export
 class _BoxPlanner:
-    "What every planner here shares: its config, the box [low, high] rounded inwards, the initial std, the warm-start mean."
+    """What every planner here shares: its config, the box [low, high]
+    rounded inwards, the initial std, the warm-start mean."""
     config_class = None
     def __init__(self, config, act_dim: int, low, high, device="cpu", dtype=torch.float32):
         name = self.config_class.__name__
-        if not isinstance(config, self.config_class): raise TypeError(f"`config` must be a {name}, got {type(config).__name__}")
-        if not _is_int(act_dim) or act_dim < 1: raise ValueError(f"`act_dim` must be a positive integer, got {act_dim!r}")
-        if dtype not in (torch.float32, torch.float64): raise ValueError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")
+        if not isinstance(config, self.config_class):
+            raise TypeError(f"`config` must be a {name}, got {type(config).__name__}")
+        if not _is_int(act_dim) or act_dim < 1:
+            raise ValueError(f"`act_dim` must be a positive integer, got {act_dim!r}")
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")
         check_sizes(config, act_dim)
         lo, hi = _bound("low", low, act_dim), _bound("high", high, act_dim)
-        if not (lo < hi).all(): raise ValueError(f"`low` must be < `high` in every dimension, got low={lo.tolist()}, high={hi.tolist()}")
+        if not (lo < hi).all():
+            raise ValueError(f"`low` must be < `high` in every dimension, got low={lo.tolist()}, high={hi.tolist()}")
         self.config, self.act_dim, self.device, self.dtype = config, act_dim, torch.device(device), dtype
         self.low, self.high = _inward(lo, dtype, self.device, up=True), _inward(hi, dtype, self.device, up=False)
         self.mid = ((self.low.double() + self.high.double()) / 2).to(dtype)
@@ -305,7 +318,8 @@ class CEMPlanner(_BoxPlanner):
         return _check_returns(r, self.config.popsize, self.device)
 
     def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
-        "First action (act_dim,) of the final CEM mean for `objective` (actions -> returns, higher is better); then warm-start shift."
+        """First action (act_dim,) of the final CEM mean for `objective`
+        (actions -> returns, higher is better); then warm-start shift."""
         self._check_plan_args(objective, generator)
         c = self.config
         with torch.inference_mode():
@@ -330,7 +344,8 @@ class CEMPlanner(_BoxPlanner):
 
     def load_state_dict(self, d: dict):
         "Restore the warm-start mean saved by `state_dict` (checked: shape, finite, inside the bounds)."
-        if not isinstance(d, dict) or "mean" not in d: raise ValueError("`d` must be a dict with key 'mean', as state_dict() returns")
+        if not isinstance(d, dict) or "mean" not in d:
+            raise ValueError("`d` must be a dict with key 'mean', as state_dict() returns")
         self.mean = self._load_mean(d)
 
 
@@ -358,17 +373,20 @@ def rollout_return(step: Callable, reward: Callable, s0, actions, batched_reward
     P, T, _ = actions.shape
     s = torch.as_tensor(s0, device=actions.device, dtype=actions.dtype)
     if s.ndim == 1: s = s.expand(P, -1)
-    elif s.ndim != 2 or s.shape[0] != P: raise ValueError(f"`s0` must have shape (d_s,) or ({P}, d_s), got {tuple(s.shape)}")
+    elif s.ndim != 2 or s.shape[0] != P:
+        raise ValueError(f"`s0` must have shape (d_s,) or ({P}, d_s), got {tuple(s.shape)}")
     states, total = [s], actions.new_zeros(P)
     for t in range(T):
         a = actions[:, t]
         s2 = step(s, a)
-        if s2.shape != s.shape: raise ValueError(f"`step` must return next states of shape {tuple(s.shape)}, got {tuple(s2.shape)}")
+        if s2.shape != s.shape:
+            raise ValueError(f"`step` must return next states of shape {tuple(s.shape)}, got {tuple(s2.shape)}")
         if not batched_reward:
             r = reward(s, a, s2)  # scored on the predicted next state s2
             if r.shape != (P,): raise ValueError(f"`reward` must return shape ({P},), got {tuple(r.shape)}")
             total = total + r
-        states.append(s2); s = s2
+        states.append(s2)
+        s = s2
     if not batched_reward: return total
     S = torch.stack(states, 1)  # (P, T + 1, d_s): s_0 .. s_T
     r = reward(S[:, :-1], actions, S[:, 1:])
@@ -925,7 +943,8 @@ assert torch.tensor(1e8 - 0.25, dtype=torch.float32) == torch.tensor(1e8, dtype=
 # %%
 #| export
 def colored_noise(beta: float, n: int, horizon: int, act_dim: int, generator: torch.Generator) -> torch.Tensor:
-    "n sequences (n, horizon, act_dim) of Gaussian noise, power spectrum ~ 1/f^beta along time, unit variance (float64)."
+    """n sequences (n, horizon, act_dim) of Gaussian noise, power
+    spectrum ~ 1/f^beta along time, unit variance (float64)."""
     T, F = horizon, horizon // 2 + 1
     k = torch.arange(F, dtype=torch.float64).clamp_(min=1)      # the constant term weighted as the lowest frequency
     s = k ** (-beta / 2)
@@ -992,10 +1011,12 @@ class ICEMConfig:
         for f in ("popsize", "elites", "horizon", "iterations"):
             v = getattr(self, f)
             if not _is_int(v) or v < 1: raise ValueError(f"`{f}` must be a positive integer, got {v!r}")
-        if self.elites > self.popsize: raise ValueError(f"`elites` must be <= `popsize` ({self.popsize}), got {self.elites}")
+        if self.elites > self.popsize:
+            raise ValueError(f"`elites` must be <= `popsize` ({self.popsize}), got {self.elites}")
         if not _is_real(self.smoothing) or not 0 <= self.smoothing < 1:
             raise ValueError(f"`smoothing` must be a number in [0, 1), got {self.smoothing!r}")
-        if self.init_std is not None and not (_is_real(self.init_std) and math.isfinite(self.init_std) and self.init_std > 0):
+        if self.init_std is not None and not (_is_real(self.init_std) and math.isfinite(self.init_std)
+                                              and self.init_std > 0):
             raise ValueError(f"`init_std` must be None or a finite number > 0, got {self.init_std!r}")
         if not _is_real(self.noise_beta) or not (math.isfinite(self.noise_beta) and self.noise_beta >= 0):
             raise ValueError(f"`noise_beta` must be a finite number >= 0, got {self.noise_beta!r}")
@@ -1052,7 +1073,8 @@ with pytest.raises(TypeError, match="must be a CEMConfig or an ICEMConfig"): eva
 # %%
 #| export
 class ICEMPlanner(_BoxPlanner):
-    "iCEM model-predictive control in the box [low, high]: coloured noise, elites kept and shifted, a shrinking population."
+    """iCEM model-predictive control in the box [low, high]:
+    coloured noise, elites kept and shifted, a shrinking population."""
     config_class = ICEMConfig
     def reset(self):
         "Forget the warm start: the mean is the middle of the box, and no elites are carried."
@@ -1064,7 +1086,8 @@ class ICEMPlanner(_BoxPlanner):
         return torch.cat([x[..., 1:, :], self.mid.expand(*x.shape[:-2], 1, self.act_dim)], -2)
 
     def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
-        "First action (act_dim,) of the best elite (or of the mean) for `objective` (actions -> returns); then warm-start shift."
+        """First action (act_dim,) of the best elite (or of the mean)
+        for `objective` (actions -> returns); then warm-start shift."""
         self._check_plan_args(objective, generator)
         c, evaluations = self.config, 0
         with torch.inference_mode():
@@ -1121,7 +1144,8 @@ def make_planner(name: str, config, act_dim: int, low, high, device="cpu", dtype
     config_class, planner_class = PLANNERS[name]
     if isinstance(config, dict): config = config_class(**config)
     if not isinstance(config, config_class):
-        raise TypeError(f"planner {name!r} needs a {config_class.__name__} (or a dict of its fields), got {type(config).__name__}")
+        raise TypeError(f"planner {name!r} needs a {config_class.__name__} (or a dict of its fields), "
+                        f"got {type(config).__name__}")
     return planner_class(config, act_dim, low, high, device=device, dtype=dtype)
 
 
@@ -1351,7 +1375,9 @@ def _bench_mlp(d_in: int, d_out: int, hidden: int, layers: int, seed: int = 0) -
     "A plain MLP: `layers` hidden layers of `hidden` SiLU units."
     torch.manual_seed(seed)
     mods, d = [], d_in
-    for _ in range(layers): mods += [torch.nn.Linear(d, hidden), torch.nn.SiLU()]; d = hidden
+    for _ in range(layers):
+        mods += [torch.nn.Linear(d, hidden), torch.nn.SiLU()]
+        d = hidden
     return torch.nn.Sequential(*mods, torch.nn.Linear(d, d_out)).eval()
 
 def _time_env(name: str, steps: int, hidden: int, layers: int | None) -> dict:
@@ -1367,11 +1393,17 @@ def _time_env(name: str, steps: int, hidden: int, layers: int | None) -> dict:
     def bare():
         with torch.inference_mode():
             for _ in range(cfg.iterations * cfg.horizon): net(x)
-    pl.plan(objective, g); bare()  # warm-up
+    # warm-up
+    pl.plan(objective, g)
+    bare()
     plan_s, bare_s = [], []
     for _ in range(steps):  # alternate, so that a change of load hits both alike
-        t0 = time.perf_counter(); pl.plan(objective, g); plan_s.append(time.perf_counter() - t0)
-        t0 = time.perf_counter(); bare(); bare_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        pl.plan(objective, g)
+        plan_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        bare()
+        bare_s.append(time.perf_counter() - t0)
     p, b = statistics.median(plan_s), statistics.median(bare_s)
     return dict(env=name, popsize=cfg.popsize, horizon=cfg.horizon, iterations=pl.last_info["iterations"],
                 hidden=hidden, layers=layers, plan_ms=1e3 * p, bare_ms=1e3 * b, ratio=p / b)
@@ -1396,8 +1428,11 @@ def bench_planning(env="cartpole", steps: int = 20, threads=(1, 2), busy: bool =
                 rows += [dict(_time_env(n, steps, hidden, layers), threads=th, load=load) for n in names]
         finally:
             torch.set_num_threads(old)
-            if proc is not None: proc.kill(); proc.wait()
-    print(f"{'env':9} {'load':5} {'threads':>7} {'popsize x T x it':>17} {'plan (ms)':>10} {'bare (ms)':>10} {'ratio':>6}  (target <= 1.5)")
+            if proc is not None:
+                proc.kill()
+                proc.wait()
+    print(f"{'env':9} {'load':5} {'threads':>7} {'popsize x T x it':>17} "
+          f"{'plan (ms)':>10} {'bare (ms)':>10} {'ratio':>6}  (target <= 1.5)")
     for r in rows:
         print(f"{r['env']:9} {r['load']:5} {r['threads']:7} {r['popsize']:>8} x {r['horizon']} x {r['iterations']} "
               f"{r['plan_ms']:10.1f} {r['bare_ms']:10.1f} {r['ratio']:6.2f}")
@@ -1440,7 +1475,8 @@ def _median_time(f, repeats: int, number: int) -> float:
 
 def bench_forward(popsize: int = 500, d_in: int = 5, d_out: int = 4, hidden: int = 200, layers: int = 2,
                   repeats: int = 7, number: int = 20, square: int = 1024) -> dict:
-    "GFLOP/s of an MLP forward pass on popsize rows, of its bare matrix products, and of a square product; ratios printed."
+    """GFLOP/s of an MLP forward pass on popsize rows, of its bare
+    matrix products, and of a square product; ratios printed."""
     for name, v in dict(popsize=popsize, d_in=d_in, d_out=d_out, hidden=hidden, layers=layers, repeats=repeats,
                         number=number, square=square).items():
         if not _is_int(v) or v < 1: raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
@@ -1458,10 +1494,12 @@ def bench_forward(popsize: int = 500, d_in: int = 5, d_out: int = 4, hidden: int
         t_net = _median_time(lambda: net(x), repeats, number)
         t_mm = _median_time(bare, repeats, number)
         t_big = _median_time(lambda: torch.mm(big, big, out=big_out), repeats, max(1, number // 10))
-    res = dict(popsize=popsize, d_in=d_in, layers=layers, threads=torch.get_num_threads(), net_gflops=flops / t_net / 1e9,
-               bare_gflops=flops / t_mm / 1e9, square_gflops=2 * square ** 3 / t_big / 1e9, net_us=1e6 * t_net, bare_us=1e6 * t_mm)
+    res = dict(popsize=popsize, d_in=d_in, layers=layers, threads=torch.get_num_threads(),
+               net_gflops=flops / t_net / 1e9, bare_gflops=flops / t_mm / 1e9,
+               square_gflops=2 * square ** 3 / t_big / 1e9, net_us=1e6 * t_net, bare_us=1e6 * t_mm)
     res.update(net_over_bare=t_net / t_mm, square_over_bare=res["square_gflops"] / res["bare_gflops"])
-    print(f"popsize {popsize} x {d_in} -> {layers} x {hidden} -> {d_out}, {res['threads']} thread(s): forward {res['net_us']:.0f} µs "
+    print(f"popsize {popsize} x {d_in} -> {layers} x {hidden} -> {d_out}, {res['threads']} thread(s): "
+          f"forward {res['net_us']:.0f} µs "
           f"({res['net_gflops']:.1f} GFLOP/s), bare products {res['bare_us']:.0f} µs ({res['bare_gflops']:.1f}), "
           f"{square}^3 product {res['square_gflops']:.1f} GFLOP/s; forward / bare {res['net_over_bare']:.2f}, "
           f"square rate / bare rate {res['square_over_bare']:.2f}")
