@@ -495,7 +495,7 @@ def _iqm_text(x, reps):
 
 def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
     """Per reward mode and algorithm (KSRL and its all-data variant against MPC-PSRL): final and mean return (IQM [95%]),
-    final dictionary size as a share of MPC-PSRL's, total wall-clock (light schedule; public schedule from its pairs),
+    final dictionary size as a share of MPC-PSRL's, total wall-clock (light schedule; the public schedule's pairs, oracle),
     final `post_var` and `ksd_dense` over MPC-PSRL's (median over paired seeds), P(improvement) over MPC-PSRL."""
     from ksrl.experiments import improvement_probability
     out = []
@@ -514,6 +514,7 @@ def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
             row = dict(task=task, reward=reward, algo=name, seeds=len(dirs), final=_iqm_text(fin, reps), mean=_iqm_text(mean, reps),
                        mean_value=float(np.mean(mean)), size_share=ratio("dictionary_size"),
                        wall_min=float(np.mean([sum(r["wall_s"] for r in x) for x in runs.values()])) / 60,
+                       public_wall_min=pub_wall[name] / 60 if reward == "oracle" and name in pub_wall else math.nan,
                        public_wall_share=(pub_wall["ksrl"] / pub_wall["mpc-psrl"]) if name == "ksrl" and reward == "oracle"
                        and len(pub_wall) == 2 else math.nan,
                        public_return=(pub_ret.get("ksrl"), pub_ret.get("mpc-psrl")) if name == "ksrl" and reward == "oracle" else None,
@@ -528,14 +529,14 @@ def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
 def format_claims_rows(rows) -> str:
     "The claims table as markdown."
     head = ("| task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | "
-            "wall-clock (light), min | wall-clock (public) / MPC-PSRL's | post_var / MPC-PSRL's | P(better than MPC-PSRL) |")
+            "wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     f = lambda v, fmt: "—" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
     for r in rows:
         p = r["p_improve"]
         ptxt = "—" if p is None else f"{p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]"
         lines.append(f"| {r['task']} | {r['reward']} | {HEADLINE[r['algo']]} | {r['seeds']} | {r['final']} | {r['mean']} | "
-                     f"{f(r['size_share'], '.0%')} | {f(r['wall_min'], '.1f')} | {f(r['public_wall_share'], '.0%')} | "
+                     f"{f(r['size_share'], '.0%')} | {f(r['wall_min'], '.1f')} / {f(r['public_wall_min'], '.1f')} | "
                      f"{f(r['post_var_ratio'], '.2f')} | {ptxt} |")
     return "\n".join(lines)
 

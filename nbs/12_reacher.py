@@ -43,33 +43,6 @@ spec_text = SPEC.read_text()
 print("\n".join(l for l in spec_text.splitlines()[:8] if l.startswith("#")))
 
 # %% [markdown]
-# ## The code path, on a tiny fresh sweep
-#
-# Every figure and table below is drawn by the same functions from a fresh sweep of this spec at tiny budgets (two seeds
-# per block, two planned episodes of 12 steps, tiny networks and planners), run here without Ray. This is what the test
-# run executes; the committed figures further down are drawn from the full runs.
-
-# %%
-with tempfile.TemporaryDirectory() as tmp:
-    res = tiny_claims_sweep(SPEC, tmp)
-    failed = [(r["folder"], r["error"]) for r in res if r["status"] != "finished"]
-    assert not failed, failed
-    rows = claims_rows(tmp, TASK, reps=200)
-    assert {(r["reward"], r["algo"]) for r in rows} == {(w, a) for w in ("oracle", "learned") for a in HEADLINE}
-    mpc = [r for r in rows if r["algo"] == "mpc-psrl"]
-    assert all(r["size_share"] == 1 and r["post_var_ratio"] == 1 for r in mpc)       # MPC-PSRL against itself
-    assert all(0 < r["size_share"] <= 1 for r in rows)                                 # no dictionary beyond the data
-    v = verdicts(rows)
-    assert set(v) == set("abc") and all(x[0] in ("holds", "partly", "does not hold", "not measured") for x in v.values())
-    fig = plot_task(tmp, TASK, reps=100)
-    assert len(fig.axes) >= 6 and all(ax.get_title() for ax in fig.axes[:6])
-    plt.close(fig)
-    fig = plot_which_points(tmp, TASK)
-    assert len(fig.axes[0].get_legend().get_texts()) == 9                             # 7 rules, KSRL, MPC-PSRL
-    plt.close(fig)
-print(f"tiny sweep: {len(res)} runs, every figure and table drawn")
-
-# %% [markdown]
 # ## Where the grid stands
 #
 # The state of every job of the spec in the committed results (finished / partial / new), and the estimated single-core
@@ -158,6 +131,33 @@ else: print("no finished which-points runs committed yet")
 # %%
 for c, (verdict, why) in verdicts(rows).items():
     print(f"({c}) {verdict}: {why}")
+
+# %% [markdown]
+# ## Appendix: the code path, on a tiny fresh sweep
+#
+# Every figure and table below is drawn by the same functions from a fresh sweep of this spec at tiny budgets (two seeds
+# per block, two planned episodes of 12 steps, tiny networks and planners), run here without Ray. This is what the test
+# run executes; the figures above are drawn from the full runs.
+
+# %%
+with tempfile.TemporaryDirectory() as tmp:
+    res = tiny_claims_sweep(SPEC, tmp)
+    failed = [(r["folder"], r["error"]) for r in res if r["status"] != "finished"]
+    assert not failed, failed
+    rows = claims_rows(tmp, TASK, reps=200)
+    assert {(r["reward"], r["algo"]) for r in rows} == {(w, a) for w in ("oracle", "learned") for a in HEADLINE}
+    mpc = [r for r in rows if r["algo"] == "mpc-psrl"]
+    assert all(r["size_share"] == 1 and r["post_var_ratio"] == 1 for r in mpc)       # MPC-PSRL against itself
+    assert all(0 < r["size_share"] <= 1 for r in rows)                                 # no dictionary beyond the data
+    v = verdicts(rows)
+    assert set(v) == set("abc") and all(x[0] in ("holds", "partly", "does not hold", "not measured") for x in v.values())
+    fig = plot_task(tmp, TASK, reps=100)
+    assert len(fig.axes) >= 6 and all(ax.get_title() for ax in fig.axes[:6])
+    plt.close(fig)
+    fig = plot_which_points(tmp, TASK)
+    assert len(fig.axes[0].get_legend().get_texts()) == 9                             # 7 rules, KSRL, MPC-PSRL
+    plt.close(fig)
+print(f"tiny sweep: {len(res)} runs, every figure and table drawn")
 
 # %% [markdown]
 # ## Appendix: the tuning runs
