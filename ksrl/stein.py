@@ -37,7 +37,8 @@ def _check_positive(name, value):
 def _check_squarable(name, value):
     "A positive number whose square is a positive finite float (the kernels use c² and ℓ²)."
     _check_positive(name, value)
-    if not 0 < float(value) * float(value) < math.inf: raise ValueError(f"`{name}` = {value!r} overflows or underflows when squared; rescale the data instead")
+    if not 0 < float(value) * float(value) < math.inf:
+        raise ValueError(f"`{name}` = {value!r} overflows or underflows when squared; rescale the data instead")
 
 def _check_lengthscale(value):
     if value == "median": return
@@ -71,11 +72,13 @@ class IMQ(RadialKernel):
     beta: float = -0.5
     lengthscale: float | str = 1.0
     def __post_init__(self):
-        _check_squarable("c", self.c); _check_lengthscale(self.lengthscale)
+        _check_squarable("c", self.c)
+        _check_lengthscale(self.lengthscale)
         if not _is_real(self.beta) or not -math.inf < self.beta < 0:
             raise ValueError(f"`beta` must be a negative number (-1 < beta < 0 recommended), got {self.beta!r}")
         if not math.isfinite(4 * float(self.beta) * (float(self.beta) - 1) * float(self.c) * float(self.c)):
-            raise ValueError(f"`beta` = {self.beta!r} with `c` = {self.c!r} makes the Stein kernel's constants overflow")
+            raise ValueError(f"`beta` = {self.beta!r} with `c` = {self.c!r} "
+                             "makes the Stein kernel's constants overflow")
     def profile(self, tau):
         omega = tau + self.c ** 2                          # k = omega^beta
         phi1 = self.beta * omega ** (self.beta - 1)
@@ -92,8 +95,10 @@ class RBF(RadialKernel):
 
 # %% ../nbs/00_stein.ipynb #44c1bf05
 def median_heuristic(x, max_points: int = 1000) -> float:
-    "Median pairwise Euclidean distance of the rows of `x` (on at most `max_points` evenly spaced rows); a float, constant for autograd."
-    x = torch.as_tensor(x, dtype=torch.float64) if not torch.is_tensor(x) else x.detach().to(torch.float64)   # a constant for autograd
+    """Median pairwise Euclidean distance of the rows of `x` (on at most `max_points` evenly spaced rows);
+    a float, constant for autograd."""
+    # a constant for autograd
+    x = torch.as_tensor(x, dtype=torch.float64) if not torch.is_tensor(x) else x.detach().to(torch.float64)
     if x.ndim != 2 or len(x) < 2: raise ValueError(f"`x` must be 2-D with at least 2 rows, got shape {tuple(x.shape)}")
     if len(x) > max_points: x = x[torch.linspace(0, len(x) - 1, max_points).long()]
     med = float(np.median(torch.pdist(x).cpu().numpy()))
@@ -119,14 +124,19 @@ def _check_dtype(dtype):
 def _check_device(device):
     if device is None: return None
     try: dev = torch.device(device)
-    except (RuntimeError, TypeError): raise ValueError(f"`device` must be a torch device such as 'cpu' or 'cuda', got {device!r}") from None
-    if dev.type == "cuda" and not torch.cuda.is_available(): raise ValueError(f"`device` {device!r} is not available: no CUDA device on this machine")
-    if dev.type == "mps" and not torch.backends.mps.is_available(): raise ValueError(f"`device` {device!r} is not available on this machine")
+    except (RuntimeError, TypeError):
+        raise ValueError(f"`device` must be a torch device such as 'cpu' or 'cuda', got {device!r}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"`device` {device!r} is not available: no CUDA device on this machine")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"`device` {device!r} is not available on this machine")
     return dev
 
 def as_points(name: str, a, dtype=None, device=None) -> torch.Tensor:
-    "`a` (numpy array or torch tensor) as a 2-D finite torch tensor; a clear error naming `name` otherwise. numpy longdouble is computed in float64."
-    _check_dtype(dtype); device = _check_device(device)
+    """`a` (numpy array or torch tensor) as a 2-D finite torch tensor; a clear
+    error naming `name` otherwise. numpy longdouble is computed in float64."""
+    _check_dtype(dtype)
+    device = _check_device(device)
     if isinstance(a, np.ndarray):
         if a.dtype.kind not in "fiu": raise TypeError(f"`{name}` must hold real numbers, got numpy dtype {a.dtype}")
         if a.dtype == np.longdouble and np.longdouble != np.float64: a = a.astype(np.float64)
@@ -137,21 +147,26 @@ def as_points(name: str, a, dtype=None, device=None) -> torch.Tensor:
     else: raise TypeError(f"`{name}` must be a numpy array or torch tensor, got {type(a).__name__}")
     if t.is_complex() or t.dtype == torch.bool: raise TypeError(f"`{name}` must hold real numbers, got dtype {t.dtype}")
     if t.ndim != 2: raise ValueError(f"`{name}` must be 2-D (n points, d dims), got shape {tuple(t.shape)}")
-    if t.shape[0] == 0 or t.shape[1] == 0: raise ValueError(f"`{name}` must have n >= 1 points and d >= 1 dims, got shape {tuple(t.shape)}")
-    t = t.to(device=device if device is not None else t.device, dtype=dtype or (t.dtype if t.is_floating_point() else torch.float64))
+    if t.shape[0] == 0 or t.shape[1] == 0:
+        raise ValueError(f"`{name}` must have n >= 1 points and d >= 1 dims, got shape {tuple(t.shape)}")
+    t = t.to(device=device if device is not None else t.device,
+             dtype=dtype or (t.dtype if t.is_floating_point() else torch.float64))
     # a finite sum means no NaN and no inf (either would make the sum non-finite): one cheap pass; else the exact check
-    if not math.isfinite(t.detach().sum().item()) and not torch.isfinite(t).all(): raise ValueError(f"`{name}` contains NaN or inf")
+    if not math.isfinite(t.detach().sum().item()) and not torch.isfinite(t).all():
+        raise ValueError(f"`{name}` contains NaN or inf")
     return t
 
 def as_points_and_scores(x, score, dtype=torch.float64, device=None):
     "Validated (x, score) pair of the same shape, as torch tensors of `dtype` on `device`."
     xt = as_points("x", x, dtype, device)
     st = as_points("score", score, dtype, xt.device)
-    if st.shape != xt.shape: raise ValueError(f"`score` must have the shape of `x` {tuple(xt.shape)}, got {tuple(st.shape)}")
+    if st.shape != xt.shape:
+        raise ValueError(f"`score` must have the shape of `x` {tuple(xt.shape)}, got {tuple(st.shape)}")
     return xt, st
 
 def check_kernel(kernel):
-    if not isinstance(kernel, RadialKernel): raise TypeError(f"`kernel` must be an IMQ or RBF kernel, got {type(kernel).__name__}")
+    if not isinstance(kernel, RadialKernel):
+        raise TypeError(f"`kernel` must be an IMQ or RBF kernel, got {type(kernel).__name__}")
 
 def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=torch.float64, device=None):
     "Validated, optionally standardised (x, score) tensors and the kernel with its lengthscale resolved."
@@ -162,7 +177,8 @@ def prepare(x, score, kernel: RadialKernel, standardize: bool = False, dtype=tor
 
 # %% ../nbs/00_stein.ipynb #dea0b791
 def _plain_block(kernel, x, s, y, sy):
-    "k0 between rows of (x, s) and rows of (y, sy), both already centred: three products and the boxed formula, out of place."
+    """k0 between rows of (x, s) and rows of (y, sy), both already
+    centred: three products and the boxed formula, out of place."""
     ell2 = kernel.lengthscale ** 2
     tau = ((x * x).sum(1)[:, None] + (y * y).sum(1)[None, :] - 2 * x @ y.T) / ell2
     su = x @ sy.T + s @ y.T - (sy * y).sum(1)[None, :] - (s * x).sum(1)[:, None]   # (s_j - s_i) . (x_i - y_j)
@@ -176,13 +192,16 @@ def thread_limit(n: int | None = None):
     "Run the body on `n` torch threads (default `THREADS`), restoring the previous count afterwards."
     n = THREADS if n is None else n
     old = torch.get_num_threads()
-    if n == old: yield; return
+    if n == old:
+        yield
+        return
     torch.set_num_threads(n)
     try: yield
     finally: torch.set_num_threads(old)
 
 def _not_finite(what="Stein kernel values"):
-    return ValueError(f"{what} overflowed (not finite): the points or scores are too large for this dtype at this lengthscale; "
+    return ValueError(f"{what} overflowed (not finite): "
+                      "the points or scores are too large for this dtype at this lengthscale; "
                       "rescale `x` and `score`, use standardize=True or a larger lengthscale")
 
 def _needs_grad(*ts): return torch.is_grad_enabled() and any(t.requires_grad for t in ts)
@@ -191,11 +210,13 @@ def _needs_grad(*ts): return torch.is_grad_enabled() and any(t.requires_grad for
 _FAST_KERNELS: tuple = ()
 
 def stein_row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
-    "Yield (start, block): k0 of rows start:start+len(block) of x against all of y (y = x by default), centred; `block` may be a reused buffer (or rows of `out`)."
+    """Yield (start, block): k0 of rows start:start+len(block) of x against all of y
+    (y = x by default), centred; `block` may be a reused buffer (or rows of `out`)."""
     for i, block, _ in _row_blocks(kernel, x, s, y, sy, block_bytes, out): yield i, block
 
 def _row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=None):
-    "As `stein_row_blocks`, yielding (start, block, float64 row sums of the block or None): the fused pass sums rows as it writes them."
+    """As `stein_row_blocks`, yielding (start, block, float64 row sums of the block or None):
+    the fused pass sums rows as it writes them."""
     y, sy = (x, s) if y is None else (y, sy)
     centre = x.detach().mean(0)
     xc, yc = x - centre, y - centre
@@ -224,8 +245,10 @@ def _row_blocks(kernel, x, s, y=None, sy=None, block_bytes: int = 2**22, out=Non
         yield i, _fast_block(kernel, L, R, i, j, B, T1[:j - i], T2[:j - i]), None
 
 def stein_kernel_matrix(x, score, kernel: RadialKernel = IMQ(), y=None, score_y=None, *, standardize: bool = False,
-                        dtype=torch.float64, device=None, block_bytes: int = 2**22, out=None, threads: int | None = None):
-    "The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default), in the type of `x` (numpy or torch); `out`: a torch buffer to fill."
+                        dtype=torch.float64, device=None, block_bytes: int = 2**22, out=None,
+                        threads: int | None = None):
+    """The (n, m) Stein kernel matrix k0(x_i, y_j) (y = x by default),
+    in the type of `x` (numpy or torch); `out`: a torch buffer to fill."""
     with thread_limit(threads):
         K, _ = _stein_matrix(x, score, kernel, y, score_y, standardize=standardize, dtype=dtype, device=device,
                              block_bytes=block_bytes, out=out)
@@ -243,17 +266,22 @@ def _stein_matrix(x, score, kernel, y=None, score_y=None, *, standardize=False, 
     kern = kernel.resolve(xt)
     shape = (len(xt), len(yt))
     if out is not None:
-        if not (torch.is_tensor(out) and out.shape == shape and out.dtype == xt.dtype and out.device == xt.device and out.is_contiguous()):
-            raise ValueError(f"`out` must be a contiguous torch tensor of shape {shape}, dtype {xt.dtype} on {xt.device}, got "
-                             f"{type(out).__name__ if not torch.is_tensor(out) else (tuple(out.shape), out.dtype, str(out.device))}")
+        if not (torch.is_tensor(out) and out.shape == shape and out.dtype == xt.dtype and out.device == xt.device
+                and out.is_contiguous()):
+            raise ValueError(
+                f"`out` must be a contiguous torch tensor of shape {shape}, dtype {xt.dtype} on {xt.device}, got "
+                f"{type(out).__name__ if not torch.is_tensor(out) else (tuple(out.shape), out.dtype, str(out.device))}")
     if _needs_grad(xt, st, yt, syt):
-        K = torch.cat([b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)]); rs = K.sum(1)
+        K = torch.cat([b for _, b in stein_row_blocks(kern, xt, st, yt, syt, block_bytes)])
+        rs = K.sum(1)
     else:                                                  # row sums per block, while it is in cache
         K = out if out is not None else torch.empty(shape, dtype=xt.dtype, device=xt.device)
         if type(kern) in _FAST_KERNELS and _fused_ok(xt, st, yt, syt):   # fast build (appendix): one call, all rows
             centre = xt.mean(0)
             rs = _fused_matrix(kern, xt - centre, st, yt - centre, syt, K, threads=torch.get_num_threads())
-        else: rs = torch.cat([b.sum(1) if r is None else r for _, b, r in _row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
+        else:
+            rs = torch.cat([b.sum(1) if r is None else r
+                            for _, b, r in _row_blocks(kern, xt, st, yt, syt, block_bytes, out=K)])
     if not torch.isfinite(rs.detach()).all(): raise _not_finite()
     return K, (rs if row_sums else None)
 
@@ -275,13 +303,16 @@ def _check_dims(dims, d):
 
 def conditional_stein_kernel_matrix(x, score, dims, kernel: RadialKernel = IMQ(), *, dtype=torch.float64, device=None,
                                     rows=None) -> torch.Tensor:
-    "k0 with the Stein operator on the columns `dims` of `x` only; `score` (n, len(dims)) is ∇ log p(x_dims | rest). Rows `rows` (default all) × all."
+    """k0 with the Stein operator on the columns `dims` of `x` only; `score`
+    (n, len(dims)) is ∇ log p(x_dims | rest). Rows `rows` (default all) × all."""
     check_kernel(kernel)
     xt = as_points("x", x, dtype, device)
     idx = _check_dims(dims, xt.shape[1])
     st = as_points("score", score, dtype, xt.device)
-    if st.shape != (len(xt), len(idx)): raise ValueError(f"`score` must have shape {(len(xt), len(idx))}, got {tuple(st.shape)}")
-    full = torch.zeros_like(xt); full[:, idx] = st
+    if st.shape != (len(xt), len(idx)):
+        raise ValueError(f"`score` must have shape {(len(xt), len(idx))}, got {tuple(st.shape)}")
+    full = torch.zeros_like(xt)
+    full[:, idx] = st
     kern = kernel.resolve(xt)
     r = slice(None) if rows is None else rows
     K = stein_kernel_matrix(xt[r], full[r], kern, xt, full)
@@ -294,15 +325,16 @@ def conditional_stein_kernel_matrix(x, score, dims, kernel: RadialKernel = IMQ()
 
 def conditional_stein_kernel_autograd(k, x, y, sx, sy, dims):
     "k0^L(x, y) by autograd of the definition for one pair (scores sx, sy on the block `dims`); slow reference."
-    x = x.detach().clone().requires_grad_(True); y = y.detach().clone().requires_grad_(True)
+    x = x.detach().clone().requires_grad_(True)
+    y = y.detach().clone().requires_grad_(True)
     kxy = k(x, y)
     gx, gy = torch.autograd.grad(kxy, (x, y), create_graph=True)
     trace = sum(torch.autograd.grad(gx[l], y, retain_graph=True)[0][l] for l in dims)
     return (sx @ sy * kxy + sx @ gy[dims] + sy @ gx[dims] + trace).detach()
 
 # %% ../nbs/00_stein.ipynb #8973dc15
-# Every constant reaches the loops as an argument of the arrays' type (`one` = 1 as a float32 for float32 arrays): a literal
-# such as 1.0 is a float64 in numba and would promote every float32 operation to float64.
+# Every constant reaches the loops as an argument of the arrays' type (`one` = 1 as a float32 for float32 arrays):
+# a literal such as 1.0 is a float64 in numba and would promote every float32 operation to float64.
 try:
     import numba
     from numba.core import types as _nbtypes
@@ -318,7 +350,8 @@ _TILE_ROWS = 32                                            # rows per tile: each
 
 @contextlib.contextmanager
 def _numba_switch(on: bool):
-    "Within the block the compiled loops are used if `on` (and numba is installed), else the torch passes; restored after."
+    """Within the block the compiled loops are used if `on` (and numba is installed),
+    else the torch passes; restored after."""
     global USE_NUMBA
     old, USE_NUMBA = USE_NUMBA, bool(on) and HAVE_NUMBA
     try: yield
@@ -331,16 +364,19 @@ if HAVE_NUMBA:
     @_intrinsic
     def _f64_from_bits(typingctx, i):
         "The float64 whose IEEE-754 bits are the int64 `i` (an LLVM bitcast: free, and it vectorises)."
-        return _nbtypes.float64(_nbtypes.int64), lambda context, builder, sig, args: builder.bitcast(args[0], _llvm_ir.DoubleType())
+        return (_nbtypes.float64(_nbtypes.int64),
+                lambda context, builder, sig, args: builder.bitcast(args[0], _llvm_ir.DoubleType()))
 
     @_intrinsic
     def _f32_from_bits(typingctx, i):
         "The float32 whose IEEE-754 bits are the int32 `i`."
-        return _nbtypes.float32(_nbtypes.int32), lambda context, builder, sig, args: builder.bitcast(args[0], _llvm_ir.FloatType())
+        return (_nbtypes.float32(_nbtypes.int32),
+                lambda context, builder, sig, args: builder.bitcast(args[0], _llvm_ir.FloatType()))
 
     @numba.njit(inline="always", **_JIT)
     def _exp64(eta):
-        "exp(eta), eta <= 0, in float64 (0 below -745.5, NaN taken as -745.5): 2^nu poly(delta), |delta| <= ln2/2; vectorises."
+        """exp(eta), eta <= 0, in float64 (0 below -745.5, NaN taken as -745.5):
+        2^nu poly(delta), |delta| <= ln2/2; vectorises."""
         etac = eta if eta > -745.5 else -745.5
         nuf = np.floor(etac * 1.4426950408889634 + 0.5)         # np.floor stays a float (math.floor gives an int)
         delta = (etac - nuf * 0.6931471803691238) - nuf * 1.9082149292705877e-10     # ln 2 in two parts: delta is exact
@@ -391,7 +427,8 @@ if HAVE_NUMBA:
 
     @numba.njit(**_JIT)
     def _panel_sums(X, S, P, i, Q, A, B):
-        "For row i against one panel P (d, 2, W) of transposed points (P[:, 0]) and scores (P[:, 1]): Q = |u|², A = s_i.s_j, B = (s_j - s_i).u, u = x_i - y_j."
+        """For row i against one panel P (d, 2, W) of transposed points (P[:, 0]) and
+        scores (P[:, 1]): Q = |u|², A = s_i.s_j, B = (s_j - s_i).u, u = x_i - y_j."""
         d, W = X.shape[1], P.shape[2]
         for j in range(W):
             Q[j] = 0
@@ -428,7 +465,8 @@ if HAVE_NUMBA:
 
     @numba.njit(**_JIT)
     def _panel_sums2(X, S, P, i, Q, A, B, Q2, A2, B2):
-        "`_panel_sums` for rows i and i+1 at once (into Q, A, B and Q2, A2, B2): each load of the panel serves two rows."
+        """`_panel_sums` for rows i and i+1 at once (into Q, A, B and Q2, A2, B2):
+        each load of the panel serves two rows."""
         d, W = X.shape[1], P.shape[2]
         for j in range(W):
             Q[j] = 0
@@ -474,7 +512,8 @@ if HAVE_NUMBA:
     @numba.njit(**_JIT)
     def _imq_combine(Q, A, B, o, R, w, write, c2, inv_ell2, g1, g2, g3, beta, one, root):
         "R[:w] (and o[:w] if `write`) <- ω^(β-1) [ω A + γ1 B + γ2 + γ3/ω], ω = c² + Q/ℓ² (the fast build's bracket)."
-        if root:                                           # β = -1/2: ω^(-3/2) = sqrt(1/ω)/ω; one loop a case: each vectorises
+        # β = -1/2: ω^(-3/2) = sqrt(1/ω)/ω; one loop a case: each vectorises
+        if root:
             for j in range(w):
                 omega = c2 + Q[j] * inv_ell2
                 inv = one / omega
@@ -497,7 +536,8 @@ if HAVE_NUMBA:
 
     @numba.njit(**_JIT)
     def _finish(Q, A, B, o, R, w, imq, consts, mode):
-        "Combine the sums of one row's panel into o[:w] (mode 0), and return the float64 sum of its entries; modes 1-3: see `_tiles`."
+        """Combine the sums of one row's panel into o[:w] (mode 0), and
+        return the float64 sum of its entries; modes 1-3: see `_tiles`."""
         if mode == 1: return Q[0] + A[0] + B[0]             # only the sums: keep them alive
         if mode == 3:
             for j in range(w): o[j] = R[j]
@@ -507,9 +547,10 @@ if HAVE_NUMBA:
 
     @numba.njit(**_JIT)
     def _tiles(X, S, PAN, out, rs, i0, i1, imq, consts, mode):
-        """Rows i0:i1 of the Stein kernel matrix into out[i - i0] and their float64 sums into rs[i - i0] (added); `consts`:
-        (c², 1/ℓ², γ1, γ2, γ3, β, 1, β == -1/2) for IMQ, (1/ℓ², d/ℓ², 1/2, 0, 0, 0, 1, False) for RBF (one tuple type).
-        `mode` (the benchmark's split): 0 the build; 1 only the sums; 2 only the combine (no sums, no writes); 3 only the writes."""
+        """Rows i0:i1 of the Stein kernel matrix into out[i - i0] and their float64 sums into rs[i - i0] (added);
+        `consts`: (c², 1/ℓ², γ1, γ2, γ3, β, 1, β == -1/2) for IMQ, (1/ℓ², d/ℓ², 1/2, 0, 0, 0, 1, False) for RBF
+        (one tuple type). `mode` (the benchmark's split): 0 the build; 1 only the sums; 2 only the combine
+        (no sums, no writes); 3 only the writes."""
         W, m = PAN.shape[3], out.shape[1]
         Q, A, B = np.ones(W, X.dtype), np.ones(W, X.dtype), np.ones(W, X.dtype)
         Q2, A2, B2 = np.ones(W, X.dtype), np.ones(W, X.dtype), np.ones(W, X.dtype)
@@ -576,7 +617,8 @@ def _fused_ok(*ts) -> bool:
     return USE_NUMBA and all(t.device.type == "cpu" and t.dtype in _NP_FLOAT for t in ts) and not _needs_grad(*ts)
 
 def _panels(y, sy, width=None):
-    "The panels of the fused build: (ceil(m/W), d, 2, W) with [p, :, 0] = y[pW:(p+1)W].T and [p, :, 1] the scores, zero-padded."
+    """The panels of the fused build: (ceil(m/W), d, 2, W) with [p, :, 0]
+    = y[pW:(p+1)W].T and [p, :, 1] the scores, zero-padded."""
     m, d = y.shape
     W = width or _PANEL[y.dtype]
     P = -(-m // W)
@@ -599,7 +641,8 @@ def _fused_rows(kernel, X, S, pan, out, rs, i0, i1, mode=0):
     _tiles(X, S, pan, out, rs, i0, i1, imq, consts, mode)
 
 def _fused_matrix(kernel, xc, s, yc, sy, out, threads=1, mode=0):
-    "k0 of all rows of (xc, s) against (yc, sy), centred, into `out` (torch); float64 row sums. `threads` split the rows."
+    """k0 of all rows of (xc, s) against (yc, sy), centred, into
+    `out` (torch); float64 row sums. `threads` split the rows."""
     X, S, O = xc.contiguous().numpy(), s.contiguous().numpy(), out.numpy()
     pan = _panels(yc, sy)
     rs = np.zeros(len(X))
