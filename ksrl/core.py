@@ -8,9 +8,9 @@ import math, numbers, os, time
 import numpy as np
 import torch
 from .stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
-                        stein_row_blocks, prepare, as_points_and_scores, _is_real, thread_limit, _needs_grad, _not_finite,
-                        _stein_matrix, _row_blocks, _Factors, _fast_block, _plain_block, _fused_ok, _panels, _tile_args,
-                        HAVE_NUMBA)
+                        stein_row_blocks, prepare, as_points_and_scores, _is_real, thread_limit, _needs_grad,
+                        _not_finite, _stein_matrix, _row_blocks, _Factors, _fast_block, _plain_block, _fused_ok,
+                        _panels, _tile_args, HAVE_NUMBA)
 from . import stein as _stein                  # read `_stein.USE_NUMBA` at call time (KSRL_NUMBA=0, tests)
 if HAVE_NUMBA: import numba
 
@@ -23,7 +23,8 @@ _all_ = ["IMQ", "RBF", "stein_kernel_matrix", "median_heuristic"]  # re-exported
 
 # %% ../nbs/01_core.ipynb #d6553c8e
 def stein_kernel_sum(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None):
-    "(Σ_ij k0(x_i, x_j), Σ_i k0(x_i, x_i), n), accumulated over row blocks without forming the n×n matrix (0-d tensors when grad is needed)."
+    """(Σ_ij k0(x_i, x_j), Σ_i k0(x_i, x_i), n), accumulated over row blocks
+    without forming the n×n matrix (0-d tensors when grad is needed)."""
     with thread_limit():
         xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
         grad = _needs_grad(xt, st)
@@ -31,17 +32,20 @@ def stein_kernel_sum(x, score, kernel: RadialKernel = IMQ(), *, standardize=Fals
         for i, block in stein_row_blocks(kern, xt, st):
             total = total + (block.sum() if grad else block.sum().item())
             diag = diag + (block.diagonal(offset=i).sum() if grad else block.diagonal(offset=i).sum().item())
-    if not all(math.isfinite(float(v.detach()) if torch.is_tensor(v) else v) for v in (total, diag)): raise _not_finite()
+    if not all(math.isfinite(float(v.detach()) if torch.is_tensor(v) else v) for v in (total, diag)):
+        raise _not_finite()
     return total, diag, len(xt)
 
 def ksd(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None):
-    "The paper's KSD (V-statistic): sqrt(Σ_ij k0(x_i, x_j)) / n; a float, or a differentiable 0-d tensor when `x` or `score` requires grad."
+    """The paper's KSD (V-statistic): sqrt(Σ_ij k0(x_i, x_j)) / n; a float,
+    or a differentiable 0-d tensor when `x` or `score` requires grad."""
     total, _, n = stein_kernel_sum(x, score, kernel, standardize=standardize, dtype=dtype, device=device)
     if torch.is_tensor(total): return total.clamp(min=0).sqrt() / n
     return math.sqrt(max(total, 0.0)) / n
 
 def ksd_u(x, score, kernel: RadialKernel = IMQ(), *, standardize=False, dtype=torch.float64, device=None):
-    "U-statistic estimate of KSD²: Σ_{i≠j} k0(x_i, x_j) / (n(n-1)); unbiased, can be negative (a 0-d tensor when grad is needed)."
+    """U-statistic estimate of KSD²: Σ_{i≠j} k0(x_i, x_j) / (n(n-1));
+    unbiased, can be negative (a 0-d tensor when grad is needed)."""
     total, diag, n = stein_kernel_sum(x, score, kernel, standardize=standardize, dtype=dtype, device=device)
     if n < 2: raise ValueError(f"`x` needs at least 2 points for the U-statistic, got {n}")
     return (total - diag) / (n * (n - 1))
@@ -81,13 +85,19 @@ def _removals(gain, total, n, row, eps, min_size, tol):
     if gain.device.type == "cpu":                          # numpy: a few µs per step instead of torch's per-op overhead
         g = gain.numpy()
         while size > min_size:
-            j = int(g.argmax()); cut = g[j] - tol          # ties (up to rounding) -> lowest index
-            if j: first = int(np.argmax(g[:j] >= cut)); j = first if g[first] >= cut else j
+            # ties (up to rounding) -> lowest index
+            j = int(g.argmax())
+            cut = g[j] - tol
+            if j:
+                first = int(np.argmax(g[:j] >= cut))
+                j = first if g[first] >= cut else j
             new_total = total - g[j]
             if not new_total / (size - 1) ** 2 < rho2 + eps: break
             rj = row(j)
             rj = rj.numpy() if torch.is_tensor(rj) else rj
-            g -= rj; g -= rj                               # every r_i loses K_ij, so every g_i loses 2 K_ij
+            # every r_i loses K_ij, so every g_i loses 2 K_ij
+            g -= rj
+            g -= rj
             g[j] = -math.inf                               # j is gone
             total, size = new_total, size - 1
         return torch.from_numpy(g), total, size
@@ -95,7 +105,8 @@ def _removals(gain, total, n, row, eps, min_size, tol):
         j = int(torch.argmax(gain.ge(gain.max() - tol).view(torch.int8)))
         new_total = total - gain[j].item()
         if not new_total / (size - 1) ** 2 < rho2 + eps: break
-        gain.sub_(row(j).double(), alpha=2); gain[j] = -math.inf
+        gain.sub_(row(j).double(), alpha=2)
+        gain[j] = -math.inf
         total, size = new_total, size - 1
     return gain, total, size
 
@@ -107,13 +118,16 @@ def thin_kernel_matrix(K: torch.Tensor, eps: float, min_size: int = 1, row_sums=
         gain = 2 * r - K.diagonal().double()               # g_j = 2 r_j - K_jj: how much removing j lowers Σ
         if not torch.isfinite(gain).all(): raise _not_finite("Stein kernel matrix entries")
         Kn = K.numpy() if K.device.type == "cpu" else None         # numpy rows: no per-step torch indexing
-        gain, total, size = _removals(gain, r.sum().item(), n, (lambda j: Kn[j]) if Kn is not None else (lambda j: K[j]), eps, min_size, tie_tolerance(K))
+        gain, total, size = _removals(gain, r.sum().item(), n,
+                                      (lambda j: Kn[j]) if Kn is not None else (lambda j: K[j]),
+                                      eps, min_size, tie_tolerance(K))
     return _kept(gain, min_size), total / size ** 2
 
 def _kept(gain, min_size) -> np.ndarray:
     "Ascending int64 indices of the points not removed (finite gain); an error if fewer than `min_size` survive."
     keep = torch.isfinite(gain).nonzero().flatten().cpu().numpy().astype(np.int64)
-    if len(keep) < min(min_size, len(gain)): raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
+    if len(keep) < min(min_size, len(gain)):
+        raise RuntimeError(f"KSD thinning kept {len(keep)} points, fewer than `min_size` {min_size}")
     return keep
 
 def _available_bytes() -> int:
@@ -127,14 +141,16 @@ def _available_bytes() -> int:
 
 def ksd_thin(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size: int = 1, *, standardize: bool = False,
              dtype=torch.float64, device=None, max_matrix_bytes: int | None = None, threads: int | None = None):
-    """Indices (ascending int64) of the points KSD thinning keeps: remove least-influential points while KSD² < ρ² + eps.
-    ρ² = ksd(x, score)**2 is the KSD² of all the points; `eps` >= 0 is an *absolute* amount of KSD² (take a fraction of
-    ρ², e.g. eps=0.05 * ksd(x, score)**2); at least `min_size` points are kept. The n×n matrix is built when it fits
-    `max_matrix_bytes` (default: half the memory available now); otherwise the lean path (row sums by blocks, rows
-    recomputed) gives the same selection in O(n) memory. `threads`: torch threads for the call (default `THREADS`, 1)."""
+    """Indices (ascending int64) of the points KSD thinning keeps: remove least-influential points while
+    KSD² < ρ² + eps. ρ² = ksd(x, score)**2 is the KSD² of all the points; `eps` >= 0 is an *absolute* amount of KSD²
+    (take a fraction of ρ², e.g. eps=0.05 * ksd(x, score)**2); at least `min_size` points are kept. The n×n matrix
+    is built when it fits `max_matrix_bytes` (default: half the memory available now); otherwise the lean path
+    (row sums by blocks, rows recomputed) gives the same selection in O(n) memory. `threads`: torch threads for the
+    call (default `THREADS`, 1)."""
     with thread_limit(threads):
         xt, st, kern = prepare(x, score, kernel, standardize, dtype, device)
-        _check_eps(eps); _check_int("min_size", min_size, 1, len(xt))
+        _check_eps(eps)
+        _check_int("min_size", min_size, 1, len(xt))
         limit = _available_bytes() // 2 if max_matrix_bytes is None else max_matrix_bytes
         if len(xt) ** 2 * xt.element_size() > limit: return _thin_lean(kern, xt, st, eps, min_size)[0]   # appendix
         K, r = _stein_matrix(xt, st, kern, row_sums=True)
@@ -157,9 +173,11 @@ def _add_twice_argmin_numpy(a, r):
     return int(a.argmin())
 
 def _row_function(kern, xt, st, numpy: bool = False):
-    """j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the next call).
-    `numpy=True` (CPU): j, out=None -> the row as a numpy array, written into `out` when given (no torch round trip)."""
-    c = xt.mean(0); xc = xt - c
+    """j -> row j of the Stein kernel matrix of (xt, st), recomputed in O(nd) (a reused buffer: use it before the
+    next call). `numpy=True` (CPU): j, out=None -> the row as a numpy array, written into `out` when given (no torch
+    round trip)."""
+    c = xt.mean(0)
+    xc = xt - c
     if _fused_ok(xt, st) and type(kern) in (IMQ, RBF):    # the fused pass of the matrix build, for one row
         X, S, pan = xc.contiguous().numpy(), st.contiguous().numpy(), _panels(xc, st)
         imq, consts = _tile_args(kern, X.shape[1], X.dtype.type)
@@ -168,7 +186,8 @@ def _row_function(kern, xt, st, numpy: bool = False):
             o = buf if out is None else out
             rs[0] = 0.0
             _stein._tiles(X, S, pan, o.reshape(1, -1), rs, j, j + 1, imq, consts, 0)
-            if not math.isfinite(rs[0]): raise _not_finite()   # the row's sum: finite iff every entry is (up to overflow of the sum)
+            if not math.isfinite(rs[0]):   # the row's sum: finite iff every entry is (up to overflow of the sum)
+                raise _not_finite()
             return o
         return f if numpy else (lambda j: torch.from_numpy(f(j)))
     if type(kern) not in (IMQ, RBF): g = lambda j: _plain_block(kern, xc[j:j + 1], st[j:j + 1], xc, st)[0]
@@ -196,7 +215,8 @@ def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: b
         with torch.inference_mode():
             cpu = xt.device.type == "cpu"                     # CPU: numpy rows, a few µs of overhead per step
             if full:
-                K = _stein_matrix(xt, st, kern)[0]; Kn = K.numpy() if cpu else None
+                K = _stein_matrix(xt, st, kern)[0]
+                Kn = K.numpy() if cpu else None
                 row = (lambda j: Kn[j]) if cpu else (lambda j: K[j])
             else:
                 fresh, cache = _row_function(kern, xt, st, numpy=cpu), {}
@@ -205,20 +225,25 @@ def stein_thin(x, score, m: int, kernel: RadialKernel = IMQ(), *, standardize: b
                 def row(j):
                     if j not in cache:
                         if len(cache) >= cap: return fresh(j)
-                        cache[j] = fresh(j, np.empty(n, dtype=np_dtype)) if cpu else fresh(j).clone()   # written in place
+                        # written in place
+                        cache[j] = fresh(j, np.empty(n, dtype=np_dtype)) if cpu else fresh(j).clone()
                     return cache[j]
             acc = stein_kernel(kern, xt, xt, st, st).double()  # the diagonal k0(x_i, x_i)
-            if not math.isfinite(acc.sum().item()): raise _not_finite()   # a finite sum: every entry finite (no overflow in float64)
+            if not math.isfinite(acc.sum().item()):   # a finite sum: every entry finite (no overflow in float64)
+                raise _not_finite()
             idx = np.empty(m, dtype=np.int64)
             if cpu:                                          # first minimum: ties -> lowest index
                 step = _add_twice_argmin if _stein.USE_NUMBA else _add_twice_argmin_numpy
-                a = acc.numpy(); j = int(a.argmin())
+                a = acc.numpy()
+                j = int(a.argmin())
                 for t in range(m):
                     idx[t] = j
-                    j = step(a, row(j))                      # a + 2 k0(x_j, .), one rounding as in the reference; next argmin
+                    # a + 2 k0(x_j, .), one rounding as in the reference; next argmin
+                    j = step(a, row(j))
             else:
                 for t in range(m):
-                    idx[t] = j = int(torch.argmin(acc)); acc.add_(row(j).double(), alpha=2)
+                    idx[t] = j = int(torch.argmin(acc))
+                    acc.add_(row(j).double(), alpha=2)
     return idx
 
 # %% ../nbs/01_core.ipynb #5e3a4752
@@ -226,27 +251,34 @@ def time_call(f, *args, repeat=3, **kw):
     "Best wall-clock time of `repeat` calls of f(*args, **kw), and the last result."
     best = math.inf
     for _ in range(repeat):
-        t0 = time.perf_counter(); out = f(*args, **kw); best = min(best, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        out = f(*args, **kw)
+        best = min(best, time.perf_counter() - t0)
     return best, out
 
 def bench_thin(n=10_000, d=20, seed=0, repeat=3):
-    "Time one Stein-kernel-matrix build against ksd_thin removing about half the points (interleaved, best of `repeat`)."
+    """Time one Stein-kernel-matrix build against ksd_thin removing
+    about half the points (interleaved, best of `repeat`)."""
     r = np.random.default_rng(seed)
     x = torch.from_numpy(r.normal(size=(n, d)))
     s = -x
     rho2 = ksd(x, s) ** 2
     t_build = t_thin = math.inf
     for _ in range(repeat):  # interleaved, so that a burst of load on a shared machine hits both
-        t, K = time_call(stein_kernel_matrix, x, s, repeat=1); t_build = min(t_build, t); del K
+        t, K = time_call(stein_kernel_matrix, x, s, repeat=1)
+        t_build = min(t_build, t)
+        del K
         # eps = rho² removes about half: greedy removal keeps KSD² low until the set is small
-        t, keep = time_call(ksd_thin, x, s, rho2, repeat=1); t_thin = min(t_thin, t)
+        t, keep = time_call(ksd_thin, x, s, rho2, repeat=1)
+        t_thin = min(t_thin, t)
     return dict(n=n, d=d, build_s=t_build, thin_s=t_thin, ratio=t_thin / t_build, kept=len(keep))
 
 def bench_stein_thin(n=2_000, d=20, m=200, seed=0, repeat=3):
     "Time stein_thin against stein_thinning.thin on the same input; returns a dict with the speed-up."
     from stein_thinning.thinning import thin as reference
     r = np.random.default_rng(seed)
-    x = r.normal(size=(n, d)); s = -x
+    x = r.normal(size=(n, d))
+    s = -x
     t_ours, ours = time_call(stein_thin, x, s, m, repeat=repeat)
     t_ref, ref = time_call(reference, x, s, m, standardize=False, preconditioner="id", repeat=repeat)
     return dict(n=n, d=d, m=m, ours_s=t_ours, ref_s=t_ref, speedup=t_ref / t_ours,
@@ -254,7 +286,8 @@ def bench_stein_thin(n=2_000, d=20, m=200, seed=0, repeat=3):
 
 # %% ../nbs/01_core.ipynb #59aebe36
 def _thin_lean(kern, xt, st, eps, min_size, block_bytes=2**26):
-    "KSD thinning without the n×n matrix: row sums by blocks, each removed row recomputed. Same selections as the full path."
+    """KSD thinning without the n×n matrix: row sums by blocks,
+    each removed row recomputed. Same selections as the full path."""
     n = len(xt)
     r, diag = torch.empty(n, dtype=torch.float64), torch.empty(n, dtype=torch.float64)
     with torch.inference_mode():
@@ -263,5 +296,6 @@ def _thin_lean(kern, xt, st, eps, min_size, block_bytes=2**26):
             diag[i:i + len(block)] = block.diagonal(offset=i)
         gain = 2 * r - diag
         if not torch.isfinite(gain).all(): raise _not_finite()
-        gain, total, size = _removals(gain, r.sum().item(), n, _row_function(kern, xt, st), eps, min_size, 1e-9 * float(diag.abs().max()))
+        gain, total, size = _removals(gain, r.sum().item(), n, _row_function(kern, xt, st), eps, min_size,
+                                      1e-9 * float(diag.abs().max()))
     return _kept(gain, min_size), total / size ** 2
