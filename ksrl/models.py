@@ -19,7 +19,8 @@ __all__ = ['ACTIVATIONS', 'BayesianLinearRegression', 'FeatureNet', 'train_net',
 def _check_positive(name, v, allow_none=False):
     if v is None and allow_none: return
     ok = isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) and math.isfinite(v) and v > 0
-    if not ok: raise ValueError(f"`{name}` must be a positive finite number{' or None' if allow_none else ''}, got {v!r}")
+    if not ok:
+        raise ValueError(f"`{name}` must be a positive finite number{' or None' if allow_none else ''}, got {v!r}")
 
 def _check_int(name, v, lo=1):
     if not (isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_)) and v >= lo):
@@ -28,7 +29,8 @@ def _check_int(name, v, lo=1):
 def _check_matrix(name, a, rows=None, dtype=torch.float64, device=None, cols=None):
     "`a` as a finite 2-D float tensor with at least one row (numpy accepted); clear error naming `name` otherwise."
     if isinstance(a, np.ndarray): a = torch.from_numpy(np.ascontiguousarray(a))
-    if not torch.is_tensor(a): raise TypeError(f"`{name}` must be a numpy array or torch tensor, got {type(a).__name__}")
+    if not torch.is_tensor(a):
+        raise TypeError(f"`{name}` must be a numpy array or torch tensor, got {type(a).__name__}")
     if not a.is_floating_point(): raise TypeError(f"`{name}` must hold floating-point numbers, got dtype {a.dtype}")
     if a.ndim != 2: raise ValueError(f"`{name}` must be 2-D (rows, columns), got shape {tuple(a.shape)}")
     if len(a) == 0: raise ValueError(f"`{name}` must have at least one row, got shape {tuple(a.shape)}")
@@ -38,23 +40,31 @@ def _check_matrix(name, a, rows=None, dtype=torch.float64, device=None, cols=Non
     return a.to(dtype=dtype, device=device if device is not None else a.device)
 
 class BayesianLinearRegression:
-    "Conjugate Gaussian BLR, one independent regression per output column, prior N(0, prior_var I); noise_var=None: evidence estimate."
+    """Conjugate Gaussian BLR, one independent regression per output
+    column, prior N(0, prior_var I); noise_var=None: evidence estimate."""
     def __init__(self, prior_var: float = 1.0, noise_var: float | None = None, min_noise_var: float = 1e-10,
                  max_iter: int = 100, tol: float = 1e-8):
-        _check_positive("prior_var", prior_var); _check_positive("noise_var", noise_var, allow_none=True)
-        _check_positive("min_noise_var", min_noise_var); _check_int("max_iter", max_iter); _check_positive("tol", tol)
-        self.prior_var, self.noise_var, self.min_noise_var, self.max_iter, self.tol = prior_var, noise_var, min_noise_var, max_iter, tol
+        _check_positive("prior_var", prior_var)
+        _check_positive("noise_var", noise_var, allow_none=True)
+        _check_positive("min_noise_var", min_noise_var)
+        _check_int("max_iter", max_iter)
+        _check_positive("tol", tol)
+        self.prior_var, self.noise_var, self.min_noise_var = prior_var, noise_var, min_noise_var
+        self.max_iter, self.tol = max_iter, tol
         self.fitted, self.constant = False, None
 
     def fit(self, Z, Y, constant=None):
-        """Posterior given features `Z` (n, p) and targets `Y` (n, m), in float64; returns self. `constant`: a bool mask (m,)
-        of outputs known to be constant (zero after standardisation): their weights are pinned to exactly 0, no posterior spread."""
-        Z = _check_matrix("Z", Z); Y = _check_matrix("Y", Y, rows=len(Z), device=Z.device)
+        """Posterior given features `Z` (n, p) and targets `Y` (n, m), in float64; returns self. `constant`: a bool
+        mask (m,) of outputs known to be constant (zero after standardisation): their weights are pinned to exactly
+        0, no posterior spread."""
+        Z = _check_matrix("Z", Z)
+        Y = _check_matrix("Y", Y, rows=len(Z), device=Z.device)
         n, m = Y.shape
         if constant is not None:
             constant = torch.as_tensor(constant, device=Z.device)
             if constant.dtype != torch.bool or constant.shape != (m,):
-                raise ValueError(f"`constant` must be a bool mask of shape ({m},), got {constant.dtype} {tuple(constant.shape)}")
+                raise ValueError(f"`constant` must be a bool mask of shape ({m},), "
+                                 f"got {constant.dtype} {tuple(constant.shape)}")
             constant = constant if bool(constant.any()) else None
         self.constant = constant
         lam, V = torch.linalg.eigh(Z.T @ Z)
@@ -80,15 +90,19 @@ class BayesianLinearRegression:
         self._need_fit()
         s2 = torch.as_tensor(noise, dtype=self.B.dtype, device=self.B.device)
         if s2.ndim > 1 or (s2.ndim == 1 and len(s2) not in (1, self.B.shape[1])):
-            raise ValueError(f"`noise` must be a number or {self.B.shape[1]} values (one per output), got shape {tuple(s2.shape)}")
+            raise ValueError(f"`noise` must be a number or {self.B.shape[1]} values (one per output), "
+                             f"got shape {tuple(s2.shape)}")
         s2 = s2.expand(self.B.shape[1]).clone()
-        if not (torch.isfinite(s2).all() and (s2 > 0).all()): raise ValueError(f"`noise` must be positive and finite, got {s2}")
+        if not (torch.isfinite(s2).all() and (s2 > 0).all()):
+            raise ValueError(f"`noise` must be positive and finite, got {s2}")
         tau2, lam = self.prior_var, self.lam[:, None]
         self.noise = s2
         self.cdiag = 1 / (lam / s2 + 1 / tau2)                      # (p, m): eigenvalues of Σ_j in the basis V
         self.mean = self.V @ (self.B / (lam + s2 / tau2))         # (p, m): posterior means μ_j
         c = getattr(self, "constant", None)
-        if c is not None: self.cdiag[:, c] = 0; self.mean[:, c] = 0   # constant outputs: predicted exactly, no spread
+        if c is not None:  # constant outputs: predicted exactly, no spread
+            self.cdiag[:, c] = 0
+            self.mean[:, c] = 0
         return self
 
     def _need_fit(self):
@@ -109,7 +123,8 @@ class BayesianLinearRegression:
         "Posterior predictive (mean, variance), each (n, m); the variance includes the noise."
         self._need_fit()
         Zt = _check_matrix("Z", Z, device=self.V.device)
-        if Zt.shape[1] != self.V.shape[0]: raise ValueError(f"`Z` must have {self.V.shape[0]} columns, got {Zt.shape[1]}")
+        if Zt.shape[1] != self.V.shape[0]:
+            raise ValueError(f"`Z` must have {self.V.shape[0]} columns, got {Zt.shape[1]}")
         return Zt @ self.mean, self.noise + self.epistemic_var(Zt)
 
     def sample(self, generator: torch.Generator | None = None, n: int | None = None) -> torch.Tensor:
@@ -122,13 +137,16 @@ class BayesianLinearRegression:
 
     def log_evidence(self, Z, Y, noise_var) -> torch.Tensor:
         "log p(Y | Z, prior_var, noise_var) per output (m,), differentiable in `noise_var` (a tensor (m,))."
-        Z = _check_matrix("Z", Z); Y = _check_matrix("Y", Y, rows=len(Z), device=Z.device)
+        Z = _check_matrix("Z", Z)
+        Y = _check_matrix("Y", Y, rows=len(Z), device=Z.device)
         noise_var = torch.as_tensor(noise_var, dtype=Z.dtype, device=Z.device)
         if not (torch.isfinite(noise_var.detach()).all() and (noise_var.detach() > 0).all()):
             raise ValueError(f"`noise_var` must be positive and finite, got {noise_var.detach().tolist()}")
         n = len(Z)
-        lam, V = torch.linalg.eigh(Z.T @ Z); lam = lam.clamp(min=0)
-        B = V.T @ (Z.T @ Y); tau2 = self.prior_var
+        lam, V = torch.linalg.eigh(Z.T @ Z)
+        lam = lam.clamp(min=0)
+        B = V.T @ (Z.T @ Y)
+        tau2 = self.prior_var
         # y ~ N(0, σ² I + τ² Z Zᵀ): log det and quadratic form through the eigenvalues of ZᵀZ
         logdet = (n - len(lam)) * torch.log(noise_var) + torch.log(noise_var + tau2 * lam[:, None]).sum(0)
         quad = ((Y ** 2).sum(0) - (tau2 * B ** 2 / (noise_var + tau2 * lam[:, None])).sum(0)) / noise_var
@@ -136,11 +154,15 @@ class BayesianLinearRegression:
 
     def state_dict(self) -> dict:
         keys = ["V", "lam", "B", "noise", "cdiag", "mean", "n", "constant"] if self.fitted else []
-        return dict(prior_var=self.prior_var, noise_var=self.noise_var, fitted=self.fitted, **{k: getattr(self, k) for k in keys})
+        return dict(prior_var=self.prior_var, noise_var=self.noise_var, fitted=self.fitted,
+                    **{k: getattr(self, k) for k in keys})
 
     def load_state_dict(self, d: dict):
-        need = {"prior_var", "noise_var", "fitted"} | ({"V", "lam", "B", "noise", "cdiag", "mean", "n"} if d.get("fitted") else set())
-        if not isinstance(d, dict) or need - set(d): raise ValueError(f"`d` must be a BLR state dict; missing {sorted(need - set(d)) if isinstance(d, dict) else need}")
+        need = ({"prior_var", "noise_var", "fitted"}
+                | ({"V", "lam", "B", "noise", "cdiag", "mean", "n"} if d.get("fitted") else set()))
+        if not isinstance(d, dict) or need - set(d):
+            raise ValueError("`d` must be a BLR state dict; "
+                             f"missing {sorted(need - set(d)) if isinstance(d, dict) else need}")
         for k, v in d.items(): setattr(self, k, v)
         return self
 
@@ -154,9 +176,12 @@ class FeatureNet(nn.Module):
         for name, v in [("d_in", d_in), ("d_out", d_out), ("hidden", hidden), ("layers", layers)]:
             if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
-        if activation not in ACTIVATIONS: raise ValueError(f"`activation` must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"`activation` must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
         mods, width = [], d_in
-        for _ in range(layers): mods += [nn.Linear(width, hidden), ACTIVATIONS[activation]()]; width = hidden
+        for _ in range(layers):
+            mods += [nn.Linear(width, hidden), ACTIVATIONS[activation]()]
+            width = hidden
         self.body, self.head = nn.Sequential(*mods), nn.Linear(hidden, d_out)
         for k, dim in [("x_mean", d_in), ("x_std", d_in), ("y_mean", d_out), ("y_std", d_out)]:
             self.register_buffer(k, torch.zeros(dim) if "mean" in k else torch.ones(dim))
@@ -165,7 +190,8 @@ class FeatureNet(nn.Module):
         "Standardise by the mean and std of X and Y (a constant column gets std 1)."
         for k, a in [("x", X), ("y", Y)]:
             sd = a.std(0, unbiased=False) if len(a) > 1 else torch.ones(a.shape[1], dtype=a.dtype)
-            getattr(self, f"{k}_mean").copy_(a.mean(0)); getattr(self, f"{k}_std").copy_(torch.where(sd > 1e-8, sd, torch.ones_like(sd)))
+            getattr(self, f"{k}_mean").copy_(a.mean(0))
+            getattr(self, f"{k}_std").copy_(torch.where(sd > 1e-8, sd, torch.ones_like(sd)))
 
     def features(self, x): return self.body((x - self.x_mean) / self.x_std)
     def forward(self, x): return self.head(self.features(x))          # standardised prediction
@@ -173,8 +199,10 @@ class FeatureNet(nn.Module):
 
 def train_net(net: FeatureNet, X, Y, optimizer, epochs: int = 5, batch_size: int = 32, min_steps: int = 0,
               generator: torch.Generator | None = None) -> float:
-    "`epochs` passes (at least `min_steps` steps) of minibatch Adam on the standardised squared error; the last epoch's mean loss."
-    n = len(X); Yn = (Y - net.y_mean) / net.y_std
+    """`epochs` passes (at least `min_steps` steps) of minibatch Adam
+    on the standardised squared error; the last epoch's mean loss."""
+    n = len(X)
+    Yn = (Y - net.y_mean) / net.y_std
     steps_per_epoch = max(1, math.ceil(n / batch_size))
     epochs = max(epochs, math.ceil(min_steps / steps_per_epoch))
     net.train()
@@ -183,7 +211,9 @@ def train_net(net: FeatureNet, X, Y, optimizer, epochs: int = 5, batch_size: int
         for i in range(0, n, batch_size):
             idx = perm[i:i + batch_size]
             loss = ((net(X[idx]) - Yn[idx]) ** 2).mean()
-            optimizer.zero_grad(set_to_none=True); loss.backward(); optimizer.step()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
             total += loss.item() * len(idx)
     net.eval()
     return total / n
@@ -207,19 +237,23 @@ class ModelConfig:
     def __post_init__(self):
         for k in ["hidden", "layers", "epochs", "batch_size"]:
             v = getattr(self, k)
-            if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1: raise ValueError(f"`{k}` must be a positive integer, got {v!r}")
+            if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"`{k}` must be a positive integer, got {v!r}")
         if not isinstance(self.min_steps, numbers.Integral) or isinstance(self.min_steps, bool) or self.min_steps < 0:
             raise ValueError(f"`min_steps` must be an integer >= 0, got {self.min_steps!r}")
-        if self.activation not in ACTIVATIONS: raise ValueError(f"`activation` must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"`activation` must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         for k in ["lr", "prior_var", "noise_scale"]: _check_positive(k, getattr(self, k))
         _check_positive("noise_var", self.noise_var, allow_none=True)
-        if not isinstance(self.weight_decay, numbers.Real) or isinstance(self.weight_decay, bool) or not 0 <= self.weight_decay < math.inf:
+        if (not isinstance(self.weight_decay, numbers.Real) or isinstance(self.weight_decay, bool)
+                or not 0 <= self.weight_decay < math.inf):
             raise ValueError(f"`weight_decay` must be a finite number >= 0, got {self.weight_decay!r}")
 
 class NeuralBLR:
     "A FeatureNet x -> y and a BLR on its features [z(x), 1]: fit, predict (mean, var), sample one model."
     def __init__(self, d_in: int, d_out: int, config: ModelConfig = ModelConfig(), seed: int = 0, device="cpu"):
-        if not isinstance(config, ModelConfig): raise TypeError(f"`config` must be a ModelConfig, got {type(config).__name__}")
+        if not isinstance(config, ModelConfig):
+            raise TypeError(f"`config` must be a ModelConfig, got {type(config).__name__}")
         self.config, self.device, self.d_in, self.d_out = config, torch.device(device), d_in, d_out
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
@@ -240,7 +274,8 @@ class NeuralBLR:
 
     def fit(self, X, Y, generator: torch.Generator | None = None):
         "Refit normalisation, train the network further on (X, Y), then the BLR on its features; returns self."
-        X = self._x(X); Y = _check_matrix("Y", Y, rows=len(X), dtype=torch.float32, device=self.device)
+        X = self._x(X)
+        Y = _check_matrix("Y", Y, rows=len(X), dtype=torch.float32, device=self.device)
         if Y.shape[1] != self.d_out: raise ValueError(f"`Y` must have {self.d_out} columns, got {Y.shape[1]}")
         c = self.config
         self.net.set_normalization(X, Y)
@@ -248,17 +283,20 @@ class NeuralBLR:
         return self.fit_posterior(X, Y)
 
     def fit_posterior(self, X, Y):
-        "Refit only the BLR on (X, Y) with the network and its normalisation as they are (the posterior given other data)."
-        X = self._x(X); Y = _check_matrix("Y", Y, rows=len(X), dtype=torch.float32, device=self.device)
+        """Refit only the BLR on (X, Y) with the network and its
+        normalisation as they are (the posterior given other data)."""
+        X = self._x(X)
+        Y = _check_matrix("Y", Y, rows=len(X), dtype=torch.float32, device=self.device)
         if Y.shape[1] != self.d_out: raise ValueError(f"`Y` must have {self.d_out} columns, got {Y.shape[1]}")
-        self.blr.fit(self.feats(X), ((Y - self.net.y_mean) / self.net.y_std).double(), constant=self.constant_outputs(Y))
+        self.blr.fit(self.feats(X), ((Y - self.net.y_mean) / self.net.y_std).double(),
+                     constant=self.constant_outputs(Y))
         if self.config.noise_scale != 1: self.blr.set_noise(self.blr.noise * self.config.noise_scale)
         return self
 
     def constant_outputs(self, Y) -> torch.Tensor:
-        """Outputs that do not move in `Y` (std <= 1e-8, the rule that gives them `y_std = 1`): predicted as the constant they
-        are. Without this, their weights keep the N(0, prior_var) prior in *original* units wherever the data do not pin them
-        (fewer points than features): a reacher's goal would drift in every sampled model."""
+        """Outputs that do not move in `Y` (std <= 1e-8, the rule that gives them `y_std = 1`): predicted as the
+        constant they are. Without this, their weights keep the N(0, prior_var) prior in *original* units wherever
+        the data do not pin them (fewer points than features): a reacher's goal would drift in every sampled model."""
         if len(Y) < 2: return torch.zeros(Y.shape[1], dtype=torch.bool, device=Y.device)
         return Y.double().std(0, unbiased=False) <= 1e-8
 
@@ -270,7 +308,8 @@ class NeuralBLR:
         return mu * sd + m, var * sd ** 2
 
     def predictive_torch(self, X):
-        "Predictive (mean, var) of y at X (float64 tensor) in original units, differentiable in X through the network and the BLR."
+        """Predictive (mean, var) of y at X (float64 tensor) in original
+        units, differentiable in X through the network and the BLR."""
         z = self.net.features(X.float()).double()                        # autograd flows through the casts
         F = torch.cat([z, torch.ones(len(z), 1, dtype=z.dtype, device=z.device)], 1)
         b = self.blr
@@ -295,12 +334,16 @@ class NeuralBLR:
         return f
 
     def state_dict(self) -> dict:
-        return dict(net=self.net.state_dict(), opt=self.opt.state_dict(), blr=self.blr.state_dict(), train_loss=self.train_loss)
+        return dict(net=self.net.state_dict(), opt=self.opt.state_dict(), blr=self.blr.state_dict(),
+                    train_loss=self.train_loss)
 
     def load_state_dict(self, d: dict):
         if not isinstance(d, dict) or {"net", "opt", "blr", "train_loss"} - set(d):
-            raise ValueError(f"`d` must be a model state dict with net, opt, blr and train_loss; got keys {sorted(d) if isinstance(d, dict) else type(d).__name__}")
-        self.net.load_state_dict(d["net"]); self.opt.load_state_dict(d["opt"]); self.blr.load_state_dict(d["blr"])
+            raise ValueError("`d` must be a model state dict with net, opt, blr and train_loss; "
+                             f"got keys {sorted(d) if isinstance(d, dict) else type(d).__name__}")
+        self.net.load_state_dict(d["net"])
+        self.opt.load_state_dict(d["opt"])
+        self.blr.load_state_dict(d["blr"])
         self.train_loss = d["train_loss"]
         return self
 
@@ -308,15 +351,19 @@ class NeuralBLR:
 class DynamicsModel(NeuralBLR):
     "NeuralBLR on (s, a) -> Δs = s' - s: predictive N(s + μ(s,a), v(s,a)), its score in s', one sampled step function."
     def __init__(self, obs_dim: int, act_dim: int, config: ModelConfig = ModelConfig(), seed: int = 0, device="cpu"):
-        _check_int("obs_dim", obs_dim); _check_int("act_dim", act_dim)
+        _check_int("obs_dim", obs_dim)
+        _check_int("act_dim", act_dim)
         super().__init__(obs_dim + act_dim, obs_dim, config, seed, device)
         self.obs_dim, self.act_dim = obs_dim, act_dim
 
     def _sa(self, S, A):
-        S = torch.as_tensor(S); A = torch.as_tensor(A)
+        S = torch.as_tensor(S)
+        A = torch.as_tensor(A)
         for name, v, d in [("S", S, self.obs_dim), ("A", A, self.act_dim)]:
-            if v.ndim != 2 or v.shape[1] != d: raise ValueError(f"`{name}` must be 2-D with {d} columns (rows, {d}), got shape {tuple(v.shape)}")
-        if len(S) != len(A): raise ValueError(f"`S` and `A` must have the same number of rows, got {len(S)} and {len(A)}")
+            if v.ndim != 2 or v.shape[1] != d:
+                raise ValueError(f"`{name}` must be 2-D with {d} columns (rows, {d}), got shape {tuple(v.shape)}")
+        if len(S) != len(A):
+            raise ValueError(f"`S` and `A` must have the same number of rows, got {len(S)} and {len(A)}")
         return torch.cat([S, A], -1)
 
     def fit_transitions(self, S, A, S2, generator=None):
@@ -326,7 +373,8 @@ class DynamicsModel(NeuralBLR):
 
     def _transitions(self, S, A, S2):
         S, A, S2 = (torch.as_tensor(np.asarray(v) if not torch.is_tensor(v) else v) for v in (S, A, S2))
-        if S2.shape != S.shape: raise ValueError(f"`S2` must have the shape of `S` {tuple(S.shape)}, got {tuple(S2.shape)}")
+        if S2.shape != S.shape:
+            raise ValueError(f"`S2` must have the shape of `S` {tuple(S.shape)}, got {tuple(S2.shape)}")
         return S, A, S2
 
     def fit_posterior_transitions(self, S, A, S2):
@@ -362,7 +410,8 @@ class DynamicsModel(NeuralBLR):
 class RewardModel(NeuralBLR):
     "NeuralBLR on (s, a, s') -> r: the learned reward of the runs without oracle rewards."
     def __init__(self, obs_dim: int, act_dim: int, config: ModelConfig = ModelConfig(), seed: int = 0, device="cpu"):
-        _check_int("obs_dim", obs_dim); _check_int("act_dim", act_dim)
+        _check_int("obs_dim", obs_dim)
+        _check_int("act_dim", act_dim)
         super().__init__(2 * obs_dim + act_dim, 1, config, seed, device)
 
     def fit_rewards(self, S, A, S2, R, generator=None):
@@ -370,12 +419,14 @@ class RewardModel(NeuralBLR):
         return self.fit(X, torch.as_tensor(np.asarray(R), dtype=torch.float32).reshape(-1, 1), generator)
 
     def reward_sampler(self, generator=None, mean: bool = False, bounds: tuple[float, float] | None = None):
-        """One posterior draw as a batched reward function r(s, a, s') -> (...,). `bounds=(lo, hi)` clips it to [lo, hi]
-        (the range of the rewards seen): a linear draw on features far from the data is unbounded, and a planner chases it."""
+        """One posterior draw as a batched reward function r(s, a, s') -> (...,). `bounds=(lo, hi)` clips it to [lo,
+        hi] (the range of the rewards seen): a linear draw on features far from the data is unbounded, and a planner
+        chases it."""
         f = self.sampler(generator, mean)
         if bounds is None: return lambda s, a, s2: f(torch.cat([s, a, s2], -1))[..., 0]
         try: lo, hi = (float(b) for b in bounds)
-        except (TypeError, ValueError): raise TypeError(f"`bounds` must be None or a pair (lo, hi) of numbers, got {bounds!r}") from None
+        except (TypeError, ValueError):
+            raise TypeError(f"`bounds` must be None or a pair (lo, hi) of numbers, got {bounds!r}") from None
         if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
             raise ValueError(f"`bounds` must be finite with lo <= hi, got {bounds!r}")
         return lambda s, a, s2: f(torch.cat([s, a, s2], -1))[..., 0].clamp(lo, hi)
@@ -384,11 +435,14 @@ class RewardModel(NeuralBLR):
 def random_transitions(name: str, steps: int, seed: int = 0):
     "(S, A, S2, R) float64 arrays of `steps` uniform-random-action steps of task `name` (episodes back to back)."
     t, rng = ENVS[name], np.random.default_rng(seed)
-    env = make_env(name); obs, _ = env.reset(seed=seed); out = []
+    env = make_env(name)
+    obs, _ = env.reset(seed=seed)
+    out = []
     for i in range(steps):
         a = rng.uniform(t.action_low, t.action_high, t.act_dim)
         obs2, r, term, trunc, _ = env.step(a)
-        out.append((obs, a, obs2, r)); obs = obs2
+        out.append((obs, a, obs2, r))
+        obs = obs2
         if term or trunc: obs, _ = env.reset(seed=seed + i + 1)
     env.close()
     return tuple(np.array(v, dtype=np.float64) for v in zip(*out))
@@ -400,7 +454,8 @@ def prediction_errors(name: str, train_steps: int = 2000, test_steps: int = 300,
     t = ENVS[name]
     config = config or ModelConfig(layers=2 if t.obs_dim < 10 else 4, epochs=20)
     S, A, S2, _ = random_transitions(name, train_steps, seed)
-    m = DynamicsModel(t.obs_dim, t.act_dim, config, seed=seed).fit_transitions(S, A, S2, torch.Generator().manual_seed(seed))
+    m = DynamicsModel(t.obs_dim, t.act_dim, config, seed=seed).fit_transitions(
+        S, A, S2, torch.Generator().manual_seed(seed))
     Ts, Ta, Ts2, _ = random_transitions(name, test_steps, seed + 10_000)
     scale = np.maximum(S2.std(0), 1e-8)
     mu, _ = m.predict_next(Ts, Ta)
