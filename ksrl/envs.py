@@ -33,7 +33,8 @@ def _import_mujoco():
         gl, os.environ["MUJOCO_GL"] = os.environ["MUJOCO_GL"], "disable"
         try: import mujoco
         finally: os.environ["MUJOCO_GL"] = gl
-        return mujoco, f"MUJOCO_GL={gl!r} failed when mujoco was imported ({type(e).__name__}: {e}); physics only, no rendering"
+        return mujoco, (f"MUJOCO_GL={gl!r} failed when mujoco was imported ({type(e).__name__}: {e}); "
+                        "physics only, no rendering")
 
 mujoco, _GL_IMPORT_ERROR = _import_mujoco()
 
@@ -46,14 +47,16 @@ def _leaves(x):
 
 def _real_array(name: str, x, what: str) -> np.ndarray:
     "`x` as a float64 array; TypeError (naming `name`) for bool, complex, strings, None and ragged nesting."
-    bad = [v for v in (_leaves(x) if isinstance(x, (list, tuple)) else [x]) if np.asarray(v).dtype.kind not in "iuf"][:1]
+    bad = [v for v in (_leaves(x) if isinstance(x, (list, tuple)) else [x])
+           if np.asarray(v).dtype.kind not in "iuf"][:1]
     msg = f"`{name}` must be {what} real numbers (not bool, complex or str), got {type(x).__name__}"
     if bad: raise TypeError(msg + (f" of dtype {x.dtype}" if hasattr(x, "dtype") else f" containing {bad[0]!r}"))
     try: return np.asarray(x, dtype=np.float64)
     except ValueError: raise TypeError(msg + " of ragged shape") from None
 
 def check_action(action, space: spaces.Box) -> np.ndarray:
-    "`action` as a float64 array of `space`'s shape, clipped to its bounds; TypeError unless real numbers, ValueError on wrong shape, NaN or inf."
+    """`action` as a float64 array of `space`'s shape, clipped to its bounds;
+    TypeError unless real numbers, ValueError on wrong shape, NaN or inf."""
     a = _real_array("action", action, f"an array of {space.shape[0]}")
     if a.shape != space.shape: raise ValueError(f"`action` must have shape {space.shape}, got {a.shape}")
     if not np.isfinite(a).all(): raise ValueError(f"`action` must be finite, got {a} (NaN or inf)")
@@ -73,7 +76,8 @@ def check_seed(seed, name: str = "seed", allow_none: bool = True) -> int | None:
     "`seed` as a Python int >= 0 (numpy integers accepted), or None when `allow_none`; TypeError/ValueError otherwise."
     if seed is None and allow_none: return None
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral):
-        raise TypeError(f"`{name}` must be {'None or ' if allow_none else ''}an integer >= 0, got {type(seed).__name__} {seed!r}")
+        raise TypeError(f"`{name}` must be {'None or ' if allow_none else ''}an integer >= 0, "
+                        f"got {type(seed).__name__} {seed!r}")
     if seed < 0: raise ValueError(f"`{name}` must be >= 0, got {seed!r}")
     return int(seed)
 
@@ -87,11 +91,13 @@ def _as_batch(name: str, x, dim: int, like: torch.Tensor | None = None) -> torch
         raise TypeError(f"`{name}` must hold real numbers (not bool or complex), got dtype {t.dtype}")
     if like is not None: t = t.to(device=like.device, dtype=like.dtype)
     elif not t.is_floating_point(): t = t.to(torch.get_default_dtype())
-    if t.ndim == 0 or t.shape[-1] != dim: raise ValueError(f"`{name}` must have last dimension {dim}, got shape {tuple(t.shape)}")
+    if t.ndim == 0 or t.shape[-1] != dim:
+        raise ValueError(f"`{name}` must have last dimension {dim}, got shape {tuple(t.shape)}")
     return t
 
 def _sas(s, a, s_next, d_s: int, d_a: int):
-    "Validated (s, a, s') batch of tensors on one device and dtype (that of `s_next`), `s_next` expanded to the common batch shape."
+    """Validated (s, a, s') batch of tensors on one device and dtype
+    (that of `s_next`), `s_next` expanded to the common batch shape."""
     s_next = _as_batch("s_next", s_next, d_s)
     s, a = _as_batch("s", s, d_s, s_next), _as_batch("a", a, d_a, s_next)
     batch, seen = tuple(s_next.shape[:-1]), "`s_next`"
@@ -124,7 +130,8 @@ class _Raster:
 
 # %% ../nbs/03_envs.ipynb #ec321d1c
 class _Env(gymnasium.Env):
-    "Base of the four tasks: `step` before the first `reset` raises ResetNeeded; `reset(seed=...)` accepts numpy integers."
+    """Base of the four tasks: `step` before the first `reset`
+    raises ResetNeeded; `reset(seed=...)` accepts numpy integers."""
     _was_reset = False
 
     def reset(self, *, seed=None, options=None):
@@ -137,13 +144,15 @@ class _Env(gymnasium.Env):
 
 # %% ../nbs/03_envs.ipynb #5030b965
 class CartPoleEnv(_Env):
-    "Continuous cart-pole balance with N(0, noise_std^2) process noise; obs (x, x_dot, theta, theta_dot); reward 1 until the first failure, 0 after."
+    """Continuous cart-pole balance with N(0, noise_std^2) process noise; obs
+    (x, x_dot, theta, theta_dot); reward 1 until the first failure, 0 after."""
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
     gravity, masscart, masspole, half_length, force_mag, tau = 9.8, 1.0, 0.1, 0.5, 10.0, 0.02
     x_threshold, theta_threshold = 2.4, 12 * math.pi / 180
 
     def __init__(self, render_mode: str | None = None, noise_std: float = 0.01):
-        if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode, self.noise_std = render_mode, check_noise_std(noise_std)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (4,), np.float64)
@@ -168,12 +177,14 @@ class CartPoleEnv(_Env):
         temp = (force + polemass_length * th_dot ** 2 * sin) / total
         th_acc = (self.gravity * sin - cos * temp) / (self.half_length * (4 / 3 - self.masspole * cos ** 2 / total))
         x_acc = temp - polemass_length * th_acc * cos / total
-        s = np.array([x + self.tau * x_dot, x_dot + self.tau * x_acc, th + self.tau * th_dot, th_dot + self.tau * th_acc])
+        s = np.array([x + self.tau * x_dot, x_dot + self.tau * x_acc,
+                      th + self.tau * th_dot, th_dot + self.tau * th_acc])
         self.state = s + self.noise_std * self.np_random.standard_normal(4)
         self.failed = self.failed or not self.inside(self.state)  # absorbing: cleared only by reset()
         x, th = self.state[0], self.state[2]
         reward = 0.0 if self.failed else 1.0  # the step that first leaves the bounds scores 0
-        return self.state.copy(), reward, False, False, {"planning_reward": math.cos(th) - 0.01 * x * x, "failed": self.failed}
+        return self.state.copy(), reward, False, False, {"planning_reward": math.cos(th) - 0.01 * x * x,
+                                                          "failed": self.failed}
 
     def render(self):
         if self.render_mode != "rgb_array": return None
@@ -181,13 +192,15 @@ class CartPoleEnv(_Env):
         r = _Raster(600, 300, (-3.0, 3.0), (-0.6, 2.4))
         r.segment((-2.4, 0), (2.4, 0), 0.02, (80, 80, 80))
         r.segment((x - 0.25, 0), (x + 0.25, 0), 0.25, (40, 40, 40))
-        r.segment((x, 0), (x + 2 * self.half_length * math.sin(th), 2 * self.half_length * math.cos(th)), 0.08, (202, 152, 101))
+        r.segment((x, 0), (x + 2 * self.half_length * math.sin(th), 2 * self.half_length * math.cos(th)),
+                  0.08, (202, 152, 101))
         r.disc((x, 0), 0.05, (129, 132, 203))
         return r.img
 
 # %% ../nbs/03_envs.ipynb #d15e2021
 def cartpole_reward(s, a, s_next) -> torch.Tensor:
-    "Markov cart-pole balance reward 1[|x'| <= 2.4 and |theta'| <= 12 deg] (theta unwrapped), batched; = `step`'s until the first failure."
+    """Markov cart-pole balance reward 1[|x'| <= 2.4 and |theta'| <= 12 deg]
+    (theta unwrapped), batched; = `step`'s until the first failure."""
     s, a, s_next = _sas(s, a, s_next, 4, 1)
     x, th = s_next[..., 0], s_next[..., 2]
     ok = ((x.abs() <= CartPoleEnv.x_threshold) & (th.abs() <= CartPoleEnv.theta_threshold)).to(s_next.dtype)
@@ -205,7 +218,8 @@ class PendulumSwingUpEnv(_Env):
     g, m, l, dt, max_speed, max_torque = 10.0, 1.0, 1.0, 0.05, 8.0, 2.0
 
     def __init__(self, render_mode: str | None = None, noise_std: float = 0.01):
-        if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode, self.noise_std = render_mode, check_noise_std(noise_std)
         self.action_space = spaces.Box(-self.max_torque, self.max_torque, (1,), np.float32)
         high = np.array([1.0, 1.0, self.max_speed])
@@ -223,7 +237,8 @@ class PendulumSwingUpEnv(_Env):
     def step(self, action):
         self._check_reset()
         u = check_action(action, self.action_space)[0]
-        thd = self.theta_dot + (3 * self.g / (2 * self.l) * math.sin(self.theta) + 3 / (self.m * self.l ** 2) * u) * self.dt
+        thd = self.theta_dot + (3 * self.g / (2 * self.l) * math.sin(self.theta)
+                                + 3 / (self.m * self.l ** 2) * u) * self.dt
         thd = min(max(thd, -self.max_speed), self.max_speed)
         th = self.theta + thd * self.dt
         noise = self.noise_std * self.np_random.standard_normal(2)
@@ -259,12 +274,14 @@ def reacher_model() -> mujoco.MjModel:
     spec = arm_spec()
     for name in ("object", "goal"): spec.delete(spec.body(name))
     spec.delete(spec.geom("table"))                      # nothing to collide with: a free-space reaching task
-    spec.body("r_shoulder_pan_link").pos = [0, 0, 0]     # shoulder at the origin: goal coordinates are world coordinates
+    spec.body("r_shoulder_pan_link").pos = [0, 0, 0]     # shoulder at the origin:
+                                                         # goal coordinates are world coordinates
     spec.option.gravity = [0, 0, 0]
     for act in spec.actuators: act.ctrlrange = [-20.0, 20.0]
     spec.body("tips_arm").add_site(name="fingertip", pos=[0.1, 0, 0], size=[0.015, 0, 0], rgba=[0.2, 0.3, 1, 1])
     goal = spec.worldbody.add_body(name="goal", mocap=True, pos=[0.0, 0.25, 0.0])  # drawn per episode by ReacherEnv
-    goal.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.03, 0, 0], rgba=[1, 0.1, 0.1, 0.8], contype=0, conaffinity=0)
+    goal.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.03, 0, 0], rgba=[1, 0.1, 0.1, 0.8],
+                  contype=0, conaffinity=0)
     return spec.compile()
 
 @lru_cache(maxsize=None)
@@ -290,7 +307,8 @@ def _rotate_components(axis_np: np.ndarray, axis: torch.Tensor, c, s, v):
     if len(k) == 1:  # axis = +-e_k: a plane rotation of the other two components
         i, j = (k[0] + 1) % 3, (k[0] + 2) % 3
         s = s * float(np.sign(axis_np[k[0]]))
-        out = list(v); out[i], out[j] = c * v[i] - s * v[j], s * v[i] + c * v[j]
+        out = list(v)
+        out[i], out[j] = c * v[i] - s * v[j], s * v[i] + c * v[j]
         return out
     n = axis
     cross = (n[1] * v[2] - n[2] * v[1], n[2] * v[0] - n[0] * v[2], n[0] * v[1] - n[1] * v[0])
@@ -302,13 +320,17 @@ class ArmKinematics:
     def __init__(self, model: mujoco.MjModel, site: str):
         sid = model.site(site).id
         chain, b = [], int(model.site_bodyid[sid])
-        while b != 0: chain.append(b); b = int(model.body_parentid[b])
+        while b != 0:
+            chain.append(b)
+            b = int(model.body_parentid[b])
         self.bodies, self.links = chain[::-1], []
         for b in self.bodies:
-            rot = np.zeros(9); mujoco.mju_quat2Mat(rot, model.body_quat[b])
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, model.body_quat[b])
             joints = []
             for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]):
-                if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE: raise ValueError(f"joint {model.joint(j).name!r} is not a hinge")
+                if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+                    raise ValueError(f"joint {model.joint(j).name!r} is not a hinge")
                 adr = int(model.jnt_qposadr[j])
                 joints.append((adr, model.jnt_axis[j].copy(), model.jnt_pos[j].copy(), float(model.qpos0[adr])))
             self.links.append((model.body_pos[b].copy(), rot.reshape(3, 3), joints))
@@ -321,7 +343,8 @@ class ArmKinematics:
         if key not in self._cache:
             t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
             self._cache[key] = ([(t(p), t(R), bool(np.any(p)), not np.allclose(R, np.eye(3)),
-                                  [(adr, t(ax), t(c), q0, bool(np.any(c))) for adr, ax, c, q0 in js]) for p, R, js in self.links],
+                                  [(adr, t(ax), t(c), q0, bool(np.any(c))) for adr, ax, c, q0 in js])
+                                 for p, R, js in self.links],
                                 t(self.site_pos))
         return self._cache[key]
 
@@ -354,11 +377,13 @@ class ArmKinematics:
 
     def site_from_frames(self, q: torch.Tensor) -> torch.Tensor:
         "World position (..., 3) of the site from the composed frames (plain version of `__call__`)."
-        q = self._angles(q); p, R = self.frames(q)[-1]
+        q = self._angles(q)
+        p, R = self.frames(q)[-1]
         return p + R @ self._consts(q.dtype, q.device)[1]
 
     def __call__(self, q: torch.Tensor) -> torch.Tensor:
-        "World position (..., 3) of the site for joint angles `q` (..., nq): matrix-free, from the site back to the world."
+        """World position (..., 3) of the site for joint angles `q`
+        (..., nq): matrix-free, from the site back to the world."""
         q = self._angles(q)
         links, site = self._consts(q.dtype, q.device)
         q0 = torch.as_tensor(self._q0, dtype=q.dtype, device=q.device)
@@ -382,9 +407,11 @@ class _ArmEnv(_Env):
     camera = dict(lookat=(0.3, -0.2, -0.2), distance=2.3, azimuth=135.0, elevation=-30.0)
 
     def __init__(self, model, frame_skip, render_mode=None, noise_std=0.0, width=480, height=480):
-        if render_mode not in (None, "rgb_array"): raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}")
         self.model, self.data, self.frame_skip = model, mujoco.MjData(model), frame_skip
-        self.render_mode, self.noise_std, self.width, self.height = render_mode, check_noise_std(noise_std), width, height
+        self.render_mode, self.noise_std = render_mode, check_noise_std(noise_std)
+        self.width, self.height = width, height
         self.dt = model.opt.timestep * frame_skip
         assert self.metadata["render_fps"] == round(1 / self.dt), "class metadata must match the time step"
         low, high = model.actuator_ctrlrange.T.astype(np.float32)
@@ -412,12 +439,16 @@ class _ArmEnv(_Env):
         return self._renderer.render()
 
     def close(self):
-        if self._renderer is not None: self._renderer.close(); self._renderer = None
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
 
     def __getstate__(self):
-        "Copies and pickles leave the off-screen renderer (a GL context) behind; a copy makes its own at its first render()."
+        """Copies and pickles leave the off-screen renderer (a GL context)
+        behind; a copy makes its own at its first render()."""
         state = self.__dict__.copy()
-        state["_renderer"] = None; state.pop("_cam", None)
+        state["_renderer"] = None
+        state.pop("_cam", None)
         return state
 
 # %% ../nbs/03_envs.ipynb #ef63cba2
@@ -462,7 +493,8 @@ def reacher_reward(s, a, s_next) -> torch.Tensor:
 
 # %% ../nbs/03_envs.ipynb #8715a366
 class PusherEnv(_ArmEnv):
-    "7-DOF pusher (PETS): obs (q[7], q_dot[7], tip[3], object[3]); reward -(1.25 L1(obj-goal) + 0.5 L1(obj-tip) + 0.1|a|^2)."
+    """7-DOF pusher (PETS): obs (q[7], q_dot[7], tip[3], object[3]);
+    reward -(1.25 L1(obj-goal) + 0.5 L1(obj-tip) + 0.1|a|^2)."""
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}  # 0.01 s x frame skip 4
     goal = np.array([0.45, -0.05, -0.323])
     object_start, object_std = (-0.25, 0.15), 0.025  # (obj_slidey, obj_slidex) offsets
@@ -523,14 +555,21 @@ class TaskSpec:
 
 _arm = lambda kind: tuple(f"q{i}" + kind for i in range(1, 8))
 ENVS = {t.name: t for t in [
-    TaskSpec("cartpole", "ksrl/CartPole-v0", CartPoleEnv, 200, 4, 1, -1.0, 1.0, cartpole_reward, cartpole_planning_reward,
+    TaskSpec("cartpole", "ksrl/CartPole-v0", CartPoleEnv, 200, 4, 1, -1.0, 1.0,
+             cartpole_reward, cartpole_planning_reward,
              ("x", "x_dot", "theta", "theta_dot"), "s'",
-             "env reward 1 until |x'|>2.4 or |theta'|>12deg, then 0 (absorbing); planning reward cos(theta') - 0.01 x'^2"),
-    TaskSpec("pendulum", "ksrl/PendulumSwingUp-v0", PendulumSwingUpEnv, 200, 3, 1, -2.0, 2.0, pendulum_reward, pendulum_reward,
-             ("cos_theta", "sin_theta", "theta_dot"), "s', a", "-(theta'^2 + 0.1 theta_dot'^2 + 0.001 u^2)"),
-    TaskSpec("reacher", "ksrl/Reacher7DOF-v0", ReacherEnv, 150, 17, 7, -20.0, 20.0, reacher_reward, reacher_reward,
-             _arm("") + ("goal_x", "goal_y", "goal_z") + _arm("_dot"), "s', a", "-|fingertip(q') - goal|^2 - 0.01|a|^2"),
-    TaskSpec("pusher", "ksrl/Pusher7DOF-v0", PusherEnv, 150, 20, 7, -2.0, 2.0, pusher_reward, pusher_reward,
+             "env reward 1 until |x'|>2.4 or |theta'|>12deg, then 0 (absorbing); "
+             "planning reward cos(theta') - 0.01 x'^2"),
+    TaskSpec("pendulum", "ksrl/PendulumSwingUp-v0", PendulumSwingUpEnv, 200, 3, 1, -2.0, 2.0,
+             pendulum_reward, pendulum_reward,
+             ("cos_theta", "sin_theta", "theta_dot"), "s', a",
+             "-(theta'^2 + 0.1 theta_dot'^2 + 0.001 u^2)"),
+    TaskSpec("reacher", "ksrl/Reacher7DOF-v0", ReacherEnv, 150, 17, 7, -20.0, 20.0,
+             reacher_reward, reacher_reward,
+             _arm("") + ("goal_x", "goal_y", "goal_z") + _arm("_dot"), "s', a",
+             "-|fingertip(q') - goal|^2 - 0.01|a|^2"),
+    TaskSpec("pusher", "ksrl/Pusher7DOF-v0", PusherEnv, 150, 20, 7, -2.0, 2.0,
+             pusher_reward, pusher_reward,
              _arm("") + _arm("_dot") + ("tip_x", "tip_y", "tip_z", "obj_x", "obj_y", "obj_z"), "s', a",
              "-(1.25 L1(obj'-goal) + 0.5 L1(obj'-tip') + 0.1|a|^2)"),
 ]}
@@ -548,7 +587,9 @@ def make_env(name: str, seed: int | None = None, **kwargs) -> gymnasium.Env:
     "gymnasium.make of task `name` (short name) with its time limit H; reset once with `seed` when given."
     t, seed = _task(name), check_seed(seed)
     env = gymnasium.make(t.id, **kwargs)
-    if seed is not None: env.reset(seed=seed); env.action_space.seed(seed)
+    if seed is not None:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
     return env
 
 def reward_fn(name: str, planning: bool = False) -> Callable:
@@ -557,21 +598,25 @@ def reward_fn(name: str, planning: bool = False) -> Callable:
     return t.planning_reward_fn if planning else t.reward_fn
 
 # %% ../nbs/03_envs.ipynb #545bacca
-RANDOM_RETURN_BANDS = {"cartpole": (5, 60), "pendulum": (-2100, -1500), "reacher": (-2000, -1200), "pusher": (-450, -200)}
+RANDOM_RETURN_BANDS = {"cartpole": (5, 60), "pendulum": (-2100, -1500),
+                       "reacher": (-2000, -1200), "pusher": (-450, -200)}
 
 def random_returns(name: str, episodes: int = 5, seed: int = 0) -> np.ndarray:
     "Undiscounted returns of `episodes` (>= 1) episodes of uniform random actions within the bounds of task `name`."
     t, seed = _task(name), check_seed(seed, allow_none=False)
     if isinstance(episodes, (bool, np.bool_)) or not isinstance(episodes, numbers.Integral):
         raise TypeError(f"`episodes` must be an integer >= 1, got {type(episodes).__name__} {episodes!r}")
-    if episodes < 1: raise ValueError(f"`episodes` must be >= 1 (an empty set of returns has no mean), got {episodes!r}")
+    if episodes < 1:
+        raise ValueError(f"`episodes` must be >= 1 (an empty set of returns has no mean), got {episodes!r}")
     rng, out = np.random.default_rng(seed), []
     env = make_env(name)
     for ep in range(episodes):
-        env.reset(seed=seed + ep); total, done = 0.0, False
+        env.reset(seed=seed + ep)
+        total, done = 0.0, False
         while not done:
             _, r, term, trunc, _ = env.step(rng.uniform(t.action_low, t.action_high, t.act_dim))
-            total += r; done = term or trunc
+            total += r
+            done = term or trunc
         out.append(total)
     env.close()
     return np.array(out)
@@ -582,7 +627,9 @@ def can_render() -> tuple[bool, str]:
     if _GL_IMPORT_ERROR: return False, _GL_IMPORT_ERROR
     try:
         m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom type='sphere' size='.1'/></worldbody></mujoco>")
-        with mujoco.Renderer(m, 8, 8) as r: r.update_scene(mujoco.MjData(m)); r.render()
+        with mujoco.Renderer(m, 8, 8) as r:
+            r.update_scene(mujoco.MjData(m))
+            r.render()
         return True, f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}"
     except Exception as e:  # no display, no EGL/OSMesa library, ...
         return False, f"MuJoCo cannot render with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: {type(e).__name__}: {e}"
@@ -591,7 +638,8 @@ def can_render() -> tuple[bool, str]:
 def benchmark_envs(n_steps: int = 2000, batch: tuple = (500, 30), repeats: int = 20, device: str = "cpu",
                    dtype=torch.float32, budget_s: float = 0.05, names=None, threads: int | None = 1,
                    verbose: bool = True) -> list[dict]:
-    "Steps/s of each environment and evaluations/s of each batched reward on `batch` states (torch `threads`); prints a table."
+    """Steps/s of each environment and evaluations/s of each batched
+    reward on `batch` states (torch `threads`); prints a table."""
     rows, old_threads = [], torch.get_num_threads()
     if threads: torch.set_num_threads(threads)
     try: rows = _bench(n_steps, batch, repeats, device, dtype, budget_s, names)
@@ -603,12 +651,14 @@ def _bench(n_steps, batch, repeats, device, dtype, budget_s, names):
     rows = []
     for name in names or ENVS:
         t, rng = _task(name), np.random.default_rng(0)
-        env = make_env(name, seed=0); acts = rng.uniform(t.action_low, t.action_high, (n_steps, t.act_dim))
+        env = make_env(name, seed=0)
+        acts = rng.uniform(t.action_low, t.action_high, (n_steps, t.act_dim))
         t0 = time.perf_counter()
         for a in acts:
             *_, term, trunc, _ = env.step(a)
             if term or trunc: env.reset()
-        env_sps = n_steps / (time.perf_counter() - t0); env.close()
+        env_sps = n_steps / (time.perf_counter() - t0)
+        env.close()
         g = torch.Generator().manual_seed(0)
         s, s2 = (torch.randn(*batch, t.obs_dim, generator=g).to(device, dtype) for _ in range(2))
         a = torch.rand(*batch, t.act_dim, generator=g).to(device, dtype) * (t.action_high - t.action_low) + t.action_low
@@ -627,7 +677,8 @@ def _bench(n_steps, batch, repeats, device, dtype, budget_s, names):
 
 def _bench_table(rows, batch, dtype, device, threads, budget_s):
     out = [f"batch {batch}, {dtype}, {device}, torch threads {threads}",
-           f"{'env':9} {'function':16} {'env steps/s':>12} {'reward call (ms)':>17} {'states/s':>12} {'of ' + str(int(budget_s * 1e3)) + ' ms':>9}"]
+           f"{'env':9} {'function':16} {'env steps/s':>12} {'reward call (ms)':>17} {'states/s':>12} "
+           f"{'of ' + str(int(budget_s * 1e3)) + ' ms':>9}"]
     for r in rows:
         out.append(f"{r['env']:9} {r['fn']:16} {r['env_steps_per_s']:12,.0f} {r['reward_call_ms']:17.2f} "
                    f"{r['reward_states_per_s']:12,.0f} {100 * r['share_of_budget']:8.1f}%")
