@@ -105,8 +105,10 @@ def _check_alpha(alpha):
 def _check_k(k):
     if isinstance(k, numbers.Integral) and not isinstance(k, (bool, np.bool_)) and np.ndim(k) == 0:
         if k < 1: raise ValueError(f"`k` must be >= 1 (episodes are counted from 1), got {k!r}")
-        if k >= 2 ** 1024: raise OverflowError(f"`k` (an integer of {len(str(k))} digits) is beyond the float range: f(k) cannot be represented")
-        return np.float64(k)                               # a Python int of any size (numpy would make it an object array)
+        if k >= 2 ** 1024:
+            raise OverflowError(f"`k` (an integer of {len(str(k))} digits) is beyond the float range: "
+                                "f(k) cannot be represented")
+        return np.float64(k)  # a Python int of any size (numpy would make it an object array)
     a = np.asarray(k)
     if a.dtype == bool or not np.issubdtype(a.dtype, np.integer):
         raise TypeError(f"`k` must be an integer episode index >= 1 (or an integer array), got {k!r}")
@@ -129,28 +131,35 @@ def _out(a, k, cast=float):
 #| export
 def growth(k, alpha: float):
     "The paper's dictionary growth f(k) = sqrt(k^(1+alpha) · log k); f(1) = 0."
-    _check_alpha(alpha); kf = _check_k(k)
+    _check_alpha(alpha)
+    kf = _check_k(k)
     return _out(np.sqrt(kf ** (1 + alpha) * np.log(kf)), k)
 
 def thinning_budget(k, alpha: float, eps0: float = 1.0):
     "Thinning budget eps0 · log k / f(k)² = eps0 · k^-(1+alpha); eps0 at k = 1 (the limit)."
-    _check_alpha(alpha); _check_positive("eps0", eps0); kf = _check_k(k)
+    _check_alpha(alpha)
+    _check_positive("eps0", eps0)
+    kf = _check_k(k)
     return _out(eps0 * kf ** -(1 + float(alpha)), k)
 
 def _exact_ceil(k: int, alpha: float, c: float) -> int:
     "ceil(c · sqrt(k^(1+alpha) · log k)) for the exact values of the (binary) float arguments, in decimal arithmetic."
     D = decimal.Decimal
     with decimal.localcontext() as ctx:
-        ctx.prec = 40 + max(0, int(math.log10(c * math.sqrt(k ** (1 + alpha) * math.log(k)))))  # 40 digits past the units
+        # 40 digits past the units
+        ctx.prec = 40 + max(0, int(math.log10(c * math.sqrt(k ** (1 + alpha) * math.log(k)))))
         x = D(c) * (D(k) ** (1 + D(alpha)) * D(k).ln()).sqrt()
         return int(x.to_integral_value(rounding=decimal.ROUND_CEILING))
 
 def coreset_floor(k, alpha: float, c: float = 1.0):
-    "Smallest dictionary size the theory allows after episode k: max(1, ceil(c · f(k))), exact; a Python int for scalar `k`."
-    _check_positive("c", c); c = float(c)
+    """Smallest dictionary size the theory allows after episode k:
+    max(1, ceil(c · f(k))), exact; a Python int for scalar `k`."""
+    _check_positive("c", c)
+    c = float(c)
     with np.errstate(over="ignore"): cf = np.atleast_1d(c * np.asarray(growth(k, alpha), dtype=np.float64))
     if not np.isfinite(cf).all():
-        raise OverflowError(f"`c` · f(`k`) overflows a float (c={c!r}, k up to {int(np.max(k))}): no floor can be represented")
+        raise OverflowError(f"`c` · f(`k`) overflows a float (c={c!r}, k up to {int(np.max(k))}): "
+                            "no floor can be represented")
     fl = np.maximum(1.0, np.ceil(cf))
     # the float c·f(k) is within ~15 ulp of the true value (pow, log, sqrt, and 1+alpha's rounding times log k <= 45);
     # where an integer lies within 1e-13 (450 ulp) of it, and so always from c·f(k) ~ 5e12 on, recompute in decimal
@@ -158,7 +167,8 @@ def coreset_floor(k, alpha: float, c: float = 1.0):
     exact = {i: max(1, _exact_ceil(int(np.ravel(k)[i]), float(alpha), c)) for i in near}
     if np.ndim(k) == 0: return exact.get(0, int(fl[0]))  # an exact Python int: no int64 overflow
     if fl.max(initial=0) >= 2.0 ** 63 or max(exact.values(), default=0) >= 2 ** 63:
-        raise OverflowError(f"the floor for `k` up to {int(np.max(k))} with `c`={c!r} is beyond int64 ({fl.max():.3g}): "
+        raise OverflowError(f"the floor for `k` up to {int(np.max(k))} with `c`={c!r} "
+                            f"is beyond int64 ({fl.max():.3g}): "
                             "call coreset_floor with a scalar `k` to get a Python int")
     out = fl.astype(np.int64)
     for i, v in exact.items(): out[i] = v
@@ -530,22 +540,29 @@ def _power_sum(n: int, s: float) -> float:
     return float((np.arange(1, n + 1, dtype=np.float64) ** -s).sum())
 
 def _em_tail(K: int, s: float, N: int = _EXACT_TERMS) -> float:
-    "Σ_{k=N+1}^K k^-s by Euler–Maclaurin up to the B_4 term; |error| <= s(s+1)(s+2) N^-(s+3) / 720 (< 1e-22 at N = 10^6)."
+    """Σ_{k=N+1}^K k^-s by Euler–Maclaurin up to the B_4 term;
+    |error| <= s(s+1)(s+2) N^-(s+3) / 720 (< 1e-22 at N = 10^6)."""
     Kf, Nf = float(K), float(N)                     # OverflowError beyond 1.8e308
-    Ks, Ns = Kf ** -s, Nf ** -s                     # -s is exact; K^(1-s) = K · K^-s keeps 1-s's rounding out of the power
+    Ks, Ns = Kf ** -s, Nf ** -s                     # -s is exact;
+                                                    # K^(1-s) = K · K^-s keeps 1-s's rounding out of the power
     x = lambda m: Ks * Kf ** m - Ns * Nf ** m       # K^(m-s) - N^(m-s), m integer
     return x(1) / (1 - s) + x(0) / 2 - s * x(-1) / 12 + s * (s + 1) * (s + 2) * x(-3) / 720
 
 def regret_sum(K, alpha: float) -> float:
-    "Σ_{k=1}^K sqrt(k log k) / f(k) = Σ_{k=1}^K k^(-alpha/2): the episode sum in the proof of Theorem 1 (bounded memory, any K)."
-    _check_alpha(alpha); K = _check_episodes(K); s = float(alpha) / 2
+    """Σ_{k=1}^K sqrt(k log k) / f(k) = Σ_{k=1}^K k^(-alpha/2): the
+    episode sum in the proof of Theorem 1 (bounded memory, any K)."""
+    _check_alpha(alpha)
+    K = _check_episodes(K)
+    s = float(alpha) / 2
     if K <= _EXACT_TERMS: return _power_sum(K, s)
     try: return _power_sum(_EXACT_TERMS, s) + _em_tail(K, s)
     except OverflowError: raise OverflowError(f"`K` ({len(str(K))} digits) is too large for a float") from None
 
 def regret_sum_bound(K, alpha: float) -> float:
     "The integral bound K^(1-alpha/2) / (1-alpha/2) on `regret_sum` (no factor 2)."
-    _check_alpha(alpha); K = _check_episodes(K); a = float(alpha)
+    _check_alpha(alpha)
+    K = _check_episodes(K)
+    a = float(alpha)
     try: return float(K) ** (1 - a / 2) / (1 - a / 2)
     except OverflowError: raise OverflowError(f"`K` ({len(str(K))} digits) is too large for a float") from None
 
@@ -639,15 +656,21 @@ assert violations > 0 and regret_sum(2, 0) > (1 + 1 / 7) / 1   # T = H + 1, H = 
 # %%
 #| export
 def regret_exponents(alpha):
-    "(exponent of T, exponent of H) in the regret order O(d H^(1+alpha/2) T^(1-alpha/2)); Fractions for int/Fraction alpha."
+    """(exponent of T, exponent of H) in the regret order O(d H^(1+alpha/2) T^(1-alpha/2));
+    Fractions for int/Fraction alpha."""
     _check_alpha(alpha)
-    a = Fraction(int(alpha)) if isinstance(alpha, numbers.Integral) else Fraction(alpha) if isinstance(alpha, Fraction) else float(alpha)
+    a = (Fraction(int(alpha)) if isinstance(alpha, numbers.Integral)
+         else Fraction(alpha) if isinstance(alpha, Fraction)
+         else float(alpha))
     return 1 - a / 2, 1 + a / 2
 
 def coreset_exponents(alpha):
-    "(exponent of T, exponent of H) in the floor f(T/H) ~ (T/H)^((1+alpha)/2) (up to sqrt log): M(T) = Ω̃(T^((1+alpha)/2))."
+    """(exponent of T, exponent of H) in the floor f(T/H) ~ (T/H)^((1+alpha)/2) (up to sqrt log):
+    M(T) = Ω̃(T^((1+alpha)/2))."""
     _check_alpha(alpha)
-    a = Fraction(int(alpha)) if isinstance(alpha, numbers.Integral) else Fraction(alpha) if isinstance(alpha, Fraction) else float(alpha)
+    a = (Fraction(int(alpha)) if isinstance(alpha, numbers.Integral)
+         else Fraction(alpha) if isinstance(alpha, Fraction)
+         else float(alpha))
     return (1 + a) / 2, -(1 + a) / 2
 
 
