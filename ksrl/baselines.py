@@ -30,7 +30,8 @@ class BaselineConfig:
     seed: int = 0
     max_steps: int | None = None     # cut episodes to this many steps (tiny test runs); None: the task's horizon H
     learning_starts: int | None = None   # None: SB3's default (100 steps)
-    action_noise: float = 0.1        # DDPG only: Gaussian exploration noise, sd as a fraction of the action bound (below)
+    action_noise: float = 0.1        # DDPG only: Gaussian exploration noise,
+                                     # sd as a fraction of the action bound (below)
     threads: int = 1
     device: str = "cpu"
 
@@ -47,7 +48,8 @@ class BaselineConfig:
             v = getattr(self, k)
             if v is not None and not (_is_int(v) and v >= (1 if k == "max_steps" else 0)):
                 raise ValueError(f"`{k}` must be None or an integer >= {1 if k == 'max_steps' else 0}, got {v!r}")
-        if not (isinstance(self.action_noise, (int, float)) and not isinstance(self.action_noise, bool) and 0 <= self.action_noise <= 1):
+        if not (isinstance(self.action_noise, (int, float)) and not isinstance(self.action_noise, bool)
+                and 0 <= self.action_noise <= 1):
             raise ValueError(f"`action_noise` must be a number in [0, 1], got {self.action_noise!r}")
         if not isinstance(self.device, str):
             raise TypeError(f"`device` must be a string such as 'cpu', got {self.device!r}")
@@ -112,7 +114,8 @@ def make_model(cfg: BaselineConfig, env):
         kw["action_noise"] = NormalActionNoise(np.zeros(d), cfg.action_noise * bound * np.ones(d))
     return _sb3_class(cfg.algo)("MlpPolicy", env, **kw)
 
-HYPERPARAMETERS = ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "train_freq", "gradient_steps")
+HYPERPARAMETERS = ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "train_freq",
+                   "gradient_steps")
 
 def hyperparameters(model) -> dict:
     "The SB3 settings the run used (for config.json)."
@@ -178,19 +181,22 @@ def _prepare(cfg, out: Path, resume: bool, force: bool) -> list | None:
     if force:
         for f in files: f.unlink(missing_ok=True)
     elif not resume and any(f.exists() for f in files):
-        raise ValueError(f"`out` {str(out)!r} already holds a run: pass `resume` to continue it or `force` to start over")
+        raise ValueError(f"`out` {str(out)!r} already holds a run: "
+                         "pass `resume` to continue it or `force` to start over")
     if not resume: return None
     if not (out / "config.json").exists():
         raise ValueError(f"cannot resume: {str(out)!r} holds no run (no config.json)")
     saved = json.loads((out / "config.json").read_text())["config"]
     diff = sorted(k for k in saved if k != "episodes" and saved[k] != asdict(cfg).get(k))
     if diff:
-        raise ValueError(f"cannot resume {str(out)!r}: it was made with other settings ({diff}); use a new `out` or `force`")
+        raise ValueError(f"cannot resume {str(out)!r}: it was made with other settings ({diff}); "
+                         "use a new `out` or `force`")
     rows = read_metrics(out) if (out / "metrics.csv").exists() else []
     if not (out / "checkpoint.pt").exists():
         if len(rows) >= cfg.episodes + 1: return rows[:cfg.episodes + 1]
         if rows:
-            raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing while metrics.csv holds {len(rows)} episodes")
+            raise ValueError(f"cannot resume {str(out)!r}: "
+                             f"checkpoint.pt is missing while metrics.csv holds {len(rows)} episodes")
     return None
 
 # %% ../nbs/07_baselines.ipynb #3f62a4a6
@@ -205,14 +211,16 @@ def train_baseline(env: str = "cartpole", algo: str = "sac", out=None, resume: b
     old = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
-        if out is not None and resume and (out / "checkpoint.pt").exists(): model, env_, rows = _load_checkpoint(cfg, out)
+        if out is not None and resume and (out / "checkpoint.pt").exists():
+            model, env_, rows = _load_checkpoint(cfg, out)
         else:
             env_, rows = make_baseline_env(cfg), []
             model = make_model(cfg, env_)
         if out is not None and not resume:
             meta = dict(config=asdict(cfg), sb3=hyperparameters(model), **provenance())
             (out / "config.json").write_text(json.dumps(meta, indent=1))
-        bar = tqdm(total=cfg.episodes + 1, initial=len(rows), desc=f"{algo} {env} seed {cfg.seed}", disable=not progress)
+        bar = tqdm(total=cfg.episodes + 1, initial=len(rows), desc=f"{algo} {env} seed {cfg.seed}",
+                   disable=not progress)
         while len(rows) < cfg.episodes + 1:
             rows.append(_episode(model, env_, len(rows), cfg.horizon))
             if out is not None:
