@@ -29,13 +29,15 @@ def mixture_score(x: np.ndarray) -> np.ndarray:
     "∇ log p(x) of the mixture: responsibilities times each component's score (stable log-sum-exp)."
     diff = x[:, None, :] - MIX_MEANS[None]                   # (n, K, 2)
     logw = -0.5 * (diff ** 2).sum(-1) / MIX_STD ** 2         # equal weights
-    resp = np.exp(logw - logw.max(1, keepdims=True)); resp /= resp.sum(1, keepdims=True)
+    resp = np.exp(logw - logw.max(1, keepdims=True))
+    resp /= resp.sum(1, keepdims=True)
     return -(resp[..., None] * diff).sum(1) / MIX_STD ** 2
 
 # %% ../nbs/90_cli.ipynb #e88ae469
 def _check_out(out) -> Path:
     "`out` as a folder we can write (created); ValueError naming `out` otherwise, before any work."
-    if not isinstance(out, (str, os.PathLike)) or str(out).strip() == "": raise ValueError(f"`out` must be a folder path, got {out!r}")
+    if not isinstance(out, (str, os.PathLike)) or str(out).strip() == "":
+        raise ValueError(f"`out` must be a folder path, got {out!r}")
     out = Path(out)
     if out.exists() and not out.is_dir(): raise ValueError(f"`out` {str(out)!r} exists and is not a folder")
     try: out.mkdir(parents=True, exist_ok=True)
@@ -54,20 +56,26 @@ MAX_DEMO_POINTS, MAX_DEMO_HORIZON = 200_000, 5_000
 def run_demo(episodes=30, horizon=50, alpha=0.5, seed=0, out="results/thin-demo", progress=True):
     "Thin a stream of `episodes` × `horizon` mixture points; write steps.csv and demo.png to `out`; return the rows."
     for name, v in [("episodes", episodes), ("horizon", horizon)]:
-        if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1: raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
+        if not isinstance(v, numbers.Integral) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
     if horizon > MAX_DEMO_HORIZON:   # each episode thins (kept + horizon) candidates: a (kept + horizon)² Stein matrix
-        raise ValueError(f"`horizon` must be at most {MAX_DEMO_HORIZON:,} (its thinning builds a (kept + horizon)² matrix), got {horizon:,}")
+        raise ValueError(f"`horizon` must be at most {MAX_DEMO_HORIZON:,} "
+                         f"(its thinning builds a (kept + horizon)² matrix), got {horizon:,}")
     if episodes * horizon > MAX_DEMO_POINTS:
-        raise ValueError(f"`episodes` × `horizon` = {episodes * horizon:,} points; the demo allows at most {MAX_DEMO_POINTS:,}")
-    if not isinstance(seed, numbers.Integral) or isinstance(seed, bool) or seed < 0: raise ValueError(f"`seed` must be an integer >= 0, got {seed!r}")
+        raise ValueError(f"`episodes` × `horizon` = {episodes * horizon:,} points; "
+                         f"the demo allows at most {MAX_DEMO_POINTS:,}")
+    if not isinstance(seed, numbers.Integral) or isinstance(seed, bool) or seed < 0:
+        raise ValueError(f"`seed` must be an integer >= 0, got {seed!r}")
     _check_alpha(alpha)                                    # before any work or progress bar
     out = _check_out(out)
     rng = np.random.default_rng(seed)
     stream, keep, rows, eps0 = np.empty((0, 2)), np.empty(0, dtype=np.int64), [], None
-    stream_sum = 0.0                                       # Σ_ij k0 over the stream, updated per episode: O((kH) H), not O((kH)²)
+    stream_sum = 0.0                                       # Σ_ij k0 over the stream, updated per episode:
+                                                           # O((kH) H), not O((kH)²)
     bar = tqdm(range(1, episodes + 1), desc="demo episodes", disable=not progress)
     for k in bar:
-        new = mixture_sample(rng, horizon); s_new = mixture_score(new)
+        new = mixture_sample(rng, horizon)
+        s_new = mixture_score(new)
         if len(stream): stream_sum += 2 * _cross_sum(stream, mixture_score(stream), new, s_new)
         stream_sum += _cross_sum(new, s_new, new, s_new)
         stream = np.vstack([stream, new])
@@ -81,15 +89,23 @@ def run_demo(episodes=30, horizon=50, alpha=0.5, seed=0, out="results/thin-demo"
                    ksd_stream=math.sqrt(max(stream_sum, 0.0)) / len(stream))
         rows.append(row)
         bar.set_postfix(kept=row["kept"], ksd=f"{row['ksd_dictionary']:.3f}")
-        if progress: tqdm.write(f"episode {k:3d}: stream {row['stream']:5d}  dictionary {row['kept']:4d} (floor {floor:3d})  "
-              f"KSD dictionary {row['ksd_dictionary']:.4f}  stream {row['ksd_stream']:.4f}")
+        if progress:
+            tqdm.write(f"episode {k:3d}: stream {row['stream']:5d}  "
+                       f"dictionary {row['kept']:4d} (floor {floor:3d})  "
+                       f"KSD dictionary {row['ksd_dictionary']:.4f}  stream {row['ksd_stream']:.4f}")
         with open(out / "steps.csv", "w", newline="") as f:  # rewritten every episode: an interruption loses nothing
-            w = csv.DictWriter(f, fieldnames=list(row)); w.writeheader(); w.writerows(rows)
+            w = csv.DictWriter(f, fieldnames=list(row))
+            w.writeheader()
+            w.writerows(rows)
     fig = plot_demo(rows, stream, keep, out / "demo.png", alpha=alpha, seed=seed)
-    if "ipykernel" not in sys.modules: import matplotlib.pyplot as plt; plt.close(fig)
+    if "ipykernel" not in sys.modules:
+        import matplotlib.pyplot as plt
+        plt.close(fig)
     left = float(np.mean(stream[keep, 0] < 0))
     rows[-1]["left_mode_fraction"] = left
-    if progress: tqdm.write(f"final dictionary: {left:.0%} of its points in the left mode (stream: {np.mean(stream[:, 0] < 0):.0%})")
+    if progress:
+        tqdm.write(f"final dictionary: {left:.0%} of its points in the left mode "
+                   f"(stream: {np.mean(stream[:, 0] < 0):.0%})")
     return rows
 
 def plot_demo(rows, stream, keep, path, alpha, seed):
@@ -102,37 +118,48 @@ def plot_demo(rows, stream, keep, path, alpha, seed):
     ax[0].plot(k, [r["stream"] for r in rows], label="dense (all points)")
     ax[0].plot(k, [r["kept"] for r in rows], label="KSD-thinned dictionary")
     ax[0].plot(k, [r["floor"] for r in rows], ":", label=r"floor $\lceil f(k)\rceil$")
-    ax[0].set(xlabel="episode k", ylabel="points", yscale="log", title="dictionary size"); ax[0].legend()
+    ax[0].set(xlabel="episode k", ylabel="points", yscale="log", title="dictionary size")
+    ax[0].legend()
     ax[1].plot(k, [r["ksd_stream"] for r in rows], label="dense")
     ax[1].plot(k, [r["ksd_dictionary"] for r in rows], label="thinned")
-    ax[1].set(xlabel="episode k", ylabel="KSD", yscale="log", title="KSD to the target"); ax[1].legend()
+    ax[1].set(xlabel="episode k", ylabel="KSD", yscale="log", title="KSD to the target")
+    ax[1].legend()
     ax[2].scatter(*stream.T, s=2, c="lightgray", label="stream")
     ax[2].scatter(*stream[keep].T, s=6, c="C1", label=f"dictionary ({len(keep)})")
-    ax[2].set(title="final dictionary", aspect="equal"); ax[2].legend(loc="upper left", fontsize=8)
-    fig.suptitle(f"ksrl demo: alpha={alpha}, seed={seed}"); fig.tight_layout(); fig.savefig(path, dpi=100)
+    ax[2].set(title="final dictionary", aspect="equal")
+    ax[2].legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"ksrl demo: alpha={alpha}, seed={seed}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
     return fig
 
 # %% ../nbs/90_cli.ipynb #89ba2866
 DEMO_SETTINGS = dict(cem=dict(popsize=200, elites=20, horizon=20, iterations=3))
 
 def run_rl_demo(episodes: int = 5, seed: int = 0, out="results/demo", progress: bool = True, **overrides):
-    "KSRL and MPC-PSRL on cart-pole for `episodes` episodes each; writes runs, summary and figure under `out`; returns the summary."
+    """KSRL and MPC-PSRL on cart-pole for `episodes` episodes each;
+    writes runs, summary and figure under `out`; returns the summary."""
     from ksrl.runs import train
     from ksrl.report import summarize, format_summary, plot_runs
     out = _check_out(out)
     dirs, marker = [out / algo for algo in ("mpc-psrl", "ksrl")], out / "demo.json"
     ours = set(json.loads(marker.read_text()).get("runs", [])) if marker.exists() else set()
     for d in dirs:    # the demo starts its own runs over, and never deletes a run it did not write
-        if d.exists() and any((d / f).exists() for f in ("config.json", "metrics.csv", "checkpoint.pt")) and d.name not in ours:
-            raise ValueError(f"`out` {str(out)!r}: {str(d)!r} holds a run the demo did not write; give the demo another `out` folder")
+        if (d.exists() and any((d / f).exists() for f in ("config.json", "metrics.csv", "checkpoint.pt"))
+                and d.name not in ours):
+            raise ValueError(f"`out` {str(out)!r}: {str(d)!r} holds a run the demo did not write; "
+                             "give the demo another `out` folder")
     marker.write_text(json.dumps(dict(runs=[d.name for d in dirs])))
     for d in dirs:
-        train("cartpole", d.name, episodes=episodes, seed=seed, out=d, force=True, progress=progress, **{**DEMO_SETTINGS, **overrides})
+        train("cartpole", d.name, episodes=episodes, seed=seed, out=d, force=True, progress=progress,
+              **{**DEMO_SETTINGS, **overrides})
     summary = summarize(dirs, last=min(3, episodes))
     text = format_summary(summary)
     (out / "summary.txt").write_text(text + "\n")
     fig = plot_runs(dirs, out / "demo.png", title=f"ksrl demo: cart-pole, {episodes} episodes, seed {seed}")
-    if "ipykernel" not in sys.modules: import matplotlib.pyplot as plt; plt.close(fig)
+    if "ipykernel" not in sys.modules:
+        import matplotlib.pyplot as plt
+        plt.close(fig)
     if progress: print(text)
     return summary
 
@@ -154,7 +181,8 @@ def _nonneg_int(text):
 TRAIN_ARGS = {"seed", "episodes", "env", "algo", "oracle_reward", "device", "out", "resume", "force", "progress"}
 
 def _settings(items, reserved) -> dict:
-    "`--set KEY=VALUE` items as a dict; a key that has its own option (or is the sweep's) is refused, naming the option."
+    """`--set KEY=VALUE` items as a dict; a key that has its own
+    option (or is the sweep's) is refused, naming the option."""
     from ksrl.agent import parse_setting
     out = dict(parse_setting(s) for s in items)
     for k in out:
@@ -165,12 +193,14 @@ def _settings(items, reserved) -> dict:
 
 def _figure_path(path) -> str:
     "A figure path whose extension matplotlib writes, in a folder that exists and is writable; ValueError otherwise."
-    import matplotlib; matplotlib.use("Agg") if "ipykernel" not in sys.modules else None
+    import matplotlib
+    matplotlib.use("Agg") if "ipykernel" not in sys.modules else None
     from matplotlib.figure import Figure
     kinds = sorted(Figure().canvas.get_supported_filetypes())
     p = Path(path)
     if p.suffix.lstrip(".").lower() not in kinds:
-        raise ValueError(f"`--out` {str(p)!r} must end in a figure extension matplotlib writes ({', '.join('.' + k for k in kinds)})")
+        raise ValueError(f"`--out` {str(p)!r} must end in a figure extension matplotlib writes "
+                         f"({', '.join('.' + k for k in kinds)})")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir(): raise ValueError(f"`--out` {str(p)!r}: folder {str(parent)!r} does not exist")
     if not os.access(parent, os.W_OK): raise ValueError(f"`--out` {str(p)!r}: folder {str(parent)!r} is not writable")
@@ -196,7 +226,8 @@ def main(argv=None):
     t.add_argument("--env", required=True, choices=sorted(ENVS))
     from ksrl.agent import ALGOS
     t.add_argument("--algo", required=True, choices=list(ALGOS))
-    t.add_argument("--episodes", type=_positive_int, default=None, help="planned episodes after the random one (default: the paper's)")
+    t.add_argument("--episodes", type=_positive_int, default=None,
+                   help="planned episodes after the random one (default: the paper's)")
     t.add_argument("--seed", type=_nonneg_int, default=0)
     t.add_argument("--no-oracle-reward", action="store_true", help="learn the reward (a second network + BLR)")
     t.add_argument("--out", required=True, help="run folder")
@@ -206,18 +237,22 @@ def main(argv=None):
     t.add_argument("--device", default="cpu", help="torch device (default cpu)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a setting, e.g. --set thin.alpha=0 --set cem.popsize=200 (repeatable)")
-    pl = sub.add_parser("plot", help="figures of run folders: return, dictionary size, wall-clock, KSD, posterior variance")
+    pl = sub.add_parser("plot",
+                        help="figures of run folders: return, dictionary size, wall-clock, KSD, posterior variance")
     pl.add_argument("dirs", nargs="+", help="run folders (or folders holding run folders)")
     pl.add_argument("--out", default=None, help="figure path (default: DIRS[0]/runs.png)")
     ps = sub.add_parser("plot-sweep", help="the floor sweep's figure: return against final dictionary size")
     ps.add_argument("dir", help="root folder of the floor sweep (e.g. results/agents/cartpole-floor)")
     ps.add_argument("--out", default=None, help="figure path (default: DIR/floor_sweep.png)")
     from ksrl.experiments import SWEEP_HELP
-    sw = sub.add_parser("sweep", help="run a spec (TOML) of runs on Ray: finished runs skipped, unfinished ones resumed",
+    sw = sub.add_parser("sweep",
+                        help="run a spec (TOML) of runs on Ray: finished runs skipped, unfinished ones resumed",
                         description=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     sw.add_argument("spec", help="a spec file (TOML), e.g. specs/floor.toml")
-    sw.add_argument("--dry-run", action="store_true", help="list the jobs, their state and an estimated time; run nothing")
-    sw.add_argument("--workers", type=_positive_int, default=None, help="jobs at once (default: the local CPUs, or the cluster's)")
+    sw.add_argument("--dry-run", action="store_true",
+                    help="list the jobs, their state and an estimated time; run nothing")
+    sw.add_argument("--workers", type=_positive_int, default=None,
+                    help="jobs at once (default: the local CPUs, or the cluster's)")
     sw.add_argument("--address", default=None, help="join the Ray cluster at HOST:PORT instead of starting a local Ray")
     sw.add_argument("--root", default=None, help="run folders under ROOT instead of the spec's `root`")
     sw.add_argument("--history", action="append", default=None, metavar="DIR",
@@ -232,7 +267,8 @@ def main(argv=None):
     try:
         if a.cmd == "thin-demo":
             rows = run_demo(a.episodes, a.horizon, a.alpha, a.seed, a.out)
-            print(f"wrote {a.out}/steps.csv and {a.out}/demo.png; final dictionary {rows[-1]['kept']} of {rows[-1]['stream']} points")
+            print(f"wrote {a.out}/steps.csv and {a.out}/demo.png; "
+                  f"final dictionary {rows[-1]['kept']} of {rows[-1]['stream']} points")
         elif a.cmd == "demo":
             run_rl_demo(a.episodes, a.seed, a.out)
             print(f"wrote {a.out}/summary.txt and {a.out}/demo.png")
@@ -249,16 +285,22 @@ def main(argv=None):
             dirs = [q.parent for d in a.dirs for q in sorted(Path(d).rglob("metrics.csv"))]
             if not dirs: raise ValueError(f"no run folders (with metrics.csv) under {a.dirs}")
             path = _figure_path(a.out or str(Path(a.dirs[0]) / "runs.png"))
-            plot_runs(dirs, path); print(format_summary(summarize(dirs))); print(f"wrote {path}")
+            plot_runs(dirs, path)
+            print(format_summary(summarize(dirs)))
+            print(f"wrote {path}")
         elif a.cmd == "plot-sweep":
             from ksrl.report import plot_floor_sweep, run_dirs
             if not run_dirs(a.dir): raise ValueError(f"no run folders (with metrics.csv) under {a.dir!r}")
             path = _figure_path(a.out or str(Path(a.dir) / "floor_sweep.png"))
-            plot_floor_sweep(a.dir, path); print(f"wrote {path}")
+            plot_floor_sweep(a.dir, path)
+            print(f"wrote {path}")
         elif a.cmd == "sweep":
             return _sweep(a)
     except RuntimeError as e:   # Ray did not start: one line, no traceback
-        print(f"ksrl: error: {e}", file=sys.stderr); raise SystemExit(1)
+        print(f"ksrl: error: {e}", file=sys.stderr)
+        raise SystemExit(1)
     except (ValueError, TypeError) as e: p.error(str(e))  # bad values: a usage error, not a traceback
 
-if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"): main()  # not in notebooks/nbdev
+# not in notebooks/nbdev
+if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"):
+    main()
