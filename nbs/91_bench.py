@@ -36,20 +36,23 @@ from ksrl.core import ksd_thin, ksd
 n, d, removals, limit = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 x = torch.from_numpy(np.random.default_rng(0).normal(size=(n, d)))
 t0 = time.perf_counter()
-keep = ksd_thin(x, -x, eps=ksd(x, -x) ** 2, min_size=n - removals if removals else 1, max_matrix_bytes=None if limit == "auto" else int(limit))
+keep = ksd_thin(x, -x, eps=ksd(x, -x) ** 2, min_size=n - removals if removals else 1,
+                max_matrix_bytes=None if limit == "auto" else int(limit))
 try: kb = int(next(l for l in open("/proc/self/status") if l.startswith("VmHWM:")).split()[1])   # this image's own peak
 except (OSError, StopIteration): kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 print(len(keep), time.perf_counter() - t0, kb)
 """
 
 def peak_memory_thin(n=20_000, d=47, removals=0, max_matrix_bytes=None):
-    """Peak resident memory (GB) of a fresh process that thins n points in d dims (at most `removals` removals; 0: no limit).
-    On Linux the peak is the child's VmHWM: its `ru_maxrss` also counts the parent's peak, which the kernel carries across
-    the fork and exec that start it."""
+    """Peak resident memory (GB) of a fresh process that thins n points in d dims (at most `removals` removals;
+    0: no limit). On Linux the peak is the child's VmHWM: its `ru_maxrss` also counts the parent's peak, which the
+    kernel carries across the fork and exec that start it."""
     out = subprocess.run([sys.executable, "-c", _MEM_SNIPPET, str(n), str(d), str(removals),
-                          "auto" if max_matrix_bytes is None else str(max_matrix_bytes)], capture_output=True, text=True, check=True)
+                          "auto" if max_matrix_bytes is None else str(max_matrix_bytes)],
+                         capture_output=True, text=True, check=True)
     kept, secs, kb = out.stdout.split()
-    return dict(n=n, d=d, kept=int(kept), seconds=float(secs), peak_gb=int(kb) / 2**20, lean=max_matrix_bytes is not None or n * n * 8 > 2**34)
+    return dict(n=n, d=d, kept=int(kept), seconds=float(secs), peak_gb=int(kb) / 2**20,
+                lean=max_matrix_bytes is not None or n * n * 8 > 2**34)
 
 def _split_parts(kern, x, s, out):
     "Callables timing the fused build's phases alone: the three sums, the combine, the writes (None without numba)."
@@ -63,7 +66,8 @@ def _torch_build(x, s, kern, dt, out):
     with _numba_switch(False): return stein_kernel_matrix(x, s, kern, dtype=dt, out=out)
 
 def _combine_reference(kern, n, dt, block=2**16):
-    "Callable: torch's vectorised passes for the combine's costly operations (1/b and sqrt for IMQ, exp for RBF) on n² entries of cached data."
+    """Callable: torch's vectorised passes for the combine's costly operations
+    (1/b and sqrt for IMQ, exp for RBF) on n² entries of cached data."""
     t = torch.rand(block, dtype=dt) + 1
     u = torch.empty_like(t)
     reps = max(1, n * n // block)
@@ -83,17 +87,24 @@ def bench_build(n=10_000, d=20, repeat=3, seed=0, kernels=(IMQ(), RBF())):
         for kern in kernels:
             for dt in (torch.float64, torch.float32):
                 g = torch.Generator().manual_seed(seed)
-                x = torch.randn(n, d, generator=g, dtype=dt); s = -x
-                out = torch.empty(n, n, dtype=dt); out.fill_(0)          # faulted in once
-                A = torch.randn(2048, 2048, generator=g, dtype=dt); C = torch.empty_like(A)
+                x = torch.randn(n, d, generator=g, dtype=dt)
+                s = -x
+                # faulted in once
+                out = torch.empty(n, n, dtype=dt)
+                out.fill_(0)
+                A = torch.randn(2048, 2048, generator=g, dtype=dt)
+                C = torch.empty_like(A)
                 calls = {"gemm": lambda: torch.mm(A, A, out=C), "fill": lambda: out.fill_(1.0),
                          "build": lambda: stein_kernel_matrix(x, s, kern, dtype=dt, out=out),
-                         "fresh": lambda: stein_kernel_matrix(x, s, kern, dtype=dt), "torch": lambda: _torch_build(x, s, kern, dt, out)}
+                         "fresh": lambda: stein_kernel_matrix(x, s, kern, dtype=dt),
+                         "torch": lambda: _torch_build(x, s, kern, dt, out)}
                 parts = _split_parts(kern, x, s, out)
-                stein_kernel_matrix(x[:300], s[:300], kern, dtype=dt)   # compiled (or loaded from numba's cache) before timing
+                stein_kernel_matrix(x[:300], s[:300], kern, dtype=dt)   # compiled (or loaded from numba's cache)
+                                                                        # before timing
                 if parts: calls.update(parts, combine_ref=_combine_reference(kern, n, dt))
                 best = {k: math.inf for k in calls}
-                for _ in range(repeat):                                   # interleaved: a burst of load hits all of them
+                for _ in range(repeat):                                   # interleaved:
+                                                                          # a burst of load hits all of them
                     for key, f in calls.items(): best[key] = min(best[key], time_call(f, repeat=1)[0])
                 rate = 2 * 2048 ** 3 / best["gemm"]
                 flops = 2 * n * n * (4 * d + 4)                           # the three products: inner sizes d+2, 2d+2, d
@@ -101,9 +112,11 @@ def bench_build(n=10_000, d=20, repeat=3, seed=0, kernels=(IMQ(), RBF())):
                 r = dict(kernel=type(kern).__name__, dtype=str(dt).split(".")[1], n=n, d=d, build_s=best["build"],
                          fresh_s=best["fresh"], bound_s=bound, gflops=rate / 1e9,
                          write_gbs=n * n * out.element_size() / best["fill"] / 1e9,
-                         ratio=best["build"] / bound, fresh_ratio=best["fresh"] / bound, torch_s=best["torch"], torch_ratio=best["torch"] / bound)
+                         ratio=best["build"] / bound, fresh_ratio=best["fresh"] / bound,
+                         torch_s=best["torch"], torch_ratio=best["torch"] / bound)
                 if parts:
-                    r["split"] = {"products": (best["products"], flops / rate), "combine": (best["combine"], best["combine_ref"]),
+                    r["split"] = {"products": (best["products"], flops / rate),
+                                  "combine": (best["combine"], best["combine_ref"]),
                                   "writes": (best["writes"], best["fill"])}
                 res[f"{r['kernel']} {r['dtype']}"] = r
     return res
@@ -112,7 +125,8 @@ _BUSY = "import time\nt = time.time()\nwhile time.time() - t < 600: pass\n"
 
 def bench_threads_under_load(n=4_000, d=20, repeat=3, busy=2):
     "Build time with the default threads, 1 thread and 2 threads, each beside `busy` spinning processes (interleaved)."
-    x = torch.randn(n, d, generator=torch.Generator().manual_seed(0), dtype=torch.float64); s = -x
+    x = torch.randn(n, d, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    s = -x
     procs = [subprocess.Popen([sys.executable, "-c", _BUSY]) for _ in range(busy)]
     try:
         time.sleep(0.5)
@@ -122,7 +136,8 @@ def bench_threads_under_load(n=4_000, d=20, repeat=3, busy=2):
                 best[key] = min(best[key], time_call(stein_kernel_matrix, x, s, threads=th, repeat=1)[0])
     finally:
         for p_ in procs: p_.kill()
-    return dict(n=n, d=d, busy=busy, default_threads=THREADS, default_s=best["default"], one_s=best["1"], two_s=best["2"],
+    return dict(n=n, d=d, busy=busy, default_threads=THREADS,
+                default_s=best["default"], one_s=best["1"], two_s=best["2"],
                 ratio=best["default"] / best["1"], two_ratio=best["2"] / best["1"])
 
 def bench_core(quick=False):
@@ -131,10 +146,12 @@ def bench_core(quick=False):
     res = dict(build=bench_build(n=2_000 if quick else 10_000, repeat=1 if quick else 3))
     with thread_limit(1): res["thin"] = bench_thin(n=2_000 if quick else 10_000, d=20, repeat=1 if quick else 3)
     with thread_limit(1):
-        res["stein_thin"] = [bench_stein_thin(n=n, d=20, m=50 if quick else 200, repeat=2 if quick else 3) for n in ((500,) if quick else (2_000, 5_000))]
+        res["stein_thin"] = [bench_stein_thin(n=n, d=20, m=50 if quick else 200, repeat=2 if quick else 3)
+                             for n in ((500,) if quick else (2_000, 5_000))]
     res["load"] = bench_threads_under_load(n=1_000 if quick else 4_000, repeat=1 if quick else 5)
     res["memory"] = peak_memory_thin(n=2_000 if quick else 20_000, d=47)
-    res["lean_memory"] = peak_memory_thin(n=5_000 if quick else 100_000, d=20, removals=200 if quick else 1_000, max_matrix_bytes=0)
+    res["lean_memory"] = peak_memory_thin(n=5_000 if quick else 100_000, d=20, removals=200 if quick else 1_000,
+                                          max_matrix_bytes=0)
     res["machine"] = dict(cpu=_cpu_name(), cores=os.cpu_count(), load=[round(load0, 2), round(os.getloadavg()[0], 2)])
     report_core(res)
     return res
@@ -152,48 +169,66 @@ def core_targets(res) -> dict:
     "Each target of the core benchmark: met or not."
     return {"build <= 2x bound (IMQ and RBF, float64 and float32)": all(b["ratio"] <= 2 for b in res["build"].values()),
             "ksd_thin <= 1.2x one build": res["thin"]["ratio"] <= 1.2,
-            "stein_thin >= 20x stein-thinning, same indices": all(st["speedup"] >= 20 and st["same"] for st in res["stein_thin"]),
+            "stein_thin >= 20x stein-thinning, same indices":
+                all(st["speedup"] >= 20 and st["same"] for st in res["stein_thin"]),
             # with the default of 1 thread the two timings are of one configuration: their ratio is the load's noise
-            "default threads under load <= 1.3x one thread": res["load"]["ratio"] <= 1.3 or res["load"]["default_threads"] == 1,
+            "default threads under load <= 1.3x one thread":
+                res["load"]["ratio"] <= 1.3 or res["load"]["default_threads"] == 1,
             "lean ksd_thin <= 2 GB": res["lean_memory"]["peak_gb"] <= 2}
 
 def report_core(res):
     "Print the core benchmark's results against the targets."
-    if "load" in res.get("machine", {}): print(f"machine: {res['machine']['cpu']}, load average before/after {res['machine']['load']}")
+    if "load" in res.get("machine", {}):
+        print(f"machine: {res['machine']['cpu']}, load average before/after {res['machine']['load']}")
     for key, b in res["build"].items():
-        print(f"build {key} n={b['n']} d={b['d']}: {b['build_s']:.3f} s into a buffer ({b['fresh_s']:.3f} s fresh), bound {b['bound_s']:.3f} s "
+        print(f"build {key} n={b['n']} d={b['d']}: {b['build_s']:.3f} s into a buffer ({b['fresh_s']:.3f} s fresh), "
+              f"bound {b['bound_s']:.3f} s "
               f"({b['gflops']:.0f} GFLOP/s, {b['write_gbs']:.1f} GB/s) = {b['ratio']:.2f}x   (target <= 2x)"
-              + (f"; torch passes (KSRL_NUMBA=0) {b['torch_s']:.3f} s = {b['torch_ratio']:.2f}x" if "torch_s" in b else ""))
+              + (f"; torch passes (KSRL_NUMBA=0) {b['torch_s']:.3f} s = {b['torch_ratio']:.2f}x"
+                 if "torch_s" in b else ""))
         if "split" in b:
-            names = {"products": "flops at the GEMM rate", "combine": "torch's vectorised 1/b, sqrt" if key.startswith("IMQ") else "torch's vectorised exp",
+            names = {"products": "flops at the GEMM rate",
+                     "combine": "torch's vectorised 1/b, sqrt" if key.startswith("IMQ") else "torch's vectorised exp",
                      "writes": "one fill of the matrix"}
-            print("    split: " + "; ".join(f"{k} {t:.3f} s vs {names[k]} {ref:.3f} s = {t / ref:.2f}x" for k, (t, ref) in b["split"].items()))
+            print("    split: " + "; ".join(f"{k} {t:.3f} s vs {names[k]} {ref:.3f} s = {t / ref:.2f}x"
+                                        for k, (t, ref) in b["split"].items()))
     t = res["thin"]
-    print(f"ksd_thin n={t['n']} d={t['d']}: kept {t['kept']}, thin {t['thin_s']:.2f} s / build {t['build_s']:.2f} s = {t['ratio']:.2f}x   (target <= 1.2x)")
+    print(f"ksd_thin n={t['n']} d={t['d']}: kept {t['kept']}, "
+          f"thin {t['thin_s']:.2f} s / build {t['build_s']:.2f} s = {t['ratio']:.2f}x   (target <= 1.2x)")
     for st in res["stein_thin"]:
-        print(f"stein_thin n={st['n']} m={st['m']}: ours {st['ours_s'] * 1e3:.1f} ms, stein-thinning {st['ref_s'] * 1e3:.1f} ms, "
+        print(f"stein_thin n={st['n']} m={st['m']}: ours {st['ours_s'] * 1e3:.1f} ms, "
+              f"stein-thinning {st['ref_s'] * 1e3:.1f} ms, "
               f"speed-up {st['speedup']:.1f}x, same indices: {st['same']}   (target >= 20x, same)")
     ld = res["load"]
-    print(f"beside {ld['busy']} busy processes, n={ld['n']}: default ({ld['default_threads']} thread) {ld['default_s']:.3f} s, "
-          f"1 thread {ld['one_s']:.3f} s, 2 threads {ld['two_s']:.3f} s: default/1 = {ld['ratio']:.2f}x (target <= 1.3x), 2/1 = {ld['two_ratio']:.2f}x"
-          + ("   (the default is 1 thread: default/1 compares one configuration with itself, so it is the load's noise)" if ld["default_threads"] == 1 else ""))
+    print(f"beside {ld['busy']} busy processes, n={ld['n']}: "
+          f"default ({ld['default_threads']} thread) {ld['default_s']:.3f} s, "
+          f"1 thread {ld['one_s']:.3f} s, 2 threads {ld['two_s']:.3f} s: "
+          f"default/1 = {ld['ratio']:.2f}x (target <= 1.3x), 2/1 = {ld['two_ratio']:.2f}x"
+          + ("   (the default is 1 thread: default/1 compares one configuration with itself, so it is the load's noise)"
+             if ld["default_threads"] == 1 else ""))
     m, lm = res["memory"], res["lean_memory"]
-    print(f"ksd_thin n={m['n']} d={m['d']} (full matrix): peak memory {m['peak_gb']:.2f} GB in {m['seconds']:.1f} s, kept {m['kept']}")
-    print(f"ksd_thin n={lm['n']} d={lm['d']} (lean path, {lm['n'] - lm['kept']} removals): peak memory {lm['peak_gb']:.2f} GB "
+    print(f"ksd_thin n={m['n']} d={m['d']} (full matrix): "
+          f"peak memory {m['peak_gb']:.2f} GB in {m['seconds']:.1f} s, kept {m['kept']}")
+    print(f"ksd_thin n={lm['n']} d={lm['d']} (lean path, {lm['n'] - lm['kept']} removals): "
+          f"peak memory {lm['peak_gb']:.2f} GB "
           f"in {lm['seconds']:.1f} s   (target <= 2 GB)")
     for k, ok in core_targets(res).items(): print(f"  {'met    ' if ok else 'NOT met'}  {k}")
 
 def git_commit() -> str:
     "The checkout's commit (with '+dirty' if it has uncommitted changes), or 'unknown' outside git."
     try:
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "ksrl", "nbs"], capture_output=True, text=True).stdout.strip()
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "ksrl", "nbs"],
+                               capture_output=True, text=True).stdout.strip()
         return sha + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError): return "unknown"
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m ksrl.bench", description="ksrl benchmarks (ratios measured in one run)")
-    p.add_argument("what", choices=["core", "envs", "planning"], help="which benchmark (planning: CEM step vs bare forward passes, 1 and 2 threads, quiet and beside a busy process)")
+    p.add_argument("what", choices=["core", "envs", "planning"],
+                   help="which benchmark (planning: CEM step vs bare forward passes, 1 and 2 threads, "
+                        "quiet and beside a busy process)")
     p.add_argument("--quick", action="store_true", help="small sizes (seconds, for smoke tests)")
     p.add_argument("--json", metavar="PATH", help="also write the results as JSON")
     a = p.parse_args(argv)
@@ -208,7 +243,9 @@ def main(argv=None):
         with open(a.json, "w") as f: json.dump(dict(results=res, commit=git_commit()), f, indent=2, default=str)
     return res
 
-if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"): main()  # not in notebooks/nbdev
+# not in notebooks/nbdev
+if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"):
+    main()
 
 # %% [markdown]
 # A quick run (small sizes, so the ratios here are only indicative; the full sizes are `python -m ksrl.bench core`):
