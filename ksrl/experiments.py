@@ -512,12 +512,22 @@ def _scores_2d(x, name: str) -> np.ndarray:
     if not np.isfinite(x).all(): raise ValueError(f"`{name}` holds NaN or infinite scores")
     return x
 
+@contextlib.contextmanager
+def _numpy_seeded(seed: int):
+    """numpy's global RNG seeded for the block, and restored after it. rliable draws part of its stratified bootstrap from
+    the global RNG whatever `random_state` says (measured: two calls with the same RandomState gave different intervals),
+    so an interval is reproducible only with both."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try: yield
+    finally: np.random.set_state(state)
+
 def interval_estimates(score_dict: dict, reps: int = 2000, seed: int = 0, level: float = 0.95) -> dict:
     "Per algorithm: IQM with its stratified-bootstrap interval, and mean ± std, of scores (runs × tasks)."
     from rliable import library as rly, metrics
     data = {k: _scores_2d(v, k) for k, v in score_dict.items()}
     both = lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
-    with warnings.catch_warnings():    # arch's notice that RandomState will give way to Generator
+    with warnings.catch_warnings(), _numpy_seeded(seed):    # the warning: arch's RandomState will give way to Generator
         warnings.simplefilter("ignore", FutureWarning)
         point, ci = rly.get_interval_estimates(data, both, reps=reps, confidence_interval_size=level,
                                                random_state=np.random.RandomState(seed))
@@ -535,7 +545,7 @@ def improvement_probability(x, y, reps: int = 2000, seed: int = 0, level: float 
     if x.shape[1] != y.shape[1]:
         raise ValueError(f"`x` and `y` must have the same tasks (columns), got {x.shape[1]} and {y.shape[1]}")
     pi = lambda a, b: np.array([metrics.probability_of_improvement(a, b)])
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _numpy_seeded(seed):
         warnings.simplefilter("ignore", FutureWarning)
         point, ci = rly.get_interval_estimates({"xy": (x, y)}, pi, reps=reps, confidence_interval_size=level,
                                                random_state=np.random.RandomState(seed))

@@ -124,6 +124,19 @@ if len(pub) == 2:
                   f"{parts['train_s']:5.1f}, thin {parts['thin_s']:4.1f}, metrics {parts['metric_s']:4.1f}), "
                   f"mean return {mean_return(r):7.1f}")
 else: print("no finished public-schedule pair committed yet")
+times = ROOT / "public-schedule" / "run_times.json"      # tools/run_times.py: when each run started and ended
+if times.exists():
+    from datetime import datetime, timedelta
+    t = json.loads(times.read_text())
+    span = lambda k: (datetime.fromisoformat(t[k]["starts"][-1]),
+                      datetime.fromisoformat(t[k]["starts"][-1]) + timedelta(seconds=t[k]["ends"][-1][1]))
+    for s in sorted({k.split("/")[1] for k in t}):
+        a, b = f"mpc-psrl/{s}", f"ksrl/{s}"
+        if all(k in t and t[k]["ends"] and t[k]["ends"][-1][0] == "finished" for k in (a, b)):
+            (a0, a1), (b0, b1) = span(a), span(b)
+            both = max(0.0, (min(a1, b1) - max(a0, b0)).total_seconds())
+            print(f"pair {s}: ran side by side for {both:.0f} s of KSRL's {(b1 - b0).total_seconds():.0f} s "
+                  f"and MPC-PSRL's {(a1 - a0).total_seconds():.0f} s")
 
 # %% [markdown]
 # ## Claim (c): posterior variance and KSD

@@ -107,7 +107,22 @@
 # improvement over MPC-PSRL; then a verdict per claim, by the rules of `ksrl.report.VERDICT_RULES`.
 #
 # <!-- claims-table:start -->
-# Not measured yet (no finished headline runs committed): cartpole, pendulum, reacher, pusher (specs/claims-{task}.toml).
+# | task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |
+# |---|---|---|---|---|---|---|---|---|---|
+# | cartpole | oracle | MPC-PSRL | 5 | 200.0 [193.3, 200.0] | 174.7 [157.3, 183.4] | 100% | 2.6 / 2.4 | 1.00 | — |
+# | cartpole | oracle | KSRL | 5 | 200.0 [166.7, 200.0] | 156.9 [105.7, 177.2] | 11% | 2.0 / 1.2 | 23.44 | 0.28 [0.00, 0.64] |
+# | cartpole | oracle | KSRL, networks on all data | 5 | 200.0 [172.7, 200.0] | 156.5 [104.3, 171.2] | 11% | 1.1 / — | 32.17 | 0.20 [0.00, 0.56] |
+# | cartpole | learned | MPC-PSRL | 5 | 53.0 [38.0, 97.0] | 48.2 [37.9, 59.9] | 100% | 2.6 / — | 1.00 | — |
+# | cartpole | learned | KSRL | 5 | 33.0 [11.3, 55.3] | 19.6 [12.5, 23.2] | 11% | 1.9 / — | 10.32 | 0.00 [0.00, 0.00] |
+# | cartpole | learned | KSRL, networks on all data | 5 | 26.3 [10.0, 100.7] | 32.3 [20.9, 64.0] | 11% | 1.5 / — | 9.95 | 0.24 [0.00, 0.64] |
+#
+# Not measured yet (no finished headline runs committed): pendulum, reacher, pusher (specs/claims-{task}.toml).
+#
+# | claim | cartpole |
+# |---|---|
+# | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) |
+# | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 48% of MPC-PSRL's, mean return 166.5 against 173.7 |
+# | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: post_var x23.44, ksd_dense x1.42; learned: post_var x10.32, ksd_dense x1.02 |
 # <!-- claims-table:end -->
 #
 # **Results on disk.** `results/` holds about 2.2 MB of committed runs: each run folder keeps `metrics.csv`,
