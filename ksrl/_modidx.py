@@ -362,6 +362,7 @@ d = { 'settings': {'branch': 'main', 'doc_baseurl': '/', 'doc_host': '', 'git_ur
             'ksrl.report': { 'ksrl.report._curve': ('report.html#_curve', 'ksrl/report.py'),
                              'ksrl.report._draw': ('report.html#_draw', 'ksrl/report.py'),
                              'ksrl.report._iqm_text': ('report.html#_iqm_text', 'ksrl/report.py'),
+                             'ksrl.report._trend': ('report.html#_trend', 'ksrl/report.py'),
                              'ksrl.report.band': ('report.html#band', 'ksrl/report.py'),
                              'ksrl.report.claim_groups': ('report.html#claim_groups', 'ksrl/report.py'),
                              'ksrl.report.claims_rows': ('report.html#claims_rows', 'ksrl/report.py'),

@@ -433,6 +433,11 @@ def _iqm_text(x, reps):
     e = interval_estimates({"x": np.asarray(x, float)}, reps)["x"]
     return f"{e['iqm']:.1f} [{e['iqm_lo']:.1f}, {e['iqm_hi']:.1f}]"
 
+def _trend(runs, key: str) -> float:
+    "Median over runs of the last episode's `key` over the first planned episode's (episode 1): below 1, it fell."
+    v = [r[-1][key] / r[1][key] for r in runs if len(r) > 1 and r[1][key] and np.isfinite([r[1][key], r[-1][key]]).all()]
+    return float(np.median(v)) if v else math.nan
+
 def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
     """Per reward mode and algorithm (KSRL and its all-data variant against MPC-PSRL): final and mean return (IQM [95%]),
     final dictionary size as a share of MPC-PSRL's, total wall-clock (light schedule; the public schedule's pairs, oracle),
@@ -458,7 +463,9 @@ def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
                        public_wall_share=(pub_wall["ksrl"] / pub_wall["mpc-psrl"]) if name == "ksrl" and reward == "oracle"
                        and len(pub_wall) == 2 else math.nan,
                        public_return=(pub_ret.get("ksrl"), pub_ret.get("mpc-psrl")) if name == "ksrl" and reward == "oracle" else None,
-                       post_var_ratio=ratio("post_var"), ksd_dense_ratio=ratio("ksd_dense"), p_improve=None, paired=None)
+                       post_var_ratio=ratio("post_var"), ksd_dense_ratio=ratio("ksd_dense"),
+                       post_var_trend=_trend(runs.values(), "post_var"), ksd_dense_trend=_trend(runs.values(), "ksd_dense"),
+                       p_improve=None, paired=None)
             if name != "mpc-psrl" and len(mean) >= 2 and len(ref) >= 2:
                 row["p_improve"] = improvement_probability(np.array(mean), np.array([mean_return(r) for r in ref.values()]), reps)
             if name != "mpc-psrl" and len(paired) >= 2:   # mean return, this algorithm minus MPC-PSRL, seed by seed
@@ -483,8 +490,9 @@ def format_claims_rows(rows) -> str:
 VERDICT_RULES = """(a) holds where KSRL keeps <= 30% of MPC-PSRL's transitions and P(KSRL better) has a 95% interval that includes 0.5
 or lies above it; partly where that holds in one reward mode only; else does not hold. (b) holds where KSRL's total
 wall-clock under the public schedule is <= 50% of MPC-PSRL's (the pairs side by side), partly where it is below 100%.
-(c) holds where KSRL's final post_var and ksd_dense are within 2x of MPC-PSRL's (median over paired seeds), partly where
-one of the two is."""
+(c) holds where, for both post_var and ksd_dense, KSRL's final value is within 2x of MPC-PSRL's (median over paired
+seeds) and falls from the first planned episode to the last (median over seeds), as a converging posterior's does;
+partly where one of the two does; else does not hold."""
 
 def verdicts(rows) -> dict:
     "Per claim (a)-(c): (verdict, reason) from the KSRL rows of `claims_rows` (the rules in `VERDICT_RULES`)."
@@ -507,10 +515,13 @@ def verdicts(rows) -> dict:
         b = "holds" if pub[0] <= 0.5 else "partly" if pub[0] < 1 else "does not hold"
         ret = next(r["public_return"] for r in k if r["public_return"])
         why_b = f"public schedule: KSRL's wall-clock {pub[0]:.0%} of MPC-PSRL's, mean return {ret[0]:.1f} against {ret[1]:.1f}"
-    within = lambda v: not math.isnan(v) and 0.5 <= v <= 2
-    both = [(within(r["post_var_ratio"]), within(r["ksd_dense_ratio"])) for r in k]
+    ok = lambda r, key: (not math.isnan(r[f"{key}_ratio"]) and 0.5 <= r[f"{key}_ratio"] <= 2
+                         and r[f"{key}_trend"] < 1)
+    both = [(ok(r, "post_var"), ok(r, "ksd_dense")) for r in k]
     c = "holds" if all(x and y for x, y in both) else "partly" if any(x or y for x, y in both) else "does not hold"
-    why_c = "; ".join(f"{r['reward']}: post_var x{r['post_var_ratio']:.2f}, ksd_dense x{r['ksd_dense_ratio']:.2f}" for r in k)
+    why_c = "; ".join(f"{r['reward']}: final post_var x{r['post_var_ratio']:.2f} MPC-PSRL's (KSRL's own last/first "
+                      f"{r['post_var_trend']:.2f}), ksd_dense x{r['ksd_dense_ratio']:.2f} (last/first {r['ksd_dense_trend']:.2f})"
+                      for r in k)
     return {"a": (a, why_a), "b": (b, why_b), "c": (c, why_c)}
 
 def tiny_claims_sweep(spec, root, seeds: int = 2, episodes: int = 2, steps: int = 12, progress: bool = False) -> list:

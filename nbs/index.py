@@ -122,7 +122,7 @@
 # |---|---|
 # | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) |
 # | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 48% of MPC-PSRL's, mean return 166.5 against 173.7 |
-# | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: post_var x23.44, ksd_dense x1.42; learned: post_var x10.32, ksd_dense x1.02 |
+# | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: final post_var x23.44 MPC-PSRL's (KSRL's own last/first 0.56), ksd_dense x1.42 (last/first 1.32); learned: final post_var x10.32 MPC-PSRL's (KSRL's own last/first 2.02), ksd_dense x1.02 (last/first 0.97) |
 # <!-- claims-table:end -->
 #
 # **Results on disk.** `results/` holds about 2.2 MB of committed runs: each run folder keeps `metrics.csv`,
