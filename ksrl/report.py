@@ -361,18 +361,18 @@ def _draw(ax, x, M, label, color, reps, logy=False):
 def plot_task(root, task: str, reward: str = "oracle", path=None, reps: int = 500):
     """The claims figure of one task and reward mode: return, dictionary size, return against wall-clock, `ksd_dense`
     and `post_var` against episode (IQM, 95% band), and the mean time per episode split by part. Model-free runs join the
-    return panels (oracle mode: they learn from the env's reward)."""
+    return panels of both modes: they learn from the env's reward, which the learned-reward agents fit too."""
     import matplotlib
     if "ipykernel" not in sys.modules: matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     groups = claim_groups(root, "headline", reward)
-    mf = claim_groups(root, "model-free", names=list(MODEL_FREE)) if reward == "oracle" else {}
+    mf = claim_groups(root, "model-free", names=list(MODEL_FREE))   # they learn from the env's reward, in either mode
     fig, ax = plt.subplots(2, 3, figsize=(16, 8.5))
     ax = ax.ravel()
     what = "oracle reward" if reward == "oracle" else "learned reward"
     colors = dict(zip(list(HEADLINE) + list(MODEL_FREE), ["k", "C0", "C2", "C1", "C3"]))
     for name, dirs in {**groups, **mf}.items():
-        label = f"{HEADLINE.get(name) or MODEL_FREE[name]} ({len(dirs)} seeds)"
+        label = f"{HEADLINE.get(name) or MODEL_FREE[name] + ', env reward'} ({len(dirs)} seeds)"
         R = metric_matrix(dirs, "return")
         ep = np.arange(R.shape[1])
         _draw(ax[0], ep, R, label, colors[name], reps)

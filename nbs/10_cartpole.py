@@ -58,8 +58,10 @@ for r in plan:
 print(f"{'block':18} {'jobs':>4} {'finished':>8} {'partial':>7} {'new':>4}  {'estimated hours left':>20}")
 for b, rs in blocks.items():
     n = {s: sum(r["state"] == s for r in rs) for s in ("finished", "partial", "new")}
-    est = sum(r["est_s"] or 0 for r in rs) / 3600
-    print(f"{b:18} {len(rs):4d} {n['finished']:8d} {n['partial']:7d} {n['new']:4d}  {est:20.1f}")
+    known = [r["est_s"] for r in rs if r["state"] != "finished" and r["est_s"] is not None and not math.isnan(r["est_s"])]
+    unknown = sum(r["state"] != "finished" for r in rs) - len(known)
+    print(f"{b:18} {len(rs):4d} {n['finished']:8d} {n['partial']:7d} {n['new']:4d}  {sum(known) / 3600:20.1f}"
+          + (f"  (+ {unknown} jobs with no estimate)" if unknown else ""))
 
 # %% [markdown]
 # ### The plan for all four tasks
@@ -75,8 +77,8 @@ for t in ["cartpole", "pendulum", "reacher", "pusher"]:
     _, js = load_spec(Path("..") / "specs" / f"claims-{t}.toml", root=Path("..") / "results" / "claims" / t)
     pl = plan_sweep(js, history=[Path("..") / "results"])
     left = [r for r in pl if r["state"] != "finished"]
-    est = sum(r["est_s"] or 0 for r in left) / 3600
-    none = sum(r["est_s"] is None for r in left)
+    est = sum(r["est_s"] for r in left if r["est_s"] is not None and not math.isnan(r["est_s"])) / 3600
+    none = sum(r["est_s"] is None or math.isnan(r["est_s"]) for r in left)
     total += est
     print(f"{t:9} {len(pl):4d} jobs, {len(pl) - len(left):4d} finished; {est:6.1f} single-core hours left"
           + (f" (+ {none} jobs with no estimate)" if none else ""))
@@ -104,6 +106,62 @@ for reward in ("oracle", "learned"):
 # %%
 rows = claims_rows(ROOT, TASK)
 print(format_claims_rows(rows) if rows else "no finished headline runs committed yet")
+q = {(r["reward"], r["algo"]): r for r in rows}
+for key in [("oracle", "ksrl"), ("oracle", "ksrl-all-data"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]:
+    d = q[key]["paired"]
+    print(f"{key[0]:7} {HEADLINE[key[1]]:27} mean return minus MPC-PSRL's, seed by seed: {d['mean']:+6.1f} "
+          f"[{d['lo']:+6.1f}, {d['hi']:+6.1f}] (95%, {d['n']} seeds)")
+
+# %%
+#| hide
+# the numbers the text below quotes (it must change when the committed runs do)
+assert round(q["oracle", "ksrl"]["size_share"], 2) == 0.11 and q["oracle", "mpc-psrl"]["seeds"] == 5
+assert [round(q[k]["mean_value"], 1) for k in [("oracle", "mpc-psrl"), ("oracle", "ksrl"), ("learned", "mpc-psrl"),
+        ("learned", "ksrl"), ("learned", "ksrl-all-data")]] == [172.4, 148.5, 48.4, 18.5, 38.2]
+assert [round(q[k]["paired"]["mean"], 1) for k in [("oracle", "ksrl"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]] \
+    == [-23.9, -29.8, -10.1]
+assert q["learned", "ksrl"]["paired"]["hi"] < 0 < q["oracle", "ksrl"]["paired"]["hi"]
+assert round(q["oracle", "ksrl"]["post_var_ratio"]) == 23 and round(q["oracle", "ksrl"]["ksd_dense_trend"], 2) == 1.32
+
+# %% [markdown]
+# **What the headline runs show** (5 evaluation seeds, iCEM at 126 sequences a step, light training schedule):
+#
+# * **With the oracle reward, KSRL keeps 11% of the transitions (363 of 3,200) and every algorithm ends at the maximum
+#   return**, but KSRL gets there later: its mean return over the 15 planned episodes is 148.5 against MPC-PSRL's 172.4
+#   (means over seeds), a paired difference of −23.9 with a 95% interval of [−57.7, +9.9]. One seed (101) lags far
+#   behind. Training the networks on all data (KSRL, networks on all data) does not close the gap with the oracle reward.
+# * **With the learned reward every agent does badly** on these seeds with this planner — MPC-PSRL's mean return is
+#   48.4 — and KSRL (18.5) is below MPC-PSRL on every seed: −29.8 [−47.3, −12.4]. Its all-data variant is closer (38.2;
+#   −10.1, an interval through 0).
+# * *Caveat.* The planner was chosen with the oracle reward (05_planning). Cart-pole's learned reward fits the sparse 0/1
+#   env reward, and on the tuning seeds with the light CEM MPC-PSRL's learned-reward runs reached about 150 over their
+#   last 3 episodes (the appendix below): iCEM at 126 sequences may simply be too few for a sparse reward. The
+#   learned-reward rows compare two weak agents; they do not say the paper's learned-reward result fails on its own
+#   planner. Five seeds give wide intervals: the oracle difference is not significant either way.
+
+# %% [markdown]
+# **The model-free baselines** learn from the env's 0/1 reward (the one cart-pole's learned-reward agents fit) with
+# stable-baselines3's defaults, at the same 16 × 200 steps, and once at 10× the steps:
+
+# %%
+from ksrl.runs import read_metrics, mean_return
+mf = claim_groups(ROOT, "model-free", names=["sac", "ddpg"])
+mf_mean = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds])) for n, ds in mf.items()}
+for n, ds in mf.items():
+    print(f"{n.upper():4} at the budget: mean return over episodes 1-15 {mf_mean[n]:5.1f} (mean of {len(ds)} seeds)")
+ref = {n: read_metrics(ROOT / "model-free-10x" / n / "s100") for n in ("sac", "ddpg")
+       if (ROOT / "model-free-10x" / n / "s100" / "metrics.csv").exists()}
+for n, r in ref.items():
+    R = np.array([x["return"] for x in r])
+    first = next((i for i, v in enumerate(R) if v >= 150), None)
+    print(f"{n.upper():4} at 10x ({len(R)} episodes, seed 100): last 10 episodes {R[-10:].mean():5.1f}, "
+          f"first episode >= 150: {first}")
+assert round(mf_mean["sac"], 1) == 47.3 and round(mf_mean["ddpg"], 1) == 23.6      # quoted below
+
+# %% [markdown]
+# SAC at the model-based budget (47.3) is where MPC-PSRL is with a learned reward (48.4) and far below it with the oracle
+# reward (172.4); given ten times the steps SAC solves the task (200 from episode 17 on), DDPG does not. The model-based
+# agents' lead over SAC on these seeds, with this planner, comes with the oracle reward.
 
 # %% [markdown]
 # ## Claim (b): wall-clock, under the public training schedule
@@ -139,11 +197,26 @@ if times.exists():
                   f"and MPC-PSRL's {(a1 - a0).total_seconds():.0f} s")
 
 # %% [markdown]
+# **What the pairs show.** Under the public schedule KSRL's runs took 27–48% of MPC-PSRL's wall-clock (70 / 144 s,
+# 85 / 318 s, 102 / 346 s), because training — 100 epochs over the training set after every episode — costs 15–23 s on
+# KSRL's 363 points against 91–201 s on all 3,200. KSRL's mean return was lower on all three seeds (166.5 / 129.9 / 164.4
+# against 173.7 / 171.6 / 176.5). *Caveat:* the pairs overlapped only partly (printed above) and the machine's load moved
+# between 2 and 11 while they ran (`results/claims/machine_load.log`), so single ratios carry that noise; under the light
+# schedule (the headline runs) training is a small part of an episode and planning, the same for both, dominates.
+
+# %% [markdown]
 # ## Claim (c): posterior variance and KSD
 #
 # The fourth and fifth panels of the figures above: `post_var` (epistemic variance of Δs at the episode's state-actions
 # over the random episode's Var(Δs)) and `ksd_dense` (every dictionary under the same all-data posterior and kernel). The
 # table's `post_var` column is KSRL's final value over MPC-PSRL's, seed by seed.
+
+# %% [markdown]
+# **What the curves show.** MPC-PSRL's posterior variance falls by a factor of about 25 over the 15 episodes and its
+# like-for-like KSD falls too; KSRL's posterior variance falls by only about half (it ends 23 times MPC-PSRL's, with the
+# oracle reward) and its like-for-like KSD *rises* (last over first planned episode: 1.32) — the dictionary kept at the
+# size floor drifts away from the posterior of all the data. So KSRL's posterior does not converge like the dense one's
+# here; its final KSD is within 2× of MPC-PSRL's only because both are small numbers on a log scale.
 
 # %% [markdown]
 # ## Which points, at KSRL's size
@@ -156,6 +229,24 @@ if claim_groups(ROOT, "which-points"):
     fig = plot_which_points(ROOT, TASK)
     plt.show()
 else: print("no finished which-points runs committed yet")
+
+# %%
+wp = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds if d.name in ("s100", "s101", "s102")]))
+      for n, ds in {**claim_groups(ROOT, "headline", "oracle", names=["mpc-psrl", "ksrl"]),
+                    **claim_groups(ROOT, "which-points")}.items()}
+for n, v in sorted(wp.items(), key=lambda kv: -kv[1]): print(f"{n:16} mean return {v:6.1f} (seeds 100-102)")
+assert round(wp["ksrl"], 1) == 138.1 and round(wp["random"], 1) == 155.0 and round(wp["mpc-psrl"], 1) == 166.4
+assert sorted(wp, key=wp.get)[:2] == ["fifo", "ksrl"]        # the two lowest: the newest points, and KSD thinning
+assert round(wp["zero-sa"], 1) == 143.2
+
+# %% [markdown]
+# **What the rules show** (seeds 100–102, 363 of 3,200 transitions for every rule): KSD thinning's dictionary (138.1) does
+# worse than a uniformly random one of the same size (155.0), worse than kernel thinning, k-center, Compress++ and
+# greedy Stein thinning on the same Stein kernel, and is beaten only by keeping the newest points (FIFO); the joint
+# kernel with an exactly-zero (s, a) score (143.2) sits next to it. On cart-pole it
+# is the *size* of the dictionary that matters — every rule at 363 points stays within 33 of MPC-PSRL's 166.4 — not
+# which points KSD's greedy removal picks. *Caveat:* three seeds each; the spread between seeds (seed 101 is the hard one
+# for every rule) is as large as the gaps between rules.
 
 # %% [markdown]
 # ## Verdicts

@@ -58,8 +58,10 @@ for r in plan:
 print(f"{'block':18} {'jobs':>4} {'finished':>8} {'partial':>7} {'new':>4}  {'estimated hours left':>20}")
 for b, rs in blocks.items():
     n = {s: sum(r["state"] == s for r in rs) for s in ("finished", "partial", "new")}
-    est = sum(r["est_s"] or 0 for r in rs) / 3600
-    print(f"{b:18} {len(rs):4d} {n['finished']:8d} {n['partial']:7d} {n['new']:4d}  {est:20.1f}")
+    known = [r["est_s"] for r in rs if r["state"] != "finished" and r["est_s"] is not None and not math.isnan(r["est_s"])]
+    unknown = sum(r["state"] != "finished" for r in rs) - len(known)
+    print(f"{b:18} {len(rs):4d} {n['finished']:8d} {n['partial']:7d} {n['new']:4d}  {sum(known) / 3600:20.1f}"
+          + (f"  (+ {unknown} jobs with no estimate)" if unknown else ""))
 
 # %% [markdown]
 # ## Claim (a): a smaller model at equal return

@@ -109,8 +109,8 @@
 # <!-- claims-table:start -->
 # | task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |
 # |---|---|---|---|---|---|---|---|---|---|
-# | cartpole | oracle | MPC-PSRL | 5 | 200.0 [193.3, 200.0] | 174.7 [157.3, 183.4] | 100% | 2.6 / 2.4 | 1.00 | — |
-# | cartpole | oracle | KSRL | 5 | 200.0 [166.7, 200.0] | 156.9 [105.7, 177.2] | 11% | 2.0 / 1.2 | 23.44 | 0.28 [0.00, 0.64] |
+# | cartpole | oracle | MPC-PSRL | 5 | 200.0 [193.3, 200.0] | 174.7 [157.3, 183.4] | 100% | 2.6 / 4.5 | 1.00 | — |
+# | cartpole | oracle | KSRL | 5 | 200.0 [166.7, 200.0] | 156.9 [105.7, 177.2] | 11% | 2.0 / 1.4 | 23.44 | 0.28 [0.00, 0.64] |
 # | cartpole | oracle | KSRL, networks on all data | 5 | 200.0 [172.7, 200.0] | 156.5 [104.3, 171.2] | 11% | 1.1 / — | 32.17 | 0.20 [0.00, 0.56] |
 # | cartpole | learned | MPC-PSRL | 5 | 53.0 [38.0, 97.0] | 48.2 [37.9, 59.9] | 100% | 2.6 / — | 1.00 | — |
 # | cartpole | learned | KSRL | 5 | 33.0 [11.3, 55.3] | 19.6 [12.5, 23.2] | 11% | 1.9 / — | 10.32 | 0.00 [0.00, 0.00] |
@@ -121,7 +121,7 @@
 # | claim | cartpole |
 # |---|---|
 # | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) |
-# | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 48% of MPC-PSRL's, mean return 166.5 against 173.7 |
+# | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 32% of MPC-PSRL's, mean return 153.6 against 173.9 |
 # | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: final post_var x23.44 MPC-PSRL's (KSRL's own last/first 0.56), ksd_dense x1.42 (last/first 1.32); learned: final post_var x10.32 MPC-PSRL's (KSRL's own last/first 2.02), ksd_dense x1.02 (last/first 0.97) |
 # <!-- claims-table:end -->
 #
