@@ -85,6 +85,27 @@ for reward in ("oracle", "learned"):
 # %%
 rows = claims_rows(ROOT, TASK)
 print(format_claims_rows(rows) if rows else "no finished headline runs committed yet")
+q = {(r["reward"], r["algo"]): r for r in rows}
+for key in [k for k in q if k[1] != "mpc-psrl" and q[k]["paired"]]:
+    d = q[key]["paired"]
+    print(f"{key[0]:7} {HEADLINE[key[1]]:27} mean return minus MPC-PSRL's, seed by seed: {d['mean']:+7.1f} "
+          f"[{d['lo']:+7.1f}, {d['hi']:+7.1f}] (95%, {d['n']} seeds)")
+
+# %% [markdown]
+# **The model-free baselines** learn from the env's reward with stable-baselines3's defaults, at the same (K + 1) × H steps,
+# and once at 10× the steps:
+
+# %%
+from ksrl.runs import read_metrics, mean_return
+mf = claim_groups(ROOT, "model-free", names=["sac", "ddpg"])
+mf_mean = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds])) for n, ds in mf.items()}
+for n, ds in mf.items():
+    print(f"{n.upper():4} at the budget: mean return over the planned episodes {mf_mean[n]:7.1f} (mean of {len(ds)} seeds)")
+ref = {n: read_metrics(ROOT / "model-free-10x" / n / "s100") for n in ("sac", "ddpg")
+       if (ROOT / "model-free-10x" / n / "s100" / "metrics.csv").exists()}
+for n, r in ref.items():
+    R = np.array([x["return"] for x in r])
+    print(f"{n.upper():4} at 10x ({len(R)} episodes, seed 100): last 10 episodes {R[-10:].mean():7.1f}")
 
 # %% [markdown]
 # ## Claim (b): wall-clock, under the public training schedule
@@ -137,6 +158,12 @@ if claim_groups(ROOT, "which-points"):
     fig = plot_which_points(ROOT, TASK)
     plt.show()
 else: print("no finished which-points runs committed yet")
+
+# %%
+wp = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds if d.name in ("s100", "s101", "s102")]))
+      for n, ds in {**claim_groups(ROOT, "headline", "oracle", names=["mpc-psrl", "ksrl"]),
+                    **claim_groups(ROOT, "which-points")}.items()}
+for n, v in sorted(wp.items(), key=lambda kv: -kv[1]): print(f"{n:16} mean return {v:7.1f} (seeds 100-102)")
 
 # %% [markdown]
 # ## Verdicts
