@@ -69,6 +69,9 @@
 #
 # ## What the agents show so far
 #
+# *This section is the tuning runs (seeds 0–2, the light CEM planner, the light training schedule); the paper's claims,
+# measured on evaluation seeds, are the next section.*
+#
 # ![Cart-pole, oracle reward: return against final dictionary size for KSRL (floor constant c, α), a random buffer of the same size, and MPC-PSRL](images/agents/floor_sweep.png)
 #
 # *The figure is `.venv/bin/ksrl plot-sweep results/agents/cartpole-floor --out nbs/images/agents/floor_sweep.png`, drawn
@@ -77,8 +80,8 @@
 # (200 over the last 3 episodes, every seed) with 363 of the 3,200 transitions (11%)** — the paper's "≈ 80% smaller
 # model" holds — but only because the size floor is set for it: every KSRL episode ended exactly on its floor, the KSD
 # budget never bound, and the theory's own floor would keep 14 points. At the same sizes a random subset does almost
-# as well (186 at 363 points, 183 at 605, against KSRL's 200 and 192). KSRL was **not** faster: planning is ≈ 85–90% of
-# the time and costs the same for any dictionary. And the score the paper writes down (the conditional's gradient in
+# as well (186 at 363 points, 183 at 605, against KSRL's 200 and 192). Under the light schedule KSRL was **not**
+# faster: planning is ≈ 85–90% of the time and costs the same for any dictionary. And the score the paper writes down (the conditional's gradient in
 # every coordinate) is biased as a discrepancy, yet it is the one that works: the unbiased conditional KSD keeps a
 # tight cluster of states and its agent learns far worse. With a **learned reward** the picture turns: KSRL with every
 # model on its dictionary does not reach MPC-PSRL's 150 on cart-pole — 16 at the defaults, 113 at best (the unbiased
@@ -106,6 +109,14 @@
 # final dictionary size as a share of MPC-PSRL's, wall-clock, posterior-variance ratio and the probability of
 # improvement over MPC-PSRL; then a verdict per claim, by the rules of `ksrl.report.VERDICT_RULES`.
 #
+# In short, on the two tasks measured so far: KSRL keeps 11% of the transitions. With the oracle reward it matches
+# MPC-PSRL's return on the pendulum and trails it on cart-pole (not significantly, on 5 seeds); with the learned reward it
+# trails on both. Under MPC-PSRL's public training schedule it takes 27–48% of the wall-clock, with about the return of
+# MPC-PSRL on the pendulum and less on cart-pole; under the light schedule, where planning dominates, it saves about a
+# fifth (those runs did not run side by side).
+# Its posterior variance and like-for-like KSD do not converge like the dense model's. And on cart-pole a random
+# dictionary of the same size does at least as well as KSD thinning's (`10_cartpole`, "Which points").
+#
 # <!-- claims-table:start -->
 # | task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |
 # |---|---|---|---|---|---|---|---|---|---|
@@ -116,13 +127,22 @@
 # | cartpole | learned | KSRL | 5 | 33.0 [11.3, 55.3] | 19.6 [12.5, 23.2] | 11% | 1.9 / — | 10.32 | 0.00 [0.00, 0.00] |
 # | cartpole | learned | KSRL, networks on all data | 5 | 26.3 [10.0, 100.7] | 32.3 [20.9, 64.0] | 11% | 1.5 / — | 9.95 | 0.24 [0.00, 0.64] |
 #
-# Not measured yet (no finished headline runs committed): pendulum, reacher, pusher (specs/claims-{task}.toml).
+# | task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |
+# |---|---|---|---|---|---|---|---|---|---|
+# | pendulum | oracle | MPC-PSRL | 5 | -358.9 [-372.2, -354.9] | -464.0 [-478.5, -435.3] | 100% | 1.0 / 2.7 | 1.00 | — |
+# | pendulum | oracle | KSRL | 5 | -362.8 [-371.4, -352.3] | -458.4 [-481.1, -426.7] | 11% | 0.8 / 1.1 | 8.72 | 0.52 [0.16, 0.92] |
+# | pendulum | oracle | KSRL, networks on all data | 5 | -365.1 [-376.0, -356.3] | -442.4 [-506.8, -422.8] | 11% | 1.1 / — | 12.71 | 0.64 [0.24, 1.00] |
+# | pendulum | learned | MPC-PSRL | 5 | -362.3 [-366.5, -353.8] | -528.0 [-577.1, -468.8] | 100% | 1.7 / — | 1.00 | — |
+# | pendulum | learned | KSRL | 5 | -372.0 [-382.6, -363.5] | -665.2 [-722.4, -622.8] | 11% | 1.1 / — | 10.54 | 0.00 [0.00, 0.00] |
+# | pendulum | learned | KSRL, networks on all data | 5 | -415.0 [-503.7, -364.9] | -574.7 [-739.3, -438.2] | 11% | 1.4 / — | 18.45 | 0.40 [0.00, 0.80] |
 #
-# | claim | cartpole |
-# |---|---|
-# | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) |
-# | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 32% of MPC-PSRL's, mean return 153.6 against 173.9 |
-# | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: final post_var x23.44 MPC-PSRL's (KSRL's own last/first 0.56), ksd_dense x1.42 (last/first 1.32); learned: final post_var x10.32 MPC-PSRL's (KSRL's own last/first 2.02), ksd_dense x1.02 (last/first 0.97) |
+# Not measured yet (no finished headline runs committed): reacher, pusher (specs/claims-{task}.toml).
+#
+# | claim | cartpole | pendulum |
+# |---|---|---|
+# | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) | **partly**: oracle: size 11%, P(better) 0.52 [0.16, 0.92], mean return +2.4 [-42.8, +47.5] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -140.0 [-186.4, -93.6] against MPC-PSRL (paired) |
+# | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 32% of MPC-PSRL's, mean return 153.6 against 173.9 | **holds**: public schedule: KSRL's wall-clock 42% of MPC-PSRL's, mean return -470.9 against -514.4 |
+# | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: final post_var x23.44 MPC-PSRL's (KSRL's own last/first 0.56), ksd_dense x1.42 (last/first 1.32); learned: final post_var x10.32 MPC-PSRL's (KSRL's own last/first 2.02), ksd_dense x1.02 (last/first 0.97) | **does not hold**: oracle: final post_var x8.72 MPC-PSRL's (KSRL's own last/first 0.44), ksd_dense x1.28 (last/first 1.78); learned: final post_var x10.54 MPC-PSRL's (KSRL's own last/first 0.74), ksd_dense x1.24 (last/first 1.61) |
 # <!-- claims-table:end -->
 #
 # **Results on disk.** `results/` holds about 2.2 MB of committed runs: each run folder keeps `metrics.csv`,
