@@ -145,7 +145,7 @@
 # | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: final post_var x23.44 MPC-PSRL's (KSRL's own last/first 0.56), ksd_dense x1.42 (last/first 1.32); learned: final post_var x10.32 MPC-PSRL's (KSRL's own last/first 2.02), ksd_dense x1.02 (last/first 0.97) | **does not hold**: oracle: final post_var x8.72 MPC-PSRL's (KSRL's own last/first 0.44), ksd_dense x1.28 (last/first 1.78); learned: final post_var x10.54 MPC-PSRL's (KSRL's own last/first 0.74), ksd_dense x1.24 (last/first 1.61) |
 # <!-- claims-table:end -->
 #
-# **Results on disk.** `results/` holds about 2.2 MB of committed runs: each run folder keeps `metrics.csv`,
+# **Results on disk.** `results/` holds about 3.0 MB of committed runs: each run folder keeps `metrics.csv`,
 # `config.json` and the small summaries the figures need; a run's `checkpoint.pt` exists only while it is unfinished (so
 # another machine can resume it) and is never committed. Sweeps are TOML specs under `specs/` (`ksrl sweep SPEC`, on Ray).
 #
