@@ -85,6 +85,60 @@ for reward in ("oracle", "learned"):
 # %%
 rows = claims_rows(ROOT, TASK)
 print(format_claims_rows(rows) if rows else "no finished headline runs committed yet")
+q = {(r["reward"], r["algo"]): r for r in rows}
+for key in [k for k in q if k[1] != "mpc-psrl" and q[k]["paired"]]:
+    d = q[key]["paired"]
+    print(f"{key[0]:7} {HEADLINE[key[1]]:27} mean return minus MPC-PSRL's, seed by seed: {d['mean']:+7.1f} "
+          f"[{d['lo']:+7.1f}, {d['hi']:+7.1f}] (95%, {d['n']} seeds)")
+
+# %%
+#| hide
+# the numbers the text below quotes (it must change when the committed runs do)
+assert round(q["oracle", "ksrl"]["size_share"], 2) == 0.11 and q["oracle", "mpc-psrl"]["seeds"] == 5
+assert [round(q[k]["mean_value"]) for k in [("oracle", "mpc-psrl"), ("oracle", "ksrl"), ("oracle", "ksrl-all-data"),
+        ("learned", "mpc-psrl"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]] == [-459, -457, -455, -526, -666, -587]
+assert [round(q[k]["paired"]["mean"], 1) for k in [("oracle", "ksrl"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]] \
+    == [2.4, -140.0, -60.5]
+assert q["oracle", "ksrl"]["paired"]["lo"] < 0 < q["oracle", "ksrl"]["paired"]["hi"] and q["learned", "ksrl"]["paired"]["hi"] < 0
+
+# %% [markdown]
+# **What the headline runs show** (5 evaluation seeds, iCEM at 126 sequences a step, light training schedule):
+#
+# * **With the oracle reward the paper's claim (a) holds on the pendulum**: KSRL keeps 11% of the transitions (363 of
+#   3,200) and its mean return over the planned episodes is MPC-PSRL's (−457 against −459; paired difference +2.4,
+#   95% interval [−42.8, +47.5]); every algorithm ends near −360. Networks on all data change nothing here (−455).
+# * **With the learned reward it does not**: KSRL's mean return is −666 against MPC-PSRL's −526, lower on every seed
+#   (−140.0 [−186.4, −93.6]). Training the networks on all data halves the gap (−587; −60.5, an interval through 0). The
+#   final episodes are close (−372 against −362, IQM): KSRL with a learned reward learns more slowly, then catches up.
+# * *Caveat.* KSRL's learned reward model is fitted on the dictionary only (the paper's model complexity); both agents
+#   share the planner and the model classes, so the gap comes from what the models are fitted on. Five seeds.
+
+# %% [markdown]
+# **The model-free baselines** learn from the env's reward with stable-baselines3's defaults, at the same 16 × 200 steps,
+# and once at 10× the steps:
+
+# %%
+from ksrl.runs import read_metrics, mean_return
+mf = claim_groups(ROOT, "model-free", names=["sac", "ddpg"])
+mf_mean = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds])) for n, ds in mf.items()}
+for n, ds in mf.items():
+    print(f"{n.upper():4} at the budget: mean return over episodes 1-15 {mf_mean[n]:7.1f} (mean of {len(ds)} seeds)")
+ref = {n: read_metrics(ROOT / "model-free-10x" / n / "s100") for n in ("sac", "ddpg")
+       if (ROOT / "model-free-10x" / n / "s100" / "metrics.csv").exists()}
+for n, r in ref.items():
+    R = np.array([x["return"] for x in r])
+    print(f"{n.upper():4} at 10x ({len(R)} episodes, seed 100): last 10 episodes {R[-10:].mean():7.1f}")
+
+# %%
+#| hide
+assert round(mf_mean["sac"]) == -1517 and round(mf_mean["ddpg"]) == -1309      # quoted below
+assert [round(float(np.mean([x["return"] for x in ref[n][-10:]])), 1) for n in ("sac", "ddpg")] == [-346.5, -334.0]
+
+# %% [markdown]
+# At the model-based budget SAC (−1517) and DDPG (−1309) are far from every model-based agent (−459 to −666): 16
+# episodes are too few for them on the swing-up. Given ten times the steps both reach the model-based agents' final
+# level (last 10 episodes: SAC −346.5, DDPG −334.0, against about −360 for the last planned episode of the model-based
+# runs).
 
 # %% [markdown]
 # ## Claim (b): wall-clock, under the public training schedule
@@ -119,12 +173,41 @@ if times.exists():
             print(f"pair {s}: ran side by side for {both:.0f} s of KSRL's {(b1 - b0).total_seconds():.0f} s "
                   f"and MPC-PSRL's {(a1 - a0).total_seconds():.0f} s")
 
+# %%
+#| hide
+_pub = {n: [read_metrics(d) for d in ds] for n, ds in pub.items()}
+_share = [sum(r["wall_s"] for r in k) / sum(r["wall_s"] for r in m) for k, m in zip(_pub["ksrl"], _pub["mpc-psrl"])]
+assert [round(x, 2) for x in _share] == [0.42, 0.42, 0.42]
+assert [round(mean_return(r)) for r in _pub["ksrl"]] == [-389, -450, -573]
+assert [round(mean_return(r)) for r in _pub["mpc-psrl"]] == [-386, -529, -628]
+
+# %% [markdown]
+# **What the pairs show.** Under the public schedule (100 epochs over the training set after every episode) KSRL's runs
+# took 42% of MPC-PSRL's wall-clock in each of the three pairs (63 / 150 s, 68 / 162 s, 73 / 172 s): training costs
+# 18–21 s on 363 points against 105–123 s on all the data. Its mean return was not lower: −389 / −450 / −573 against
+# MPC-PSRL's −386 / −529 / −628. So on the pendulum claim (b) holds as the paper states it — at the public schedule.
+# *Caveat:* under this package's light schedule (the headline runs) the two take about the same time, planning
+# dominating; and the pairs ran beside other work (load in `results/claims/machine_load.log`).
+
 # %% [markdown]
 # ## Claim (c): posterior variance and KSD
 #
 # The fourth and fifth panels of the figures above: `post_var` (epistemic variance of Δs at the episode's state-actions
 # over the random episode's Var(Δs)) and `ksd_dense` (every dictionary under the same all-data posterior and kernel). The
 # table's `post_var` column is KSRL's final value over MPC-PSRL's, seed by seed.
+
+# %%
+#| hide
+assert round(q["oracle", "ksrl"]["post_var_ratio"], 1) == 8.7 and round(q["oracle", "ksrl"]["post_var_trend"], 2) == 0.44
+assert round(q["oracle", "mpc-psrl"]["post_var_trend"], 2) == 0.08
+assert [round(q["oracle", a]["ksd_dense_trend"], 2) for a in ("mpc-psrl", "ksrl")] == [1.07, 1.78]
+
+# %% [markdown]
+# **What the curves show.** MPC-PSRL's posterior variance falls by a factor of about 12 over the planned episodes
+# (last over first: 0.08), KSRL's by about 2 (0.44), ending 8.7 times MPC-PSRL's (oracle reward). The like-for-like KSD
+# rises for both — the all-data posterior it is measured under sharpens as data arrive — but KSRL's rises more (1.78
+# against 1.07). KSRL's posterior does not converge like the dense one's on the pendulum either, although its return
+# (oracle) is the same.
 
 # %% [markdown]
 # ## Which points, at KSRL's size
@@ -137,6 +220,26 @@ if claim_groups(ROOT, "which-points"):
     fig = plot_which_points(ROOT, TASK)
     plt.show()
 else: print("no finished which-points runs committed yet")
+
+# %%
+wp = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds if d.name in ("s100", "s101", "s102")]))
+      for n, ds in {**claim_groups(ROOT, "headline", "oracle", names=["mpc-psrl", "ksrl"]),
+                    **claim_groups(ROOT, "which-points")}.items()}
+for n, v in sorted(wp.items(), key=lambda kv: -kv[1]): print(f"{n:16} mean return {v:7.1f} (seeds 100-102)")
+
+# %%
+#| hide
+assert [round(wp[n], 1) for n in ("mpc-psrl", "ksrl", "random", "fifo")] == [-459.8, -460.8, -522.2, -924.0]
+assert sorted(wp, key=wp.get)[:2] == ["fifo", "random"]
+assert max(wp[n] for n in ("zero-sa", "stein-thin", "kcenter")) > wp["kernel-thinning"] > wp["random"]
+
+# %% [markdown]
+# **What the rules show** (seeds 100–102, 363 of 3,200 transitions for every rule): here *which* points matters. KSD
+# thinning's dictionary (−460.8) does as well as all the data (MPC-PSRL −459.8), and so do the rules that spread the
+# kept points over the state-action space or fit the Stein kernel greedily (zero-(s, a) score −463.7, greedy Stein
+# thinning −464.3, k-center −466.8); kernel thinning and Compress++ are a little behind (−493.1, −487.8), a random subset
+# further (−522.2), and the newest points only (FIFO, −924.0) fail. Unlike on cart-pole, where a random dictionary was
+# as good, on the pendulum the choice of points is worth about 60 in return at this size. *Caveat:* three seeds each.
 
 # %% [markdown]
 # ## Verdicts

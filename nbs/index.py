@@ -114,8 +114,9 @@
 # trails on both. Under MPC-PSRL's public training schedule it takes 27–48% of the wall-clock, with about the return of
 # MPC-PSRL on the pendulum and less on cart-pole; under the light schedule, where planning dominates, it saves about a
 # fifth (those runs did not run side by side).
-# Its posterior variance and like-for-like KSD do not converge like the dense model's. And on cart-pole a random
-# dictionary of the same size does at least as well as KSD thinning's (`10_cartpole`, "Which points").
+# Its posterior variance and like-for-like KSD do not converge like the dense model's. Which points it keeps matters on
+# the pendulum (a random dictionary of the same size loses about 60 in return) but not on cart-pole, where a random one
+# does at least as well (`10_cartpole` and `11_pendulum`, "Which points").
 #
 # <!-- claims-table:start -->
 # | task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |
