@@ -767,6 +767,20 @@ assert nsd["KSRL (joint)"][0] > 1.3 * max(nsd["MPC-PSRL"][0], nsd["random, same 
 # (`specs/corrected.toml`, the `cartpole-eps` block: its `ksrl-c0.3` variant is the default configuration). The claims on
 # the evaluation seeds, every task, both reward modes and the baselines are in the per-task notebooks (`10_cartpole` …
 # `13_pusher`); how the configuration was found is the appendix of `10_cartpole`.
+#
+# *Which code made them.* Some of these runs record "<commit>+dirty": files outside `ksrl/` (notebooks, tests) had
+# uncommitted edits when they started. Each records `code_differs_from_head: false` and a `code_hash` equal to the hash
+# of its commit's `ksrl/*.py` (recomputed from git history by
+# `tests/test_repo.py::test_runs_with_a_dirty_commit_were_made_by_that_commits_ksrl`), so each ran exactly the package
+# code of the commit it names. The cell lists them.
+
+# %%
+for cfg_path in sorted((Path("..") / "results" / "agents" / "corrected").glob("cartpole-eps/ksrl-c0.3/s*/config.json")):
+    meta = json.loads(cfg_path.read_text())
+    if meta["commit"].endswith("+dirty"):
+        assert meta["code_differs_from_head"] is False
+        print(f"{cfg_path.parent.relative_to(Path('..') / 'results' / 'agents')}: {meta['commit'][:8]}+dirty, "
+              f"code hash {meta['code_hash']}")
 
 # %%
 one_root = Path("..") / "results" / "agents" / "corrected" / "cartpole-eps"

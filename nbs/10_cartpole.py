@@ -341,7 +341,6 @@ else: print(f"no runs under {sweep_root} yet: run the sweep command above")
 tab = env_table([RESULTS, RESULTS / "envs"])
 print(format_env_table(tab) if tab else "no runs yet: ksrl sweep specs/floor.toml and specs/agents.toml")
 
-
 # %% [markdown]
 # **What the table shows** (3 seeds, the pusher and the paper-CEM reacher 1; `LIGHT_CEM` planner unless said; the
 # tables are recomputed from the committed runs each time this notebook runs):
@@ -437,7 +436,6 @@ for task in ["cartpole-learned-reward", "pendulum", "pendulum-horizon-30", "reac
                               "per-episode curves, mean ± std over seeds")
         plt.show()
 
-
 # %% [markdown]
 # ### A KSD budget that binds
 #
@@ -446,6 +444,22 @@ for task in ["cartpole-learned-reward", "pendulum", "pendulum-horizon-30", "reac
 # diagonal, goes over five decades at the lowest floor ($c=0.05$, so the feature floor of 201 points is the real minimum),
 # on cart-pole with the oracle reward, 3 tuning seeds (`specs/corrected.toml`, item 2), beside the floor-set default
 # ($c=0.3$) and MPC-PSRL:
+
+# %% [markdown]
+# *Which code made them.* Some of the runs of `results/agents/corrected/cartpole-eps` and `cartpole-rules` record "<commit>+dirty": files outside `ksrl/` (notebooks, tests) had
+# uncommitted edits when they started. Each records `code_differs_from_head: false` and a `code_hash` equal to the hash
+# of its commit's `ksrl/*.py` (recomputed from git history by
+# `tests/test_repo.py::test_runs_with_a_dirty_commit_were_made_by_that_commits_ksrl`), so each ran exactly the package
+# code of the commit it names. The cell lists them.
+
+# %%
+for cfg_path in sorted((Path("..") / "results" / "agents" / "corrected").glob("cartpole-*/*/s*/config.json")):
+    meta = json.loads(cfg_path.read_text())
+    if meta["commit"].endswith("+dirty"):
+        assert meta["code_differs_from_head"] is False
+        print(f"{cfg_path.parent.relative_to(Path('..') / 'results' / 'agents')}: {meta['commit'][:8]}+dirty, "
+              f"code hash {meta['code_hash']}")
+
 
 # %%
 def group_stats(sub, env="cartpole") -> dict:
@@ -608,7 +622,6 @@ for z in saved_summary(learned / "zero_reward_share.json", zero_shares):   # com
     print(f"{z['algo']:9} {z['seed']}: share of zero-reward transitions — all data {z['all']:.3f}, "
           f"dictionary {z['dictionary']:.3f} ({z['size']} points)")
     if z["algo"] == "ksrl": assert z["dictionary"] >= z["all"]
-
 
 # %% [markdown]
 # **Which dictionary breaks planning with the learned reward?** A controlled probe on the data of a finished MPC-PSRL run
@@ -862,4 +875,3 @@ with tempfile.TemporaryDirectory() as tmp:
     assert len(fig.axes[0].get_legend().get_texts()) == 9                             # 7 rules, KSRL, MPC-PSRL
     plt.close(fig)
 print(f"tiny sweep: {len(res)} runs, every figure and table drawn")
-
