@@ -113,15 +113,18 @@ torch.set_num_threads(1)  # small ops on a loaded 2-core machine collapse with 2
 #| export
 ALGOS = ("mpc-psrl", "ksrl", "random", "fifo", "kcenter")
 SCORES = ("conditional", "joint", "zero_sa")
-# Which points KSRL keeps once KSD thinning has set the size: "ksd_thin" (Algorithm 2 itself) or, at exactly that size
-# on the same Stein kernel matrix, greedy Stein thinning, kernel thinning, Compress++ or a random subset (08_experiments)
+# Which points KSRL keeps once KSD thinning has set the size: "ksd_thin" (Algorithm 2 itself) or, at exactly that
+# size on the same Stein kernel matrix, greedy Stein thinning, kernel thinning, Compress++ or a random subset
+# (08_experiments)
 DICTIONARY_RULES = ("ksd_thin", "stein_thin", "kernel_thinning", "compress++", "random")
 EPISODES = {"cartpole": 15, "pendulum": 15, "reacher": 30, "pusher": 200}
-LIGHT_CEM = dict(popsize=100, elites=10, horizon=20, iterations=3)   # the tuning sweeps' planner: ~10x cheaper than the paper's
+# the tuning sweeps' planner: ~10x cheaper than the paper's
+LIGHT_CEM = dict(popsize=100, elites=10, horizon=20, iterations=3)
 LAYERS = {"cartpole": 2, "pendulum": 2, "reacher": 4, "pusher": 4}
-# Training schedules: "light" (this package's default: 5 epochs, at least 200 Adam steps, per episode, network carried over)
-# and "public" (MPC-PSRL's public run scripts: 100 epochs over the training set after every episode on cart-pole, 50 on the
-# reacher; pendulum and pusher take their sibling's number, an assumption: the public code has no script for them)
+# Training schedules: "light" (this package's default: 5 epochs, at least 200 Adam steps, per episode, network
+# carried over) and "public" (MPC-PSRL's public run scripts: 100 epochs over the training set after every episode
+# on cart-pole, 50 on the reacher; pendulum and pusher take their sibling's number, an assumption: the public code
+# has no script for them)
 PUBLIC_EPOCHS = {"cartpole": 100, "pendulum": 100, "reacher": 50, "pusher": 50}
 SCHEDULES = ("light", "public")
 def schedule_epochs(schedule: str, env: str) -> dict:
@@ -136,30 +139,39 @@ def _is_real(v): return isinstance(v, numbers.Real) and not isinstance(v, (bool,
 @dataclass(frozen=True)
 class ThinConfig:
     "How KSRL (and the same-size ablations) size and choose the dictionary."
-    alpha: float = 0.5            # the paper's knob: eps_k = eps0 k^-(1+alpha), floor c f(.) with f(t) = sqrt(t^(1+alpha) log t)
+    alpha: float = 0.5            # the paper's knob: eps_k = eps0 k^-(1+alpha), floor c f(.)
+                                  # with f(t) = sqrt(t^(1+alpha) log t)
     floor_c: float = 0.3          # the floor's constant c: the floor sweep's choice (10_cartpole)
-    floor_unit: str = "transitions"   # f evaluated at the transitions seen ("transitions") or at the episode index ("episodes")
+    floor_unit: str = "transitions"   # f evaluated at the transitions seen ("transitions")
+                                      # or at the episode index ("episodes")
     eps_scale: float = 1.0        # eps0 = eps_scale * mean Stein-kernel diagonal of the points being thinned
-    score: str = "joint"          # "joint": the paper-literal score on all of h (default, see below); "conditional": s' only
+    score: str = "joint"          # "joint": the paper-literal score on all of h (default, see below);
+                                  # "conditional": s' only
     lengthscale: float | str = "median"
     net_data: str = "dictionary"  # train the network on the "dictionary" (paper) or on "all" transitions seen
     reward_in_h: bool = False     # learned reward only: add the reward model's scaled residual of r to h (below)
     rule: str = "ksd_thin"        # which points at KSRL's size (`DICTIONARY_RULES`); the size is always KSD thinning's
-    feature_floor: bool = True    # the floor is never below the dynamics model's feature count (hidden + 1): fewer points
-                                  # than features leave the posterior at its prior in the directions the data do not pin
+    feature_floor: bool = True    # the floor is never below the dynamics model's feature count (hidden + 1):
+                                  # fewer points than features leave the posterior at its prior in the directions
+                                  # the data do not pin
 
     def __post_init__(self):
-        if not (_is_real(self.alpha) and 0 <= self.alpha <= 1): raise ValueError(f"`alpha` must be in [0, 1], got {self.alpha!r}")
+        if not (_is_real(self.alpha) and 0 <= self.alpha <= 1):
+            raise ValueError(f"`alpha` must be in [0, 1], got {self.alpha!r}")
         for k in ["floor_c", "eps_scale"]:
             v = getattr(self, k)
-            if not (_is_real(v) and math.isfinite(v) and v > 0): raise ValueError(f"`{k}` must be a positive number, got {v!r}")
-        for k, allowed in [("floor_unit", ("transitions", "episodes")), ("score", SCORES), ("net_data", ("dictionary", "all")),
-                           ("rule", DICTIONARY_RULES)]:
-            if getattr(self, k) not in allowed: raise ValueError(f"`{k}` must be one of {allowed}, got {getattr(self, k)!r}")
+            if not (_is_real(v) and math.isfinite(v) and v > 0):
+                raise ValueError(f"`{k}` must be a positive number, got {v!r}")
+        for k, allowed in [("floor_unit", ("transitions", "episodes")), ("score", SCORES),
+                           ("net_data", ("dictionary", "all")), ("rule", DICTIONARY_RULES)]:
+            if getattr(self, k) not in allowed:
+                raise ValueError(f"`{k}` must be one of {allowed}, got {getattr(self, k)!r}")
         for k in ["reward_in_h", "feature_floor"]:
-            if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
+            if not isinstance(getattr(self, k), bool):
+                raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
         if self.lengthscale != "median" and not (_is_real(self.lengthscale) and 1e-6 <= self.lengthscale <= 1e6):
-            raise ValueError(f"`lengthscale` must be 'median' or a number in [1e-6, 1e6] (standardised units), got {self.lengthscale!r}")
+            raise ValueError(f"`lengthscale` must be 'median' or a number in [1e-6, 1e6] (standardised units), "
+                             f"got {self.lengthscale!r}")
 
 @dataclass(frozen=True)
 class AgentConfig:
@@ -169,12 +181,15 @@ class AgentConfig:
     episodes: int = 15               # planned episodes after the random one
     seed: int = 0
     oracle_reward: bool = True       # plan with the known reward; False: learn it (a second network + BLR)
-    planning_reward: bool = True     # cart-pole only: plan with cos(theta) - 0.01 x^2 (MPC-PSRL's), not the 0/1 env reward
+    planning_reward: bool = True     # cart-pole only: plan with cos(theta) - 0.01 x^2 (MPC-PSRL's),
+                                     # not the 0/1 env reward
     max_steps: int | None = None     # cut episodes to this many steps (tiny test runs); None: the task's horizon H
     reward_data: str = "dictionary"  # fit the learned reward on the "dictionary" (paper) or on "all" transitions seen
-    reward_target: str = "env"       # learned reward only: fit the env's reward ("env", the paper's r ~ R*(s, a)) or the reward the
-                                     # oracle planner is given ("planning": cart-pole's cos(theta) - 0.01 x^2; elsewhere the same)
-    reward_clip: bool = False        # learned reward only: clip each sampled reward function to the range of the rewards seen so far
+    reward_target: str = "env"       # learned reward only: fit the env's reward ("env", the paper's r ~ R*(s, a))
+                                     # or the reward the oracle planner is given ("planning": cart-pole's
+                                     # cos(theta) - 0.01 x^2; elsewhere the same)
+    reward_clip: bool = False        # learned reward only: clip each sampled reward function to the range of the
+                                     # rewards seen so far
     schedule: str = "light"          # network training per episode: "light" or "public" (MPC-PSRL's; `SCHEDULES`)
     threads: int = 1                 # torch threads (1: small ops on 2 loaded cores collapse with 2, see 03_envs)
     device: str = "cpu"
@@ -186,36 +201,52 @@ class AgentConfig:
     thin: ThinConfig = ThinConfig()
 
     def __post_init__(self):
-        for k in ["episodes", "threads", "seed", "max_steps"]:   # numpy integers are integers: stored as Python ints (JSON, torch)
+        # numpy integers are integers: stored as Python ints (JSON, torch)
+        for k in ["episodes", "threads", "seed", "max_steps"]:
             v = getattr(self, k)
             if isinstance(v, np.integer): object.__setattr__(self, k, int(v))
         if self.env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {self.env!r}")
         if self.algo not in ALGOS: raise ValueError(f"`algo` must be one of {ALGOS}, got {self.algo!r}")
-        if self.schedule not in SCHEDULES: raise ValueError(f"`schedule` must be one of {SCHEDULES}, got {self.schedule!r}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"`schedule` must be one of {SCHEDULES}, got {self.schedule!r}")
         for k in ["episodes", "threads"]:
-            if not (_is_int(getattr(self, k)) and getattr(self, k) >= 1): raise ValueError(f"`{k}` must be a positive integer, got {getattr(self, k)!r}")
-        if not (_is_int(self.seed) and 0 <= self.seed < 2 ** 32): raise ValueError(f"`seed` must be an integer in [0, 2**32), got {self.seed!r}")
+            if not (_is_int(getattr(self, k)) and getattr(self, k) >= 1):
+                raise ValueError(f"`{k}` must be a positive integer, got {getattr(self, k)!r}")
+        if not (_is_int(self.seed) and 0 <= self.seed < 2 ** 32):
+            raise ValueError(f"`seed` must be an integer in [0, 2**32), got {self.seed!r}")
         if self.max_steps is not None and not (_is_int(self.max_steps) and self.max_steps >= 1):
             raise ValueError(f"`max_steps` must be None or a positive integer, got {self.max_steps!r}")
-        if self.reward_data not in ("dictionary", "all"): raise ValueError(f"`reward_data` must be 'dictionary' or 'all', got {self.reward_data!r}")
-        if self.reward_target not in ("planning", "env"): raise ValueError(f"`reward_target` must be 'planning' or 'env', got {self.reward_target!r}")
+        if self.reward_data not in ("dictionary", "all"):
+            raise ValueError(f"`reward_data` must be 'dictionary' or 'all', got {self.reward_data!r}")
+        if self.reward_target not in ("planning", "env"):
+            raise ValueError(f"`reward_target` must be 'planning' or 'env', got {self.reward_target!r}")
         for k in ["oracle_reward", "planning_reward", "reward_clip"]:
-            if not isinstance(getattr(self, k), bool): raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
-        if self.planner not in PLANNERS: raise ValueError(f"`planner` must be one of {tuple(PLANNERS)}, got {self.planner!r}")
-        for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("icem", ICEMConfig), ("thin", ThinConfig)]:
-            if not isinstance(getattr(self, k), cls): raise TypeError(f"`{k}` must be a {cls.__name__}, got {type(getattr(self, k)).__name__}")
-        if self.thin.reward_in_h and self.oracle_reward: raise ValueError("`thin.reward_in_h` needs a learned reward: set `oracle_reward=False`")
+            if not isinstance(getattr(self, k), bool):
+                raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
+        if self.planner not in PLANNERS:
+            raise ValueError(f"`planner` must be one of {tuple(PLANNERS)}, got {self.planner!r}")
+        for k, cls in [("model", ModelConfig), ("reward_model", ModelConfig), ("cem", CEMConfig), ("icem", ICEMConfig),
+                       ("thin", ThinConfig)]:
+            if not isinstance(getattr(self, k), cls):
+                raise TypeError(f"`{k}` must be a {cls.__name__}, got {type(getattr(self, k)).__name__}")
+        if self.thin.reward_in_h and self.oracle_reward:
+            raise ValueError("`thin.reward_in_h` needs a learned reward: set `oracle_reward=False`")
         for k in ("cem", "icem"):
             if getattr(self, k).horizon > ENVS[self.env].horizon:
-                raise ValueError(f"`{k}.horizon` must be at most the task's episode length {ENVS[self.env].horizon} on {self.env}, got {getattr(self, k).horizon}")
-        for k in ["model", "reward_model"]:     # the schedule is a decision stated once: the networks' fields must agree with it
+                raise ValueError(f"`{k}.horizon` must be at most the task's episode length {ENVS[self.env].horizon} "
+                                 f"on {self.env}, got {getattr(self, k).horizon}")
+        # the schedule is a decision stated once: the networks' fields must agree with it
+        for k in ["model", "reward_model"]:
             want, m = schedule_epochs(self.schedule, self.env), getattr(self, k)
             if self.schedule == "public" and (m.epochs, m.min_steps) != (want["epochs"], want["min_steps"]):
-                raise ValueError(f"`schedule='public'` trains {want['epochs']} epochs (min_steps 0) on {self.env}, but `{k}` has "
-                                 f"epochs={m.epochs}, min_steps={m.min_steps}: drop the `{k}.epochs`/`{k}.min_steps` settings")
-        if not isinstance(self.device, str): raise TypeError(f"`device` must be a string such as 'cpu' or 'cuda', got {self.device!r}")
+                raise ValueError(f"`schedule='public'` trains {want['epochs']} epochs (min_steps 0) on {self.env}, "
+                                 f"but `{k}` has epochs={m.epochs}, min_steps={m.min_steps}: "
+                                 f"drop the `{k}.epochs`/`{k}.min_steps` settings")
+        if not isinstance(self.device, str):
+            raise TypeError(f"`device` must be a string such as 'cpu' or 'cuda', got {self.device!r}")
         dev = _check_device(self.device)          # the Stein engine's check: a torch device, and one this machine has
-        if dev.type not in ("cpu", "cuda", "mps"): raise ValueError(f"`device` must be 'cpu', 'cuda' or 'mps', got {self.device!r}")
+        if dev.type not in ("cpu", "cuda", "mps"):
+            raise ValueError(f"`device` must be 'cpu', 'cuda' or 'mps', got {self.device!r}")
 
 
 # %% [markdown]
@@ -232,7 +263,8 @@ def _check_type(cls, name, value):
     if not isinstance(ann, str): ann = ann.__name__ if isinstance(ann, type) else str(ann)
     ok = False
     for t in (a.strip() for a in str(ann).split("|")):
-        ok |= ((t == "int" and _is_int(value)) or (t == "float" and _is_real(value)) or (t == "bool" and isinstance(value, bool))
+        ok |= ((t == "int" and _is_int(value)) or (t == "float" and _is_real(value))
+               or (t == "bool" and isinstance(value, bool))
                or (t == "str" and isinstance(value, str)) or (t == "None" and value is None)
                or (t not in ("int", "float", "bool", "str", "None") and type(value).__name__ == t))
     if not ok: raise TypeError(f"`{name}` must be of type {ann}, got {type(value).__name__} {value!r}")
@@ -282,7 +314,8 @@ c = default_config("pusher", "mpc-psrl")
 assert (c.episodes, c.model.layers, c.cem.popsize, c.cem.horizon) == (200, 4, 500, 25)
 c = default_config("cartpole", thin=dict(alpha=0.0), cem=dict(popsize=50), episodes=3)
 assert (c.thin.alpha, c.cem.popsize, c.episodes, c.cem.elites) == (0.0, 50, 3, 50)
-assert nest(dict([parse_setting("thin.alpha=0"), parse_setting("model.noise_var=null")])) == {"thin": {"alpha": 0}, "model": {"noise_var": None}}
+assert nest(dict([parse_setting("thin.alpha=0"), parse_setting("model.noise_var=null")])) == {
+    "thin": {"alpha": 0}, "model": {"noise_var": None}}
 with pytest.raises(TypeError, match="`episodes` must be of type int"): default_config(episodes=2.5)
 with pytest.raises(TypeError, match="`episodes` must be of type int"): default_config(episodes=True)
 with pytest.raises(ValueError, match="`episodes` must be a positive"): default_config(episodes=0)
@@ -306,36 +339,41 @@ assert default_config(thin=dict(alpha=1)).thin.alpha == 1  # an int is a fine fl
 # %%
 #| export
 def size_floor(tc: ThinConfig, k: int, transitions: int, features: int = 0) -> int:
-    """The dictionary's minimum size after episode index k with `transitions` seen: ceil(c f(.)) in the configured unit, and
-    never below `features` (the BLR's feature count) when `tc.feature_floor`."""
+    """The dictionary's minimum size after episode index k with `transitions` seen: ceil(c f(.)) in the configured
+    unit, and never below `features` (the BLR's feature count) when `tc.feature_floor`."""
     f = int(coreset_floor(max(2, transitions if tc.floor_unit == "transitions" else k), tc.alpha, tc.floor_c))
     return max(f, int(features)) if tc.feature_floor else f
 
 def k_center(X, m: int) -> np.ndarray:
-    """Farthest-point (k-center) selection of `m` rows of X, columns standardised: start at the row nearest the mean, then
-    repeatedly add the row farthest from those chosen (ties: the lowest index). Sorted positions."""
+    """Farthest-point (k-center) selection of `m` rows of X, columns standardised: start at the row nearest the mean,
+    then repeatedly add the row farthest from those chosen (ties: the lowest index). Sorted positions."""
     X = np.asarray(X, dtype=np.float64)
     if not (_is_int(m) and 1 <= m): raise ValueError(f"`m` must be a positive integer, got {m!r}")
     n = len(X)
     if m >= n: return np.arange(n)
-    sd = X.std(0); Xs = (X - X.mean(0)) / np.where(sd > 1e-12, sd, 1.0)
+    sd = X.std(0)
+    Xs = (X - X.mean(0)) / np.where(sd > 1e-12, sd, 1.0)
     first = int(np.argmin((Xs ** 2).sum(1)))
     chosen, d = [first], ((Xs - Xs[first]) ** 2).sum(1)
     for _ in range(m - 1):
-        j = int(np.argmax(d)); chosen.append(j)
+        j = int(np.argmax(d))
+        chosen.append(j)
         d = np.minimum(d, ((Xs - Xs[j]) ** 2).sum(1))
     return np.sort(np.array(chosen))
 
 def points_and_scores(model: DynamicsModel, S, A, S2, score: str, reward=None):
-    """h = (s, a, e), e = (s' - mean(s, a)) / σ the model's scaled residual, and the score of p(e | s, a): e block or all of h.
-    `reward=(reward_model, R)` appends e_r = (r - mean(s, a, s')) / σ_r, the reward model's scaled residual, to h; the
-    score is then that of p(e, e_r | s, a) = p(e | s, a) p(e_r | s, a, s'(s, a, e))."""
+    """h = (s, a, e), e = (s' - mean(s, a)) / σ the model's scaled residual, and the score of p(e | s, a): e block or
+    all of h. `reward=(reward_model, R)` appends e_r = (r - mean(s, a, s')) / σ_r, the reward model's scaled residual,
+    to h; the score is then that of p(e, e_r | s, a) = p(e | s, a) p(e_r | s, a, s'(s, a, e))."""
     if score not in SCORES: raise ValueError(f"`score` must be one of {SCORES}, got {score!r}")
-    if score == "zero_sa":       # the joint kernel's form with an exactly-zero (s, a) score: what is left when that block is ~0
+    # the joint kernel's form with an exactly-zero (s, a) score: what is left when that block is ~0
+    if score == "zero_sa":
         H, sc = points_and_scores(model, S, A, S2, "conditional", reward)
         return H, np.hstack([np.zeros((len(S), S.shape[1] + A.shape[1])), sc])
     St, At = torch.from_numpy(S), torch.from_numpy(A)
-    if score == "joint": St.requires_grad_(True); At.requires_grad_(True)
+    if score == "joint":
+        St.requires_grad_(True)
+        At.requires_grad_(True)
     mu, var = model.predict_torch(St, At)                # predictive of s' given (s, a)
     sig = var.detach().mean(0).sqrt()                    # one scale per s' dimension
     E = (torch.from_numpy(S2) - mu.detach()) / sig
@@ -357,7 +395,8 @@ def points_and_scores(model: DynamicsModel, S, A, S2, score: str, reward=None):
     sEr = -Er * sr ** 2 / vr.detach()                    # ∇_{e_r} log p(e_r | s, a, s')
     if score == "conditional": return H, np.hstack([sE.numpy(), sEr.numpy()])
     # e_r held fixed: r = mean_r + σ_r e_r moves with (s, a, e) through the reward model's mean
-    logp = (-0.5 * ((sig * Et) ** 2 / var + torch.log(var))).sum() + (-0.5 * ((sr * Er) ** 2 / vr + torch.log(vr))).sum()
+    logp = ((-0.5 * ((sig * Et) ** 2 / var + torch.log(var))).sum()
+            + (-0.5 * ((sr * Er) ** 2 / vr + torch.log(vr))).sum())
     gS, gA, gE = torch.autograd.grad(logp, (St, At, Et))
     return H, np.hstack([gS.numpy(), gA.numpy(), gE.numpy(), sEr.numpy()])
 
@@ -367,8 +406,9 @@ def standardisation(H) -> np.ndarray:
     return np.where(scale > 1e-12, scale, 1.0)
 
 def stein_matrix(H, score, d_next: int, tc: ThinConfig, scale=None, lengthscale=None) -> torch.Tensor:
-    """Stein kernel matrix of standardised points H (the last `d_next` columns are s') with scores `score`. `scale` and
-    `lengthscale` default to H's own (standardisation, median heuristic of `tc.lengthscale`); pass a reference's to compare sets."""
+    """Stein kernel matrix of standardised points H (the last `d_next` columns are s') with scores `score`. `scale`
+    and `lengthscale` default to H's own (standardisation, median heuristic of `tc.lengthscale`); pass a reference's
+    to compare sets."""
     scale = standardisation(H) if scale is None else np.asarray(scale, dtype=np.float64)
     Hs = H / scale
     dims = np.arange(H.shape[1] - d_next, H.shape[1])
@@ -379,8 +419,9 @@ def stein_matrix(H, score, d_next: int, tc: ThinConfig, scale=None, lengthscale=
     return stein_kernel_matrix(torch.from_numpy(Hs), torch.from_numpy(score * scale), kern)
 
 def thin(model: DynamicsModel, S, A, S2, tc: ThinConfig, k: int, floor: int, reward=None, seed: int = 0):
-    """KSD-Thinning of the candidates (S, A, S2): (kept positions, KSD of the kept, KSD of all candidates, eps_k). With
-    `tc.rule` other than "ksd_thin", that rule picks as many points as KSD thinning kept, on the same matrix (`seed`: its draws)."""
+    """KSD-Thinning of the candidates (S, A, S2): (kept positions, KSD of the kept, KSD of all candidates, eps_k).
+    With `tc.rule` other than "ksd_thin", that rule picks as many points as KSD thinning kept, on the same matrix
+    (`seed`: its draws)."""
     model.fit_posterior_transitions(S, A, S2)                  # φ_{D̃}: the posterior given the candidates
     if reward is not None: reward[0].fit_posterior(np.hstack([S, A, S2]), np.asarray(reward[1]).reshape(-1, 1))
     H, sc = points_and_scores(model, S, A, S2, tc.score, reward)
@@ -422,8 +463,10 @@ class PSRLAgent:
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.model = DynamicsModel(t.obs_dim, t.act_dim, cfg.model, seed=cfg.seed, device=self.device)
-        self.reward_model = None if cfg.oracle_reward else RewardModel(t.obs_dim, t.act_dim, cfg.reward_model, seed=cfg.seed + 1, device=self.device)
-        self.planner = make_planner(cfg.planner, getattr(cfg, cfg.planner), t.act_dim, t.action_low, t.action_high, device=self.device)
+        self.reward_model = None if cfg.oracle_reward else RewardModel(t.obs_dim, t.act_dim, cfg.reward_model,
+                                                                       seed=cfg.seed + 1, device=self.device)
+        self.planner = make_planner(cfg.planner, getattr(cfg, cfg.planner), t.act_dim, t.action_low, t.action_high,
+                                    device=self.device)
         self.data = {k: np.zeros((0, d)) for k, d in [("S", t.obs_dim), ("A", t.act_dim), ("S2", t.obs_dim), ("R", 1)]}
         self.dictionary = np.zeros(0, dtype=np.int64)
         self.rows, self.episode = [], -1                      # episode 0 is the random one
@@ -436,8 +479,10 @@ class PSRLAgent:
             rew = reward_fn(self.cfg.env, planning=self.plans_shaped())
         else:
             bounds = None
-            if self.cfg.reward_clip:                   # the range of every reward observed so far (two numbers, whatever the dictionary)
-                seen = self.reward_signal(slice(None)); bounds = (float(seen.min()), float(seen.max()))
+            # the range of every reward observed so far (two numbers, whatever the dictionary)
+            if self.cfg.reward_clip:
+                seen = self.reward_signal(slice(None))
+                bounds = (float(seen.min()), float(seen.max()))
             rew = self.reward_model.reward_sampler(self.gen, bounds=bounds)
         return step, rew
 
@@ -447,7 +492,8 @@ class PSRLAgent:
 
     def reward_signal(self, idx) -> np.ndarray:
         """The rewards a learned reward model fits for transitions `idx`: the reward the oracle planner would be given
-        (`reward_target="planning"`, as observed on each transition), or the env's reward ("env"). Returns are always the env's."""
+        (`reward_target="planning"`, as observed on each transition), or the env's reward ("env"). Returns are always
+        the env's."""
         D = self.data
         if self.cfg.reward_target == "env" or not self.plans_shaped(): return D["R"][idx]
         f = reward_fn(self.cfg.env, planning=True)
@@ -457,7 +503,8 @@ class PSRLAgent:
     def act(self, obs, step, rew):
         "Lines 6-7: plan from `obs` with CEM on the sampled model; the first action of the plan."
         s0 = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        return self.planner.plan(lambda acts: rollout_return(step, rew, s0, acts), self.gen).cpu().numpy().astype(np.float64)
+        return (self.planner.plan(lambda acts: rollout_return(step, rew, s0, acts), self.gen)
+                .cpu().numpy().astype(np.float64))
 
     def rollout(self, k: int, on_step=None):
         "One episode in the real environment (random actions for k = 0); returns its transitions and the plan time."
@@ -465,15 +512,20 @@ class PSRLAgent:
         obs, _ = env.reset(seed=episode_seed(self.cfg.seed, k))
         out, plan_s = [], 0.0
         self.evaluations = 0                                   # sequences the planner scored this episode
-        if k > 0: step, rew = self.sample_models(); self.planner.reset()
+        if k > 0:
+            step, rew = self.sample_models()
+            self.planner.reset()
         for i in range(self.H):
             if k == 0: a = self.rng.uniform(t.action_low, t.action_high, t.act_dim)
             else:
-                t0 = time.perf_counter(); a = self.act(obs, step, rew); plan_s += time.perf_counter() - t0
+                t0 = time.perf_counter()
+                a = self.act(obs, step, rew)
+                plan_s += time.perf_counter() - t0
                 self.evaluations += self.planner.last_info.get("evaluations", 0)
             obs2, r, term, trunc, _ = env.step(a)
             check_step(self.cfg.env, k, i, obs2, r)
-            out.append((obs, a, obs2, [r])); obs = obs2
+            out.append((obs, a, obs2, [r]))
+            obs = obs2
             if on_step is not None: on_step()                  # progress is the caller's (runs.train draws the bar)
             if term: break
         env.close()
@@ -494,11 +546,14 @@ class PSRLAgent:
         if cfg.algo == "random": return np.sort(self.rng.choice(cand, size=min(floor, len(cand)), replace=False)), info
         if cfg.algo == "fifo": return cand[-floor:], info
         D = self.data
-        if cfg.algo == "kcenter": return cand[k_center(np.hstack([D["S"][cand], D["A"][cand]]), min(floor, len(cand)))], info
+        if cfg.algo == "kcenter":
+            return cand[k_center(np.hstack([D["S"][cand], D["A"][cand]]), min(floor, len(cand)))], info
         reward = (self.reward_model, self.reward_signal(cand)) if cfg.thin.reward_in_h else None
-        seed = int(self.rng.integers(2 ** 31)) if cfg.thin.rule != "ksd_thin" else 0   # drawn only then: default runs unchanged
-        keep, info["ksd_kept"], info["ksd_candidates"], info["eps"] = thin(self.model, D["S"][cand], D["A"][cand], D["S2"][cand],
-                                                                           cfg.thin, k + 1, floor, reward, seed)
+        # drawn only then: default runs unchanged
+        seed = int(self.rng.integers(2 ** 31)) if cfg.thin.rule != "ksd_thin" else 0
+        keep, info["ksd_kept"], info["ksd_candidates"], info["eps"] = thin(self.model, D["S"][cand], D["A"][cand],
+                                                                           D["S2"][cand], cfg.thin, k + 1, floor,
+                                                                           reward, seed)
         return cand[keep], info
 
     def fit(self):
@@ -519,20 +574,23 @@ class PSRLAgent:
         return float(np.sqrt((((mu.numpy() - ep["S2"]) / self.scale) ** 2).mean()))
 
     def posterior_var(self, ep) -> tuple[float, float]:
-        """(post_var, epistemic_to_noise) on the episode's state-actions, averaged over the outputs that move in the random
-        episode: the epistemic variance of Δs relative to Var(Δs) of the random episode (the same reference for every
-        algorithm of a seed), and relative to the model's own noise variance."""
+        """(post_var, epistemic_to_noise) on the episode's state-actions, averaged over the outputs that move in the
+        random episode: the epistemic variance of Δs relative to Var(Δs) of the random episode (the same reference for
+        every algorithm of a seed), and relative to the model's own noise variance."""
         v = self.model.epistemic_var(torch.from_numpy(np.hstack([ep["S"], ep["A"]])).float()).numpy()
-        moving = self.dvar > 1e-12            # outputs constant in the random episode (a goal, an untouched object): left out
+        # outputs constant in the random episode (a goal, an untouched object): left out
+        moving = self.dvar > 1e-12
         noise = (self.model.blr.noise * self.model.net.y_std.double() ** 2).numpy()
         return float((v[:, moving] / self.dvar[moving]).mean()), float((v[:, moving] / noise[moving]).mean())
 
     def dense_ksd(self, max_points: int = 2000) -> float:
-        """Like-for-like KSD of the dictionary, the same for every algorithm: its points (a fixed-seed subsample of at most
-        `max_points`) under the posterior given *all* transitions seen (this episode's network), the conditional score, and
-        the standardisation and median lengthscale of all transitions. The BLR is refitted on the dictionary afterwards."""
+        """Like-for-like KSD of the dictionary, the same for every algorithm: its points (a fixed-seed subsample of at
+        most `max_points`) under the posterior given *all* transitions seen (this episode's network), the conditional
+        score, and the standardisation and median lengthscale of all transitions. The BLR is refitted on the dictionary
+        afterwards."""
         D, n = self.data, len(self.data["S"])
-        sub = lambda idx: np.sort(np.random.default_rng(self.episode + 1).choice(idx, max_points, replace=False)) if len(idx) > max_points else idx
+        sub = lambda idx: (np.sort(np.random.default_rng(self.episode + 1).choice(idx, max_points, replace=False))
+                           if len(idx) > max_points else idx)
         tc = dataclasses.replace(self.cfg.thin, score="conditional")
         try:
             self.model.fit_posterior_transitions(D["S"], D["A"], D["S2"])
@@ -563,28 +621,37 @@ class PSRLAgent:
         model_error = self.model_error(ep) if k > 0 else math.nan
         metric_s = time.perf_counter() - t0
         cand = self.append(ep)
-        t0 = time.perf_counter(); self.dictionary, info = self.thin(cand, k); thin_s = time.perf_counter() - t0
-        t0 = time.perf_counter(); self.fit(); train_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        self.dictionary, info = self.thin(cand, k)
+        thin_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        self.fit()
+        train_s = time.perf_counter() - t0
         wall_s = time.perf_counter() - t_start - metric_s
         t0 = time.perf_counter()
         ksd_dense = self.dense_ksd() if k > 0 else math.nan
         post, epi_noise = self.posterior_var(ep)
         metric_s += time.perf_counter() - t0
         noise_sd = float((self.model.blr.noise.sqrt() * self.model.net.y_std.double()).mean())
-        row = dict(episode=k, **{"return": float(ep["R"].sum())}, dictionary_size=len(self.dictionary), ksd_kept=info["ksd_kept"],
-                   ksd_dense=ksd_dense, post_var=post, epistemic_to_noise=epi_noise, model_error=model_error, plan_s=plan_s,
+        row = dict(episode=k, **{"return": float(ep["R"].sum())}, dictionary_size=len(self.dictionary),
+                   ksd_kept=info["ksd_kept"], ksd_dense=ksd_dense, post_var=post, epistemic_to_noise=epi_noise,
+                   model_error=model_error, plan_s=plan_s,
                    train_s=train_s, thin_s=thin_s, wall_s=wall_s, transitions=len(self.data["S"]), floor=info["floor"],
-                   eps=info["eps"], ksd_candidates=info["ksd_candidates"], noise_sd=noise_sd, train_loss=self.model.train_loss,
+                   eps=info["eps"], ksd_candidates=info["ksd_candidates"], noise_sd=noise_sd,
+                   train_loss=self.model.train_loss,
                    metric_s=metric_s, steps=len(ep["S"]), evaluations=self.evaluations / len(ep["S"]) if k > 0 else 0.0)
-        self.rows.append(row); self.episode = k
+        self.rows.append(row)
+        self.episode = k
         return row
 
     # -- resume -----------------------------------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        "Everything a run needs to continue: episode, rows, data, dictionary, both models (network, optimiser, BLR), every RNG state."
+        """Everything a run needs to continue: episode, rows, data, dictionary, both models (network, optimiser, BLR),
+        every RNG state."""
         return dict(episode=self.episode, rows=self.rows, data=self.data, dictionary=self.dictionary,
                     scale=getattr(self, "scale", None), dvar=getattr(self, "dvar", None),
-                    model=self.model.state_dict(), reward_model=None if self.reward_model is None else self.reward_model.state_dict(),
+                    model=self.model.state_dict(),
+                    reward_model=None if self.reward_model is None else self.reward_model.state_dict(),
                     gen=self.gen.get_state(), rng=self.rng.bit_generator.state, torch_rng=torch.get_rng_state())
 
     def load_state_dict(self, d: dict):
@@ -592,10 +659,13 @@ class PSRLAgent:
         self.scale, self.dvar = d["scale"], d["dvar"]
         self.model.load_state_dict(d["model"])
         if self.reward_model is not None: self.reward_model.load_state_dict(d["reward_model"])
-        self.gen.set_state(d["gen"]); self.rng.bit_generator.state = d["rng"]; torch.set_rng_state(d["torch_rng"])
+        self.gen.set_state(d["gen"])
+        self.rng.bit_generator.state = d["rng"]
+        torch.set_rng_state(d["torch_rng"])
         return self
 
-OBS_LIMIT = 1e6   # no task's state comes near this (cart-pole O(10), the 7-DOF joint velocities O(100)): beyond it, a diverged simulation
+# no task's state comes near this (cart-pole O(10), the 7-DOF joint velocities O(100)): beyond it, a diverged simulation
+OBS_LIMIT = 1e6
 
 class EnvironmentError_(ValueError):
     "The environment returned a non-finite or diverged observation or reward."
@@ -604,10 +674,16 @@ def check_step(env: str, k: int, i: int, obs, r):
     "Stop the run at the first step whose observation or reward is NaN, infinite or beyond `OBS_LIMIT`, naming where."
     obs = np.asarray(obs, dtype=np.float64)
     where = f"task {env!r}, episode {k}, step {i}"
-    if not np.isfinite(obs).all(): raise EnvironmentError_(f"{where}: the observation holds NaN or inf ({obs.tolist()}); the run stops, its last checkpoint (the last finished episode) is kept")
-    if np.abs(obs).max() > OBS_LIMIT: raise EnvironmentError_(f"{where}: the observation reaches {np.abs(obs).max():.3g} > {OBS_LIMIT:g}, a diverged simulation; the run stops, its last checkpoint is kept")
-    if not (isinstance(r, numbers.Real) and not isinstance(r, bool) or (isinstance(r, np.ndarray) and r.size == 1)) or not math.isfinite(float(r)):
-        raise EnvironmentError_(f"{where}: the reward is {r!r}, not a finite number; the run stops, its last checkpoint is kept")
+    if not np.isfinite(obs).all():
+        raise EnvironmentError_(f"{where}: the observation holds NaN or inf ({obs.tolist()}); "
+                                "the run stops, its last checkpoint (the last finished episode) is kept")
+    if np.abs(obs).max() > OBS_LIMIT:
+        raise EnvironmentError_(f"{where}: the observation reaches {np.abs(obs).max():.3g} > {OBS_LIMIT:g}, "
+                                "a diverged simulation; the run stops, its last checkpoint is kept")
+    if (not (isinstance(r, numbers.Real) and not isinstance(r, bool) or (isinstance(r, np.ndarray) and r.size == 1))
+            or not math.isfinite(float(r))):
+        raise EnvironmentError_(f"{where}: the reward is {r!r}, not a finite number; "
+                                "the run stops, its last checkpoint is kept")
 
 def episode_seed(seed: int, k: int) -> int:
     "The environment seed of episode k of run `seed` (distinct across runs and episodes)."
@@ -635,7 +711,8 @@ def u_statistic(K) -> float:
 
 # %%
 def score_bias(env: str = "cartpole", n: int = 200, replicates: int = 20, seed: int = 0) -> dict:
-    "U-statistic KSD² of both score options on transitions sampled from a fitted model (mean and s.e. over replicates)."
+    """U-statistic KSD² of both score options on transitions sampled from a fitted model
+    (mean and s.e. over replicates)."""
     from ksrl.models import random_transitions
     t = ENVS[env]
     S, A, S2, _ = random_transitions(env, 2 * n, seed)
@@ -655,7 +732,8 @@ def score_bias(env: str = "cartpole", n: int = 200, replicates: int = 20, seed: 
 
 # %%
 bias = score_bias("cartpole", n=200, replicates=20)
-for k, (mean, se) in bias.items(): print(f"{k:12s} U-statistic KSD² = {mean:+.4f} ± {se:.4f} (s.e., 20 replicates of 200 model-sampled transitions)")
+for k, (mean, se) in bias.items():
+    print(f"{k:12s} U-statistic KSD² = {mean:+.4f} ± {se:.4f} (s.e., 20 replicates of 200 model-sampled transitions)")
 assert abs(bias["conditional"][0]) < 3 * bias["conditional"][1] + 1e-3       # mean zero: the model is right
 assert bias["joint"][0] > 3 * bias["joint"][1]                              # biased although the model is right
 
@@ -686,18 +764,22 @@ assert bias["joint"][0] > 3 * bias["joint"][1]                              # bi
 # %%
 from ksrl.models import random_transitions
 S_, A_, S2_, _ = random_transitions("cartpole", 400, seed=0)
-m_ = DynamicsModel(4, 1, ModelConfig(hidden=64, epochs=10), seed=0).fit_transitions(S_, A_, S2_, torch.Generator().manual_seed(0))
+m_ = DynamicsModel(4, 1, ModelConfig(hidden=64, epochs=10), seed=0).fit_transitions(S_, A_, S2_,
+                                                                                   torch.Generator().manual_seed(0))
 H_, sc_ = points_and_scores(m_, S_, A_, S2_, "joint")
 St_, At_ = torch.from_numpy(S_).requires_grad_(True), torch.from_numpy(A_).requires_grad_(True)
 mu_, v_ = m_.predict_torch(St_, At_)
-sig_ = v_.detach().mean(0).sqrt(); e_ = torch.from_numpy(H_[:, -4:])
-w_ = 0.5 * (sig_ ** 2 * e_ ** 2 / v_.detach() - 1)                 # the bracket, held fixed: its gradient is Σ_j w_j ∇ log v_j
+sig_ = v_.detach().mean(0).sqrt()
+e_ = torch.from_numpy(H_[:, -4:])
+# the bracket, held fixed: its gradient is Σ_j w_j ∇ log v_j
+w_ = 0.5 * (sig_ ** 2 * e_ ** 2 / v_.detach() - 1)
 gS_, gA_ = torch.autograd.grad((w_ * torch.log(v_)).sum(), (St_, At_))
 np.testing.assert_allclose(sc_[:, :5], np.hstack([gS_.numpy(), gA_.numpy()]), rtol=1e-6, atol=1e-9)
 raw = m_.log_prob(St_, At_, torch.from_numpy(S2_))                    # the score in raw (s, a, s'), s' held fixed
 gS_raw, gA_raw = torch.autograd.grad(raw.sum(), (St_, At_))
 size = lambda a: float(np.abs(a).mean())
-sa_block, e_block, raw_block = size(sc_[:, :5]), size(sc_[:, 5:]), size(np.hstack([gS_raw.numpy(), gA_raw.numpy()]) * H_[:, :5].std(0))
+sa_block, e_block, raw_block = (size(sc_[:, :5]), size(sc_[:, 5:]),
+                                size(np.hstack([gS_raw.numpy(), gA_raw.numpy()]) * H_[:, :5].std(0)))
 print(f"mean |score|, (s, a) block in (s, a, e): {sa_block:.3f};  e block: {e_block:.3f};  "
       f"(s, a) block in raw (s, a, s') (times the data's sd): {raw_block:.1f}")
 assert sa_block < e_block / 3 and raw_block > 10 * e_block
@@ -750,7 +832,8 @@ assert abs(right) < 4 * se_r and abs(wrong) > 20 * se_r
 def final_noise_sd(sub):    # the committed runs, from the notebook's folder nbs/
     runs = [read_metrics(f.parent) for f in sorted((Path("..") / "results" / "agents" / sub).rglob("metrics.csv"))]
     return float(np.mean([r[-1]["noise_sd"] for r in runs])), len(runs)
-nsd = {name: final_noise_sd(sub) for name, sub in [("KSRL (joint)", "cartpole-floor/ksrl/c0.3_a0.5"), ("MPC-PSRL", "cartpole-floor/mpc-psrl"),
+nsd = {name: final_noise_sd(sub) for name, sub in [("KSRL (joint)", "cartpole-floor/ksrl/c0.3_a0.5"),
+                                                   ("MPC-PSRL", "cartpole-floor/mpc-psrl"),
                                                    ("random, same size", "cartpole-floor/random/c0.3_a0.5")]}
 for name, (v, n) in nsd.items(): print(f"{name:18} final noise sd {v:.4f} ({n} seeds)")
 assert nsd["KSRL (joint)"][0] > 1.3 * max(nsd["MPC-PSRL"][0], nsd["random, same size"][0])
@@ -803,7 +886,8 @@ one_tab = {name: (np.mean([mean_return(r) for r in runs]), np.mean([r[-1]["dicti
 for name, (ret, size) in one_tab.items():
     print(f"{name:9} mean return over the 15 planned episodes {ret:6.1f}   final dictionary {size:6.0f} transitions")
 share = one_tab["KSRL"][1] / one_tab["MPC-PSRL"][1]
-print(f"KSRL keeps {share:.1%} of the transitions; its mean return is {one_tab['KSRL'][0] / one_tab['MPC-PSRL'][0]:.0%} of MPC-PSRL's")
+print(f"KSRL keeps {share:.1%} of the transitions; "
+      f"its mean return is {one_tab['KSRL'][0] / one_tab['MPC-PSRL'][0]:.0%} of MPC-PSRL's")
 assert one_tab["KSRL"][1] == 363 and one_tab["MPC-PSRL"][1] == 3200   # the floor at 3,200 transitions (Exercise 1)
 
 # %% [markdown]
@@ -845,12 +929,15 @@ assert size_floor(ThinConfig(), 16, 3200, features=201) == size_floor(ThinConfig
 assert size_floor(ThinConfig(), 2, 400, features=201) == 201 > size_floor(ThinConfig(), 2, 400)
 # Exercise 2: E[σ² e²/v] = 1, so the bracket (σ² e²/v - 1)/2 has mean 0 and so does the (s, a) block, point by point
 mu2, v2 = m_.predict_next(S_[:50], A_[:50])
-S2_draw = (mu2 + v2.sqrt() * torch.randn(2000, *mu2.shape, generator=torch.Generator().manual_seed(3), dtype=mu2.dtype)).numpy()
+S2_draw = (mu2 + v2.sqrt() * torch.randn(2000, *mu2.shape, generator=torch.Generator().manual_seed(3),
+                                         dtype=mu2.dtype)).numpy()
 sig2 = v2.mean(0)
 ratio = (((S2_draw - mu2.numpy()) ** 2 / sig2.numpy()) * sig2.numpy() / v2.numpy()).mean((0, 1))
 assert np.allclose(ratio, 1, atol=0.02), ratio
-# Exercise 3: the random first episode is drawn from the run's own seed (env seed episode_seed(seed, 0) and the run's rng)
-tiny = dict(max_steps=25, cem=dict(popsize=30, elites=5, horizon=8, iterations=2), model=dict(hidden=32, epochs=2, min_steps=20),
+# Exercise 3: the random first episode is drawn from the run's own seed
+# (env seed episode_seed(seed, 0) and the run's rng)
+tiny = dict(max_steps=25, cem=dict(popsize=30, elites=5, horizon=8, iterations=2),
+            model=dict(hidden=32, epochs=2, min_steps=20),
             reward_model=dict(hidden=32, epochs=2, min_steps=20), thin=dict(floor_c=0.05))
 ra = train("cartpole", "mpc-psrl", episodes=1, seed=4, progress=False, **tiny)
 rb = train("cartpole", "ksrl", episodes=1, seed=4, progress=False, **tiny)
