@@ -19,22 +19,25 @@ __all__ = ['METRICS', 'OLD_METRICS', 'THRESHOLDS', 'TUNING_SEEDS', 'EVAL_SEEDS',
            'mean_return', 'first_at', 'paired_difference', 'last_return']
 
 # %% ../nbs/06a_runs.ipynb #f910896c
-METRICS = ["episode", "return", "dictionary_size", "ksd_kept", "ksd_dense", "post_var", "epistemic_to_noise", "model_error",
-           "plan_s", "train_s", "thin_s", "wall_s", "transitions", "floor", "eps", "ksd_candidates", "noise_sd", "train_loss",
-           "metric_s", "steps", "evaluations"]
+METRICS = ["episode", "return", "dictionary_size", "ksd_kept", "ksd_dense", "post_var", "epistemic_to_noise",
+           "model_error", "plan_s", "train_s", "thin_s", "wall_s", "transitions", "floor", "eps", "ksd_candidates",
+           "noise_sd", "train_loss", "metric_s", "steps", "evaluations"]
 # `evaluations`: model rollouts (action sequences scored) per planning step, mean over the episode.
 # Columns of runs written before these definitions: `ksd` (KSRL: the kept subset under the candidates' kernel and
-# posterior, now `ksd_kept`; the other algorithms: a subsample of the dictionary under its own posterior, not comparable)
-# and `posterior_var` (epistemic variance over Var(Δs) floored at 1e-12, which reads 1e10 and more for outputs that never
-# move; equal to `post_var` on cart-pole and pendulum, where every output moves). `read_metrics` maps them (below).
-OLD_METRICS = ["episode", "return", "dictionary_size", "ksd", "posterior_var", "model_error", "plan_s", "train_s", "thin_s",
-               "wall_s", "transitions", "floor", "eps", "ksd_candidates", "noise_sd", "train_loss", "metric_s", "steps"]
+# posterior, now `ksd_kept`; the other algorithms: a subsample of the dictionary under its own posterior, not
+# comparable) and `posterior_var` (epistemic variance over Var(Δs) floored at 1e-12, which reads 1e10 and more for
+# outputs that never move; equal to `post_var` on cart-pole and pendulum, where every output moves). `read_metrics`
+# maps them (below).
+OLD_METRICS = ["episode", "return", "dictionary_size", "ksd", "posterior_var", "model_error", "plan_s", "train_s",
+               "thin_s", "wall_s", "transitions", "floor", "eps", "ksd_candidates", "noise_sd", "train_loss",
+               "metric_s", "steps"]
 
 def git_commit() -> str:
     "The package's git commit (with '+dirty' if the tree has changes), or 'unknown'."
     root = Path(__file__).resolve().parents[1] if "__file__" in globals() else Path.cwd()
     try:
-        h = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10).stdout.strip()
+        h = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                           timeout=10).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
                                text=True, timeout=10).stdout.strip()
         return (h + ("+dirty" if dirty else "")) if h else "unknown"
@@ -45,16 +48,19 @@ def _package_dir() -> Path:
     return Path(ksrl.__file__).resolve().parent
 
 def code_hash() -> str:
-    "sha256 (first 16 hex digits) of the package's modules `ksrl/*.py` as they are on disk: the code that runs, whatever git says."
+    """sha256 (first 16 hex digits) of the package's modules `ksrl/*.py` as they are on disk: the code that runs,
+    whatever git says."""
     h = hashlib.sha256()
     for f in sorted(_package_dir().glob("*.py")): h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()[:16]
 
 def code_differs_from_head() -> bool | None:
-    "Whether `ksrl/` differs from the git HEAD it sits in (changed, added or removed files); None outside a git checkout."
+    """Whether `ksrl/` differs from the git HEAD it sits in (changed, added or removed files); None outside a git
+    checkout."""
     pkg = _package_dir()
     try:
-        r = subprocess.run(["git", "status", "--porcelain", "--", "."], cwd=pkg, capture_output=True, text=True, timeout=10)
+        r = subprocess.run(["git", "status", "--porcelain", "--", "."], cwd=pkg, capture_output=True, text=True,
+                           timeout=10)
         return bool(r.stdout.strip()) if r.returncode == 0 else None
     except (OSError, subprocess.SubprocessError): return None
 
@@ -67,7 +73,8 @@ def provenance() -> dict:
 _FORCE = "`force` (--force) starts the run over, deleting its checkpoint.pt, metrics.csv and config.json"
 
 def read_config(run_dir) -> dict:
-    "A run folder's config.json as a dict with its `config`; a clear error naming the file when it is missing or broken."
+    """A run folder's config.json as a dict with its `config`; a clear error naming the file when it is missing or
+    broken."""
     f = Path(run_dir) / "config.json"
     try: meta = json.loads(f.read_text())
     except FileNotFoundError: raise ValueError(f"{str(f)!r} is missing: {str(run_dir)!r} holds no run") from None
@@ -82,17 +89,20 @@ def read_checkpoint(run_dir) -> dict:
     f = Path(run_dir) / "checkpoint.pt"
     try: d = torch.load(f, weights_only=False)
     except FileNotFoundError: raise ValueError(f"{str(f)!r} is missing") from None
-    except Exception as e: raise ValueError(f"{str(f)!r} is broken ({type(e).__name__}: {str(e)[:200]}); {_FORCE}") from None
+    except Exception as e:
+        raise ValueError(f"{str(f)!r} is broken ({type(e).__name__}: {str(e)[:200]}); {_FORCE}") from None
     if not isinstance(d, dict): raise ValueError(f"{str(f)!r} is broken: not a checkpoint dict; {_FORCE}")
     return d
 
 def _atomic_write(path: Path, write):
     tmp = path.with_name(path.name + ".tmp")
-    write(tmp); os.replace(tmp, path)
+    write(tmp)
+    os.replace(tmp, path)
 
 def _with_new_fields(d: dict, base: dict) -> dict:
     "`d` with the fields it lacks (settings added after it was saved) taken from `base`, the dataclass defaults."
-    return {k: (_with_new_fields(d[k], v) if isinstance(v, dict) and isinstance(d.get(k), dict) else d.get(k, v)) for k, v in base.items()} | \
+    return {k: (_with_new_fields(d[k], v) if isinstance(v, dict) and isinstance(d.get(k), dict) else d.get(k, v))
+            for k, v in base.items()} | \
            {k: v for k, v in d.items() if k not in base}
 
 def _dotted(d: dict, prefix: str = "") -> dict:
@@ -105,8 +115,9 @@ def _dotted(d: dict, prefix: str = "") -> dict:
 
 def config_differences(saved: dict, current: dict, defaults: dict | None = None) -> list[str]:
     """Dotted keys whose values differ between a saved configuration and the current one (`episodes` left out: it may
-    grow). With `defaults`, a setting the saved one lacks (added after it was written) takes its default, and every key is
-    compared; without, only keys named in both. Used by `train` on resume and by `ksrl sweep` before it starts a job."""
+    grow). With `defaults`, a setting the saved one lacks (added after it was written) takes its default, and every
+    key is compared; without, only keys named in both. Used by `train` on resume and by `ksrl sweep` before it starts
+    a job."""
     plain = lambda d: json.loads(json.dumps(d))
     s, c = plain(saved), plain(current)
     if defaults is not None: s = _with_new_fields(s, plain(defaults))
@@ -121,7 +132,8 @@ def prepare_run_dir(cfg: AgentConfig, out, resume: bool = False, force: bool = F
     if out is None:
         if resume: raise ValueError("`resume` needs an `out` folder")
         return None
-    if not isinstance(out, (str, os.PathLike)) or str(out) == "": raise ValueError(f"`out` must be a folder path, got {out!r}")
+    if not isinstance(out, (str, os.PathLike)) or str(out) == "":
+        raise ValueError(f"`out` must be a folder path, got {out!r}")
     out = Path(out)
     if out.exists() and not out.is_dir(): raise ValueError(f"`out` {str(out)!r} exists and is not a folder")
     cfg_file = out / "config.json"
@@ -130,10 +142,12 @@ def prepare_run_dir(cfg: AgentConfig, out, resume: bool = False, force: bool = F
         saved = read_config(out)["config"]
         diff = config_differences(saved, asdict(cfg), defaults=asdict(AgentConfig()))
         if diff:
-            raise ValueError(f"cannot resume {str(out)!r}: it was made with another config (differs in {diff}); use a new `out` or `force`")
+            raise ValueError(f"cannot resume {str(out)!r}: it was made with another config (differs in {diff}); "
+                             "use a new `out` or `force`")
         return out
     if out.exists() and any(out.iterdir()) and not force:
-        raise ValueError(f"`out` {str(out)!r} already holds files: pass `resume` to continue the run or `force` to start over")
+        raise ValueError(f"`out` {str(out)!r} already holds files: "
+                         "pass `resume` to continue the run or `force` to start over")
     try: out.mkdir(parents=True, exist_ok=True)
     except OSError as e: raise ValueError(f"cannot create `out` {str(out)!r}: {e}") from None
     if not os.access(out, os.W_OK): raise ValueError(f"`out` {str(out)!r} is not writable")
@@ -145,10 +159,13 @@ def metrics_text(rows) -> str:
     "metrics.csv's text for `rows` (the columns of their own definitions: `METRICS`, or `OLD_METRICS` for older runs)."
     import io
     buf = io.StringIO()
-    have = list(rows[0]) if rows else METRICS      # the rows' own columns, in METRICS order: a column added later is not invented
-    fields = [k for k in METRICS if k in have] + [k for k in have if k not in METRICS] if "ksd_kept" in have or not rows else OLD_METRICS
+    # the rows' own columns, in METRICS order: a column added later is not invented
+    have = list(rows[0]) if rows else METRICS
+    fields = ([k for k in METRICS if k in have] + [k for k in have if k not in METRICS]
+              if "ksd_kept" in have or not rows else OLD_METRICS)
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n")
-    w.writeheader(); w.writerows(rows)
+    w.writeheader()
+    w.writerows(rows)
     return buf.getvalue()
 
 def write_metrics(rows, out: Path) -> bool:
@@ -169,74 +186,96 @@ def _load_agent_state(agent: PSRLAgent, out: Path):
     try: agent.load_state_dict(read_checkpoint(out))
     except ValueError: raise
     except Exception as e:
-        raise ValueError(f"{str(out / 'checkpoint.pt')!r} does not fit this run's config ({type(e).__name__}: {str(e)[:200]}); {_FORCE}") from None
+        raise ValueError(f"{str(out / 'checkpoint.pt')!r} does not fit this run's config "
+                         f"({type(e).__name__}: {str(e)[:200]}); {_FORCE}") from None
 
 def load_agent(run_dir) -> PSRLAgent:
     "The agent of a run folder as its checkpoint left it."
     run_dir = Path(run_dir)
     meta = read_config(run_dir)["config"]
     cfg = default_config(meta["env"], meta["algo"], **{k: v for k, v in meta.items() if k not in ("env", "algo")})
-    agent = PSRLAgent(cfg); _load_agent_state(agent, run_dir)
+    agent = PSRLAgent(cfg)
+    _load_agent_state(agent, run_dir)
     return agent
 
-def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None, seed: int = 0, oracle_reward: bool = True,
-          out=None, resume: bool = False, force: bool = False, progress: bool = True, **overrides) -> list[dict]:
-    "Train `algo` on `env` for `episodes` planned episodes (after one random); per-episode metrics rows. See `AgentConfig`."
+def train(env: str = "cartpole", algo: str = "ksrl", episodes: int | None = None, seed: int = 0,
+          oracle_reward: bool = True, out=None, resume: bool = False, force: bool = False, progress: bool = True,
+          **overrides) -> list[dict]:
+    """Train `algo` on `env` for `episodes` planned episodes (after one random); per-episode metrics rows.
+    See `AgentConfig`."""
     kw = dict(seed=seed, oracle_reward=oracle_reward, **overrides)
     if episodes is not None: kw["episodes"] = episodes
     cfg = default_config(env, algo, **kw)
     out = prepare_run_dir(cfg, out, resume, force)
-    old_threads = torch.get_num_threads(); torch.set_num_threads(cfg.threads)
+    old_threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
     try:
         agent = PSRLAgent(cfg)
         if out is not None:
             if resume and (out / "checkpoint.pt").exists():
                 _load_agent_state(agent, out)
                 if agent.rows and "ksd_kept" not in agent.rows[0] and agent.episode < cfg.episodes:
-                    raise ValueError(f"cannot resume {str(out)!r}: its rows use the old metric definitions (`OLD_METRICS`); "
-                                     f"continuing would mix two definitions in one file. Start a new run folder")
-                if write_metrics(agent.rows, out) and progress:     # the checkpoint's rows are the truth: a short or garbled csv is repaired
-                    print(f"repaired {out / 'metrics.csv'} from the checkpoint ({len(agent.rows)} episodes)", file=sys.stderr)
+                    raise ValueError(f"cannot resume {str(out)!r}: its rows use the old metric definitions "
+                                     f"(`OLD_METRICS`); continuing would mix two definitions in one file. "
+                                     f"Start a new run folder")
+                # the checkpoint's rows are the truth: a short or garbled csv is repaired
+                if write_metrics(agent.rows, out) and progress:
+                    print(f"repaired {out / 'metrics.csv'} from the checkpoint ({len(agent.rows)} episodes)",
+                          file=sys.stderr)
             elif resume:
                 try: done = read_metrics(out) if (out / "metrics.csv").exists() else []
-                except Exception as e: raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing and metrics.csv is unreadable ({e}); {_FORCE}") from None
-                if done and len(done) >= cfg.episodes + 1 and [int(r["episode"]) for r in done] == list(range(len(done))):
-                    return done[:cfg.episodes + 1]                 # a finished run whose checkpoint was removed: nothing to do
-                if done: raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing while metrics.csv holds {len(done)} "
-                                          f"episodes (of {cfg.episodes + 1}); {_FORCE}")
+                except Exception as e:
+                    raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing "
+                                     f"and metrics.csv is unreadable ({e}); {_FORCE}") from None
+                if (done and len(done) >= cfg.episodes + 1
+                        and [int(r["episode"]) for r in done] == list(range(len(done)))):
+                    return done[:cfg.episodes + 1]  # a finished run whose checkpoint was removed: nothing to do
+                if done:
+                    raise ValueError(f"cannot resume {str(out)!r}: checkpoint.pt is missing "
+                                     f"while metrics.csv holds {len(done)} episodes (of {cfg.episodes + 1}); {_FORCE}")
             now = provenance()
             if now["code_differs_from_head"]:
-                msg = (f"WARNING: ksrl/ differs from git HEAD {now['commit']}: run {str(out)!r} is made by uncommitted code "
-                       f"(code hash {now['code_hash']}, recorded in config.json); commit first for runs others can rerun")
-                warnings.warn(msg, stacklevel=2); print(msg, file=sys.stderr, flush=True)
+                msg = (f"WARNING: ksrl/ differs from git HEAD {now['commit']}: run {str(out)!r} is made by "
+                       f"uncommitted code (code hash {now['code_hash']}, recorded in config.json); "
+                       f"commit first for runs others can rerun")
+                warnings.warn(msg, stacklevel=2)
+                print(msg, file=sys.stderr, flush=True)
             if not resume: meta = dict(config=asdict(cfg), **now)
-            elif agent.episode < cfg.episodes:   # the run's first commit stays; each resume that has work left is recorded
+            elif agent.episode < cfg.episodes:
+                # the run's first commit stays; each resume that has work left is recorded
                 meta = {**read_config(out), "config": asdict(cfg)}   # `episodes` may have grown
                 meta.setdefault("resumed", []).append(dict(from_episode=agent.episode + 1, **now))
             else: meta = None                    # a finished run: its config.json is left as it is
             if meta is not None: _atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
-        bar = tqdm(total=cfg.episodes + 1, initial=agent.episode + 1, desc=f"{cfg.algo} {cfg.env} seed {cfg.seed}", disable=not progress)
+        bar = tqdm(total=cfg.episodes + 1, initial=agent.episode + 1, desc=f"{cfg.algo} {cfg.env} seed {cfg.seed}",
+                   disable=not progress)
         while agent.episode < cfg.episodes:
             steps = tqdm(total=agent.H, desc=f"episode {agent.episode + 1} steps", leave=False, disable=not progress)
             row = agent.run_episode(steps.update)
             steps.close()
             if out is not None: save_run(agent, out)
-            bar.update(1); bar.set_postfix(ret=f"{row['return']:.0f}", size=row["dictionary_size"])
+            bar.update(1)
+            bar.set_postfix(ret=f"{row['return']:.0f}", size=row["dictionary_size"])
         bar.close()
         return agent.rows
     finally: torch.set_num_threads(old_threads)
 
 def read_metrics(path) -> list[dict]:
     """Rows of a run's metrics.csv (`path`: the file or its folder), numbers parsed. Runs written with the old columns
-    (`OLD_METRICS`) get the new ones where they mean the same: `ksd_kept` from KSRL's `ksd`, `post_var` from `posterior_var`
-    on cart-pole and pendulum (no constant outputs there); otherwise NaN (`ksd_dense` needs the run's models)."""
-    p = Path(path); p = p / "metrics.csv" if p.is_dir() else p
+    (`OLD_METRICS`) get the new ones where they mean the same: `ksd_kept` from KSRL's `ksd`, `post_var` from
+    `posterior_var` on cart-pole and pendulum (no constant outputs there); otherwise NaN (`ksd_dense` needs the run's
+    models)."""
+    p = Path(path)
+    p = p / "metrics.csv" if p.is_dir() else p
     def num(v, i, k):
         try: return float(v) if v not in ("", None) else math.nan
-        except (TypeError, ValueError): raise ValueError(f"{str(p)!r}: row {i + 1}, column {k!r} holds {v!r}, not a number") from None
+        except (TypeError, ValueError):
+            raise ValueError(f"{str(p)!r}: row {i + 1}, column {k!r} holds {v!r}, not a number") from None
     try:
-        with open(p, newline="") as f: rows = [{k: num(v, i, k) for k, v in r.items()} for i, r in enumerate(csv.DictReader(f))]
-    except (OSError, UnicodeDecodeError, csv.Error) as e: raise ValueError(f"{str(p)!r} is unreadable ({type(e).__name__}: {e})") from None
+        with open(p, newline="") as f:
+            rows = [{k: num(v, i, k) for k, v in r.items()} for i, r in enumerate(csv.DictReader(f))]
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise ValueError(f"{str(p)!r} is unreadable ({type(e).__name__}: {e})") from None
     if rows and "ksd" in rows[0] and "ksd_kept" not in rows[0]:
         cf = p.parent / "config.json"
         cfg = json.loads(cf.read_text()).get("config", {}) if cf.exists() else {}
@@ -252,7 +291,8 @@ def read_metrics(path) -> list[dict]:
 THRESHOLDS = {"cartpole": 150.0, "pendulum": -400.0, "reacher": -150.0, "pusher": -150.0}
 
 def mean_return(rows) -> float:
-    "Mean return over the planned episodes (1..K): the per-episode regret the theory bounds, up to the optimum's return."
+    """Mean return over the planned episodes (1..K): the per-episode regret the theory bounds, up to the optimum's
+    return."""
     return float(np.mean([r["return"] for r in rows[1:]])) if len(rows) > 1 else math.nan
 
 def first_at(rows, threshold: float) -> float:
@@ -261,11 +301,12 @@ def first_at(rows, threshold: float) -> float:
     return float(hit[0]) if hit else math.nan
 
 def paired_difference(a, b, level: float = 0.95) -> dict:
-    """Mean of the paired differences a_i - b_i (runs that share a seed: the same env seeds and random first episode) with
-    its Student-t `level` interval."""
+    """Mean of the paired differences a_i - b_i (runs that share a seed: the same env seeds and random first episode)
+    with its Student-t `level` interval."""
     from scipy import stats
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-    if d.ndim != 1 or len(d) < 2: raise ValueError(f"`a` and `b` must be two equal-length lists of at least 2 values, got {len(d)}")
+    if d.ndim != 1 or len(d) < 2:
+        raise ValueError(f"`a` and `b` must be two equal-length lists of at least 2 values, got {len(d)}")
     m, se = float(d.mean()), float(d.std(ddof=1) / math.sqrt(len(d)))
     h = float(stats.t.ppf(0.5 + level / 2, len(d) - 1) * se)
     return dict(n=len(d), mean=m, lo=m - h, hi=m + h)
