@@ -17,8 +17,8 @@ from .models import DynamicsModel
 from .planning import make_planner, rollout_return
 from .agent import (SCHEDULES, LIGHT_CEM, PSRLAgent, ThinConfig, _is_int, default_config, points_and_scores,
                         schedule_epochs, size_floor, thin)
-from .runs import (THRESHOLDS, _atomic_write, git_commit, read_config, read_metrics, mean_return, first_at, last_return,
-                       load_agent, paired_difference)
+from .runs import (THRESHOLDS, _atomic_write, git_commit, read_config, read_metrics, mean_return, first_at,
+                       last_return, load_agent, paired_difference)
 
 # %% auto #0
 __all__ = ['TARGETS', 'HEADLINE', 'MODEL_FREE', 'WHICH_POINTS', 'TIME_PARTS', 'VERDICT_RULES', 'run_label', 'load_runs',
@@ -35,7 +35,8 @@ def run_label(cfg: dict) -> str:
     return base if cfg["algo"] == "mpc-psrl" else f"{base} c={t['floor_c']:g} α={t['alpha']:g}"
 
 def load_runs(dirs, envs: dict | None = None) -> dict:
-    "{label: [rows of each run]} for run folders `dirs` (label from each config.json); `envs`, if given, gets {label: task}."
+    """{label: [rows of each run]} for run folders `dirs` (label from each config.json); `envs`, if given, gets
+    {label: task}."""
     groups = {}
     for d in dirs:
         d = Path(d)
@@ -68,17 +69,25 @@ def plot_runs(dirs, path=None, title: str = ""):
                                (ax[4], "post_var", "epistemic var. of Δs / Var(Δs), random ep.")]:
             x, y = _curve(runs, key)
             with warnings.catch_warnings():   # episode 0 has no KSD: an all-NaN column is expected
-                warnings.simplefilter("ignore", RuntimeWarning); m, s = np.nanmean(y, 0), np.nanstd(y, 0)
-            a.plot(x, m, color=col, label=f"{label} ({len(runs)})"); a.fill_between(x, m - s, m + s, color=col, alpha=0.15)
+                warnings.simplefilter("ignore", RuntimeWarning)
+                m, s = np.nanmean(y, 0), np.nanstd(y, 0)
+            a.plot(x, m, color=col, label=f"{label} ({len(runs)})")
+            a.fill_between(x, m - s, m + s, color=col, alpha=0.15)
             a.set(xlabel="episode", ylabel=ylabel)
-        _, w = _curve(runs, "wall_s", cumulative=True); _, r = _curve(runs, "return")
-        ax[2].plot(w.mean(0) / 60, r.mean(0), color=col); ax[2].set(xlabel="wall-clock (min, mean over seeds)", ylabel="return")
-    for a in ax[1:2].tolist() + ax[3:].tolist():   # log scale where there is something positive to show (old runs: NaN columns)
+        _, w = _curve(runs, "wall_s", cumulative=True)
+        _, r = _curve(runs, "return")
+        ax[2].plot(w.mean(0) / 60, r.mean(0), color=col)
+        ax[2].set(xlabel="wall-clock (min, mean over seeds)", ylabel="return")
+    # log scale where there is something positive to show (old runs: NaN columns)
+    for a in ax[1:2].tolist() + ax[3:].tolist():
         ys = np.concatenate([np.asarray(l.get_ydata(), dtype=float) for l in a.get_lines()] or [np.zeros(0)])
         if (np.isfinite(ys) & (ys > 0)).any(): a.set_yscale("log")
-        else: a.text(0.5, 0.5, "not recorded by these runs", ha="center", va="center", transform=a.transAxes, color="gray")
+        else:
+            a.text(0.5, 0.5, "not recorded by these runs", ha="center", va="center", transform=a.transAxes,
+                   color="gray")
     ax[0].legend(fontsize=7)
-    fig.suptitle(title); fig.tight_layout()
+    fig.suptitle(title)
+    fig.tight_layout()
     if path is not None: fig.savefig(path, dpi=90)
     return fig
 
@@ -101,11 +110,12 @@ def summarize(dirs, last: int = 3) -> list[dict]:
     return out
 
 def format_summary(rows) -> str:
-    head = (f"{'run':34} {'seeds':>5} {'ep':>3} {'last-3 return':>14} {'(min)':>7} {'mean, all ep.':>13} {'first at thr.':>13} "
-            f"{'final |D|':>9} {'wall min':>8} {'plan s':>7} {'train s':>7} {'thin s':>6}")
-    return "\n".join([head] + [f"{r['label']:34} {r['seeds']:5d} {r['episodes']:3d} {r['last_return']:14.1f} {r['last_return_min']:7.1f} "
-                               f"{r['mean_return']:13.1f} {r['first_at']:13.1f} "
-                               f"{r['final_size']:9.0f} {r['wall_min']:8.2f} {r['plan_s']:7.1f} {r['train_s']:7.1f} {r['thin_s']:6.1f}" for r in rows])
+    head = (f"{'run':34} {'seeds':>5} {'ep':>3} {'last-3 return':>14} {'(min)':>7} {'mean, all ep.':>13} "
+            f"{'first at thr.':>13} {'final |D|':>9} {'wall min':>8} {'plan s':>7} {'train s':>7} {'thin s':>6}")
+    return "\n".join([head] + [f"{r['label']:34} {r['seeds']:5d} {r['episodes']:3d} {r['last_return']:14.1f} "
+                               f"{r['last_return_min']:7.1f} {r['mean_return']:13.1f} {r['first_at']:13.1f} "
+                               f"{r['final_size']:9.0f} {r['wall_min']:8.2f} {r['plan_s']:7.1f} {r['train_s']:7.1f} "
+                               f"{r['thin_s']:6.1f}" for r in rows])
 
 # %% ../nbs/09_report.ipynb #e93729f6
 def run_dirs(root) -> list[Path]:
@@ -117,19 +127,24 @@ def floor_sweep_table(root, last: int = 3) -> list[dict]:
     groups = {}
     for d in run_dirs(root):
         cfg, rows = json.loads((d / "config.json").read_text())["config"], read_metrics(d)
-        key = (cfg["algo"], cfg["thin"]["floor_c"] if cfg["algo"] != "mpc-psrl" else None, cfg["thin"]["alpha"] if cfg["algo"] != "mpc-psrl" else None)
+        key = (cfg["algo"], cfg["thin"]["floor_c"] if cfg["algo"] != "mpc-psrl" else None,
+               cfg["thin"]["alpha"] if cfg["algo"] != "mpc-psrl" else None)
         groups.setdefault(key, []).append(dict(size=rows[-1]["dictionary_size"], ret=last_return(rows, last),
                                                episodes=len(rows) - 1, wall=sum(r["wall_s"] for r in rows),
-                                               mean_ret=mean_return(rows), first=first_at(rows, THRESHOLDS[cfg["env"]])))
-    return [dict(algo=a, c=c, alpha=al, seeds=len(v), size=float(np.mean([x["size"] for x in v])), ret=float(np.mean([x["ret"] for x in v])),
+                                               mean_ret=mean_return(rows),
+                                               first=first_at(rows, THRESHOLDS[cfg["env"]])))
+    return [dict(algo=a, c=c, alpha=al, seeds=len(v), size=float(np.mean([x["size"] for x in v])),
+                 ret=float(np.mean([x["ret"] for x in v])),
                  mean_ret=float(np.mean([x["mean_ret"] for x in v])),
-                 first_at=float(np.nanmean([x["first"] for x in v])) if any(not math.isnan(x["first"]) for x in v) else math.nan,
+                 first_at=(float(np.nanmean([x["first"] for x in v]))
+                           if any(not math.isnan(x["first"]) for x in v) else math.nan),
                  ret_min=float(min(x["ret"] for x in v)), ret_max=float(max(x["ret"] for x in v)),
                  episodes=min(x["episodes"] for x in v), wall=float(np.mean([x["wall"] for x in v])))
             for (a, c, al), v in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0, kv[0][2] or 0))]
 
 def plot_floor_sweep(root, path=None, last: int = 3):
-    "Return (mean of the last episodes) against final dictionary size: KSRL per (c, alpha), the random buffer, MPC-PSRL."
+    """Return (mean of the last episodes) against final dictionary size: KSRL per (c, alpha), the random buffer,
+    MPC-PSRL."""
     import matplotlib
     if "ipykernel" not in sys.modules: matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -142,15 +157,21 @@ def plot_floor_sweep(root, path=None, last: int = 3):
             col = {0.0: "C0", 0.5: "C2", 1.0: "C3"}.get(r["alpha"], "C4")
             ax.errorbar(r["size"], r["ret"], yerr=err, fmt=marks.get(r["alpha"], "o"), color=col, capsize=3, ms=7,
                         label=f"KSRL α={r['alpha']:g}")
-            ax.annotate(f"c={r['c']:g}", (r["size"], r["ret"]), textcoords="offset points", xytext=(6, -10), fontsize=7, color=col)
+            ax.annotate(f"c={r['c']:g}", (r["size"], r["ret"]), textcoords="offset points", xytext=(6, -10),
+                        fontsize=7, color=col)
         elif r["algo"] == "random":
-            ax.errorbar(r["size"] * 1.04, r["ret"], yerr=err, fmt="x", color="C1", capsize=3, ms=8, label="random buffer, same size (α=½)")
+            ax.errorbar(r["size"] * 1.04, r["ret"], yerr=err, fmt="x", color="C1", capsize=3, ms=8,
+                        label="random buffer, same size (α=½)")
         elif r["algo"] == "mpc-psrl":
-            ax.errorbar(r["size"], r["ret"], yerr=err, fmt="*", color="k", capsize=3, ms=14, label="MPC-PSRL (all data)")
-    h, l = ax.get_legend_handles_labels(); uniq = dict(zip(l, h))
+            ax.errorbar(r["size"], r["ret"], yerr=err, fmt="*", color="k", capsize=3, ms=14,
+                        label="MPC-PSRL (all data)")
+    h, l = ax.get_legend_handles_labels()
+    uniq = dict(zip(l, h))
     ax.legend(uniq.values(), uniq.keys(), fontsize=8, loc="lower right")
-    ax.set(xscale="log", xlabel="final dictionary size (transitions kept)", ylabel=f"return, mean of the last {last} episodes",
-           title="cart-pole, oracle reward: return against dictionary size\n(marker: mean over seeds; bar: min-max over seeds)")
+    ax.set(xscale="log", xlabel="final dictionary size (transitions kept)",
+           ylabel=f"return, mean of the last {last} episodes",
+           title="cart-pole, oracle reward: return against dictionary size\n"
+                 "(marker: mean over seeds; bar: min-max over seeds)")
     ax.axhline(150, color="gray", ls=":", lw=1)
     fig.tight_layout()
     if path is not None: fig.savefig(path, dpi=100)
@@ -170,7 +191,8 @@ def env_table(roots) -> list[dict]:
             dirs = [d for root in roots for d in run_dirs(Path(root) / task / algo)]
             if task == "cartpole":
                 dirs = [d for root in roots for d in run_dirs(Path(root) / "cartpole-floor" / algo)
-                        if algo == "mpc-psrl" or d.parent.name == f"c{ThinConfig().floor_c:g}_a{ThinConfig().alpha:g}"]  # the defaults
+                        if algo == "mpc-psrl"
+                        or d.parent.name == f"c{ThinConfig().floor_c:g}_a{ThinConfig().alpha:g}"]  # the defaults
             if not dirs: continue
             runs = [read_metrics(d) for d in dirs]
             lastret = [last_return(rows, last) for rows in runs]
@@ -187,25 +209,29 @@ def env_table(roots) -> list[dict]:
     return out
 
 def format_env_table(rows) -> str:
-    head = (f"{'task':40} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} {'met':>4} "
-            f"{'mean, all':>9} {'first at':>8} {'final |D|':>9} {'plan s':>7} {'train s':>7} {'thin s':>6} {'wall min':>8}")
+    head = (f"{'task':40} {'algo':9} {'seeds':>5} {'ep':>3} {'return (last n)':>16} {'min':>7} {'target':>7} "
+            f"{'met':>4} {'mean, all':>9} {'first at':>8} {'final |D|':>9} {'plan s':>7} {'train s':>7} "
+            f"{'thin s':>6} {'wall min':>8}")
     lines = [head]
     for r in rows:
         tgt = "" if r["target"] is None else f"{r['target']:g}"
         met = "" if r["met"] is None else ("yes" if r["met"] else "NO")
-        lines.append(f"{r['task']:40} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} (n={r['last']}) {r['ret_min']:7.1f} "
-                     f"{tgt:>7} {met:>4} {r['mean_ret']:9.1f} {r['first_at']:8.1f} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} {r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
+        lines.append(f"{r['task']:40} {r['algo']:9} {r['seeds']:5d} {r['episodes']:3d} {r['ret']:9.1f} "
+                     f"(n={r['last']}) {r['ret_min']:7.1f} {tgt:>7} {met:>4} {r['mean_ret']:9.1f} "
+                     f"{r['first_at']:8.1f} {r['size']:9.0f} {r['plan_s']:7.0f} {r['train_s']:7.1f} "
+                     f"{r['thin_s']:6.1f} {r['wall_s'] / 60:8.2f}")
     return "\n".join(lines)
 
 # %% ../nbs/09_report.ipynb #36453c1b
 def schedule_split(env: str = "pusher", sizes=(1500, 7500, 30000), schedules=SCHEDULES, plan_steps: int = 10,
                    cem: dict | None = None, seed: int = 0, out=None, progress: bool = True) -> list[dict]:
-    """Per data size n and schedule: one episode's train (MPC-PSRL on n transitions, KSRL on its floor), thin (KSRL) and plan
-    (H steps, from `plan_steps` timed steps with planner settings `cem`, default LIGHT_CEM) seconds, measured on random transitions.
-    Rows are appended to the JSON file `out` as they finish (resumable)."""
+    """Per data size n and schedule: one episode's train (MPC-PSRL on n transitions, KSRL on its floor), thin (KSRL)
+    and plan (H steps, from `plan_steps` timed steps with planner settings `cem`, default LIGHT_CEM) seconds, measured
+    on random transitions. Rows are appended to the JSON file `out` as they finish (resumable)."""
     from ksrl.models import random_transitions
     if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
-    if not (sizes and all(_is_int(n) and n >= 2 for n in sizes)): raise ValueError(f"`sizes` must be integers >= 2, got {sizes!r}")
+    if not (sizes and all(_is_int(n) and n >= 2 for n in sizes)):
+        raise ValueError(f"`sizes` must be integers >= 2, got {sizes!r}")
     for sch in schedules: schedule_epochs(sch, env)
     out = Path(out) if out is not None else None
     rows = json.loads(out.read_text()) if out is not None and out.exists() else []
@@ -214,7 +240,8 @@ def schedule_split(env: str = "pusher", sizes=(1500, 7500, 30000), schedules=SCH
     S, A, S2, _ = random_transitions(env, max(sizes), seed)
     cfg0 = default_config(env, "ksrl", cem={**LIGHT_CEM, **(cem or {})})
     features = cfg0.model.hidden + 1
-    jobs = [(n, sch, algo) for n in sizes for sch in schedules for algo in ("mpc-psrl", "ksrl") if (n, sch, algo) not in done]
+    jobs = [(n, sch, algo) for n in sizes for sch in schedules for algo in ("mpc-psrl", "ksrl")
+            if (n, sch, algo) not in done]
     plan_s = None
     if jobs:   # compile and warm up the thinning path once, so that no timed call pays for it
         thin(DynamicsModel(t.obs_dim, t.act_dim, cfg0.model, seed=seed).fit_transitions(S[:60], A[:60], S2[:60]),
@@ -224,11 +251,15 @@ def schedule_split(env: str = "pusher", sizes=(1500, 7500, 30000), schedules=SCH
         size = n if algo == "mpc-psrl" else min(n, size_floor(cfg.thin, n // H, n, features))
         m = DynamicsModel(t.obs_dim, t.act_dim, cfg.model, seed=seed)
         g = torch.Generator().manual_seed(seed)
-        t0 = time.perf_counter(); m.fit_transitions(S[:size], A[:size], S2[:size], g); train_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        m.fit_transitions(S[:size], A[:size], S2[:size], g)
+        train_s = time.perf_counter() - t0
         thin_s = 0.0
         if algo == "ksrl":
             c = min(n, size + H)
-            t0 = time.perf_counter(); thin(m, S[:c], A[:c], S2[:c], cfg.thin, max(2, n // H), size); thin_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            thin(m, S[:c], A[:c], S2[:c], cfg.thin, max(2, n // H), size)
+            thin_s = time.perf_counter() - t0
             m.fit_posterior_transitions(S[:size], A[:size], S2[:size])
         if plan_s is None:                       # the planning of one episode does not depend on the data: timed once
             planner = make_planner(cfg.planner, getattr(cfg, cfg.planner), t.act_dim, t.action_low, t.action_high)
@@ -238,29 +269,32 @@ def schedule_split(env: str = "pusher", sizes=(1500, 7500, 30000), schedules=SCH
                 s0t = torch.as_tensor(s0, dtype=torch.float32)
                 planner.plan(lambda acts: rollout_return(step, rew, s0t, acts), g)
             plan_s = (time.perf_counter() - t0) / plan_steps * H
-        rows.append(dict(env=env, n=n, schedule=sch, algo=algo, dictionary=size, epochs=cfg.model.epochs, train_s=train_s,
-                         thin_s=thin_s, plan_s=plan_s, threads=torch.get_num_threads(), planner=dataclasses.asdict(cfg0.cem),
-                         load=os.getloadavg()[0], commit=git_commit()))
+        rows.append(dict(env=env, n=n, schedule=sch, algo=algo, dictionary=size, epochs=cfg.model.epochs,
+                         train_s=train_s, thin_s=thin_s, plan_s=plan_s, threads=torch.get_num_threads(),
+                         planner=dataclasses.asdict(cfg0.cem), load=os.getloadavg()[0], commit=git_commit()))
         if out is not None: _atomic_write(out, lambda p: p.write_text(json.dumps(rows, indent=1)))
     return rows
 
 def format_schedule_split(rows) -> str:
     "One line per (n, schedule): MPC-PSRL's and KSRL's per-episode seconds and KSRL's share of MPC-PSRL's episode."
     by = {(r["n"], r["schedule"], r["algo"]): r for r in rows}
-    lines = [f"{'n seen':>7} {'schedule':>8} | {'MPC-PSRL: train':>15} {'plan':>6} {'total':>6} | {'KSRL |D|':>8} {'train':>6} "
-             f"{'thin':>5} {'plan':>6} {'total':>6} | {'KSRL / MPC-PSRL':>15}"]
+    lines = [f"{'n seen':>7} {'schedule':>8} | {'MPC-PSRL: train':>15} {'plan':>6} {'total':>6} | "
+             f"{'KSRL |D|':>8} {'train':>6} {'thin':>5} {'plan':>6} {'total':>6} | {'KSRL / MPC-PSRL':>15}"]
     for (n, sch) in sorted({(r["n"], r["schedule"]) for r in rows}):
         a, b = by.get((n, sch, "mpc-psrl")), by.get((n, sch, "ksrl"))
         if a is None or b is None: continue
         ta, tb = a["train_s"] + a["plan_s"], b["train_s"] + b["thin_s"] + b["plan_s"]
-        lines.append(f"{n:7d} {sch:>8} | {a['train_s']:15.1f} {a['plan_s']:6.1f} {ta:6.1f} | {b['dictionary']:8d} {b['train_s']:6.1f} "
-                     f"{b['thin_s']:5.1f} {b['plan_s']:6.1f} {tb:6.1f} | {tb / ta:15.2f}")
+        lines.append(f"{n:7d} {sch:>8} | {a['train_s']:15.1f} {a['plan_s']:6.1f} {ta:6.1f} | "
+                     f"{b['dictionary']:8d} {b['train_s']:6.1f} {b['thin_s']:5.1f} {b['plan_s']:6.1f} {tb:6.1f} | "
+                     f"{tb / ta:15.2f}")
     return "\n".join(lines)
 
 # %% ../nbs/09_report.ipynb #61879fce
 def which_points(run_dir, size: int, seed: int = 0, tc: ThinConfig | None = None) -> dict:
     "KSD thinning vs a random subset of `size` points of a run's data: residuals, states, and refitted models' errors."
-    ag = load_agent(run_dir); D = ag.data; n = len(D["S"])
+    ag = load_agent(run_dir)
+    D = ag.data
+    n = len(D["S"])
     tc = tc or ag.cfg.thin
     m = ag.model
     m.fit_posterior_transitions(D["S"], D["A"], D["S2"])
@@ -281,27 +315,34 @@ def which_points(run_dir, size: int, seed: int = 0, tc: ThinConfig | None = None
 
 # %% ../nbs/09_report.ipynb #54047da8
 def learned_reward_probe(run_dir, size: int, out=None, seeds=(0, 1, 2), steps: int = 4000) -> list:
-    """Plan one episode with models refitted on parts of a learned-reward run's data: dynamics and reward on all data, on a
-    KSD-thinned subset of `size`, or on a random subset. Every fresh network gets the same `steps` Adam steps (about what the
-    run's warm-started network had in total). Rows are appended to the JSON file `out` as they finish (resumable)."""
+    """Plan one episode with models refitted on parts of a learned-reward run's data: dynamics and reward on all data,
+    on a KSD-thinned subset of `size`, or on a random subset. Every fresh network gets the same `steps` Adam steps
+    (about what the run's warm-started network had in total). Rows are appended to the JSON file `out` as they finish
+    (resumable)."""
     out = Path(out) if out is not None else None
     rows = json.loads(out.read_text()) if out is not None and out.exists() else []
-    names = ["dynamics all, reward all", "dynamics KSD, reward all", "dynamics all, reward KSD", "dynamics random, reward all",
-             "dynamics KSD, reward KSD"]
+    names = ["dynamics all, reward all", "dynamics KSD, reward all", "dynamics all, reward KSD",
+             "dynamics random, reward all", "dynamics KSD, reward KSD"]
     done = {(r["condition"], r["seed"]) for r in rows}
     if all((c, sd) in done for c in names for sd in seeds): return rows      # nothing left to compute
-    ag0 = load_agent(run_dir); D = ag0.data; n = len(D["S"])
-    if ag0.cfg.oracle_reward: raise ValueError(f"`run_dir` must hold a run with the learned reward, got oracle_reward=True in {run_dir}")
+    ag0 = load_agent(run_dir)
+    D = ag0.data
+    n = len(D["S"])
+    if ag0.cfg.oracle_reward:
+        raise ValueError(f"`run_dir` must hold a run with the learned reward, got oracle_reward=True in {run_dir}")
     ag0.model.fit_posterior_transitions(D["S"], D["A"], D["S2"])
     keep_ksd, *_ = thin(ag0.model, D["S"], D["A"], D["S2"], ag0.cfg.thin, k=len(ag0.rows), floor=size)
     keep_rand = np.sort(np.random.default_rng(0).choice(n, len(keep_ksd), replace=False))
     every = np.arange(n)
-    conditions = dict(zip(names, [(every, every), (keep_ksd, every), (every, keep_ksd), (keep_rand, every), (keep_ksd, keep_ksd)]))
+    conditions = dict(zip(names, [(every, every), (keep_ksd, every), (every, keep_ksd), (keep_rand, every),
+                                  (keep_ksd, keep_ksd)]))
     for name, (i_dyn, i_rew) in tqdm(list(conditions.items()), desc="probe conditions", leave=False):
         for seed in seeds:
             if (name, seed) in done: continue
-            fixed = lambda m: dataclasses.replace(m, epochs=1, min_steps=steps)     # the same number of steps on any subset
-            ag = PSRLAgent(dataclasses.replace(ag0.cfg, seed=seed, model=fixed(ag0.cfg.model), reward_model=fixed(ag0.cfg.reward_model)))
+            # the same number of steps on any subset
+            fixed = lambda m: dataclasses.replace(m, epochs=1, min_steps=steps)
+            ag = PSRLAgent(dataclasses.replace(ag0.cfg, seed=seed, model=fixed(ag0.cfg.model),
+                                               reward_model=fixed(ag0.cfg.reward_model)))
             g = torch.Generator().manual_seed(seed)
             ag.model.fit_transitions(D["S"][i_dyn], D["A"][i_dyn], D["S2"][i_dyn], g)
             ag.reward_model.fit_rewards(D["S"][i_rew], D["A"][i_rew], D["S2"][i_rew], ag0.reward_signal(i_rew), g)
@@ -314,8 +355,9 @@ def learned_reward_probe(run_dir, size: int, out=None, seeds=(0, 1, 2), steps: i
 # %% ../nbs/09_report.ipynb #ec0ef468
 HEADLINE = {"mpc-psrl": "MPC-PSRL", "ksrl": "KSRL", "ksrl-all-data": "KSRL, networks on all data"}
 MODEL_FREE = {"sac": "SAC", "ddpg": "DDPG"}
-WHICH_POINTS = {"random": "random", "fifo": "FIFO (newest)", "kcenter": "k-center on (s, a)", "stein-thin": "greedy Stein thinning",
-                "kernel-thinning": "kernel thinning", "compress++": "Compress++", "zero-sa": "zero (s, a) score"}
+WHICH_POINTS = {"random": "random", "fifo": "FIFO (newest)", "kcenter": "k-center on (s, a)",
+                "stein-thin": "greedy Stein thinning", "kernel-thinning": "kernel thinning",
+                "compress++": "Compress++", "zero-sa": "zero (s, a) score"}
 TIME_PARTS = ("plan_s", "train_s", "thin_s", "metric_s")
 
 def finished_runs(folder) -> list[Path]:
@@ -331,7 +373,8 @@ def claim_groups(root, block: str = "headline", reward: str = "oracle", names=No
     "{name: finished run folders} of one block of a claims root (`reward`: 'oracle' or 'learned', headline only)."
     if reward not in ("oracle", "learned"): raise ValueError(f"`reward` must be 'oracle' or 'learned', got {reward!r}")
     base = Path(root) / (block + ("-learned" if reward == "learned" else ""))
-    names = names or (HEADLINE if block.startswith("headline") else sorted(p.name for p in base.glob("*") if p.is_dir()))
+    names = names or (HEADLINE if block.startswith("headline")
+                      else sorted(p.name for p in base.glob("*") if p.is_dir()))
     return {n: runs for n in names if (runs := finished_runs(base / n))}
 
 def metric_matrix(dirs, key: str) -> np.ndarray:
@@ -360,8 +403,8 @@ def _draw(ax, x, M, label, color, reps, logy=False):
 
 def plot_task(root, task: str, reward: str = "oracle", path=None, reps: int = 500):
     """The claims figure of one task and reward mode: return, dictionary size, return against wall-clock, `ksd_dense`
-    and `post_var` against episode (IQM, 95% band), and the mean time per episode split by part. Model-free runs join the
-    return panels of both modes: they learn from the env's reward, which the learned-reward agents fit too."""
+    and `post_var` against episode (IQM, 95% band), and the mean time per episode split by part. Model-free runs join
+    the return panels of both modes: they learn from the env's reward, which the learned-reward agents fit too."""
     import matplotlib
     if "ipykernel" not in sys.modules: matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -383,19 +426,21 @@ def plot_task(root, task: str, reward: str = "oracle", path=None, reps: int = 50
                 _draw(ax[i], ep, metric_matrix(dirs, key), label, colors[name], reps, logy=True)
     ax[0].set(xlabel="episode (0: random actions)", ylabel="return (IQM, 95% interval)", title="Return per episode")
     ax[1].set(xlabel="episode", ylabel="transitions kept", title="Dictionary size (model complexity)")
-    ax[2].set(xlabel="wall-clock, minutes (median over seeds)", ylabel="return (IQM)", title="Return against wall-clock")
+    ax[2].set(xlabel="wall-clock, minutes (median over seeds)", ylabel="return (IQM)",
+              title="Return against wall-clock")
     ax[3].set(xlabel="episode", ylabel="KSD of the dictionary, all-data posterior",
               title="Like-for-like KSD (`ksd_dense`)")
     ax[4].set(xlabel="episode", ylabel="epistemic variance / Var(Δs), episode 0",
               title="Posterior variance (`post_var`)")
     names = list(groups)
-    parts = np.array([[np.mean(metric_matrix(groups[n], p)[:, 1:]) for p in TIME_PARTS] for n in names]) if names else np.zeros((0, 4))
+    parts = (np.array([[np.mean(metric_matrix(groups[n], p)[:, 1:]) for p in TIME_PARTS] for n in names]) if names
+             else np.zeros((0, 4)))
     left = np.zeros(len(names))
     for j, p in enumerate(TIME_PARTS):
         ax[5].barh(range(len(names)), parts[:, j], left=left, label=p.replace("_s", ""))
         left += parts[:, j]
-    ax[5].set(yticks=range(len(names)), yticklabels=[HEADLINE[n] for n in names], xlabel="seconds per planned episode (mean)",
-              title="Where an episode's time goes")
+    ax[5].set(yticks=range(len(names)), yticklabels=[HEADLINE[n] for n in names],
+              xlabel="seconds per planned episode (mean)", title="Where an episode's time goes")
     ax[5].legend(fontsize=8)
     for a in ax[:5]:
         if a.get_legend_handles_labels()[0]: a.legend(fontsize=7)
@@ -405,7 +450,8 @@ def plot_task(root, task: str, reward: str = "oracle", path=None, reps: int = 50
     return fig
 
 def plot_which_points(root, task: str, path=None):
-    "Mean return over the planned episodes against the final dictionary size: every which-points rule, KSRL and MPC-PSRL."
+    """Mean return over the planned episodes against the final dictionary size: every which-points rule, KSRL and
+    MPC-PSRL."""
     import matplotlib
     if "ipykernel" not in sys.modules: matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -435,17 +481,20 @@ def _iqm_text(x, reps):
 
 def _trend(runs, key: str) -> float:
     "Median over runs of the last episode's `key` over the first planned episode's (episode 1): below 1, it fell."
-    v = [r[-1][key] / r[1][key] for r in runs if len(r) > 1 and r[1][key] and np.isfinite([r[1][key], r[-1][key]]).all()]
+    v = [r[-1][key] / r[1][key] for r in runs
+         if len(r) > 1 and r[1][key] and np.isfinite([r[1][key], r[-1][key]]).all()]
     return float(np.median(v)) if v else math.nan
 
 def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
-    """Per reward mode and algorithm (KSRL and its all-data variant against MPC-PSRL): final and mean return (IQM [95%]),
-    final dictionary size as a share of MPC-PSRL's, total wall-clock (light schedule; the public schedule's pairs, oracle),
-    final `post_var` and `ksd_dense` over MPC-PSRL's (median over paired seeds), P(improvement) over MPC-PSRL."""
+    """Per reward mode and algorithm (KSRL and its all-data variant against MPC-PSRL): final and mean return
+    (IQM [95%]), final dictionary size as a share of MPC-PSRL's, total wall-clock (light schedule; the public
+    schedule's pairs, oracle), final `post_var` and `ksd_dense` over MPC-PSRL's (median over paired seeds),
+    P(improvement) over MPC-PSRL."""
     from ksrl.experiments import improvement_probability
     out = []
     public = claim_groups(root, "public-schedule", names=["mpc-psrl", "ksrl"])
-    pub_wall = {n: float(np.mean([sum(r["wall_s"] for r in read_metrics(d)) for d in dirs])) for n, dirs in public.items()}
+    pub_wall = {n: float(np.mean([sum(r["wall_s"] for r in read_metrics(d)) for d in dirs]))
+                for n, dirs in public.items()}
     pub_ret = {n: float(np.mean([mean_return(read_metrics(d)) for d in dirs])) for n, dirs in public.items()}
     for reward in ("oracle", "learned"):
         g = claim_groups(root, "headline", reward)
@@ -455,39 +504,48 @@ def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
             runs = {d.name: read_metrics(d) for d in dirs}
             fin, mean = [r[-1]["return"] for r in runs.values()], [mean_return(r) for r in runs.values()]
             paired = [s for s in runs if s in ref]
-            ratio = lambda key: float(np.median([runs[s][-1][key] / ref[s][-1][key] for s in paired])) if paired else math.nan
-            row = dict(task=task, reward=reward, algo=name, seeds=len(dirs), final=_iqm_text(fin, reps), mean=_iqm_text(mean, reps),
+            ratio = lambda key: (float(np.median([runs[s][-1][key] / ref[s][-1][key] for s in paired])) if paired
+                                 else math.nan)
+            row = dict(task=task, reward=reward, algo=name, seeds=len(dirs), final=_iqm_text(fin, reps),
+                       mean=_iqm_text(mean, reps),
                        mean_value=float(np.mean(mean)), size_share=ratio("dictionary_size"),
                        wall_min=float(np.mean([sum(r["wall_s"] for r in x) for x in runs.values()])) / 60,
                        public_wall_min=pub_wall[name] / 60 if reward == "oracle" and name in pub_wall else math.nan,
-                       public_wall_share=(pub_wall["ksrl"] / pub_wall["mpc-psrl"]) if name == "ksrl" and reward == "oracle"
-                       and len(pub_wall) == 2 else math.nan,
-                       public_return=(pub_ret.get("ksrl"), pub_ret.get("mpc-psrl")) if name == "ksrl" and reward == "oracle" else None,
+                       public_wall_share=((pub_wall["ksrl"] / pub_wall["mpc-psrl"])
+                                          if name == "ksrl" and reward == "oracle" and len(pub_wall) == 2
+                                          else math.nan),
+                       public_return=((pub_ret.get("ksrl"), pub_ret.get("mpc-psrl"))
+                                      if name == "ksrl" and reward == "oracle" else None),
                        post_var_ratio=ratio("post_var"), ksd_dense_ratio=ratio("ksd_dense"),
-                       post_var_trend=_trend(runs.values(), "post_var"), ksd_dense_trend=_trend(runs.values(), "ksd_dense"),
+                       post_var_trend=_trend(runs.values(), "post_var"),
+                       ksd_dense_trend=_trend(runs.values(), "ksd_dense"),
                        p_improve=None, paired=None)
             if name != "mpc-psrl" and len(mean) >= 2 and len(ref) >= 2:
-                row["p_improve"] = improvement_probability(np.array(mean), np.array([mean_return(r) for r in ref.values()]), reps)
+                row["p_improve"] = improvement_probability(np.array(mean),
+                                                           np.array([mean_return(r) for r in ref.values()]), reps)
             if name != "mpc-psrl" and len(paired) >= 2:   # mean return, this algorithm minus MPC-PSRL, seed by seed
-                row["paired"] = paired_difference([mean_return(runs[s]) for s in paired], [mean_return(ref[s]) for s in paired])
+                row["paired"] = paired_difference([mean_return(runs[s]) for s in paired],
+                                                  [mean_return(ref[s]) for s in paired])
             out.append(row)
     return out
 
 def format_claims_rows(rows) -> str:
     "The claims table as markdown."
-    head = ("| task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | "
-            "wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |")
+    head = ("| task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | "
+            "size / MPC-PSRL's | wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     f = lambda v, fmt: "—" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
     for r in rows:
         p = r["p_improve"]
         ptxt = "—" if p is None else f"{p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]"
-        lines.append(f"| {r['task']} | {r['reward']} | {HEADLINE[r['algo']]} | {r['seeds']} | {r['final']} | {r['mean']} | "
+        lines.append(f"| {r['task']} | {r['reward']} | {HEADLINE[r['algo']]} | {r['seeds']} | {r['final']} | "
+                     f"{r['mean']} | "
                      f"{f(r['size_share'], '.0%')} | {f(r['wall_min'], '.1f')} / {f(r['public_wall_min'], '.1f')} | "
                      f"{f(r['post_var_ratio'], '.2f')} | {ptxt} |")
     return "\n".join(lines)
 
-VERDICT_RULES = """(a) holds where KSRL keeps <= 30% of MPC-PSRL's transitions and P(KSRL better) has a 95% interval that includes 0.5
+VERDICT_RULES = """(a) holds where KSRL keeps <= 30% of MPC-PSRL's transitions and P(KSRL better) has a 95% interval \
+that includes 0.5
 or lies above it; partly where that holds in one reward mode only; else does not hold. (b) holds where KSRL's total
 wall-clock under the public schedule is <= 50% of MPC-PSRL's (the pairs side by side), partly where it is below 100%.
 (c) holds where, for both post_var and ksd_dense, KSRL's final value is within 2x of MPC-PSRL's (median over paired
@@ -507,26 +565,30 @@ def verdicts(rows) -> dict:
         p, d = r["p_improve"], r["paired"]
         return (f"{r['reward']}: size {r['size_share']:.0%}, P(better) "
                 + (f"{p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]" if p else "—")
-                + (f", mean return {d['mean']:+.1f} [{d['lo']:+.1f}, {d['hi']:+.1f}] against MPC-PSRL (paired)" if d else ""))
+                + (f", mean return {d['mean']:+.1f} [{d['lo']:+.1f}, {d['hi']:+.1f}] against MPC-PSRL (paired)"
+                   if d else ""))
     why_a = "; ".join(why(r) for r in k)
     pub = [r["public_wall_share"] for r in k if not math.isnan(r["public_wall_share"])]
     if not pub: b, why_b = "not measured", "no finished public-schedule pair"
     else:
         b = "holds" if pub[0] <= 0.5 else "partly" if pub[0] < 1 else "does not hold"
         ret = next(r["public_return"] for r in k if r["public_return"])
-        why_b = f"public schedule: KSRL's wall-clock {pub[0]:.0%} of MPC-PSRL's, mean return {ret[0]:.1f} against {ret[1]:.1f}"
+        why_b = (f"public schedule: KSRL's wall-clock {pub[0]:.0%} of MPC-PSRL's, "
+                 f"mean return {ret[0]:.1f} against {ret[1]:.1f}")
     ok = lambda r, key: (not math.isnan(r[f"{key}_ratio"]) and 0.5 <= r[f"{key}_ratio"] <= 2
                          and r[f"{key}_trend"] < 1)
     both = [(ok(r, "post_var"), ok(r, "ksd_dense")) for r in k]
     c = "holds" if all(x and y for x, y in both) else "partly" if any(x or y for x, y in both) else "does not hold"
     why_c = "; ".join(f"{r['reward']}: final post_var x{r['post_var_ratio']:.2f} MPC-PSRL's (KSRL's own last/first "
-                      f"{r['post_var_trend']:.2f}), ksd_dense x{r['ksd_dense_ratio']:.2f} (last/first {r['ksd_dense_trend']:.2f})"
+                      f"{r['post_var_trend']:.2f}), ksd_dense x{r['ksd_dense_ratio']:.2f} "
+                      f"(last/first {r['ksd_dense_trend']:.2f})"
                       for r in k)
     return {"a": (a, why_a), "b": (b, why_b), "c": (c, why_c)}
 
 def tiny_claims_sweep(spec, root, seeds: int = 2, episodes: int = 2, steps: int = 12, progress: bool = False) -> list:
-    """The claims spec's jobs at tiny budgets, run here without Ray (`experiments.run_job`): the first `seeds` seeds of every
-    block, `episodes` planned episodes of `steps` steps, tiny networks and planners. For testing the figures' code path."""
+    """The claims spec's jobs at tiny budgets, run here without Ray (`experiments.run_job`): the first `seeds` seeds
+    of every block, `episodes` planned episodes of `steps` steps, tiny networks and planners. For testing the figures'
+    code path."""
     from ksrl.experiments import load_spec, run_job, is_baseline
     _, jobs = load_spec(spec, root=root)
     first = {}
