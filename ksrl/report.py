@@ -25,7 +25,8 @@ __all__ = ['TARGETS', 'HEADLINE', 'MODEL_FREE', 'WHICH_POINTS', 'TIME_PARTS', 'V
            'plot_runs', 'summarize', 'format_summary', 'run_dirs', 'floor_sweep_table', 'plot_floor_sweep', 'env_table',
            'format_env_table', 'schedule_split', 'format_schedule_split', 'which_points', 'learned_reward_probe',
            'finished_runs', 'claim_groups', 'metric_matrix', 'band', 'plot_task', 'plot_which_points', 'claims_rows',
-           'format_claims_rows', 'verdicts', 'tiny_claims_sweep']
+           'format_claims_rows', 'verdicts', 'tiny_claims_sweep', 'grid_state', 'paired_text', 'model_free',
+           'model_free_text', 'public_pairs', 'side_by_side', 'public_text', 'which_points_means', 'check_tiny_claims']
 
 # %% ../nbs/09_report.ipynb #323ac6b0
 def run_label(cfg: dict) -> str:
@@ -607,3 +608,160 @@ def tiny_claims_sweep(spec, root, seeds: int = 2, episodes: int = 2, steps: int 
             settings = {**j.settings, **extra}
             done.append(run_job(dataclasses.replace(j, settings=settings, episodes=episodes)))
     return done
+
+# %% ../nbs/09_report.ipynb #1342ba35
+def grid_state(spec, root, history=()) -> str:
+    "Per top-level block of `spec`'s runs under `root`: jobs finished / partial / new and the estimated hours left."
+    from ksrl.experiments import load_spec, plan_sweep
+    root = Path(root).resolve()
+    _, jobs = load_spec(spec, root=root)
+    plan = plan_sweep(jobs, history=[root, *map(Path, history)])
+    blocks = {}
+    for r in plan:
+        blocks.setdefault(Path(r["job"].folder).resolve().relative_to(root).parts[0], []).append(r)
+    lines = [f"{'block':18} {'jobs':>4} {'finished':>8} {'partial':>7} {'new':>4}  {'estimated hours left':>20}"]
+    for b, rs in blocks.items():
+        n = {s: sum(r["state"] == s for r in rs) for s in ("finished", "partial", "new")}
+        left = [r for r in rs if r["state"] != "finished"]
+        known = [r["est_s"] for r in left if r["est_s"] is not None and not math.isnan(r["est_s"])]
+        line = f"{b:18} {len(rs):4d} {n['finished']:8d} {n['partial']:7d} {n['new']:4d}  {sum(known) / 3600:20.1f}"
+        if len(left) > len(known):
+            line += f"  (+ {len(left) - len(known)} jobs with no estimate)"
+        lines.append(line)
+    return "\n".join(lines)
+
+# %% ../nbs/09_report.ipynb #89220d03
+def paired_text(rows) -> str:
+    """One line per (reward, KSRL variant) of `claims_rows`: its mean return minus MPC-PSRL's, paired by seed, with the
+    95% interval."""
+    lines = []
+    for r in rows:
+        d = r["paired"]
+        if r["algo"] == "mpc-psrl" or not d:
+            continue
+        lines.append(f"{r['reward']:7} {HEADLINE[r['algo']]:27} mean return minus MPC-PSRL's, seed by seed: "
+                     f"{d['mean']:+7.1f} [{d['lo']:+7.1f}, {d['hi']:+7.1f}] (95%, {d['n']} seeds)")
+    return "\n".join(lines)
+
+# %% ../nbs/09_report.ipynb #26126bf5
+def model_free(root) -> tuple[dict, dict]:
+    """The model-free runs of a claims root: ({algo: mean over seeds of the mean return at the budget},
+    {algo: per-episode returns of the 10x reference run, seed 100})."""
+    root = Path(root)
+    groups = claim_groups(root, "model-free", names=list(MODEL_FREE))
+    means = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds])) for n, ds in groups.items()}
+    ref = {}
+    for n in MODEL_FREE:
+        d = root / "model-free-10x" / n / "s100"
+        if d.is_dir() and d in finished_runs(d.parent):
+            ref[n] = np.array([x["return"] for x in read_metrics(d)])
+    return means, ref
+
+def model_free_text(root, task: str) -> str:
+    """The model-free runs of a claims root as lines: the mean return at the budget (mean over seeds), then each 10x
+    reference run's last 10 episodes and its first episode at the task's return threshold (`runs.THRESHOLDS`)."""
+    means, ref = model_free(root)
+    if not means and not ref:
+        return "no finished model-free runs committed yet"
+    groups = claim_groups(root, "model-free", names=list(MODEL_FREE))
+    lines = [f"{MODEL_FREE[n]:4} at the budget: mean return over the planned episodes {v:7.1f} "
+             f"(mean of {len(groups[n])} seeds)" for n, v in means.items()]
+    for n, R in ref.items():
+        hit = np.flatnonzero(R >= THRESHOLDS[task])
+        first = f"episode {hit[0]}" if len(hit) else "never"
+        lines.append(f"{MODEL_FREE[n]:4} at 10x ({len(R)} episodes, seed 100): last 10 episodes {R[-10:].mean():7.1f}; "
+                     f"first at >= {THRESHOLDS[task]:g}: {first}")
+    return "\n".join(lines)
+
+# %% ../nbs/09_report.ipynb #df8651c8
+def public_pairs(root) -> list[dict]:
+    """The public-schedule runs of a claims root, one dict per finished run: algo, seed folder, minutes of wall-clock and
+    of each part of it, and the mean return."""
+    out = []
+    for name, dirs in claim_groups(root, "public-schedule", names=["mpc-psrl", "ksrl"]).items():
+        for d in dirs:
+            r = read_metrics(d)
+            row = {"algo": name, "seed": d.name, "mean_return": mean_return(r)}
+            row.update({k: sum(x[k] for x in r) / 60 for k in ("wall_s", "plan_s", "train_s", "thin_s", "metric_s")})
+            out.append(row)
+    return out
+
+def side_by_side(root) -> dict:
+    """{seed folder: (seconds both ran at once, KSRL's seconds, MPC-PSRL's seconds)} of each finished public-schedule pair,
+    from the last start and end of each run in `public-schedule/run_times.json` (tools/run_times.py); {} without it."""
+    from datetime import datetime, timedelta
+    path = Path(root) / "public-schedule" / "run_times.json"
+    if not path.exists():
+        return {}
+    t = json.loads(path.read_text())
+
+    def span(k):
+        start = datetime.fromisoformat(t[k]["starts"][-1])
+        return start, start + timedelta(seconds=t[k]["ends"][-1][1])
+
+    out = {}
+    for s in sorted({k.split("/")[1] for k in t}):
+        a, b = f"mpc-psrl/{s}", f"ksrl/{s}"
+        if all(k in t and t[k]["ends"] and t[k]["ends"][-1][0] == "finished" for k in (a, b)):
+            (a0, a1), (b0, b1) = span(a), span(b)
+            both = max(0.0, (min(a1, b1) - max(a0, b0)).total_seconds())
+            out[s] = (both, (b1 - b0).total_seconds(), (a1 - a0).total_seconds())
+    return out
+
+def public_text(root) -> str:
+    """The public-schedule pairs of a claims root as lines: each run's wall-clock split and return, then how long each
+    pair ran side by side."""
+    rows = public_pairs(root)
+    if {r["algo"] for r in rows} != {"mpc-psrl", "ksrl"}:
+        return "no finished public-schedule pair committed yet"
+    lines = [f"{HEADLINE[r['algo']]:9} {r['seed']}: wall {r['wall_s']:6.1f} min (plan {r['plan_s']:5.1f}, train "
+             f"{r['train_s']:5.1f}, thin {r['thin_s']:4.1f}, metrics {r['metric_s']:4.1f}), "
+             f"mean return {r['mean_return']:7.1f}" for r in rows]
+    lines += [f"pair {s}: ran side by side for {both:.0f} s of KSRL's {k:.0f} s and MPC-PSRL's {m:.0f} s"
+              for s, (both, k, m) in side_by_side(root).items()]
+    return "\n".join(lines)
+
+# %% ../nbs/09_report.ipynb #3aa5bb1e
+def which_points_means(root, seeds=("s100", "s101", "s102")) -> dict:
+    """{rule: mean over `seeds` of the mean return}, best first: the which-points rules, with KSRL and MPC-PSRL (oracle
+    reward) on the same seeds."""
+    groups = {**claim_groups(root, "headline", "oracle", names=["mpc-psrl", "ksrl"]),
+              **claim_groups(root, "which-points")}
+    out = {}
+    for n, ds in groups.items():
+        vals = [mean_return(read_metrics(d)) for d in ds if d.name in seeds]
+        if vals:
+            out[n] = float(np.mean(vals))
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+# %% ../nbs/09_report.ipynb #fc6882b2
+def check_tiny_claims(spec, task: str, root) -> int:
+    """Run `tiny_claims_sweep` of `spec` under `root` and check that every table, verdict and figure of the per-task
+    notebooks comes out of it; returns the number of runs. Raises AssertionError naming what failed."""
+    res = tiny_claims_sweep(spec, root)
+    failed = [(r["folder"], r["error"]) for r in res if r["status"] != "finished"]
+    assert not failed, f"runs of the tiny sweep failed: {failed}"
+    rows = claims_rows(root, task, reps=200)
+    want = {(w, a) for w in ("oracle", "learned") for a in HEADLINE}
+    got = {(r["reward"], r["algo"]) for r in rows}
+    assert got == want, f"claims rows {sorted(got)}, expected {sorted(want)}"
+    assert all(r["size_share"] == 1 and r["post_var_ratio"] == 1 for r in rows if r["algo"] == "mpc-psrl"), \
+        "MPC-PSRL against itself must give share and ratio 1"
+    assert all(0 < r["size_share"] <= 1 for r in rows), "a dictionary larger than the data"
+    v = verdicts(rows)
+    assert set(v) == set("abc"), f"verdicts for {sorted(v)}"
+    assert all(x[0] in ("holds", "partly", "does not hold", "not measured") for x in v.values()), v
+    assert len(paired_text(rows).splitlines()) == 4, "one paired line per reward and KSRL variant"   # 2 x 2
+    means, ref = model_free(root)
+    assert set(means) == set(MODEL_FREE) and all(math.isfinite(x) for x in means.values()), means
+    assert len(model_free_text(root, task).splitlines()) == 4, "2 algorithms at the budget and at 10x"
+    assert {r["algo"] for r in public_pairs(root)} == {"mpc-psrl", "ksrl"}, "public-schedule runs missing"
+    assert len(which_points_means(root)) == 9, "7 rules, KSRL and MPC-PSRL"
+    import matplotlib.pyplot as plt
+    fig = plot_task(root, task, reps=100)
+    assert len(fig.axes) >= 6 and all(ax.get_title() for ax in fig.axes[:6]), "plot_task: 6 titled panels"
+    plt.close(fig)
+    fig = plot_which_points(root, task)
+    assert len(fig.axes[0].get_legend().get_texts()) == 9, "plot_which_points: 7 rules, KSRL, MPC-PSRL"
+    plt.close(fig)
+    return len(res)

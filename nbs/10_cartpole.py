@@ -14,8 +14,10 @@ import numpy as np
 import matplotlib.pyplot as plt
 import torch
 from ksrl.experiments import load_spec, plan_sweep
-from ksrl.report import (HEADLINE, VERDICT_RULES, claim_groups, claims_rows, format_claims_rows, plot_task, plot_which_points,
-                         tiny_claims_sweep, verdicts)
+from ksrl.runs import read_metrics, mean_return
+from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
+                         grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points, public_pairs,
+                         public_text, verdicts, which_points_means)
 torch.set_num_threads(1)
 TASK = "cartpole"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
@@ -49,19 +51,7 @@ print("\n".join(l for l in spec_text.splitlines()[:8] if l.startswith("#")))
 # time left, from the per-episode times of runs already done:
 
 # %%
-_, jobs = load_spec(SPEC, root=ROOT)
-plan = plan_sweep(jobs, history=[ROOT, Path("..") / "results" / "agents"])
-blocks = {}
-for r in plan:
-    b = Path(r["job"].folder).relative_to(ROOT).parts[0]
-    blocks.setdefault(b, []).append(r)
-print(f"{'block':18} {'jobs':>4} {'finished':>8} {'partial':>7} {'new':>4}  {'estimated hours left':>20}")
-for b, rs in blocks.items():
-    n = {s: sum(r["state"] == s for r in rs) for s in ("finished", "partial", "new")}
-    known = [r["est_s"] for r in rs if r["state"] != "finished" and r["est_s"] is not None and not math.isnan(r["est_s"])]
-    unknown = sum(r["state"] != "finished" for r in rs) - len(known)
-    print(f"{b:18} {len(rs):4d} {n['finished']:8d} {n['partial']:7d} {n['new']:4d}  {sum(known) / 3600:20.1f}"
-          + (f"  (+ {unknown} jobs with no estimate)" if unknown else ""))
+print(grid_state(SPEC, ROOT, history=[Path("..") / "results" / "agents"]))
 
 # %% [markdown]
 # ### The plan for all four tasks
@@ -107,10 +97,7 @@ for reward in ("oracle", "learned"):
 rows = claims_rows(ROOT, TASK)
 print(format_claims_rows(rows) if rows else "no finished headline runs committed yet")
 q = {(r["reward"], r["algo"]): r for r in rows}
-for key in [("oracle", "ksrl"), ("oracle", "ksrl-all-data"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]:
-    d = q[key]["paired"]
-    print(f"{key[0]:7} {HEADLINE[key[1]]:27} mean return minus MPC-PSRL's, seed by seed: {d['mean']:+6.1f} "
-          f"[{d['lo']:+6.1f}, {d['hi']:+6.1f}] (95%, {d['n']} seeds)")
+print(paired_text(rows))
 
 # %%
 #| hide
@@ -144,23 +131,16 @@ assert round(q["oracle", "ksrl"]["post_var_ratio"]) == 23 and round(q["oracle", 
 # stable-baselines3's defaults, at the same 16 × 200 steps, and once at 10× the steps:
 
 # %%
-from ksrl.runs import read_metrics, mean_return
-mf = claim_groups(ROOT, "model-free", names=["sac", "ddpg"])
-mf_mean = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds])) for n, ds in mf.items()}
-for n, ds in mf.items():
-    print(f"{n.upper():4} at the budget: mean return over episodes 1-15 {mf_mean[n]:5.1f} (mean of {len(ds)} seeds)")
-ref = {n: read_metrics(ROOT / "model-free-10x" / n / "s100") for n in ("sac", "ddpg")
-       if (ROOT / "model-free-10x" / n / "s100" / "metrics.csv").exists()}
-for n, r in ref.items():
-    R = np.array([x["return"] for x in r])
-    first = next((i for i, v in enumerate(R) if v >= 150), None)
-    print(f"{n.upper():4} at 10x ({len(R)} episodes, seed 100): last 10 episodes {R[-10:].mean():5.1f}, "
-          f"first episode >= 150: {first}")
+mf_mean, ref = model_free(ROOT)
+print(model_free_text(ROOT, TASK))
 assert round(mf_mean["sac"], 1) == 47.3 and round(mf_mean["ddpg"], 1) == 23.6      # quoted below
+assert int(np.flatnonzero(ref["sac"] >= 200)[0]) == 17 and (ref["sac"][-10:] == 200).all()
+assert round(float(ref["ddpg"][-10:].mean()), 1) == 8.6
 
 # %% [markdown]
 # SAC at the model-based budget (47.3) is where MPC-PSRL is with a learned reward (48.4) and far below it with the oracle
-# reward (172.4); given ten times the steps SAC solves the task (200 from episode 17 on), DDPG does not. The model-based
+# reward (172.4); given ten times the steps SAC solves the task (first 200 at episode 17, 200 in every one of its last 10
+# episodes), DDPG does not (8.6 over its last 10). The model-based
 # agents' lead over SAC on these seeds, with this planner, comes with the oracle reward.
 
 # %% [markdown]
@@ -171,30 +151,7 @@ assert round(mf_mean["sac"], 1) == 47.3 and round(mf_mean["ddpg"], 1) == 23.6   
 # with the data. The pairs ran side by side on the same machine (the two Ray workers), seed by seed.
 
 # %%
-pub = claim_groups(ROOT, "public-schedule", names=["mpc-psrl", "ksrl"])
-if len(pub) == 2:
-    from ksrl.runs import read_metrics, mean_return
-    for name, dirs in pub.items():
-        for d in dirs:
-            r = read_metrics(d)
-            parts = {k: sum(x[k] for x in r) / 60 for k in ("wall_s", "plan_s", "train_s", "thin_s", "metric_s")}
-            print(f"{HEADLINE[name]:9} {d.name}: wall {parts['wall_s']:6.1f} min (plan {parts['plan_s']:5.1f}, train "
-                  f"{parts['train_s']:5.1f}, thin {parts['thin_s']:4.1f}, metrics {parts['metric_s']:4.1f}), "
-                  f"mean return {mean_return(r):7.1f}")
-else: print("no finished public-schedule pair committed yet")
-times = ROOT / "public-schedule" / "run_times.json"      # tools/run_times.py: when each run started and ended
-if times.exists():
-    from datetime import datetime, timedelta
-    t = json.loads(times.read_text())
-    span = lambda k: (datetime.fromisoformat(t[k]["starts"][-1]),
-                      datetime.fromisoformat(t[k]["starts"][-1]) + timedelta(seconds=t[k]["ends"][-1][1]))
-    for s in sorted({k.split("/")[1] for k in t}):
-        a, b = f"mpc-psrl/{s}", f"ksrl/{s}"
-        if all(k in t and t[k]["ends"] and t[k]["ends"][-1][0] == "finished" for k in (a, b)):
-            (a0, a1), (b0, b1) = span(a), span(b)
-            both = max(0.0, (min(a1, b1) - max(a0, b0)).total_seconds())
-            print(f"pair {s}: ran side by side for {both:.0f} s of KSRL's {(b1 - b0).total_seconds():.0f} s "
-                  f"and MPC-PSRL's {(a1 - a0).total_seconds():.0f} s")
+print(public_text(ROOT))
 
 # %% [markdown]
 # **What the pairs show.** Under the public schedule KSRL's runs took 27–48% of MPC-PSRL's wall-clock (70 / 144 s,
@@ -231,10 +188,9 @@ if claim_groups(ROOT, "which-points"):
 else: print("no finished which-points runs committed yet")
 
 # %%
-wp = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds if d.name in ("s100", "s101", "s102")]))
-      for n, ds in {**claim_groups(ROOT, "headline", "oracle", names=["mpc-psrl", "ksrl"]),
-                    **claim_groups(ROOT, "which-points")}.items()}
-for n, v in sorted(wp.items(), key=lambda kv: -kv[1]): print(f"{n:16} mean return {v:6.1f} (seeds 100-102)")
+wp = which_points_means(ROOT)
+for n, v in wp.items():
+    print(f"{n:16} mean return {v:7.1f} (seeds 100-102)")
 assert round(wp["ksrl"], 1) == 138.1 and round(wp["random"], 1) == 155.0 and round(wp["mpc-psrl"], 1) == 166.4
 assert sorted(wp, key=wp.get)[:2] == ["fifo", "ksrl"]        # the two lowest: the newest points, and KSD thinning
 assert round(wp["zero-sa"], 1) == 143.2
@@ -858,20 +814,5 @@ for algo in ("mpc-psrl", "ksrl"):
 
 # %%
 with tempfile.TemporaryDirectory() as tmp:
-    res = tiny_claims_sweep(SPEC, tmp)
-    failed = [(r["folder"], r["error"]) for r in res if r["status"] != "finished"]
-    assert not failed, failed
-    rows = claims_rows(tmp, TASK, reps=200)
-    assert {(r["reward"], r["algo"]) for r in rows} == {(w, a) for w in ("oracle", "learned") for a in HEADLINE}
-    mpc = [r for r in rows if r["algo"] == "mpc-psrl"]
-    assert all(r["size_share"] == 1 and r["post_var_ratio"] == 1 for r in mpc)       # MPC-PSRL against itself
-    assert all(0 < r["size_share"] <= 1 for r in rows)                                 # no dictionary beyond the data
-    v = verdicts(rows)
-    assert set(v) == set("abc") and all(x[0] in ("holds", "partly", "does not hold", "not measured") for x in v.values())
-    fig = plot_task(tmp, TASK, reps=100)
-    assert len(fig.axes) >= 6 and all(ax.get_title() for ax in fig.axes[:6])
-    plt.close(fig)
-    fig = plot_which_points(tmp, TASK)
-    assert len(fig.axes[0].get_legend().get_texts()) == 9                             # 7 rules, KSRL, MPC-PSRL
-    plt.close(fig)
-print(f"tiny sweep: {len(res)} runs, every figure and table drawn")
+    n_runs = check_tiny_claims(SPEC, TASK, tmp)
+print(f"tiny sweep: {n_runs} runs, every figure and table drawn")

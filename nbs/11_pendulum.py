@@ -8,14 +8,15 @@
 from nbdev.showdoc import show_doc
 
 # %%
-import json, math, tempfile, tomllib
+import tempfile
 from pathlib import Path
 import numpy as np
 import matplotlib.pyplot as plt
 import torch
-from ksrl.experiments import load_spec, plan_sweep
-from ksrl.report import (HEADLINE, VERDICT_RULES, claim_groups, claims_rows, format_claims_rows, plot_task, plot_which_points,
-                         tiny_claims_sweep, verdicts)
+from ksrl.runs import read_metrics, mean_return
+from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
+                         grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points, public_pairs,
+                         public_text, verdicts, which_points_means)
 torch.set_num_threads(1)
 TASK = "pendulum"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
@@ -49,19 +50,7 @@ print("\n".join(l for l in spec_text.splitlines()[:8] if l.startswith("#")))
 # time left, from the per-episode times of runs already done:
 
 # %%
-_, jobs = load_spec(SPEC, root=ROOT)
-plan = plan_sweep(jobs, history=[ROOT, Path("..") / "results" / "agents"])
-blocks = {}
-for r in plan:
-    b = Path(r["job"].folder).relative_to(ROOT).parts[0]
-    blocks.setdefault(b, []).append(r)
-print(f"{'block':18} {'jobs':>4} {'finished':>8} {'partial':>7} {'new':>4}  {'estimated hours left':>20}")
-for b, rs in blocks.items():
-    n = {s: sum(r["state"] == s for r in rs) for s in ("finished", "partial", "new")}
-    known = [r["est_s"] for r in rs if r["state"] != "finished" and r["est_s"] is not None and not math.isnan(r["est_s"])]
-    unknown = sum(r["state"] != "finished" for r in rs) - len(known)
-    print(f"{b:18} {len(rs):4d} {n['finished']:8d} {n['partial']:7d} {n['new']:4d}  {sum(known) / 3600:20.1f}"
-          + (f"  (+ {unknown} jobs with no estimate)" if unknown else ""))
+print(grid_state(SPEC, ROOT, history=[Path("..") / "results" / "agents"]))
 
 # %% [markdown]
 # ## Claim (a): a smaller model at equal return
@@ -86,10 +75,7 @@ for reward in ("oracle", "learned"):
 rows = claims_rows(ROOT, TASK)
 print(format_claims_rows(rows) if rows else "no finished headline runs committed yet")
 q = {(r["reward"], r["algo"]): r for r in rows}
-for key in [k for k in q if k[1] != "mpc-psrl" and q[k]["paired"]]:
-    d = q[key]["paired"]
-    print(f"{key[0]:7} {HEADLINE[key[1]]:27} mean return minus MPC-PSRL's, seed by seed: {d['mean']:+7.1f} "
-          f"[{d['lo']:+7.1f}, {d['hi']:+7.1f}] (95%, {d['n']} seeds)")
+print(paired_text(rows))
 
 # %%
 #| hide
@@ -118,21 +104,13 @@ assert q["oracle", "ksrl"]["paired"]["lo"] < 0 < q["oracle", "ksrl"]["paired"]["
 # and once at 10× the steps:
 
 # %%
-from ksrl.runs import read_metrics, mean_return
-mf = claim_groups(ROOT, "model-free", names=["sac", "ddpg"])
-mf_mean = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds])) for n, ds in mf.items()}
-for n, ds in mf.items():
-    print(f"{n.upper():4} at the budget: mean return over episodes 1-15 {mf_mean[n]:7.1f} (mean of {len(ds)} seeds)")
-ref = {n: read_metrics(ROOT / "model-free-10x" / n / "s100") for n in ("sac", "ddpg")
-       if (ROOT / "model-free-10x" / n / "s100" / "metrics.csv").exists()}
-for n, r in ref.items():
-    R = np.array([x["return"] for x in r])
-    print(f"{n.upper():4} at 10x ({len(R)} episodes, seed 100): last 10 episodes {R[-10:].mean():7.1f}")
+mf_mean, ref = model_free(ROOT)
+print(model_free_text(ROOT, TASK))
 
 # %%
 #| hide
 assert round(mf_mean["sac"]) == -1517 and round(mf_mean["ddpg"]) == -1309      # quoted below
-assert [round(float(np.mean([x["return"] for x in ref[n][-10:]])), 1) for n in ("sac", "ddpg")] == [-346.5, -334.0]
+assert [round(float(ref[n][-10:].mean()), 1) for n in ("sac", "ddpg")] == [-346.5, -334.0]
 
 # %% [markdown]
 # At the model-based budget SAC (−1517) and DDPG (−1309) are far from every model-based agent (−459 to −666): 16
@@ -148,38 +126,15 @@ assert [round(float(np.mean([x["return"] for x in ref[n][-10:]])), 1) for n in (
 # with the data. The pairs ran side by side on the same machine (the two Ray workers), seed by seed.
 
 # %%
-pub = claim_groups(ROOT, "public-schedule", names=["mpc-psrl", "ksrl"])
-if len(pub) == 2:
-    from ksrl.runs import read_metrics, mean_return
-    for name, dirs in pub.items():
-        for d in dirs:
-            r = read_metrics(d)
-            parts = {k: sum(x[k] for x in r) / 60 for k in ("wall_s", "plan_s", "train_s", "thin_s", "metric_s")}
-            print(f"{HEADLINE[name]:9} {d.name}: wall {parts['wall_s']:6.1f} min (plan {parts['plan_s']:5.1f}, train "
-                  f"{parts['train_s']:5.1f}, thin {parts['thin_s']:4.1f}, metrics {parts['metric_s']:4.1f}), "
-                  f"mean return {mean_return(r):7.1f}")
-else: print("no finished public-schedule pair committed yet")
-times = ROOT / "public-schedule" / "run_times.json"      # tools/run_times.py: when each run started and ended
-if times.exists():
-    from datetime import datetime, timedelta
-    t = json.loads(times.read_text())
-    span = lambda k: (datetime.fromisoformat(t[k]["starts"][-1]),
-                      datetime.fromisoformat(t[k]["starts"][-1]) + timedelta(seconds=t[k]["ends"][-1][1]))
-    for s in sorted({k.split("/")[1] for k in t}):
-        a, b = f"mpc-psrl/{s}", f"ksrl/{s}"
-        if all(k in t and t[k]["ends"] and t[k]["ends"][-1][0] == "finished" for k in (a, b)):
-            (a0, a1), (b0, b1) = span(a), span(b)
-            both = max(0.0, (min(a1, b1) - max(a0, b0)).total_seconds())
-            print(f"pair {s}: ran side by side for {both:.0f} s of KSRL's {(b1 - b0).total_seconds():.0f} s "
-                  f"and MPC-PSRL's {(a1 - a0).total_seconds():.0f} s")
+print(public_text(ROOT))
 
 # %%
 #| hide
-_pub = {n: [read_metrics(d) for d in ds] for n, ds in pub.items()}
-_share = [sum(r["wall_s"] for r in k) / sum(r["wall_s"] for r in m) for k, m in zip(_pub["ksrl"], _pub["mpc-psrl"])]
+_pub = {a: [r for r in public_pairs(ROOT) if r["algo"] == a] for a in ("ksrl", "mpc-psrl")}
+_share = [k["wall_s"] / m["wall_s"] for k, m in zip(_pub["ksrl"], _pub["mpc-psrl"])]
 assert [round(x, 2) for x in _share] == [0.42, 0.42, 0.42]
-assert [round(mean_return(r)) for r in _pub["ksrl"]] == [-389, -450, -573]
-assert [round(mean_return(r)) for r in _pub["mpc-psrl"]] == [-386, -529, -628]
+assert [round(r["mean_return"]) for r in _pub["ksrl"]] == [-389, -450, -573]
+assert [round(r["mean_return"]) for r in _pub["mpc-psrl"]] == [-386, -529, -628]
 
 # %% [markdown]
 # **What the pairs show.** Under the public schedule (100 epochs over the training set after every episode) KSRL's runs
@@ -222,10 +177,9 @@ if claim_groups(ROOT, "which-points"):
 else: print("no finished which-points runs committed yet")
 
 # %%
-wp = {n: float(np.mean([mean_return(read_metrics(d)) for d in ds if d.name in ("s100", "s101", "s102")]))
-      for n, ds in {**claim_groups(ROOT, "headline", "oracle", names=["mpc-psrl", "ksrl"]),
-                    **claim_groups(ROOT, "which-points")}.items()}
-for n, v in sorted(wp.items(), key=lambda kv: -kv[1]): print(f"{n:16} mean return {v:7.1f} (seeds 100-102)")
+wp = which_points_means(ROOT)
+for n, v in wp.items():
+    print(f"{n:16} mean return {v:7.1f} (seeds 100-102)")
 
 # %%
 #| hide
@@ -259,21 +213,5 @@ for c, (verdict, why) in verdicts(rows).items():
 
 # %%
 with tempfile.TemporaryDirectory() as tmp:
-    res = tiny_claims_sweep(SPEC, tmp)
-    failed = [(r["folder"], r["error"]) for r in res if r["status"] != "finished"]
-    assert not failed, failed
-    rows = claims_rows(tmp, TASK, reps=200)
-    assert {(r["reward"], r["algo"]) for r in rows} == {(w, a) for w in ("oracle", "learned") for a in HEADLINE}
-    mpc = [r for r in rows if r["algo"] == "mpc-psrl"]
-    assert all(r["size_share"] == 1 and r["post_var_ratio"] == 1 for r in mpc)       # MPC-PSRL against itself
-    assert all(0 < r["size_share"] <= 1 for r in rows)                                 # no dictionary beyond the data
-    v = verdicts(rows)
-    assert set(v) == set("abc") and all(x[0] in ("holds", "partly", "does not hold", "not measured") for x in v.values())
-    fig = plot_task(tmp, TASK, reps=100)
-    assert len(fig.axes) >= 6 and all(ax.get_title() for ax in fig.axes[:6])
-    plt.close(fig)
-    fig = plot_which_points(tmp, TASK)
-    assert len(fig.axes[0].get_legend().get_texts()) == 9                             # 7 rules, KSRL, MPC-PSRL
-    plt.close(fig)
-print(f"tiny sweep: {len(res)} runs, every figure and table drawn")
-
+    n_runs = check_tiny_claims(SPEC, TASK, tmp)
+print(f"tiny sweep: {n_runs} runs, every figure and table drawn")
