@@ -1546,7 +1546,9 @@ with pytest.raises(ValueError, match="`popsize` must be a positive integer"): be
 # * `cem-paper`: CEM at the paper's settings (`CEM_DEFAULTS`: 500/50/30/5 on the cart-pole, 400/40/25/5 on the reacher);
 # * `cem-light`: CEM at 100/10/20/3;
 # * `icem-100` and `icem-50`: iCEM at the paper's horizon with a first population of 100 (10 elites) or 50 (5 elites),
-#   3 iterations.
+#   3 iterations;
+# * on the 7-DOF tasks also `icem-200` (200, 20 elites: 507 sequences a step), added once the reacher had shown that
+#   `icem-100` falls short there.
 #
 # The runs are two specs, `specs/planners.toml` (cart-pole, pendulum) and `specs/planners-7dof.toml` (reacher, pusher):
 # `ksrl sweep specs/planners.toml` writes each run to `results/agents/planners/<task>/<variant>/s<seed>/`. The paper's
@@ -1850,7 +1852,30 @@ for task in TASKS:
 #   iteration: 480 sequences a step. Its 3 seeds return −1222.3, −1021.4 and −944.4 (mean −1062.7 ± 143.5), below every
 #   lighter planner (CEM light −896.0, iCEM −494.0 and −454.3). CEM light, at 300, costs more than a third of 480; iCEM
 #   at 126 (26.2%) qualifies and is chosen.
-# * **Reacher, pusher.** No paper-CEM run has finished, so there is no decision and the paper CEM stays.
+# * **Reacher.** The paper's CEM (400/40/25/5, 2,000 sequences a step) returns −46.1 and −39.7 on its 2 seeds (mean
+#   −42.9 ± 4.5). The two iCEM budgets first planned fall short of it: iCEM at 254 sequences returns −55.8 ± 5.9 (bar
+#   −48.4), iCEM at 126 −99.4, and the light CEM, which beats the paper CEM on the cart-pole, fails here (−138.7). The
+#   third budget, iCEM at 507 sequences a step (200/20/25/3, 25.3% of the paper CEM's evaluations — a quarter, not the
+#   tenth the issue aimed for), returns −37.7 ± 4.6 (−42.9, −36.0, −34.3), above the paper CEM on both seeds both ran
+#   (−42.9 against −46.1, −36.0 against −39.7), at 74 ms a step against 305: it is chosen.
+# * **Pusher.** Read from whatever has finished when this notebook ran (the table above says so); the paper CEM stays
+#   until its 2 seeds have finished.
+
+# %%
+#| hide
+# the numbers the text above quotes (it must change when the committed runs do)
+_r = {t: {r["variant"]: r for r in table.get(t, [])} for t in TASKS}
+assert [round(x, 1) for x in _r["cartpole"][PAPER_CEM]["seed_means"]] == [186.5, 186.3, 172.7]
+assert round(_r["cartpole"]["icem-50"]["mean"], 1) == 181.9 and choices["cartpole"]["choice"] == "icem-50"
+assert round(choices["cartpole"]["checks"]["icem-50"]["threshold"], 1) == 174.6
+assert [round(x, 1) for x in _r["pendulum"][PAPER_CEM]["seed_means"]] == [-1222.3, -1021.4, -944.4]
+assert round(_r["pendulum"][PAPER_CEM]["evaluations"]) == 480 and choices["pendulum"]["choice"] == "icem-50"
+assert [round(_r["pendulum"][v]["mean"], 1) for v in ("cem-light", "icem-100", "icem-50")] == [-896.0, -494.0, -454.3]
+assert [round(x, 1) for x in _r["reacher"][PAPER_CEM]["seed_means"]] == [-46.1, -39.7]
+assert [round(_r["reacher"][v]["mean"], 1) for v in ("icem-100", "icem-50", "cem-light")] == [-55.8, -99.4, -138.7]
+assert [round(x, 1) for x in _r["reacher"]["icem-200"]["seed_means"]] == [-42.9, -36.0, -34.3]
+assert choices["reacher"]["choice"] == "icem-200" and round(choices["reacher"]["checks"]["icem-100"]["threshold"], 1) == -48.4
+assert round(_r["reacher"]["icem-200"]["evaluations"] / _r["reacher"][PAPER_CEM]["evaluations"], 3) == 0.253
 
 # %% [markdown]
 # ## Summary

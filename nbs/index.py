@@ -118,6 +118,11 @@
 # the pendulum (a random dictionary of the same size loses about 60 in return) but not on cart-pole, where a random one
 # does at least as well (`10_cartpole` and `11_pendulum`, "Which points").
 #
+# Every algorithm on a task plans with the same planner: the cheapest that kept MPC-PSRL's return against the paper's
+# CEM in the planner comparison (`05_planning`, tuning seeds 0–2): iCEM at 126 sequences a step on cart-pole and the
+# pendulum (5% and 26% of the paper CEM's evaluations), iCEM at 507 on the reacher (25%; at 254 it fell short there).
+# The pusher's comparison is running (`specs/planners-7dof.toml`).
+#
 # <!-- claims-table:start -->
 # | task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |
 # |---|---|---|---|---|---|---|---|---|---|
