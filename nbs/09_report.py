@@ -30,7 +30,7 @@ from ksrl.runs import (THRESHOLDS, _atomic_write, git_commit, read_config, read_
                        last_return, load_agent, paired_difference)
 
 # %%
-import tempfile
+import csv, tempfile
 torch.set_num_threads(1)
 
 # ## Figures and summaries of runs
@@ -865,7 +865,6 @@ print({n: round(v, 1) for n, v in wp.items()})
 
 # %%
 # which_points_means against the plain mean of each seed folder's returns, read straight from metrics.csv
-import csv
 for n, v in wp.items():
     block = "headline" if n in HEADLINE else "which-points"
     per_seed = []
