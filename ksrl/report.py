@@ -675,8 +675,8 @@ def model_free_text(root, task: str) -> str:
 
 # %% ../nbs/09_report.ipynb #df8651c8
 def public_pairs(root) -> list[dict]:
-    """The public-schedule runs of a claims root, one dict per finished run: algo, seed folder, minutes of wall-clock and
-    of each part of it, and the mean return."""
+    """The public-schedule runs of a claims root, one dict per finished run: algo, seed folder, minutes of wall-clock
+    and of each part of it, and the mean return."""
     out = []
     for name, dirs in claim_groups(root, "public-schedule", names=["mpc-psrl", "ksrl"]).items():
         for d in dirs:
@@ -687,8 +687,9 @@ def public_pairs(root) -> list[dict]:
     return out
 
 def side_by_side(root) -> dict:
-    """{seed folder: (seconds both ran at once, KSRL's seconds, MPC-PSRL's seconds)} of each finished public-schedule pair,
-    from the last start and end of each run in `public-schedule/run_times.json` (tools/run_times.py); {} without it."""
+    """{seed folder: (seconds both ran at once, KSRL's seconds, MPC-PSRL's seconds)} of each finished public-schedule
+    pair, from the last start and end of each run in `public-schedule/run_times.json` (tools/run_times.py); {} without
+    it."""
     from datetime import datetime, timedelta
     path = Path(root) / "public-schedule" / "run_times.json"
     if not path.exists():

@@ -15,8 +15,8 @@ import matplotlib.pyplot as plt
 import torch
 from ksrl.runs import read_metrics, mean_return
 from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
-                         grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points, public_pairs,
-                         public_text, verdicts, which_points_means)
+                         grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points,
+                         public_pairs, public_text, verdicts, which_points_means)
 torch.set_num_threads(1)
 TASK = "pendulum"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
@@ -81,11 +81,13 @@ print(paired_text(rows))
 #| hide
 # the numbers the text below quotes (it must change when the committed runs do)
 assert round(q["oracle", "ksrl"]["size_share"], 2) == 0.11 and q["oracle", "mpc-psrl"]["seeds"] == 5
-assert [round(q[k]["mean_value"]) for k in [("oracle", "mpc-psrl"), ("oracle", "ksrl"), ("oracle", "ksrl-all-data"),
-        ("learned", "mpc-psrl"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]] == [-459, -457, -455, -526, -666, -587]
-assert [round(q[k]["paired"]["mean"], 1) for k in [("oracle", "ksrl"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]] \
-    == [2.4, -140.0, -60.5]
-assert q["oracle", "ksrl"]["paired"]["lo"] < 0 < q["oracle", "ksrl"]["paired"]["hi"] and q["learned", "ksrl"]["paired"]["hi"] < 0
+_keys = [("oracle", "mpc-psrl"), ("oracle", "ksrl"), ("oracle", "ksrl-all-data"),
+         ("learned", "mpc-psrl"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]
+assert [round(q[k]["mean_value"]) for k in _keys] == [-459, -457, -455, -526, -666, -587]
+_keys = [("oracle", "ksrl"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]
+assert [round(q[k]["paired"]["mean"], 1) for k in _keys] == [2.4, -140.0, -60.5]
+assert q["oracle", "ksrl"]["paired"]["lo"] < 0 < q["oracle", "ksrl"]["paired"]["hi"]
+assert q["learned", "ksrl"]["paired"]["hi"] < 0
 
 # %% [markdown]
 # **What the headline runs show** (5 evaluation seeds, iCEM at 126 sequences a step, light training schedule):
@@ -153,7 +155,8 @@ assert [round(r["mean_return"]) for r in _pub["mpc-psrl"]] == [-386, -529, -628]
 
 # %%
 #| hide
-assert round(q["oracle", "ksrl"]["post_var_ratio"], 1) == 8.7 and round(q["oracle", "ksrl"]["post_var_trend"], 2) == 0.44
+assert round(q["oracle", "ksrl"]["post_var_ratio"], 1) == 8.7
+assert round(q["oracle", "ksrl"]["post_var_trend"], 2) == 0.44
 assert round(q["oracle", "mpc-psrl"]["post_var_trend"], 2) == 0.08
 assert [round(q["oracle", a]["ksd_dense_trend"], 2) for a in ("mpc-psrl", "ksrl")] == [1.07, 1.78]
 

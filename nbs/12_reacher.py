@@ -15,8 +15,8 @@ import matplotlib.pyplot as plt
 import torch
 from ksrl.runs import read_metrics, mean_return
 from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
-                         grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points, public_pairs,
-                         public_text, verdicts, which_points_means)
+                         grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points,
+                         public_pairs, public_text, verdicts, which_points_means)
 torch.set_num_threads(1)
 TASK = "reacher"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
@@ -166,27 +166,36 @@ def run_returns(sub) -> dict:
 fig, ax = plt.subplots(1, 2, figsize=(13, 4))
 early = {}
 for a, env, K in [(ax[0], "reacher", 30), (ax[1], "pusher", 20)]:
-    for label, sub, style in [("KSRL, before the fixes", f"envs/{env}/ksrl", "C1--"), ("MPC-PSRL, before", f"envs/{env}/mpc-psrl", "k--"),
-                              ("KSRL, corrected", f"corrected/{env}/ksrl", "C1-"), ("MPC-PSRL, corrected", f"corrected/{env}/mpc-psrl", "k-")]:
+    for label, sub, style in [("KSRL, before the fixes", f"envs/{env}/ksrl", "C1--"),
+                              ("MPC-PSRL, before", f"envs/{env}/mpc-psrl", "k--"),
+                              ("KSRL, corrected", f"corrected/{env}/ksrl", "C1-"),
+                              ("MPC-PSRL, corrected", f"corrected/{env}/mpc-psrl", "k-")]:
         runs = {sd: v for sd, v in run_returns(sub).items() if len(v) >= K + 1}
-        if not runs: continue
+        if not runs:
+            continue
         y = np.array([v[:K + 1] for v in runs.values()])
         a.plot(range(K + 1), y.mean(0), style, label=f"{label} ({len(runs)} seeds)")
         a.fill_between(range(K + 1), y.min(0), y.max(0), color="C1" if style.startswith("C1") else "k", alpha=0.08)
         early[env, label] = {sd: (float(np.mean(v[2:11])), v[0]) for sd, v in runs.items()}
     a.axvspan(2, 10, color="gray", alpha=0.07)
-    a.set(title=f"{env}, oracle reward: return per episode (mean over seeds, band min–max)", xlabel="episode (0: random actions)",
-          ylabel="return", yscale="symlog" if env == "reacher" else "linear")
+    a.set(title=f"{env}, oracle reward: return per episode (mean over seeds, band min–max)",
+          xlabel="episode (0: random actions)", ylabel="return", yscale="symlog" if env == "reacher" else "linear")
     a.legend(fontsize=7)
-fig.tight_layout(); plt.show()
-print(f"{'task':8} {'run':24} " + " ".join(f"{'seed ' + sd[1:]:>9}" for sd in ("s0", "s1", "s2")) + "   (mean return of episodes 2-10)")
-for (env, label), v in early.items(): print(f"{env:8} {label:24} " + " ".join(f"{v[sd][0]:9.1f}" if sd in v else f"{'':9}" for sd in ("s0", "s1", "s2")))
-for env in ("reacher", "pusher"):   # the corrected KSRL is more than halfway from random actions to MPC-PSRL, on every seed
+fig.tight_layout()
+plt.show()
+SEEDS = ("s0", "s1", "s2")
+print(f"{'task':8} {'run':24} " + " ".join(f"{'seed ' + sd[1:]:>9}" for sd in SEEDS)
+      + "   (mean return of episodes 2-10)")
+for (env, label), v in early.items():
+    print(f"{env:8} {label:24} " + " ".join(f"{v[sd][0]:9.1f}" if sd in v else f"{'':9}" for sd in SEEDS))
+# the corrected KSRL is more than halfway from random actions to MPC-PSRL, on every seed
+for env in ("reacher", "pusher"):
     ks, mp = early.get((env, "KSRL, corrected"), {}), early.get((env, "MPC-PSRL, corrected"), {})
     assert len(ks) == 3 and len(mp) == 3, (env, len(ks), len(mp))
     assert all(ks[sd][0] > (ks[sd][1] + mp[sd][0]) / 2 for sd in ks), (env, ks, mp)
     old = early[env, "KSRL, before the fixes"]
-    assert not all(old[sd][0] > (old[sd][1] + mp[sd][0]) / 2 for sd in old)   # ... which the runs before the fixes were not
+    # ... which the runs before the fixes were not
+    assert not all(old[sd][0] > (old[sd][1] + mp[sd][0]) / 2 for sd in old)
 
 # %% [markdown]
 # **What the re-runs show.** The collapse is gone. Over episodes 2–10 KSRL now averages −192 / −169 / −170 on the
@@ -207,14 +216,19 @@ for env in ("reacher", "pusher"):   # the corrected KSRL is more than halfway fr
 # point counted $N/n$ times, would aim at the same value). On the corrected reacher runs, at the last episode:
 
 # %%
-print(f"{'seed':>4} {'post_var KSRL / MPC-PSRL':>25} {'N / n':>6} {'ksd_dense KSRL':>15} {'MPC-PSRL':>9} {'KSRL post_var, episode 1 -> 30':>31}")
+print(f"{'seed':>4} {'post_var KSRL / MPC-PSRL':>25} {'N / n':>6} {'ksd_dense KSRL':>15} {'MPC-PSRL':>9} "
+      f"{'KSRL post_var, episode 1 -> 30':>31}")
 pv = []
 for sd in ("s0", "s1", "s2"):
-    k, m = read_metrics(RESULTS / "corrected/reacher/ksrl" / sd), read_metrics(RESULTS / "corrected/reacher/mpc-psrl" / sd)
-    ratio, Nn = k[-1]["post_var"] / m[-1]["post_var"], m[-1]["dictionary_size"] / k[-1]["dictionary_size"]
+    k = read_metrics(RESULTS / "corrected/reacher/ksrl" / sd)
+    m = read_metrics(RESULTS / "corrected/reacher/mpc-psrl" / sd)
+    ratio = k[-1]["post_var"] / m[-1]["post_var"]
+    Nn = m[-1]["dictionary_size"] / k[-1]["dictionary_size"]
     pv.append((ratio, Nn, k[1]["post_var"] / k[-1]["post_var"], m[1]["post_var"] / m[-1]["post_var"]))
-    print(f"{sd:>4} {ratio:25.2f} {Nn:6.2f} {k[-1]['ksd_dense']:15.4f} {m[-1]['ksd_dense']:9.4f} {k[1]['post_var']:14.4f} -> {k[-1]['post_var']:.5f}")
-assert all(Nn / 3 < ratio < 3 * Nn for ratio, Nn, _, _ in pv)          # an unweighted coreset: about N/n times the dense variance
+    print(f"{sd:>4} {ratio:25.2f} {Nn:6.2f} {k[-1]['ksd_dense']:15.4f} {m[-1]['ksd_dense']:9.4f} "
+          f"{k[1]['post_var']:14.4f} -> {k[-1]['post_var']:.5f}")
+# an unweighted coreset: about N/n times the dense variance
+assert all(Nn / 3 < ratio < 3 * Nn for ratio, Nn, _, _ in pv)
 assert all(dk > 3 and dm > 3 for _, _, dk, dm in pv)                  # and both decay over the run
 
 # %% [markdown]

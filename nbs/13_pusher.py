@@ -15,8 +15,8 @@ import matplotlib.pyplot as plt
 import torch
 from ksrl.runs import read_metrics, mean_return
 from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
-                         grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points, public_pairs,
-                         public_text, verdicts, which_points_means)
+                         grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points,
+                         public_pairs, public_text, verdicts, which_points_means)
 torch.set_num_threads(1)
 TASK = "pusher"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
