@@ -16,8 +16,8 @@ import torch
 from ksrl.experiments import load_spec, plan_sweep
 from ksrl.runs import read_metrics, mean_return
 from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
-                         grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points, public_pairs,
-                         public_text, verdicts, which_points_means)
+                         grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points,
+                         public_pairs, public_text, verdicts, which_points_means)
 torch.set_num_threads(1)
 TASK = "cartpole"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
@@ -86,7 +86,8 @@ for reward in ("oracle", "learned"):
     if claim_groups(ROOT, "headline", reward):
         fig = plot_task(ROOT, TASK, reward)
         plt.show()
-    else: print(f"{reward} reward: no finished headline runs committed yet (ksrl sweep specs/claims-{TASK}.toml)")
+    else:
+        print(f"{reward} reward: no finished headline runs committed yet (ksrl sweep specs/claims-{TASK}.toml)")
 
 # %% [markdown]
 # The claims table for this task (the README's rows for cartpole): final return and mean return over all planned episodes
@@ -105,8 +106,8 @@ print(paired_text(rows))
 assert round(q["oracle", "ksrl"]["size_share"], 2) == 0.11 and q["oracle", "mpc-psrl"]["seeds"] == 5
 assert [round(q[k]["mean_value"], 1) for k in [("oracle", "mpc-psrl"), ("oracle", "ksrl"), ("learned", "mpc-psrl"),
         ("learned", "ksrl"), ("learned", "ksrl-all-data")]] == [172.4, 148.5, 48.4, 18.5, 38.2]
-assert [round(q[k]["paired"]["mean"], 1) for k in [("oracle", "ksrl"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]] \
-    == [-23.9, -29.8, -10.1]
+assert [round(q[k]["paired"]["mean"], 1)
+        for k in [("oracle", "ksrl"), ("learned", "ksrl"), ("learned", "ksrl-all-data")]] == [-23.9, -29.8, -10.1]
 assert q["learned", "ksrl"]["paired"]["hi"] < 0 < q["oracle", "ksrl"]["paired"]["hi"]
 assert round(q["oracle", "ksrl"]["post_var_ratio"]) == 23 and round(q["oracle", "ksrl"]["ksd_dense_trend"], 2) == 1.32
 
@@ -185,7 +186,8 @@ print(public_text(ROOT))
 if claim_groups(ROOT, "which-points"):
     fig = plot_which_points(ROOT, TASK)
     plt.show()
-else: print("no finished which-points runs committed yet")
+else:
+    print("no finished which-points runs committed yet")
 
 # %%
 wp = which_points_means(ROOT)
@@ -215,12 +217,14 @@ for c, (verdict, why) in verdicts(rows).items():
 
 # %%
 import types
-from ksrl.agent import EPISODES, SCHEDULES, PSRLAgent, ThinConfig, default_config, points_and_scores, size_floor, stein_matrix
+from ksrl.agent import (EPISODES, SCHEDULES, PSRLAgent, ThinConfig, default_config, points_and_scores, size_floor,
+                        stein_matrix)
 from ksrl.envs import reward_fn
 from ksrl.runs import (read_metrics, mean_return, first_at, last_return, paired_difference, THRESHOLDS, read_config,
                        load_agent, _atomic_write)
-from ksrl.report import (run_dirs, floor_sweep_table, plot_floor_sweep, env_table, format_env_table, summarize, format_summary,
-                         schedule_split, format_schedule_split, which_points, learned_reward_probe, plot_runs)
+from ksrl.report import (run_dirs, floor_sweep_table, plot_floor_sweep, env_table, format_env_table, summarize,
+                         format_summary, schedule_split, format_schedule_split, which_points, learned_reward_probe,
+                         plot_runs)
 RESULTS = Path("..") / "results" / "agents"     # the committed tuning runs (seeds 0-2), from nbs/
 
 # ## Appendix: the runs, and how the configuration was found
@@ -245,12 +249,15 @@ if run_dirs(sweep_root):
     print(f"{'algo':9} {'c':>5} {'α':>4} {'seeds':>5} {'ep':>3} {'final |D|':>9} {'last-3 return (min..max)':>26} "
           f"{'mean, all ep.':>13} {'first ≥ 150':>11} {'wall min':>8}")
     for r in tab:
-        print(f"{r['algo']:9} {r['c'] if r['c'] is not None else '':>5} {r['alpha'] if r['alpha'] is not None else '':>4} {r['seeds']:5d} "
+        print(f"{r['algo']:9} {r['c'] if r['c'] is not None else '':>5} "
+              f"{r['alpha'] if r['alpha'] is not None else '':>4} {r['seeds']:5d} "
               f"{r['episodes']:3d} {r['size']:9.0f} {r['ret']:10.1f} ({r['ret_min']:5.1f}..{r['ret_max']:5.1f}) "
               f"{r['mean_ret']:13.1f} {r['first_at']:11.1f} {r['wall'] / 60:8.2f}")
-    on = [(r["dictionary_size"] == min(r["floor"], r["transitions"])) for d in run_dirs(sweep_root / "ksrl") for r in read_metrics(d)[1:]]
+    on = [(r["dictionary_size"] == min(r["floor"], r["transitions"]))
+          for d in run_dirs(sweep_root / "ksrl") for r in read_metrics(d)[1:]]
     print(f"KSRL episodes that ended on the size floor: {sum(on)} of {len(on)}")
-else: print(f"no runs under {sweep_root} yet: run the sweep command above")
+else:
+    print(f"no runs under {sweep_root} yet: run the sweep command above")
 
 # %% [markdown]
 # **What the floor sweep shows** (cart-pole, oracle reward, 15 episodes after the random one, 3 seeds; MPC-PSRL ends with
@@ -348,7 +355,8 @@ print(format_env_table(tab) if tab else "no runs yet: ksrl sweep specs/floor.tom
 # from the run's wall-clock. Rows are appended to a JSON file as they finish, so an interrupted measurement resumes.
 
 # %%
-tiny_split = schedule_split("cartpole", sizes=(400,), plan_steps=2, cem=dict(popsize=20, elites=4, horizon=5, iterations=2), progress=False)
+tiny_split = schedule_split("cartpole", sizes=(400,), plan_steps=2,
+                            cem=dict(popsize=20, elites=4, horizon=5, iterations=2), progress=False)
 print(format_schedule_split(tiny_split))
 assert {(r["schedule"], r["algo"]) for r in tiny_split} == {(a, b) for a in SCHEDULES for b in ("mpc-psrl", "ksrl")}
 assert all(r["dictionary"] <= r["n"] for r in tiny_split) and {r["epochs"] for r in tiny_split} == {5, 100}
@@ -356,7 +364,8 @@ split_file = Path("..") / "results" / "bench" / "schedule_split.json"   # python
 if split_file.exists():
     split = json.loads(split_file.read_text())
     print(f"\n{split[0]['env']}, random transitions, 1 torch thread, planner {split[0]['planner']} "
-          f"(tools/schedule_split.py):"); print(format_schedule_split(split))
+          f"(tools/schedule_split.py):")
+    print(format_schedule_split(split))
 
 # %% [markdown]
 # **What it shows** (the pusher, `tools/schedule_split.py` at commit 03e1f22, 1 torch thread, `LIGHT_CEM`; the machine was
@@ -378,14 +387,19 @@ if split_file.exists():
 
 # %%
 paper_cem = env_table([RESULTS / "envs-paper-cem"])
-if paper_cem: print("with the paper's CEM (pendulum 100/5/20/5, reacher 400/40/25/5):"); print(format_env_table(paper_cem))
+if paper_cem:
+    print("with the paper's CEM (pendulum 100/5/20/5, reacher 400/40/25/5):")
+    print(format_env_table(paper_cem))
 for name in ["cartpole-conditional-score", "cartpole-net-on-all-data", "cartpole-learned-reward-on-all-data",
              "cartpole-learned-reward-r-in-h", "cartpole-learned-reward-net-on-all-data"]:
     rows = summarize(run_dirs(RESULTS / "envs" / name))
-    if rows: print(name); print(format_summary(rows))
+    if rows:
+        print(name)
+        print(format_summary(rows))
 
 # %%
-for task in ["cartpole-learned-reward", "pendulum", "pendulum-horizon-30", "reacher", "pusher", "../envs-paper-cem/reacher"]:
+for task in ["cartpole-learned-reward", "pendulum", "pendulum-horizon-30", "reacher", "pusher",
+             "../envs-paper-cem/reacher"]:
     dirs = run_dirs(RESULTS / "envs" / task)
     if dirs:
         plot_runs(dirs, title=f"{task}, tuning seeds, LIGHT_CEM unless the folder says the paper's CEM: "
@@ -421,21 +435,28 @@ for cfg_path in sorted((Path("..") / "results" / "agents" / "corrected").glob("c
 def group_stats(sub, env="cartpole") -> dict:
     "Summary of the finished runs (all the task's planned episodes) under `sub`."
     runs = [rows for rows in (read_metrics(d) for d in run_dirs(RESULTS / sub)) if len(rows) >= EPISODES[env] + 1]
-    if not runs: return {}
+    if not runs:
+        return {}
     on_floor = [r["dictionary_size"] == min(r["floor"], r["transitions"]) for rows in runs for r in rows[1:]]
     return dict(seeds=len(runs), size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
-                last3=float(np.mean([last_return(rows, 3) for rows in runs])), mean_all=float(np.mean([mean_return(rows) for rows in runs])),
-                first=float(np.nanmean([first_at(rows, THRESHOLDS[env]) for rows in runs])) if any(not math.isnan(first_at(rows, THRESHOLDS[env])) for rows in runs) else math.nan,
+                last3=float(np.mean([last_return(rows, 3) for rows in runs])),
+                mean_all=float(np.mean([mean_return(rows) for rows in runs])),
+                first=(float(np.nanmean([first_at(rows, THRESHOLDS[env]) for rows in runs]))
+                       if any(not math.isnan(first_at(rows, THRESHOLDS[env])) for rows in runs) else math.nan),
                 on_floor=float(np.mean(on_floor)), ksd_dense=float(np.mean([rows[-1]["ksd_dense"] for rows in runs])),
-                mean_all_seeds=[mean_return(rows) for rows in runs], wall=float(np.mean([sum(r["wall_s"] for r in rows) for rows in runs])))
+                mean_all_seeds=[mean_return(rows) for rows in runs],
+                wall=float(np.mean([sum(r["wall_s"] for r in rows) for rows in runs])))
 
 EPS = [0.0001, 0.001, 0.01, 0.1, 1]
 eps_rows = {f"eps_scale {e:g}": group_stats(f"corrected/cartpole-eps/ksrl-eps{e:g}") for e in EPS}
 eps_rows["floor-set default, c = 0.3"] = group_stats("corrected/cartpole-eps/ksrl-c0.3")
 eps_rows["MPC-PSRL"] = group_stats("corrected/cartpole-eps/mpc-psrl")
-print(f"{'KSRL (c = 0.05 unless said)':28} {'seeds':>5} {'final |D|':>9} {'episodes on the floor':>21} {'last-3':>7} {'mean, all':>9} {'first ≥ 150':>11}")
+print(f"{'KSRL (c = 0.05 unless said)':28} {'seeds':>5} {'final |D|':>9} {'episodes on the floor':>21} {'last-3':>7} "
+      f"{'mean, all':>9} {'first ≥ 150':>11}")
 for name, r in eps_rows.items():
-    if r: print(f"{name:28} {r['seeds']:5d} {r['size']:9.0f} {r['on_floor']:21.0%} {r['last3']:7.1f} {r['mean_all']:9.1f} {r['first']:11.1f}")
+    if r:
+        print(f"{name:28} {r['seeds']:5d} {r['size']:9.0f} {r['on_floor']:21.0%} {r['last3']:7.1f} "
+              f"{r['mean_all']:9.1f} {r['first']:11.1f}")
 done_eps = [e for e in EPS if eps_rows[f"eps_scale {e:g}"]]
 print("budgets with finished runs:", done_eps, "seeds:", {e: eps_rows[f"eps_scale {e:g}"]["seeds"] for e in done_eps})
 # the budget never binds: every run ends every episode on its floor, and runs of one seed are the same run, draw for draw
@@ -458,20 +479,27 @@ for sd in range(3):
 # %%
 def ksd2_path(K) -> np.ndarray:
     "KSD² (V-statistic) of the rest after each greedy removal, from all n points down to 2: entry i is the size n - i."
-    K = np.asarray(K, dtype=np.float64); n = len(K)
+    K = np.asarray(K, dtype=np.float64)
+    n = len(K)
     r, diag, alive = K.sum(1), np.diag(K).copy(), np.ones(n, dtype=bool)
     total, out = r.sum(), [r.sum() / n ** 2]
     for size in range(n - 1, 1, -1):
         gain = np.where(alive, 2 * r - diag, -np.inf)            # Σ' = Σ - (2 r_j - K_jj): remove the largest gain
-        j = int(np.argmax(gain)); total -= gain[j]; alive[j] = False; r = r - K[:, j]
+        j = int(np.argmax(gain))
+        total -= gain[j]
+        alive[j] = False
+        r = r - K[:, j]
         out.append(total / size ** 2)
     return np.array(out)
 
-ag_path = PSRLAgent(default_config("cartpole", "mpc-psrl", episodes=3, cem=dict(popsize=30, elites=5, horizon=10, iterations=2)))
-for _ in range(4): ag_path.run_episode()                  # the random episode and 3 planned ones: 800 candidates
+ag_path = PSRLAgent(default_config("cartpole", "mpc-psrl", episodes=3,
+                                   cem=dict(popsize=30, elites=5, horizon=10, iterations=2)))
+for _ in range(4):                                        # the random episode and 3 planned ones: 800 candidates
+    ag_path.run_episode()
 D_ = ag_path.data
 ag_path.model.fit_posterior_transitions(D_["S"], D_["A"], D_["S2"])
-K_path = stein_matrix(*points_and_scores(ag_path.model, D_["S"], D_["A"], D_["S2"], "joint"), 4, ThinConfig()).numpy()
+K_path = stein_matrix(*points_and_scores(ag_path.model, D_["S"], D_["A"], D_["S2"], "joint"), 4,
+                      ThinConfig()).numpy()
 path = ksd2_path(K_path)
 sizes = len(K_path) - np.arange(len(path))
 above = sizes[path > path[0]]
@@ -483,10 +511,15 @@ ax.axhline(path[0], color="k", ls="--", lw=1, label="ρ², the candidates' KSD²
 ax.axvline(floor_here, color="C2", ls=":", label=f"KSRL's floor here ({floor_here})")
 ax.set(xscale="log", yscale="log", xlabel="dictionary size (points kept)", ylabel="KSD² (V-statistic)",
        title=f"cart-pole, {len(K_path)} candidates: KSD² along greedy removal")
-ax.legend(fontsize=7); fig.tight_layout(); plt.show()
-print(f"KSD² of all {len(K_path)} candidates {path[0]:.4f}; minimum {path.min():.4f} at {sizes[path.argmin()]} points; "
-      f"at the floor ({floor_here}) {path[sizes == floor_here][0]:.4f}; above ρ² again only below {first_above} points")
-assert path[sizes == floor_here][0] < path[0]          # at the floor the rest's KSD² is still below the candidates': no ε ≥ 0 binds
+ax.legend(fontsize=7)
+fig.tight_layout()
+plt.show()
+print(f"KSD² of all {len(K_path)} candidates {path[0]:.4f}; minimum {path.min():.4f} "
+      f"at {sizes[path.argmin()]} points; "
+      f"at the floor ({floor_here}) {path[sizes == floor_here][0]:.4f}; "
+      f"above ρ² again only below {first_above} points")
+# at the floor the rest's KSD² is still below the candidates': no ε ≥ 0 binds
+assert path[sizes == floor_here][0] < path[0]
 assert first_above is not None and first_above < floor_here / 2
 
 # %% [markdown]
@@ -502,17 +535,24 @@ rule_rows = {"KSRL, joint score": group_stats("corrected/cartpole-eps/ksrl-c0.3"
              "zero (s, a) score": group_stats("corrected/cartpole-rules/zero-sa"),
              "k-center on (s, a)": group_stats("corrected/cartpole-rules/kcenter"),
              "conditional score": group_stats("corrected/cartpole-rules/conditional"),
-             "random subset": group_stats("corrected/cartpole-rules/random"), "MPC-PSRL (all data)": eps_rows["MPC-PSRL"]}
-print(f"{'rule':22} {'seeds':>5} {'final |D|':>9} {'last-3':>7} {'mean, all':>9} {'first ≥ 150':>11} {'ksd_dense':>9} {'vs joint: paired diff. of mean, all [95%]':>42}")
+             "random subset": group_stats("corrected/cartpole-rules/random"),
+             "MPC-PSRL (all data)": eps_rows["MPC-PSRL"]}
+print(f"{'rule':22} {'seeds':>5} {'final |D|':>9} {'last-3':>7} {'mean, all':>9} {'first ≥ 150':>11} "
+      f"{'ksd_dense':>9} {'vs joint: paired diff. of mean, all [95%]':>42}")
 for name, r in rule_rows.items():
-    if not r: continue
+    if not r:
+        continue
     j = rule_rows["KSRL, joint score"]
-    pd_ = paired_difference(r["mean_all_seeds"], j["mean_all_seeds"]) if j and r is not j and len(r["mean_all_seeds"]) == len(j["mean_all_seeds"]) >= 2 else None
+    pd_ = (paired_difference(r["mean_all_seeds"], j["mean_all_seeds"])
+           if j and r is not j and len(r["mean_all_seeds"]) == len(j["mean_all_seeds"]) >= 2 else None)
     diff = f"{pd_['mean']:+7.1f} [{pd_['lo']:+7.1f}, {pd_['hi']:+7.1f}]" if pd_ else ""
-    print(f"{name:22} {r['seeds']:5d} {r['size']:9.0f} {r['last3']:7.1f} {r['mean_all']:9.1f} {r['first']:11.1f} {r['ksd_dense']:9.4f} {diff:>42}")
+    print(f"{name:22} {r['seeds']:5d} {r['size']:9.0f} {r['last3']:7.1f} {r['mean_all']:9.1f} {r['first']:11.1f} "
+          f"{r['ksd_dense']:9.4f} {diff:>42}")
 if all(rule_rows[k] and rule_rows[k]["seeds"] == 3 for k in rule_rows):
-    assert len({round(rule_rows[k]["size"]) for k in rule_rows if k != "MPC-PSRL (all data)"}) == 1     # every rule at the same size
-else: print("not every rule has its 3 finished runs yet:", {k: v.get("seeds", 0) for k, v in rule_rows.items()})
+    # every rule at the same size
+    assert len({round(rule_rows[k]["size"]) for k in rule_rows if k != "MPC-PSRL (all data)"}) == 1
+else:
+    print("not every rule has its 3 finished runs yet:", {k: v.get("seeds", 0) for k, v in rule_rows.items()})
 
 
 # %% [markdown]
@@ -535,23 +575,30 @@ else: print("not every rule has its 3 finished runs yet:", {k: v.get("seeds", 0)
 
 # %%
 def saved_summary(path, compute):
-    """A small JSON summary of runs: read from `path` when it is there, else `compute()`d (which needs the runs' checkpoints,
-    kept only while a run is unfinished) and saved. Finished runs keep metrics.csv, config.json and such summaries."""
+    """A small JSON summary of runs: read from `path` when it is there, else `compute()`d (which needs the runs'
+    checkpoints, kept only while a run is unfinished) and saved. Finished runs keep metrics.csv, config.json and such
+    summaries."""
     path = Path(path)
-    if path.exists(): return json.loads(path.read_text())
-    out = compute(); _atomic_write(path, lambda p: p.write_text(json.dumps(out, indent=1)))
+    if path.exists():
+        return json.loads(path.read_text())
+    out = compute()
+    _atomic_write(path, lambda p: p.write_text(json.dumps(out, indent=1)))
     return out
 
 ckpt_run = RESULTS / "cartpole-floor" / "mpc-psrl" / "s0"
 wp_rows = saved_summary(RESULTS / "cartpole-floor" / "which_points.json",    # computed from ckpt_run's checkpoint
-                        lambda: [{**which_points(ckpt_run, size, tc=ThinConfig(score=score)), "score": score, "requested": size}
+                        lambda: [{**which_points(ckpt_run, size, tc=ThinConfig(score=score)), "score": score,
+                                  "requested": size}
                                  for score in ("conditional", "joint") for size in (121, 605)])
 wp = {(r["score"], r["requested"]): r for r in wp_rows}
-print(f"{'score':12} {'size':>5} {'mean |e| kept':>13} {'(all)':>6} {'state spread kept (x, xdot, th, thdot)':>40} {'refit error':>11}")
+print(f"{'score':12} {'size':>5} {'mean |e| kept':>13} {'(all)':>6} {'state spread kept (x, xdot, th, thdot)':>40} "
+      f"{'refit error':>11}")
 for (score, size), r in wp.items():
-    print(f"{score:12} {size:5d} {r['absE_ksd']:13.3f} {r['absE_all']:6.3f} {str(r['state_spread_ksd']):>40} {r['refit_error_ksd']:11.4f}")
+    print(f"{score:12} {size:5d} {r['absE_ksd']:13.3f} {r['absE_all']:6.3f} {str(r['state_spread_ksd']):>40} "
+          f"{r['refit_error_ksd']:11.4f}")
     if score == "joint":
-        print(f"{'random':12} {size:5d} {r['absE_random']:13.3f} {r['absE_all']:6.3f} {str(r['state_spread_random']):>40} {r['refit_error_random']:11.4f}")
+        print(f"{'random':12} {size:5d} {r['absE_random']:13.3f} {r['absE_all']:6.3f} "
+              f"{str(r['state_spread_random']):>40} {r['refit_error_random']:11.4f}")
 print(f"{'all data':12} {r['n']:5d} {'':13} {'':6} {str(r['state_spread_all']):>40}")
 for size in (121, 605):   # the conditional KSD keeps a cluster; its refitted model is far worse than a random subset's
     assert wp["conditional", size]["refit_error_ksd"] > wp["conditional", size]["refit_error_random"]
@@ -570,14 +617,16 @@ def zero_shares():
     out = []
     for algo in ("ksrl", "mpc-psrl"):
         for d in run_dirs(learned / algo):
-            ag = load_agent(d); R = ag.data["R"][:, 0]
-            out.append(dict(algo=algo, seed=d.name, all=float(np.mean(R == 0)), dictionary=float(np.mean(R[ag.dictionary] == 0)),
-                            size=len(ag.dictionary)))
+            ag = load_agent(d)
+            R = ag.data["R"][:, 0]
+            out.append(dict(algo=algo, seed=d.name, all=float(np.mean(R == 0)),
+                            dictionary=float(np.mean(R[ag.dictionary] == 0)), size=len(ag.dictionary)))
     return out
 for z in saved_summary(learned / "zero_reward_share.json", zero_shares):   # computed from the runs' checkpoints
     print(f"{z['algo']:9} {z['seed']}: share of zero-reward transitions — all data {z['all']:.3f}, "
           f"dictionary {z['dictionary']:.3f} ({z['size']} points)")
-    if z["algo"] == "ksrl": assert z["dictionary"] >= z["all"]
+    if z["algo"] == "ksrl":
+        assert z["dictionary"] >= z["all"]
 
 # %% [markdown]
 # **Which dictionary breaks planning with the learned reward?** A controlled probe on the data of a finished MPC-PSRL run
@@ -588,13 +637,18 @@ for z in saved_summary(learned / "zero_reward_share.json", zero_shares):   # com
 # %%
 probe_file = RESULTS / "envs" / "cartpole-learned-reward" / "probe.json"
 probe_run = RESULTS / "envs" / "cartpole-learned-reward" / "mpc-psrl" / "s0"
-if probe_file.exists() or (probe_run / "checkpoint.pt").exists():   # the committed rows; the checkpoint only for missing ones
-    probe = learned_reward_probe(probe_run, 363, out=probe_file)   # loads the committed rows; computes only what is missing
+# the committed rows; the checkpoint only for missing ones
+if probe_file.exists() or (probe_run / "checkpoint.pt").exists():
+    # loads the committed rows; computes only what is missing
+    probe = learned_reward_probe(probe_run, 363, out=probe_file)
     by = {}
-    for r in probe: by.setdefault(r["condition"], []).append(r["return"])
+    for r in probe:
+        by.setdefault(r["condition"], []).append(r["return"])
     print(f"{'condition':30} {'returns (3 seeds)':>22} {'mean':>6}")
-    for name, v in by.items(): print(f"{name:30} {str([round(x) for x in v]):>22} {np.mean(v):6.1f}")
-else: print(f"{probe_run}/checkpoint.pt is not there: run `specs/agents.toml` first")
+    for name, v in by.items():
+        print(f"{name:30} {str([round(x) for x in v]):>22} {np.mean(v):6.1f}")
+else:
+    print(f"{probe_run}/checkpoint.pt is not there: run `specs/agents.toml` first")
 
 
 # %% [markdown]
@@ -606,14 +660,18 @@ else: print(f"{probe_run}/checkpoint.pt is not there: run `specs/agents.toml` fi
 
 # %%
 def reward_draws(run_dir, draws: int = 5, seed: int = 0, prior_var: float | None = None) -> dict:
-    """A learned-reward run's final reward model: the mean draw on its reward-1 transitions, the 99th percentile on those that
-    left the bounds. `prior_var`: first refit the reward BLR (network kept) on the same data with this prior variance."""
-    ag = load_agent(run_dir); D = ag.data; R = D["R"].ravel()
+    """A learned-reward run's final reward model: the mean draw on its reward-1 transitions, the 99th percentile on
+    those that left the bounds. `prior_var`: first refit the reward BLR (network kept) on the same data with this prior
+    variance."""
+    ag = load_agent(run_dir)
+    D = ag.data
+    R = D["R"].ravel()
     X = [torch.from_numpy(D[k]).float() for k in ("S", "A", "S2")]
     if prior_var is not None:
         idx = ag.dictionary if ag.cfg.reward_data == "dictionary" else np.arange(len(R))
         ag.reward_model.blr.prior_var = prior_var
-        ag.reward_model.fit_posterior(torch.cat([x[idx] for x in X], -1), torch.from_numpy(ag.reward_signal(idx)).float())
+        ag.reward_model.fit_posterior(torch.cat([x[idx] for x in X], -1),
+                                      torch.from_numpy(ag.reward_signal(idx)).float())
     with torch.inference_mode():
         outside = reward_fn("cartpole")(*X).numpy() == 0             # the Markov 0/1 reward of s': 0 once out of bounds
         g = torch.Generator().manual_seed(seed)
@@ -621,23 +679,28 @@ def reward_draws(run_dir, draws: int = 5, seed: int = 0, prior_var: float | None
     return dict(size=len(ag.dictionary), ones_share=float(R[ag.dictionary].mean()), on_ones=float(P[:, R == 1].mean()),
                 outside_99=float(np.percentile(P[:, outside], 99)))
 
-print(f"{'run (learned reward, LIGHT_CEM)':30} {'seed':>4} {'dictionary':>10} {'r = 1 in it':>11} {'draw on r = 1':>13} "
-      f"{'outside, 99%':>12} | {'refit, prior var 1 / 0.01: r = 1, outside 99%':>45}")
+print(f"{'run (learned reward, LIGHT_CEM)':30} {'seed':>4} {'dictionary':>10} {'r = 1 in it':>11} "
+      f"{'draw on r = 1':>13} {'outside, 99%':>12} | {'refit, prior var 1 / 0.01: r = 1, outside 99%':>45}")
 def all_reward_draws():
-    return [dict(label=label, seed=d.name, own=reward_draws(d), refit1=reward_draws(d, prior_var=1.0), refit001=reward_draws(d, prior_var=0.01))
-            for label, sub in [("MPC-PSRL", "cartpole-learned-reward/mpc-psrl"), ("KSRL, joint score (default)", "cartpole-learned-reward/ksrl"),
+    return [dict(label=label, seed=d.name, own=reward_draws(d), refit1=reward_draws(d, prior_var=1.0),
+                 refit001=reward_draws(d, prior_var=0.01))
+            for label, sub in [("MPC-PSRL", "cartpole-learned-reward/mpc-psrl"),
+                               ("KSRL, joint score (default)", "cartpole-learned-reward/ksrl"),
                                ("KSRL, conditional score", "cartpole-learned-reward-conditional/ksrl")]
             for d in run_dirs(RESULTS / "envs" / sub)]
-for row in saved_summary(RESULTS / "envs" / "reward_draws.json", all_reward_draws):   # computed from the runs' checkpoints
-        label, r, r1, r01 = row["label"], row["own"], row["refit1"], row["refit001"]
-        d = types.SimpleNamespace(name=row["seed"])
-        # refitting with the run's own prior changes nothing, up to the arithmetic's precision: the draws go through float32
-        # features (a sum of 200 float32 products per entry, whose rounding differs between CPUs' vector units) and an
-        # iterated noise estimate stopped at a relative change of 1e-8; the 99th percentile of a heavy tail amplifies both.
-        # Measured on two x86-64 machines: at most 8e-5; a wrong prior or the wrong data moves these numbers by 1e-2 or more.
-        assert all(np.isclose(r[k], r1[k], rtol=1e-3, atol=1e-3) for k in r), (r, r1)
-        print(f"{label:30} {d.name:>4} {r['size']:10d} {r['ones_share']:11.1%} {r['on_ones']:13.2f} {r['outside_99']:12.2f} | "
-              f"{r1['on_ones']:13.2f} {r1['outside_99']:6.2f} / {r01['on_ones']:6.2f} {r01['outside_99']:6.2f}")
+# computed from the runs' checkpoints
+for row in saved_summary(RESULTS / "envs" / "reward_draws.json", all_reward_draws):
+    label, r, r1, r01 = row["label"], row["own"], row["refit1"], row["refit001"]
+    d = types.SimpleNamespace(name=row["seed"])
+    # refitting with the run's own prior changes nothing, up to the arithmetic's precision: the draws go through float32
+    # features (a sum of 200 float32 products per entry, whose rounding differs between CPUs' vector units) and an
+    # iterated noise estimate stopped at a relative change of 1e-8; the 99th percentile of a heavy tail amplifies both.
+    # Measured on two x86-64 machines: at most 8e-5; a wrong prior or the wrong data moves these numbers by 1e-2 or
+    # more.
+    assert all(np.isclose(r[k], r1[k], rtol=1e-3, atol=1e-3) for k in r), (r, r1)
+    print(f"{label:30} {d.name:>4} {r['size']:10d} {r['ones_share']:11.1%} {r['on_ones']:13.2f} "
+          f"{r['outside_99']:12.2f} | "
+          f"{r1['on_ones']:13.2f} {r1['outside_99']:6.2f} / {r01['on_ones']:6.2f} {r01['outside_99']:6.2f}")
 
 # %% [markdown]
 # On MPC-PSRL's 3,200 transitions every draw scores the failure states (99th percentile 0.68–0.80) below the states
@@ -668,7 +731,8 @@ LEARNED_VARIANTS = [   # (label, folder under results/agents/envs)
     ("KSRL, conditional score", "cartpole-learned-reward-conditional/ksrl"),
     ("KSRL, conditional, reward on all data", "cartpole-learned-reward-conditional-reward-on-all-data/ksrl"),
     ("KSRL, conditional, reward residual in h", "cartpole-learned-reward-conditional-r-in-h/ksrl"),
-    ("KSRL, floor c = 0.5", "cartpole-learned-reward-floor/ksrl-c0.5"), ("KSRL, floor c = 1", "cartpole-learned-reward-floor/ksrl-c1"),
+    ("KSRL, floor c = 0.5", "cartpole-learned-reward-floor/ksrl-c0.5"),
+    ("KSRL, floor c = 1", "cartpole-learned-reward-floor/ksrl-c1"),
     ("KSRL, conditional, floor c = 1", "cartpole-learned-reward-floor/ksrl-conditional-c1"),
     ("random dictionary, KSRL's size", "cartpole-learned-reward-floor/random-c0.3"),
     ("MPC-PSRL, planner's reward learned", "cartpole-learned-planning-reward/mpc-psrl"),
@@ -689,17 +753,23 @@ def variant_rows(root, last=3, episodes=15):
     for label, sub in LEARNED_VARIANTS:
         runs = [read_metrics(d) for d in run_dirs(Path(root) / sub)]
         runs = [rows for rows in runs if len(rows) == episodes + 1]          # finished runs only
-        if not runs: continue
+        if not runs:
+            continue
         ret = [last_return(rows, last) for rows in runs]
-        total = lambda key: float(np.mean([sum(r[key] for r in rows) for rows in runs]))    # seconds over the run, mean over seeds
-        out.append(dict(label=label, seeds=len(runs), size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
-                        ret=float(np.mean(ret)), lo=min(ret), hi=max(ret), train_s=total("train_s"), wall_s=total("wall_s")))
+        # seconds over the run, mean over seeds
+        total = lambda key: float(np.mean([sum(r[key] for r in rows) for rows in runs]))
+        out.append(dict(label=label, seeds=len(runs),
+                        size=float(np.mean([rows[-1]["dictionary_size"] for rows in runs])),
+                        ret=float(np.mean(ret)), lo=min(ret), hi=max(ret), train_s=total("train_s"),
+                        wall_s=total("wall_s")))
     return out
 
 vrows = variant_rows(RESULTS / "envs")
-print(f"{'configuration':48} {'seeds':>5} {'size':>6} {'last-3 return':>13} {'min':>5} {'max':>5} {'train s':>8} {'wall s':>7}")
-for v in vrows: print(f"{v['label']:48} {v['seeds']:5d} {v['size']:6.0f} {v['ret']:13.1f} {v['lo']:5.0f} {v['hi']:5.0f} "
-                      f"{v['train_s']:8.1f} {v['wall_s']:7.0f}")
+print(f"{'configuration':48} {'seeds':>5} {'size':>6} {'last-3 return':>13} {'min':>5} {'max':>5} {'train s':>8} "
+      f"{'wall s':>7}")
+for v in vrows:
+    print(f"{v['label']:48} {v['seeds']:5d} {v['size']:6.0f} {v['ret']:13.1f} {v['lo']:5.0f} {v['hi']:5.0f} "
+          f"{v['train_s']:8.1f} {v['wall_s']:7.0f}")
 if vrows:   # one row per configuration, best return on top; the final dictionary size is in the label
     order = sorted(vrows, key=lambda v: v["ret"])
     fig, ax = plt.subplots(figsize=(11, 0.32 * len(order) + 1.2))
@@ -710,17 +780,25 @@ if vrows:   # one row per configuration, best return on top; the final dictionar
     tick = lambda v: f"{v['label']}  [{v['size']:,.0f} pts" + ("" if v["seeds"] >= 3 else f", {v['seeds']} seed") + "]"
     ax.set_yticks(range(len(order)), [tick(v) for v in order], fontsize=8)
     ax.axvline(150, color="k", ls=":", lw=1, label="target: 150")
-    ax.legend(loc="lower right", fontsize=8); ax.set_xlim(0, 210); ax.set_ylim(-0.7, len(order) - 0.3)
-    ax.set_xlabel("return, mean of the last 3 episodes (marker: mean over seeds; bar: min–max; hollow: < 3 seeds)", fontsize=9)
-    ax.set_title("cart-pole, learned reward: every configuration tried [final dictionary size; all data = 3,200]", fontsize=10)
-    fig.tight_layout(); plt.show()
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_xlim(0, 210)
+    ax.set_ylim(-0.7, len(order) - 0.3)
+    ax.set_xlabel("return, mean of the last 3 episodes (marker: mean over seeds; bar: min–max; hollow: < 3 seeds)",
+                  fontsize=9)
+    ax.set_title("cart-pole, learned reward: every configuration tried [final dictionary size; all data = 3,200]",
+                 fontsize=10)
+    fig.tight_layout()
+    plt.show()
     mpc = next(v for v in vrows if v["label"] == "MPC-PSRL")
     full = [v for v in vrows if v["label"].startswith("KSRL") and v["seeds"] >= 3]
-    on_dict = [v for v in full if "on all data" not in v["label"]]      # every model fitted on the dictionary (the paper's KSRL)
+    # every model fitted on the dictionary (the paper's KSRL)
+    on_dict = [v for v in full if "on all data" not in v["label"]]
     best, best_dict = max(full, key=lambda v: v["ret"]), max(on_dict, key=lambda v: v["ret"])
     print(f"best KSRL configuration: {best['label']} ({best['ret']:.0f} at {best['size']:.0f} points); "
-          f"with every model on the dictionary: {best_dict['label']} ({best_dict['ret']:.0f}); MPC-PSRL {mpc['ret']:.0f}")
-    # what the text below says: only the networks-on-all-data configuration reaches the target, under 25% of MPC-PSRL's size
+          f"with every model on the dictionary: {best_dict['label']} ({best_dict['ret']:.0f}); "
+          f"MPC-PSRL {mpc['ret']:.0f}")
+    # what the text below says: only the networks-on-all-data configuration reaches the target, under 25% of
+    # MPC-PSRL's size
     assert best_dict["ret"] < 150 <= best["ret"] and best["label"] == "KSRL, conditional, networks on all data"
     assert best["size"] <= 0.25 * mpc["size"]
 
@@ -771,7 +849,8 @@ for label, sub in [("MPC-PSRL", "mpc-psrl"), ("KSRL, conditional, networks on al
     if runs:
         ret = [last_return(rows) for _, rows in runs]
         first = next(v for v in vrows if v["label"] == label)                    # seeds 0-2, from the figure's table
-        print(f"{label:40} seeds {', '.join(n for n, _ in runs)}: last-3 returns {[round(r) for r in ret]}, mean {np.mean(ret):.1f}; "
+        print(f"{label:40} seeds {', '.join(n for n, _ in runs)}: last-3 returns {[round(r) for r in ret]}, "
+              f"mean {np.mean(ret):.1f}; "
               f"final dictionary {runs[0][1][-1]['dictionary_size']:.0f}; over seeds 0-2 and these: "
               f"{(3 * first['ret'] + sum(ret)) / (3 + len(ret)):.1f}")
 
@@ -781,7 +860,8 @@ for label, sub in [("MPC-PSRL", "mpc-psrl"), ("KSRL, conditional, networks on al
 
 # %%
 for label, paper, light in [("MPC-PSRL", "cartpole-learned-reward/mpc-psrl/s0", "cartpole-learned-reward/mpc-psrl/s0"),
-                            ("KSRL, conditional", "cartpole-learned-reward/ksrl-conditional/s0", "cartpole-learned-reward-conditional/ksrl/s0")]:
+                            ("KSRL, conditional", "cartpole-learned-reward/ksrl-conditional/s0",
+                             "cartpole-learned-reward-conditional/ksrl/s0")]:
     a, b = read_metrics(RESULTS / "envs-paper-cem" / paper), read_metrics(RESULTS / "envs" / light)
     pa, pb = sum(r["plan_s"] for r in a), sum(r["plan_s"] for r in b)
     print(f"{label:18} paper's CEM 500/50/30/5: {last_return(a):5.1f} ({pa:5.0f} s planning); "
@@ -795,8 +875,10 @@ for label, paper, light in [("MPC-PSRL", "cartpole-learned-reward/mpc-psrl/s0", 
 long = RESULTS / "envs" / "cartpole-learned-reward-30-episodes"
 for algo in ("mpc-psrl", "ksrl"):
     for d in run_dirs(long / algo):
-        rows = read_metrics(d); ret = [r["return"] for r in rows]
-        print(f"{algo:9} {d.name}: {len(rows) - 1} episodes; mean return over episodes 13-15 {np.mean(ret[13:16]):5.1f}, "
+        rows = read_metrics(d)
+        ret = [r["return"] for r in rows]
+        print(f"{algo:9} {d.name}: {len(rows) - 1} episodes; "
+              f"mean return over episodes 13-15 {np.mean(ret[13:16]):5.1f}, "
               f"over the last 3 {np.mean(ret[-3:]):5.1f}, the last 10 {np.mean(ret[-10:]):5.1f}; "
               f"final dictionary {rows[-1]['dictionary_size']} of {rows[-1]['transitions']}")
 
