@@ -215,6 +215,22 @@ assert round(wp["zero-sa"], 1) == 143.2
 for c, (verdict, why) in verdicts(rows).items():
     print(f"({c}) {verdict}: {why}")
 
+# %% [markdown]
+# ## Appendix: the runs, and how the configuration was found
+#
+# Everything below is drawn from run folders committed under `results/agents/` (their `metrics.csv` and `config.json`,
+# which records the commit that made them), produced by these commands:
+#
+# ```bash
+# .venv/bin/ksrl sweep specs/floor.toml    # cart-pole, oracle reward: the floor sweep
+# .venv/bin/ksrl sweep specs/agents.toml   # the other environments, the learned reward
+# .venv/bin/ksrl sweep specs/fixes.toml    # the fixes tried for the targets first missed
+# ```
+#
+# Both use a lighter planner than the paper's (`LIGHT_CEM`: popsize 100, 10 elites, horizon 20, 3 iterations, against
+# 500/50/30/5 for cart-pole): one planning step then costs ≈ 20 ms instead of ≈ 210 ms on one core of this machine,
+# which is what makes ~65 runs fit on two cores. Rerunning a command skips finished runs and resumes interrupted ones.
+
 # %%
 import types
 from ksrl.agent import (EPISODES, SCHEDULES, PSRLAgent, ThinConfig, default_config, points_and_scores, size_floor,
@@ -226,21 +242,6 @@ from ksrl.report import (run_dirs, floor_sweep_table, plot_floor_sweep, env_tabl
                          format_summary, schedule_split, format_schedule_split, which_points, learned_reward_probe,
                          plot_runs)
 RESULTS = Path("..") / "results" / "agents"     # the committed tuning runs (seeds 0-2), from nbs/
-
-# ## Appendix: the runs, and how the configuration was found
-#
-# Everything below is drawn from run folders committed under `results/agents/` (their `metrics.csv` and `config.json`,
-# which records the commit that made them), produced by two commands:
-#
-# ```bash
-# .venv/bin/ksrl sweep specs/floor.toml    # cart-pole, oracle reward: the floor sweep
-# .venv/bin/ksrl sweep specs/agents.toml   # the other environments, the learned reward
-# .venv/bin/ksrl sweep specs/fixes.toml    # the fixes tried for the targets first missed
-# ```
-#
-# Both use a lighter planner than the paper's (`LIGHT_CEM`: popsize 100, 10 elites, horizon 20, 3 iterations, against
-# 500/50/30/5 for cart-pole): one planning step then costs ≈ 20 ms instead of ≈ 210 ms on one core of this machine,
-# which is what makes ~65 runs fit on two cores. Rerunning a command skips finished runs and resumes interrupted ones.
 
 # %%
 sweep_root = RESULTS / "cartpole-floor"
