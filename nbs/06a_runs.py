@@ -27,6 +27,7 @@ import pytest
 from ksrl.agent import ALGOS
 torch.set_num_threads(1)  # small ops on a loaded 2-core machine collapse with 2 threads (03_envs, 05_planning)
 
+# %% [markdown]
 # ## Runs on disk: metrics, config, commit, resume
 #
 # A run folder holds `config.json` (the whole `AgentConfig`, the git commit and versions of the run's first episode, and

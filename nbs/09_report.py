@@ -33,6 +33,8 @@ from ksrl.runs import (THRESHOLDS, _atomic_write, git_commit, read_config, read_
 import csv, tempfile
 torch.set_num_threads(1)
 
+
+# %% [markdown]
 # ## Figures and summaries of runs
 #
 # `plot_runs` draws, for a list of run folders grouped by label, the five per-episode curves the paper shows: return,

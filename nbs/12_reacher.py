@@ -148,6 +148,8 @@ from ksrl.runs import read_metrics
 from ksrl.report import run_dirs
 RESULTS = Path("..") / "results" / "agents"     # the committed tuning runs (seeds 0-2), from nbs/
 
+
+# %% [markdown]
 # ### The 7-DOF tasks before and after the posterior fixes (reacher and pusher)
 #
 # Before the fixes, KSRL's first thinned dictionaries on the reacher and the pusher held 52 points for 201 features, and

@@ -79,6 +79,25 @@ def test_the_chapter_check_catches_what_it_should(tmp_path):
     assert not UNREADABLE.search("the issue is that the proof fails") and not UNREADABLE.search("by design")
 
 
+def headings_in_code(nb):
+    "(cell index, line) of every markdown heading (`# ## ...` in a py:percent twin) that sits inside a code cell."
+    return [(i, line) for i, c in enumerate(nb.cells) if c.cell_type == "code" for line in c.source.splitlines()
+            if re.match(r"# {0,1}#{1,4} \S", line)]
+
+@pytest.mark.parametrize("nb_path", NBS, ids=lambda p: p.name)
+def test_no_section_heading_hides_in_a_code_cell(nb_path):
+    "A heading left in a code cell renders as a code comment: the docs lose the section and its contents entry."
+    bad = headings_in_code(jupytext.read(nb_path))
+    assert not bad, (f"{nb_path.name}: headings inside code cells (start a `# %% [markdown]` cell before them): "
+                     + "; ".join(f"cell {i}: {line[:60]}" for i, line in bad))
+
+def test_the_heading_check_catches_what_it_should(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("# %%\nimport os\n\n# ## A section\n#\n# text\n\n# %% [markdown]\n# ## Fine\n\n"
+                   "# %%\nx = 1  # ## not a heading\n")
+    assert [line for _, line in headings_in_code(jupytext.read(bad, fmt="py:percent"))] == ["# ## A section"]
+
+
 def test_runs_with_a_dirty_commit_were_made_by_that_commits_ksrl():
     "A run recording '<commit>+dirty' with code_differs_from_head false ran the commit's own ksrl/*.py: its code_hash says so."
     import hashlib, json, subprocess, tarfile, io
