@@ -349,6 +349,7 @@ d = { 'settings': {'branch': 'main', 'doc_baseurl': '/', 'doc_host': '', 'git_ur
                                'ksrl.planning._time_env': ('planning.html#_time_env', 'ksrl/planning.py'),
                                'ksrl.planning.bench_forward': ('planning.html#bench_forward', 'ksrl/planning.py'),
                                'ksrl.planning.bench_planning': ('planning.html#bench_planning', 'ksrl/planning.py'),
+                               'ksrl.planning.check_shared_fields': ('planning.html#check_shared_fields', 'ksrl/planning.py'),
                                'ksrl.planning.check_sizes': ('planning.html#check_sizes', 'ksrl/planning.py'),
                                'ksrl.planning.choose_planner': ('planning.html#choose_planner', 'ksrl/planning.py'),
                                'ksrl.planning.colored_noise': ('planning.html#colored_noise', 'ksrl/planning.py'),

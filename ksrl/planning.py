@@ -13,9 +13,9 @@ from .stein import _is_real
 
 # %% auto #0
 __all__ = ['SAMPLERS', 'MAX_HORIZON', 'MAX_ITERATIONS', 'MAX_SAMPLE_ELEMENTS', 'CEM_DEFAULTS', 'EXECUTE', 'PLANNERS', 'PAPER_CEM',
-           'check_sizes', 'CEMConfig', 'CEMPlanner', 'rollout_return', 'colored_noise', 'ICEMConfig',
-           'evaluations_per_step', 'ICEMPlanner', 'make_planner', 'bench_planning', 'bench_forward', 'read_planner_run',
-           'planner_runs', 'planner_table', 'pooled_sd', 'choose_planner']
+           'check_shared_fields', 'check_sizes', 'CEMConfig', 'CEMPlanner', 'rollout_return', 'colored_noise',
+           'ICEMConfig', 'evaluations_per_step', 'ICEMPlanner', 'make_planner', 'bench_planning', 'bench_forward',
+           'read_planner_run', 'planner_runs', 'planner_table', 'pooled_sd', 'choose_planner']
 
 # %% ../nbs/05_planning.ipynb #d537824c
 def _is_int(v) -> bool: return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
@@ -24,6 +24,21 @@ SAMPLERS = ("pets", "truncnorm")
 MAX_HORIZON = 1000             # steps; the longest episode of the four tasks is 200
 MAX_ITERATIONS = 1000          # planning iterations per step; the paper runs 5
 MAX_SAMPLE_ELEMENTS = 2 ** 24  # popsize * horizon * act_dim: 64 MB per float32 tensor, 160x the paper's largest
+
+def check_shared_fields(config):
+    """ValueError naming the field for the settings CEM and iCEM share: the four sizes (positive integers), elites <=
+    popsize, smoothing in [0, 1), init_std None or finite > 0."""
+    for f in ("popsize", "elites", "horizon", "iterations"):
+        v = getattr(config, f)
+        if not _is_int(v) or v < 1:
+            raise ValueError(f"`{f}` must be a positive integer, got {v!r}")
+    if config.elites > config.popsize:
+        raise ValueError(f"`elites` must be <= `popsize` ({config.popsize}), got {config.elites}")
+    if not _is_real(config.smoothing) or not 0 <= config.smoothing < 1:
+        raise ValueError(f"`smoothing` must be a number in [0, 1), got {config.smoothing!r}")
+    if config.init_std is not None and not (_is_real(config.init_std) and math.isfinite(config.init_std)
+                                            and config.init_std > 0):
+        raise ValueError(f"`init_std` must be None or a finite number > 0, got {config.init_std!r}")
 
 def check_sizes(config, act_dim: int = 1, max_horizon: int | None = None, prefix: str = ""):
     "ValueError naming the field when a planner config's sizes exceed the documented maxima (or `max_horizon`)."
@@ -55,16 +70,7 @@ class CEMConfig:
     sampler: str = "pets"          # "pets": 2-std truncation, variance constrained by the bounds; "truncnorm": exact
 
     def __post_init__(self):
-        for f in ("popsize", "elites", "horizon", "iterations"):
-            v = getattr(self, f)
-            if not _is_int(v) or v < 1: raise ValueError(f"`{f}` must be a positive integer, got {v!r}")
-        if self.elites > self.popsize:
-            raise ValueError(f"`elites` must be <= `popsize` ({self.popsize}), got {self.elites}")
-        if not _is_real(self.smoothing) or not 0 <= self.smoothing < 1:
-            raise ValueError(f"`smoothing` must be a number in [0, 1), got {self.smoothing!r}")
-        if self.init_std is not None and not (_is_real(self.init_std) and math.isfinite(self.init_std)
-                                              and self.init_std > 0):
-            raise ValueError(f"`init_std` must be None or a finite number > 0, got {self.init_std!r}")
+        check_shared_fields(self)
         if not _is_real(self.min_var) or not (math.isfinite(self.min_var) and self.min_var >= 0):
             raise ValueError(f"`min_var` must be a finite number >= 0, got {self.min_var!r}")
         if self.sampler not in SAMPLERS: raise ValueError(f"`sampler` must be one of {SAMPLERS}, got {self.sampler!r}")
@@ -290,16 +296,7 @@ class ICEMConfig:
     execute: str = "best"          # "best": first action of the best elite (iCEM); "mean": of the mean (as CEM)
 
     def __post_init__(self):
-        for f in ("popsize", "elites", "horizon", "iterations"):
-            v = getattr(self, f)
-            if not _is_int(v) or v < 1: raise ValueError(f"`{f}` must be a positive integer, got {v!r}")
-        if self.elites > self.popsize:
-            raise ValueError(f"`elites` must be <= `popsize` ({self.popsize}), got {self.elites}")
-        if not _is_real(self.smoothing) or not 0 <= self.smoothing < 1:
-            raise ValueError(f"`smoothing` must be a number in [0, 1), got {self.smoothing!r}")
-        if self.init_std is not None and not (_is_real(self.init_std) and math.isfinite(self.init_std)
-                                              and self.init_std > 0):
-            raise ValueError(f"`init_std` must be None or a finite number > 0, got {self.init_std!r}")
+        check_shared_fields(self)
         if not _is_real(self.noise_beta) or not (math.isfinite(self.noise_beta) and self.noise_beta >= 0):
             raise ValueError(f"`noise_beta` must be a finite number >= 0, got {self.noise_beta!r}")
         if not _is_real(self.decay) or not (math.isfinite(self.decay) and self.decay >= 1):
