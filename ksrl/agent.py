@@ -8,6 +8,7 @@ import dataclasses, json, math, numbers, time
 from dataclasses import dataclass
 import numpy as np
 import torch
+from .checks import is_int, is_real
 from .stein import IMQ, conditional_stein_kernel_matrix, stein_kernel_matrix, median_heuristic, _check_device
 from .core import thin_kernel_matrix
 from .budget import thinning_budget, coreset_floor
@@ -44,8 +45,6 @@ def schedule_epochs(schedule: str, env: str) -> dict:
     if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
     return dict(epochs=5, min_steps=200) if schedule == "light" else dict(epochs=PUBLIC_EPOCHS[env], min_steps=0)
 
-def _is_int(v): return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
-def _is_real(v): return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 @dataclass(frozen=True)
 class ThinConfig:
@@ -67,11 +66,11 @@ class ThinConfig:
                                   # the data do not pin
 
     def __post_init__(self):
-        if not (_is_real(self.alpha) and 0 <= self.alpha <= 1):
+        if not (is_real(self.alpha) and 0 <= self.alpha <= 1):
             raise ValueError(f"`alpha` must be in [0, 1], got {self.alpha!r}")
         for k in ["floor_c", "eps_scale"]:
             v = getattr(self, k)
-            if not (_is_real(v) and math.isfinite(v) and v > 0):
+            if not (is_real(v) and math.isfinite(v) and v > 0):
                 raise ValueError(f"`{k}` must be a positive number, got {v!r}")
         for k, allowed in [("floor_unit", ("transitions", "episodes")), ("score", SCORES),
                            ("net_data", ("dictionary", "all")), ("rule", DICTIONARY_RULES)]:
@@ -80,7 +79,7 @@ class ThinConfig:
         for k in ["reward_in_h", "feature_floor"]:
             if not isinstance(getattr(self, k), bool):
                 raise TypeError(f"`{k}` must be True or False, got {getattr(self, k)!r}")
-        if self.lengthscale != "median" and not (_is_real(self.lengthscale) and 1e-6 <= self.lengthscale <= 1e6):
+        if self.lengthscale != "median" and not (is_real(self.lengthscale) and 1e-6 <= self.lengthscale <= 1e6):
             raise ValueError(f"`lengthscale` must be 'median' or a number in [1e-6, 1e6] (standardised units), "
                              f"got {self.lengthscale!r}")
 
@@ -121,11 +120,11 @@ class AgentConfig:
         if self.schedule not in SCHEDULES:
             raise ValueError(f"`schedule` must be one of {SCHEDULES}, got {self.schedule!r}")
         for k in ["episodes", "threads"]:
-            if not (_is_int(getattr(self, k)) and getattr(self, k) >= 1):
+            if not (is_int(getattr(self, k)) and getattr(self, k) >= 1):
                 raise ValueError(f"`{k}` must be a positive integer, got {getattr(self, k)!r}")
-        if not (_is_int(self.seed) and 0 <= self.seed < 2 ** 32):
+        if not (is_int(self.seed) and 0 <= self.seed < 2 ** 32):
             raise ValueError(f"`seed` must be an integer in [0, 2**32), got {self.seed!r}")
-        if self.max_steps is not None and not (_is_int(self.max_steps) and self.max_steps >= 1):
+        if self.max_steps is not None and not (is_int(self.max_steps) and self.max_steps >= 1):
             raise ValueError(f"`max_steps` must be None or a positive integer, got {self.max_steps!r}")
         if self.reward_data not in ("dictionary", "all"):
             raise ValueError(f"`reward_data` must be 'dictionary' or 'all', got {self.reward_data!r}")
@@ -166,7 +165,7 @@ def _check_type(cls, name, value):
     if not isinstance(ann, str): ann = ann.__name__ if isinstance(ann, type) else str(ann)
     ok = False
     for t in (a.strip() for a in str(ann).split("|")):
-        ok |= ((t == "int" and _is_int(value)) or (t == "float" and _is_real(value))
+        ok |= ((t == "int" and is_int(value)) or (t == "float" and is_real(value))
                or (t == "bool" and isinstance(value, bool))
                or (t == "str" and isinstance(value, str)) or (t == "None" and value is None)
                or (t not in ("int", "float", "bool", "str", "None") and type(value).__name__ == t))
@@ -222,7 +221,7 @@ def k_center(X, m: int) -> np.ndarray:
     """Farthest-point (k-center) selection of `m` rows of X, columns standardised: start at the row nearest the mean,
     then repeatedly add the row farthest from those chosen (ties: the lowest index). Sorted positions."""
     X = np.asarray(X, dtype=np.float64)
-    if not (_is_int(m) and 1 <= m): raise ValueError(f"`m` must be a positive integer, got {m!r}")
+    if not (is_int(m) and 1 <= m): raise ValueError(f"`m` must be a positive integer, got {m!r}")
     n = len(X)
     if m >= n: return np.arange(n)
     sd = X.std(0)

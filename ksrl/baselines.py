@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import gymnasium
+from .checks import is_int
 from .runs import METRICS, provenance, read_metrics
 from .agent import EPISODES, episode_seed
 from .envs import ENVS, make_env
@@ -40,13 +41,13 @@ class BaselineConfig:
         if self.algo not in BASELINES:
             raise ValueError(f"`algo` must be one of {BASELINES}, got {self.algo!r}")
         for k in ["episodes", "threads"]:
-            if not _is_int(getattr(self, k)) or getattr(self, k) < 1:
+            if not is_int(getattr(self, k)) or getattr(self, k) < 1:
                 raise ValueError(f"`{k}` must be a positive integer, got {getattr(self, k)!r}")
-        if not _is_int(self.seed) or not 0 <= self.seed < 2 ** 32:
+        if not is_int(self.seed) or not 0 <= self.seed < 2 ** 32:
             raise ValueError(f"`seed` must be an integer in [0, 2**32), got {self.seed!r}")
         for k in ["max_steps", "learning_starts"]:
             v = getattr(self, k)
-            if v is not None and not (_is_int(v) and v >= (1 if k == "max_steps" else 0)):
+            if v is not None and not (is_int(v) and v >= (1 if k == "max_steps" else 0)):
                 raise ValueError(f"`{k}` must be None or an integer >= {1 if k == 'max_steps' else 0}, got {v!r}")
         if not (isinstance(self.action_noise, (int, float)) and not isinstance(self.action_noise, bool)
                 and 0 <= self.action_noise <= 1):
@@ -60,7 +61,6 @@ class BaselineConfig:
     @property
     def budget(self) -> int: return (self.episodes + 1) * self.horizon
 
-def _is_int(v): return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 def baseline_config(env: str = "cartpole", algo: str = "sac", **settings) -> BaselineConfig:
     "The run's configuration: the paper's episode budget for `env`, then `settings`; an unknown setting is named."

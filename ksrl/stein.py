@@ -8,6 +8,7 @@ import concurrent.futures, contextlib, dataclasses, math, numbers, os
 from dataclasses import dataclass
 import numpy as np
 import torch
+from .checks import is_real
 
 # %% auto #0
 __all__ = ['THREADS', 'USE_NUMBA', 'stein_kernel_autograd', 'RadialKernel', 'IMQ', 'RBF', 'median_heuristic', 'stein_kernel',
@@ -26,12 +27,8 @@ def stein_kernel_autograd(k, x, y, sx, sy):
     return (sx @ sy * kxy + sx @ gy + sy @ gx + trace).detach()
 
 # %% ../nbs/00_stein.ipynb #0ea4f6c5
-def _is_real(value) -> bool:
-    "A real scalar (Python or numpy), not a bool."
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
 def _check_positive(name, value):
-    if not _is_real(value) or not math.isfinite(value) or value <= 0:
+    if not is_real(value) or not math.isfinite(value) or value <= 0:
         raise ValueError(f"`{name}` must be a positive finite number, got {value!r}")
 
 def _check_squarable(name, value):
@@ -74,7 +71,7 @@ class IMQ(RadialKernel):
     def __post_init__(self):
         _check_squarable("c", self.c)
         _check_lengthscale(self.lengthscale)
-        if not _is_real(self.beta) or not -math.inf < self.beta < 0:
+        if not is_real(self.beta) or not -math.inf < self.beta < 0:
             raise ValueError(f"`beta` must be a negative number (-1 < beta < 0 recommended), got {self.beta!r}")
         if not math.isfinite(4 * float(self.beta) * (float(self.beta) - 1) * float(self.c) * float(self.c)):
             raise ValueError(f"`beta` = {self.beta!r} with `c` = {self.c!r} "

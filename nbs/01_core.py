@@ -17,9 +17,10 @@ import math, numbers, os, time
 import numpy as np
 import torch
 from ksrl.stein import (IMQ, RBF, RadialKernel, median_heuristic, stein_kernel, stein_kernel_matrix,
-                        stein_row_blocks, prepare, as_points_and_scores, _is_real, thread_limit, _needs_grad,
+                        stein_row_blocks, prepare, as_points_and_scores, thread_limit, _needs_grad,
                         _not_finite, _stein_matrix, _row_blocks, _Factors, _fast_block, _plain_block, _fused_ok,
                         _panels, _tile_args, HAVE_NUMBA)
+from ksrl.checks import is_real
 from ksrl import stein as _stein                  # read `_stein.USE_NUMBA` at call time (KSRL_NUMBA=0, tests)
 if HAVE_NUMBA: import numba
 
@@ -220,7 +221,7 @@ def ksd_thin_plain(x, score, eps: float, kernel: RadialKernel = IMQ(), min_size:
 # %%
 #| export
 def _check_eps(eps):
-    if not _is_real(eps) or not math.isfinite(eps) or eps < 0:
+    if not is_real(eps) or not math.isfinite(eps) or eps < 0:
         raise ValueError(f"`eps` must be a finite number >= 0, got {eps!r}")
 
 def _check_int(name, v, lo, hi=None):

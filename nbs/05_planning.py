@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 from typing import Callable
 import numpy as np
 import torch
-from ksrl.stein import _is_real
+from ksrl.checks import is_int, is_real
 
 # %%
 import heapq, timeit
@@ -27,7 +27,6 @@ import pytest
 import scipy.linalg
 from scipy import stats
 torch.set_num_threads(1)  # small kernels: a second thread gains little and collapses on a loaded machine (see Speed)
-
 
 # %% [markdown]
 # ## Why
@@ -115,7 +114,6 @@ torch.set_num_threads(1)  # small kernels: a second thread gains little and coll
 
 # %%
 #| export
-def _is_int(v) -> bool: return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
 
 SAMPLERS = ("pets", "truncnorm")
 MAX_HORIZON = 1000             # steps; the longest episode of the four tasks is 200
@@ -127,19 +125,19 @@ def check_shared_fields(config):
     popsize, smoothing in [0, 1), init_std None or finite > 0."""
     for f in ("popsize", "elites", "horizon", "iterations"):
         v = getattr(config, f)
-        if not _is_int(v) or v < 1:
+        if not is_int(v) or v < 1:
             raise ValueError(f"`{f}` must be a positive integer, got {v!r}")
     if config.elites > config.popsize:
         raise ValueError(f"`elites` must be <= `popsize` ({config.popsize}), got {config.elites}")
-    if not _is_real(config.smoothing) or not 0 <= config.smoothing < 1:
+    if not is_real(config.smoothing) or not 0 <= config.smoothing < 1:
         raise ValueError(f"`smoothing` must be a number in [0, 1), got {config.smoothing!r}")
-    if config.init_std is not None and not (_is_real(config.init_std) and math.isfinite(config.init_std)
+    if config.init_std is not None and not (is_real(config.init_std) and math.isfinite(config.init_std)
                                             and config.init_std > 0):
         raise ValueError(f"`init_std` must be None or a finite number > 0, got {config.init_std!r}")
 
 def check_sizes(config, act_dim: int = 1, max_horizon: int | None = None, prefix: str = ""):
     "ValueError naming the field when a planner config's sizes exceed the documented maxima (or `max_horizon`)."
-    if max_horizon is not None and (not _is_int(max_horizon) or max_horizon < 1):
+    if max_horizon is not None and (not is_int(max_horizon) or max_horizon < 1):
         raise ValueError(f"`max_horizon` must be None or a positive integer, got {max_horizon!r}")
     limit = MAX_HORIZON if max_horizon is None else min(MAX_HORIZON, max_horizon)
     why = "the task's episode length" if max_horizon is not None and max_horizon < MAX_HORIZON else "MAX_HORIZON"
@@ -168,7 +166,7 @@ class CEMConfig:
 
     def __post_init__(self):
         check_shared_fields(self)
-        if not _is_real(self.min_var) or not (math.isfinite(self.min_var) and self.min_var >= 0):
+        if not is_real(self.min_var) or not (math.isfinite(self.min_var) and self.min_var >= 0):
             raise ValueError(f"`min_var` must be a finite number >= 0, got {self.min_var!r}")
         if self.sampler not in SAMPLERS: raise ValueError(f"`sampler` must be one of {SAMPLERS}, got {self.sampler!r}")
         check_sizes(self)
@@ -258,7 +256,7 @@ class _BoxPlanner:
         name = self.config_class.__name__
         if not isinstance(config, self.config_class):
             raise TypeError(f"`config` must be a {name}, got {type(config).__name__}")
-        if not _is_int(act_dim) or act_dim < 1:
+        if not is_int(act_dim) or act_dim < 1:
             raise ValueError(f"`act_dim` must be a positive integer, got {act_dim!r}")
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")
@@ -1015,11 +1013,11 @@ class ICEMConfig:
 
     def __post_init__(self):
         check_shared_fields(self)
-        if not _is_real(self.noise_beta) or not (math.isfinite(self.noise_beta) and self.noise_beta >= 0):
+        if not is_real(self.noise_beta) or not (math.isfinite(self.noise_beta) and self.noise_beta >= 0):
             raise ValueError(f"`noise_beta` must be a finite number >= 0, got {self.noise_beta!r}")
-        if not _is_real(self.decay) or not (math.isfinite(self.decay) and self.decay >= 1):
+        if not is_real(self.decay) or not (math.isfinite(self.decay) and self.decay >= 1):
             raise ValueError(f"`decay` must be a finite number >= 1, got {self.decay!r}")
-        if not _is_real(self.keep_elites) or not 0 <= self.keep_elites <= 1:
+        if not is_real(self.keep_elites) or not 0 <= self.keep_elites <= 1:
             raise ValueError(f"`keep_elites` must be a fraction in [0, 1], got {self.keep_elites!r}")
         if self.execute not in EXECUTE: raise ValueError(f"`execute` must be one of {EXECUTE}, got {self.execute!r}")
         check_sizes(self)
@@ -1411,7 +1409,7 @@ def bench_planning(env="cartpole", steps: int = 20, threads=(1, 2), busy: bool =
     names = list(CEM_DEFAULTS) if env == "all" else [env] if isinstance(env, str) else list(env)
     for n in names:
         if n not in CEM_DEFAULTS: raise ValueError(f"`env` must be 'all' or among {sorted(CEM_DEFAULTS)}, got {n!r}")
-    if not _is_int(steps) or steps < 1: raise ValueError(f"`steps` must be a positive integer, got {steps!r}")
+    if not is_int(steps) or steps < 1: raise ValueError(f"`steps` must be a positive integer, got {steps!r}")
     rows, old = [], torch.get_num_threads()
     for load in ("idle", "busy") if busy else ("idle",):
         proc = None
@@ -1476,7 +1474,7 @@ def bench_forward(popsize: int = 500, d_in: int = 5, d_out: int = 4, hidden: int
     matrix products, and of a square product; ratios printed."""
     for name, v in dict(popsize=popsize, d_in=d_in, d_out=d_out, hidden=hidden, layers=layers, repeats=repeats,
                         number=number, square=square).items():
-        if not _is_int(v) or v < 1: raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
+        if not is_int(v) or v < 1: raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
     net = _bench_mlp(d_in, d_out, hidden, layers)
     weights = [m.weight.detach().T.contiguous() for m in net if isinstance(m, torch.nn.Linear)]
     x = torch.randn(popsize, d_in, generator=torch.Generator().manual_seed(0))

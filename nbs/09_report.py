@@ -24,7 +24,8 @@ from ksrl.envs import ENVS
 from ksrl.envs import reward_fn
 from ksrl.models import DynamicsModel
 from ksrl.planning import make_planner, rollout_return
-from ksrl.agent import (SCHEDULES, LIGHT_CEM, PSRLAgent, ThinConfig, _is_int, default_config, points_and_scores,
+from ksrl.checks import is_int
+from ksrl.agent import (SCHEDULES, LIGHT_CEM, PSRLAgent, ThinConfig, default_config, points_and_scores,
                         schedule_epochs, size_floor, thin)
 from ksrl.runs import (THRESHOLDS, _atomic_write, git_commit, read_config, read_metrics, mean_return, first_at,
                        last_return, load_agent, paired_difference)
@@ -270,7 +271,7 @@ def schedule_split(env: str = "pusher", sizes=(1500, 7500, 30000), schedules=SCH
     on random transitions. Rows are appended to the JSON file `out` as they finish (resumable)."""
     from ksrl.models import random_transitions
     if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
-    if not (sizes and all(_is_int(n) and n >= 2 for n in sizes)):
+    if not (sizes and all(is_int(n) and n >= 2 for n in sizes)):
         raise ValueError(f"`sizes` must be integers >= 2, got {sizes!r}")
     for sch in schedules: schedule_epochs(sch, env)
     out = Path(out) if out is not None else None

@@ -230,6 +230,7 @@ for name, (env_id, d_s, d_a, H) in dict(cartpole=("ksrl/CartPole-v0", 4, 1, 200)
 # | `10_cartpole` … `13_pusher` | — | the paper's claims measured per task (claim → figure → table → caveat); tuning runs in appendices |
 # | `90_cli` | `ksrl.cli` | the `ksrl` command line: `demo`, `train`, `plot`, `sweep`, `thin-demo` |
 # | `91_bench` | `ksrl.bench` | `python -m ksrl.bench core` / `envs`: speed and memory targets as measured ratios |
+# | `92_checks` | `ksrl.checks` | the integer and real-number tests every module's argument checks share |
 #
 # Notebooks are the source: `ksrl/*.py` is generated from them by `nbdev-export` and is never edited by hand.
 
