@@ -18,7 +18,8 @@ from gymnasium import spaces
 __all__ = ['mujoco', 'REACHER_KINEMATICS', 'ENVS', 'RANDOM_RETURN_BANDS', 'check_action', 'check_noise_std', 'check_seed',
            'CartPoleEnv', 'cartpole_reward', 'cartpole_planning_reward', 'PendulumSwingUpEnv', 'pendulum_reward',
            'arm_spec', 'reacher_model', 'pusher_model', 'ArmKinematics', 'ReacherEnv', 'reacher_reward', 'PusherEnv',
-           'pusher_reward', 'TaskSpec', 'make_env', 'reward_fn', 'random_returns', 'can_render', 'benchmark_envs']
+           'pusher_reward', 'TaskSpec', 'make_env', 'reward_fn', 'random_returns', 'random_transitions', 'can_render',
+           'benchmark_envs']
 
 # %% ../nbs/03_envs.ipynb #3e09f435
 def _import_mujoco():
@@ -620,6 +621,23 @@ def random_returns(name: str, episodes: int = 5, seed: int = 0) -> np.ndarray:
         out.append(total)
     env.close()
     return np.array(out)
+
+# %% ../nbs/03_envs.ipynb #f69e81b1
+def random_transitions(name: str, steps: int, seed: int = 0):
+    "(S, A, S2, R) float64 arrays of `steps` uniform-random-action steps of task `name` (episodes back to back)."
+    t, rng = ENVS[name], np.random.default_rng(seed)
+    env = make_env(name)
+    obs, _ = env.reset(seed=seed)
+    out = []
+    for i in range(steps):
+        a = rng.uniform(t.action_low, t.action_high, t.act_dim)
+        obs2, r, term, trunc, _ = env.step(a)
+        out.append((obs, a, obs2, r))
+        obs = obs2
+        if term or trunc:
+            obs, _ = env.reset(seed=seed + i + 1)
+    env.close()
+    return tuple(np.array(v, dtype=np.float64) for v in zip(*out))
 
 # %% ../nbs/03_envs.ipynb #00ee368f
 def can_render() -> tuple[bool, str]:

@@ -9,11 +9,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import nn
-from .envs import ENVS, make_env
 
 # %% auto #0
 __all__ = ['ACTIVATIONS', 'BayesianLinearRegression', 'FeatureNet', 'train_net', 'ModelConfig', 'NeuralBLR', 'DynamicsModel',
-           'RewardModel', 'random_transitions', 'prediction_errors']
+           'RewardModel']
 
 # %% ../nbs/04_models.ipynb #de8aa3c1
 def _check_positive(name, v, allow_none=False):
@@ -430,41 +429,3 @@ class RewardModel(NeuralBLR):
         if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
             raise ValueError(f"`bounds` must be finite with lo <= hi, got {bounds!r}")
         return lambda s, a, s2: f(torch.cat([s, a, s2], -1))[..., 0].clamp(lo, hi)
-
-# %% ../nbs/04_models.ipynb #4f03ef7b
-def random_transitions(name: str, steps: int, seed: int = 0):
-    "(S, A, S2, R) float64 arrays of `steps` uniform-random-action steps of task `name` (episodes back to back)."
-    t, rng = ENVS[name], np.random.default_rng(seed)
-    env = make_env(name)
-    obs, _ = env.reset(seed=seed)
-    out = []
-    for i in range(steps):
-        a = rng.uniform(t.action_low, t.action_high, t.act_dim)
-        obs2, r, term, trunc, _ = env.step(a)
-        out.append((obs, a, obs2, r))
-        obs = obs2
-        if term or trunc: obs, _ = env.reset(seed=seed + i + 1)
-    env.close()
-    return tuple(np.array(v, dtype=np.float64) for v in zip(*out))
-
-# %% ../nbs/04_models.ipynb #29de4029
-def prediction_errors(name: str, train_steps: int = 2000, test_steps: int = 300, rollout: int = 30,
-                      config: ModelConfig | None = None, seed: int = 0):
-    "One-step and `rollout`-step normalised RMSE of a DynamicsModel fitted on random transitions of task `name`."
-    t = ENVS[name]
-    config = config or ModelConfig(layers=2 if t.obs_dim < 10 else 4, epochs=20)
-    S, A, S2, _ = random_transitions(name, train_steps, seed)
-    m = DynamicsModel(t.obs_dim, t.act_dim, config, seed=seed).fit_transitions(
-        S, A, S2, torch.Generator().manual_seed(seed))
-    Ts, Ta, Ts2, _ = random_transitions(name, test_steps, seed + 10_000)
-    scale = np.maximum(S2.std(0), 1e-8)
-    mu, _ = m.predict_next(Ts, Ta)
-    one = float(np.sqrt((((mu.numpy() - Ts2) / scale) ** 2).mean()))
-    step = m.step_sampler(mean=True)
-    with torch.inference_mode():  # open loop from states that start a window of `rollout` steps within one episode
-        starts = [i for i in range(0, test_steps - rollout, rollout) if (i % t.horizon) + rollout <= t.horizon]
-        s = torch.from_numpy(Ts[starts]).float()
-        for k in range(rollout): s = step(s, torch.from_numpy(Ta[[i + k for i in starts]]).float())
-    end = Ts2[[i + rollout - 1 for i in starts]]
-    multi = float(np.sqrt((((s.double().numpy() - end) / scale) ** 2).mean()))
-    return dict(env=name, train=train_steps, one_step=one, multi_step=multi, rollout=rollout, windows=len(starts))

@@ -230,7 +230,7 @@ def schedule_split(env: str = "pusher", sizes=(1500, 7500, 30000), schedules=SCH
     """Per data size n and schedule: one episode's train (MPC-PSRL on n transitions, KSRL on its floor), thin (KSRL)
     and plan (H steps, from `plan_steps` timed steps with planner settings `cem`, default LIGHT_CEM) seconds, measured
     on random transitions. Rows are appended to the JSON file `out` as they finish (resumable)."""
-    from ksrl.models import random_transitions
+    from ksrl.envs import random_transitions
     if env not in ENVS: raise ValueError(f"`env` must be one of {sorted(ENVS)}, got {env!r}")
     if not (sizes and all(is_int(n) and n >= 2 for n in sizes)):
         raise ValueError(f"`sizes` must be integers >= 2, got {sizes!r}")

@@ -1231,6 +1231,41 @@ for bad in (2.0, True, None):
 with pytest.raises(TypeError, match="`seed` must be an integer >= 0"): random_returns("cartpole", episodes=1, seed=None)
 assert random_returns("cartpole", episodes=np.int64(2), seed=np.int64(7)).tolist() == random_returns("cartpole", 2, 7).tolist()
 
+
+# %% [markdown]
+# The same random policy as data: `random_transitions` returns `steps` transitions $(s, a, s', r)$ of uniform random
+# actions, episodes back to back (the model chapter fits its first models on them, the agent's first episode is one).
+
+# %%
+#| export
+def random_transitions(name: str, steps: int, seed: int = 0):
+    "(S, A, S2, R) float64 arrays of `steps` uniform-random-action steps of task `name` (episodes back to back)."
+    t, rng = ENVS[name], np.random.default_rng(seed)
+    env = make_env(name)
+    obs, _ = env.reset(seed=seed)
+    out = []
+    for i in range(steps):
+        a = rng.uniform(t.action_low, t.action_high, t.act_dim)
+        obs2, r, term, trunc, _ = env.step(a)
+        out.append((obs, a, obs2, r))
+        obs = obs2
+        if term or trunc:
+            obs, _ = env.reset(seed=seed + i + 1)
+    env.close()
+    return tuple(np.array(v, dtype=np.float64) for v in zip(*out))
+
+
+# %%
+S_, A_, S2_, R_ = random_transitions("pendulum", 450, seed=3)
+t_ = ENVS["pendulum"]
+assert S_.shape == S2_.shape == (450, t_.obs_dim) and A_.shape == (450, t_.act_dim) and R_.shape == (450,)
+assert ((A_ >= t_.action_low) & (A_ <= t_.action_high)).all()
+joined = np.abs(S2_[:-1] - S_[1:]).max(1) == 0      # s' of one step is s of the next, except where an episode ends
+assert joined.sum() == 450 - 1 - (450 - 1) // t_.horizon and not joined[t_.horizon - 1]
+for x, y in zip(random_transitions("pendulum", 450, seed=3), (S_, A_, S2_, R_)):
+    np.testing.assert_array_equal(x, y)                # the seed fixes the data
+print(f"pendulum: 450 random transitions, {int((~joined).sum())} episode boundaries, mean reward {R_.mean():.2f}")
+
 # %% [markdown]
 # The cart-pole's random-policy return is the number of steps before the first failure. Over 100 episodes, compare
 # it with what the Markov indicator would have summed (which counts steps back inside the bounds after a failure):

@@ -18,7 +18,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import nn
-from ksrl.envs import ENVS, make_env
 
 # %%
 import time
@@ -676,25 +675,7 @@ class RewardModel(NeuralBLR):
 # cart-pole's planning reward, a smooth function of $s'$.
 
 # %%
-#| export
-def random_transitions(name: str, steps: int, seed: int = 0):
-    "(S, A, S2, R) float64 arrays of `steps` uniform-random-action steps of task `name` (episodes back to back)."
-    t, rng = ENVS[name], np.random.default_rng(seed)
-    env = make_env(name)
-    obs, _ = env.reset(seed=seed)
-    out = []
-    for i in range(steps):
-        a = rng.uniform(t.action_low, t.action_high, t.act_dim)
-        obs2, r, term, trunc, _ = env.step(a)
-        out.append((obs, a, obs2, r))
-        obs = obs2
-        if term or trunc: obs, _ = env.reset(seed=seed + i + 1)
-    env.close()
-    return tuple(np.array(v, dtype=np.float64) for v in zip(*out))
-
-
-# %%
-from ksrl.envs import reward_fn
+from ksrl.envs import random_transitions, reward_fn
 
 # %%
 S, A, S2, R = random_transitions("cartpole", 600, seed=0)
@@ -813,7 +794,6 @@ assert spreads[52, True][2] < spreads[600, True][2] / 5         # and the noise 
 # machinery learns each environment's dynamics.
 
 # %%
-#| export
 def prediction_errors(name: str, train_steps: int = 2000, test_steps: int = 300, rollout: int = 30,
                       config: ModelConfig | None = None, seed: int = 0):
     "One-step and `rollout`-step normalised RMSE of a DynamicsModel fitted on random transitions of task `name`."

@@ -712,7 +712,7 @@ def u_statistic(K) -> float:
 def score_bias(env: str = "cartpole", n: int = 200, replicates: int = 20, seed: int = 0) -> dict:
     """U-statistic KSD² of both score options on transitions sampled from a fitted model
     (mean and s.e. over replicates)."""
-    from ksrl.models import random_transitions
+    from ksrl.envs import random_transitions
     t = ENVS[env]
     S, A, S2, _ = random_transitions(env, 2 * n, seed)
     m = DynamicsModel(t.obs_dim, t.act_dim, ModelConfig(hidden=64, layers=LAYERS[env], epochs=10), seed=seed)
@@ -761,7 +761,7 @@ assert bias["joint"][0] > 3 * bias["joint"][1]                              # bi
 # $e$ block and against the raw-coordinate score:
 
 # %%
-from ksrl.models import random_transitions
+from ksrl.envs import random_transitions
 S_, A_, S2_, _ = random_transitions("cartpole", 400, seed=0)
 m_ = DynamicsModel(4, 1, ModelConfig(hidden=64, epochs=10), seed=0).fit_transitions(S_, A_, S2_,
                                                                                    torch.Generator().manual_seed(0))

@@ -4,7 +4,8 @@ from pathlib import Path
 import numpy as np, pytest, torch
 from ksrl.agent import ALGOS, AgentConfig, ThinConfig, default_config, size_floor, stein_matrix, points_and_scores, u_statistic
 from ksrl.runs import train, read_metrics
-from ksrl.models import DynamicsModel, ModelConfig, RewardModel, random_transitions
+from ksrl.models import DynamicsModel, ModelConfig, RewardModel
+from ksrl.envs import random_transitions
 
 TINY = dict(max_steps=20, cem=dict(popsize=20, elites=4, horizon=5, iterations=2), model=dict(hidden=16, epochs=1, min_steps=10),
             reward_model=dict(hidden=16, epochs=1, min_steps=10), thin=dict(floor_c=0.05))

@@ -1,7 +1,8 @@
 "Tests of ksrl.models: the conjugate BLR against its closed form, the evidence noise estimate, the network + BLR model."
 import math
 import numpy as np, pytest, torch
-from ksrl.models import BayesianLinearRegression, ModelConfig, NeuralBLR, DynamicsModel, RewardModel, random_transitions
+from ksrl.models import BayesianLinearRegression, ModelConfig, NeuralBLR, DynamicsModel, RewardModel
+from ksrl.envs import random_transitions
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_blr_matches_closed_form_on_fresh_inputs(seed):
