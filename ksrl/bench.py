@@ -4,11 +4,15 @@
 
 # %% auto #0
 __all__ = ['peak_memory_thin', 'bench_build', 'bench_threads_under_load', 'bench_core', 'core_targets', 'report_core',
-           'git_commit', 'main']
+           'git_commit', 'main', 'bench_planning']
 
 # %% ../nbs/91_bench.ipynb #091ae0de
-import argparse, json, math, os, subprocess, sys, time
+import argparse, json, math, os, statistics, subprocess, sys, time
+from dataclasses import replace
 import torch
+from .checks import is_int
+from .envs import ENVS, reward_fn
+from .planning import CEM_DEFAULTS, CEMPlanner, rollout_return, _bench_mlp, _MLP_LAYERS
 from .stein import IMQ, RBF, stein_kernel_matrix, thread_limit, THREADS, _fused_ok, _fused_matrix, _numba_switch
 from .core import bench_thin, bench_stein_thin, ksd_thin, time_call
 
@@ -217,7 +221,6 @@ def main(argv=None):
     a = p.parse_args(argv)
     if a.what == "core": res = bench_core(a.quick)
     elif a.what == "planning":
-        from ksrl.planning import bench_planning
         res = bench_planning("cartpole" if a.quick else "all", steps=2 if a.quick else 20, busy=not a.quick)
     else:
         from ksrl.envs import benchmark_envs
@@ -226,6 +229,67 @@ def main(argv=None):
         with open(a.json, "w") as f: json.dump(dict(results=res, commit=git_commit()), f, indent=2, default=str)
     return res
 
+# %% ../nbs/91_bench.ipynb #0bd0beb1
+_BUSY_MATMUL = "import numpy as np\na = np.random.rand(400, 400)\nwhile True: a = a @ a; a /= a.max()"
+
+def _time_env(name: str, steps: int, hidden: int, layers: int | None) -> dict:
+    t, cfg = ENVS[name], replace(CEM_DEFAULTS[name], min_var=0.0)  # min_var=0: always all iterations
+    layers = layers or _MLP_LAYERS[name]
+    net, rew = _bench_mlp(t.obs_dim + t.act_dim, t.obs_dim, hidden, layers), reward_fn(name, planning=True)
+    step = lambda s, a: s + net(torch.cat([s, a], -1))
+    s0 = torch.randn(t.obs_dim, generator=torch.Generator().manual_seed(1))
+    pl, g = CEMPlanner(cfg, t.act_dim, t.action_low, t.action_high), torch.Generator().manual_seed(0)
+    objective = lambda U: rollout_return(step, rew, s0, U)
+    x = torch.randn(cfg.popsize, t.obs_dim + t.act_dim, generator=torch.Generator().manual_seed(2))
+    def bare():
+        with torch.inference_mode():
+            for _ in range(cfg.iterations * cfg.horizon): net(x)
+    # warm-up
+    pl.plan(objective, g)
+    bare()
+    plan_s, bare_s = [], []
+    for _ in range(steps):  # alternate, so that a change of load hits both alike
+        t0 = time.perf_counter()
+        pl.plan(objective, g)
+        plan_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        bare()
+        bare_s.append(time.perf_counter() - t0)
+    p, b = statistics.median(plan_s), statistics.median(bare_s)
+    return dict(env=name, popsize=cfg.popsize, horizon=cfg.horizon, iterations=pl.last_info["iterations"],
+                hidden=hidden, layers=layers, plan_ms=1e3 * p, bare_ms=1e3 * b, ratio=p / b)
+
+def bench_planning(env="cartpole", steps: int = 20, threads=(1, 2), busy: bool = False, hidden: int = 200,
+                   layers: int | None = None) -> list[dict]:
+    "Time of one CEM planning step (paper settings, MLP model) / a bare forward pass of the same calls; prints a table."
+    names = list(CEM_DEFAULTS) if env == "all" else [env] if isinstance(env, str) else list(env)
+    for n in names:
+        if n not in CEM_DEFAULTS: raise ValueError(f"`env` must be 'all' or among {sorted(CEM_DEFAULTS)}, got {n!r}")
+    if not is_int(steps) or steps < 1: raise ValueError(f"`steps` must be a positive integer, got {steps!r}")
+    rows, old = [], torch.get_num_threads()
+    for load in ("idle", "busy") if busy else ("idle",):
+        proc = None
+        if load == "busy":
+            one = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+            proc = subprocess.Popen([sys.executable, "-c", _BUSY_MATMUL], env={**os.environ, **one})
+            time.sleep(0.5)
+        try:
+            for th in threads:
+                torch.set_num_threads(th)
+                rows += [dict(_time_env(n, steps, hidden, layers), threads=th, load=load) for n in names]
+        finally:
+            torch.set_num_threads(old)
+            if proc is not None:
+                proc.kill()
+                proc.wait()
+    print(f"{'env':9} {'load':5} {'threads':>7} {'popsize x T x it':>17} "
+          f"{'plan (ms)':>10} {'bare (ms)':>10} {'ratio':>6}  (target <= 1.5)")
+    for r in rows:
+        print(f"{r['env']:9} {r['load']:5} {r['threads']:7} {r['popsize']:>8} x {r['horizon']} x {r['iterations']} "
+              f"{r['plan_ms']:10.1f} {r['bare_ms']:10.1f} {r['ratio']:6.2f}")
+    return rows
+
+# %% ../nbs/91_bench.ipynb #446042e2
 # not in notebooks/nbdev
 if __name__ == "__main__" and "ipykernel" not in sys.modules and not os.environ.get("IN_TEST"):
     main()

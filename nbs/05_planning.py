@@ -1360,11 +1360,12 @@ assert abs(first[2.0] - u_star) > 0.5 > abs(first[0.0] - u_star)
 # planner's overhead: sampling, sorting, the rollout's concatenations and the reward. Target: $\le 1.5\times$.
 # It can be measured with 1 and 2 torch threads and, with `busy=True`, again while a background process spins a numpy
 # matrix product on one core. Planning and bare passes alternate, and the median of `steps` steps is reported.
+# `bench_planning` itself lives with the other benchmarks in `ksrl.bench` ([91_bench](91_bench.ipynb)): it needs the
+# tasks, and the planner does not.
 
 # %%
 #| export
 _MLP_LAYERS = {"cartpole": 2, "pendulum": 2, "reacher": 4, "pusher": 4}  # hidden layers of the paper's networks
-_BUSY = "import numpy as np\na = np.random.rand(400, 400)\nwhile True: a = a @ a; a /= a.max()"
 
 def _bench_mlp(d_in: int, d_out: int, hidden: int, layers: int, seed: int = 0) -> torch.nn.Module:
     "A plain MLP: `layers` hidden layers of `hidden` SiLU units."
@@ -1375,68 +1376,13 @@ def _bench_mlp(d_in: int, d_out: int, hidden: int, layers: int, seed: int = 0) -
         d = hidden
     return torch.nn.Sequential(*mods, torch.nn.Linear(d, d_out)).eval()
 
-def _time_env(name: str, steps: int, hidden: int, layers: int | None) -> dict:
-    from ksrl.envs import ENVS, reward_fn
-    t, cfg = ENVS[name], replace(CEM_DEFAULTS[name], min_var=0.0)  # min_var=0: always all iterations
-    layers = layers or _MLP_LAYERS[name]
-    net, rew = _bench_mlp(t.obs_dim + t.act_dim, t.obs_dim, hidden, layers), reward_fn(name, planning=True)
-    step = lambda s, a: s + net(torch.cat([s, a], -1))
-    s0 = torch.randn(t.obs_dim, generator=torch.Generator().manual_seed(1))
-    pl, g = CEMPlanner(cfg, t.act_dim, t.action_low, t.action_high), torch.Generator().manual_seed(0)
-    objective = lambda U: rollout_return(step, rew, s0, U)
-    x = torch.randn(cfg.popsize, t.obs_dim + t.act_dim, generator=torch.Generator().manual_seed(2))
-    def bare():
-        with torch.inference_mode():
-            for _ in range(cfg.iterations * cfg.horizon): net(x)
-    # warm-up
-    pl.plan(objective, g)
-    bare()
-    plan_s, bare_s = [], []
-    for _ in range(steps):  # alternate, so that a change of load hits both alike
-        t0 = time.perf_counter()
-        pl.plan(objective, g)
-        plan_s.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        bare()
-        bare_s.append(time.perf_counter() - t0)
-    p, b = statistics.median(plan_s), statistics.median(bare_s)
-    return dict(env=name, popsize=cfg.popsize, horizon=cfg.horizon, iterations=pl.last_info["iterations"],
-                hidden=hidden, layers=layers, plan_ms=1e3 * p, bare_ms=1e3 * b, ratio=p / b)
-
-def bench_planning(env="cartpole", steps: int = 20, threads=(1, 2), busy: bool = False, hidden: int = 200,
-                   layers: int | None = None) -> list[dict]:
-    "Time of one CEM planning step (paper settings, MLP model) / a bare forward pass of the same calls; prints a table."
-    names = list(CEM_DEFAULTS) if env == "all" else [env] if isinstance(env, str) else list(env)
-    for n in names:
-        if n not in CEM_DEFAULTS: raise ValueError(f"`env` must be 'all' or among {sorted(CEM_DEFAULTS)}, got {n!r}")
-    if not is_int(steps) or steps < 1: raise ValueError(f"`steps` must be a positive integer, got {steps!r}")
-    rows, old = [], torch.get_num_threads()
-    for load in ("idle", "busy") if busy else ("idle",):
-        proc = None
-        if load == "busy":
-            one = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-            proc = subprocess.Popen([sys.executable, "-c", _BUSY], env={**os.environ, **one})
-            time.sleep(0.5)
-        try:
-            for th in threads:
-                torch.set_num_threads(th)
-                rows += [dict(_time_env(n, steps, hidden, layers), threads=th, load=load) for n in names]
-        finally:
-            torch.set_num_threads(old)
-            if proc is not None:
-                proc.kill()
-                proc.wait()
-    print(f"{'env':9} {'load':5} {'threads':>7} {'popsize x T x it':>17} "
-          f"{'plan (ms)':>10} {'bare (ms)':>10} {'ratio':>6}  (target <= 1.5)")
-    for r in rows:
-        print(f"{r['env']:9} {r['load']:5} {r['threads']:7} {r['popsize']:>8} x {r['horizon']} x {r['iterations']} "
-              f"{r['plan_ms']:10.1f} {r['bare_ms']:10.1f} {r['ratio']:6.2f}")
-    return rows
-
 
 # %% [markdown]
 # A short run (2 steps, cart-pole, 1 thread — 2 threads can take seconds per step on a loaded machine; its ratio is
 # printed, not asserted: it depends on the machine and its load):
+
+# %%
+from ksrl.bench import bench_planning
 
 # %%
 rows = bench_planning("cartpole", steps=2, threads=(1,))

@@ -421,3 +421,14 @@ def test_choose_planner_keeps_the_paper_cem_when_nothing_qualifies_or_it_has_not
     assert not choose_planner(notrun_row)["decided"]
     for bad in (0, 1.5, "1/3", None):
         with pytest.raises(ValueError, match="`share` must be in"): choose_planner(notrun_row, share=bad)
+
+def test_the_planning_benchmark_runs_as_a_command(tmp_path):
+    "`python -m ksrl.bench planning --quick` runs (main is called once every benchmark is defined) and writes its rows."
+    import json, os, subprocess, sys
+    out = tmp_path / "planning.json"
+    r = subprocess.run([sys.executable, "-m", "ksrl.bench", "planning", "--quick", "--json", str(out)],
+                       capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = json.loads(out.read_text())["results"]
+    assert [(x["env"], x["threads"], x["load"]) for x in rows] == [("cartpole", 1, "idle"), ("cartpole", 2, "idle")]
+    assert all(x["plan_ms"] > 0 and x["bare_ms"] > 0 for x in rows)
