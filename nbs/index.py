@@ -152,8 +152,10 @@
 # <!-- claims-table:end -->
 #
 # **Results on disk.** `results/` holds about 3.0 MB of committed runs: each run folder keeps `metrics.csv`,
-# `config.json` and the small summaries the figures need; a run's `checkpoint.pt` exists only while it is unfinished (so
-# another machine can resume it) and is never committed. Sweeps are TOML specs under `specs/` (`ksrl sweep SPEC`, on Ray).
+# `config.json` and the small summaries the figures need; a run's `checkpoint.pt` exists only while it is unfinished and
+# is never committed under `results/`. To carry unfinished runs to another machine, `python3 tools/handoff.py save` copies
+# them (checkpoint included) into `handoff/`, which is committed, and `python3 tools/handoff.py restore` puts them back
+# there; the sweep then resumes them. Sweeps are TOML specs under `specs/` (`ksrl sweep SPEC`, on Ray).
 #
 # From Python, once installed:
 #
