@@ -120,8 +120,8 @@
 #
 # Every algorithm on a task plans with the same planner: the cheapest that kept MPC-PSRL's return against the paper's
 # CEM in the planner comparison (`05_planning`, tuning seeds 0–2): iCEM at 126 sequences a step on cart-pole and the
-# pendulum (5% and 26% of the paper CEM's evaluations), iCEM at 507 on the reacher (25%; at 254 it fell short there).
-# The pusher's comparison is running (`specs/planners-7dof.toml`).
+# pendulum (5% and 26% of the paper CEM's evaluations), iCEM at 507 on the reacher (25%; at 254 it fell short there)
+# and iCEM at 254 on the pusher (10%; over 50 episodes, −113.3 ± 3.3 against the paper CEM's −108.9 ± 9.7 on 2 seeds).
 #
 # <!-- claims-table:start -->
 # | task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |
