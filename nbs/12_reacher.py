@@ -77,6 +77,35 @@ print(format_claims_rows(rows) if rows else "no finished headline runs committed
 q = {(r["reward"], r["algo"]): r for r in rows}
 print(paired_text(rows))
 
+# %%
+#| hide
+# the numbers the text below quotes (it must change when the committed runs do)
+_keys = [("oracle", "mpc-psrl"), ("oracle", "ksrl"), ("learned", "mpc-psrl"), ("learned", "ksrl")]
+assert all(q[k]["seeds"] == 5 for k in _keys)
+assert round(q["oracle", "ksrl"]["size_share"], 3) == 0.106
+assert [round(q[k]["mean_value"], 1) for k in _keys] == [-41.5, -56.0, -165.8, -446.2]
+assert [round(q[k]["paired"]["mean"], 1) for k in [_keys[1], _keys[3]]] == [-14.5, -280.4]
+assert q["oracle", "ksrl"]["paired"]["hi"] < 0 and q["learned", "ksrl"]["paired"]["hi"] < 0
+_seedwise = {rw: [mean_return(read_metrics(ROOT / f"headline{sfx}" / "ksrl" / f"s{sd}"))
+                  - mean_return(read_metrics(ROOT / f"headline{sfx}" / "mpc-psrl" / f"s{sd}"))
+                  for sd in range(100, 105)] for rw, sfx in [("oracle", ""), ("learned", "-learned")]}
+assert all(d < 0 for d in _seedwise["oracle"] + _seedwise["learned"])       # lower on every seed, both rewards
+assert [round(x, 1) for x in _seedwise["oracle"]] == [-13.5, -13.8, -8.0, -26.3, -10.8]
+
+# %% [markdown]
+# **What the headline runs show** (5 evaluation seeds, iCEM at 507 sequences a step, light training schedule):
+#
+# * **On the reacher claim (a) does not hold, with either reward.** KSRL keeps 10.6% of the transitions (491 of 4,650)
+#   and its mean return over the 30 planned episodes is lower than MPC-PSRL's on every seed: with the oracle reward
+#   −56.0 against −41.5 (paired difference −14.5, 95% interval [−23.2, −5.8]; seed by seed −13.5, −13.8, −8.0, −26.3,
+#   −10.8), with the learned reward −446 against −166 (−280.4 [−320.8, −240.1]).
+# * The final episodes are closer (IQM −40.2 against −35.8 with the oracle reward, −68.4 against −66.1 with the learned
+#   one): KSRL learns more slowly and then catches up, as on the pendulum. With the learned reward its reward model is
+#   fitted on the 491 kept transitions and takes most of the run to become useful.
+# * *Caveat.* The size is the floor's, not the KSD budget's (the budget never binds; `02_budget`), so this measures
+#   "the floor's coreset against all data". Five seeds; the planner was chosen with MPC-PSRL and the oracle reward
+#   (`05_planning`).
+
 # %% [markdown]
 # **The model-free baselines** learn from the env's reward with stable-baselines3's defaults, at the same (K + 1) × H steps,
 # and once at 10× the steps:
@@ -95,12 +124,54 @@ print(model_free_text(ROOT, TASK))
 # %%
 print(public_text(ROOT))
 
+# %%
+#| hide
+_split = {a: [sum(r["plan_s"] for r in read_metrics(ROOT / "headline" / a / f"s{sd}"))
+              / sum(r["wall_s"] for r in read_metrics(ROOT / "headline" / a / f"s{sd}")) for sd in range(100, 105)]
+          for a in ("mpc-psrl", "ksrl")}
+assert all(0.9 < x < 0.97 for v in _split.values() for x in v)          # planning is 90-97% of every headline run
+
+# %% [markdown]
+# *Under the light schedule* (the headline runs) there is nothing for a smaller dictionary to save on the reacher:
+# planning takes 90–97% of every run's wall-clock, and KSRL's runs took as long as MPC-PSRL's (5.6 against 5.5 min
+# with the oracle reward, IQM over seeds; 9.7 against 10.0 with the learned one). Claim (b) is about MPC-PSRL's public
+# schedule; those pairs are the spec's second block.
+
 # %% [markdown]
 # ## Claim (c): posterior variance and KSD
 #
 # The fourth and fifth panels of the figures above: `post_var` (epistemic variance of Δs at the episode's state-actions
 # over the random episode's Var(Δs)) and `ksd_dense` (every dictionary under the same all-data posterior and kernel). The
 # table's `post_var` column is KSRL's final value over MPC-PSRL's, seed by seed.
+
+# %%
+#| hide
+assert round(q["oracle", "ksrl"]["post_var_ratio"], 1) == 16.2
+assert [round(q["oracle", a]["post_var_trend"], 2) for a in ("mpc-psrl", "ksrl")] == [0.03, 1.88]
+assert [round(q["oracle", a]["ksd_dense_trend"], 2) for a in ("mpc-psrl", "ksrl")] == [1.05, 0.91]
+
+# %% [markdown]
+# **What the curves show** (oracle reward). MPC-PSRL's posterior variance falls by a factor of about 30 over the planned
+# episodes (last over first, median over seeds: 0.03). KSRL's hardly falls. On seeds 100–102 it ends at a third to two
+# thirds of its episode-1 value; on seeds 103–104 it ends above it, because episode 1 happened to stay near the random
+# data. The median of last over first is 1.88, and KSRL ends 16.2 times MPC-PSRL's variance, above the $N/n = 9.5$ that
+# an unweighted coreset's $1/n$ scaling predicts.
+#
+# The dictionary explains most of this. KSRL's dictionary sits at the size floor: 201 points at episode 1 and 491 at
+# the end, a factor of 2.4. MPC-PSRL's data grow from 300 to 4,650, a factor of 15.5. A BLR's variance can fall only as
+# fast as its points grow. The like-for-like KSD changes little for either (last over first 1.05 and 0.91). With the
+# learned reward KSRL's variance does fall (0.04), but it still ends 11.4 times MPC-PSRL's, and its KSD rises (1.29).
+# On the reacher, KSRL's posterior does not converge like the dense one's.
+
+# %%
+#| hide
+_dsz = {a: [(read_metrics(ROOT / "headline" / a / f"s{sd}")[1]["dictionary_size"],
+             read_metrics(ROOT / "headline" / a / f"s{sd}")[-1]["dictionary_size"]) for sd in range(100, 105)]
+        for a in ("mpc-psrl", "ksrl")}
+assert set(_dsz["ksrl"]) == {(201, 491)} and set(_dsz["mpc-psrl"]) == {(300, 4650)}     # quoted above
+assert round(q["learned", "ksrl"]["post_var_trend"], 2) == 0.04
+assert round(q["learned", "ksrl"]["post_var_ratio"], 1) == 11.4
+assert round(q["learned", "ksrl"]["ksd_dense_trend"], 2) == 1.29
 
 # %% [markdown]
 # ## Which points, at KSRL's size
