@@ -86,6 +86,10 @@ assert round(q["oracle", "ksrl"]["size_share"], 3) == 0.106
 assert [round(q[k]["mean_value"], 1) for k in _keys] == [-41.5, -56.0, -165.8, -446.2]
 assert [round(q[k]["paired"]["mean"], 1) for k in [_keys[1], _keys[3]]] == [-14.5, -280.4]
 assert q["oracle", "ksrl"]["paired"]["hi"] < 0 and q["learned", "ksrl"]["paired"]["hi"] < 0
+_all = [("oracle", "ksrl-all-data"), ("learned", "ksrl-all-data")]
+assert [round(q[k]["mean_value"], 1) for k in _all] == [-52.7, -505.3]
+assert [round(q[k]["paired"]["mean"], 1) for k in _all] == [-11.2, -339.6]
+assert all(q[k]["paired"]["hi"] < 0 for k in _all)
 _seedwise = {rw: [mean_return(read_metrics(ROOT / f"headline{sfx}" / "ksrl" / f"s{sd}"))
                   - mean_return(read_metrics(ROOT / f"headline{sfx}" / "mpc-psrl" / f"s{sd}"))
                   for sd in range(100, 105)] for rw, sfx in [("oracle", ""), ("learned", "-learned")]}
@@ -102,6 +106,10 @@ assert [round(x, 1) for x in _seedwise["oracle"]] == [-13.5, -13.8, -8.0, -26.3,
 # * The final episodes are closer (IQM −40.2 against −35.8 with the oracle reward, −68.4 against −66.1 with the learned
 #   one): KSRL learns more slowly and then catches up, as on the pendulum. With the learned reward its reward model is
 #   fitted on the 491 kept transitions and takes most of the run to become useful.
+# * **Networks on all data do not close the gap.** With the oracle reward the all-data variant returns −52.7 on average,
+#   also lower than MPC-PSRL on every seed (−11.2 [−15.9, −6.5]). With the learned reward it does worse than KSRL
+#   (−505 on average; −339.6 [−430.0, −249.1]). So on the reacher the loss comes from the posterior's 491 points, not
+#   from the networks' training data.
 # * *Caveat.* The size is the floor's, not the KSD budget's (the budget never binds; `02_budget`), so this measures
 #   "the floor's coreset against all data". Five seeds; the planner was chosen with MPC-PSRL and the oracle reward
 #   (`05_planning`).
@@ -134,8 +142,9 @@ assert all(0.9 < x < 0.97 for v in _split.values() for x in v)          # planni
 # %% [markdown]
 # *Under the light schedule* (the headline runs) there is nothing for a smaller dictionary to save on the reacher:
 # planning takes 90–97% of every run's wall-clock, and KSRL's runs took as long as MPC-PSRL's (5.6 against 5.5 min
-# with the oracle reward, IQM over seeds; 9.7 against 10.0 with the learned one). Claim (b) is about MPC-PSRL's public
-# schedule; those pairs are the spec's second block.
+# with the oracle reward, IQM over seeds; 9.7 against 10.0 with the learned one). The all-data variant's 6.9 min is
+# not a cost of that variant: two of its runs (seeds 101 and 102, 8.0 and 8.7 min) ran while this notebook and a test
+# run were executed on the same two cores. Claim (b) is about MPC-PSRL's public schedule; those pairs are the spec's second block.
 
 # %% [markdown]
 # ## Claim (c): posterior variance and KSD

@@ -121,6 +121,7 @@
 # On the 7-DOF reacher (the headline so far; the public-schedule pairs, the baselines and the which-points rules are
 # still to run) claim (a) does not hold. KSRL keeps 10.6% of the transitions and its mean return is lower than
 # MPC-PSRL's on every seed, with either reward: −14.5 [−23.2, −5.8] with the oracle reward and −280 with the learned one.
+# Networks trained on all data do not close the gap (−11.2 [−15.9, −6.5] with the oracle reward).
 # Under the light schedule its runs take as long as MPC-PSRL's, since planning is 90–97% of the time. Its posterior
 # variance hardly falls (`12_reacher`). The pusher has not run yet.
 #
@@ -152,9 +153,10 @@
 # |---|---|---|---|---|---|---|---|---|---|
 # | reacher | oracle | MPC-PSRL | 5 | -35.8 [-50.6, -18.1] | -41.1 [-43.8, -39.8] | 100% | 5.5 / — | 1.00 | — |
 # | reacher | oracle | KSRL | 5 | -40.2 [-46.3, -26.1] | -53.8 [-65.9, -49.6] | 11% | 5.6 / — | 16.17 | 0.00 [0.00, 0.00] |
-# | reacher | oracle | KSRL, networks on all data | 1 | -87.2 (1 run) | -54.9 (1 run) | 11% | 5.6 / — | 23.76 | — |
+# | reacher | oracle | KSRL, networks on all data | 5 | -37.7 [-71.3, -25.3] | -53.3 [-56.6, -47.9] | 11% | 6.9 / — | 25.41 | 0.00 [0.00, 0.00] |
 # | reacher | learned | MPC-PSRL | 5 | -66.1 [-91.8, -38.4] | -159.1 [-221.0, -125.5] | 100% | 10.0 / — | 1.00 | — |
 # | reacher | learned | KSRL | 5 | -68.4 [-104.1, -57.7] | -428.3 [-519.3, -397.6] | 11% | 9.7 / — | 11.43 | 0.00 [0.00, 0.00] |
+# | reacher | learned | KSRL, networks on all data | 5 | -43.3 [-103.8, -23.9] | -519.1 [-592.2, -415.4] | 11% | 9.9 / — | 61.45 | 0.00 [0.00, 0.00] |
 #
 # Not measured yet (no finished headline runs committed): pusher (specs/claims-{task}.toml).
 #
