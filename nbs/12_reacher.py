@@ -144,7 +144,21 @@ assert all(0.9 < x < 0.97 for v in _split.values() for x in v)          # planni
 # planning takes 90–97% of every run's wall-clock, and KSRL's runs took as long as MPC-PSRL's (5.6 against 5.5 min
 # with the oracle reward, IQM over seeds; 9.7 against 10.0 with the learned one). The all-data variant's 6.9 min is
 # not a cost of that variant: two of its runs (seeds 101 and 102, 8.0 and 8.7 min) ran while this notebook and a test
-# run were executed on the same two cores. Claim (b) is about MPC-PSRL's public schedule; those pairs are the spec's second block.
+# run were executed on the same two cores. Claim (b) is about MPC-PSRL's public schedule; those pairs are the spec's
+# second block.
+
+# %%
+#| hide
+_p100 = {r["algo"]: r for r in public_pairs(ROOT) if r["seed"] == "s100"}
+assert [round(_p100[a]["wall_s"], 1) for a in ("ksrl", "mpc-psrl")] == [5.9, 8.5]
+assert [round(_p100[a]["train_s"], 1) for a in ("ksrl", "mpc-psrl")] == [0.4, 3.2]
+assert [round(_p100[a]["mean_return"], 1) for a in ("ksrl", "mpc-psrl")] == [-50.2, -36.9]
+
+# %% [markdown]
+# **The first pair** (seed 100; the other two are still to run). KSRL's run took 70% of MPC-PSRL's wall-clock
+# (5.9 against 8.5 min), ran entirely beside it, and trained for 0.4 min against 3.2 min. Its mean return was lower:
+# −50.2 against −36.9, as in the headline runs. One pair is no verdict. The table's verdict below counts the pairs
+# committed so far.
 
 # %% [markdown]
 # ## Claim (c): posterior variance and KSD
