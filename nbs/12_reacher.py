@@ -153,12 +153,16 @@ _p100 = {r["algo"]: r for r in public_pairs(ROOT) if r["seed"] == "s100"}
 assert [round(_p100[a]["wall_s"], 1) for a in ("ksrl", "mpc-psrl")] == [5.9, 8.5]
 assert [round(_p100[a]["train_s"], 1) for a in ("ksrl", "mpc-psrl")] == [0.4, 3.2]
 assert [round(_p100[a]["mean_return"], 1) for a in ("ksrl", "mpc-psrl")] == [-50.2, -36.9]
+_p101 = {r["algo"]: r for r in public_pairs(ROOT) if r["seed"] == "s101"}
+assert [round(_p101[a]["wall_s"], 1) for a in ("ksrl", "mpc-psrl")] == [8.0, 10.7]
+assert [round(_p101[a]["mean_return"], 1) for a in ("ksrl", "mpc-psrl")] == [-63.1, -43.2]
 
 # %% [markdown]
-# **The first pair** (seed 100; the other two are still to run). KSRL's run took 70% of MPC-PSRL's wall-clock
+# **The first pair** (seed 100). KSRL's run took 70% of MPC-PSRL's wall-clock
 # (5.9 against 8.5 min), ran entirely beside it, and trained for 0.4 min against 3.2 min. Its mean return was lower:
-# −50.2 against −36.9, as in the headline runs. One pair is no verdict. The table's verdict below counts the pairs
-# committed so far.
+# −50.2 against −36.9, as in the headline runs. The seed-101 pair ran while notebooks and tests ran on the same two
+# cores: 8.0 against 10.7 min (75%), mean return −63.1 against −43.2. Seed 102's pair is still to run. The verdict
+# below counts the pairs committed so far.
 
 # %% [markdown]
 # ## Claim (c): posterior variance and KSD
