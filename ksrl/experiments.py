@@ -17,7 +17,7 @@ from .envs import ENVS
 __all__ = ['REWARDS', 'BASELINE_ALGOS', 'SPEC_KEYS', 'GRID_KEYS', 'VARIANT_KEYS', 'OWN_KEYS', 'DEFAULT_FOLDER', 'FOLDER_FIELDS',
            'LOG', 'SWEEP_HELP', 'CURVES', 'SCORES', 'RULES', 'SpecError', 'flatten', 'find_line', 'entry_line', 'Job',
            'is_baseline', 'job_config', 'load_spec', 'job_state', 'episode_times', 'estimate_seconds', 'plan_sweep',
-           'format_plan', 'check_plan', 'finish_run', 'run_job', 'RayStartError', 'start_ray', 'run_sweep',
+           'format_plan', 'check_plan', 'finish_run', 'run_job', 'next_jobs', 'RayStartError', 'start_ray', 'run_sweep',
            'sweep_spec', 'iqm', 'interval_estimates', 'improvement_probability', 'returns_matrix', 'max_so_far',
            'run_scores', 'curve', 'compare', 'format_compare', 'plot_curves', 'greedy_stein', 'keep_indices']
 
@@ -28,7 +28,7 @@ class SpecError(ValueError):
 REWARDS = ("oracle", "learned")
 BASELINE_ALGOS = ("sac", "ddpg")
 SPEC_KEYS = {"name", "description", "root", "set", "grid"}
-GRID_KEYS = {"tasks", "algos", "variants", "rewards", "seeds", "episodes", "set", "folder"}
+GRID_KEYS = {"tasks", "algos", "variants", "rewards", "seeds", "episodes", "set", "folder", "together"}
 VARIANT_KEYS = {"name", "algo", "set"}
 OWN_KEYS = {"env": "tasks", "algo": "algos", "seed": "seeds", "oracle_reward": "rewards", "episodes": "episodes"}
 DEFAULT_FOLDER = "{task}{learned}/{name}/s{seed}"
@@ -87,6 +87,7 @@ class Job:
     episodes: int | None = None
     settings: dict = field(default_factory=dict)
     where: str = ""          # "spec.toml:12": where the job was defined
+    together: int | None = None   # the grid block's index when its jobs run side by side (`together = true`)
 
     def kwargs(self) -> dict:
         "The keyword arguments of `train` (or `train_baseline`) for this job, without its folder."
@@ -186,6 +187,8 @@ def _block_jobs(g, i, root, top, path, text):
         fail(f"`episodes` must be a positive integer, got {episodes!r}", "episodes")
     template = _folder(g.get("folder", DEFAULT_FOLDER), lambda m: fail(m, "folder"))
     block_set = _settings(g.get("set", {}), "set", fail)
+    together = g.get("together", False)
+    if not isinstance(together, bool): fail(f"`together` must be true or false, got {together!r}", "together")
     jobs = []
     for name, algo, vset, j in _variants(g, i, path, text):
         for task in tasks:
@@ -194,7 +197,8 @@ def _block_jobs(g, i, root, top, path, text):
                     names = dict(task=task, algo=algo, name=name, seed=seed, reward=reward,
                                  learned="-learned" if reward == "learned" else "")
                     job = Job(root / template.format(**names), task, algo, name, reward, seed, episodes,
-                              {**top, **block_set, **vset}, f"{path}:{entry_line(text, i, j)}")
+                              {**top, **block_set, **vset}, f"{path}:{entry_line(text, i, j)}",
+                              i if together else None)
                     _check_job(job, i, j, path, text)
                     jobs.append(job)
     return jobs
@@ -361,7 +365,8 @@ def run_job(job: Job) -> dict:
     t0 = time.time()
     with open(folder / LOG, "a") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
         what = f"{job.task} {job.name} ({job.algo}) {job.reward} seed {job.seed} [{job.where}]"
-        print(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} {what}", flush=True)
+        gap = "\n" if log.tell() else ""     # a run cut off mid-episode left its progress bar's line unterminated
+        print(f"{gap}== {time.strftime('%Y-%m-%d %H:%M:%S')} {what}", flush=True)
         try:
             _train_job(job)
             status, error = ("finished" if finish_run(folder, job_config(job).episodes + 1) else "partial"), ""
@@ -372,6 +377,27 @@ def run_job(job: Job) -> dict:
     return dict(folder=str(folder), status=status, error=error, seconds=time.time() - t0)
 
 # %% ../nbs/08_experiments.ipynb #74a332fa
+def next_jobs(queue: list, running: list, workers: int) -> list:
+    """Pop from `queue` the jobs to start now, given the jobs `running` and
+    `workers` slots. A `together` group starts whole, alone, and blocks the rest."""
+    if any(j.together is not None for j in running): return []       # a group runs: nothing beside it
+    start = []
+    while queue and len(running) + len(start) < workers:
+        group = queue[0].together
+        if group is None:
+            start.append(queue.pop(0))
+            continue
+        if running or start: break                                  # the group waits until the workers are free
+        n = next((k for k, j in enumerate(queue) if j.together != group), len(queue))
+        if n > workers:
+            raise ValueError(f"{queue[0].where}: the block's {n} unfinished jobs run `together` "
+                             f"and need {n} workers; got {workers}")
+        start.extend(queue[:n])
+        del queue[:n]
+        break
+    return start
+
+# %% ../nbs/08_experiments.ipynb #401258be
 class RayStartError(RuntimeError):
     "Ray could not start (or join the cluster): one message, no traceback."
 
@@ -411,13 +437,12 @@ def start_ray(address: str | None = None, workers: int | None = None, object_sto
                             f"on a cluster, check `--address` (host:port of a running head)") from None
 
 def _submit_all(ray, todo, workers, progress):
-    "Run `todo` with at most `workers` in flight; results in completion order."
+    "Run `todo` with at most `workers` in flight (`next_jobs` decides when); results in completion order."
     remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
     queue, flight, results = list(todo), {}, []
     bar = tqdm(total=len(todo), desc="jobs", disable=not progress)
     while queue or flight:
-        while queue and len(flight) < workers:
-            job = queue.pop(0)
+        for job in next_jobs(queue, list(flight.values()), workers):
             cpus = job_config(job).threads          # one CPU per torch thread (1 unless a spec says otherwise)
             flight[remote.options(num_cpus=cpus).remote(job)] = job
         ready, _ = ray.wait(list(flight), num_returns=1)
@@ -432,7 +457,7 @@ def _submit_all(ray, todo, workers, progress):
     bar.close()
     return results
 
-# %% ../nbs/08_experiments.ipynb #7ec54962
+# %% ../nbs/08_experiments.ipynb #a95132d8
 def run_sweep(jobs, workers: int | None = None, address: str | None = None, progress: bool = True,
               history=None) -> dict:
     """Plan `jobs`, refuse conflicting folders, run the unfinished
@@ -449,6 +474,8 @@ def run_sweep(jobs, workers: int | None = None, address: str | None = None, prog
     ray, started = start_ray(address, workers)
     try:
         cap = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        for g in {j.together for j in todo} - {None}:     # a side-by-side block that cannot fit: refused before any job
+            next_jobs([j for j in todo if j.together == g], [], cap)
         for r in _submit_all(ray, todo, cap, progress): out[r["status"]].append(r)
     finally:
         if started: ray.shutdown()
@@ -481,6 +508,7 @@ SWEEP_HELP = """Run an experiment spec: a TOML file naming a grid of tasks x alg
   seeds = [0, 1, 2]
   episodes = 15                            # optional: planned episodes (default: the paper's per task)
   folder = "{task}{learned}/{name}/s{seed}"   # optional (the default); fields task algo name seed reward learned
+  together = true                          # optional: the block's jobs start at once, alone, and finish before the rest
   set = {"thin.floor_c" = 0.5}             # optional: this block's settings
   [[grid.variants]]                        # instead of `algos`: named variants, each with an algo and settings
   name = "ksrl-conditional"

@@ -51,6 +51,7 @@ from ksrl.stein import IMQ, stein_kernel_matrix
 # episodes = 15                    # optional: planned episodes (default: the paper's per task)
 # folder = "{task}{learned}/{name}/s{seed}"   # optional; this is the default layout
 # set = {"thin.floor_c" = 0.5}     # optional: settings of this block's jobs
+# together = true                  # optional: the block's jobs run side by side (see "Side by side" below)
 #
 # [[grid.variants]]                # optional, instead of `algos`: named variants of an algorithm
 # name = "ksrl-conditional"
@@ -77,7 +78,7 @@ class SpecError(ValueError):
 REWARDS = ("oracle", "learned")
 BASELINE_ALGOS = ("sac", "ddpg")
 SPEC_KEYS = {"name", "description", "root", "set", "grid"}
-GRID_KEYS = {"tasks", "algos", "variants", "rewards", "seeds", "episodes", "set", "folder"}
+GRID_KEYS = {"tasks", "algos", "variants", "rewards", "seeds", "episodes", "set", "folder", "together"}
 VARIANT_KEYS = {"name", "algo", "set"}
 OWN_KEYS = {"env": "tasks", "algo": "algos", "seed": "seeds", "oracle_reward": "rewards", "episodes": "episodes"}
 DEFAULT_FOLDER = "{task}{learned}/{name}/s{seed}"
@@ -175,6 +176,7 @@ class Job:
     episodes: int | None = None
     settings: dict = field(default_factory=dict)
     where: str = ""          # "spec.toml:12": where the job was defined
+    together: int | None = None   # the grid block's index when its jobs run side by side (`together = true`)
 
     def kwargs(self) -> dict:
         "The keyword arguments of `train` (or `train_baseline`) for this job, without its folder."
@@ -293,6 +295,8 @@ def _block_jobs(g, i, root, top, path, text):
         fail(f"`episodes` must be a positive integer, got {episodes!r}", "episodes")
     template = _folder(g.get("folder", DEFAULT_FOLDER), lambda m: fail(m, "folder"))
     block_set = _settings(g.get("set", {}), "set", fail)
+    together = g.get("together", False)
+    if not isinstance(together, bool): fail(f"`together` must be true or false, got {together!r}", "together")
     jobs = []
     for name, algo, vset, j in _variants(g, i, path, text):
         for task in tasks:
@@ -301,7 +305,8 @@ def _block_jobs(g, i, root, top, path, text):
                     names = dict(task=task, algo=algo, name=name, seed=seed, reward=reward,
                                  learned="-learned" if reward == "learned" else "")
                     job = Job(root / template.format(**names), task, algo, name, reward, seed, episodes,
-                              {**top, **block_set, **vset}, f"{path}:{entry_line(text, i, j)}")
+                              {**top, **block_set, **vset}, f"{path}:{entry_line(text, i, j)}",
+                              i if together else None)
                     _check_job(job, i, j, path, text)
                     jobs.append(job)
     return jobs
@@ -408,6 +413,9 @@ assert "not valid TOML" in spec_error('root = "r\n')
 assert spec_error(_base + "[[grid.variants]]\nname = 'v'\nalgo = 'ksrl'\n").startswith(":2: grid block 1: give `algos` or `variants`")
 _variant = _base.replace('algos = ["ksrl"]\n', "") + "[[grid.variants]]\nname = 'v'\nalgo = 'ksrl'\nset = {thin = {score = 'sideways'}}\n"
 assert spec_error(_variant).startswith(":8: grid block 1, variant 1, job cartpole/v/oracle/seed 0: `score` must be one of")
+assert spec_error(_base + "together = 'yes'\n").startswith(":6: grid block 1: `together` must be true or false, got 'yes'")
+_pair = load_spec(write_spec(_base.replace('["ksrl"]', '["mpc-psrl", "ksrl"]') + "together = true\n" + _base.split("\n", 1)[1].replace("[0]", "[1]")))[1]
+assert [j.together for j in _pair] == [0, 0, None]      # block 1's jobs run side by side, block 2's as they come
 
 # %% [markdown]
 # ## The state of a job, and what it will cost
@@ -596,7 +604,8 @@ def run_job(job: Job) -> dict:
     t0 = time.time()
     with open(folder / LOG, "a") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
         what = f"{job.task} {job.name} ({job.algo}) {job.reward} seed {job.seed} [{job.where}]"
-        print(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} {what}", flush=True)
+        gap = "\n" if log.tell() else ""     # a run cut off mid-episode left its progress bar's line unterminated
+        print(f"{gap}== {time.strftime('%Y-%m-%d %H:%M:%S')} {what}", flush=True)
         try:
             _train_job(job)
             status, error = ("finished" if finish_run(folder, job_config(job).episodes + 1) else "partial"), ""
@@ -605,6 +614,70 @@ def run_job(job: Job) -> dict:
             status, error = "failed", f"{type(e).__name__}: {str(e)[:300]}"
         print(f"== {status} after {time.time() - t0:.0f} s", flush=True)
     return dict(folder=str(folder), status=status, error=error, seconds=time.time() - t0)
+
+
+# %% [markdown]
+# ## Side by side
+#
+# A wall-clock comparison means something only if its runs share the machine's load: MPC-PSRL and KSRL of one seed
+# should run at the same time, on the two workers, from start to end. A plain queue does not keep them together: the
+# faster run finishes first and its worker takes the next job, so the slower run's last part runs beside something else,
+# and a pair resumed after an interruption may start apart. A block with `together = true` is a barrier: its unfinished
+# jobs start at once, only when no other job is running, and no other job starts until every one of them has finished.
+# `next_jobs` is that rule, without Ray, so it can be checked by simulating a queue.
+
+# %%
+#| export
+def next_jobs(queue: list, running: list, workers: int) -> list:
+    """Pop from `queue` the jobs to start now, given the jobs `running` and
+    `workers` slots. A `together` group starts whole, alone, and blocks the rest."""
+    if any(j.together is not None for j in running): return []       # a group runs: nothing beside it
+    start = []
+    while queue and len(running) + len(start) < workers:
+        group = queue[0].together
+        if group is None:
+            start.append(queue.pop(0))
+            continue
+        if running or start: break                                  # the group waits until the workers are free
+        n = next((k for k, j in enumerate(queue) if j.together != group), len(queue))
+        if n > workers:
+            raise ValueError(f"{queue[0].where}: the block's {n} unfinished jobs run `together` "
+                             f"and need {n} workers; got {workers}")
+        start.extend(queue[:n])
+        del queue[:n]
+        break
+    return start
+
+
+# %% [markdown]
+# A simulated sweep: jobs of one time unit each, except the pair's first job, which takes three. Three plain jobs, a
+# `together` pair, two plain jobs, on two workers. The pair starts only when both workers are free, both of its jobs start
+# at the same step, and nothing else runs until the slower one ends; the plain jobs fill both workers otherwise.
+
+# %%
+def _simulate(jobs, workers, length):
+    "Start times of `jobs` under `next_jobs`, each taking length(job) time units."
+    queue, running, t, starts = list(jobs), [], 0, {}          # running: (end time, job) pairs
+    while queue or running:
+        for j in next_jobs(queue, [j for _, j in running], workers):
+            running.append((t + length(j), j))
+            starts[j.name] = t
+        t = min(end for end, _ in running)
+        running = [(end, j) for end, j in running if end > t]
+    return starts
+
+_mk = lambda name, together=None: Job(Path(name), "cartpole", "ksrl", name, where="spec.toml:9", together=together)
+_q = [_mk("a"), _mk("b"), _mk("c"), _mk("p1", 3), _mk("p2", 3), _mk("d"), _mk("e")]
+_len = lambda j: 3 if j.name == "p1" else 1
+_starts = _simulate(_q, 2, _len)
+print(_starts)
+assert _starts == {"a": 0, "b": 0, "c": 1, "p1": 2, "p2": 2, "d": 5, "e": 5}
+# without the barrier the pair starts apart and `d` runs beside p1
+_plain = _simulate([Job(j.folder, j.task, j.algo, j.name) for j in _q], 2, _len)
+assert _plain["p1"] != _plain["p2"] and _plain["d"] < _plain["p1"] + 3
+# a group that does not fit the workers is refused before anything of it starts
+with pytest.raises(ValueError, match=r"spec.toml:9: the block's 3 unfinished jobs run `together` and need 3 workers; got 2"):
+    next_jobs([_mk("x", 0), _mk("y", 0), _mk("z", 0)], [], 2)
 
 
 # %%
@@ -648,13 +721,12 @@ def start_ray(address: str | None = None, workers: int | None = None, object_sto
                             f"on a cluster, check `--address` (host:port of a running head)") from None
 
 def _submit_all(ray, todo, workers, progress):
-    "Run `todo` with at most `workers` in flight; results in completion order."
+    "Run `todo` with at most `workers` in flight (`next_jobs` decides when); results in completion order."
     remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
     queue, flight, results = list(todo), {}, []
     bar = tqdm(total=len(todo), desc="jobs", disable=not progress)
     while queue or flight:
-        while queue and len(flight) < workers:
-            job = queue.pop(0)
+        for job in next_jobs(queue, list(flight.values()), workers):
             cpus = job_config(job).threads          # one CPU per torch thread (1 unless a spec says otherwise)
             flight[remote.options(num_cpus=cpus).remote(job)] = job
         ready, _ = ray.wait(list(flight), num_returns=1)
@@ -688,6 +760,8 @@ def run_sweep(jobs, workers: int | None = None, address: str | None = None, prog
     ray, started = start_ray(address, workers)
     try:
         cap = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        for g in {j.together for j in todo} - {None}:     # a side-by-side block that cannot fit: refused before any job
+            next_jobs([j for j in todo if j.together == g], [], cap)
         for r in _submit_all(ray, todo, cap, progress): out[r["status"]].append(r)
     finally:
         if started: ray.shutdown()
@@ -803,6 +877,7 @@ SWEEP_HELP = """Run an experiment spec: a TOML file naming a grid of tasks x alg
   seeds = [0, 1, 2]
   episodes = 15                            # optional: planned episodes (default: the paper's per task)
   folder = "{task}{learned}/{name}/s{seed}"   # optional (the default); fields task algo name seed reward learned
+  together = true                          # optional: the block's jobs start at once, alone, and finish before the rest
   set = {"thin.floor_c" = 0.5}             # optional: this block's settings
   [[grid.variants]]                        # instead of `algos`: named variants, each with an algo and settings
   name = "ksrl-conditional"
@@ -909,6 +984,7 @@ assert _a == _b == interval_estimates({"x": _x}, reps=300)
 assert interval_estimates({"x": _x}, reps=300, seed=1) != _a                          # and another seed another one
 _y = _x + 0.3
 assert improvement_probability(_y, _x, reps=300) == improvement_probability(_y, _x, reps=300)
+
 
 # %%
 def iqm_plain(x):
