@@ -768,27 +768,36 @@ def public_pairs(root) -> list[dict]:
             out.append(row)
     return out
 
+def run_segments(entry: dict) -> list:
+    """The (start, seconds or None) of each stretch a run ran, from its `run_times.json` entry: `segments` where
+    tools/run_times.py wrote them (None: cut off, no end in the log), else its starts and ends paired from the last."""
+    from datetime import datetime
+    if "segments" in entry:
+        return [(datetime.fromisoformat(g["start"]), g["seconds"]) for g in entry["segments"]]
+    starts, ends = entry["starts"], entry["ends"]
+    cut = len(starts) - len(ends)            # older summaries: the unmatched starts are the earliest, cut off
+    return ([(datetime.fromisoformat(x), None) for x in starts[:cut]] +
+            [(datetime.fromisoformat(x), e[1]) for x, e in zip(starts[cut:], ends)])
+
 def side_by_side(root) -> dict:
-    """{seed folder: (seconds both ran at once, KSRL's seconds, MPC-PSRL's seconds)} of each finished public-schedule
-    pair, from the last start and end of each run in `public-schedule/run_times.json` (tools/run_times.py); {} without
-    it."""
-    from datetime import datetime, timedelta
+    """{seed folder: (seconds both ran at once, KSRL's seconds, MPC-PSRL's seconds, stretches cut off)} of each finished
+    public-schedule pair, over every timed stretch of each run in `public-schedule/run_times.json` (tools/run_times.py);
+    a stretch cut off by an interruption has no end in the log, so it is counted, not timed. {} without the file."""
+    from datetime import timedelta
     path = Path(root) / "public-schedule" / "run_times.json"
     if not path.exists():
         return {}
     t = json.loads(path.read_text())
-
-    def span(k):
-        start = datetime.fromisoformat(t[k]["starts"][-1])
-        return start, start + timedelta(seconds=t[k]["ends"][-1][1])
-
     out = {}
     for s in sorted({k.split("/")[1] for k in t}):
         a, b = f"mpc-psrl/{s}", f"ksrl/{s}"
         if all(k in t and t[k]["ends"] and t[k]["ends"][-1][0] == "finished" for k in (a, b)):
-            (a0, a1), (b0, b1) = span(a), span(b)
-            both = max(0.0, (min(a1, b1) - max(a0, b0)).total_seconds())
-            out[s] = (both, (b1 - b0).total_seconds(), (a1 - a0).total_seconds())
+            spans = {k: [(x, x + timedelta(seconds=n)) for x, n in run_segments(t[k]) if n is not None] for k in (a, b)}
+            both = sum(max(0.0, (min(a1, b1) - max(a0, b0)).total_seconds())
+                       for a0, a1 in spans[a] for b0, b1 in spans[b])
+            cut = sum(n is None for k in (a, b) for _, n in run_segments(t[k]))
+            out[s] = (both, sum((y - x).total_seconds() for x, y in spans[b]),
+                      sum((y - x).total_seconds() for x, y in spans[a]), cut)
     return out
 
 def public_text(root) -> str:
@@ -801,7 +810,8 @@ def public_text(root) -> str:
              f"{r['train_s']:5.1f}, thin {r['thin_s']:4.1f}, metrics {r['metric_s']:4.1f}), "
              f"mean return {r['mean_return']:7.1f}" for r in rows]
     lines += [f"pair {s}: ran side by side for {both:.0f} s of KSRL's {k:.0f} s and MPC-PSRL's {m:.0f} s"
-              for s, (both, k, m) in side_by_side(root).items()]
+              + (f" (timed stretches; {cut} more cut off by an interruption, their ends not logged)" if cut else "")
+              for s, (both, k, m, cut) in side_by_side(root).items()]
     return "\n".join(lines)
 
 
@@ -879,5 +889,18 @@ for n, v in wp.items():
 assert list(wp.values()) == sorted(wp.values(), reverse=True)
 with tempfile.TemporaryDirectory() as tmp:
     assert public_text(tmp) == "no finished public-schedule pair committed yet" and side_by_side(tmp) == {}
+    # a pair resumed after an interruption: the first stretch of each run has no end (cut off), the second is timed
+    _pub = Path(tmp) / "public-schedule"
+    _pub.mkdir()
+    _seg = lambda *g: dict(segments=[dict(start=x, status=st, seconds=n) for x, st, n in g],
+                           starts=[x for x, _, _ in g], ends=[[st, n] for _, st, n in g if n is not None])
+    _times = {"mpc-psrl/s7": _seg(("2026-01-01 10:00:00", None, None), ("2026-01-01 10:20:00", "finished", 300)),
+              "ksrl/s7": _seg(("2026-01-01 10:00:05", None, None), ("2026-01-01 10:20:01", "finished", 100)),
+              "ksrl/s8": _seg(("2026-01-01 11:00:00", "finished", 50))}              # no partner: not a pair
+    (_pub / "run_times.json").write_text(json.dumps(_times))
+    assert side_by_side(tmp) == {"s7": (100.0, 100.0, 300.0, 2)}
+    # the older summary (starts and ends only) reads the same: the unmatched starts are the cut-off stretches
+    (_pub / "run_times.json").write_text(json.dumps({k: {"starts": v["starts"], "ends": v["ends"]} for k, v in _times.items()}))
+    assert side_by_side(tmp) == {"s7": (100.0, 100.0, 300.0, 2)}
     assert model_free(tmp) == ({}, {}) and which_points_means(tmp) == {} and paired_text([]) == ""
     assert model_free_text(tmp, "cartpole") == "no finished model-free runs committed yet"

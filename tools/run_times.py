@@ -8,17 +8,24 @@ under what load.
 import json, re, sys
 from pathlib import Path
 
-STAMP = re.compile(r"^== (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) .*\[(.+)\]$")
-END = re.compile(r"^== (finished|partial|failed) after (\d+) s$")
+# searched, not matched at the line's start: a run cut off mid-episode leaves its progress bar's line unterminated, and
+# the resumed run's first line is appended to it
+STAMP = re.compile(r"== (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) .*\[(.+)\]$")
+END = re.compile(r"== (finished|partial|failed) after (\d+) s$")
 
 def run_times(folder: Path) -> dict:
     out = {}
     for log in sorted(Path(folder).rglob("run.log")):
-        starts, ends = [], []
+        starts, ends, segments = [], [], []       # segments: each start, with its end (None where the run was cut off)
         for line in log.read_text(errors="replace").splitlines():
-            if (m := STAMP.match(line)): starts.append(m.group(1))
-            elif (m := END.match(line)): ends.append((m.group(1), int(m.group(2))))
-        if starts: out[str(log.parent.relative_to(folder))] = dict(starts=starts, ends=ends)
+            if (m := STAMP.search(line)):
+                starts.append(m.group(1))
+                segments.append(dict(start=m.group(1), status=None, seconds=None))
+            elif (m := END.search(line)):
+                ends.append((m.group(1), int(m.group(2))))
+                if segments and segments[-1]["seconds"] is None:
+                    segments[-1].update(status=m.group(1), seconds=int(m.group(2)))
+        if starts: out[str(log.parent.relative_to(folder))] = dict(starts=starts, ends=ends, segments=segments)
     return out
 
 if __name__ == "__main__":
