@@ -16,7 +16,7 @@ import torch
 from ksrl.runs import read_metrics, mean_return
 from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
                          grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points,
-                         public_pairs, public_text, verdicts, which_points_means)
+                         public_pairs, public_text, side_by_side, verdicts, which_points_means)
 torch.set_num_threads(1)
 TASK = "reacher"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
@@ -156,13 +156,27 @@ assert [round(_p100[a]["mean_return"], 1) for a in ("ksrl", "mpc-psrl")] == [-50
 _p101 = {r["algo"]: r for r in public_pairs(ROOT) if r["seed"] == "s101"}
 assert [round(_p101[a]["wall_s"], 1) for a in ("ksrl", "mpc-psrl")] == [8.0, 10.7]
 assert [round(_p101[a]["mean_return"], 1) for a in ("ksrl", "mpc-psrl")] == [-63.1, -43.2]
+_p102 = {r["algo"]: r for r in public_pairs(ROOT) if r["seed"] == "s102"}
+assert [round(_p102[a]["wall_s"], 1) for a in ("ksrl", "mpc-psrl")] == [7.8, 11.0]
+assert [round(_p102[a]["mean_return"], 1) for a in ("ksrl", "mpc-psrl")] == [-47.3, -41.9]
+assert side_by_side(ROOT)["s102"] == (142.0, 142.0, 356.0, 2)        # the resumed pair's timed stretch, and two cut off
+_pp = {}
+for r in public_pairs(ROOT): _pp.setdefault(r["seed"], {})[r["algo"]] = r
+assert [round(100 * _pp[sd]["ksrl"]["wall_s"] / _pp[sd]["mpc-psrl"]["wall_s"]) for sd in ("s100", "s101", "s102")] == [70, 75, 71]
+assert all(_pp[sd]["ksrl"]["mean_return"] < _pp[sd]["mpc-psrl"]["mean_return"] for sd in _pp)
 
 # %% [markdown]
 # **The first pair** (seed 100). KSRL's run took 70% of MPC-PSRL's wall-clock
 # (5.9 against 8.5 min), ran entirely beside it, and trained for 0.4 min against 3.2 min. Its mean return was lower:
 # −50.2 against −36.9, as in the headline runs. The seed-101 pair ran while notebooks and tests ran on the same two
-# cores: 8.0 against 10.7 min (75%), mean return −63.1 against −43.2. Seed 102's pair is still to run. The verdict
-# below counts the pairs committed so far.
+# cores: 8.0 against 10.7 min (75%), mean return −63.1 against −43.2. The seed-102 pair was cut off by the end of a
+# session at 20 and 16 of its 31 episodes and resumed in the next (from the committed hand-off, both runs restarted at
+# the same second). Its first stretches ran side by side but their ends are not in the log (the machine stopped them);
+# of the second, KSRL's 142 s ran beside MPC-PSRL, whose last 214 s ran beside the model-free SAC runs. It took 7.8
+# against 11.0 min (71%), mean return −47.3 against −41.9. Over the three pairs KSRL's wall-clock is 70–75% of
+# MPC-PSRL's and its return is lower on every seed: on the reacher the public schedule's saving is about a quarter,
+# half the paper's "up to 50%", because planning, which a smaller dictionary does not make cheaper, is most of an
+# episode even under the public schedule (5.3–6.7 of MPC-PSRL's 8.5–11.0 min).
 
 # %% [markdown]
 # ## Claim (c): posterior variance and KSD
@@ -192,8 +206,8 @@ assert [round(q["oracle", a]["ksd_dense_trend"], 2) for a in ("mpc-psrl", "ksrl"
 
 # %%
 #| hide
-_dsz = {a: [(read_metrics(ROOT / "headline" / a / f"s{sd}")[1]["dictionary_size"],
-             read_metrics(ROOT / "headline" / a / f"s{sd}")[-1]["dictionary_size"]) for sd in range(100, 105)]
+_m = {(a, sd): read_metrics(ROOT / "headline" / a / f"s{sd}") for a in ("mpc-psrl", "ksrl") for sd in range(100, 105)}
+_dsz = {a: [(_m[a, sd][1]["dictionary_size"], _m[a, sd][-1]["dictionary_size"]) for sd in range(100, 105)]
         for a in ("mpc-psrl", "ksrl")}
 assert set(_dsz["ksrl"]) == {(201, 491)} and set(_dsz["mpc-psrl"]) == {(300, 4650)}     # quoted above
 assert round(q["learned", "ksrl"]["post_var_trend"], 2) == 0.04

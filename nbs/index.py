@@ -118,11 +118,12 @@
 # the pendulum (a random dictionary of the same size loses about 60 in return) but not on cart-pole, where a random one
 # does at least as well (`10_cartpole` and `11_pendulum`, "Which points").
 #
-# On the 7-DOF reacher (the headline so far; the public-schedule pairs, the baselines and the which-points rules are
+# On the 7-DOF reacher (the headline and the public-schedule pairs; the baselines and the which-points rules are
 # still to run) claim (a) does not hold. KSRL keeps 10.6% of the transitions and its mean return is lower than
 # MPC-PSRL's on every seed, with either reward: −14.5 [−23.2, −5.8] with the oracle reward and −280 with the learned one.
 # Networks trained on all data do not close the gap (−11.2 [−15.9, −6.5] with the oracle reward).
-# Under the light schedule its runs take as long as MPC-PSRL's, since planning is 90–97% of the time. Its posterior
+# Under the light schedule its runs take as long as MPC-PSRL's, since planning is 90–97% of the time; under the public
+# schedule they take 70–75% of MPC-PSRL's (three pairs side by side), with a lower return on every seed. Its posterior
 # variance hardly falls (`12_reacher`). The pusher has not run yet.
 #
 # Every algorithm on a task plans with the same planner: the cheapest that kept MPC-PSRL's return against the paper's
@@ -151,8 +152,8 @@
 #
 # | task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |
 # |---|---|---|---|---|---|---|---|---|---|
-# | reacher | oracle | MPC-PSRL | 5 | -35.8 [-50.6, -18.1] | -41.1 [-43.8, -39.8] | 100% | 5.5 / 9.6 | 1.00 | — |
-# | reacher | oracle | KSRL | 5 | -40.2 [-46.3, -26.1] | -53.8 [-65.9, -49.6] | 11% | 5.6 / 7.0 | 16.17 | 0.00 [0.00, 0.00] |
+# | reacher | oracle | MPC-PSRL | 5 | -35.8 [-50.6, -18.1] | -41.1 [-43.8, -39.8] | 100% | 5.5 / 10.0 | 1.00 | — |
+# | reacher | oracle | KSRL | 5 | -40.2 [-46.3, -26.1] | -53.8 [-65.9, -49.6] | 11% | 5.6 / 7.3 | 16.17 | 0.00 [0.00, 0.00] |
 # | reacher | oracle | KSRL, networks on all data | 5 | -37.7 [-71.3, -25.3] | -53.3 [-56.6, -47.9] | 11% | 6.9 / — | 25.41 | 0.00 [0.00, 0.00] |
 # | reacher | learned | MPC-PSRL | 5 | -66.1 [-91.8, -38.4] | -159.1 [-221.0, -125.5] | 100% | 10.0 / — | 1.00 | — |
 # | reacher | learned | KSRL | 5 | -68.4 [-104.1, -57.7] | -428.3 [-519.3, -397.6] | 11% | 9.7 / — | 11.43 | 0.00 [0.00, 0.00] |
@@ -163,7 +164,7 @@
 # | claim | cartpole | pendulum | reacher |
 # |---|---|---|---|
 # | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) | **partly**: oracle: size 11%, P(better) 0.52 [0.16, 0.92], mean return +2.4 [-42.8, +47.5] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -140.0 [-186.4, -93.6] against MPC-PSRL (paired) | **does not hold**: oracle: size 11%, P(better) 0.00 [0.00, 0.00], mean return -14.5 [-23.2, -5.8] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -280.4 [-320.8, -240.1] against MPC-PSRL (paired) |
-# | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 32% of MPC-PSRL's, mean return 153.6 against 173.9 | **holds**: public schedule: KSRL's wall-clock 42% of MPC-PSRL's, mean return -470.9 against -514.4 | **partly**: public schedule: KSRL's wall-clock 73% of MPC-PSRL's, mean return -56.6 against -40.0 |
+# | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 32% of MPC-PSRL's, mean return 153.6 against 173.9 | **holds**: public schedule: KSRL's wall-clock 42% of MPC-PSRL's, mean return -470.9 against -514.4 | **partly**: public schedule: KSRL's wall-clock 72% of MPC-PSRL's, mean return -53.5 against -40.7 |
 # | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: final post_var x23.44 MPC-PSRL's (KSRL's own last/first 0.56), ksd_dense x1.42 (last/first 1.32); learned: final post_var x10.32 MPC-PSRL's (KSRL's own last/first 2.02), ksd_dense x1.02 (last/first 0.97) | **does not hold**: oracle: final post_var x8.72 MPC-PSRL's (KSRL's own last/first 0.44), ksd_dense x1.28 (last/first 1.78); learned: final post_var x10.54 MPC-PSRL's (KSRL's own last/first 0.74), ksd_dense x1.24 (last/first 1.61) | **partly**: oracle: final post_var x16.17 MPC-PSRL's (KSRL's own last/first 1.88), ksd_dense x0.83 (last/first 0.91); learned: final post_var x11.43 MPC-PSRL's (KSRL's own last/first 0.04), ksd_dense x1.35 (last/first 1.29) |
 # <!-- claims-table:end -->
 #
