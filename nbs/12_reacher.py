@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import matplotlib.pyplot as plt
 import torch
+from ksrl.envs import REACHER_KINEMATICS
 from ksrl.runs import read_metrics, mean_return
 from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
                          grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points,
@@ -121,6 +122,31 @@ assert [round(x, 1) for x in _seedwise["oracle"]] == [-13.5, -13.8, -8.0, -26.3,
 # %%
 mf_mean, ref = model_free(ROOT)
 print(model_free_text(ROOT, TASK))
+
+# %%
+#| hide
+assert round(mf_mean["sac"]) == -771 and round(mf_mean["ddpg"]) == -3231      # quoted below
+assert [round(float(ref[n][-10:].mean()), 1) for n in ("sac", "ddpg")] == [-62.4, -3205.9]
+_random = [read_metrics(ROOT / "headline" / "mpc-psrl" / f"s{sd}")[0]["return"] for sd in range(100, 105)]
+assert all(-1510 < x < -1400 for x in _random)                                 # the random episode, about -1,400 to -1,500
+assert all(x < -3000 for x in ref["ddpg"])                                     # DDPG at 10x: never better than -3,000
+_q = (torch.rand(20000, 7, generator=torch.Generator().manual_seed(0)) * 2 - 1) * 6.3
+assert 0.85 < float(REACHER_KINEMATICS(_q).norm(dim=-1).max()) < 0.93         # the arm's reach, quoted below
+_blocks = [float(ref["sac"][i:i + 31].mean()) for i in range(0, 310, 31)]
+assert _blocks[0] < -700 and _blocks[1] > -170 and _blocks[-1] > -70             # SAC at 10x: by blocks of 31 episodes
+
+# %% [markdown]
+# At the model-based budget (31 episodes, 4,650 steps) SAC returns −771 on average over the planned episodes, better than
+# the random episode (about −1,400 to −1,500, almost all of it the action cost of uniform torques in ±20) and far below
+# every model-based agent (−42 to −56 with the oracle reward). Given ten times the steps it gets to −62.4 over its last 10
+# episodes (by blocks of 31 episodes: −761, −159, …, −65): still below MPC-PSRL's mean over 30 planned episodes (−41.5)
+# after ten times the experience. DDPG (stable-baselines3's defaults, with Gaussian exploration noise of a tenth of the
+# torque limit) does not learn the reacher at all: about −3,230 at the budget and −3,206 at 10×, never above −3,000, far
+# below the random episode. −21.5 a step can come only from the action cost: the fingertip stays within 0.92 m of the
+# base (forward kinematics over random joint angles) and the goal within about 0.65 m of it, so the distance term is
+# at most about 2.5 a step, and the action cost is then at least 19 of the 28 it reaches at the ±20 limits
+# (0.01 × 7 × 20²). Its policy sits near the torque limits. The model-free baselines are not tuned per task, by the grid's rule; a tuned DDPG
+# (smaller learning rate, a penalty on saturation) might do better, and was not tried.
 
 # %% [markdown]
 # ## Claim (b): wall-clock, under the public training schedule

@@ -118,13 +118,14 @@
 # the pendulum (a random dictionary of the same size loses about 60 in return) but not on cart-pole, where a random one
 # does at least as well (`10_cartpole` and `11_pendulum`, "Which points").
 #
-# On the 7-DOF reacher (the headline and the public-schedule pairs; the baselines and the which-points rules are
-# still to run) claim (a) does not hold. KSRL keeps 10.6% of the transitions and its mean return is lower than
-# MPC-PSRL's on every seed, with either reward: −14.5 [−23.2, −5.8] with the oracle reward and −280 with the learned one.
-# Networks trained on all data do not close the gap (−11.2 [−15.9, −6.5] with the oracle reward).
-# Under the light schedule its runs take as long as MPC-PSRL's, since planning is 90–97% of the time; under the public
-# schedule they take 70–75% of MPC-PSRL's (three pairs side by side), with a lower return on every seed. Its posterior
-# variance hardly falls (`12_reacher`). The pusher has not run yet.
+# On the 7-DOF reacher (everything but the which-points rules, which are still to run) claim (a) does not hold. KSRL
+# keeps 10.6% of the transitions and its mean return is lower than MPC-PSRL's on every seed, with either reward: −14.5
+# [−23.2, −5.8] with the oracle reward and −280 with the learned one. Networks trained on all data do not close the gap
+# (−11.2 [−15.9, −6.5] with the oracle reward). Under the light schedule its runs take as long as MPC-PSRL's, since
+# planning is 90–97% of the time; under the public schedule they take 70–75% of MPC-PSRL's (three pairs side by side),
+# with a lower return on every seed. Its posterior variance hardly falls. SAC at the same budget (−771) is far below
+# every model-based agent and at 10× the steps still ends below MPC-PSRL's mean (−62 over its last 10 episodes); DDPG at
+# its defaults does not learn the task (`12_reacher`). The pusher has not run yet.
 #
 # Every algorithm on a task plans with the same planner: the cheapest that kept MPC-PSRL's return against the paper's
 # CEM in the planner comparison (`05_planning`, tuning seeds 0–2): iCEM at 126 sequences a step on cart-pole and the
