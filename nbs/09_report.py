@@ -618,7 +618,9 @@ or lies above it; partly where that holds in one reward mode only; else does not
 wall-clock under the public schedule is <= 50% of MPC-PSRL's (the pairs side by side), partly where it is below 100%.
 (c) holds where, for both post_var and ksd_dense, KSRL's final value is within 2x of MPC-PSRL's (median over paired
 seeds) and falls from the first planned episode to the last (median over seeds), as a converging posterior's does;
-partly where one of the two does; else does not hold."""
+partly where one of the two does; else does not hold. (which points) holds where KSRL's mean return beats a random
+buffer's of the same size on every seed both ran (the which-points seeds, oracle reward), partly where it does on the
+mean over those seeds only; else does not hold."""
 
 def verdicts(rows) -> dict:
     "Per claim (a)-(c): (verdict, reason) from the KSRL rows of `claims_rows` (the rules in `VERDICT_RULES`)."
@@ -829,6 +831,23 @@ def which_points_means(root, seeds=("s100", "s101", "s102")) -> dict:
             out[n] = float(np.mean(vals))
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
+def which_points_verdict(root, seeds=("s100", "s101", "s102")) -> tuple:
+    """(verdict, reason) for "does KSD's choice beat a random buffer of the same size?": KSRL's headline runs (oracle
+    reward) against the which-points rule `random`, seed by seed (the rule in `VERDICT_RULES`)."""
+    k = {d.name: mean_return(read_metrics(d)) for d in claim_groups(root, "headline", "oracle", names=["ksrl"]).get(
+        "ksrl", []) if d.name in seeds}
+    r = {d.name: mean_return(read_metrics(d)) for d in claim_groups(root, "which-points").get("random", [])
+         if d.name in seeds}
+    both = sorted(set(k) & set(r))
+    if not both: return "not measured", "no finished random-buffer run beside KSRL's"
+    diffs = [k[sd] - r[sd] for sd in both]
+    verdict = "holds" if all(d > 0 for d in diffs) else "partly" if np.mean(diffs) > 0 else "does not hold"
+    wp = which_points_means(root, seeds)
+    best = next(n for n in wp if n != "mpc-psrl")
+    return verdict, (f"mean return KSRL {np.mean([k[sd] for sd in both]):.1f} against random "
+                     f"{np.mean([r[sd] for sd in both]):.1f} ({len(both)} seeds; per seed "
+                     f"{', '.join(f'{d:+.1f}' for d in diffs)}); best rule at this size: {best} {wp[best]:.1f}")
+
 
 # %%
 #| export
@@ -854,6 +873,7 @@ def check_tiny_claims(spec, task: str, root) -> int:
     assert len(model_free_text(root, task).splitlines()) == 4, "2 algorithms at the budget and at 10x"
     assert {r["algo"] for r in public_pairs(root)} == {"mpc-psrl", "ksrl"}, "public-schedule runs missing"
     assert len(which_points_means(root)) == 9, "7 rules, KSRL and MPC-PSRL"
+    assert which_points_verdict(root)[0] in ("holds", "partly", "does not hold"), "which_points_verdict: not measured"
     import matplotlib.pyplot as plt
     fig = plot_task(root, task, reps=100)
     assert len(fig.axes) >= 6 and all(ax.get_title() for ax in fig.axes[:6]), "plot_task: 6 titled panels"
@@ -876,6 +896,7 @@ print(public_text(CARTPOLE))
 print(model_free_text(CARTPOLE, "cartpole"))
 wp = which_points_means(CARTPOLE)
 print({n: round(v, 1) for n, v in wp.items()})
+print(which_points_verdict(CARTPOLE))
 
 # %%
 # which_points_means against the plain mean of each seed folder's returns, read straight from metrics.csv
@@ -887,8 +908,15 @@ for n, v in wp.items():
         per_seed.append(np.mean([float(r["return"]) for r in rows_[1:]]))          # episode 0 is the random one
     np.testing.assert_allclose(v, np.mean(per_seed), rtol=1e-12)
 assert list(wp.values()) == sorted(wp.values(), reverse=True)
+# which_points_verdict against the seed-by-seed differences, read straight from metrics.csv as above
+_mr = lambda block, n, sd: np.mean([float(r["return"]) for r in list(csv.DictReader(open(CARTPOLE / block / n / sd / "metrics.csv")))[1:]])
+_d = [_mr("headline", "ksrl", sd) - _mr("which-points", "random", sd) for sd in ("s100", "s101", "s102")]
+_v, _why = which_points_verdict(CARTPOLE)
+assert _v == ("holds" if min(_d) > 0 else "partly" if np.mean(_d) > 0 else "does not hold")
+assert ", ".join(f"{d:+.1f}" for d in _d) in _why and "3 seeds" in _why
 with tempfile.TemporaryDirectory() as tmp:
     assert public_text(tmp) == "no finished public-schedule pair committed yet" and side_by_side(tmp) == {}
+    assert which_points_verdict(tmp) == ("not measured", "no finished random-buffer run beside KSRL's")
     # a pair resumed after an interruption: the first stretch of each run has no end (cut off), the second is timed
     _pub = Path(tmp) / "public-schedule"
     _pub.mkdir()

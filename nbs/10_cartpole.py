@@ -17,7 +17,7 @@ from ksrl.experiments import load_spec, plan_sweep
 from ksrl.runs import read_metrics, mean_return
 from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
                          grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points,
-                         public_pairs, public_text, verdicts, which_points_means)
+                         public_pairs, public_text, verdicts, which_points_means, which_points_verdict)
 torch.set_num_threads(1)
 TASK = "cartpole"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
@@ -214,6 +214,7 @@ assert round(wp["zero-sa"], 1) == 143.2
 # %%
 for c, (verdict, why) in verdicts(rows).items():
     print(f"({c}) {verdict}: {why}")
+print("(which points) {}: {}".format(*which_points_verdict(ROOT)))
 
 # %% [markdown]
 # ## Appendix: the runs, and how the configuration was found

@@ -16,7 +16,7 @@ import torch
 from ksrl.runs import read_metrics, mean_return
 from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
                          grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points,
-                         public_pairs, public_text, verdicts, which_points_means)
+                         public_pairs, public_text, verdicts, which_points_means, which_points_verdict)
 torch.set_num_threads(1)
 TASK = "pusher"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
@@ -127,6 +127,7 @@ for n, v in wp.items():
 # %%
 for c, (verdict, why) in verdicts(rows).items():
     print(f"({c}) {verdict}: {why}")
+print("(which points) {}: {}".format(*which_points_verdict(ROOT)))
 
 # %% [markdown]
 # ## Appendix: the code path, on a tiny fresh sweep

@@ -5,11 +5,12 @@
 
 Only runs tracked by git count (runs finishing in the working tree do not), so the check gives the same answer here and in
 a fresh clone. Per task and reward mode: KSRL and KSRL with networks on all data against MPC-PSRL (ksrl.report.claims_rows), then the
-verdict on each claim (ksrl.report.verdicts, rules in ksrl.report.VERDICT_RULES). Bootstrap intervals use a fixed seed.
+verdict on each claim (ksrl.report.verdicts, rules in ksrl.report.VERDICT_RULES) and on which points
+(ksrl.report.which_points_verdict). Bootstrap intervals use a fixed seed.
 """
 import shutil, subprocess, sys, tempfile
 from pathlib import Path
-from ksrl.report import claims_rows, format_claims_rows, verdicts, claim_groups
+from ksrl.report import claims_rows, format_claims_rows, verdicts, claim_groups, which_points_verdict
 
 ROOT = Path(__file__).resolve().parents[1]
 INDEX = ROOT / "nbs" / "index.py"
@@ -41,12 +42,15 @@ def _table(claims: Path) -> str:
         lines += [format_claims_rows(r), ""]
     if missing:
         lines += [f"Not measured yet (no finished headline runs committed): {', '.join(missing)} "
-                  f"(specs/claims-{{task}}.toml).", ""]
+                  f"({', '.join(f'specs/claims-{t}.toml' for t in missing)}).", ""]
     if not rows: return "\n".join(lines).rstrip()
     lines += ["| claim | " + " | ".join(t for t, _ in rows) + " |", "|---|" + "---|" * len(rows)]
     v = {t: verdicts(r) for t, r in rows}
     for c, text in CLAIMS.items():
         lines.append(f"| ({c}) {text} | " + " | ".join(f"**{v[t][c][0]}**: {v[t][c][1]}" for t, _ in rows) + " |")
+    w = {t: which_points_verdict(claims / t) for t, _ in rows}
+    lines.append("| which points: does KSD's choice beat a random buffer of the same size? | "
+                 + " | ".join(f"**{w[t][0]}**: {w[t][1]}" for t, _ in rows) + " |")
     return "\n".join(lines)
 
 def render() -> str:
