@@ -17,7 +17,7 @@ from ksrl.envs import REACHER_KINEMATICS
 from ksrl.runs import read_metrics, mean_return
 from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
                          grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points,
-                         public_pairs, public_text, side_by_side, verdicts, which_points_means)
+                         public_pairs, public_text, side_by_side, verdicts, which_points_means, which_points_verdict)
 torch.set_num_threads(1)
 TASK = "reacher"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
@@ -257,6 +257,29 @@ wp = which_points_means(ROOT)
 for n, v in wp.items():
     print(f"{n:16} mean return {v:7.1f} (seeds 100-102)")
 
+# %%
+#| hide
+assert [round(wp[n], 1) for n in ("mpc-psrl", "kcenter", "ksrl", "stein-thin", "random", "fifo")] == \
+       [-40.6, -48.4, -52.4, -52.4, -69.3, -83.2]
+assert [round(wp[n], 1) for n in ("zero-sa", "kernel-thinning", "compress++")] == [-60.5, -63.9, -70.7]
+_wp_seed = {n: [mean_return(read_metrics(ROOT / ("headline" if n == "ksrl" else "which-points") / n / f"s{sd}"))
+                for sd in (100, 101, 102)] for n in ("ksrl", "random", "kcenter")}
+assert all(k > r for k, r in zip(_wp_seed["ksrl"], _wp_seed["random"]))       # KSD's choice beats random on every seed
+assert all(c > k for c, k in zip(_wp_seed["kcenter"], _wp_seed["ksrl"]))      # and k-center beats KSD's on every seed
+assert {read_metrics(ROOT / "which-points" / n / f"s{sd}")[-1]["dictionary_size"]
+        for n in ("random", "fifo", "kcenter", "zero-sa") for sd in (100, 101, 102)} == {491}
+
+# %% [markdown]
+# **What the rules show** (seeds 100–102, 491 of 4,650 transitions for every rule): on the reacher *which* points
+# matters, and KSD's choice is good but not the best. KSRL's dictionary (−52.4) beats a random one of the same size
+# (−69.3) on every seed, by 14 to 20, and greedy Stein thinning does the same as KSRL (−52.4). k-center, which spreads
+# the kept points over the state-action space without any kernel or score, does better still (−48.4, above KSRL on every
+# seed) and closes about two thirds of the gap to all the data (MPC-PSRL −40.6). The zero-(s, a)-score Stein kernel
+# (−60.5) and kernel thinning (−63.9) lie between KSRL and random, Compress++ is no better than random (−70.7), and the
+# newest points only (FIFO, −83.2) are worst. So at this size the choice of points is worth about 17 in return over a
+# random buffer, and a plain covering rule is worth about 4 more than KSD thinning. *Caveat:* three seeds each; the size
+# is KSRL's (the floor's), not a KSD budget's.
+
 # %% [markdown]
 # ## Verdicts
 #
@@ -265,6 +288,7 @@ for n, v in wp.items():
 # %%
 for c, (verdict, why) in verdicts(rows).items():
     print(f"({c}) {verdict}: {why}")
+print("(which points) {}: {}".format(*which_points_verdict(ROOT)))
 
 # %% [markdown]
 # ## Appendix: the code path, on a tiny fresh sweep

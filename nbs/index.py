@@ -107,7 +107,8 @@
 # seeds 100–104, nobody tuned on them; the per-task notebooks `10_cartpole` … `13_pusher` have the figures). Where a task
 # has not run yet, the table says so. Rows: final return and mean return over all planned episodes (IQM [95% interval]),
 # final dictionary size as a share of MPC-PSRL's, wall-clock, posterior-variance ratio and the probability of
-# improvement over MPC-PSRL; then a verdict per claim, by the rules of `ksrl.report.VERDICT_RULES`.
+# improvement over MPC-PSRL; then a verdict per claim, and one on whether KSD's choice of points beats a random buffer
+# of the same size (seeds 100–102), by the rules of `ksrl.report.VERDICT_RULES`.
 #
 # In short, on cart-pole and the pendulum (complete grids): KSRL keeps 11% of the transitions. With the oracle reward
 # it matches MPC-PSRL's return on the pendulum and trails it on cart-pole (not significantly, on 5 seeds); with the
@@ -118,14 +119,16 @@
 # the pendulum (a random dictionary of the same size loses about 60 in return) but not on cart-pole, where a random one
 # does at least as well (`10_cartpole` and `11_pendulum`, "Which points").
 #
-# On the 7-DOF reacher (everything but the which-points rules, which are still to run) claim (a) does not hold. KSRL
-# keeps 10.6% of the transitions and its mean return is lower than MPC-PSRL's on every seed, with either reward: −14.5
-# [−23.2, −5.8] with the oracle reward and −280 with the learned one. Networks trained on all data do not close the gap
-# (−11.2 [−15.9, −6.5] with the oracle reward). Under the light schedule its runs take as long as MPC-PSRL's, since
-# planning is 90–97% of the time; under the public schedule they take 70–75% of MPC-PSRL's (three pairs side by side),
-# with a lower return on every seed. Its posterior variance hardly falls. SAC at the same budget (−771) is far below
-# every model-based agent and at 10× the steps still ends below MPC-PSRL's mean (−62 over its last 10 episodes); DDPG at
-# its defaults does not learn the task (`12_reacher`). The pusher has not run yet.
+# On the 7-DOF reacher (complete grid) claim (a) does not hold. KSRL keeps 10.6% of the transitions and its mean return
+# is lower than MPC-PSRL's on every seed, with either reward: −14.5 [−23.2, −5.8] with the oracle reward and −280 with
+# the learned one. Networks trained on all data do not close the gap (−11.2 [−15.9, −6.5] with the oracle reward). Under
+# the light schedule its runs take as long as MPC-PSRL's, since planning is 90–97% of the time; under the public
+# schedule they take 70–75% of MPC-PSRL's (three pairs side by side), with a lower return on every seed. Its posterior
+# variance hardly falls. SAC at the same budget (−771) is far below every model-based agent and at 10× the steps still
+# ends below MPC-PSRL's mean (−62 over its last 10 episodes); DDPG at its defaults does not learn the task. Which points
+# KSRL keeps matters here: a random dictionary of the same size loses 14–20 in mean return on every seed, though
+# k-center, a plain covering rule, beats KSD's choice (`12_reacher`). The pusher's runs have started (the claims issue's
+# minimum first: MPC-PSRL and KSRL, 200 episodes, 3 seeds with the oracle reward and 1 with the learned one).
 #
 # Every algorithm on a task plans with the same planner: the cheapest that kept MPC-PSRL's return against the paper's
 # CEM in the planner comparison (`05_planning`, tuning seeds 0–2): iCEM at 126 sequences a step on cart-pole and the
@@ -160,16 +163,17 @@
 # | reacher | learned | KSRL | 5 | -68.4 [-104.1, -57.7] | -428.3 [-519.3, -397.6] | 11% | 9.7 / — | 11.43 | 0.00 [0.00, 0.00] |
 # | reacher | learned | KSRL, networks on all data | 5 | -43.3 [-103.8, -23.9] | -519.1 [-592.2, -415.4] | 11% | 9.9 / — | 61.45 | 0.00 [0.00, 0.00] |
 #
-# Not measured yet (no finished headline runs committed): pusher (specs/claims-{task}.toml).
+# Not measured yet (no finished headline runs committed): pusher (specs/claims-pusher.toml).
 #
 # | claim | cartpole | pendulum | reacher |
 # |---|---|---|---|
 # | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) | **partly**: oracle: size 11%, P(better) 0.52 [0.16, 0.92], mean return +2.4 [-42.8, +47.5] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -140.0 [-186.4, -93.6] against MPC-PSRL (paired) | **does not hold**: oracle: size 11%, P(better) 0.00 [0.00, 0.00], mean return -14.5 [-23.2, -5.8] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -280.4 [-320.8, -240.1] against MPC-PSRL (paired) |
 # | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 32% of MPC-PSRL's, mean return 153.6 against 173.9 | **holds**: public schedule: KSRL's wall-clock 42% of MPC-PSRL's, mean return -470.9 against -514.4 | **partly**: public schedule: KSRL's wall-clock 72% of MPC-PSRL's, mean return -53.5 against -40.7 |
 # | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: final post_var x23.44 MPC-PSRL's (KSRL's own last/first 0.56), ksd_dense x1.42 (last/first 1.32); learned: final post_var x10.32 MPC-PSRL's (KSRL's own last/first 2.02), ksd_dense x1.02 (last/first 0.97) | **does not hold**: oracle: final post_var x8.72 MPC-PSRL's (KSRL's own last/first 0.44), ksd_dense x1.28 (last/first 1.78); learned: final post_var x10.54 MPC-PSRL's (KSRL's own last/first 0.74), ksd_dense x1.24 (last/first 1.61) | **partly**: oracle: final post_var x16.17 MPC-PSRL's (KSRL's own last/first 1.88), ksd_dense x0.83 (last/first 0.91); learned: final post_var x11.43 MPC-PSRL's (KSRL's own last/first 0.04), ksd_dense x1.35 (last/first 1.29) |
+# | which points: does KSD's choice beat a random buffer of the same size? | **does not hold**: mean return KSRL 138.1 against random 155.0 (3 seeds; per seed +11.3, -49.7, -12.4); best rule at this size: kernel-thinning 158.6 | **holds**: mean return KSRL -460.8 against random -522.2 (3 seeds; per seed +70.8, +73.5, +39.9); best rule at this size: ksrl -460.8 | **holds**: mean return KSRL -52.4 against random -69.3 (3 seeds; per seed +16.3, +14.1, +20.4); best rule at this size: kcenter -48.4 |
 # <!-- claims-table:end -->
 #
-# **Results on disk.** `results/` holds about 3.0 MB of committed runs: each run folder keeps `metrics.csv`,
+# **Results on disk.** `results/` holds about 4.2 MB of committed runs: each run folder keeps `metrics.csv`,
 # `config.json` and the small summaries the figures need; a run's `checkpoint.pt` exists only while it is unfinished and
 # is never committed under `results/`. To carry unfinished runs to another machine, `python3 tools/handoff.py save` copies
 # them (checkpoint included) into `handoff/`, which is committed, and `python3 tools/handoff.py restore` puts them back
