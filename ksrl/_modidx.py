@@ -390,6 +390,7 @@ d = { 'settings': {'branch': 'main', 'doc_baseurl': '/', 'doc_host': '', 'git_ur
                              'ksrl.report.run_label': ('report.html#run_label', 'ksrl/report.py'),
                              'ksrl.report.run_segments': ('report.html#run_segments', 'ksrl/report.py'),
                              'ksrl.report.schedule_split': ('report.html#schedule_split', 'ksrl/report.py'),
+                             'ksrl.report.seed_means': ('report.html#seed_means', 'ksrl/report.py'),
                              'ksrl.report.side_by_side': ('report.html#side_by_side', 'ksrl/report.py'),
                              'ksrl.report.summarize': ('report.html#summarize', 'ksrl/report.py'),
                              'ksrl.report.tiny_claims_sweep': ('report.html#tiny_claims_sweep', 'ksrl/report.py'),

@@ -28,7 +28,7 @@ __all__ = ['TARGETS', 'HEADLINE', 'MODEL_FREE', 'WHICH_POINTS', 'TIME_PARTS', 'V
            'finished_runs', 'claim_groups', 'metric_matrix', 'band', 'plot_task', 'plot_which_points', 'claims_rows',
            'format_claims_rows', 'verdicts', 'tiny_claims_sweep', 'grid_state', 'paired_text', 'model_free',
            'model_free_text', 'public_pairs', 'run_segments', 'side_by_side', 'public_text', 'which_points_means',
-           'which_points_verdict', 'check_tiny_claims']
+           'seed_means', 'which_points_verdict', 'check_tiny_claims']
 
 # %% ../nbs/09_report.ipynb #323ac6b0
 def run_label(cfg: dict) -> str:
@@ -749,13 +749,16 @@ def which_points_means(root, seeds=("s100", "s101", "s102")) -> dict:
             out[n] = float(np.mean(vals))
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
+def seed_means(root, block: str, name: str, reward: str = "oracle", seeds=None) -> dict:
+    """{seed folder: mean return over the planned episodes} of the finished runs of one algorithm or rule `name` in
+    `block` of a claims root (`seeds`: the folder names to keep, e.g. ("s100", "s101"); None keeps all)."""
+    runs = claim_groups(root, block, reward, names=[name]).get(name, [])
+    return {d.name: mean_return(read_metrics(d)) for d in runs if seeds is None or d.name in seeds}
+
 def which_points_verdict(root, seeds=("s100", "s101", "s102")) -> tuple:
     """(verdict, reason) for "does KSD's choice beat a random buffer of the same size?": KSRL's headline runs (oracle
     reward) against the which-points rule `random`, seed by seed (the rule in `VERDICT_RULES`)."""
-    k = {d.name: mean_return(read_metrics(d)) for d in claim_groups(root, "headline", "oracle", names=["ksrl"]).get(
-        "ksrl", []) if d.name in seeds}
-    r = {d.name: mean_return(read_metrics(d)) for d in claim_groups(root, "which-points").get("random", [])
-         if d.name in seeds}
+    k, r = seed_means(root, "headline", "ksrl", seeds=seeds), seed_means(root, "which-points", "random", seeds=seeds)
     both = sorted(set(k) & set(r))
     if not both: return "not measured", "no finished random-buffer run beside KSRL's"
     diffs = [k[sd] - r[sd] for sd in both]

@@ -831,13 +831,16 @@ def which_points_means(root, seeds=("s100", "s101", "s102")) -> dict:
             out[n] = float(np.mean(vals))
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
+def seed_means(root, block: str, name: str, reward: str = "oracle", seeds=None) -> dict:
+    """{seed folder: mean return over the planned episodes} of the finished runs of one algorithm or rule `name` in
+    `block` of a claims root (`seeds`: the folder names to keep, e.g. ("s100", "s101"); None keeps all)."""
+    runs = claim_groups(root, block, reward, names=[name]).get(name, [])
+    return {d.name: mean_return(read_metrics(d)) for d in runs if seeds is None or d.name in seeds}
+
 def which_points_verdict(root, seeds=("s100", "s101", "s102")) -> tuple:
     """(verdict, reason) for "does KSD's choice beat a random buffer of the same size?": KSRL's headline runs (oracle
     reward) against the which-points rule `random`, seed by seed (the rule in `VERDICT_RULES`)."""
-    k = {d.name: mean_return(read_metrics(d)) for d in claim_groups(root, "headline", "oracle", names=["ksrl"]).get(
-        "ksrl", []) if d.name in seeds}
-    r = {d.name: mean_return(read_metrics(d)) for d in claim_groups(root, "which-points").get("random", [])
-         if d.name in seeds}
+    k, r = seed_means(root, "headline", "ksrl", seeds=seeds), seed_means(root, "which-points", "random", seeds=seeds)
     both = sorted(set(k) & set(r))
     if not both: return "not measured", "no finished random-buffer run beside KSRL's"
     diffs = [k[sd] - r[sd] for sd in both]
@@ -911,6 +914,12 @@ assert list(wp.values()) == sorted(wp.values(), reverse=True)
 # which_points_verdict against the seed-by-seed differences, read straight from metrics.csv as above
 _mr = lambda block, n, sd: np.mean([float(r["return"]) for r in list(csv.DictReader(open(CARTPOLE / block / n / sd / "metrics.csv")))[1:]])
 _d = [_mr("headline", "ksrl", sd) - _mr("which-points", "random", sd) for sd in ("s100", "s101", "s102")]
+for block, n in [("headline", "ksrl"), ("which-points", "random"), ("headline-learned", "mpc-psrl")]:
+    _sm = seed_means(CARTPOLE, block.replace("-learned", ""), n, "learned" if "learned" in block else "oracle")
+    assert sorted(_sm) == sorted(d.name for d in (CARTPOLE / block / n).glob("s*") if (d / "metrics.csv").exists())
+    np.testing.assert_allclose([_sm[sd] for sd in sorted(_sm)], [_mr(block, n, sd) for sd in sorted(_sm)], rtol=1e-12)
+assert list(seed_means(CARTPOLE, "headline", "ksrl", seeds=("s101",))) == ["s101"]
+assert seed_means(CARTPOLE, "headline", "no-such-algo") == {}
 _v, _why = which_points_verdict(CARTPOLE)
 assert _v == ("holds" if min(_d) > 0 else "partly" if np.mean(_d) > 0 else "does not hold")
 assert ", ".join(f"{d:+.1f}" for d in _d) in _why and "3 seeds" in _why
