@@ -41,7 +41,7 @@ ROOT = (Path("..") / "results" / "claims" / TASK).resolve()   # the committed ru
 # %%
 print(VERDICT_RULES)
 spec_text = SPEC.read_text()
-print("\n".join(l for l in spec_text.splitlines()[:8] if l.startswith("#")))
+print("\n".join(l for l in spec_text.split("\nname =")[0].splitlines() if l.startswith("#")))   # its header
 
 # %% [markdown]
 # ## Where the grid stands
