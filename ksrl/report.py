@@ -26,9 +26,9 @@ __all__ = ['TARGETS', 'HEADLINE', 'MODEL_FREE', 'WHICH_POINTS', 'TIME_PARTS', 'V
            'plot_runs', 'summarize', 'format_summary', 'run_dirs', 'floor_sweep_table', 'plot_floor_sweep', 'env_table',
            'format_env_table', 'schedule_split', 'format_schedule_split', 'which_points', 'learned_reward_probe',
            'finished_runs', 'claim_groups', 'metric_matrix', 'band', 'plot_task', 'plot_which_points', 'claims_rows',
-           'format_claims_rows', 'verdicts', 'tiny_claims_sweep', 'grid_state', 'paired_text', 'model_free',
-           'model_free_text', 'public_pairs', 'run_segments', 'side_by_side', 'public_text', 'which_points_means',
-           'seed_means', 'which_points_verdict', 'check_tiny_claims']
+           'format_claims_rows', 'verdicts', 'tiny_claims_sweep', 'grid_counts', 'grid_note', 'grid_state',
+           'paired_text', 'model_free', 'model_free_text', 'public_pairs', 'run_segments', 'side_by_side',
+           'public_text', 'which_points_means', 'seed_means', 'which_points_verdict', 'check_tiny_claims']
 
 # %% ../nbs/09_report.ipynb #323ac6b0
 def run_label(cfg: dict) -> str:
@@ -614,15 +614,34 @@ def tiny_claims_sweep(spec, root, seeds: int = 2, episodes: int = 2, steps: int 
     return done
 
 # %% ../nbs/09_report.ipynb #1342ba35
-def grid_state(spec, root, history=()) -> str:
-    "Per top-level block of `spec`'s runs under `root`: jobs finished / partial / new and the estimated hours left."
+def _plan_blocks(spec, root, history=()) -> dict:
+    "{top-level block folder: its rows of `plan_sweep`} of `spec`'s jobs under `root`, in the spec's order."
     from ksrl.experiments import load_spec, plan_sweep
     root = Path(root).resolve()
     _, jobs = load_spec(spec, root=root)
-    plan = plan_sweep(jobs, history=[root, *map(Path, history)])
     blocks = {}
-    for r in plan:
+    for r in plan_sweep(jobs, history=[root, *map(Path, history)]):
         blocks.setdefault(Path(r["job"].folder).resolve().relative_to(root).parts[0], []).append(r)
+    return blocks
+
+def grid_counts(spec, root) -> dict:
+    "{top-level block folder: (jobs finished, jobs)} of `spec`'s runs under `root`, in the spec's order."
+    return {b: (sum(r["state"] == "finished" for r in rs), len(rs)) for b, rs in _plan_blocks(spec, root).items()}
+
+def grid_note(spec, root, task: str) -> str:
+    """One line for the claims table on how much of `task`'s grid (`spec`) has finished runs under `root`: '' when
+    every job has, else the finished share of each incomplete block."""
+    n = grid_counts(spec, root)
+    todo = [f"{b} {f} of {t}" for b, (f, t) in n.items() if f < t]
+    if not todo: return ""
+    done = sum(f for f, _ in n.values())
+    name = f"{Path(spec).parent.name}/{Path(spec).name}"          # e.g. specs/claims-pusher.toml, wherever it is run
+    return (f"{task}: {done} of {sum(t for _, t in n.values())} jobs of {name} finished; "
+            f"incomplete blocks (finished of jobs): {', '.join(todo)}.")
+
+def grid_state(spec, root, history=()) -> str:
+    "Per top-level block of `spec`'s runs under `root`: jobs finished / partial / new and the estimated hours left."
+    blocks = _plan_blocks(spec, root, history)
     lines = [f"{'block':18} {'jobs':>4} {'finished':>8} {'partial':>7} {'new':>4}  {'estimated hours left':>20}"]
     for b, rs in blocks.items():
         n = {s: sum(r["state"] == s for r in rs) for s in ("finished", "partial", "new")}

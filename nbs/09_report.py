@@ -688,15 +688,34 @@ def tiny_claims_sweep(spec, root, seeds: int = 2, episodes: int = 2, steps: int 
 
 # %%
 #| export
-def grid_state(spec, root, history=()) -> str:
-    "Per top-level block of `spec`'s runs under `root`: jobs finished / partial / new and the estimated hours left."
+def _plan_blocks(spec, root, history=()) -> dict:
+    "{top-level block folder: its rows of `plan_sweep`} of `spec`'s jobs under `root`, in the spec's order."
     from ksrl.experiments import load_spec, plan_sweep
     root = Path(root).resolve()
     _, jobs = load_spec(spec, root=root)
-    plan = plan_sweep(jobs, history=[root, *map(Path, history)])
     blocks = {}
-    for r in plan:
+    for r in plan_sweep(jobs, history=[root, *map(Path, history)]):
         blocks.setdefault(Path(r["job"].folder).resolve().relative_to(root).parts[0], []).append(r)
+    return blocks
+
+def grid_counts(spec, root) -> dict:
+    "{top-level block folder: (jobs finished, jobs)} of `spec`'s runs under `root`, in the spec's order."
+    return {b: (sum(r["state"] == "finished" for r in rs), len(rs)) for b, rs in _plan_blocks(spec, root).items()}
+
+def grid_note(spec, root, task: str) -> str:
+    """One line for the claims table on how much of `task`'s grid (`spec`) has finished runs under `root`: '' when
+    every job has, else the finished share of each incomplete block."""
+    n = grid_counts(spec, root)
+    todo = [f"{b} {f} of {t}" for b, (f, t) in n.items() if f < t]
+    if not todo: return ""
+    done = sum(f for f, _ in n.values())
+    name = f"{Path(spec).parent.name}/{Path(spec).name}"          # e.g. specs/claims-pusher.toml, wherever it is run
+    return (f"{task}: {done} of {sum(t for _, t in n.values())} jobs of {name} finished; "
+            f"incomplete blocks (finished of jobs): {', '.join(todo)}.")
+
+def grid_state(spec, root, history=()) -> str:
+    "Per top-level block of `spec`'s runs under `root`: jobs finished / partial / new and the estimated hours left."
+    blocks = _plan_blocks(spec, root, history)
     lines = [f"{'block':18} {'jobs':>4} {'finished':>8} {'partial':>7} {'new':>4}  {'estimated hours left':>20}"]
     for b, rs in blocks.items():
         n = {s: sum(r["state"] == s for r in rs) for s in ("finished", "partial", "new")}
@@ -894,6 +913,7 @@ def check_tiny_claims(spec, task: str, root) -> int:
 # %%
 CARTPOLE = (Path("..") / "results" / "claims" / "cartpole").resolve()
 print(grid_state(Path("..") / "specs" / "claims-cartpole.toml", CARTPOLE))
+print(grid_counts(Path("..") / "specs" / "claims-cartpole.toml", CARTPOLE))
 print(paired_text(claims_rows(CARTPOLE, "cartpole", reps=500)))
 print(public_text(CARTPOLE))
 print(model_free_text(CARTPOLE, "cartpole"))
@@ -920,12 +940,24 @@ for block, n in [("headline", "ksrl"), ("which-points", "random"), ("headline-le
     np.testing.assert_allclose([_sm[sd] for sd in sorted(_sm)], [_mr(block, n, sd) for sd in sorted(_sm)], rtol=1e-12)
 assert list(seed_means(CARTPOLE, "headline", "ksrl", seeds=("s101",))) == ["s101"]
 assert seed_means(CARTPOLE, "headline", "no-such-algo") == {}
+# grid_counts against the finished run folders counted by hand (a run is finished when metrics.csv has its planned rows)
+_spec = Path("..") / "specs" / "claims-cartpole.toml"
+_n = grid_counts(_spec, CARTPOLE)
+for b, (f, t) in _n.items():
+    _dirs = [m.parent for m in (CARTPOLE / b).rglob("metrics.csv")]
+    _fin = sum(len(list(csv.DictReader(open(d / "metrics.csv")))) == json.load(open(d / "config.json"))["config"]["episodes"] + 1
+               for d in _dirs)
+    assert f == _fin == t, (b, f, _fin, t)              # the cart-pole grid is complete: every job, every folder finished
+assert grid_note(_spec, CARTPOLE, "cartpole") == ""
 _v, _why = which_points_verdict(CARTPOLE)
 assert _v == ("holds" if min(_d) > 0 else "partly" if np.mean(_d) > 0 else "does not hold")
 assert ", ".join(f"{d:+.1f}" for d in _d) in _why and "3 seeds" in _why
 with tempfile.TemporaryDirectory() as tmp:
     assert public_text(tmp) == "no finished public-schedule pair committed yet" and side_by_side(tmp) == {}
     assert which_points_verdict(tmp) == ("not measured", "no finished random-buffer run beside KSRL's")
+    assert {f for f, _ in grid_counts(_spec, tmp).values()} == {0} and grid_counts(_spec, tmp).keys() == _n.keys()
+    assert grid_note(_spec, tmp, "cartpole").startswith(f"cartpole: 0 of {sum(t for _, t in _n.values())} jobs of "
+                                                         "specs/claims-cartpole.toml finished; incomplete blocks")
     # a pair resumed after an interruption: the first stretch of each run has no end (cut off), the second is timed
     _pub = Path(tmp) / "public-schedule"
     _pub.mkdir()

@@ -6,11 +6,12 @@
 Only runs tracked by git count (runs finishing in the working tree do not), so the check gives the same answer here and in
 a fresh clone. Per task and reward mode: KSRL and KSRL with networks on all data against MPC-PSRL (ksrl.report.claims_rows), then the
 verdict on each claim (ksrl.report.verdicts, rules in ksrl.report.VERDICT_RULES) and on which points
-(ksrl.report.which_points_verdict). Bootstrap intervals use a fixed seed.
+(ksrl.report.which_points_verdict), and for each grid not complete
+yet, how much of it has finished (ksrl.report.grid_note). Bootstrap intervals use a fixed seed.
 """
 import shutil, subprocess, sys, tempfile
 from pathlib import Path
-from ksrl.report import claims_rows, format_claims_rows, verdicts, claim_groups, which_points_verdict
+from ksrl.report import claims_rows, format_claims_rows, grid_note, verdicts, which_points_verdict
 
 ROOT = Path(__file__).resolve().parents[1]
 INDEX = ROOT / "nbs" / "index.py"
@@ -51,6 +52,9 @@ def _table(claims: Path) -> str:
     w = {t: which_points_verdict(claims / t) for t, _ in rows}
     lines.append("| which points: does KSD's choice beat a random buffer of the same size? | "
                  + " | ".join(f"**{w[t][0]}**: {w[t][1]}" for t, _ in rows) + " |")
+    notes = [n for t, _ in rows if (n := grid_note(ROOT / "specs" / f"claims-{t}.toml", claims / t, t))]
+    if notes: lines += ["", "Grids not complete yet: the rows and verdicts above count only the finished runs."]
+    lines += [f"- {n}" for n in notes]
     return "\n".join(lines)
 
 def render() -> str:
