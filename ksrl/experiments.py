@@ -268,28 +268,46 @@ def _planner_key(c: dict) -> str:
     return planner + json.dumps(c.get(planner, {}), sort_keys=True)
 
 def episode_times(roots) -> dict:
-    """Seconds per env step per episode index of every run under
-    `roots`: {(task, algo): [(planner key, [s/step, ...]), ...]}."""
+    """Seconds per env step per episode index of every run under `roots`: {(task, algo): [dict(planner=planner key,
+    epochs=network epochs per episode, total=[s/step, ...], train=[training s/step, ...]), ...]}."""
     out = {}
     for root in [roots] if isinstance(roots, (str, os.PathLike)) else roots:
         for m in sorted(Path(root).rglob("metrics.csv")):
             try: cfg, rows = json.loads((m.parent / "config.json").read_text())["config"], read_metrics(m)
             except (OSError, ValueError, KeyError): continue
             seconds = [r.get("wall_s", math.nan) + np.nan_to_num(r.get("metric_s", 0.0)) for r in rows]
-            per = [t / max(r.get("steps", math.nan), 1) for t, r in zip(seconds, rows)]
+            steps = [max(r.get("steps", math.nan), 1) for r in rows]
+            per = [t / n for t, n in zip(seconds, steps)]
+            train = [np.nan_to_num(r.get("train_s", 0.0)) / n for r, n in zip(rows, steps)]
             if rows and all(math.isfinite(p) for p in per):
-                out.setdefault((cfg["env"], cfg["algo"]), []).append((_planner_key(cfg), per))
+                out.setdefault((cfg["env"], cfg["algo"]), []).append(
+                    dict(planner=_planner_key(cfg), epochs=cfg.get("model", {}).get("epochs"), total=per, train=train))
     return out
 
+def _per_step(run: dict, epochs) -> list:
+    """An earlier run's seconds per step, its training part scaled to `epochs` network epochs per episode (training
+    time is about proportional to the epochs over the same data; a model-free run, with `epochs` None, is unscaled)."""
+    if epochs is None or not run["epochs"] or run["epochs"] == epochs: return run["total"]
+    return [t + (epochs / run["epochs"] - 1) * tr for t, tr in zip(run["total"], run["train"])]
+
 def estimate_seconds(job: Job, cfg, state: dict, times: dict) -> tuple[float, str]:
-    "(estimated seconds left, basis: 'same planner' | 'same task and algo' | 'no earlier runs')."
+    """(estimated seconds left, basis): earlier runs of the same task and algorithm with the same planner ('same
+    planner'), else with any planner ('same task and algo'), their training time scaled to the job's epochs per episode
+    where those differ (', epochs xN'); a model-free job without any takes the same algorithm's runs on other tasks
+    ('same algo, other task': its cost per step is the networks', not the task's); else ('no earlier runs') NaN."""
+    c = _config_dict(cfg)
+    mine, epochs = _planner_key(c), (None if is_baseline(job.algo) else c["model"]["epochs"])
     runs = times.get((job.task, job.algo), [])
-    mine = _planner_key(_config_dict(cfg))
-    same = [per for key, per in runs if key == mine]
-    basis, runs = ("same planner", same) if same and mine else ("same task and algo", [per for _, per in runs])
+    same = [r for r in runs if r["planner"] == mine]
+    basis, runs = ("same planner", same) if same and mine else ("same task and algo", runs)
+    if not runs and is_baseline(job.algo):
+        basis, runs = "same algo, other task", [r for (t, a), rs in times.items() if a == job.algo for r in rs]
     if not runs: return math.nan, "no earlier runs"
+    factors = {epochs / r["epochs"] for r in runs if epochs is not None and r["epochs"] and r["epochs"] != epochs}
+    if factors: basis += f", epochs x{max(factors):g}" if len(factors) == 1 else ", epochs scaled"
+    pers = [_per_step(r, epochs) for r in runs]
     steps = min(cfg.max_steps or ENVS[job.task].horizon, ENVS[job.task].horizon)
-    at = lambda k: float(np.median([per[min(k, len(per) - 1)] for per in runs]))
+    at = lambda k: float(np.median([per[min(k, len(per) - 1)] for per in pers]))
     return sum(at(k) * steps for k in range(state["done"], state["planned"])), basis
 
 # %% ../nbs/08_experiments.ipynb #7c0d3e15
@@ -311,13 +329,13 @@ def _hours(s: float) -> str:
 
 def format_plan(rows, root=None) -> str:
     "The dry run's table: state, episodes done, estimate and folder of every job, then the totals."
-    lines = [f"{'state':9} {'done':>9} {'estimate':>9}  {'basis':19} folder"]
+    lines = [f"{'state':9} {'done':>9} {'estimate':>9}  {'basis':26} folder"]
     for r in rows:
         folder = r["job"].folder
         if root and folder.is_relative_to(root): folder = folder.relative_to(root)
         flag = f"  (differs from the saved run in {', '.join(r['differs'])})" if r["differs"] else ""
         done = f"{r['done']:>4}/{r['planned']:<4}"
-        lines.append(f"{r['state']:9} {done} {_hours(r['est_s']):>9}  {r['basis']:19} {folder}{flag}")
+        lines.append(f"{r['state']:9} {done} {_hours(r['est_s']):>9}  {r['basis']:26} {folder}{flag}")
     counts = {s: sum(r["state"] == s for r in rows) for s in ("finished", "partial", "new")}
     left = [r["est_s"] for r in rows if r["state"] != "finished"]
     unknown = sum(not math.isfinite(s) for s in left)
@@ -378,23 +396,21 @@ def run_job(job: Job) -> dict:
 
 # %% ../nbs/08_experiments.ipynb #74a332fa
 def next_jobs(queue: list, running: list, workers: int) -> list:
-    """Pop from `queue` the jobs to start now, given the jobs `running` and
-    `workers` slots. A `together` group starts whole, alone, and blocks the rest."""
-    if any(j.together is not None for j in running): return []       # a group runs: nothing beside it
+    """Pop from `queue` the jobs to start now, given the jobs `running` and `workers` slots. A `together` group at the
+    queue's head starts whole, once as many workers are free as it has jobs; until then nothing behind it starts."""
     start = []
     while queue and len(running) + len(start) < workers:
         group = queue[0].together
         if group is None:
             start.append(queue.pop(0))
             continue
-        if running or start: break                                  # the group waits until the workers are free
         n = next((k for k, j in enumerate(queue) if j.together != group), len(queue))
         if n > workers:
             raise ValueError(f"{queue[0].where}: the block's {n} unfinished jobs run `together` "
                              f"and need {n} workers; got {workers}")
+        if len(running) + len(start) + n > workers: break           # the group waits for free workers
         start.extend(queue[:n])
         del queue[:n]
-        break
     return start
 
 # %% ../nbs/08_experiments.ipynb #401258be

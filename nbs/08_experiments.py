@@ -465,7 +465,9 @@ assert config_differences({"thin": {"alpha": 1}, "episodes": 3}, {"thin": {"alph
 # Without such runs it uses those with the same task and algorithm whatever the planner, and says so (`basis`); past the
 # last episode any earlier run reached, that run's last episode stands in. Training cost grows with the data, so an episode
 # index's own time is better than a mean over the run; the machine's load is not known, so the estimate is only as good as
-# the load was the same.
+# the load was the same. Where the earlier runs trained for other epochs per episode (the light schedule's 5 against the
+# public schedule's 50 or 100), their training seconds are scaled by the ratio and the basis says so; a model-free job
+# with no run on its task takes the same algorithm's seconds per step on the other tasks.
 
 # %%
 #| export
@@ -476,39 +478,72 @@ def _planner_key(c: dict) -> str:
     return planner + json.dumps(c.get(planner, {}), sort_keys=True)
 
 def episode_times(roots) -> dict:
-    """Seconds per env step per episode index of every run under
-    `roots`: {(task, algo): [(planner key, [s/step, ...]), ...]}."""
+    """Seconds per env step per episode index of every run under `roots`: {(task, algo): [dict(planner=planner key,
+    epochs=network epochs per episode, total=[s/step, ...], train=[training s/step, ...]), ...]}."""
     out = {}
     for root in [roots] if isinstance(roots, (str, os.PathLike)) else roots:
         for m in sorted(Path(root).rglob("metrics.csv")):
             try: cfg, rows = json.loads((m.parent / "config.json").read_text())["config"], read_metrics(m)
             except (OSError, ValueError, KeyError): continue
             seconds = [r.get("wall_s", math.nan) + np.nan_to_num(r.get("metric_s", 0.0)) for r in rows]
-            per = [t / max(r.get("steps", math.nan), 1) for t, r in zip(seconds, rows)]
+            steps = [max(r.get("steps", math.nan), 1) for r in rows]
+            per = [t / n for t, n in zip(seconds, steps)]
+            train = [np.nan_to_num(r.get("train_s", 0.0)) / n for r, n in zip(rows, steps)]
             if rows and all(math.isfinite(p) for p in per):
-                out.setdefault((cfg["env"], cfg["algo"]), []).append((_planner_key(cfg), per))
+                out.setdefault((cfg["env"], cfg["algo"]), []).append(
+                    dict(planner=_planner_key(cfg), epochs=cfg.get("model", {}).get("epochs"), total=per, train=train))
     return out
 
+def _per_step(run: dict, epochs) -> list:
+    """An earlier run's seconds per step, its training part scaled to `epochs` network epochs per episode (training
+    time is about proportional to the epochs over the same data; a model-free run, with `epochs` None, is unscaled)."""
+    if epochs is None or not run["epochs"] or run["epochs"] == epochs: return run["total"]
+    return [t + (epochs / run["epochs"] - 1) * tr for t, tr in zip(run["total"], run["train"])]
+
 def estimate_seconds(job: Job, cfg, state: dict, times: dict) -> tuple[float, str]:
-    "(estimated seconds left, basis: 'same planner' | 'same task and algo' | 'no earlier runs')."
+    """(estimated seconds left, basis): earlier runs of the same task and algorithm with the same planner ('same
+    planner'), else with any planner ('same task and algo'), their training time scaled to the job's epochs per episode
+    where those differ (', epochs xN'); a model-free job without any takes the same algorithm's runs on other tasks
+    ('same algo, other task': its cost per step is the networks', not the task's); else ('no earlier runs') NaN."""
+    c = _config_dict(cfg)
+    mine, epochs = _planner_key(c), (None if is_baseline(job.algo) else c["model"]["epochs"])
     runs = times.get((job.task, job.algo), [])
-    mine = _planner_key(_config_dict(cfg))
-    same = [per for key, per in runs if key == mine]
-    basis, runs = ("same planner", same) if same and mine else ("same task and algo", [per for _, per in runs])
+    same = [r for r in runs if r["planner"] == mine]
+    basis, runs = ("same planner", same) if same and mine else ("same task and algo", runs)
+    if not runs and is_baseline(job.algo):
+        basis, runs = "same algo, other task", [r for (t, a), rs in times.items() if a == job.algo for r in rs]
     if not runs: return math.nan, "no earlier runs"
+    factors = {epochs / r["epochs"] for r in runs if epochs is not None and r["epochs"] and r["epochs"] != epochs}
+    if factors: basis += f", epochs x{max(factors):g}" if len(factors) == 1 else ", epochs scaled"
+    pers = [_per_step(r, epochs) for r in runs]
     steps = min(cfg.max_steps or ENVS[job.task].horizon, ENVS[job.task].horizon)
-    at = lambda k: float(np.median([per[min(k, len(per) - 1)] for per in runs]))
+    at = lambda k: float(np.median([per[min(k, len(per) - 1)] for per in pers]))
     return sum(at(k) * steps for k in range(state["done"], state["planned"])), basis
 
 
 # %%
-_times = {("cartpole", "ksrl"): [("other", [0.01, 0.02, 0.03]), (_planner_key(asdict(default_config("cartpole", "ksrl"))), [0.1, 0.2])]}
+_key = _planner_key(asdict(default_config("cartpole", "ksrl")))
+_times = {("cartpole", "ksrl"): [dict(planner="other", epochs=5, total=[0.01, 0.02, 0.03], train=[0, 0, 0]),
+                                 dict(planner=_key, epochs=5, total=[0.1, 0.2], train=[0.02, 0.05])]}
 _cfg = default_config("cartpole", "ksrl", episodes=3)
 sec, basis = estimate_seconds(_job, _cfg, dict(done=1, planned=4), _times)
 np.testing.assert_allclose(sec, (0.2 + 0.2 + 0.2) * 200)    # episodes 1, 2, 3; past the last known index, the last one
 assert basis == "same planner"
 assert estimate_seconds(_job, default_config("cartpole", "ksrl", cem=dict(popsize=70)), dict(done=0, planned=2), _times)[1] == "same task and algo"
 assert math.isnan(estimate_seconds(dataclasses.replace(_job, task="pusher"), default_config("pusher"), dict(done=0, planned=2), _times)[0])
+# the public schedule (100 epochs on cart-pole) from light-schedule runs (5 epochs): the training part x20
+_pub = default_config("cartpole", "ksrl", episodes=1, schedule="public")           # sets 100 epochs itself
+sec, basis = estimate_seconds(_job, _pub, dict(done=0, planned=2), _times)
+np.testing.assert_allclose(sec, (0.1 + 19 * 0.02 + 0.2 + 19 * 0.05) * 200)
+assert basis == "same planner, epochs x20"
+# a model-free job with no run on its task: the same algorithm's runs elsewhere, per step, unscaled
+_times[("reacher", "sac")] = [dict(planner="", epochs=5, total=[0.004, 0.006], train=[0.003, 0.005])]
+_sac = dataclasses.replace(_job, task="pusher", algo="sac")
+sec, basis = estimate_seconds(_sac, job_config(_sac), dict(done=0, planned=3), _times)
+np.testing.assert_allclose(sec, (0.004 + 0.006 + 0.006) * 150)
+assert basis == "same algo, other task"
+_ddpg = dataclasses.replace(_job, task="pusher", algo="ddpg")
+assert math.isnan(estimate_seconds(_ddpg, job_config(_ddpg), dict(done=0, planned=2), _times)[0])
 
 
 # %% [markdown]
@@ -538,13 +573,13 @@ def _hours(s: float) -> str:
 
 def format_plan(rows, root=None) -> str:
     "The dry run's table: state, episodes done, estimate and folder of every job, then the totals."
-    lines = [f"{'state':9} {'done':>9} {'estimate':>9}  {'basis':19} folder"]
+    lines = [f"{'state':9} {'done':>9} {'estimate':>9}  {'basis':26} folder"]
     for r in rows:
         folder = r["job"].folder
         if root and folder.is_relative_to(root): folder = folder.relative_to(root)
         flag = f"  (differs from the saved run in {', '.join(r['differs'])})" if r["differs"] else ""
         done = f"{r['done']:>4}/{r['planned']:<4}"
-        lines.append(f"{r['state']:9} {done} {_hours(r['est_s']):>9}  {r['basis']:19} {folder}{flag}")
+        lines.append(f"{r['state']:9} {done} {_hours(r['est_s']):>9}  {r['basis']:26} {folder}{flag}")
     counts = {s: sum(r["state"] == s for r in rows) for s in ("finished", "partial", "new")}
     left = [r["est_s"] for r in rows if r["state"] != "finished"]
     unknown = sum(not math.isfinite(s) for s in left)
@@ -620,39 +655,42 @@ def run_job(job: Job) -> dict:
 # ## Side by side
 #
 # A wall-clock comparison means something only if its runs share the machine's load: MPC-PSRL and KSRL of one seed
-# should run at the same time, on the two workers, from start to end. A plain queue does not keep them together: the
-# faster run finishes first and its worker takes the next job, so the slower run's last part runs beside something else,
-# and a pair resumed after an interruption may start apart. A block with `together = true` is a barrier: its unfinished
-# jobs start at once, only when no other job is running, and no other job starts until every one of them has finished.
+# should run at the same time, on the two workers, each with one neighbour from start to end. A plain queue does not keep
+# them together: a pair resumed after an interruption, or one whose first job takes the last free worker, starts apart.
+# A block with `together = true` starts its unfinished jobs at one moment, once as many workers are free as it has jobs;
+# the jobs behind it in the queue wait until it has started (they do not pass it, so it is never starved). Once it has
+# started, a worker its faster run frees takes the next job, so the slower run keeps one neighbour to its end, as the
+# faster one had, and no worker idles. (An earlier rule also kept every other job out until the whole group had
+# finished: on the pusher's public-schedule pairs, where MPC-PSRL's run is estimated at 3.5 h and KSRL's at 45 min, that
+# left one of the two workers idle for most of every pair, and gave the slower run the machine to itself.)
 # `next_jobs` is that rule, without Ray, so it can be checked by simulating a queue.
 
 # %%
 #| export
 def next_jobs(queue: list, running: list, workers: int) -> list:
-    """Pop from `queue` the jobs to start now, given the jobs `running` and
-    `workers` slots. A `together` group starts whole, alone, and blocks the rest."""
-    if any(j.together is not None for j in running): return []       # a group runs: nothing beside it
+    """Pop from `queue` the jobs to start now, given the jobs `running` and `workers` slots. A `together` group at the
+    queue's head starts whole, once as many workers are free as it has jobs; until then nothing behind it starts."""
     start = []
     while queue and len(running) + len(start) < workers:
         group = queue[0].together
         if group is None:
             start.append(queue.pop(0))
             continue
-        if running or start: break                                  # the group waits until the workers are free
         n = next((k for k, j in enumerate(queue) if j.together != group), len(queue))
         if n > workers:
             raise ValueError(f"{queue[0].where}: the block's {n} unfinished jobs run `together` "
                              f"and need {n} workers; got {workers}")
+        if len(running) + len(start) + n > workers: break           # the group waits for free workers
         start.extend(queue[:n])
         del queue[:n]
-        break
     return start
 
 
 # %% [markdown]
 # A simulated sweep: jobs of one time unit each, except the pair's first job, which takes three. Three plain jobs, a
-# `together` pair, two plain jobs, on two workers. The pair starts only when both workers are free, both of its jobs start
-# at the same step, and nothing else runs until the slower one ends; the plain jobs fill both workers otherwise.
+# `together` pair, two plain jobs, on two workers. The pair starts only when both workers are free (at t = 2: `c` runs
+# alone from t = 1, since the pair may not be passed), both of its jobs start at the same step, and the worker the
+# faster one frees takes `d` and then `e` beside the slower one.
 
 # %%
 def _simulate(jobs, workers, length):
@@ -671,10 +709,16 @@ _q = [_mk("a"), _mk("b"), _mk("c"), _mk("p1", 3), _mk("p2", 3), _mk("d"), _mk("e
 _len = lambda j: 3 if j.name == "p1" else 1
 _starts = _simulate(_q, 2, _len)
 print(_starts)
-assert _starts == {"a": 0, "b": 0, "c": 1, "p1": 2, "p2": 2, "d": 5, "e": 5}
-# without the barrier the pair starts apart and `d` runs beside p1
+assert _starts == {"a": 0, "b": 0, "c": 1, "p1": 2, "p2": 2, "d": 3, "e": 4}
+# without `together` the pair starts apart (p1 beside c, p2 a step later)
 _plain = _simulate([Job(j.folder, j.task, j.algo, j.name) for j in _q], 2, _len)
-assert _plain["p1"] != _plain["p2"] and _plain["d"] < _plain["p1"] + 3
+assert _plain["p1"] != _plain["p2"]
+# two pairs in a row: the second waits until both workers are free, then starts at one moment
+_q2 = [_mk("p1", 1), _mk("p2", 1), _mk("q1", 2), _mk("q2", 2), _mk("f")]
+_s2 = _simulate(_q2, 2, _len)
+assert _s2 == {"p1": 0, "p2": 0, "q1": 3, "q2": 3, "f": 4}
+# a pair resumed with one job left runs as a group of one: it starts at once, and the next job beside it
+assert _simulate([_mk("p1", 1), _mk("g")], 2, _len) == {"p1": 0, "g": 0}
 # a group that does not fit the workers is refused before anything of it starts
 with pytest.raises(ValueError, match=r"spec.toml:9: the block's 3 unfinished jobs run `together` and need 3 workers; got 2"):
     next_jobs([_mk("x", 0), _mk("y", 0), _mk("z", 0)], [], 2)
