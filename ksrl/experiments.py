@@ -15,11 +15,12 @@ from .envs import ENVS
 
 # %% auto #0
 __all__ = ['REWARDS', 'BASELINE_ALGOS', 'SPEC_KEYS', 'GRID_KEYS', 'VARIANT_KEYS', 'OWN_KEYS', 'DEFAULT_FOLDER', 'FOLDER_FIELDS',
-           'LOG', 'SWEEP_HELP', 'CURVES', 'SCORES', 'RULES', 'SpecError', 'flatten', 'find_line', 'entry_line', 'Job',
-           'is_baseline', 'job_config', 'load_spec', 'job_state', 'episode_times', 'estimate_seconds', 'plan_sweep',
-           'format_plan', 'check_plan', 'finish_run', 'run_job', 'next_jobs', 'RayStartError', 'start_ray', 'run_sweep',
-           'sweep_spec', 'iqm', 'interval_estimates', 'improvement_probability', 'returns_matrix', 'max_so_far',
-           'run_scores', 'curve', 'compare', 'format_compare', 'plot_curves', 'greedy_stein', 'keep_indices']
+           'SAME_SIZE', 'LOG', 'SWEEP_HELP', 'CURVES', 'SCORES', 'RULES', 'SpecError', 'flatten', 'find_line',
+           'entry_line', 'Job', 'is_baseline', 'job_config', 'load_spec', 'job_state', 'episode_times',
+           'estimate_seconds', 'plan_sweep', 'format_plan', 'check_plan', 'finish_run', 'run_job', 'next_jobs',
+           'RayStartError', 'start_ray', 'run_sweep', 'sweep_spec', 'iqm', 'interval_estimates',
+           'improvement_probability', 'returns_matrix', 'max_so_far', 'run_scores', 'curve', 'compare',
+           'format_compare', 'plot_curves', 'greedy_stein', 'keep_indices']
 
 # %% ../nbs/08_experiments.ipynb #c5247885
 class SpecError(ValueError):
@@ -261,6 +262,8 @@ def job_state(job: Job, cfg=None) -> dict:
     return dict(state=state, done=min(len(rows), planned), planned=planned, differs=differs)
 
 # %% ../nbs/08_experiments.ipynb #8036fb9e
+SAME_SIZE = ("random", "fifo", "kcenter")     # the algorithms that keep KSRL's number of points, chosen another way
+
 def _planner_key(c: dict) -> str:
     "The planner and its settings ('' for a model-free baseline, which has none)."
     if c.get("algo") in BASELINE_ALGOS: return ""
@@ -293,11 +296,14 @@ def _per_step(run: dict, epochs) -> list:
 def estimate_seconds(job: Job, cfg, state: dict, times: dict) -> tuple[float, str]:
     """(estimated seconds left, basis): earlier runs of the same task and algorithm with the same planner ('same
     planner'), else with any planner ('same task and algo'), their training time scaled to the job's epochs per episode
-    where those differ (', epochs xN'); a model-free job without any takes the same algorithm's runs on other tasks
-    ('same algo, other task': its cost per step is the networks', not the task's); else ('no earlier runs') NaN."""
+    where those differ (', epochs xN'); a same-size ablation (random, FIFO, k-center) without any takes KSRL's on its
+    task ('KSRL's, same size': the same planner and dictionary size) and a model-free job the same algorithm's on other
+    tasks ('same algo, other task': its cost per step is the networks', not the task's); else ('no earlier runs') NaN."""
     c = _config_dict(cfg)
     mine, epochs = _planner_key(c), (None if is_baseline(job.algo) else c["model"]["epochs"])
     runs = times.get((job.task, job.algo), [])
+    if not runs and job.algo in SAME_SIZE and times.get((job.task, "ksrl")):
+        return estimate_seconds(dataclasses.replace(job, algo="ksrl"), cfg, state, times)[0], "KSRL's, same size"
     same = [r for r in runs if r["planner"] == mine]
     basis, runs = ("same planner", same) if same and mine else ("same task and algo", runs)
     if not runs and is_baseline(job.algo):

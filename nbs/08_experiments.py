@@ -457,7 +457,6 @@ assert job_state(_job) == dict(state="new", done=0, planned=3, differs=[])
 assert job_state(_job) == dict(state="partial", done=0, planned=3, differs=["thin.floor_c"])
 assert config_differences({"thin": {"alpha": 1}, "episodes": 3}, {"thin": {"alpha": 1.0, "score": "joint"}, "episodes": 9}) == []
 
-
 # %% [markdown]
 # **The estimate.** A job's remaining time is estimated from runs already on disk (by default those under the spec's root):
 # for each episode index $k$ it has left, the median over earlier runs with the same task, algorithm and planner settings of
@@ -466,11 +465,14 @@ assert config_differences({"thin": {"alpha": 1}, "episodes": 3}, {"thin": {"alph
 # last episode any earlier run reached, that run's last episode stands in. Training cost grows with the data, so an episode
 # index's own time is better than a mean over the run; the machine's load is not known, so the estimate is only as good as
 # the load was the same. Where the earlier runs trained for other epochs per episode (the light schedule's 5 against the
-# public schedule's 50 or 100), their training seconds are scaled by the ratio and the basis says so; a model-free job
-# with no run on its task takes the same algorithm's seconds per step on the other tasks.
+# public schedule's 50 or 100), their training seconds are scaled by the ratio and the basis says so; a same-size
+# ablation (random, FIFO, k-center) with no run of its own takes KSRL's runs on its task, and a model-free job with no
+# run on its task the same algorithm's seconds per step on the other tasks.
 
 # %%
 #| export
+SAME_SIZE = ("random", "fifo", "kcenter")     # the algorithms that keep KSRL's number of points, chosen another way
+
 def _planner_key(c: dict) -> str:
     "The planner and its settings ('' for a model-free baseline, which has none)."
     if c.get("algo") in BASELINE_ALGOS: return ""
@@ -503,11 +505,14 @@ def _per_step(run: dict, epochs) -> list:
 def estimate_seconds(job: Job, cfg, state: dict, times: dict) -> tuple[float, str]:
     """(estimated seconds left, basis): earlier runs of the same task and algorithm with the same planner ('same
     planner'), else with any planner ('same task and algo'), their training time scaled to the job's epochs per episode
-    where those differ (', epochs xN'); a model-free job without any takes the same algorithm's runs on other tasks
-    ('same algo, other task': its cost per step is the networks', not the task's); else ('no earlier runs') NaN."""
+    where those differ (', epochs xN'); a same-size ablation (random, FIFO, k-center) without any takes KSRL's on its
+    task ('KSRL's, same size': the same planner and dictionary size) and a model-free job the same algorithm's on other
+    tasks ('same algo, other task': its cost per step is the networks', not the task's); else ('no earlier runs') NaN."""
     c = _config_dict(cfg)
     mine, epochs = _planner_key(c), (None if is_baseline(job.algo) else c["model"]["epochs"])
     runs = times.get((job.task, job.algo), [])
+    if not runs and job.algo in SAME_SIZE and times.get((job.task, "ksrl")):
+        return estimate_seconds(dataclasses.replace(job, algo="ksrl"), cfg, state, times)[0], "KSRL's, same size"
     same = [r for r in runs if r["planner"] == mine]
     basis, runs = ("same planner", same) if same and mine else ("same task and algo", runs)
     if not runs and is_baseline(job.algo):
@@ -542,6 +547,10 @@ _sac = dataclasses.replace(_job, task="pusher", algo="sac")
 sec, basis = estimate_seconds(_sac, job_config(_sac), dict(done=0, planned=3), _times)
 np.testing.assert_allclose(sec, (0.004 + 0.006 + 0.006) * 150)
 assert basis == "same algo, other task"
+# a same-size ablation with no run of its own: KSRL's runs on its task, with their planner
+_kc = dataclasses.replace(_job, algo="kcenter")
+_kcfg = default_config("cartpole", "kcenter", episodes=3)
+assert estimate_seconds(_kc, _kcfg, dict(done=1, planned=4), _times) == (estimate_seconds(_job, _cfg, dict(done=1, planned=4), _times)[0], "KSRL's, same size")
 _ddpg = dataclasses.replace(_job, task="pusher", algo="ddpg")
 assert math.isnan(estimate_seconds(_ddpg, job_config(_ddpg), dict(done=0, planned=2), _times)[0])
 
