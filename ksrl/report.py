@@ -569,7 +569,8 @@ def verdicts(rows) -> dict:
     def why(r):
         p, d = r["p_improve"], r["paired"]
         return (f"{r['reward']}: size {r['size_share']:.0%}, P(better) "
-                + (f"{p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]" if p else "—")
+                + (f"{p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]" if p else
+                   f"not computed ({r['seeds']} seed{'s' * (r['seeds'] != 1)}; it needs 2 of each)")
                 + (f", mean return {d['mean']:+.1f} [{d['lo']:+.1f}, {d['hi']:+.1f}] against MPC-PSRL (paired)"
                    if d else ""))
     why_a = "; ".join(why(r) for r in k)

@@ -634,7 +634,8 @@ def verdicts(rows) -> dict:
     def why(r):
         p, d = r["p_improve"], r["paired"]
         return (f"{r['reward']}: size {r['size_share']:.0%}, P(better) "
-                + (f"{p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]" if p else "—")
+                + (f"{p['p']:.2f} [{p['lo']:.2f}, {p['hi']:.2f}]" if p else
+                   f"not computed ({r['seeds']} seed{'s' * (r['seeds'] != 1)}; it needs 2 of each)")
                 + (f", mean return {d['mean']:+.1f} [{d['lo']:+.1f}, {d['hi']:+.1f}] against MPC-PSRL (paired)"
                    if d else ""))
     why_a = "; ".join(why(r) for r in k)
@@ -940,6 +941,11 @@ for block, n in [("headline", "ksrl"), ("which-points", "random"), ("headline-le
     np.testing.assert_allclose([_sm[sd] for sd in sorted(_sm)], [_mr(block, n, sd) for sd in sorted(_sm)], rtol=1e-12)
 assert list(seed_means(CARTPOLE, "headline", "ksrl", seeds=("s101",))) == ["s101"]
 assert seed_means(CARTPOLE, "headline", "no-such-algo") == {}
+# a reward mode with a single KSRL seed has no P(better): it does not count for (a), and the reason says why
+_rows = claims_rows(CARTPOLE, "cartpole", reps=200)
+_one = [dict(r, seeds=1, p_improve=None) if (r["algo"], r["reward"]) == ("ksrl", "learned") else r for r in _rows]
+assert "learned: size 11%, P(better) not computed (1 seed; it needs 2 of each)" in verdicts(_one)["a"][1]
+assert verdicts(_one)["a"][0] == verdicts(_rows)["a"][0] == "partly"     # cart-pole: the oracle mode meets the rule
 # grid_counts against the finished run folders counted by hand (a run is finished when metrics.csv has its planned rows)
 _spec = Path("..") / "specs" / "claims-cartpole.toml"
 _n = grid_counts(_spec, CARTPOLE)
