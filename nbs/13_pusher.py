@@ -77,6 +77,36 @@ print(format_claims_rows(rows) if rows else "no finished headline runs committed
 q = {(r["reward"], r["algo"]): r for r in rows}
 print(paired_text(rows))
 
+# %%
+#| hide
+# the numbers the text below quotes (it must change when the committed runs do)
+assert q["oracle", "mpc-psrl"]["seeds"] == q["oracle", "ksrl"]["seeds"] == 3
+assert round(q["oracle", "ksrl"]["size_share"], 3) == 0.073
+assert [round(q["oracle", a]["mean_value"], 1) for a in ("mpc-psrl", "ksrl")] == [-103.9, -113.9]
+assert round(q["oracle", "ksrl"]["paired"]["mean"], 1) == -10.1 and q["oracle", "ksrl"]["paired"]["hi"] < 0
+_seedwise = [mean_return(read_metrics(ROOT / "headline" / "ksrl" / f"s{sd}"))
+             - mean_return(read_metrics(ROOT / "headline" / "mpc-psrl" / f"s{sd}")) for sd in (100, 101, 102)]
+assert [round(x, 1) for x in _seedwise] == [-8.0, -13.3, -9.0]                  # lower on every seed
+_m = {(a, sd): read_metrics(ROOT / "headline" / a / f"s{sd}") for a in ("mpc-psrl", "ksrl") for sd in (100, 101, 102)}
+_part = lambda a, lo, hi: [float(np.mean([r["return"] for r in _m[a, sd][lo:hi]])) for sd in (100, 101, 102)]
+_early = [k - m for k, m in zip(_part("ksrl", 1, 51), _part("mpc-psrl", 1, 51))]
+_late = [k - m for k, m in zip(_part("ksrl", 151, 201), _part("mpc-psrl", 151, 201))]
+assert all(-31 < d < -19 for d in _early) and all(-6 < d < -4 for d in _late)    # episodes 1-50 and 151-200
+
+# %% [markdown]
+# **What the headline runs show so far** (oracle reward, seeds 100–102: the claims issue's minimum; iCEM at 254
+# sequences a step, light training schedule):
+#
+# * **With the oracle reward claim (a) does not hold on the pusher.** KSRL keeps 7.3% of the transitions (2,205 of
+#   30,150) and its mean return over the 200 planned episodes is lower than MPC-PSRL's on every seed: −113.9 against
+#   −103.9 (paired difference −10.1, 95% interval [−17.1, −3.1]; seed by seed −8.0, −13.3, −9.0).
+# * Most of the gap is early. Over episodes 1–50 KSRL trails by 20 to 31 in mean return, over episodes 151–200 by 4 to
+#   6 on every seed: it learns more slowly and nearly catches up, as on the reacher, but does not reach MPC-PSRL's level
+#   within the 200 episodes.
+# * *Caveat.* Three seeds; the learned-reward mode has one seed so far, and the all-data variant and seeds 103–104 are
+#   in the spec's last block, not yet run (`ksrl sweep specs/claims-pusher.toml`). The size is the floor's, as on every
+#   task (the KSD budget never binds; `02_budget`).
+
 # %% [markdown]
 # **The model-free baselines** learn from the env's reward with stable-baselines3's defaults, at the same (K + 1) × H steps,
 # and once at 10× the steps:
@@ -95,12 +125,47 @@ print(model_free_text(ROOT, TASK))
 # %%
 print(public_text(ROOT))
 
+# %%
+#| hide
+_wall = {a: [sum(r["wall_s"] for r in _m[a, sd]) / 60 for sd in (100, 101, 102)] for a in ("mpc-psrl", "ksrl")}
+_share = lambda a, key: [sum(r[key] for r in _m[a, sd]) / sum(r["wall_s"] for r in _m[a, sd]) for sd in (100, 101, 102)]
+assert [round(x, 1) for x in _wall["mpc-psrl"]] == [49.5, 50.1, 42.5] and [round(x, 1) for x in _wall["ksrl"]] == [26.8, 26.0, 21.5]
+assert [round(k / m, 2) for k, m in zip(_wall["ksrl"], _wall["mpc-psrl"])] == [0.54, 0.52, 0.51]
+assert all(0.36 < x < 0.40 for x in _share("mpc-psrl", "train_s"))        # MPC-PSRL: training 36-40% of its time
+assert all(0.90 < x < 0.92 for x in _share("ksrl", "plan_s"))             # KSRL: planning 90-92% of its time
+assert {_m[a, sd][-1]["dictionary_size"] for a in ("mpc-psrl", "ksrl") for sd in (100, 101, 102)} == {30150, 2205}
+
+# %% [markdown]
+# *Under the light schedule* the pusher, unlike the reacher, already shows a saving. At 30,150 transitions MPC-PSRL's
+# five epochs over all the data each episode are 36–40% of its run (it took 49.5, 50.1 and 42.5 min on seeds 100–102),
+# while KSRL fits its networks on its 2,205 points and spends 90–92% of its run planning: 26.8, 26.0 and 21.5 min, 51–54%
+# of MPC-PSRL's on the same seed. *Caveat:* these runs were not paired side by side (each ran beside whichever job the
+# other worker had, and beside this session's notebook runs; `results/claims/machine_load.log`), so the ratio is only
+# indicative; the claim's measure is the public-schedule pairs, which run side by side and have not run yet.
+
 # %% [markdown]
 # ## Claim (c): posterior variance and KSD
 #
 # The fourth and fifth panels of the figures above: `post_var` (epistemic variance of Δs at the episode's state-actions
 # over the random episode's Var(Δs)) and `ksd_dense` (every dictionary under the same all-data posterior and kernel). The
 # table's `post_var` column is KSRL's final value over MPC-PSRL's, seed by seed.
+
+# %%
+#| hide
+_pv = [_m["ksrl", sd][-1]["post_var"] / _m["mpc-psrl", sd][-1]["post_var"] for sd in (100, 101, 102)]
+assert [round(x) for x in _pv] == [56, 25, 118] and round(q["oracle", "ksrl"]["post_var_ratio"], 1) == 55.6
+assert [round(q["oracle", a]["post_var_trend"], 3) for a in ("mpc-psrl", "ksrl")] == [0.001, 0.015]
+assert [round(q["oracle", a]["ksd_dense_trend"], 2) for a in ("mpc-psrl", "ksrl")] == [0.91, 1.30]
+assert {(_m["ksrl", sd][1]["dictionary_size"], _m["mpc-psrl", sd][1]["dictionary_size"]) for sd in (100, 101, 102)} == {(201, 300)}
+
+# %% [markdown]
+# **What the curves show** (oracle reward, seeds 100–102). Both posteriors' variance falls: MPC-PSRL's by a factor of
+# about 1,000 over the planned episodes (last over first, median over seeds: 0.001), KSRL's by a factor of about 65
+# (0.015), since its dictionary grows from 201 to 2,205 points (MPC-PSRL's data from 300 to 30,150). KSRL ends 25 to
+# 118 times MPC-PSRL's variance (median 55.6), above the $N/n = 13.7$ that an unweighted coreset's $1/n$ scaling
+# predicts. The like-for-like KSD moves the other way: MPC-PSRL's falls a little (last over first 0.91), KSRL's rises
+# (1.30). So on the pusher KSRL's posterior variance does decay, but about 15 times more slowly than the dense one's and
+# to a level far above it, and its KSD does not converge: claim (c) does not hold by the rule stated at the top.
 
 # %% [markdown]
 # ## Which points, at KSRL's size

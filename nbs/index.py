@@ -127,8 +127,14 @@
 # variance hardly falls. SAC at the same budget (−771) is far below every model-based agent and at 10× the steps still
 # ends below MPC-PSRL's mean (−62 over its last 10 episodes); DDPG at its defaults does not learn the task. Which points
 # KSRL keeps matters here: a random dictionary of the same size loses 14–20 in mean return on every seed, though
-# k-center, a plain covering rule, beats KSD's choice (`12_reacher`). The pusher's runs have started (the claims issue's
-# minimum first: MPC-PSRL and KSRL, 200 episodes, 3 seeds with the oracle reward and 1 with the learned one).
+# k-center, a plain covering rule, beats KSD's choice (`12_reacher`).
+#
+# On the 7-DOF pusher (200 episodes; the grid is about 40 single-core hours and runs across sessions, the claims issue's
+# minimum first) the first three seeds with the oracle reward are in: KSRL keeps 7.3% of the transitions and its mean
+# return is lower than MPC-PSRL's on every seed (−10.1 [−17.1, −3.1]), most of it early (episodes 1–50: −20 to −31;
+# 151–200: −4 to −6). Even under the light schedule its runs take 51–54% of MPC-PSRL's wall-clock, because MPC-PSRL's
+# five epochs over 30,000 transitions are 36–40% of its run (these runs were not paired; the public-schedule pairs have
+# not run yet). Its posterior variance falls, but ends about 56 times MPC-PSRL's (`13_pusher`).
 #
 # Every algorithm on a task plans with the same planner: the cheapest that kept MPC-PSRL's return against the paper's
 # CEM in the planner comparison (`05_planning`, tuning seeds 0–2): iCEM at 126 sequences a step on cart-pole and the
@@ -165,18 +171,18 @@
 #
 # | task | reward | algorithm | seeds | final return, IQM [95%] | mean return, IQM [95%] | size / MPC-PSRL's | wall-clock, min: light / public | post_var / MPC-PSRL's | P(better than MPC-PSRL) |
 # |---|---|---|---|---|---|---|---|---|---|
-# | pusher | oracle | MPC-PSRL | 2 | -96.9 [-101.0, -92.8] | -103.8 [-104.4, -103.2] | 100% | 49.8 / — | 1.00 | — |
-# | pusher | oracle | KSRL | 1 | -101.0 (1 run) | -111.1 (1 run) | 7% | 26.8 / — | 55.61 | — |
+# | pusher | oracle | MPC-PSRL | 3 | -99.3 [-104.0, -92.8] | -103.9 [-104.4, -103.2] | 100% | 47.4 / — | 1.00 | — |
+# | pusher | oracle | KSRL | 3 | -104.0 [-111.1, -100.1] | -113.9 [-117.6, -111.1] | 7% | 24.8 / — | 55.61 | 0.00 [0.00, 0.00] |
 #
 # | claim | cartpole | pendulum | reacher | pusher |
 # |---|---|---|---|---|
-# | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) | **partly**: oracle: size 11%, P(better) 0.52 [0.16, 0.92], mean return +2.4 [-42.8, +47.5] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -140.0 [-186.4, -93.6] against MPC-PSRL (paired) | **does not hold**: oracle: size 11%, P(better) 0.00 [0.00, 0.00], mean return -14.5 [-23.2, -5.8] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -280.4 [-320.8, -240.1] against MPC-PSRL (paired) | **does not hold**: oracle: size 7%, P(better) — |
+# | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) | **partly**: oracle: size 11%, P(better) 0.52 [0.16, 0.92], mean return +2.4 [-42.8, +47.5] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -140.0 [-186.4, -93.6] against MPC-PSRL (paired) | **does not hold**: oracle: size 11%, P(better) 0.00 [0.00, 0.00], mean return -14.5 [-23.2, -5.8] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -280.4 [-320.8, -240.1] against MPC-PSRL (paired) | **does not hold**: oracle: size 7%, P(better) 0.00 [0.00, 0.00], mean return -10.1 [-17.1, -3.1] against MPC-PSRL (paired) |
 # | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 32% of MPC-PSRL's, mean return 153.6 against 173.9 | **holds**: public schedule: KSRL's wall-clock 42% of MPC-PSRL's, mean return -470.9 against -514.4 | **partly**: public schedule: KSRL's wall-clock 72% of MPC-PSRL's, mean return -53.5 against -40.7 | **not measured**: no finished public-schedule pair |
 # | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: final post_var x23.44 MPC-PSRL's (KSRL's own last/first 0.56), ksd_dense x1.42 (last/first 1.32); learned: final post_var x10.32 MPC-PSRL's (KSRL's own last/first 2.02), ksd_dense x1.02 (last/first 0.97) | **does not hold**: oracle: final post_var x8.72 MPC-PSRL's (KSRL's own last/first 0.44), ksd_dense x1.28 (last/first 1.78); learned: final post_var x10.54 MPC-PSRL's (KSRL's own last/first 0.74), ksd_dense x1.24 (last/first 1.61) | **partly**: oracle: final post_var x16.17 MPC-PSRL's (KSRL's own last/first 1.88), ksd_dense x0.83 (last/first 0.91); learned: final post_var x11.43 MPC-PSRL's (KSRL's own last/first 0.04), ksd_dense x1.35 (last/first 1.29) | **does not hold**: oracle: final post_var x55.61 MPC-PSRL's (KSRL's own last/first 0.02), ksd_dense x1.43 (last/first 1.30) |
 # | which points: does KSD's choice beat a random buffer of the same size? | **does not hold**: mean return KSRL 138.1 against random 155.0 (3 seeds; per seed +11.3, -49.7, -12.4); best rule at this size: kernel-thinning 158.6 | **holds**: mean return KSRL -460.8 against random -522.2 (3 seeds; per seed +70.8, +73.5, +39.9); best rule at this size: ksrl -460.8 | **holds**: mean return KSRL -52.4 against random -69.3 (3 seeds; per seed +16.3, +14.1, +20.4); best rule at this size: kcenter -48.4 | **not measured**: no finished random-buffer run beside KSRL's |
 #
 # Grids not complete yet: the rows and verdicts above count only the finished runs.
-# - pusher: 3 of 69 jobs of specs/claims-pusher.toml finished; incomplete blocks (finished of jobs): headline 3 of 15, headline-learned 0 of 15, public-schedule 0 of 6, model-free 0 of 10, model-free-10x 0 of 2, which-points 0 of 21.
+# - pusher: 6 of 69 jobs of specs/claims-pusher.toml finished; incomplete blocks (finished of jobs): headline 6 of 15, headline-learned 0 of 15, public-schedule 0 of 6, model-free 0 of 10, model-free-10x 0 of 2, which-points 0 of 21.
 # <!-- claims-table:end -->
 #
 # **Results on disk.** `results/` holds about 4.2 MB of committed runs: each run folder keeps `metrics.csv`,
