@@ -50,7 +50,7 @@ print("\n".join(l for l in spec_text.split("\nname =")[0].splitlines() if l.star
 # time left, from the per-episode times of runs already done:
 
 # %%
-print(grid_state(SPEC, ROOT, history=[Path("..") / "results" / "agents"]))
+print(grid_state(SPEC, ROOT, history=[Path("..") / "results"]))   # model-free jobs: from the other tasks
 
 # %% [markdown]
 # ## Claim (a): a smaller model at equal return
