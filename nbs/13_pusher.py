@@ -92,10 +92,18 @@ _part = lambda a, lo, hi: [float(np.mean([r["return"] for r in _m[a, sd][lo:hi]]
 _early = [k - m for k, m in zip(_part("ksrl", 1, 51), _part("mpc-psrl", 1, 51))]
 _late = [k - m for k, m in zip(_part("ksrl", 151, 201), _part("mpc-psrl", 151, 201))]
 assert all(-31 < d < -19 for d in _early) and all(-6 < d < -4 for d in _late)    # episodes 1-50 and 151-200
+# the learned reward: one seed each so far
+assert q["learned", "mpc-psrl"]["seeds"] == q["learned", "ksrl"]["seeds"] == 1 and q["learned", "ksrl"]["p_improve"] is None
+_l = {a: read_metrics(ROOT / "headline-learned" / a / "s100") for a in ("mpc-psrl", "ksrl")}
+assert [round(mean_return(_l[a]), 1) for a in ("mpc-psrl", "ksrl")] == [-129.7, -120.3]
+_blk = {a: [float(np.mean([r["return"] for r in _l[a][i:i + 50]])) for i in (1, 51, 101, 151)] for a in _l}
+assert [round(x, 1) for x in (_blk["ksrl"][0], _blk["mpc-psrl"][0], _blk["mpc-psrl"][2])] == [-154.9, -129.6, -147.0]
+assert all(k > m for k, m in zip(_blk["ksrl"][1:], _blk["mpc-psrl"][1:]))        # KSRL ahead over episodes 51-200
+assert [round(float(np.mean([r["return"] for r in _l[a][-10:]])), 1) for a in ("ksrl", "mpc-psrl")] == [-107.1, -112.9]
 
 # %% [markdown]
-# **What the headline runs show so far** (oracle reward, seeds 100–102: the claims issue's minimum; iCEM at 254
-# sequences a step, light training schedule):
+# **What the headline runs show so far** (the claims issue's minimum: seeds 100–102 with the oracle reward, 100 with
+# the learned one; iCEM at 254 sequences a step, light training schedule):
 #
 # * **With the oracle reward claim (a) does not hold on the pusher.** KSRL keeps 7.3% of the transitions (2,205 of
 #   30,150) and its mean return over the 200 planned episodes is lower than MPC-PSRL's on every seed: −113.9 against
@@ -103,9 +111,14 @@ assert all(-31 < d < -19 for d in _early) and all(-6 < d < -4 for d in _late)   
 # * Most of the gap is early. Over episodes 1–50 KSRL trails by 20 to 31 in mean return, over episodes 151–200 by 4 to
 #   6 on every seed: it learns more slowly and nearly catches up, as on the reacher, but does not reach MPC-PSRL's level
 #   within the 200 episodes.
-# * *Caveat.* Three seeds; the learned-reward mode has one seed so far, and the all-data variant and seeds 103–104 are
-#   in the spec's last block, not yet run (`ksrl sweep specs/claims-pusher.toml`). The size is the floor's, as on every
-#   task (the KSD budget never binds; `02_budget`).
+# * **With the learned reward, on its one seed so far (100), KSRL does better than MPC-PSRL**: mean return −120.3
+#   against −129.7. It trails over episodes 1–50 (−154.9 against −129.6) and leads over each later block of 50
+#   episodes; MPC-PSRL's run has a bad stretch (episodes 101–150: −147.0) and stays well below its oracle-reward runs
+#   (−129.7 against −103.9), while KSRL's ends near its own (last 10 episodes −107.1 against −112.9). One seed makes
+#   no verdict: P(better) needs two of each, and the learned-reward seeds 101–104 are in the spec's last block.
+# * *Caveat.* Three seeds with the oracle reward, one with the learned reward (the claims issue's minimum for the
+#   pusher); the all-data variant and seeds 103–104 are in the spec's last block, not yet run (`ksrl sweep
+#   specs/claims-pusher.toml`). The size is the floor's, as on every task (the KSD budget never binds; `02_budget`).
 
 # %% [markdown]
 # **The model-free baselines** learn from the env's reward with stable-baselines3's defaults, at the same (K + 1) × H steps,
@@ -157,6 +170,7 @@ assert [round(x) for x in _pv] == [56, 25, 118] and round(q["oracle", "ksrl"]["p
 assert [round(q["oracle", a]["post_var_trend"], 3) for a in ("mpc-psrl", "ksrl")] == [0.001, 0.015]
 assert [round(q["oracle", a]["ksd_dense_trend"], 2) for a in ("mpc-psrl", "ksrl")] == [0.91, 1.30]
 assert {(_m["ksrl", sd][1]["dictionary_size"], _m["mpc-psrl", sd][1]["dictionary_size"]) for sd in (100, 101, 102)} == {(201, 300)}
+assert [round(q["learned", "ksrl"][k], 2) for k in ("post_var_ratio", "post_var_trend", "ksd_dense_trend")] == [11.85, 0.04, 1.44]
 
 # %% [markdown]
 # **What the curves show** (oracle reward, seeds 100–102). Both posteriors' variance falls: MPC-PSRL's by a factor of
@@ -165,7 +179,9 @@ assert {(_m["ksrl", sd][1]["dictionary_size"], _m["mpc-psrl", sd][1]["dictionary
 # 118 times MPC-PSRL's variance (median 55.6), above the $N/n = 13.7$ that an unweighted coreset's $1/n$ scaling
 # predicts. The like-for-like KSD moves the other way: MPC-PSRL's falls a little (last over first 0.91), KSRL's rises
 # (1.30). So on the pusher KSRL's posterior variance does decay, but about 15 times more slowly than the dense one's and
-# to a level far above it, and its KSD does not converge: claim (c) does not hold by the rule stated at the top.
+# to a level far above it, and its KSD does not converge: claim (c) does not hold by the rule stated at the top. With
+# the learned reward (one seed) it is the same: KSRL ends 11.9 times MPC-PSRL's variance (its own last over first
+# 0.04) and its KSD rises (1.44).
 
 # %% [markdown]
 # ## Which points, at KSRL's size

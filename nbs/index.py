@@ -129,10 +129,11 @@
 # KSRL keeps matters here: a random dictionary of the same size loses 14–20 in mean return on every seed, though
 # k-center, a plain covering rule, beats KSD's choice (`12_reacher`).
 #
-# On the 7-DOF pusher (200 episodes; the grid is about 40 single-core hours and runs across sessions, the claims issue's
-# minimum first) the first three seeds with the oracle reward are in: KSRL keeps 7.3% of the transitions and its mean
-# return is lower than MPC-PSRL's on every seed (−10.1 [−17.1, −3.1]), most of it early (episodes 1–50: −20 to −31;
-# 151–200: −4 to −6). Even under the light schedule its runs take 51–54% of MPC-PSRL's wall-clock, because MPC-PSRL's
+# On the 7-DOF pusher (200 episodes; the grid is about 40 single-core hours and runs across sessions) the claims issue's
+# minimum is in: three seeds with the oracle reward and one with the learned reward. With the oracle reward KSRL keeps
+# 7.3% of the transitions and its mean return is lower than MPC-PSRL's on every seed (−10.1 [−17.1, −3.1]), most of it
+# early (episodes 1–50: −20 to −31; 151–200: −4 to −6); with the learned reward, on its one seed, it does better
+# (−120.3 against −129.7). Even under the light schedule its runs take 51–54% of MPC-PSRL's wall-clock, because MPC-PSRL's
 # five epochs over 30,000 transitions are 36–40% of its run (these runs were not paired; the public-schedule pairs have
 # not run yet). Its posterior variance falls, but ends about 56 times MPC-PSRL's (`13_pusher`).
 #
@@ -173,16 +174,18 @@
 # |---|---|---|---|---|---|---|---|---|---|
 # | pusher | oracle | MPC-PSRL | 3 | -99.3 [-104.0, -92.8] | -103.9 [-104.4, -103.2] | 100% | 47.4 / — | 1.00 | — |
 # | pusher | oracle | KSRL | 3 | -104.0 [-111.1, -100.1] | -113.9 [-117.6, -111.1] | 7% | 24.8 / — | 55.61 | 0.00 [0.00, 0.00] |
+# | pusher | learned | MPC-PSRL | 1 | -124.9 (1 run) | -129.7 (1 run) | 100% | 67.7 / — | 1.00 | — |
+# | pusher | learned | KSRL | 1 | -104.6 (1 run) | -120.3 (1 run) | 7% | 48.2 / — | 11.85 | — |
 #
 # | claim | cartpole | pendulum | reacher | pusher |
 # |---|---|---|---|---|
-# | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) | **partly**: oracle: size 11%, P(better) 0.52 [0.16, 0.92], mean return +2.4 [-42.8, +47.5] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -140.0 [-186.4, -93.6] against MPC-PSRL (paired) | **does not hold**: oracle: size 11%, P(better) 0.00 [0.00, 0.00], mean return -14.5 [-23.2, -5.8] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -280.4 [-320.8, -240.1] against MPC-PSRL (paired) | **does not hold**: oracle: size 7%, P(better) 0.00 [0.00, 0.00], mean return -10.1 [-17.1, -3.1] against MPC-PSRL (paired) |
+# | (a) ≈ 80% smaller model at equal return | **partly**: oracle: size 11%, P(better) 0.28 [0.00, 0.64], mean return -23.9 [-57.7, +9.9] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -29.8 [-47.3, -12.4] against MPC-PSRL (paired) | **partly**: oracle: size 11%, P(better) 0.52 [0.16, 0.92], mean return +2.4 [-42.8, +47.5] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -140.0 [-186.4, -93.6] against MPC-PSRL (paired) | **does not hold**: oracle: size 11%, P(better) 0.00 [0.00, 0.00], mean return -14.5 [-23.2, -5.8] against MPC-PSRL (paired); learned: size 11%, P(better) 0.00 [0.00, 0.00], mean return -280.4 [-320.8, -240.1] against MPC-PSRL (paired) | **does not hold**: oracle: size 7%, P(better) 0.00 [0.00, 0.00], mean return -10.1 [-17.1, -3.1] against MPC-PSRL (paired); learned: size 7%, P(better) not computed (1 seed; it needs 2 of each) |
 # | (b) up to 50% less wall-clock | **holds**: public schedule: KSRL's wall-clock 32% of MPC-PSRL's, mean return 153.6 against 173.9 | **holds**: public schedule: KSRL's wall-clock 42% of MPC-PSRL's, mean return -470.9 against -514.4 | **partly**: public schedule: KSRL's wall-clock 72% of MPC-PSRL's, mean return -53.5 against -40.7 | **not measured**: no finished public-schedule pair |
-# | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: final post_var x23.44 MPC-PSRL's (KSRL's own last/first 0.56), ksd_dense x1.42 (last/first 1.32); learned: final post_var x10.32 MPC-PSRL's (KSRL's own last/first 2.02), ksd_dense x1.02 (last/first 0.97) | **does not hold**: oracle: final post_var x8.72 MPC-PSRL's (KSRL's own last/first 0.44), ksd_dense x1.28 (last/first 1.78); learned: final post_var x10.54 MPC-PSRL's (KSRL's own last/first 0.74), ksd_dense x1.24 (last/first 1.61) | **partly**: oracle: final post_var x16.17 MPC-PSRL's (KSRL's own last/first 1.88), ksd_dense x0.83 (last/first 0.91); learned: final post_var x11.43 MPC-PSRL's (KSRL's own last/first 0.04), ksd_dense x1.35 (last/first 1.29) | **does not hold**: oracle: final post_var x55.61 MPC-PSRL's (KSRL's own last/first 0.02), ksd_dense x1.43 (last/first 1.30) |
+# | (c) posterior variance and KSD converge like the dense model's | **partly**: oracle: final post_var x23.44 MPC-PSRL's (KSRL's own last/first 0.56), ksd_dense x1.42 (last/first 1.32); learned: final post_var x10.32 MPC-PSRL's (KSRL's own last/first 2.02), ksd_dense x1.02 (last/first 0.97) | **does not hold**: oracle: final post_var x8.72 MPC-PSRL's (KSRL's own last/first 0.44), ksd_dense x1.28 (last/first 1.78); learned: final post_var x10.54 MPC-PSRL's (KSRL's own last/first 0.74), ksd_dense x1.24 (last/first 1.61) | **partly**: oracle: final post_var x16.17 MPC-PSRL's (KSRL's own last/first 1.88), ksd_dense x0.83 (last/first 0.91); learned: final post_var x11.43 MPC-PSRL's (KSRL's own last/first 0.04), ksd_dense x1.35 (last/first 1.29) | **does not hold**: oracle: final post_var x55.61 MPC-PSRL's (KSRL's own last/first 0.02), ksd_dense x1.43 (last/first 1.30); learned: final post_var x11.85 MPC-PSRL's (KSRL's own last/first 0.04), ksd_dense x1.65 (last/first 1.44) |
 # | which points: does KSD's choice beat a random buffer of the same size? | **does not hold**: mean return KSRL 138.1 against random 155.0 (3 seeds; per seed +11.3, -49.7, -12.4); best rule at this size: kernel-thinning 158.6 | **holds**: mean return KSRL -460.8 against random -522.2 (3 seeds; per seed +70.8, +73.5, +39.9); best rule at this size: ksrl -460.8 | **holds**: mean return KSRL -52.4 against random -69.3 (3 seeds; per seed +16.3, +14.1, +20.4); best rule at this size: kcenter -48.4 | **not measured**: no finished random-buffer run beside KSRL's |
 #
 # Grids not complete yet: the rows and verdicts above count only the finished runs.
-# - pusher: 6 of 69 jobs of specs/claims-pusher.toml finished; incomplete blocks (finished of jobs): headline 6 of 15, headline-learned 0 of 15, public-schedule 0 of 6, model-free 0 of 10, model-free-10x 0 of 2, which-points 0 of 21.
+# - pusher: 8 of 69 jobs of specs/claims-pusher.toml finished; incomplete blocks (finished of jobs): headline 6 of 15, headline-learned 2 of 15, public-schedule 0 of 6, model-free 0 of 10, model-free-10x 0 of 2, which-points 0 of 21.
 # <!-- claims-table:end -->
 #
 # **Results on disk.** `results/` holds about 4.2 MB of committed runs: each run folder keeps `metrics.csv`,
