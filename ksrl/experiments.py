@@ -297,8 +297,9 @@ def estimate_seconds(job: Job, cfg, state: dict, times: dict) -> tuple[float, st
     """(estimated seconds left, basis): earlier runs of the same task and algorithm with the same planner ('same
     planner'), else with any planner ('same task and algo'), their training time scaled to the job's epochs per episode
     where those differ (', epochs xN'); a same-size ablation (random, FIFO, k-center) without any takes KSRL's on its
-    task ('KSRL's, same size': the same planner and dictionary size) and a model-free job the same algorithm's on other
-    tasks ('same algo, other task': its cost per step is the networks', not the task's); else ('no earlier runs') NaN."""
+    task ('KSRL's, same size': the same planner and dictionary size) and a model-free job the same algorithm's on
+    other tasks ('same algo, other task': its cost per step is the networks', not the task's); else NaN ('no earlier
+    runs')."""
     c = _config_dict(cfg)
     mine, epochs = _planner_key(c), (None if is_baseline(job.algo) else c["model"]["epochs"])
     runs = times.get((job.task, job.algo), [])

@@ -506,8 +506,9 @@ def estimate_seconds(job: Job, cfg, state: dict, times: dict) -> tuple[float, st
     """(estimated seconds left, basis): earlier runs of the same task and algorithm with the same planner ('same
     planner'), else with any planner ('same task and algo'), their training time scaled to the job's epochs per episode
     where those differ (', epochs xN'); a same-size ablation (random, FIFO, k-center) without any takes KSRL's on its
-    task ('KSRL's, same size': the same planner and dictionary size) and a model-free job the same algorithm's on other
-    tasks ('same algo, other task': its cost per step is the networks', not the task's); else ('no earlier runs') NaN."""
+    task ('KSRL's, same size': the same planner and dictionary size) and a model-free job the same algorithm's on
+    other tasks ('same algo, other task': its cost per step is the networks', not the task's); else NaN ('no earlier
+    runs')."""
     c = _config_dict(cfg)
     mine, epochs = _planner_key(c), (None if is_baseline(job.algo) else c["model"]["epochs"])
     runs = times.get((job.task, job.algo), [])
@@ -550,7 +551,8 @@ assert basis == "same algo, other task"
 # a same-size ablation with no run of its own: KSRL's runs on its task, with their planner
 _kc = dataclasses.replace(_job, algo="kcenter")
 _kcfg = default_config("cartpole", "kcenter", episodes=3)
-assert estimate_seconds(_kc, _kcfg, dict(done=1, planned=4), _times) == (estimate_seconds(_job, _cfg, dict(done=1, planned=4), _times)[0], "KSRL's, same size")
+_ksrl_s = estimate_seconds(_job, _cfg, dict(done=1, planned=4), _times)[0]
+assert estimate_seconds(_kc, _kcfg, dict(done=1, planned=4), _times) == (_ksrl_s, "KSRL's, same size")
 _ddpg = dataclasses.replace(_job, task="pusher", algo="ddpg")
 assert math.isnan(estimate_seconds(_ddpg, job_config(_ddpg), dict(done=0, planned=2), _times)[0])
 

@@ -951,8 +951,8 @@ _spec = Path("..") / "specs" / "claims-cartpole.toml"
 _n = grid_counts(_spec, CARTPOLE)
 for b, (f, t) in _n.items():
     _dirs = [m.parent for m in (CARTPOLE / b).rglob("metrics.csv")]
-    _fin = sum(len(list(csv.DictReader(open(d / "metrics.csv")))) == json.load(open(d / "config.json"))["config"]["episodes"] + 1
-               for d in _dirs)
+    _planned = lambda d: json.load(open(d / "config.json"))["config"]["episodes"] + 1
+    _fin = sum(len(list(csv.DictReader(open(d / "metrics.csv")))) == _planned(d) for d in _dirs)
     assert f == _fin == t, (b, f, _fin, t)              # the cart-pole grid is complete: every job, every folder finished
 assert grid_note(_spec, CARTPOLE, "cartpole") == ""
 _v, _why = which_points_verdict(CARTPOLE)

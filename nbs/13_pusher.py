@@ -93,7 +93,8 @@ _early = [k - m for k, m in zip(_part("ksrl", 1, 51), _part("mpc-psrl", 1, 51))]
 _late = [k - m for k, m in zip(_part("ksrl", 151, 201), _part("mpc-psrl", 151, 201))]
 assert all(-31 < d < -19 for d in _early) and all(-6 < d < -4 for d in _late)    # episodes 1-50 and 151-200
 # the learned reward: one seed each so far
-assert q["learned", "mpc-psrl"]["seeds"] == q["learned", "ksrl"]["seeds"] == 1 and q["learned", "ksrl"]["p_improve"] is None
+assert q["learned", "mpc-psrl"]["seeds"] == q["learned", "ksrl"]["seeds"] == 1
+assert q["learned", "ksrl"]["p_improve"] is None
 _l = {a: read_metrics(ROOT / "headline-learned" / a / "s100") for a in ("mpc-psrl", "ksrl")}
 assert [round(mean_return(_l[a]), 1) for a in ("mpc-psrl", "ksrl")] == [-129.7, -120.3]
 _blk = {a: [float(np.mean([r["return"] for r in _l[a][i:i + 50]])) for i in (1, 51, 101, 151)] for a in _l}
@@ -142,7 +143,8 @@ print(public_text(ROOT))
 #| hide
 _wall = {a: [sum(r["wall_s"] for r in _m[a, sd]) / 60 for sd in (100, 101, 102)] for a in ("mpc-psrl", "ksrl")}
 _share = lambda a, key: [sum(r[key] for r in _m[a, sd]) / sum(r["wall_s"] for r in _m[a, sd]) for sd in (100, 101, 102)]
-assert [round(x, 1) for x in _wall["mpc-psrl"]] == [49.5, 50.1, 42.5] and [round(x, 1) for x in _wall["ksrl"]] == [26.8, 26.0, 21.5]
+assert [round(x, 1) for x in _wall["mpc-psrl"]] == [49.5, 50.1, 42.5]
+assert [round(x, 1) for x in _wall["ksrl"]] == [26.8, 26.0, 21.5]
 assert [round(k / m, 2) for k, m in zip(_wall["ksrl"], _wall["mpc-psrl"])] == [0.54, 0.52, 0.51]
 assert all(0.36 < x < 0.40 for x in _share("mpc-psrl", "train_s"))        # MPC-PSRL: training 36-40% of its time
 assert all(0.90 < x < 0.92 for x in _share("ksrl", "plan_s"))             # KSRL: planning 90-92% of its time
@@ -169,8 +171,10 @@ _pv = [_m["ksrl", sd][-1]["post_var"] / _m["mpc-psrl", sd][-1]["post_var"] for s
 assert [round(x) for x in _pv] == [56, 25, 118] and round(q["oracle", "ksrl"]["post_var_ratio"], 1) == 55.6
 assert [round(q["oracle", a]["post_var_trend"], 3) for a in ("mpc-psrl", "ksrl")] == [0.001, 0.015]
 assert [round(q["oracle", a]["ksd_dense_trend"], 2) for a in ("mpc-psrl", "ksrl")] == [0.91, 1.30]
-assert {(_m["ksrl", sd][1]["dictionary_size"], _m["mpc-psrl", sd][1]["dictionary_size"]) for sd in (100, 101, 102)} == {(201, 300)}
-assert [round(q["learned", "ksrl"][k], 2) for k in ("post_var_ratio", "post_var_trend", "ksd_dense_trend")] == [11.85, 0.04, 1.44]
+_first = {(_m["ksrl", sd][1]["dictionary_size"], _m["mpc-psrl", sd][1]["dictionary_size"]) for sd in (100, 101, 102)}
+assert _first == {(201, 300)}
+_lk = q["learned", "ksrl"]
+assert [round(_lk[k], 2) for k in ("post_var_ratio", "post_var_trend", "ksd_dense_trend")] == [11.85, 0.04, 1.44]
 
 # %% [markdown]
 # **What the curves show** (oracle reward, seeds 100–102). Both posteriors' variance falls: MPC-PSRL's by a factor of
