@@ -347,6 +347,7 @@ d = { 'settings': {'branch': 'main', 'doc_baseurl': '/', 'doc_host': '', 'git_ur
                                'ksrl.planning._check_returns': ('planning.html#_check_returns', 'ksrl/planning.py'),
                                'ksrl.planning._inward': ('planning.html#_inward', 'ksrl/planning.py'),
                                'ksrl.planning._median_time': ('planning.html#_median_time', 'ksrl/planning.py'),
+                               'ksrl.planning._nonfinite': ('planning.html#_nonfinite', 'ksrl/planning.py'),
                                'ksrl.planning.bench_forward': ('planning.html#bench_forward', 'ksrl/planning.py'),
                                'ksrl.planning.check_shared_fields': ('planning.html#check_shared_fields', 'ksrl/planning.py'),
                                'ksrl.planning.check_sizes': ('planning.html#check_sizes', 'ksrl/planning.py'),

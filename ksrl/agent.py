@@ -357,9 +357,11 @@ class PSRLAgent:
             return f(*(torch.from_numpy(D[k][idx]) for k in ("S", "A", "S2"))).numpy().reshape(-1, 1)
 
     def act(self, obs, step, rew):
-        "Lines 6-7: plan from `obs` with CEM on the sampled model; the first action of the plan."
+        """Lines 6-7: plan from `obs` with CEM on the sampled model; the first action of the plan. A rollout whose
+        predicted states overflow scores NaN and ranks last; where every rollout of an iteration does, the planner
+        keeps its plan (`none_finite="keep"`) and `rollout` counts them (the `diverged` column)."""
         s0 = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        return (self.planner.plan(lambda acts: rollout_return(step, rew, s0, acts), self.gen)
+        return (self.planner.plan(lambda acts: rollout_return(step, rew, s0, acts), self.gen, none_finite="keep")
                 .cpu().numpy().astype(np.float64))
 
     def rollout(self, k: int, on_step=None):
@@ -368,6 +370,7 @@ class PSRLAgent:
         obs, _ = env.reset(seed=episode_seed(self.cfg.seed, k))
         out, plan_s = [], 0.0
         self.evaluations = 0                                   # sequences the planner scored this episode
+        self.nonfinite = 0                                     # ... and those whose predicted return was not finite
         if k > 0:
             step, rew = self.sample_models()
             self.planner.reset()
@@ -378,6 +381,7 @@ class PSRLAgent:
                 a = self.act(obs, step, rew)
                 plan_s += time.perf_counter() - t0
                 self.evaluations += self.planner.last_info.get("evaluations", 0)
+                self.nonfinite += self.planner.last_info.get("nonfinite", 0)
             obs2, r, term, trunc, _ = env.step(a)
             check_step(self.cfg.env, k, i, obs2, r)
             out.append((obs, a, obs2, [r]))
@@ -495,7 +499,8 @@ class PSRLAgent:
                    train_s=train_s, thin_s=thin_s, wall_s=wall_s, transitions=len(self.data["S"]), floor=info["floor"],
                    eps=info["eps"], ksd_candidates=info["ksd_candidates"], noise_sd=noise_sd,
                    train_loss=self.model.train_loss,
-                   metric_s=metric_s, steps=len(ep["S"]), evaluations=self.evaluations / len(ep["S"]) if k > 0 else 0.0)
+                   metric_s=metric_s, steps=len(ep["S"]), evaluations=self.evaluations / len(ep["S"]) if k > 0 else 0.0,
+                   diverged=self.nonfinite / self.evaluations if k > 0 and self.evaluations else 0.0)
         self.rows.append(row)
         self.episode = k
         return row

@@ -12,10 +12,10 @@ import torch
 from .checks import is_int, is_real
 
 # %% auto #0
-__all__ = ['SAMPLERS', 'MAX_HORIZON', 'MAX_ITERATIONS', 'MAX_SAMPLE_ELEMENTS', 'CEM_DEFAULTS', 'EXECUTE', 'PLANNERS', 'PAPER_CEM',
-           'check_shared_fields', 'check_sizes', 'CEMConfig', 'CEMPlanner', 'rollout_return', 'colored_noise',
-           'ICEMConfig', 'evaluations_per_step', 'ICEMPlanner', 'make_planner', 'bench_forward', 'read_planner_run',
-           'planner_runs', 'planner_table', 'pooled_sd', 'choose_planner']
+__all__ = ['SAMPLERS', 'MAX_HORIZON', 'MAX_ITERATIONS', 'MAX_SAMPLE_ELEMENTS', 'CEM_DEFAULTS', 'NONE_FINITE', 'EXECUTE',
+           'PLANNERS', 'PAPER_CEM', 'check_shared_fields', 'check_sizes', 'CEMConfig', 'CEMPlanner', 'rollout_return',
+           'colored_noise', 'ICEMConfig', 'evaluations_per_step', 'ICEMPlanner', 'make_planner', 'bench_forward',
+           'read_planner_run', 'planner_runs', 'planner_table', 'pooled_sd', 'choose_planner']
 
 # %% ../nbs/05_planning.ipynb #d537824c
 SAMPLERS = ("pets", "truncnorm")
@@ -88,7 +88,9 @@ def _inward(x: np.ndarray, dtype, device, up: bool) -> torch.Tensor:
     t = torch.where(outside, torch.nextafter(t, torch.full_like(t, math.inf if up else -math.inf)), t)
     return t.to(device)
 
-def _check_returns(r, n: int, device) -> torch.Tensor:
+NONE_FINITE = ("raise", "keep")   # what `plan` does when no return of an iteration is finite
+
+def _check_returns(r, n: int, device, none_finite: str = "raise") -> torch.Tensor:
     """The objective's `n` returns as a real tensor in their own precision,
     NaN and -inf as -inf (ranked last); errors say what is wrong."""
     if r is None: raise TypeError(f"`objective` must return {n} returns (a tensor or array), got None")
@@ -107,10 +109,14 @@ def _check_returns(r, n: int, device) -> torch.Tensor:
         raise ValueError(f"`objective` returned +inf for {int((r == math.inf).sum())} of {n} sequences: "
                          "a return must be finite (NaN or -inf rank last)")
     r = torch.where(torch.isnan(r), -math.inf, r)  # a NaN return ranks last
-    if not torch.isfinite(r).any():
+    if none_finite == "raise" and not torch.isfinite(r).any():
         raise ValueError(f"`objective` returned no finite return: all {n} are NaN or -inf, "
-                         "so no sequence can be ranked")
+                         "so no sequence can be ranked (`none_finite='keep'` keeps the plan instead)")
     return r
+
+def _nonfinite(r: torch.Tensor) -> int:
+    "How many of the checked returns `r` are -inf (NaN became -inf)."
+    return int((r == -math.inf).sum()) if r.is_floating_point() else 0
 
 def _bound(name: str, v, act_dim: int) -> np.ndarray:
     "`v` (a number or `act_dim` numbers) as a float64 array of shape (act_dim,); errors name the argument."
@@ -158,8 +164,10 @@ class _BoxPlanner:
         "Sequences the objective scores in one (warm-started, full) planning step: `evaluations_per_step(config)`."
         return evaluations_per_step(self.config)
 
-    def _check_plan_args(self, objective, generator):
+    def _check_plan_args(self, objective, generator, none_finite="raise"):
         if not callable(objective): raise TypeError(f"`objective` must be callable, got {type(objective).__name__}")
+        if not (isinstance(none_finite, str) and none_finite in NONE_FINITE):
+            raise ValueError(f"`none_finite` must be one of {NONE_FINITE}, got {none_finite!r}")
         if not isinstance(generator, torch.Generator):
             raise TypeError(f"`generator` must be a torch.Generator, got {type(generator).__name__}")
 
@@ -194,26 +202,31 @@ class CEMPlanner(_BoxPlanner):
             x = torch.where(s > 0, m + s * torch.special.ndtri(fa + (fb - fa) * u), m).clamp_(lo, hi).to(self.dtype)
         return x.clamp_(self.low, self.high)  # moves a sample only where rounding put it an ulp outside
 
-    def _returns(self, r) -> torch.Tensor:
-        return _check_returns(r, self.config.popsize, self.device)
+    def _returns(self, r, none_finite: str = "raise") -> torch.Tensor:
+        return _check_returns(r, self.config.popsize, self.device, none_finite)
 
-    def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
+    def plan(self, objective: Callable, generator: torch.Generator, none_finite: str = "raise") -> torch.Tensor:
         """First action (act_dim,) of the final CEM mean for `objective`
-        (actions -> returns, higher is better); then warm-start shift."""
-        self._check_plan_args(objective, generator)
-        c = self.config
+        (actions -> returns, higher is better); then warm-start shift.
+        An iteration with no finite return raises, or with `none_finite="keep"` changes nothing."""
+        self._check_plan_args(objective, generator, none_finite)
+        c, nonfinite, ranked = self.config, 0, None
         with torch.inference_mode():
             mean, var = self.mean.clone(), self.init_var.clone()
             for it in range(1, c.iterations + 1):
                 x = self._sample(mean, var, generator)
-                r = self._returns(objective(x))
+                r = self._returns(objective(x), none_finite)
+                bad = _nonfinite(r)
+                nonfinite += bad
+                if bad == len(r): continue    # "keep": nothing to rank, so mean and variance stay
                 top = torch.sort(r, descending=True, stable=True).indices[:c.elites]  # ties: the earlier sample first
-                elites = x[top]
+                elites, ranked = x[top], r[top]
                 mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
                 var = c.smoothing * var + (1 - c.smoothing) * elites.var(0, unbiased=False)
                 if (var / self.scale ** 2).max().item() < c.min_var: break
-            info = dict(iterations=it, evaluations=it * c.popsize, best_return=r[top[0]].item(),
-                        elite_return=r[top].double().mean().item())
+            info = dict(iterations=it, evaluations=it * c.popsize, nonfinite=nonfinite,
+                        best_return=ranked[0].item() if ranked is not None else math.nan,
+                        elite_return=ranked.double().mean().item() if ranked is not None else math.nan)
             self.mean = torch.cat([mean[1:], self.mid[None]])  # warm start; the variance restarts from init_var
         self.last_plan, self.last_info = mean.clone(), info   # clones outside inference mode: ordinary tensors
         return mean[0].clamp(self.low, self.high).clone()
@@ -334,11 +347,12 @@ class ICEMPlanner(_BoxPlanner):
         "Sequences (..., T, d) moved one step earlier, the middle of the box appended."
         return torch.cat([x[..., 1:, :], self.mid.expand(*x.shape[:-2], 1, self.act_dim)], -2)
 
-    def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
+    def plan(self, objective: Callable, generator: torch.Generator, none_finite: str = "raise") -> torch.Tensor:
         """First action (act_dim,) of the best elite (or of the mean)
-        for `objective` (actions -> returns); then warm-start shift."""
-        self._check_plan_args(objective, generator)
-        c, evaluations = self.config, 0
+        for `objective` (actions -> returns); then warm-start shift.
+        An iteration with no finite return raises, or with `none_finite="keep"` changes nothing."""
+        self._check_plan_args(objective, generator, none_finite)
+        c, evaluations, nonfinite, ranked = self.config, 0, 0, None
         with torch.inference_mode():
             mean, std, carried = self.mean.clone(), self.init_std.clone(), self.kept
             for i in range(c.iterations):
@@ -346,16 +360,20 @@ class ICEMPlanner(_BoxPlanner):
                 x = (mean + std * noise.to(self.device, self.dtype)).clamp_(self.low, self.high)
                 parts = [x, carried] + ([mean[None]] if i == c.iterations - 1 else [])
                 x = torch.cat(parts)
-                r = _check_returns(objective(x), len(x), self.device)
+                r = _check_returns(objective(x), len(x), self.device, none_finite)
                 evaluations += len(x)
+                bad = _nonfinite(r)
+                nonfinite += bad
+                if bad == len(r): continue    # "keep": nothing to rank, so mean, std and the carried elites stay
                 top = torch.sort(r, descending=True, stable=True).indices[:c.elites]   # ties: the earlier sample first
-                elites = x[top]
+                elites, ranked = x[top], r[top]
                 carried = elites[:c.kept]
                 mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
                 std = c.smoothing * std + (1 - c.smoothing) * elites.std(0, unbiased=False)
-            plan = elites[0] if c.execute == "best" else mean
-            info = dict(iterations=c.iterations, evaluations=evaluations, best_return=r[top[0]].item(),
-                        elite_return=r[top].double().mean().item())
+            plan = elites[0] if c.execute == "best" and ranked is not None else mean
+            info = dict(iterations=c.iterations, evaluations=evaluations, nonfinite=nonfinite,
+                        best_return=ranked[0].item() if ranked is not None else math.nan,
+                        elite_return=ranked.double().mean().item() if ranked is not None else math.nan)
             self.mean, self.kept = self._shift(mean), self._shift(carried)
         self.last_plan, self.last_info = plan.clone(), info   # clones outside inference mode: ordinary tensors
         return plan[0].clone()

@@ -78,8 +78,13 @@ torch.set_num_threads(1)  # small kernels: a second thread gains little and coll
 #   damps the jump of the first iterations.
 # * **Elites and ties.** The returns are sorted with a *stable* descending sort and the first `elites` taken: among
 #   equal returns the sequence sampled first wins; a NaN (or $-\infty$) return ranks last, and they are ranked in the precision
-#   the objective returns them in, whatever the planner's dtype. An objective that returns $+\infty$, no finite return at
-#   all, complex numbers or `None` is an error. (Selecting the elites by looking up
+#   the objective returns them in, whatever the planner's dtype. An objective that returns $+\infty$, complex numbers or
+#   `None` is an error. One with no finite return at all in an iteration is an error too, unless the caller asks
+#   `plan(..., none_finite="keep")`: then that iteration changes nothing (mean, spread and carried elites stay, the next
+#   iteration samples afresh), and if no iteration ranked anything the executed action is the warm-start plan's. Either
+#   way `last_info["nonfinite"]` counts the step's non-finite returns. The agent plans with "keep" and records the share
+#   (a sampled model whose rollouts all overflow is a fact about the model, not a programming error; `06_agent`).
+#   (Selecting the elites by looking up
 #   each of the largest returns' first occurrence, as `list.index` after `heapq.nlargest` does, picks a repeated
 #   return's sequence twice.)
 # * **The elites' mean is executed, not the best sample.** The objective is a model's prediction; the single best
@@ -210,7 +215,9 @@ def _inward(x: np.ndarray, dtype, device, up: bool) -> torch.Tensor:
     t = torch.where(outside, torch.nextafter(t, torch.full_like(t, math.inf if up else -math.inf)), t)
     return t.to(device)
 
-def _check_returns(r, n: int, device) -> torch.Tensor:
+NONE_FINITE = ("raise", "keep")   # what `plan` does when no return of an iteration is finite
+
+def _check_returns(r, n: int, device, none_finite: str = "raise") -> torch.Tensor:
     """The objective's `n` returns as a real tensor in their own precision,
     NaN and -inf as -inf (ranked last); errors say what is wrong."""
     if r is None: raise TypeError(f"`objective` must return {n} returns (a tensor or array), got None")
@@ -229,10 +236,14 @@ def _check_returns(r, n: int, device) -> torch.Tensor:
         raise ValueError(f"`objective` returned +inf for {int((r == math.inf).sum())} of {n} sequences: "
                          "a return must be finite (NaN or -inf rank last)")
     r = torch.where(torch.isnan(r), -math.inf, r)  # a NaN return ranks last
-    if not torch.isfinite(r).any():
+    if none_finite == "raise" and not torch.isfinite(r).any():
         raise ValueError(f"`objective` returned no finite return: all {n} are NaN or -inf, "
-                         "so no sequence can be ranked")
+                         "so no sequence can be ranked (`none_finite='keep'` keeps the plan instead)")
     return r
+
+def _nonfinite(r: torch.Tensor) -> int:
+    "How many of the checked returns `r` are -inf (NaN became -inf)."
+    return int((r == -math.inf).sum()) if r.is_floating_point() else 0
 
 def _bound(name: str, v, act_dim: int) -> np.ndarray:
     "`v` (a number or `act_dim` numbers) as a float64 array of shape (act_dim,); errors name the argument."
@@ -282,8 +293,10 @@ class _BoxPlanner:
         "Sequences the objective scores in one (warm-started, full) planning step: `evaluations_per_step(config)`."
         return evaluations_per_step(self.config)
 
-    def _check_plan_args(self, objective, generator):
+    def _check_plan_args(self, objective, generator, none_finite="raise"):
         if not callable(objective): raise TypeError(f"`objective` must be callable, got {type(objective).__name__}")
+        if not (isinstance(none_finite, str) and none_finite in NONE_FINITE):
+            raise ValueError(f"`none_finite` must be one of {NONE_FINITE}, got {none_finite!r}")
         if not isinstance(generator, torch.Generator):
             raise TypeError(f"`generator` must be a torch.Generator, got {type(generator).__name__}")
 
@@ -318,26 +331,31 @@ class CEMPlanner(_BoxPlanner):
             x = torch.where(s > 0, m + s * torch.special.ndtri(fa + (fb - fa) * u), m).clamp_(lo, hi).to(self.dtype)
         return x.clamp_(self.low, self.high)  # moves a sample only where rounding put it an ulp outside
 
-    def _returns(self, r) -> torch.Tensor:
-        return _check_returns(r, self.config.popsize, self.device)
+    def _returns(self, r, none_finite: str = "raise") -> torch.Tensor:
+        return _check_returns(r, self.config.popsize, self.device, none_finite)
 
-    def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
+    def plan(self, objective: Callable, generator: torch.Generator, none_finite: str = "raise") -> torch.Tensor:
         """First action (act_dim,) of the final CEM mean for `objective`
-        (actions -> returns, higher is better); then warm-start shift."""
-        self._check_plan_args(objective, generator)
-        c = self.config
+        (actions -> returns, higher is better); then warm-start shift.
+        An iteration with no finite return raises, or with `none_finite="keep"` changes nothing."""
+        self._check_plan_args(objective, generator, none_finite)
+        c, nonfinite, ranked = self.config, 0, None
         with torch.inference_mode():
             mean, var = self.mean.clone(), self.init_var.clone()
             for it in range(1, c.iterations + 1):
                 x = self._sample(mean, var, generator)
-                r = self._returns(objective(x))
+                r = self._returns(objective(x), none_finite)
+                bad = _nonfinite(r)
+                nonfinite += bad
+                if bad == len(r): continue    # "keep": nothing to rank, so mean and variance stay
                 top = torch.sort(r, descending=True, stable=True).indices[:c.elites]  # ties: the earlier sample first
-                elites = x[top]
+                elites, ranked = x[top], r[top]
                 mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
                 var = c.smoothing * var + (1 - c.smoothing) * elites.var(0, unbiased=False)
                 if (var / self.scale ** 2).max().item() < c.min_var: break
-            info = dict(iterations=it, evaluations=it * c.popsize, best_return=r[top[0]].item(),
-                        elite_return=r[top].double().mean().item())
+            info = dict(iterations=it, evaluations=it * c.popsize, nonfinite=nonfinite,
+                        best_return=ranked[0].item() if ranked is not None else math.nan,
+                        elite_return=ranked.double().mean().item() if ranked is not None else math.nan)
             self.mean = torch.cat([mean[1:], self.mid[None]])  # warm start; the variance restarts from init_var
         self.last_plan, self.last_info = mean.clone(), info   # clones outside inference mode: ordinary tensors
         return mean[0].clamp(self.low, self.high).clone()
@@ -843,6 +861,8 @@ with pytest.raises(ValueError, match=r"`objective` returned \+inf for 1 of 20 se
     pl.plan(lambda U: torch.where(torch.arange(20) == 3, math.inf, 0.0), g)
 one_nan = lambda U: torch.where(torch.arange(20) == 0, math.nan, -(U ** 2).sum((1, 2)))  # some NaN: they rank last
 assert pl.plan(one_nan, g).abs().item() < 1
+with pytest.raises(ValueError, match=r"`none_finite` must be one of \('raise', 'keep'\), got 'skip'"):
+    pl.plan(one_nan, g, none_finite="skip")
 
 # %% [markdown]
 # The sizes a setting can make explode are bounded before any work: the horizon by `MAX_HORIZON` (or, through
@@ -1080,11 +1100,12 @@ class ICEMPlanner(_BoxPlanner):
         "Sequences (..., T, d) moved one step earlier, the middle of the box appended."
         return torch.cat([x[..., 1:, :], self.mid.expand(*x.shape[:-2], 1, self.act_dim)], -2)
 
-    def plan(self, objective: Callable, generator: torch.Generator) -> torch.Tensor:
+    def plan(self, objective: Callable, generator: torch.Generator, none_finite: str = "raise") -> torch.Tensor:
         """First action (act_dim,) of the best elite (or of the mean)
-        for `objective` (actions -> returns); then warm-start shift."""
-        self._check_plan_args(objective, generator)
-        c, evaluations = self.config, 0
+        for `objective` (actions -> returns); then warm-start shift.
+        An iteration with no finite return raises, or with `none_finite="keep"` changes nothing."""
+        self._check_plan_args(objective, generator, none_finite)
+        c, evaluations, nonfinite, ranked = self.config, 0, 0, None
         with torch.inference_mode():
             mean, std, carried = self.mean.clone(), self.init_std.clone(), self.kept
             for i in range(c.iterations):
@@ -1092,16 +1113,20 @@ class ICEMPlanner(_BoxPlanner):
                 x = (mean + std * noise.to(self.device, self.dtype)).clamp_(self.low, self.high)
                 parts = [x, carried] + ([mean[None]] if i == c.iterations - 1 else [])
                 x = torch.cat(parts)
-                r = _check_returns(objective(x), len(x), self.device)
+                r = _check_returns(objective(x), len(x), self.device, none_finite)
                 evaluations += len(x)
+                bad = _nonfinite(r)
+                nonfinite += bad
+                if bad == len(r): continue    # "keep": nothing to rank, so mean, std and the carried elites stay
                 top = torch.sort(r, descending=True, stable=True).indices[:c.elites]   # ties: the earlier sample first
-                elites = x[top]
+                elites, ranked = x[top], r[top]
                 carried = elites[:c.kept]
                 mean = (c.smoothing * mean + (1 - c.smoothing) * elites.mean(0)).clamp_(self.low, self.high)
                 std = c.smoothing * std + (1 - c.smoothing) * elites.std(0, unbiased=False)
-            plan = elites[0] if c.execute == "best" else mean
-            info = dict(iterations=c.iterations, evaluations=evaluations, best_return=r[top[0]].item(),
-                        elite_return=r[top].double().mean().item())
+            plan = elites[0] if c.execute == "best" and ranked is not None else mean
+            info = dict(iterations=c.iterations, evaluations=evaluations, nonfinite=nonfinite,
+                        best_return=ranked[0].item() if ranked is not None else math.nan,
+                        elite_return=ranked.double().mean().item() if ranked is not None else math.nan)
             self.mean, self.kept = self._shift(mean), self._shift(carried)
         self.last_plan, self.last_info = plan.clone(), info   # clones outside inference mode: ordinary tensors
         return plan[0].clone()
@@ -1270,6 +1295,49 @@ for bad, err, match in [(lambda U: None, TypeError, "got None"), (lambda U: torc
                         (lambda U: U.sum((1, 2)).to(torch.complex64), TypeError, "real returns"),
                         (lambda U: U.sum(1), ValueError, r"one return per sequence, shape \(40,\)")]:
     with pytest.raises(err, match=match): pl.plan(bad, g)
+
+
+# %% [markdown]
+# ### Check: `none_finite="keep"` changes nothing where nothing can be ranked, and only there
+#
+# Both planners, fresh random objectives. (1) Every return NaN or $-\infty$: the executed action is the warm-start plan's
+# first (the middle of the box after `reset`), the warm start is shifted as after any step, and `nonfinite` counts every
+# return. (2) The first iteration all NaN, the rest a quadratic: the planner ranks from the second iteration on and
+# still finds the optimum. (3) Some NaN in every iteration: "keep" and "raise" give the same action bit for bit (the
+# fallback never fires), and `nonfinite` counts the NaN returns.
+
+# %%
+def keep_checks(make, seed):
+    g0 = torch.Generator().manual_seed(seed)
+    target = torch.rand(1, generator=g0).item() * 1.2 - 0.6
+    quad = lambda U: -((U - target) ** 2).sum((1, 2))
+    pl = make()
+    pl.reset()
+    u = pl.plan(lambda U: torch.full((len(U),), math.nan), torch.Generator().manual_seed(seed), none_finite="keep")
+    n = pl.last_info["evaluations"]
+    assert u.item() == 0.0 and pl.last_info["nonfinite"] == n > 0, (u, pl.last_info)
+    assert math.isnan(pl.last_info["best_return"]) and torch.equal(pl.mean, torch.zeros_like(pl.mean))
+    calls = []
+    def late(U):
+        calls.append(len(U))
+        return torch.full((len(U),), -math.inf) if len(calls) == 1 else quad(U)
+    pl = make()
+    u = pl.plan(late, torch.Generator().manual_seed(seed), none_finite="keep")
+    assert abs(u.item() - target) < 0.1 and pl.last_info["nonfinite"] == calls[0], (u, target, pl.last_info)
+    sizes = []
+    def some(U):
+        sizes.append(len(U))
+        return torch.where(torch.arange(len(U)) % 3 == 0, math.nan, quad(U))
+    a, b = make(), make()
+    ua = a.plan(some, torch.Generator().manual_seed(seed))
+    ub = b.plan(some, torch.Generator().manual_seed(seed), none_finite="keep")
+    assert torch.equal(ua, ub) and torch.equal(a.mean, b.mean) and a.last_info == b.last_info
+    assert b.last_info["nonfinite"] == sum((n + 2) // 3 for n in sizes[len(sizes) // 2:]), (b.last_info, sizes)
+
+for seed in range(3):
+    keep_checks(lambda: CEMPlanner(CEMConfig(200, 20, 5, 4), 1, -1, 1), seed)
+    keep_checks(lambda: ICEMPlanner(ICEMConfig(200, 20, 5, 4), 1, -1, 1), seed)
+print("none_finite='keep': checked on CEM and iCEM, 3 seeds each")
 
 
 # %% [markdown]
@@ -1839,7 +1907,8 @@ assert round(_r["pusher"]["icem-100"]["last5"], 1) == -104.8 and round(_r["pushe
 #   keeps every sample in the box, bounds are stored rounded inwards, and the plan is warm-started by shifting the last
 #   mean one step. Checked against a plain reference implementation (equal to float precision), the LQR optimum at the
 #   settings the runs use, and the box in float32 and float64.
-# * Returns are ranked in their own precision; NaN ranks last; `None`, complex, $+\infty$ and all-NaN objectives are errors.
+# * Returns are ranked in their own precision; NaN ranks last; `None`, complex, $+\infty$ and all-NaN objectives are errors
+#   (all-NaN only by default: `none_finite="keep"`, which the agent uses, keeps the plan and counts them).
 # * iCEM samples temporally correlated (coloured, $1/f^\beta$) noise, keeps a share of the elites across iterations and steps,
 #   shrinks its population, and tries the mean: at a tenth of the paper's evaluations per step it plans the LQR problem
 #   about as well as CEM at its light setting.

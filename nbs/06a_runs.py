@@ -54,8 +54,9 @@ torch.set_num_threads(1)  # small ops on a loaded 2-core machine collapse with 2
 #| export
 METRICS = ["episode", "return", "dictionary_size", "ksd_kept", "ksd_dense", "post_var", "epistemic_to_noise",
            "model_error", "plan_s", "train_s", "thin_s", "wall_s", "transitions", "floor", "eps", "ksd_candidates",
-           "noise_sd", "train_loss", "metric_s", "steps", "evaluations"]
-# `evaluations`: model rollouts (action sequences scored) per planning step, mean over the episode.
+           "noise_sd", "train_loss", "metric_s", "steps", "evaluations", "diverged"]
+# `evaluations`: model rollouts (action sequences scored) per planning step, mean over the episode. `diverged`: the
+# share of them whose predicted return was NaN or -inf (the sampled model's states overflowed along the rollout).
 # Columns of runs written before these definitions: `ksd` (KSRL: the kept subset under the candidates' kernel and
 # posterior, now `ksd_kept`; the other algorithms: a subsample of the dictionary under its own posterior, not
 # comparable) and `posterior_var` (epistemic variance over Var(Δs) floored at 1e-12, which reads 1e10 and more for
@@ -192,11 +193,12 @@ def metrics_text(rows) -> str:
     "metrics.csv's text for `rows` (the columns of their own definitions: `METRICS`, or `OLD_METRICS` for older runs)."
     import io
     buf = io.StringIO()
-    # the rows' own columns, in METRICS order: a column added later is not invented
-    have = list(rows[0]) if rows else METRICS
+    # the rows' own columns, in METRICS order: a column added later is not invented; a run resumed by newer code
+    # has it from the episode on where it was recorded (empty before: not recorded, read as NaN)
+    have = list(dict.fromkeys(k for r in rows for k in r)) if rows else METRICS
     fields = ([k for k in METRICS if k in have] + [k for k in have if k not in METRICS]
               if "ksd_kept" in have or not rows else OLD_METRICS)
-    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n")
+    w = csv.DictWriter(buf, fieldnames=fields, restval="", lineterminator="\r\n")
     w.writeheader()
     w.writerows(rows)
     return buf.getvalue()

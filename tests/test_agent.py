@@ -355,3 +355,30 @@ def test_config_differences_names_the_keys_and_fills_new_settings_from_defaults(
     off = asdict(default_config("cartpole", "ksrl", thin=dict(feature_floor=False)))
     assert config_differences(old, off, defaults=asdict(AgentConfig())) == ["thin.feature_floor"]
     assert config_differences(old, off) == []                          # without defaults: only keys named in both
+
+def test_a_model_whose_rollouts_all_overflow_is_counted_not_fatal():
+    # the pusher's public-schedule KSRL s100 failed this way at episode 182: every rollout of a planning step overflowed
+    from ksrl.agent import PSRLAgent
+    agent = PSRLAgent(default_config("cartpole", "ksrl", **TINY))
+    assert agent.run_episode()["diverged"] == 0.0                # the random episode plans nothing
+    agent.model.step_sampler = lambda *a, **k: (lambda s, u: s * math.inf)   # every predicted state overflows
+    row = agent.run_episode()
+    assert row["diverged"] == 1.0 and row["evaluations"] > 0 and math.isfinite(row["return"])
+    assert agent.run_episode()["diverged"] == 1.0
+
+def test_a_model_that_never_overflows_records_zero_diverged():
+    rows = train("cartpole", "mpc-psrl", episodes=2, progress=False, **TINY)
+    assert [r["diverged"] for r in rows] == [0.0, 0.0, 0.0]
+
+def test_an_old_run_resumed_by_newer_code_gets_the_new_column_from_then_on(tmp_path):
+    train("cartpole", "ksrl", episodes=1, out=tmp_path, progress=False, **TINY)
+    d = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    for r in d["rows"]: r.pop("diverged")                        # a run made before the column existed, unfinished
+    torch.save(d, tmp_path / "checkpoint.pt")
+    from ksrl.runs import metrics_text
+    (tmp_path / "metrics.csv").write_text(metrics_text(d["rows"]))
+    assert b"diverged" not in (tmp_path / "metrics.csv").read_bytes()
+    train("cartpole", "ksrl", episodes=3, out=tmp_path, resume=True, progress=False, **TINY)
+    got = read_metrics(tmp_path)
+    assert [r["episode"] for r in got] == [0, 1, 2, 3]
+    assert all(math.isnan(r["diverged"]) for r in got[:2]) and [r["diverged"] for r in got[2:]] == [0.0, 0.0]

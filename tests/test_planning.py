@@ -432,3 +432,15 @@ def test_the_planning_benchmark_runs_as_a_command(tmp_path):
     rows = json.loads(out.read_text())["results"]
     assert [(x["env"], x["threads"], x["load"]) for x in rows] == [("cartpole", 1, "idle"), ("cartpole", 2, "idle")]
     assert all(x["plan_ms"] > 0 and x["bare_ms"] > 0 for x in rows)
+
+@pytest.mark.parametrize("make", [lambda: CEMPlanner(CEMConfig(50, 5, 4, 3), 2, -1, 1),
+                                  lambda: ICEMPlanner(ICEMConfig(50, 5, 4, 3), 2, -1, 1)])
+def test_keep_executes_the_warm_start_when_nothing_is_finite(make):
+    pl, g = make(), torch.Generator().manual_seed(5)
+    pl.plan(lambda U: -((U - 0.4) ** 2).sum((1, 2)), g)     # a first step leaves a warm start away from the middle
+    warm = pl.mean.clone()
+    assert warm.abs().max() > 0.1
+    u = pl.plan(lambda U: torch.full((len(U),), -math.inf), g, none_finite="keep")
+    torch.testing.assert_close(u, warm[0])
+    assert pl.last_info["nonfinite"] == pl.last_info["evaluations"]
+    with pytest.raises(ValueError, match="no finite return"): pl.plan(lambda U: torch.full((len(U),), math.nan), g)
