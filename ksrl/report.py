@@ -496,6 +496,9 @@ def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
     from ksrl.experiments import improvement_probability
     out = []
     public = claim_groups(root, "public-schedule", names=["mpc-psrl", "ksrl"])
+    # only the pairs count: seeds where both runs finished (a run whose partner is unfinished is not compared)
+    pairs = sorted(set.intersection(*({d.name for d in ds} for ds in public.values()))) if len(public) == 2 else []
+    public = {n: [d for d in ds if d.name in pairs] for n, ds in public.items()} if pairs else {}
     pub_wall = {n: float(np.mean([sum(r["wall_s"] for r in read_metrics(d)) for d in dirs]))
                 for n, dirs in public.items()}
     pub_ret = {n: float(np.mean([mean_return(read_metrics(d)) for d in dirs])) for n, dirs in public.items()}
@@ -519,6 +522,7 @@ def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
                                           else math.nan),
                        public_return=((pub_ret.get("ksrl"), pub_ret.get("mpc-psrl"))
                                       if name == "ksrl" and reward == "oracle" else None),
+                       public_pairs=len(pairs) if reward == "oracle" else 0,
                        post_var_ratio=ratio("post_var"), ksd_dense_ratio=ratio("ksd_dense"),
                        post_var_trend=_trend(runs.values(), "post_var"),
                        ksd_dense_trend=_trend(runs.values(), "ksd_dense"),
@@ -578,9 +582,10 @@ def verdicts(rows) -> dict:
     if not pub: b, why_b = "not measured", "no finished public-schedule pair"
     else:
         b = "holds" if pub[0] <= 0.5 else "partly" if pub[0] < 1 else "does not hold"
-        ret = next(r["public_return"] for r in k if r["public_return"])
-        why_b = (f"public schedule: KSRL's wall-clock {pub[0]:.0%} of MPC-PSRL's, "
-                 f"mean return {ret[0]:.1f} against {ret[1]:.1f}")
+        r0 = next(r for r in k if r["public_return"])
+        ret, n = r0["public_return"], r0["public_pairs"]
+        why_b = (f"public schedule ({n} pair{'s' * (n != 1)}): KSRL's wall-clock {pub[0]:.0%} of MPC-PSRL's, "
+                 f"mean return {ret[0]:.1f} against {ret[1]:.1f} (KSRL's {'lower' if ret[0] < ret[1] else 'not lower'})")
     ok = lambda r, key: (not math.isnan(r[f"{key}_ratio"]) and 0.5 <= r[f"{key}_ratio"] <= 2
                          and r[f"{key}_trend"] < 1)
     both = [(ok(r, "post_var"), ok(r, "ksd_dense")) for r in k]

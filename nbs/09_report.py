@@ -561,6 +561,9 @@ def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
     from ksrl.experiments import improvement_probability
     out = []
     public = claim_groups(root, "public-schedule", names=["mpc-psrl", "ksrl"])
+    # only the pairs count: seeds where both runs finished (a run whose partner is unfinished is not compared)
+    pairs = sorted(set.intersection(*({d.name for d in ds} for ds in public.values()))) if len(public) == 2 else []
+    public = {n: [d for d in ds if d.name in pairs] for n, ds in public.items()} if pairs else {}
     pub_wall = {n: float(np.mean([sum(r["wall_s"] for r in read_metrics(d)) for d in dirs]))
                 for n, dirs in public.items()}
     pub_ret = {n: float(np.mean([mean_return(read_metrics(d)) for d in dirs])) for n, dirs in public.items()}
@@ -584,6 +587,7 @@ def claims_rows(root, task: str, reps: int = 2000) -> list[dict]:
                                           else math.nan),
                        public_return=((pub_ret.get("ksrl"), pub_ret.get("mpc-psrl"))
                                       if name == "ksrl" and reward == "oracle" else None),
+                       public_pairs=len(pairs) if reward == "oracle" else 0,
                        post_var_ratio=ratio("post_var"), ksd_dense_ratio=ratio("ksd_dense"),
                        post_var_trend=_trend(runs.values(), "post_var"),
                        ksd_dense_trend=_trend(runs.values(), "ksd_dense"),
@@ -643,9 +647,10 @@ def verdicts(rows) -> dict:
     if not pub: b, why_b = "not measured", "no finished public-schedule pair"
     else:
         b = "holds" if pub[0] <= 0.5 else "partly" if pub[0] < 1 else "does not hold"
-        ret = next(r["public_return"] for r in k if r["public_return"])
-        why_b = (f"public schedule: KSRL's wall-clock {pub[0]:.0%} of MPC-PSRL's, "
-                 f"mean return {ret[0]:.1f} against {ret[1]:.1f}")
+        r0 = next(r for r in k if r["public_return"])
+        ret, n = r0["public_return"], r0["public_pairs"]
+        why_b = (f"public schedule ({n} pair{'s' * (n != 1)}): KSRL's wall-clock {pub[0]:.0%} of MPC-PSRL's, "
+                 f"mean return {ret[0]:.1f} against {ret[1]:.1f} (KSRL's {'lower' if ret[0] < ret[1] else 'not lower'})")
     ok = lambda r, key: (not math.isnan(r[f"{key}_ratio"]) and 0.5 <= r[f"{key}_ratio"] <= 2
                          and r[f"{key}_trend"] < 1)
     both = [(ok(r, "post_var"), ok(r, "ksd_dense")) for r in k]
@@ -946,6 +951,24 @@ _rows = claims_rows(CARTPOLE, "cartpole", reps=200)
 _one = [dict(r, seeds=1, p_improve=None) if (r["algo"], r["reward"]) == ("ksrl", "learned") else r for r in _rows]
 assert "learned: size 11%, P(better) not computed (1 seed; it needs 2 of each)" in verdicts(_one)["a"][1]
 assert verdicts(_one)["a"][0] == verdicts(_rows)["a"][0] == "partly"     # cart-pole: the oracle mode meets the rule
+# the public schedule compares pairs only: a KSRL run without its MPC-PSRL partner changes nothing, and the share is
+# the pairs' mean wall-clock over each other, read straight from metrics.csv
+import shutil, tempfile
+_wall = lambda d: sum(float(r["wall_s"]) for r in csv.DictReader(open(d / "metrics.csv")))
+_pub = CARTPOLE / "public-schedule"
+_seeds = sorted(d.name for d in (_pub / "ksrl").glob("s*") if (_pub / "mpc-psrl" / d.name / "metrics.csv").exists())
+_k0 = next(r for r in _rows if (r["algo"], r["reward"]) == ("ksrl", "oracle"))
+np.testing.assert_allclose(_k0["public_wall_share"], np.mean([_wall(_pub / "ksrl" / s) for s in _seeds])
+                           / np.mean([_wall(_pub / "mpc-psrl" / s) for s in _seeds]), rtol=1e-12)
+assert _k0["public_pairs"] == len(_seeds) > 0 and f"({len(_seeds)} pairs)" in verdicts(_rows)["b"][1]
+with tempfile.TemporaryDirectory() as _t:
+    for b in ("headline", "headline-learned", "public-schedule"): shutil.copytree(CARTPOLE / b, Path(_t) / b)
+    shutil.copytree(_pub / "ksrl" / _seeds[0], Path(_t) / "public-schedule" / "ksrl" / "s199")   # no partner
+    _k1 = next(r for r in claims_rows(_t, "cartpole", reps=50) if (r["algo"], r["reward"]) == ("ksrl", "oracle"))
+    assert (_k1["public_wall_share"], _k1["public_pairs"]) == (_k0["public_wall_share"], _k0["public_pairs"])
+    shutil.rmtree(Path(_t) / "public-schedule" / "mpc-psrl")                  # no pair at all: not measured
+    _r2 = claims_rows(_t, "cartpole", reps=50)
+    assert verdicts(_r2)["b"] == ("not measured", "no finished public-schedule pair")
 # grid_counts against the finished run folders counted by hand (a run is finished when metrics.csv has its planned rows)
 _spec = Path("..") / "specs" / "claims-cartpole.toml"
 _n = grid_counts(_spec, CARTPOLE)
