@@ -1,0 +1,51 @@
+"Tests of tools/rollout_overflow.py: a sane model never overflows, an exploding one always does, a run folder is read."
+import importlib.util, json, math, subprocess, sys
+from pathlib import Path
+import pytest, torch
+from ksrl.agent import PSRLAgent, default_config
+from ksrl.runs import train
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("rollout_overflow", ROOT / "tools" / "rollout_overflow.py")
+ro = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(ro)
+TINY = dict(max_steps=20, cem=dict(popsize=20, elites=4, horizon=5, iterations=2), model=dict(hidden=16, epochs=1, min_steps=10),
+            thin=dict(floor_c=0.05))
+
+def trained_agent():
+    agent = PSRLAgent(default_config("cartpole", "mpc-psrl", **TINY))
+    agent.run_episode()
+    return agent
+
+def test_a_sane_model_never_overflows():
+    assert ro.overflow_share(trained_agent(), draws=2, starts=3, sequences=10) == 0.0
+
+@pytest.mark.parametrize("blowup, share", [(math.inf, 1.0), (2.0, 0.0)])
+def test_the_share_counts_exactly_the_overflowing_rollouts(blowup, share):
+    agent = trained_agent()
+    agent.model.step_sampler = lambda *a, **k: (lambda s, u: s * blowup + 1.0)   # inf: every state overflows at once
+    assert ro.overflow_share(agent, draws=2, starts=3, sequences=10, horizon=5) == share
+
+def test_half_the_rollouts_overflowing_reads_one_half():
+    agent = trained_agent()
+    def sampler(*a, **k):
+        return lambda s, u: torch.where(u[:, :1] > 0, s * math.inf, s)   # the sequences whose first action is > 0
+    agent.model.step_sampler = sampler
+    got = ro.overflow_share(agent, draws=4, starts=5, sequences=400, horizon=1)
+    assert abs(got - 0.5) < 0.03, got
+
+def test_the_command_reads_a_run_folder(tmp_path):
+    train("cartpole", "mpc-psrl", episodes=1, out=tmp_path / "run", progress=False, **TINY)
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "rollout_overflow.py"), str(tmp_path / "run")],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert "after episode 1, dictionary 40 of 40: 0.0% of random-action rollouts overflow" in r.stdout, r.stdout
+
+def test_the_small_copy_reads_like_the_run_and_is_no_checkpoint(tmp_path):
+    train("cartpole", "ksrl", episodes=2, out=tmp_path / "run", progress=False, **TINY)
+    ro.keep(tmp_path / "run", tmp_path / "copy")
+    assert sorted(p.name for p in (tmp_path / "copy").iterdir()) == ["config.json", "metrics.csv", "snapshot.pt"]
+    a, b = ro.load(tmp_path / "run"), ro.load(tmp_path / "copy")
+    assert len(b.data["S"]) == 20 and json.dumps(a.rows) == json.dumps(b.rows)   # NaN != NaN: compare as text
+    assert ro.overflow_share(a, draws=2, starts=3, sequences=10) == ro.overflow_share(b, draws=2, starts=3, sequences=10)
+    with pytest.raises(FileExistsError): ro.keep(tmp_path / "run", tmp_path / "copy")
