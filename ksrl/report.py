@@ -584,8 +584,9 @@ def verdicts(rows) -> dict:
         b = "holds" if pub[0] <= 0.5 else "partly" if pub[0] < 1 else "does not hold"
         r0 = next(r for r in k if r["public_return"])
         ret, n = r0["public_return"], r0["public_pairs"]
+        lower = "lower" if ret[0] < ret[1] else "not lower"
         why_b = (f"public schedule ({n} pair{'s' * (n != 1)}): KSRL's wall-clock {pub[0]:.0%} of MPC-PSRL's, "
-                 f"mean return {ret[0]:.1f} against {ret[1]:.1f} (KSRL's {'lower' if ret[0] < ret[1] else 'not lower'})")
+                 f"mean return {ret[0]:.1f} against {ret[1]:.1f} (KSRL's {lower})")
     ok = lambda r, key: (not math.isnan(r[f"{key}_ratio"]) and 0.5 <= r[f"{key}_ratio"] <= 2
                          and r[f"{key}_trend"] < 1)
     both = [(ok(r, "post_var"), ok(r, "ksd_dense")) for r in k]

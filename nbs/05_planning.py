@@ -1300,8 +1300,8 @@ for bad, err, match in [(lambda U: None, TypeError, "got None"), (lambda U: torc
 # %% [markdown]
 # ### Check: `none_finite="keep"` changes nothing where nothing can be ranked, and only there
 #
-# Both planners, fresh random objectives. (1) Every return NaN or $-\infty$: the executed action is the warm-start plan's
-# first (the middle of the box after `reset`), the warm start is shifted as after any step, and `nonfinite` counts every
+# Both planners, fresh random objectives. (1) Every return NaN or $-\infty$: the executed action is the warm-start
+# plan's first (the middle of the box after `reset`), the warm start is shifted as after any step, and `nonfinite` counts every
 # return. (2) The first iteration all NaN, the rest a quadratic: the planner ranks from the second iteration on and
 # still finds the optimum. (3) Some NaN in every iteration: "keep" and "raise" give the same action bit for bit (the
 # fallback never fires), and `nonfinite` counts the NaN returns.
@@ -1907,8 +1907,8 @@ assert round(_r["pusher"]["icem-100"]["last5"], 1) == -104.8 and round(_r["pushe
 #   keeps every sample in the box, bounds are stored rounded inwards, and the plan is warm-started by shifting the last
 #   mean one step. Checked against a plain reference implementation (equal to float precision), the LQR optimum at the
 #   settings the runs use, and the box in float32 and float64.
-# * Returns are ranked in their own precision; NaN ranks last; `None`, complex, $+\infty$ and all-NaN objectives are errors
-#   (all-NaN only by default: `none_finite="keep"`, which the agent uses, keeps the plan and counts them).
+# * Returns are ranked in their own precision; NaN ranks last; `None`, complex, $+\infty$ and all-NaN objectives are
+#   errors (all-NaN only by default: `none_finite="keep"`, which the agent uses, keeps the plan and counts them).
 # * iCEM samples temporally correlated (coloured, $1/f^\beta$) noise, keeps a share of the elites across iterations and steps,
 #   shrinks its population, and tries the mean: at a tenth of the paper's evaluations per step it plans the LQR problem
 #   about as well as CEM at its light setting.

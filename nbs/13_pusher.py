@@ -129,6 +129,27 @@ assert [round(float(np.mean([r["return"] for r in _l[a][-10:]])), 1) for a in ("
 mf_mean, ref = model_free(ROOT)
 print(model_free_text(ROOT, TASK))
 
+# %%
+#| hide
+from ksrl.report import seed_means
+_mf = {a: seed_means(ROOT, "model-free", a) for a in ("sac", "ddpg")}
+assert [len(v) for v in _mf.values()] == [5, 5] and [round(mf_mean[a], 1) for a in ("sac", "ddpg")] == [-147.8, -140.3]
+_mb = max(max(seed_means(ROOT, "headline", a).values()) for a in ("mpc-psrl", "ksrl"))       # the best model-based seed
+_mbmin = min(min(seed_means(ROOT, "headline", a).values()) for a in ("mpc-psrl", "ksrl"))
+assert max(max(v.values()) for v in _mf.values()) < _mbmin          # every model-free seed below all of them
+assert round(_mbmin, 1) == -117.6 and round(_mb, 1) == -103.2
+_sac = {sd: read_metrics(ROOT / "model-free" / "sac" / sd) for sd in _mf["sac"]}
+_sac_blocks = [float(np.mean([np.mean([r["return"] for r in m[i:i + 50]]) for m in _sac.values()])) for i in (1, 151)]
+assert [round(x) for x in _sac_blocks] == [-238, -119]
+assert not ref                                                                    # the 10x reference runs: not yet
+
+# %% [markdown]
+# **What the model-free runs show** (5 seeds each, 30,150 environment steps, stable-baselines3's defaults, the env's
+# reward): SAC returns −147.8 on average over the planned episodes and DDPG −140.3, every seed of either below every
+# seed of MPC-PSRL and KSRL with the oracle reward (−117.6 to −103.2). SAC starts far lower (about −238 over episodes
+# 1–50, mean over seeds) and gets to about −119 over episodes 151–200, still below the model-based agents' mean returns
+# over the whole run. *Caveat:* not tuned per task (the grid's rule), and the 10× reference runs have not run yet.
+
 # %% [markdown]
 # ## Claim (b): wall-clock, under the public training schedule
 #
@@ -156,7 +177,104 @@ assert {_m[a, sd][-1]["dictionary_size"] for a in ("mpc-psrl", "ksrl") for sd in
 # while KSRL fits its networks on its 2,205 points and spends 90–92% of its run planning: 26.8, 26.0 and 21.5 min, 51–54%
 # of MPC-PSRL's on the same seed. *Caveat:* these runs were not paired side by side (each ran beside whichever job the
 # other worker had, and beside this session's notebook runs; `results/claims/machine_load.log`), so the ratio is only
-# indicative; the claim's measure is the public-schedule pairs, which run side by side and have not run yet.
+# indicative; the claim's measure is the public-schedule pairs, which run side by side (seed 100 below).
+
+# %% [markdown]
+# ### The public-schedule pair, seed 100
+#
+# The pair's two runs started at one moment (07:25:19 UTC on 2026-12-25, from a worktree at 80a8bdb) on the two workers;
+# `public_text` above gives each run's wall-clock and its parts. Both runs were resumed on the same machine:
+# MPC-PSRL's at the session's end (episode 96) and at episode 150 (from 505cbff, whose code differs only where every rollout of a
+# planner iteration overflows, which raised before); KSRL's at episode 181, after it had failed there.
+
+# %%
+_pub = {a: read_metrics(ROOT / "public-schedule" / a / "s100") for a in ("mpc-psrl", "ksrl")}
+_light = {a: _m[a, 100] for a in ("mpc-psrl", "ksrl")}
+_blocks = lambda rows: [float(np.mean([r["return"] for r in rows[i:i + 50]])) for i in (1, 51, 101, 151)]
+for a in ("mpc-psrl", "ksrl"):
+    for name, rr in (("public", _pub[a]), ("light", _light[a])):
+        print(f"{HEADLINE[a]:9} {name:6} s100: mean return {mean_return(rr):7.1f}; by blocks of 50 episodes "
+              + ", ".join(f"{x:.1f}" for x in _blocks(rr))
+              + f"; wall {sum(r['wall_s'] for r in rr) / 60:5.1f} min, "
+              + f"training {sum(r['train_s'] for r in rr) / 60:5.1f}")
+_div = {a: [r["diverged"] for r in _pub[a] if r.get("diverged") == r.get("diverged")] for a in _pub}
+print({a: (len(v), round(float(np.mean(v)), 3)) for a, v in _div.items()},
+      "(episodes with the planner's overflow share recorded, its mean)")
+
+# %% [markdown]
+# Random-action rollouts of the runs' models, from snapshots of their checkpoints (`results/diagnostics/`, README there;
+# `tools/rollout_overflow.py`: 5 posterior draws × 10 start states of the last episode × 100 sequences of 25 steps):
+
+# %%
+import importlib.util
+_spec = importlib.util.spec_from_file_location("rollout_overflow", Path("..") / "tools" / "rollout_overflow.py")
+ro = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(ro)
+DIAG = Path("..") / "results" / "diagnostics" / TASK / "public-schedule"
+_over = {}
+for d in sorted(DIAG.glob("*/*")):
+    _over[d.parent.name] = ro.overflow_share(ro.load(d))
+    print(f"{d.parent.name:9} {d.name}: {_over[d.parent.name]:.1%} of random-action rollouts overflow")
+
+# %%
+#| hide
+import json
+from datetime import datetime, timedelta
+_pw = {a: sum(r["wall_s"] for r in _pub[a]) / 60 for a in _pub}
+assert [round(_pw[a], 1) for a in ("mpc-psrl", "ksrl")] == [177.6, 44.8]
+assert round(_pw["ksrl"] / _pw["mpc-psrl"], 2) == 0.25
+_ptrain = {a: sum(r["train_s"] for r in _pub[a]) / 60 for a in _pub}
+assert [round(_ptrain[a], 1) for a in ("mpc-psrl", "ksrl")] == [152.4, 14.5]
+assert [round(mean_return(_pub[a]), 1) for a in ("mpc-psrl", "ksrl")] == [-120.5, -132.4]
+assert all(mean_return(_pub[a]) < mean_return(_light[a]) - 15 for a in _pub)     # both below their light-schedule run
+assert all(_blocks(_pub[a])[2] < _blocks(_light[a])[2] - 20 for a in _pub)        # episodes 101-150
+assert [len(_div[a]) for a in ("mpc-psrl", "ksrl")] == [51, 20]                   # recorded from 505cbff on
+assert 0.5 < np.mean(_div["mpc-psrl"]) < 0.65 and 0.35 < np.mean(_div["ksrl"]) < 0.5
+assert 0.8 < _over["ksrl"] < 0.95 and 0.55 < _over["mpc-psrl"] < 0.8           # random-action rollouts (snapshots)
+# side by side: each of KSRL's two stretches lies inside one of MPC-PSRL's, whose cut-off ends are bounded below by the
+# episodes finished in them (config.json's resumes say where each stretch began)
+_rt = json.loads((ROOT / "public-schedule" / "run_times.json").read_text())
+_seg = {a: [(datetime.fromisoformat(g["start"]), g["seconds"]) for g in _rt[f"{a}/s100"]["segments"]] for a in _pub}
+_from = {a: [0] + [x["from_episode"] for x in json.loads((ROOT / "public-schedule" / a / "s100" / "config.json")
+                                                          .read_text()).get("resumed", [])] for a in _pub}
+assert [len(_seg[a]) for a in ("mpc-psrl", "ksrl")] == [len(_from[a]) for a in ("mpc-psrl", "ksrl")] == [3, 2]
+def _ends(a):
+    bounds = _from[a] + [len(_pub[a])]
+    return [t + timedelta(seconds=sec if sec is not None else sum(r["wall_s"] for r in _pub[a][lo:hi]))
+            for (t, sec), lo, hi in zip(_seg[a], bounds, bounds[1:])]
+_inside = [any(tm <= tk and ek <= em for tm, em in zip([t for t, _ in _seg["mpc-psrl"]], _ends("mpc-psrl")))
+           for tk, ek in zip([t for t, _ in _seg["ksrl"]], _ends("ksrl"))]
+assert _inside == [True, True]
+assert sum(sec for _, sec in _seg["ksrl"]) == 2820
+_loss = [round(r[-1]["train_loss"], 4) for r in (_pub["ksrl"], _light["ksrl"], _pub["mpc-psrl"], _light["mpc-psrl"])]
+assert _loss == [0.0021, 0.0068, 0.0855, 0.0138]
+
+# %% [markdown]
+# **What the pair shows.** Under the public schedule (50 epochs over the training set after every episode) MPC-PSRL
+# took 177.6 min, 152.4 of them training its networks on up to 30,150 transitions; KSRL took 44.8 min, 14.5 of them
+# training on its ~2,000 points: **25% of MPC-PSRL's wall-clock**, so by its rule claim (b) holds on this one pair.
+# KSRL was never alone: each of its two stretches (07:25:19 to its failure 2,469 s later, and the 351 s after the fix)
+# lies inside one of MPC-PSRL's (whose ends, cut off by the session's end and a restart, are bounded below by the
+# episodes they finished); MPC-PSRL's last 63 minutes had the model-free jobs beside it.
+#
+# *But the public schedule lowers both agents' return on the pusher, and breaks their models.* Mean return −120.5
+# (MPC-PSRL) and −132.4 (KSRL), against −103.2 and −111.1 for the same seed under the light schedule; the loss is in the
+# second half (episodes 101–150: −127.9 and −131.8 against −101.1 and −105.6), while the light-schedule runs keep
+# improving. The reason is in the models: random-action rollouts of 25 steps from the last episode's states overflow
+# (NaN or infinite return) for 88% of sequences in KSRL's model after episode 180 and 67% in MPC-PSRL's after episode
+# 146 (the snapshots above), and for none in either public run's model at episodes 39–84, nor in the light schedule's
+# runs at episodes 82–103 (`tools/rollout_overflow.py` on the hand-off checkpoints of commits 2762514, 463799d and
+# 6b35ae7: 0.0% each). The planner's own sequences overflow too: 58% of them on average over MPC-PSRL's episodes
+# 150–200 and 41% over KSRL's 181–200 (the `diverged` column, recorded since 505cbff). Why fifty epochs an episode, on
+# networks carried over between episodes, make models that explode off the data is not settled here: KSRL's final
+# training loss is lower than under the light schedule (0.0021 against 0.0068: a tight fit to its dictionary),
+# MPC-PSRL's is higher (0.0855 against 0.0138). The planner ranks overflowing sequences last; before 505cbff it stopped the run
+# where none was finite, which is how KSRL's run failed at episode 181; the fix keeps the warm-start plan there and
+# counts it.
+#
+# *Caveat.* One pair of three; the wall-clock share is KSRL's return-lower saving, not a saving at equal return. The
+# public schedule is the public MPC-PSRL code's; that it breaks the pusher's models here says that schedule (with
+# these networks, carried over, and no bound on predicted states) is a poor fit for the pusher, for both agents.
 
 # %% [markdown]
 # ## Claim (c): posterior variance and KSD

@@ -134,8 +134,11 @@
 # 7.3% of the transitions and its mean return is lower than MPC-PSRL's on every seed (−10.1 [−17.1, −3.1]), most of it
 # early (episodes 1–50: −20 to −31; 151–200: −4 to −6); with the learned reward, on its one seed, it does better
 # (−120.3 against −129.7). Even under the light schedule its runs take 51–54% of MPC-PSRL's wall-clock, because MPC-PSRL's
-# five epochs over 30,000 transitions are 36–40% of its run (these runs were not paired; the public-schedule pairs have
-# not run yet). Its posterior variance falls, but ends about 56 times MPC-PSRL's (`13_pusher`).
+# five epochs over 30,000 transitions are 36–40% of its run (these runs were not paired). The first public-schedule pair
+# (seed 100, side by side) gives KSRL 25% of MPC-PSRL's wall-clock (44.8 against 177.6 min), at a lower return (−132.4
+# against −120.5); under that schedule both agents' models come to overflow on most rollouts late in the run, and both
+# return less than under the light schedule. SAC and DDPG (5 seeds each, the same steps) return −147.8 and −140.3, below
+# every model-based seed. KSRL's posterior variance falls, but ends about 56 times MPC-PSRL's (`13_pusher`).
 #
 # Every algorithm on a task plans with the same planner: the cheapest that kept MPC-PSRL's return against the paper's
 # CEM in the planner comparison (`05_planning`, tuning seeds 0–2): iCEM at 126 sequences a step on cart-pole and the

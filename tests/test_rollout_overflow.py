@@ -9,8 +9,8 @@ ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("rollout_overflow", ROOT / "tools" / "rollout_overflow.py")
 ro = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(ro)
-TINY = dict(max_steps=20, cem=dict(popsize=20, elites=4, horizon=5, iterations=2), model=dict(hidden=16, epochs=1, min_steps=10),
-            thin=dict(floor_c=0.05))
+TINY = dict(max_steps=20, cem=dict(popsize=20, elites=4, horizon=5, iterations=2),
+            model=dict(hidden=16, epochs=1, min_steps=10), thin=dict(floor_c=0.05))
 
 def trained_agent():
     agent = PSRLAgent(default_config("cartpole", "mpc-psrl", **TINY))
@@ -47,5 +47,6 @@ def test_the_small_copy_reads_like_the_run_and_is_no_checkpoint(tmp_path):
     assert sorted(p.name for p in (tmp_path / "copy").iterdir()) == ["config.json", "metrics.csv", "snapshot.pt"]
     a, b = ro.load(tmp_path / "run"), ro.load(tmp_path / "copy")
     assert len(b.data["S"]) == 20 and json.dumps(a.rows) == json.dumps(b.rows)   # NaN != NaN: compare as text
-    assert ro.overflow_share(a, draws=2, starts=3, sequences=10) == ro.overflow_share(b, draws=2, starts=3, sequences=10)
+    few = dict(draws=2, starts=3, sequences=10)
+    assert ro.overflow_share(a, **few) == ro.overflow_share(b, **few)
     with pytest.raises(FileExistsError): ro.keep(tmp_path / "run", tmp_path / "copy")
