@@ -47,7 +47,8 @@ def test_old_script_spec_lists_its_committed_runs_as_finished(name):
 def test_the_specs_cover_the_committed_runs_of_the_scripts():
     "Every committed run under results/ belongs to some spec (the old scripts and the old hard-coded sweeps are specs now)."
     folders = {j.folder for p in SPECS for j in load_spec(p, base=ROOT)[1]}
-    missing = sorted(str(f.relative_to(ROOT)) for f in committed_runs() - folders)
+    diagnostics = ROOT / "results" / "diagnostics"     # model snapshots (tools/rollout_overflow.py --keep), not runs
+    missing = sorted(str(f.relative_to(ROOT)) for f in committed_runs() - folders if not f.is_relative_to(diagnostics))
     assert not missing, f"committed runs that no spec describes: {missing}"
 
 def test_unknown_names_and_wrong_types_fail_before_any_job_with_their_line(tmp_path):
