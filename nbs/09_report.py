@@ -31,7 +31,7 @@ from ksrl.runs import (THRESHOLDS, _atomic_write, git_commit, read_config, read_
                        last_return, load_agent, paired_difference)
 
 # %%
-import csv, tempfile
+import csv, shutil, tempfile
 torch.set_num_threads(1)
 
 
@@ -952,6 +952,26 @@ _rows = claims_rows(CARTPOLE, "cartpole", reps=200)
 _one = [dict(r, seeds=1, p_improve=None) if (r["algo"], r["reward"]) == ("ksrl", "learned") else r for r in _rows]
 assert "learned: size 11%, P(better) not computed (1 seed; it needs 2 of each)" in verdicts(_one)["a"][1]
 assert verdicts(_one)["a"][0] == verdicts(_rows)["a"][0] == "partly"     # cart-pole: the oracle mode meets the rule
+# the public schedule compares pairs only: a KSRL run without its MPC-PSRL partner changes nothing, and the share is
+# the pairs' mean wall-clock over each other, read straight from metrics.csv (no import in this cell: nbdev's docs
+# processors run every cell that imports, and this one needs the cells above)
+_wall = lambda d: sum(float(r["wall_s"]) for r in csv.DictReader(open(d / "metrics.csv")))
+_pub = CARTPOLE / "public-schedule"
+_seeds = sorted(d.name for d in (_pub / "ksrl").glob("s*") if (_pub / "mpc-psrl" / d.name / "metrics.csv").exists())
+_k0 = next(r for r in _rows if (r["algo"], r["reward"]) == ("ksrl", "oracle"))
+np.testing.assert_allclose(_k0["public_wall_share"], np.mean([_wall(_pub / "ksrl" / s) for s in _seeds])
+                           / np.mean([_wall(_pub / "mpc-psrl" / s) for s in _seeds]), rtol=1e-12)
+assert _k0["public_pairs"] == len(_seeds) > 0
+assert f"({len(_seeds)} pairs)" in verdicts(_rows)["b"][1]
+with tempfile.TemporaryDirectory() as _t:
+    for b in ("headline", "headline-learned", "public-schedule"):
+        shutil.copytree(CARTPOLE / b, Path(_t) / b)
+    shutil.copytree(_pub / "ksrl" / _seeds[0], Path(_t) / "public-schedule" / "ksrl" / "s199")   # no partner
+    _k1 = next(r for r in claims_rows(_t, "cartpole", reps=50) if (r["algo"], r["reward"]) == ("ksrl", "oracle"))
+    assert (_k1["public_wall_share"], _k1["public_pairs"]) == (_k0["public_wall_share"], _k0["public_pairs"])
+    shutil.rmtree(Path(_t) / "public-schedule" / "mpc-psrl")                  # no pair at all: not measured
+    _r2 = claims_rows(_t, "cartpole", reps=50)
+    assert verdicts(_r2)["b"] == ("not measured", "no finished public-schedule pair")
 # grid_counts against the finished run folders counted by hand (a run is finished when metrics.csv has its planned rows)
 _spec = Path("..") / "specs" / "claims-cartpole.toml"
 _n = grid_counts(_spec, CARTPOLE)
