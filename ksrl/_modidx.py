@@ -397,6 +397,7 @@ d = { 'settings': {'branch': 'main', 'doc_baseurl': '/', 'doc_host': '', 'git_ur
                              'ksrl.report.schedule_split': ('report.html#schedule_split', 'ksrl/report.py'),
                              'ksrl.report.seed_means': ('report.html#seed_means', 'ksrl/report.py'),
                              'ksrl.report.side_by_side': ('report.html#side_by_side', 'ksrl/report.py'),
+                             'ksrl.report.stretch_floors': ('report.html#stretch_floors', 'ksrl/report.py'),
                              'ksrl.report.summarize': ('report.html#summarize', 'ksrl/report.py'),
                              'ksrl.report.tiny_claims_sweep': ('report.html#tiny_claims_sweep', 'ksrl/report.py'),
                              'ksrl.report.verdicts': ('report.html#verdicts', 'ksrl/report.py'),

@@ -27,8 +27,9 @@ __all__ = ['TARGETS', 'HEADLINE', 'MODEL_FREE', 'WHICH_POINTS', 'TIME_PARTS', 'V
            'format_env_table', 'schedule_split', 'format_schedule_split', 'which_points', 'learned_reward_probe',
            'finished_runs', 'claim_groups', 'metric_matrix', 'band', 'plot_task', 'plot_which_points', 'claims_rows',
            'format_claims_rows', 'verdicts', 'tiny_claims_sweep', 'grid_counts', 'grid_note', 'grid_state',
-           'paired_text', 'model_free', 'model_free_text', 'public_pairs', 'run_segments', 'side_by_side',
-           'public_text', 'which_points_means', 'seed_means', 'which_points_verdict', 'check_tiny_claims']
+           'paired_text', 'model_free', 'model_free_text', 'public_pairs', 'run_segments', 'stretch_floors',
+           'side_by_side', 'public_text', 'which_points_means', 'seed_means', 'which_points_verdict',
+           'check_tiny_claims']
 
 # %% ../nbs/09_report.ipynb #323ac6b0
 def run_label(cfg: dict) -> str:
@@ -727,10 +728,35 @@ def run_segments(entry: dict) -> list:
     return ([(datetime.fromisoformat(x), None) for x in starts[:cut]] +
             [(datetime.fromisoformat(x), e[1]) for x, e in zip(starts[cut:], ends)])
 
+def stretch_floors(run_dir, segments: list) -> list:
+    """A lower bound in seconds on each stretch of `segments` (`run_segments` of the run in `run_dir`): its logged
+    seconds where it has them; for a stretch cut off by an interruption, the summed `wall_s` of the episodes it
+    finished (config.json says where each stretch began: `written`, then each `resumed` entry's `from_episode`; a
+    stretch's episodes end where the next begins). None for a cut-off stretch that cannot be matched to its config
+    entry (no folder, or no entry written within 10 minutes after its start)."""
+    from datetime import datetime
+    d = Path(run_dir)
+    if not (d / "config.json").exists() or not (d / "metrics.csv").exists():
+        return [n for _, n in segments]
+    meta = read_config(d)
+    entries = [(meta.get("written"), 0)] + [(r.get("written"), r.get("from_episode")) for r in meta.get("resumed", [])]
+    rows = read_metrics(d)
+    if len(entries) != len(segments):
+        return [n for _, n in segments]
+    bounds = [e for _, e in entries] + [len(rows)]
+    out = []
+    for (t0, n), (w, lo), hi in zip(segments, entries, bounds[1:]):
+        lag = (datetime.fromisoformat(w) - t0).total_seconds() if isinstance(w, str) else None
+        matched = lag is not None and 0 <= lag <= 600 and isinstance(lo, int) and lo <= hi
+        out.append(n if n is not None else float(sum(r["wall_s"] for r in rows[lo:hi])) if matched else None)
+    return out
+
 def side_by_side(root) -> dict:
     """{seed folder: (seconds both ran at once, KSRL's seconds, MPC-PSRL's seconds, stretches cut off)} of each finished
-    public-schedule pair, over every timed stretch of each run in `public-schedule/run_times.json` (tools/run_times.py);
-    a stretch cut off by an interruption has no end in the log, so it is counted, not timed. {} without the file."""
+    public-schedule pair, over the stretches of each run in `public-schedule/run_times.json` (tools/run_times.py). A
+    stretch cut off by an interruption has no end in the log: it counts up to the end of the last episode it finished
+    (`stretch_floors`), so with cut-off stretches the first three numbers are lower bounds (a cut-off stretch that
+    cannot be bounded counts 0). {} without the file."""
     from datetime import timedelta
     path = Path(root) / "public-schedule" / "run_times.json"
     if not path.exists():
@@ -740,10 +766,13 @@ def side_by_side(root) -> dict:
     for s in sorted({k.split("/")[1] for k in t}):
         a, b = f"mpc-psrl/{s}", f"ksrl/{s}"
         if all(k in t and t[k]["ends"] and t[k]["ends"][-1][0] == "finished" for k in (a, b)):
-            spans = {k: [(x, x + timedelta(seconds=n)) for x, n in run_segments(t[k]) if n is not None] for k in (a, b)}
+            segs = {k: run_segments(t[k]) for k in (a, b)}
+            spans = {k: [(x, x + timedelta(seconds=n)) for (x, _), n in
+                         zip(segs[k], stretch_floors(Path(root) / "public-schedule" / k, segs[k])) if n is not None]
+                     for k in (a, b)}
             both = sum(max(0.0, (min(a1, b1) - max(a0, b0)).total_seconds())
                        for a0, a1 in spans[a] for b0, b1 in spans[b])
-            cut = sum(n is None for k in (a, b) for _, n in run_segments(t[k]))
+            cut = sum(n is None for k in (a, b) for _, n in segs[k])
             out[s] = (both, sum((y - x).total_seconds() for x, y in spans[b]),
                       sum((y - x).total_seconds() for x, y in spans[a]), cut)
     return out
@@ -754,11 +783,14 @@ def public_text(root) -> str:
     rows = public_pairs(root)
     if {r["algo"] for r in rows} != {"mpc-psrl", "ksrl"}:
         return "no finished public-schedule pair committed yet"
+    paired = {r["seed"] for r in rows if r["algo"] == "mpc-psrl"} & {r["seed"] for r in rows if r["algo"] == "ksrl"}
     lines = [f"{HEADLINE[r['algo']]:9} {r['seed']}: wall {r['wall_s']:6.1f} min (plan {r['plan_s']:5.1f}, train "
              f"{r['train_s']:5.1f}, thin {r['thin_s']:4.1f}, metrics {r['metric_s']:4.1f}), "
-             f"mean return {r['mean_return']:7.1f}" for r in rows]
-    lines += [f"pair {s}: ran side by side for {both:.0f} s of KSRL's {k:.0f} s and MPC-PSRL's {m:.0f} s"
-              + (f" (timed stretches; {cut} more cut off by an interruption, their ends not logged)" if cut else "")
+             f"mean return {r['mean_return']:7.1f}" + ("" if r["seed"] in paired else " (its partner not finished)")
+             for r in rows]
+    lines += [f"pair {s}: ran side by side for {'at least ' if cut else ''}{both:.0f} s of KSRL's {k:.0f} s and "
+              f"MPC-PSRL's {m:.0f} s" + (f" ({cut} stretches cut off by an interruption, each counted to the end of "
+                                         "the last episode it finished)" if cut else "")
               for s, (both, k, m, cut) in side_by_side(root).items()]
     return "\n".join(lines)
 

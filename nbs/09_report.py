@@ -807,10 +807,35 @@ def run_segments(entry: dict) -> list:
     return ([(datetime.fromisoformat(x), None) for x in starts[:cut]] +
             [(datetime.fromisoformat(x), e[1]) for x, e in zip(starts[cut:], ends)])
 
+def stretch_floors(run_dir, segments: list) -> list:
+    """A lower bound in seconds on each stretch of `segments` (`run_segments` of the run in `run_dir`): its logged
+    seconds where it has them; for a stretch cut off by an interruption, the summed `wall_s` of the episodes it
+    finished (config.json says where each stretch began: `written`, then each `resumed` entry's `from_episode`; a
+    stretch's episodes end where the next begins). None for a cut-off stretch that cannot be matched to its config
+    entry (no folder, or no entry written within 10 minutes after its start)."""
+    from datetime import datetime
+    d = Path(run_dir)
+    if not (d / "config.json").exists() or not (d / "metrics.csv").exists():
+        return [n for _, n in segments]
+    meta = read_config(d)
+    entries = [(meta.get("written"), 0)] + [(r.get("written"), r.get("from_episode")) for r in meta.get("resumed", [])]
+    rows = read_metrics(d)
+    if len(entries) != len(segments):
+        return [n for _, n in segments]
+    bounds = [e for _, e in entries] + [len(rows)]
+    out = []
+    for (t0, n), (w, lo), hi in zip(segments, entries, bounds[1:]):
+        lag = (datetime.fromisoformat(w) - t0).total_seconds() if isinstance(w, str) else None
+        matched = lag is not None and 0 <= lag <= 600 and isinstance(lo, int) and lo <= hi
+        out.append(n if n is not None else float(sum(r["wall_s"] for r in rows[lo:hi])) if matched else None)
+    return out
+
 def side_by_side(root) -> dict:
     """{seed folder: (seconds both ran at once, KSRL's seconds, MPC-PSRL's seconds, stretches cut off)} of each finished
-    public-schedule pair, over every timed stretch of each run in `public-schedule/run_times.json` (tools/run_times.py);
-    a stretch cut off by an interruption has no end in the log, so it is counted, not timed. {} without the file."""
+    public-schedule pair, over the stretches of each run in `public-schedule/run_times.json` (tools/run_times.py). A
+    stretch cut off by an interruption has no end in the log: it counts up to the end of the last episode it finished
+    (`stretch_floors`), so with cut-off stretches the first three numbers are lower bounds (a cut-off stretch that
+    cannot be bounded counts 0). {} without the file."""
     from datetime import timedelta
     path = Path(root) / "public-schedule" / "run_times.json"
     if not path.exists():
@@ -820,10 +845,13 @@ def side_by_side(root) -> dict:
     for s in sorted({k.split("/")[1] for k in t}):
         a, b = f"mpc-psrl/{s}", f"ksrl/{s}"
         if all(k in t and t[k]["ends"] and t[k]["ends"][-1][0] == "finished" for k in (a, b)):
-            spans = {k: [(x, x + timedelta(seconds=n)) for x, n in run_segments(t[k]) if n is not None] for k in (a, b)}
+            segs = {k: run_segments(t[k]) for k in (a, b)}
+            spans = {k: [(x, x + timedelta(seconds=n)) for (x, _), n in
+                         zip(segs[k], stretch_floors(Path(root) / "public-schedule" / k, segs[k])) if n is not None]
+                     for k in (a, b)}
             both = sum(max(0.0, (min(a1, b1) - max(a0, b0)).total_seconds())
                        for a0, a1 in spans[a] for b0, b1 in spans[b])
-            cut = sum(n is None for k in (a, b) for _, n in run_segments(t[k]))
+            cut = sum(n is None for k in (a, b) for _, n in segs[k])
             out[s] = (both, sum((y - x).total_seconds() for x, y in spans[b]),
                       sum((y - x).total_seconds() for x, y in spans[a]), cut)
     return out
@@ -834,11 +862,14 @@ def public_text(root) -> str:
     rows = public_pairs(root)
     if {r["algo"] for r in rows} != {"mpc-psrl", "ksrl"}:
         return "no finished public-schedule pair committed yet"
+    paired = {r["seed"] for r in rows if r["algo"] == "mpc-psrl"} & {r["seed"] for r in rows if r["algo"] == "ksrl"}
     lines = [f"{HEADLINE[r['algo']]:9} {r['seed']}: wall {r['wall_s']:6.1f} min (plan {r['plan_s']:5.1f}, train "
              f"{r['train_s']:5.1f}, thin {r['thin_s']:4.1f}, metrics {r['metric_s']:4.1f}), "
-             f"mean return {r['mean_return']:7.1f}" for r in rows]
-    lines += [f"pair {s}: ran side by side for {both:.0f} s of KSRL's {k:.0f} s and MPC-PSRL's {m:.0f} s"
-              + (f" (timed stretches; {cut} more cut off by an interruption, their ends not logged)" if cut else "")
+             f"mean return {r['mean_return']:7.1f}" + ("" if r["seed"] in paired else " (its partner not finished)")
+             for r in rows]
+    lines += [f"pair {s}: ran side by side for {'at least ' if cut else ''}{both:.0f} s of KSRL's {k:.0f} s and "
+              f"MPC-PSRL's {m:.0f} s" + (f" ({cut} stretches cut off by an interruption, each counted to the end of "
+                                         "the last episode it finished)" if cut else "")
               for s, (both, k, m, cut) in side_by_side(root).items()]
     return "\n".join(lines)
 
@@ -1003,5 +1034,22 @@ with tempfile.TemporaryDirectory() as tmp:
     # the older summary (starts and ends only) reads the same: the unmatched starts are the cut-off stretches
     (_pub / "run_times.json").write_text(json.dumps({k: {"starts": v["starts"], "ends": v["ends"]} for k, v in _times.items()}))
     assert side_by_side(tmp) == {"s7": (100.0, 100.0, 300.0, 2)}
+    # with the run folders, each cut-off stretch counts to the end of the last episode it finished: MPC-PSRL's first
+    # stretch ran episodes 0-2 (its config says the second began at episode 3), 30+40+50 s from 10:00:00; KSRL's ran
+    # episode 0-1, 20+25 s from 10:00:05: so both ran at once 10:00:05-10:00:50, then 10:20:01-10:21:41 as before
+    def _run(k, written, resumed, walls):
+        d = _pub / k
+        d.mkdir(parents=True)
+        (d / "config.json").write_text(json.dumps(dict(config={}, written=written, resumed=resumed)))
+        (d / "metrics.csv").write_text("episode,return,wall_s\n" + "".join(f"{i},0,{w}\n" for i, w in enumerate(walls)))
+    _run("mpc-psrl/s7", "2026-01-01 10:00:00", [dict(from_episode=3, written="2026-01-01 10:20:02")], [30, 40, 50, 60])
+    _run("ksrl/s7", "2026-01-01 10:00:06", [dict(from_episode=2, written="2026-01-01 10:20:01")], [20, 25, 9])
+    assert stretch_floors(_pub / "mpc-psrl/s7", run_segments(_times["mpc-psrl/s7"])) == [120.0, 300]
+    assert side_by_side(tmp) == {"s7": (45.0 + 100.0, 45.0 + 100.0, 120.0 + 300.0, 2)}
+    # a config entry written long after the stretch began is not its own: that stretch is not bounded (counts 0)
+    _cfg = json.loads((_pub / "ksrl/s7" / "config.json").read_text())
+    (_pub / "ksrl/s7" / "config.json").write_text(json.dumps(dict(_cfg, written="2026-01-01 10:30:00")))
+    assert stretch_floors(_pub / "ksrl/s7", run_segments(_times["ksrl/s7"])) == [None, 100]
+    assert side_by_side(tmp) == {"s7": (100.0, 100.0, 420.0, 2)}
     assert model_free(tmp) == ({}, {}) and which_points_means(tmp) == {} and paired_text([]) == ""
     assert model_free_text(tmp, "cartpole") == "no finished model-free runs committed yet"

@@ -185,7 +185,9 @@ assert [round(_p101[a]["mean_return"], 1) for a in ("ksrl", "mpc-psrl")] == [-63
 _p102 = {r["algo"]: r for r in public_pairs(ROOT) if r["seed"] == "s102"}
 assert [round(_p102[a]["wall_s"], 1) for a in ("ksrl", "mpc-psrl")] == [7.8, 11.0]
 assert [round(_p102[a]["mean_return"], 1) for a in ("ksrl", "mpc-psrl")] == [-47.3, -41.9]
-assert side_by_side(ROOT)["s102"] == (142.0, 142.0, 356.0, 2)        # the resumed pair's timed stretch, and two cut off
+# the resumed pair: its two cut-off stretches count to the end of the last episode each finished (lower bounds)
+assert tuple(round(x) for x in side_by_side(ROOT)["s102"]) == (449, 470, 670, 2)
+assert "pair s102: ran side by side for at least 449 s of KSRL's 470 s" in public_text(ROOT)
 _pp = {}
 for r in public_pairs(ROOT): _pp.setdefault(r["seed"], {})[r["algo"]] = r
 assert [round(100 * _pp[sd]["ksrl"]["wall_s"] / _pp[sd]["mpc-psrl"]["wall_s"]) for sd in ("s100", "s101", "s102")] == [70, 75, 71]
@@ -197,8 +199,9 @@ assert all(_pp[sd]["ksrl"]["mean_return"] < _pp[sd]["mpc-psrl"]["mean_return"] f
 # −50.2 against −36.9, as in the headline runs. The seed-101 pair ran while notebooks and tests ran on the same two
 # cores: 8.0 against 10.7 min (75%), mean return −63.1 against −43.2. The seed-102 pair was cut off by the end of a
 # session at 20 and 16 of its 31 episodes and resumed in the next (from the committed hand-off, both runs restarted at
-# the same second). Its first stretches ran side by side but their ends are not in the log (the machine stopped them);
-# of the second, KSRL's 142 s ran beside MPC-PSRL, whose last 214 s ran beside the model-free SAC runs. It took 7.8
+# the same second). Its first stretches' ends are not in the log (the machine stopped them), but the episodes they
+# finished bound them below: of KSRL's at least 470 s, at least 449 s ran beside MPC-PSRL (all 142 s of its second
+# stretch among them), and MPC-PSRL's last 214 s ran beside the model-free SAC runs. It took 7.8
 # against 11.0 min (71%), mean return −47.3 against −41.9. Over the three pairs KSRL's wall-clock is 70–75% of
 # MPC-PSRL's and its return is lower on every seed: on the reacher the public schedule's saving is about a quarter,
 # half the paper's "up to 50%", because planning, which a smaller dictionary does not make cheaper, is most of an

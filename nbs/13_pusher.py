@@ -16,7 +16,7 @@ import torch
 from ksrl.runs import read_metrics, mean_return
 from ksrl.report import (HEADLINE, VERDICT_RULES, check_tiny_claims, claim_groups, claims_rows, format_claims_rows,
                          grid_state, model_free, model_free_text, paired_text, plot_task, plot_which_points,
-                         public_pairs, public_text, verdicts, which_points_means, which_points_verdict)
+                         public_pairs, public_text, side_by_side, verdicts, which_points_means, which_points_verdict)
 torch.set_num_threads(1)
 TASK = "pusher"
 SPEC = Path("..") / "specs" / f"claims-{TASK}.toml"       # the notebook runs in nbs/
@@ -245,6 +245,7 @@ def _ends(a):
 _inside = [any(tm <= tk and ek <= em for tm, em in zip([t for t, _ in _seg["mpc-psrl"]], _ends("mpc-psrl")))
            for tk, ek in zip([t for t, _ in _seg["ksrl"]], _ends("ksrl"))]
 assert _inside == [True, True]
+assert side_by_side(ROOT)["s100"][:2] == (2820.0, 2820.0)      # the same, by ksrl.report: every KSRL second beside MPC-PSRL
 assert sum(sec for _, sec in _seg["ksrl"]) == 2820
 _loss = [round(r[-1]["train_loss"], 4) for r in (_pub["ksrl"], _light["ksrl"], _pub["mpc-psrl"], _light["mpc-psrl"])]
 assert _loss == [0.0021, 0.0068, 0.0855, 0.0138]
