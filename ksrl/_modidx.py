@@ -215,6 +215,7 @@ d = { 'settings': {'branch': 'main', 'doc_baseurl': '/', 'doc_host': '', 'git_ur
                                   'ksrl.experiments._numpy_seeded': ('experiments.html#_numpy_seeded', 'ksrl/experiments.py'),
                                   'ksrl.experiments._per_step': ('experiments.html#_per_step', 'ksrl/experiments.py'),
                                   'ksrl.experiments._planner_key': ('experiments.html#_planner_key', 'ksrl/experiments.py'),
+                                  'ksrl.experiments._reward_mode': ('experiments.html#_reward_mode', 'ksrl/experiments.py'),
                                   'ksrl.experiments._scores_2d': ('experiments.html#_scores_2d', 'ksrl/experiments.py'),
                                   'ksrl.experiments._seeds': ('experiments.html#_seeds', 'ksrl/experiments.py'),
                                   'ksrl.experiments._settings': ('experiments.html#_settings', 'ksrl/experiments.py'),

@@ -479,9 +479,15 @@ def _planner_key(c: dict) -> str:
     planner = c.get("planner", "cem")
     return planner + json.dumps(c.get(planner, {}), sort_keys=True)
 
+def _reward_mode(c: dict) -> str:
+    "'oracle' or 'learned': what the planner scores with ('' for a model-free baseline, which plans nothing)."
+    if c.get("algo") in BASELINE_ALGOS: return ""
+    return "oracle" if c.get("oracle_reward", True) else "learned"
+
 def episode_times(roots) -> dict:
     """Seconds per env step per episode index of every run under `roots`: {(task, algo): [dict(planner=planner key,
-    epochs=network epochs per episode, total=[s/step, ...], train=[training s/step, ...]), ...]}."""
+    epochs=network epochs per episode, total=[s/step, ...], train=[training s/step, ...], reward='oracle' or
+    'learned'), ...]}."""
     out = {}
     for root in [roots] if isinstance(roots, (str, os.PathLike)) else roots:
         for m in sorted(Path(root).rglob("metrics.csv")):
@@ -493,7 +499,8 @@ def episode_times(roots) -> dict:
             train = [np.nan_to_num(r.get("train_s", 0.0)) / n for r, n in zip(rows, steps)]
             if rows and all(math.isfinite(p) for p in per):
                 out.setdefault((cfg["env"], cfg["algo"]), []).append(
-                    dict(planner=_planner_key(cfg), epochs=cfg.get("model", {}).get("epochs"), total=per, train=train))
+                    dict(planner=_planner_key(cfg), epochs=cfg.get("model", {}).get("epochs"), total=per, train=train,
+                         reward=_reward_mode(cfg)))
     return out
 
 def _per_step(run: dict, epochs) -> list:
@@ -504,8 +511,9 @@ def _per_step(run: dict, epochs) -> list:
 
 def estimate_seconds(job: Job, cfg, state: dict, times: dict) -> tuple[float, str]:
     """(estimated seconds left, basis): earlier runs of the same task and algorithm with the same planner ('same
-    planner'), else with any planner ('same task and algo'), their training time scaled to the job's epochs per episode
-    where those differ (', epochs xN'); a same-size ablation (random, FIFO, k-center) without any takes KSRL's on its
+    planner'), else with any planner ('same task and algo'); among them those with the job's reward mode (else any, ',
+    other reward') and then its epochs per episode (else any, their training time scaled to the job's: ', epochs
+    xN'); a same-size ablation (random, FIFO, k-center) without any takes KSRL's on its
     task ('KSRL's, same size': the same planner and dictionary size) and a model-free job the same algorithm's on
     other tasks ('same algo, other task': its cost per step is the networks', not the task's); else NaN ('no earlier
     runs')."""
@@ -519,6 +527,14 @@ def estimate_seconds(job: Job, cfg, state: dict, times: dict) -> tuple[float, st
     if not runs and is_baseline(job.algo):
         basis, runs = "same algo, other task", [r for (t, a), rs in times.items() if a == job.algo for r in rs]
     if not runs: return math.nan, "no earlier runs"
+    # the closest runs among these: the same reward mode (a learned reward is one more model to train and query each
+    # step), then the same epochs per episode (so the training part needs no scaling), each where any exists
+    reward = _reward_mode(c)
+    if any(r.get("reward") == reward for r in runs):
+        runs = [r for r in runs if r.get("reward") == reward]
+    elif reward and any(r.get("reward") for r in runs): basis += ", other reward"
+    if epochs is not None and any(r["epochs"] == epochs for r in runs):
+        runs = [r for r in runs if r["epochs"] == epochs]
     factors = {epochs / r["epochs"] for r in runs if epochs is not None and r["epochs"] and r["epochs"] != epochs}
     if factors: basis += f", epochs x{max(factors):g}" if len(factors) == 1 else ", epochs scaled"
     pers = [_per_step(r, epochs) for r in runs]
@@ -555,6 +571,28 @@ _ksrl_s = estimate_seconds(_job, _cfg, dict(done=1, planned=4), _times)[0]
 assert estimate_seconds(_kc, _kcfg, dict(done=1, planned=4), _times) == (_ksrl_s, "KSRL's, same size")
 _ddpg = dataclasses.replace(_job, task="pusher", algo="ddpg")
 assert math.isnan(estimate_seconds(_ddpg, job_config(_ddpg), dict(done=0, planned=2), _times)[0])
+# the closest runs first: a learned-reward job from the learned-reward runs, a public-schedule job from the runs with
+# its epochs (unscaled), each falling back to the others (and saying so) only where none match
+_rt = {("cartpole", "ksrl"): [dict(planner=_key, epochs=5, total=[0.1, 0.1], train=[0.02, 0.02], reward="oracle"),
+                              dict(planner=_key, epochs=5, total=[0.3, 0.3], train=[0.05, 0.05], reward="learned"),
+                              dict(planner=_key, epochs=100, total=[0.5, 0.7], train=[0.4, 0.6], reward="oracle")]}
+_learned = default_config("cartpole", "ksrl", episodes=1, oracle_reward=False)
+np.testing.assert_allclose(estimate_seconds(_job, _learned, dict(done=0, planned=2), _rt)[0], (0.3 + 0.3) * 200)
+assert estimate_seconds(_job, _learned, dict(done=0, planned=2), _rt)[1] == "same planner"
+np.testing.assert_allclose(estimate_seconds(_job, _cfg, dict(done=0, planned=2), _rt)[0], (0.1 + 0.1) * 200)
+sec, basis = estimate_seconds(_job, _pub, dict(done=0, planned=2), _rt)
+np.testing.assert_allclose(sec, (0.5 + 0.7) * 200)          # the 100-epoch run as it is, not a 5-epoch one x20
+assert basis == "same planner"
+_pub_l = default_config("cartpole", "ksrl", episodes=1, schedule="public", oracle_reward=False)
+sec, basis = estimate_seconds(_job, _pub_l, dict(done=0, planned=2), _rt)
+np.testing.assert_allclose(sec, (0.3 + 19 * 0.05) * 2 * 200)               # the learned one, its training x20
+assert basis == "same planner, epochs x20"
+_rt[("cartpole", "ksrl")] = _rt[("cartpole", "ksrl")][:1]                   # no learned-reward run at all
+_est = estimate_seconds(_job, _learned, dict(done=0, planned=2), _rt)
+assert _est == ((0.1 + 0.1) * 200, "same planner, other reward")
+_hl = Path("..") / "results" / "claims" / "pusher" / "headline-learned"       # committed runs: read as learned
+_n_hl = len(list(_hl.glob("ksrl/s*/metrics.csv")))
+assert [r["reward"] for r in episode_times(_hl)[("pusher", "ksrl")]] == ["learned"] * _n_hl and _n_hl > 0
 
 
 # %% [markdown]
