@@ -195,7 +195,8 @@
 # `config.json` and the small summaries the figures need; a run's `checkpoint.pt` exists only while it is unfinished and
 # is never committed under `results/`. To carry unfinished runs to another machine, `python3 tools/handoff.py save` copies
 # them (checkpoint included) into `handoff/`, which is committed, and `python3 tools/handoff.py restore` puts them back
-# there; the sweep then resumes them. `results/diagnostics/` keeps small model snapshots taken from unfinished runs (4.3 MB;
+# there; the sweep then resumes them (a checkpoint over 50 MB, such as a 10x model-free run's replay buffer, is left out
+# and says so: that run starts again on a fresh machine). `results/diagnostics/` keeps small model snapshots taken from unfinished runs (4.3 MB;
 # its README says what each is). Sweeps are TOML specs under `specs/` (`ksrl sweep SPEC`, on Ray).
 #
 # From Python, once installed:

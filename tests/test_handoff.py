@@ -47,3 +47,18 @@ def test_handoff_round_trip(tmp_path):
 def test_handoff_names_a_missing_results_folder(tmp_path):
     r = subprocess.run([sys.executable, str(TOOL), "list", "--results", str(tmp_path / "nope")], capture_output=True, text=True)
     assert r.returncode == 2 and "--results" in r.stderr and "is not a folder" in r.stderr
+
+def test_handoff_leaves_out_a_checkpoint_too_large_for_git(tmp_path):
+    make_run(tmp_path / "results/pusher/sac/s0", episodes=4, rows=2, checkpoint=b"x" * (3 * 2**20))     # 3 MB
+    make_run(tmp_path / "results/pusher/ksrl/s0", episodes=4, rows=2, checkpoint=b"x" * 1000)
+    out = tool("save", "--max-mb", "2", cwd=tmp_path)
+    assert "not saved pusher/sac/s0 (2/5 episodes): its checkpoint is 3 MB, over --max-mb 2" in out
+    assert "saved pusher/ksrl/s0 (2/5 episodes)" in out
+    assert not (tmp_path / "handoff/pusher/sac").exists()
+    assert (tmp_path / "handoff/pusher/ksrl/s0/checkpoint.pt").exists()
+    out = tool("save", cwd=tmp_path)                                                   # the default, 50 MB, takes it
+    assert "not saved" not in out and "saved pusher/sac/s0 (2/5 episodes)" in out
+    assert (tmp_path / "handoff/pusher/sac/s0/checkpoint.pt").stat().st_size == 3 * 2**20
+    r = subprocess.run([sys.executable, str(TOOL), "save", "--max-mb", "0", "--results", "results"], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--max-mb must be a positive number of megabytes, got 0.0" in r.stderr

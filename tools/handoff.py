@@ -1,7 +1,9 @@
 """Carry unfinished runs to another machine through git. A run's `checkpoint.pt` exists only while the run is unfinished
 and is never committed under `results/` (ignored there); a machine that stops mid-sweep keeps it, a fresh one does not.
 `save` copies each unfinished run's folder (checkpoint.pt, metrics.csv, config.json, run.log) from `results/` into the
-same path under `handoff/`, which is committed; it also empties `handoff/` of runs that have finished since.
+same path under `handoff/`, which is committed; it also empties `handoff/` of runs that have finished since. A run whose
+checkpoint is larger than `--max-mb` (50 MB by default; a SAC or DDPG run's holds its replay buffer, hundreds of MB at
+10x the steps) is not copied, and says so: git is no place for it, so on a fresh machine that run starts again.
 `restore`, on the next machine, copies them back unless the run there is as far along, and the sweep then resumes them
 (`ksrl sweep SPEC`, from a worktree at the commit in the run's config.json).
 
@@ -16,6 +18,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = ("checkpoint.pt", "metrics.csv", "config.json", "run.log")
+MAX_MB = 50.0
 
 def episodes_done(run: Path) -> int:
     "Rows of the run's metrics.csv (0 when there is none)."
@@ -32,12 +35,18 @@ def unfinished(results: Path) -> list[Path]:
     return sorted(c.parent for c in results.rglob("checkpoint.pt")
                   if (c.parent / "config.json").exists() and episodes_done(c.parent) < episodes_planned(c.parent))
 
-def save(results: Path, handoff: Path) -> list[str]:
-    "Copy every unfinished run of `results` into `handoff`; drop hand-offs finished in `results`. What was done."
+def save(results: Path, handoff: Path, max_mb: float = MAX_MB) -> list[str]:
+    """Copy every unfinished run of `results` whose checkpoint is at most `max_mb` MB into `handoff`; drop hand-offs
+    finished in `results`. What was done."""
     done = []
     keep = set()
     for run in unfinished(results):
         rel = run.relative_to(results)
+        mb = (run / "checkpoint.pt").stat().st_size / 2**20
+        if mb > max_mb:
+            done.append(f"not saved {rel} ({episodes_done(run)}/{episodes_planned(run)} episodes): its checkpoint is "
+                        f"{mb:.0f} MB, over --max-mb {max_mb:g}; a fresh machine runs it again from the start")
+            continue
         dst = handoff / rel
         dst.mkdir(parents=True, exist_ok=True)
         for f in FILES:
@@ -77,7 +86,12 @@ def main(argv=None) -> int:
     p.add_argument("action", choices=["save", "restore", "list"])
     p.add_argument("--results", type=Path, default=ROOT / "results", help="the run folders (default: results/)")
     p.add_argument("--handoff", type=Path, default=ROOT / "handoff", help="the committed copies (default: handoff/)")
+    p.add_argument("--max-mb", type=float, default=MAX_MB,
+                   help=f"save: leave out runs whose checkpoint is larger (default: {MAX_MB:g})")
     a = p.parse_args(argv)
+    if not a.max_mb > 0:
+        print(f"handoff: --max-mb must be a positive number of megabytes, got {a.max_mb!r}", file=sys.stderr)
+        return 2
     if not a.results.is_dir():
         print(f"handoff: --results {str(a.results)!r} is not a folder", file=sys.stderr)
         return 2
@@ -87,7 +101,8 @@ def main(argv=None) -> int:
         for c in sorted(a.handoff.rglob("checkpoint.pt")) if a.handoff.exists() else []:
             print(f"handed off {c.parent.relative_to(a.handoff)}: {episodes_done(c.parent)}/{episodes_planned(c.parent)}")
         return 0
-    for line in (save if a.action == "save" else restore)(a.results, a.handoff): print(line)
+    lines = save(a.results, a.handoff, a.max_mb) if a.action == "save" else restore(a.results, a.handoff)
+    for line in lines: print(line)
     return 0
 
 if __name__ == "__main__":
