@@ -202,19 +202,26 @@ print({a: (len(v), round(float(np.mean(v)), 3)) for a, v in _div.items()},
       "(episodes with the planner's overflow share recorded, its mean)")
 
 # %% [markdown]
-# Random-action rollouts of the runs' models, from snapshots of their checkpoints (`results/diagnostics/`, README there;
-# `tools/rollout_overflow.py`: 5 posterior draws × 10 start states of the last episode × 100 sequences of 25 steps):
+# The runs' models, from snapshots of their checkpoints under both schedules (`results/diagnostics/`, README there;
+# `tools/rollout_overflow.py`): the share of random-action rollouts that overflow (5 posterior draws × 10 start states
+# of the last episode × 100 sequences of 25 steps), the Frobenius norms of the dynamics network's five weight matrices,
+# and the posterior-mean model's one-step slope (spectral norm of d s'/d s, median over 30 states of the last episode)
+# on the data and at twice the state:
 
 # %%
 import importlib.util
 _spec = importlib.util.spec_from_file_location("rollout_overflow", Path("..") / "tools" / "rollout_overflow.py")
 ro = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(ro)
-DIAG = Path("..") / "results" / "diagnostics" / TASK / "public-schedule"
-_over = {}
-for d in sorted(DIAG.glob("*/*")):
-    _over[d.parent.name] = ro.overflow_share(ro.load(d))
-    print(f"{d.parent.name:9} {d.name}: {_over[d.parent.name]:.1%} of random-action rollouts overflow")
+DIAG = Path("..") / "results" / "diagnostics" / TASK
+_over, _wn, _slope = {}, {}, {}
+for d in sorted(DIAG.glob("*/*/*"), key=lambda d: (d.parts[-3] != "headline", d.parts[-2], d.name)):
+    k = (d.parts[-3], d.parts[-2], d.name)            # (schedule block, algorithm, seed and episode)
+    ag = ro.load(d)
+    _over[k], _wn[k], _slope[k] = ro.overflow_share(ag), ro.weight_norms(ag), (ro.step_slope(ag), ro.step_slope(ag, 2.0))
+    print(f"{'light' if k[0] == 'headline' else 'public':6} {HEADLINE[k[1]]:9} {k[2]:9} overflow {_over[k]:6.1%}; "
+          f"weights {' '.join(f'{w:5.1f}' for w in _wn[k])}; slope {_slope[k][0]:5.2f} on the data, "
+          f"{_slope[k][1]:8.1f} at 2x")
 
 # %%
 #| hide
@@ -230,7 +237,13 @@ assert all(mean_return(_pub[a]) < mean_return(_light[a]) - 15 for a in _pub)    
 assert all(_blocks(_pub[a])[2] < _blocks(_light[a])[2] - 20 for a in _pub)        # episodes 101-150
 assert [len(_div[a]) for a in ("mpc-psrl", "ksrl")] == [51, 20]                   # recorded from 505cbff on
 assert 0.5 < np.mean(_div["mpc-psrl"]) < 0.65 and 0.35 < np.mean(_div["ksrl"]) < 0.5
-assert 0.8 < _over["ksrl"] < 0.95 and 0.55 < _over["mpc-psrl"] < 0.8           # random-action rollouts (snapshots)
+_late = [("public-schedule", "ksrl", "s100-ep180"), ("public-schedule", "mpc-psrl", "s100-ep146"),
+         ("public-schedule", "mpc-psrl", "s101-ep149")]
+assert [round(_over[k], 3) for k in _late] == [0.884, 0.67, 0.957]                # random-action rollouts (snapshots)
+assert all(_over[k] == 0.0 for k in _over if k not in _late)                      # light schedule, and public early
+assert all(1.2 < _slope[k][0] < 1.7 and _slope[k][1] > 1000 for k in _late)       # tame on the data, steep off it
+assert all(_slope[k][1] < 25 for k in _slope if k not in _late)
+assert all(max(_wn[k][1:4]) > 1.9 * max(_wn[j][1:4]) for k in _late for j in _wn if j not in _late)
 # side by side: each of KSRL's two stretches lies inside one of MPC-PSRL's, whose cut-off ends are bounded below by the
 # episodes finished in them (config.json's resumes say where each stretch began)
 _rt = json.loads((ROOT / "public-schedule" / "run_times.json").read_text())
@@ -263,15 +276,23 @@ assert _loss == [0.0021, 0.0068, 0.0855, 0.0138]
 # second half (episodes 101–150: −127.9 and −131.8 against −101.1 and −105.6), while the light-schedule runs keep
 # improving. The reason is in the models: random-action rollouts of 25 steps from the last episode's states overflow
 # (NaN or infinite return) for 88% of sequences in KSRL's model after episode 180 and 67% in MPC-PSRL's after episode
-# 146 (the snapshots above), and for none in either public run's model at episodes 39–84, nor in the light schedule's
-# runs at episodes 82–103 (`tools/rollout_overflow.py` on the hand-off checkpoints of commits 2762514, 463799d and
-# 6b35ae7: 0.0% each). The planner's own sequences overflow too: 58% of them on average over MPC-PSRL's episodes
-# 150–200 and 41% over KSRL's 181–200 (the `diverged` column, recorded since 505cbff). Why fifty epochs an episode, on
-# networks carried over between episodes, make models that explode off the data is not settled here: KSRL's final
-# training loss is lower than under the light schedule (0.0021 against 0.0068: a tight fit to its dictionary),
-# MPC-PSRL's is higher (0.0855 against 0.0138). The planner ranks overflowing sequences last; before 505cbff it stopped the run
-# where none was finite, which is how KSRL's run failed at episode 181; the fix keeps the warm-start plan there and
-# counts it.
+# 146, and 96% in MPC-PSRL's on seed 101 after episode 149; for none in the public runs' models at episodes 49 and 101
+# (seed 101) nor in the light schedule's runs at episodes 82–103 (the table above; the seed-100 public runs' hand-off
+# checkpoints at episodes 39–84, commits 463799d and 6b35ae7, not kept as snapshots, read 0.0% too). The planner's own sequences overflow too: 58% of them on average over MPC-PSRL's episodes
+# 150–200 and 41% over KSRL's 181–200 (the `diverged` column, recorded since 505cbff). The planner ranks overflowing
+# sequences last; before 505cbff it stopped the run where none was finite, which is how KSRL's run failed at episode 181;
+# the fix keeps the warm-start plan there and counts it.
+#
+# *Why the models explode: their weights grow.* The networks are carried over between episodes and trained 50 epochs
+# after each, with no weight decay. In the late snapshots the largest hidden weight matrix has a Frobenius norm of 119
+# (KSRL s100 after episode 180) and 317–341 (MPC-PSRL s100 after 146, s101 after 149), against 32–61 in the light
+# schedule's runs and in the public runs early on (the table above). On the data the late models stay tame: the
+# posterior-mean model's one-step slope at the last episode's states is 1.3–1.6. At twice those states it is 2,300–6,700,
+# against 3–14 for every other snapshot. A rollout that leaves the data is then stretched by a large factor at every
+# step, and within the planner's 25-step horizon that overflows float32. The training loss does not show it: KSRL's final loss is
+# lower than under the light schedule (0.0021 against 0.0068, a tight fit to its dictionary), MPC-PSRL's higher (0.0855
+# against 0.0138). This explanation rests on seven snapshots; it has not been tested by a controlled run. No run here
+# trains the public schedule with weight decay, re-initialised networks or a bound on predicted states.
 #
 # *Caveat.* One pair of three; the wall-clock share is KSRL's return-lower saving, not a saving at equal return. The
 # public schedule is the public MPC-PSRL code's; that it breaks the pusher's models here says that schedule (with

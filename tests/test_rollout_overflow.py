@@ -50,3 +50,32 @@ def test_the_small_copy_reads_like_the_run_and_is_no_checkpoint(tmp_path):
     few = dict(draws=2, starts=3, sequences=10)
     assert ro.overflow_share(a, **few) == ro.overflow_share(b, **few)
     with pytest.raises(FileExistsError): ro.keep(tmp_path / "run", tmp_path / "copy")
+
+def test_the_slope_is_the_jacobian_norm_by_finite_differences():
+    agent = trained_agent()
+    f = ro.mean_step(agent)
+    with torch.no_grad():
+        s, a = torch.as_tensor(agent.data["S"][3], dtype=torch.float64), torch.as_tensor(agent.data["A"][3])
+        m = agent.model
+        mu = lambda x: (x + m.predict_next(x[None].float(), a[None].float())[0][0] - x.float().double())   # s' of the mean
+        assert torch.allclose(f(s.float(), a.float()).double(), mu(s), atol=1e-4)          # the map is the posterior mean
+        h = 1e-3
+        J = torch.stack([(mu(s + h * e) - mu(s - h * e)) / (2 * h) for e in torch.eye(len(s), dtype=torch.float64)], 1)
+    auto = torch.autograd.functional.jacobian(lambda x: f(x, a.float()), s.float())
+    assert torch.allclose(auto.double(), J, atol=2e-2), (auto, J)
+    one = ro.step_slope(agent, points=1)                                  # the first state of the last episode
+    J0 = torch.autograd.functional.jacobian(lambda x: f(x, torch.as_tensor(agent.data["A"][0], dtype=torch.float32)),
+                                            torch.as_tensor(agent.data["S"][0], dtype=torch.float32))
+    assert math.isclose(one, float(torch.linalg.matrix_norm(J0, 2)), rel_tol=1e-6)
+
+def test_weight_norms_and_a_linear_blowup(tmp_path):
+    agent = trained_agent()
+    assert ro.weight_norms(agent) == [float(p.detach().norm()) for p in agent.model.net.parameters() if p.ndim == 2]
+    before = ro.step_slope(agent, points=5)
+    with torch.no_grad():
+        agent.model.blr.mean[:-1] *= 10                                   # every output weight x10: Δs's slope x10
+    assert ro.step_slope(agent, points=5) > 3 * before
+    train("cartpole", "mpc-psrl", episodes=1, out=tmp_path / "run", progress=False, **TINY)
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "rollout_overflow.py"), "--slopes", str(tmp_path / "run")],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0 and "after episode 1, weight norms " in r.stdout and "at 2x the state" in r.stdout, r

@@ -4,6 +4,7 @@ checkpoint.pt (an unfinished run's, or a copy handed off in git: `git show COMMI
 
     .venv/bin/python tools/rollout_overflow.py results/claims/pusher/public-schedule/mpc-psrl/s100
     .venv/bin/python tools/rollout_overflow.py RUN --keep DIR   # also write a small copy of RUN that this reads alike
+    .venv/bin/python tools/rollout_overflow.py --slopes RUN ...  # the dynamics network's weights and slopes instead
 
 `--keep DIR` copies config.json and metrics.csv and writes snapshot.pt: the checkpoint with the models and only the last
 episode's transitions (the start states this reads), a few MB instead of the full checkpoint, for a run whose checkpoint
@@ -11,6 +12,11 @@ is deleted when it finishes. (Not named checkpoint.pt: nothing takes the copy fo
 
 Fixed seed (0): 5 posterior draws x 10 start states x 100 sequences of the run's planner's horizon.
 The runs' own `diverged` column (since 505cbff) counts the planner's sequences instead, which are not random.
+
+`--slopes` prints, per run, the Frobenius norm of each weight matrix of the dynamics network and the median over 30
+states of the last episode (evenly spaced, each with the action taken there) of the spectral norm of the posterior-mean
+model's one-step Jacobian d s'/d s, at the state and at the state scaled by 2 (off the data): a model whose one-step
+map stretches distances by a factor g compounds it over the horizon, so g >> 1 near the data is how rollouts blow up.
 """
 import sys
 import numpy as np, torch
@@ -37,6 +43,30 @@ def overflow_share(agent, draws: int = 5, starts: int = 10, sequences: int = 100
                 r = rollout_return(step, rew, S[i], low + (high - low) * u)
                 bad.append((~torch.isfinite(r)).double().mean().item())
     return float(np.mean(bad))
+
+def weight_norms(agent) -> list[float]:
+    "Frobenius norm of each weight matrix (input to output) of the run's dynamics network."
+    return [float(p.detach().norm()) for p in agent.model.net.parameters() if p.ndim == 2]
+
+def mean_step(agent):
+    "The posterior-mean model's one-step map (s, a) -> s' for single float32 vectors, differentiable in s."
+    m = agent.model
+    W = (m.blr.mean * m.net.y_std.double()).float()
+    Wz, b = W[:-1], W[-1] + m.net.y_mean
+    return lambda s, a: s + m.net.features(torch.cat([s, a]).unsqueeze(0))[0] @ Wz + b
+
+def step_slope(agent, scale: float = 1.0, points: int = 30) -> float:
+    """Median over `points` evenly spaced (s, a) of the run's last episode of the spectral norm of d s'/d s of the
+    posterior-mean model, at the state times `scale` (1: on the data)."""
+    n = int(agent.rows[-1]["steps"])
+    S = torch.as_tensor(agent.data["S"][-n:], dtype=torch.float32)
+    A = torch.as_tensor(agent.data["A"][-n:], dtype=torch.float32)
+    f = mean_step(agent)
+    out = []
+    for i in np.linspace(0, n - 1, min(points, n)).astype(int):
+        J = torch.autograd.functional.jacobian(lambda s: f(s, A[i]), S[i] * scale)
+        out.append(float(torch.linalg.matrix_norm(J, 2)))
+    return float(np.median(out))
 
 def keep(run, out):
     "Write the small copy of run folder `run` into `out` (see the module's doc)."
@@ -67,6 +97,15 @@ def main(argv):
         print(__doc__)
         return 0 if argv else 2
     torch.set_num_threads(1)
+    if argv[0] == "--slopes":
+        if len(argv) < 2: raise SystemExit("usage: rollout_overflow.py --slopes RUN ...")
+        for run in argv[1:]:
+            agent = load(run)
+            print(f"{run}: after episode {agent.episode}, weight norms "
+                  + " ".join(f"{w:.1f}" for w in weight_norms(agent))
+                  + f"; one-step slope {step_slope(agent):.2f} on the data, {step_slope(agent, 2.0):.2f} at 2x the state",
+                  flush=True)
+        return 0
     if "--keep" in argv:
         i = argv.index("--keep")
         if len(argv) != 3 or i != 1: raise SystemExit("usage: rollout_overflow.py RUN --keep DIR")
