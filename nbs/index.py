@@ -188,7 +188,7 @@
 # | which points: does KSD's choice beat a random buffer of the same size? | **does not hold**: mean return KSRL 138.1 against random 155.0 (3 seeds; per seed +11.3, -49.7, -12.4); best rule at this size: kernel-thinning 158.6 | **holds**: mean return KSRL -460.8 against random -522.2 (3 seeds; per seed +70.8, +73.5, +39.9); best rule at this size: ksrl -460.8 | **holds**: mean return KSRL -52.4 against random -69.3 (3 seeds; per seed +16.3, +14.1, +20.4); best rule at this size: kcenter -48.4 | **not measured**: no finished random-buffer run beside KSRL's |
 #
 # Grids not complete yet: the rows and verdicts above count only the finished runs.
-# - pusher: 22 of 69 jobs of specs/claims-pusher.toml finished; incomplete blocks (finished of jobs): headline 6 of 15, headline-learned 2 of 15, public-schedule 4 of 6, model-free-10x 0 of 2, which-points 0 of 21.
+# - pusher: 23 of 69 jobs of specs/claims-pusher.toml finished; incomplete blocks (finished of jobs): headline 6 of 15, headline-learned 2 of 15, public-schedule 4 of 6, model-free-10x 1 of 2, which-points 0 of 21.
 # <!-- claims-table:end -->
 #
 # **Results on disk.** `results/` holds about 9.2 MB of committed runs: each run folder keeps `metrics.csv`,
