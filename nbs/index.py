@@ -134,11 +134,14 @@
 # 7.3% of the transitions and its mean return is lower than MPC-PSRL's on every seed (−10.1 [−17.1, −3.1]), most of it
 # early (episodes 1–50: −20 to −31; 151–200: −4 to −6); with the learned reward, on its one seed, it does better
 # (−120.3 against −129.7). Even under the light schedule its runs take 51–54% of MPC-PSRL's wall-clock, because MPC-PSRL's
-# five epochs over 30,000 transitions are 36–40% of its run (these runs were not paired). The first public-schedule pair
-# (seed 100, side by side) gives KSRL 25% of MPC-PSRL's wall-clock (44.8 against 177.6 min), at a lower return (−132.4
-# against −120.5); under that schedule both agents' models come to overflow on most rollouts late in the run, and both
-# return less than under the light schedule. SAC and DDPG (5 seeds each, the same steps) return −147.8 and −140.3, below
-# every model-based seed. KSRL's posterior variance falls, but ends about 56 times MPC-PSRL's (`13_pusher`).
+# five epochs over 30,000 transitions are 36–40% of its run (these runs were not paired). Two public-schedule pairs
+# (seeds 100 and 101, side by side) give KSRL 25% and 22% of MPC-PSRL's wall-clock (44.8 against 177.6 min, 43.3 against
+# 195.1), at a lower return on seed 100 (−132.4 against −120.5) and a higher one on seed 101 (−125.2 against −128.7).
+# Under that schedule both agents' models come to overflow on most rollouts late in the run (their networks' weights grow
+# until the models are steep just off the data), and both return less than under the light schedule. SAC and DDPG (5
+# seeds each, the same steps) return −147.8 and −140.3, below every model-based seed; SAC at 10× the steps (one run) ends
+# above them all (−81.4 over its last 10 episodes, against at best −98.8 over the model-based runs' last 50). KSRL's
+# posterior variance falls, but ends about 56 times MPC-PSRL's (`13_pusher`).
 #
 # Every algorithm on a task plans with the same planner: the cheapest that kept MPC-PSRL's return against the paper's
 # CEM in the planner comparison (`05_planning`, tuning seeds 0–2): iCEM at 126 sequences a step on cart-pole and the
