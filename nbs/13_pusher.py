@@ -141,14 +141,23 @@ assert round(_mbmin, 1) == -117.6 and round(_mb, 1) == -103.2
 _sac = {sd: read_metrics(ROOT / "model-free" / "sac" / sd) for sd in _mf["sac"]}
 _sac_blocks = [float(np.mean([np.mean([r["return"] for r in m[i:i + 50]]) for m in _sac.values()])) for i in (1, 151)]
 assert [round(x) for x in _sac_blocks] == [-238, -119]
-assert not ref                                                                    # the 10x reference runs: not yet
+assert list(ref) == ["sac"]                                                       # the 10x reference: SAC's so far
+_sac10 = [r["return"] for r in read_metrics(ROOT / "model-free-10x" / "sac" / "s100")]
+assert len(_sac10) == 2010 and round(float(np.mean(_sac10[-10:])), 1) == -81.4
+_last50 = [float(np.mean([r["return"] for r in _m[a, sd][151:]])) for a in ("mpc-psrl", "ksrl") for sd in (100, 101, 102)]
+assert max(_last50) < np.mean(_sac10[-10:]) - 15                    # above every model-based run's last 50 episodes
+assert round(max(_last50), 1) == -98.8 and round(float(np.mean(_sac10[:200])), 1) == -154.4
 
 # %% [markdown]
 # **What the model-free runs show** (5 seeds each, 30,150 environment steps, stable-baselines3's defaults, the env's
 # reward): SAC returns −147.8 on average over the planned episodes and DDPG −140.3, every seed of either below every
 # seed of MPC-PSRL and KSRL with the oracle reward (−117.6 to −103.2). SAC starts far lower (about −238 over episodes
 # 1–50, mean over seeds) and gets to about −119 over episodes 151–200, still below the model-based agents' mean returns
-# over the whole run. *Caveat:* not tuned per task (the grid's rule), and the 10× reference runs have not run yet.
+# over the whole run. At 10× the steps (one run, seed 100, 2,010 episodes) SAC keeps improving. Over its last 10
+# episodes it returns −81.4, above every model-based oracle-reward run's mean over its own last 50 episodes (at best
+# −98.8). Its first 200 episodes return −154.4, as at the budget. On the pusher, then, the model-based agents' advantage is
+# one of sample efficiency: SAC overtakes them, with ten times the data. *Caveat:* not tuned per task (the grid's rule);
+# DDPG's 10× run has not run yet.
 
 # %% [markdown]
 # ## Claim (b): wall-clock, under the public training schedule
@@ -188,18 +197,24 @@ assert {_m[a, sd][-1]["dictionary_size"] for a in ("mpc-psrl", "ksrl") for sd in
 # planner iteration overflows, which raised before); KSRL's at episode 181, after it had failed there.
 
 # %%
-_pub = {a: read_metrics(ROOT / "public-schedule" / a / "s100") for a in ("mpc-psrl", "ksrl")}
-_light = {a: _m[a, 100] for a in ("mpc-psrl", "ksrl")}
 _blocks = lambda rows: [float(np.mean([r["return"] for r in rows[i:i + 50]])) for i in (1, 51, 101, 151)]
-for a in ("mpc-psrl", "ksrl"):
-    for name, rr in (("public", _pub[a]), ("light", _light[a])):
-        print(f"{HEADLINE[a]:9} {name:6} s100: mean return {mean_return(rr):7.1f}; by blocks of 50 episodes "
-              + ", ".join(f"{x:.1f}" for x in _blocks(rr))
-              + f"; wall {sum(r['wall_s'] for r in rr) / 60:5.1f} min, "
-              + f"training {sum(r['train_s'] for r in rr) / 60:5.1f}")
-_div = {a: [r["diverged"] for r in _pub[a] if r.get("diverged") == r.get("diverged")] for a in _pub}
-print({a: (len(v), round(float(np.mean(v)), 3)) for a, v in _div.items()},
-      "(episodes with the planner's overflow share recorded, its mean)")
+def pair_reading(seed: int):
+    """Print a public-schedule pair's runs beside the same seed's light-schedule runs; return their rows and each
+    public run's `diverged` shares (the episodes that recorded one)."""
+    pub = {a: read_metrics(ROOT / "public-schedule" / a / f"s{seed}") for a in ("mpc-psrl", "ksrl")}
+    light = {a: _m[a, seed] for a in ("mpc-psrl", "ksrl")}
+    for a in ("mpc-psrl", "ksrl"):
+        for name, rr in (("public", pub[a]), ("light", light[a])):
+            print(f"{HEADLINE[a]:9} {name:6} s{seed}: mean return {mean_return(rr):7.1f}; by blocks of 50 episodes "
+                  + ", ".join(f"{x:.1f}" for x in _blocks(rr))
+                  + f"; wall {sum(r['wall_s'] for r in rr) / 60:5.1f} min, "
+                  + f"training {sum(r['train_s'] for r in rr) / 60:5.1f}")
+    div = {a: [r["diverged"] for r in pub[a] if r.get("diverged") == r.get("diverged")] for a in pub}
+    print({a: (len(v), round(float(np.mean(v)), 3)) for a, v in div.items()},
+          "(episodes with the planner's overflow share recorded, its mean)")
+    return pub, light, div
+
+_pub, _light, _div = pair_reading(100)
 
 # %% [markdown]
 # The runs' models, from snapshots of their checkpoints under both schedules (`results/diagnostics/`, README there;
@@ -219,7 +234,7 @@ for d in sorted(DIAG.glob("*/*/*"), key=lambda d: (d.parts[-3] != "headline", d.
     k = (d.parts[-3], d.parts[-2], d.name)            # (schedule block, algorithm, seed and episode)
     ag = ro.load(d)
     _over[k], _wn[k], _slope[k] = ro.overflow_share(ag), ro.weight_norms(ag), (ro.step_slope(ag), ro.step_slope(ag, 2.0))
-    print(f"{'light' if k[0] == 'headline' else 'public':6} {HEADLINE[k[1]]:9} {k[2]:9} overflow {_over[k]:6.1%}; "
+    print(f"{'light' if k[0] == 'headline' else 'public':6} {HEADLINE[k[1]]:9} {k[2]:10} overflow {_over[k]:6.1%}; "
           f"weights {' '.join(f'{w:5.1f}' for w in _wn[k])}; slope {_slope[k][0]:5.2f} on the data, "
           f"{_slope[k][1]:8.1f} at 2x")
 
@@ -294,9 +309,34 @@ assert _loss == [0.0021, 0.0068, 0.0855, 0.0138]
 # against 0.0138). This explanation rests on seven snapshots; it has not been tested by a controlled run. No run here
 # trains the public schedule with weight decay, re-initialised networks or a bound on predicted states.
 #
-# *Caveat.* One pair of three; the wall-clock share is KSRL's return-lower saving, not a saving at equal return. The
-# public schedule is the public MPC-PSRL code's; that it breaks the pusher's models here says that schedule (with
-# these networks, carried over, and no bound on predicted states) is a poor fit for the pusher, for both agents.
+# ### The second pair, seed 101
+#
+# Both runs from 505cbff, started at one moment (10:39:58 UTC); MPC-PSRL's was resumed once, at episode 91, after the
+# session's end, and finished alone beside the model-free jobs.
+
+# %%
+_pub1, _light1, _div1 = pair_reading(101)
+
+# %%
+#| hide
+_pw1 = {a: sum(r["wall_s"] for r in _pub1[a]) / 60 for a in _pub1}
+assert [round(_pw1[a], 1) for a in ("mpc-psrl", "ksrl")] == [195.1, 43.3] and round(_pw1["ksrl"] / _pw1["mpc-psrl"], 2) == 0.22
+assert [round(mean_return(_pub1[a]), 1) for a in ("mpc-psrl", "ksrl")] == [-128.7, -125.2]
+assert all(mean_return(_pub1[a]) < mean_return(_light1[a]) - 7 for a in _pub1)          # both below the light schedule
+assert [next(i for i, r in enumerate(_pub1[a]) if r["diverged"] > 0) for a in ("mpc-psrl", "ksrl")] == [85, 140]
+assert side_by_side(ROOT)["s101"][:2] == (2743.0, 2743.0)                          # every KSRL second beside MPC-PSRL
+
+# %% [markdown]
+# **What the second pair shows.** MPC-PSRL took 195.1 min (171.0 of them training), KSRL 43.3 min: **22% of
+# MPC-PSRL's wall-clock**, every second of KSRL's run beside MPC-PSRL's. This time KSRL's mean return is the higher one
+# (−125.2 against −128.7). Both are again below their light-schedule runs on the same seed (−117.6 and −104.4). The
+# same failure appears: the planner's sequences first overflow at episode 85 (MPC-PSRL) and 140 (KSRL), and both runs'
+# returns fall after that (episodes 151–200: −144.8 and −138.9).
+#
+# *Caveat.* Two pairs of three. The wall-clock shares (25% and 22%) are savings at a return that is lower on one seed
+# and higher on the other. The public schedule is the public MPC-PSRL code's; that it breaks the pusher's models here
+# says that schedule (with these networks, carried over, and no bound on predicted states) is a poor fit for the pusher,
+# for both agents.
 
 # %% [markdown]
 # ## Claim (c): posterior variance and KSD
