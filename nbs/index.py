@@ -194,12 +194,12 @@
 # - pusher: 23 of 69 jobs of specs/claims-pusher.toml finished; incomplete blocks (finished of jobs): headline 6 of 15, headline-learned 2 of 15, public-schedule 4 of 6, model-free-10x 1 of 2, which-points 0 of 21.
 # <!-- claims-table:end -->
 #
-# **Results on disk.** `results/` holds about 9.2 MB of committed runs: each run folder keeps `metrics.csv`,
+# **Results on disk.** `results/` holds about 20.4 MB of committed runs: each run folder keeps `metrics.csv`,
 # `config.json` and the small summaries the figures need; a run's `checkpoint.pt` exists only while it is unfinished and
 # is never committed under `results/`. To carry unfinished runs to another machine, `python3 tools/handoff.py save` copies
 # them (checkpoint included) into `handoff/`, which is committed, and `python3 tools/handoff.py restore` puts them back
 # there; the sweep then resumes them (a checkpoint over 50 MB, such as a 10x model-free run's replay buffer, is left out
-# and says so: that run starts again on a fresh machine). `results/diagnostics/` keeps small model snapshots taken from unfinished runs (4.3 MB;
+# and says so: that run starts again on a fresh machine). `results/diagnostics/` keeps small model snapshots taken from unfinished runs (15 MB;
 # its README says what each is). Sweeps are TOML specs under `specs/` (`ksrl sweep SPEC`, on Ray).
 #
 # From Python, once installed:
